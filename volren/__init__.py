@@ -1,0 +1,1 @@
+"""volren: a JAX volume ray tracer (Nieh & Levoy 1992)."""

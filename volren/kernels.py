@@ -1,0 +1,338 @@
+"""JIT-compiled ray-marching kernels: octree leaps, trilinear resampling, compositing.
+
+One call renders one frame.  The rays of the frame's tiles (those not skipped before the
+kernel) form a queue in tile order; a pool of ``slots`` rays marches in one
+``lax.while_loop``.  Each iteration every live slot takes one step, which is either
+
+* a **leap**: the sample's level-0 octree cell lies in an empty octree cube (one lookup
+  in :attr:`volren.octree.Octree.empty_level` gives the largest such cube, the result of
+  the paper's descent from the root); the ray jumps to its first sample past that cube, or
+* a **sample**: 8 packed voxels are gathered, opacity and shade trilinearly interpolated
+  and composited front to back; the ray stops once its opacity passes the cutoff.
+
+A slot whose ray has finished writes the ray's colour and counters and takes the next
+ray of the queue in the same iteration, so the pool stays full until the queue drains
+(no padding to the slowest ray of a batch).  Every ray is computed by the same
+element-wise operations whatever slot or iteration it lands in, so the image does not
+depend on tile order, tile size or pool size.
+
+Static (recompiles): image width and height, tile size, pool size (``slots``), the volume
+shape, octree depth and whether colour is gathered.  Traced (no recompilation): the camera,
+shading table, colour table, cutoff, clamp, depth cue, the octree switch, the tile order
+and the tile mask.
+
+Packed voxel layout (uint32, x fastest, index ``(z * my + y) * mx + x``): bits 0-7
+opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from .camera import pixel_rays
+
+# A leap lands on ceil(exit - LEAP_EPS): a sample this close before the cube's exit face
+# is visited once more rather than risk skipping one just past it (float32 positions of
+# a few hundred voxels carry ~1e-4 of error).
+LEAP_EPS = 2e-3
+
+
+def pack_voxels(opacity, normal_code, colour_index) -> np.ndarray:
+    """Pack per-voxel uint8 opacity, uint16 13-bit normal code, uint8 colour index.
+
+    Inputs (mx, my, mz) indexed [x, y, z]; returns uint32 (mz * my * mx,), x fastest.
+    """
+    packed = (opacity.astype(np.uint32) | (normal_code.astype(np.uint32) & 8191) << 8
+              | colour_index.astype(np.uint32) << 21)
+    return np.ascontiguousarray(packed.transpose(2, 1, 0)).reshape(-1)
+
+
+def flat_xyz(a) -> np.ndarray:
+    """(nx, ny, nz) array -> flat, x fastest."""
+    return np.ascontiguousarray(np.asarray(a).transpose(2, 1, 0)).reshape(-1)
+
+
+def tile_pixels(width: int, height: int, tile: int) -> np.ndarray:
+    """(tiles, tile*tile) int32 pixel indices of each tile in scan-line order.
+
+    Pixels of edge tiles that fall outside the image hold ``width * height``.
+    """
+    ty, tx = -(-height // tile), -(-width // tile)
+    r = np.arange(tile)
+    rows = (np.arange(ty)[:, None, None, None] * tile + r[None, None, :, None])  # ty,1,t,1
+    cols = (np.arange(tx)[None, :, None, None] * tile + r[None, None, None, :])  # 1,tx,1,t
+    rows, cols = np.broadcast_arrays(rows, cols)
+    pix = np.where((rows < height) & (cols < width), rows * width + cols, width * height)
+    return pix.reshape(ty * tx, tile * tile).astype(np.int32)
+
+
+# Trilinear corners (dz, dy, dx), in the order of _corner_offsets and _weights.
+CORNERS = tuple((dz, dy, dx) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1))
+
+
+def _corner_offsets(mx: int, my: int) -> np.ndarray:
+    return np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int32)
+
+
+def _weights(f):
+    """Trilinear weights (B, 8) for fractions f (B, 3), corner order as _corner_offsets."""
+    fx, fy, fz = f[:, 0:1], f[:, 1:2], f[:, 2:3]
+    wx = jnp.concatenate([1 - fx, fx], axis=1)  # (B, 2)
+    wy = jnp.concatenate([1 - fy, fy], axis=1)
+    wz = jnp.concatenate([1 - fz, fz], axis=1)
+    w = wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]
+    return w.reshape(-1, 8)
+
+
+def trilinear(values, shape, points):
+    """Trilinear interpolation of a flat (x fastest) float field at points (B, 3).
+
+    Points are clamped to the box ``[0, n-1]``; the corner cell is ``min(floor, n-2)`` so
+    the far faces interpolate exactly.  The kernels use the same corner and weight rules.
+    """
+    mx, my, mz = shape
+    hi = jnp.asarray([mx - 1, my - 1, mz - 1], points.dtype)
+    pc = jnp.clip(points, 0, hi)
+    i0 = jnp.minimum(jnp.floor(pc).astype(jnp.int32), jnp.asarray([mx - 2, my - 2, mz - 2]))
+    f = pc - i0
+    base = (i0[:, 2] * my + i0[:, 1]) * mx + i0[:, 0]
+    v = values[base[:, None] + _corner_offsets(mx, my)[None, :]]
+    return jnp.sum(_weights(f) * v, axis=1)
+
+
+def block_footprint(block_size: int, pixel_spacing: float, tile: int) -> int:
+    """Tiles a side that the projection of one occupied block can touch (static)."""
+    extent = block_size * np.sqrt(3.0) / pixel_spacing  # widest projection, pixels
+    return int(np.ceil(extent / tile)) + 1
+
+
+def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, footprint):
+    """Per tile, the sample range ``[kmin, kmax]`` that can meet an occupied block.
+
+    Orthographic views only (the caller ignores the result for perspective ones).  Each
+    occupied block (its box ``[lo, lo + block_size]`` clipped to the volume) is projected
+    through its 8 corners; the tiles its pixel bounding box touches take the min / max of
+    the corners' sample depths.  Tiles no block touches get ``kmin = +inf``.
+    """
+    f32 = jnp.float32
+    ty, tx = -(-height // tile), -(-width // tile)
+    hi = jnp.asarray([s - 1 for s in vol_shape], f32)
+    cs = jnp.asarray(CORNERS, f32)[:, ::-1] * block_size  # (8, 3) as (dx, dy, dz)
+    corners = jnp.minimum(blocks.astype(f32)[:, None, :] + cs[None], hi)  # (nb, 8, 3)
+    origin, u, v, w = (jnp.asarray(cam[k], f32) for k in ("origin", "u", "v", "w"))
+    rel = corners - origin
+    ci = rel @ u / jnp.dot(u, u)
+    cj = rel @ v / jnp.dot(v, v)
+    ck = rel @ w / jnp.asarray(cam["step"], f32)
+    tx0 = jnp.floor(jnp.ceil(jnp.min(ci, 1) - 1e-3) / tile).astype(jnp.int32)
+    tx1 = jnp.floor(jnp.floor(jnp.max(ci, 1) + 1e-3) / tile).astype(jnp.int32)
+    ty0 = jnp.floor(jnp.ceil(jnp.min(cj, 1) - 1e-3) / tile).astype(jnp.int32)
+    ty1 = jnp.floor(jnp.floor(jnp.max(cj, 1) + 1e-3) / tile).astype(jnp.int32)
+    kmin, kmax = jnp.min(ck, 1), jnp.max(ck, 1)
+    a = jnp.arange(footprint, dtype=jnp.int32)
+    yy = ty0[:, None, None] + a[None, :, None]
+    xx = tx0[:, None, None] + a[None, None, :]
+    ok = (yy <= ty1[:, None, None]) & (xx <= tx1[:, None, None]) & (yy >= 0) & (xx >= 0) \
+        & (yy < ty) & (xx < tx)
+    idx = jnp.where(ok, yy * tx + xx, ty * tx).reshape(-1)
+    shape = (blocks.shape[0], footprint, footprint)
+    lo = jnp.full(ty * tx, jnp.inf, f32).at[idx].min(
+        jnp.broadcast_to(kmin[:, None, None], shape).reshape(-1), mode="drop")
+    hi_k = jnp.full(ty * tx, -jnp.inf, f32).at[idx].max(
+        jnp.broadcast_to(kmax[:, None, None], shape).reshape(-1), mode="drop")
+    # a block wider than the static footprint would be cut off: report it, trace all
+    overflow = jnp.any((ty1 - ty0 >= footprint) | (tx1 - tx0 >= footprint))
+    return lo, hi_k, overflow
+
+
+@partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
+                                   "coloured", "block_size", "footprint"))
+def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, *,
+                 width, height, tile, slots, vol_shape, top, coloured, block_size, footprint):
+    """Render one frame.
+
+    Args:
+      packed: uint32 (mx*my*mz,) packed voxels (see module docstring).
+      empty_level: int8 ((mx-1)*(my-1)*(mz-1),) per level-0 cell, x fastest.
+      colour_lut: float32 (256, 3) base colour per colour index.
+      cam: dict of traced camera params (:meth:`volren.camera.Camera.params`).
+      table: float32 (8192,) shade per normal code (0-255 scale), for this view.
+      opts: dict of traced scalars: ``cutoff`` (stop when opacity > cutoff), ``octree``
+        (bool), ``clamp`` (3,) upper clamp of sample coordinates, ``cue`` depth-cue
+        strength, ``cue_depth`` depth (voxels) at which the cue reaches ``1 - cue``.
+      tile_order: int32 (tiles,) order in which tiles enter the queue.
+      tile_mask: bool (tiles,) tiles to trace; rays of the others are not traced.
+
+    Returns dict: ``rgba`` float32 (height, width, 4) premultiplied linear colour and
+    opacity (colour on the 0-1 scale), ``counters`` int32 (height, width, 4) per pixel
+    (samples, cells visited, cells skipped, stopped early), ``hit`` bool (height, width)
+    ray meets the volume box, ``traced`` bool (height, width), ``iterations`` int32.
+    """
+    mx, my, mz = vol_shape
+    cx, cy = mx - 1, my - 1
+    npix = width * height
+    f32 = jnp.float32
+    n_chan = 3 if coloured else 1
+
+    # -- ray setup for every pixel, and the queue of rays worth tracing -------------------
+    j, i = jnp.divmod(jnp.arange(npix, dtype=jnp.int32), width)
+    start, direc, k0, k1 = pixel_rays(cam, i, j, vol_shape, jnp, f32)
+    hit = k0 <= k1
+    tp = jnp.asarray(tile_pixels(width, height, tile))
+    pix_tile = jnp.zeros(npix + 1, jnp.int32).at[tp.reshape(-1)].set(
+        jnp.repeat(jnp.arange(tp.shape[0], dtype=jnp.int32), tile * tile))[:npix]
+    # tiles that see no occupied block are not traced; the others start and end their
+    # rays at the first and last sample that can meet one (orthographic views)
+    kmin_t, kmax_t, overflow = _project_blocks(blocks, block_size, cam, vol_shape, width, height,
+                                               tile, footprint)
+    use_blocks = jnp.asarray(opts["skip_tiles"], bool) & (jnp.asarray(cam["persp"]) == 0) & ~overflow
+    sees = jnp.where(use_blocks, kmin_t <= kmax_t, True)
+    k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
+    k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
+    want = hit & tile_mask[pix_tile] & sees[pix_tile] & (k0 <= k1)
+    order = tp[tile_order].reshape(-1)
+    valid = order < npix
+    valid = valid & want[jnp.minimum(order, npix - 1)]
+    n_queue = jnp.sum(valid, dtype=jnp.int32)
+    (qidx,) = jnp.nonzero(valid, size=order.shape[0], fill_value=0)
+    queue = order[qidx]
+
+    step = jnp.asarray(cam["step"], f32)
+    cutoff = jnp.asarray(opts["cutoff"], f32)
+    use_octree = jnp.asarray(opts["octree"], bool)
+    clamp_hi = jnp.asarray(opts["clamp"], f32)
+    cue_k = jnp.asarray(opts["cue"], f32) * step / jnp.asarray(opts["cue_depth"], f32)
+    # structure of arrays: per-axis (npix,) rows gather faster than (npix, 3) rows
+    start, direc = start.T, direc.T
+    colour_lut = colour_lut.T
+    # Opacity per unit length is defined at 1-voxel spacing: correct it for other steps.
+    unit_step = step == 1
+
+    def refill(s):
+        rid = s["rid"]
+        empty = rid >= npix
+        rank = jnp.cumsum(empty, dtype=jnp.int32) - 1
+        qi = s["qptr"] + rank
+        take = empty & (qi < n_queue)
+        new = queue[jnp.minimum(qi, queue.shape[0] - 1)]
+        s = dict(s)
+        s["rid"] = jnp.where(take, new, rid)
+        s["k"] = jnp.where(take, k0[new], s["k"])
+        s["k1"] = jnp.where(take, k1[new], s["k1"])
+        for ax in range(3):
+            s["o%d" % ax] = jnp.where(take, start[ax][new], s["o%d" % ax])
+            s["d%d" % ax] = jnp.where(take, direc[ax][new], s["d%d" % ax])
+        for ch in range(n_chan):
+            s["c%d" % ch] = jnp.where(take, 0.0, s["c%d" % ch])
+        s["a"] = jnp.where(take, 0.0, s["a"])
+        for name in ("ns", "nv", "nk"):
+            s[name] = jnp.where(take, 0, s[name])
+        s["qptr"] = s["qptr"] + jnp.sum(take, dtype=jnp.int32)
+        # Materialise the refilled state: otherwise XLA fuses the refill into every
+        # consumer below and recomputes it once per gathered corner.
+        return lax.optimization_barrier(s)
+
+    def march(s):
+        live = s["rid"] < npix
+        k = s["k"]
+        kf = k.astype(f32)
+        ks = kf * step
+        p = [s["o%d" % ax] + ks * s["d%d" % ax] for ax in range(3)]
+        pc = [jnp.clip(p[ax], 0.0, clamp_hi[ax]) for ax in range(3)]
+        i0 = [jnp.minimum(jnp.floor(pc[ax]).astype(jnp.int32), vol_shape[ax] - 2) for ax in range(3)]
+        fr = [pc[ax] - i0[ax].astype(f32) for ax in range(3)]
+        cell = (i0[2] * cy + i0[1]) * cx + i0[0]
+        base = (i0[2] * my + i0[1]) * mx + i0[0]
+        base, cell, fr = lax.optimization_barrier((base, cell, fr))
+        lvl = jnp.where(use_octree, empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
+        leap = live & (lvl >= 0)
+        sample = live & (lvl < 0)
+
+        # trilinear resampling of opacity and shade (x colour): 8 gathers of (B,)
+        wx = (1.0 - fr[0], fr[0])
+        wy = (1.0 - fr[1], fr[1])
+        wz = (1.0 - fr[2], fr[2])
+        a_s = 0.0
+        c_acc = [0.0] * n_chan
+        for n, (dz, dy, dx) in enumerate(CORNERS):
+            v = packed.at[base + (dz * mx * my + dy * mx + dx)].get(mode="promise_in_bounds")
+            wa = (wz[dz] * wy[dy] * wx[dx]) * (v & 255).astype(f32)
+            a_s = a_s + wa
+            ws = wa * table.at[(v >> 8) & 8191].get(mode="promise_in_bounds")
+            if coloured:
+                ci = (v >> 21) & 255
+                for ch in range(3):
+                    c_acc[ch] = c_acc[ch] + ws * colour_lut[ch][ci]
+            else:
+                c_acc[0] = c_acc[0] + ws
+        a_s = a_s / 255.0
+        cue_f = (1.0 - cue_k * kf) / 255.0
+        c_s = [c * cue_f for c in c_acc]
+        a_corr = 1.0 - jnp.power(jnp.clip(1.0 - a_s, 0.0, 1.0), step)
+        scale = jnp.where(unit_step, 1.0, jnp.where(a_s > 0, a_corr / jnp.where(a_s > 0, a_s, 1.0), 0.0))
+        a_s = jnp.where(unit_step, a_s, a_corr)
+
+        trans = 1.0 - s["a"]
+        s = dict(s)
+        for ch in range(n_chan):
+            s["c%d" % ch] = jnp.where(sample, s["c%d" % ch] + c_s[ch] * scale * trans, s["c%d" % ch])
+        a = jnp.where(sample, s["a"] + a_s * trans, s["a"])
+
+        # leap to the first sample past the empty cube of level lvl around cell i0
+        lv = jnp.maximum(lvl, 0)
+        size = (1 << lv).astype(f32)
+        t_exit = jnp.inf
+        for ax in range(3):
+            d = s["d%d" % ax]
+            lo = ((i0[ax] >> lv) << lv).astype(f32)
+            bound = jnp.where(d > 0, lo + size, lo)
+            tiny = jnp.abs(d) < 1e-12
+            t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d)))
+        k_exit = kf + t_exit / step
+        k_leap = jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
+        k_new = jnp.where(leap, k_leap, jnp.where(sample, k + 1, k))
+
+        s["a"], s["k"] = a, k_new
+        s["ns"] = s["ns"] + sample.astype(jnp.int32)
+        visits = jnp.where(lvl >= 0, top - lvl + 1, top + 1)
+        s["nv"] = s["nv"] + jnp.where(live & use_octree, visits, 0)
+        s["nk"] = s["nk"] + leap.astype(jnp.int32)
+
+        done = live & ((k_new > s["k1"]) | (a > cutoff))
+        early = done & (a > cutoff) & (k_new <= s["k1"])
+        cols = [s["c%d" % (ch if coloured else 0)] for ch in range(3)]
+        rows = jnp.stack(cols + [a, s["ns"].astype(f32), s["nv"].astype(f32), s["nk"].astype(f32),
+                                 early.astype(f32)], axis=1)
+        s["out"] = s["out"].at[jnp.where(done, s["rid"], npix)].set(rows, mode="drop")
+        s["rid"] = jnp.where(done, npix, s["rid"])
+        s["iters"] = s["iters"] + 1
+        return s
+
+    def cond(s):
+        return (s["qptr"] < n_queue) | jnp.any(s["rid"] < npix)
+
+    init = dict(
+        qptr=jnp.int32(0), iters=jnp.int32(0),
+        rid=jnp.full(slots, npix, jnp.int32), k=jnp.zeros(slots, jnp.int32),
+        k1=jnp.zeros(slots, jnp.int32), a=jnp.zeros(slots, f32),
+        ns=jnp.zeros(slots, jnp.int32), nv=jnp.zeros(slots, jnp.int32), nk=jnp.zeros(slots, jnp.int32),
+        out=jnp.zeros((npix, 8), f32))
+    for ax in range(3):
+        init["o%d" % ax] = jnp.zeros(slots, f32)
+        init["d%d" % ax] = jnp.zeros(slots, f32)
+    for ch in range(n_chan):
+        init["c%d" % ch] = jnp.zeros(slots, f32)
+    final = lax.while_loop(cond, lambda s: march(refill(s)), init)
+    out = final["out"]
+    in_queue = jnp.arange(queue.shape[0]) < n_queue
+    traced = jnp.zeros(npix, bool).at[jnp.where(in_queue, queue, npix)].set(True, mode="drop")
+    rgba = jnp.concatenate([out[:, :3] / 255.0, out[:, 3:4]], axis=1)
+    return dict(rgba=rgba.reshape(height, width, 4),
+                counters=out[:, 4:8].astype(jnp.int32).reshape(height, width, 4),
+                hit=hit.reshape(height, width), traced=traced.reshape(height, width),
+                iterations=final["iters"], tiles_seen=sees, block_overflow=overflow)

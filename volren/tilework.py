@@ -1,0 +1,101 @@
+"""Per-tile work counters of one rendered frame: the simulator's input.
+
+Pure NumPy, no JAX import, so that ``dashsim`` (which never imports jax) can read
+the same records, either from this object's attributes or from the ``.npz`` file
+that :meth:`TileWork.save` writes.
+
+Tiles are ``tile x tile`` pixel squares in scan-line order: tile ``(ty, tx)`` covers
+image rows ``ty*tile ... ty*tile + tile - 1`` and columns ``tx*tile ...``, clipped
+at the image edge (edge tiles may hold fewer pixels).  Every per-tile array has
+shape ``(tiles_y, tiles_x)`` and dtype int64.
+
+Counter definitions (per tile, summed over the tile's pixels):
+
+``rays_cast``
+    Pixels of the tile for which a ray was set up: every pixel of the tile in the
+    nonadaptive mode, including rays that miss the volume (the C reference counts
+    them too).
+``rays_hit``
+    Rays whose sample range inside the volume box is non-empty (at least one
+    integer sample index ``k`` with the sample position inside ``[0, n-1]^3``).
+``samples``
+    Samples trilinearly interpolated: samples that lie in an occupied level-0
+    octree cell (a cell some of whose 8 voxels has non-zero opacity) and were
+    reached before the ray stopped.  Samples in empty cells are never
+    interpolated, whether or not the octree skip is on (with it off they are
+    counted, since the kernel then interpolates them).
+``cells_visited``
+    Octree nodes examined.  At each sample position the traversal descends from
+    the root (level ``top``) towards level 0 and stops at the first empty node; a
+    descent that stops at an empty node of level ``L`` examined ``top - L + 1``
+    nodes, a descent that reaches an occupied level-0 cell examined ``top + 1``.
+    Zero when the octree is switched off.
+``cells_skipped``
+    Descents that ended at an empty node, each followed by a leap of the ray to
+    the exit of that node's cube.
+``rays_early``
+    Rays stopped by early ray termination (accumulated opacity passed the cutoff
+    before the ray's last sample).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+COUNTERS = ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")
+
+
+@dataclass(frozen=True)
+class TileWork:
+    """Counters of one frame, per tile; see the module docstring for definitions."""
+
+    tile: int
+    image_shape: tuple[int, int]  # (height, width) in pixels
+    rays_cast: np.ndarray  # (tiles_y, tiles_x) int64
+    rays_hit: np.ndarray
+    samples: np.ndarray
+    cells_visited: np.ndarray
+    cells_skipped: np.ndarray
+    rays_early: np.ndarray
+    shading_entries: int = 0  # shading-table entries computed for this frame
+    extra: dict = field(default_factory=dict)  # optional further per-tile arrays
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        """(tiles_y, tiles_x)."""
+        return self.rays_cast.shape
+
+    def totals(self) -> dict[str, int]:
+        """Each counter summed over the frame."""
+        out = {name: int(getattr(self, name).sum()) for name in COUNTERS}
+        out.update({name: int(np.asarray(a).sum()) for name, a in self.extra.items()})
+        out["shading_entries"] = int(self.shading_entries)
+        out["tiles"] = int(np.prod(self.grid))
+        return out
+
+    def save(self, path: str | Path) -> None:
+        """Write the record as an ``.npz`` (atomic: temporary file, then rename)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        arrays = {name: np.asarray(getattr(self, name)) for name in COUNTERS}
+        arrays.update({"extra_" + k: np.asarray(v) for k, v in self.extra.items()})
+        np.savez(tmp, tile=self.tile, image_shape=np.asarray(self.image_shape),
+                 shading_entries=self.shading_entries, **arrays)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TileWork":
+        with np.load(path) as z:
+            extra = {k[6:]: z[k] for k in z.files if k.startswith("extra_")}
+            return cls(tile=int(z["tile"]), image_shape=tuple(int(v) for v in z["image_shape"]),
+                       shading_entries=int(z["shading_entries"]), extra=extra,
+                       **{name: z[name].astype(np.int64) for name in COUNTERS})
+
+
+def tile_grid(image_shape: tuple[int, int], tile: int) -> tuple[int, int]:
+    """Number of tiles (tiles_y, tiles_x) covering an image of (height, width)."""
+    h, w = image_shape
+    return (-(-h // tile), -(-w // tile))
