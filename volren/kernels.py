@@ -151,9 +151,10 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
 
 
 @partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
-                                   "coloured", "block_size", "footprint"))
+                                   "coloured", "block_size", "footprint", "pre_leaps"))
 def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, *,
-                 width, height, tile, slots, vol_shape, top, coloured, block_size, footprint):
+                 width, height, tile, slots, vol_shape, top, coloured, block_size, footprint,
+                 pre_leaps=1):
     """Render one frame.
 
     Args:
@@ -237,19 +238,55 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         # consumer below and recomputes it once per gathered corner.
         return lax.optimization_barrier(s)
 
-    def march(s):
-        live = s["rid"] < npix
+    def locate(s):
+        """Sample position of each slot, its corner cell and the octree's verdict there."""
         k = s["k"]
         kf = k.astype(f32)
         ks = kf * step
         p = [s["o%d" % ax] + ks * s["d%d" % ax] for ax in range(3)]
         pc = [jnp.clip(p[ax], 0.0, clamp_hi[ax]) for ax in range(3)]
         i0 = [jnp.minimum(jnp.floor(pc[ax]).astype(jnp.int32), vol_shape[ax] - 2) for ax in range(3)]
-        fr = [pc[ax] - i0[ax].astype(f32) for ax in range(3)]
         cell = (i0[2] * cy + i0[1]) * cx + i0[0]
-        base = (i0[2] * my + i0[1]) * mx + i0[0]
-        base, cell, fr = lax.optimization_barrier((base, cell, fr))
         lvl = jnp.where(use_octree, empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
+        return k, kf, p, pc, i0, lvl
+
+    def leap_to(s, k, kf, p, i0, lvl):
+        """First sample index past the empty cube of level ``lvl`` that holds cell ``i0``."""
+        lv = jnp.maximum(lvl, 0)
+        size = (1 << lv).astype(f32)
+        t_exit = jnp.inf
+        for ax in range(3):
+            d = s["d%d" % ax]
+            lo = ((i0[ax] >> lv) << lv).astype(f32)
+            bound = jnp.where(d > 0, lo + size, lo)
+            tiny = jnp.abs(d) < 1e-12
+            t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d)))
+        k_exit = kf + t_exit / step
+        return jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
+
+    def visit(s, live, lvl):
+        """Count one octree descent per live slot (see TileWork.cells_visited)."""
+        visits = jnp.where(lvl >= 0, top - lvl + 1, top + 1)
+        s["nv"] = s["nv"] + jnp.where(live & use_octree, visits, 0)
+        s["nk"] = s["nk"] + (live & (lvl >= 0)).astype(jnp.int32)
+
+    def pre_leap(s):
+        """A cheap step that only leaps: slots in empty space advance, others wait."""
+        s = dict(s)
+        live = (s["rid"] < npix) & (s["k"] <= s["k1"])
+        k, kf, p, pc, i0, lvl = locate(s)
+        leap = live & (lvl >= 0)
+        s["k"] = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), k)
+        visit(s, leap, lvl)
+        return s
+
+    def march(s):
+        for _ in range(pre_leaps):
+            s = pre_leap(s)
+        live = (s["rid"] < npix) & (s["k"] <= s["k1"])
+        k, kf, p, pc, i0, lvl = locate(s)
+        fr = [pc[ax] - i0[ax].astype(f32) for ax in range(3)]
+        base = (i0[2] * my + i0[1]) * mx + i0[0]
         leap = live & (lvl >= 0)
         sample = live & (lvl < 0)
 
@@ -282,26 +319,11 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         for ch in range(n_chan):
             s["c%d" % ch] = jnp.where(sample, s["c%d" % ch] + c_s[ch] * scale * trans, s["c%d" % ch])
         a = jnp.where(sample, s["a"] + a_s * trans, s["a"])
-
-        # leap to the first sample past the empty cube of level lvl around cell i0
-        lv = jnp.maximum(lvl, 0)
-        size = (1 << lv).astype(f32)
-        t_exit = jnp.inf
-        for ax in range(3):
-            d = s["d%d" % ax]
-            lo = ((i0[ax] >> lv) << lv).astype(f32)
-            bound = jnp.where(d > 0, lo + size, lo)
-            tiny = jnp.abs(d) < 1e-12
-            t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d)))
-        k_exit = kf + t_exit / step
-        k_leap = jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
-        k_new = jnp.where(leap, k_leap, jnp.where(sample, k + 1, k))
-
+        k_new = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), jnp.where(sample, k + 1, k))
+        visit(s, live, lvl)
+        live = s["rid"] < npix
         s["a"], s["k"] = a, k_new
         s["ns"] = s["ns"] + sample.astype(jnp.int32)
-        visits = jnp.where(lvl >= 0, top - lvl + 1, top + 1)
-        s["nv"] = s["nv"] + jnp.where(live & use_octree, visits, 0)
-        s["nk"] = s["nk"] + leap.astype(jnp.int32)
 
         done = live & ((k_new > s["k1"]) | (a > cutoff))
         early = done & (a > cutoff) & (k_new <= s["k1"])

@@ -32,6 +32,8 @@ from .volume import Volume
 
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
 BLOCK_LEVEL = 3
+# Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the sampling step.
+PRE_LEAPS = 2
 # Coordinate clamp of the C reference: n - 1 - 1e-5 - 1/255 (DESIGN.md 3.1).
 C_CLAMP = 1e-5 + 1.0 / 255.0
 
@@ -201,7 +203,7 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions):
     spacing = float(np.linalg.norm(camera.u))
     args = (d["packed"], d["empty_level"], d["colour_lut"], d["blocks"], cam, view_table(scene, camera),
             opts, order, np.ones(n_tiles, bool))
-    static = dict(width=camera.width, height=camera.height, tile=int(options.tile), slots=options.slots,
+    static = dict(pre_leaps=PRE_LEAPS, width=camera.width, height=camera.height, tile=int(options.tile), slots=options.slots,
                   vol_shape=tuple(scene.shape), top=scene.octree.top, coloured=scene.coloured,
                   block_size=d["block_size"],
                   footprint=kernels.block_footprint(d["block_size"], max(spacing, 1e-6), int(options.tile)))
