@@ -143,9 +143,24 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
         return _CACHE[key]
     t0 = time.perf_counter()
     cl = classify(volume.data, tf, c_reference=c_reference)
+    scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference)
+    scene = replace(scene, prep_seconds=time.perf_counter() - t0)
+    _CACHE[key] = scene
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return scene
+
+
+def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_reference: bool = False) -> Scene:
+    """Octree and device arrays for an already classified working volume.
+
+    ``cl``: a :class:`volren.classify.Classified` (or any object with its four arrays);
+    tests use this to render hand-made opacity fields.
+    """
+    t0 = time.perf_counter()
     tree = build_octree(cl.opacity)
     # white everywhere (CT): composite one grey channel instead of three
-    coloured = not bool(np.all(cl.colour_lut == 1.0))
+    coloured = not bool(np.all(np.asarray(cl.colour_lut) == 1.0))
     level = min(BLOCK_LEVEL, tree.top)
     blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
     if len(blocks) == 0:  # an empty volume: one far-away dummy block keeps shapes non-empty
@@ -156,12 +171,8 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
         colour_lut=jnp.asarray(cl.colour_lut, jnp.float32),
         blocks=jnp.asarray(blocks), block_size=1 << level)
     jax.block_until_ready([v for v in device.values() if isinstance(v, jax.Array)])
-    scene = Scene(volume=volume, tf=tf, c_reference=bool(c_reference), classified=cl, octree=tree,
-                  coloured=coloured, device=device, prep_seconds=time.perf_counter() - t0)
-    _CACHE[key] = scene
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return scene
+    return Scene(volume=volume, tf=tf, c_reference=bool(c_reference), classified=cl, octree=tree,
+                 coloured=coloured, device=device, prep_seconds=time.perf_counter() - t0)
 
 
 def view_table(scene: Scene, camera: Camera) -> np.ndarray:
@@ -197,7 +208,7 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions):
     clamp = hi - C_CLAMP if scene.c_reference else hi
     opts = dict(cutoff=np.float32(options.cutoff if options.early_stop else 2.0),
                 octree=np.bool_(options.octree), clamp=clamp.astype(np.float32),
-                cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.kmax * camera.step),
+                cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
                 skip_tiles=np.bool_(options.skip_tiles))
     d = scene.device
     spacing = float(np.linalg.norm(camera.u))

@@ -1,0 +1,374 @@
+"""Levoy's (1988) opacity classification, normals and base colours of a voxel volume (NumPy).
+
+Contract.  Input ``data``: a real-valued array (nx, ny, nz) indexed [x, y, z], normally
+uint8, each axis >= 3.  Opacity and normals need central differences, so everything is
+computed for the *working volume*, the input minus 1 voxel on every side: shape
+``(mx, my, mz) = (nx - 2, ny - 2, nz - 2)``, working voxel ``(i, j, k)`` = input voxel
+``(i + 1, j + 1, k + 1)``.
+
+* :func:`gradients` -> (mx, my, mz, 3) int32 (integer data) or float32: the *un-halved*
+  central differences ``f(x+1) - f(x-1)`` per axis.
+* :func:`classify` -> :class:`Classified` with ``opacity`` uint8 (mx, my, mz),
+  ``normal_code`` uint16 (mx, my, mz) (:func:`volren.shading.normal_codes` of the
+  un-halved gradient), ``colour_index`` uint8 (mx, my, mz) and ``colour_lut`` float32
+  (256, 3) in [0, 1]; a voxel's base colour is ``colour_lut[colour_index]``.
+
+Transfer functions are frozen (hashable) dataclasses:
+
+* :class:`RegionBoundary` (CT): ``opacity = a_d(f) a_g(|grad|)``, ``a_d`` 0 up to ``low``,
+  linear to 1 at ``high``; ``a_g = min(|grad| / grad_scale, 1)`` with
+  ``|grad| = 0.5 sqrt(G)``, ``G`` the squared length of the un-halved difference vector;
+  opacity 0 where ``f <= min_density`` or ``G <= min_grad_sq``.
+* :class:`IsoContours` of :class:`IsoContour` (density maps): per surface
+  ``a_n = a_v (1 - |f_v - f| / (r |grad f|))`` where positive, ``a_v`` where
+  ``|grad f| = 0`` and ``f = f_v``, else 0; surfaces combine as ``1 - prod(1 - a_n)``.
+  Here ``|grad f|`` is the *halved* central-difference magnitude (a true derivative
+  estimate), so ``r`` is a thickness in voxels.
+
+Rounding of the stored opacity ``round(a * 255)``:
+
+* ``c_reference=False``: ``np.rint`` (round half to even) of the float32 ``a * 255``.
+* ``c_reference=True`` (CT only, 8-bit data): the C reference's ``NINT``,
+  ``(int)(x + 0.5)`` (round half up), applied to ``x = (float)(a * 255)``, where ``a`` is the
+  float32 product of the C code's float32 look-up tables (``a_d`` and ``a_g`` are built by
+  repeated float32 addition of ``1/(high-low)`` and ``1/grad_scale``, exactly as its
+  ``Init_Opacity`` does) and ``|grad|`` is *truncated* to an integer before the ``a_g``
+  look-up (``(int)(float)(0.5 sqrt(G))``).  DESIGN.md 3.1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from . import shading
+
+__all__ = [
+    "RegionBoundary", "IsoContour", "IsoContours", "Classified",
+    "gradients", "classify", "default_ct_tf", "default_density_tf",
+]
+
+_SLAB = 16  # x-slabs of the working volume per chunk: bounds temporaries on 256^3 volumes
+
+
+# --------------------------------------------------------------------------------------
+# transfer functions
+# --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RegionBoundary:
+    """Levoy's region-boundary opacity for CT (DESIGN.md 3); defaults are the paper's.
+
+    ``low``/``high``: density ramp of ``a_d``; ``grad_scale``: ``|grad|`` at which ``a_g``
+    reaches 1 (``|grad|`` = half the un-halved difference length); ``min_density``,
+    ``min_grad_sq``: opacity only where ``density > min_density`` and the squared
+    un-halved difference length ``> min_grad_sq``; ``colour``: RGB in [0, 1] of every voxel.
+    """
+
+    low: float = 95.0
+    high: float = 135.0
+    grad_scale: float = 70.0
+    min_density: float = 96
+    min_grad_sq: float = 1
+    colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    def __post_init__(self):
+        if not self.high > self.low:
+            raise ValueError(f"RegionBoundary: need high > low, got low={self.low}, high={self.high}")
+        if not self.grad_scale > 0:
+            raise ValueError(f"RegionBoundary: grad_scale must be > 0, got {self.grad_scale}")
+        _check_colour(self.colour, "RegionBoundary.colour")
+
+
+@dataclass(frozen=True)
+class IsoContour:
+    """One isovalue contour surface: isovalue ``value`` f_v, peak ``opacity`` a_v in [0, 1],
+    ``thickness`` r > 0 (voxels), ``colour`` RGB in [0, 1]."""
+
+    value: float
+    opacity: float
+    thickness: float
+    colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    def __post_init__(self):
+        if not 0.0 <= self.opacity <= 1.0:
+            raise ValueError(f"IsoContour: opacity must lie in [0, 1], got {self.opacity}")
+        if not self.thickness > 0:
+            raise ValueError(f"IsoContour: thickness must be > 0, got {self.thickness}")
+        if not np.isfinite(self.value):
+            raise ValueError(f"IsoContour: value must be finite, got {self.value}")
+        _check_colour(self.colour, "IsoContour.colour")
+
+
+@dataclass(frozen=True)
+class IsoContours:
+    """Several isovalue contours, combined as ``1 - prod(1 - a_n)``.
+
+    ``value_range``: the data range mapped onto the 256 colour indices, ``(lo, hi)`` ->
+    index ``clip(rint((f - lo) 255 / (hi - lo)), 0, 255)``.  The default ``(0, 255)``
+    makes the index the 8-bit density itself (uint8 data).  Isovalues are in data units.
+    """
+
+    surfaces: tuple[IsoContour, ...]
+    value_range: tuple[float, float] = (0.0, 255.0)
+
+    def __post_init__(self):
+        if len(self.surfaces) == 0:
+            raise ValueError("IsoContours: need at least one surface")
+        if not all(isinstance(s, IsoContour) for s in self.surfaces):
+            raise TypeError("IsoContours: surfaces must be IsoContour instances")
+        lo, hi = self.value_range
+        if not hi > lo:
+            raise ValueError(f"IsoContours: value_range must have hi > lo, got {self.value_range}")
+
+
+def _check_colour(c, what):
+    if len(c) != 3 or not all(0.0 <= float(v) <= 1.0 for v in c):
+        raise ValueError(f"{what}: need 3 components in [0, 1], got {c}")
+
+
+def default_ct_tf() -> RegionBoundary:
+    """The paper's CT transfer function (density ramp 95-135, |grad| ramp to 70), white."""
+    return RegionBoundary()
+
+
+def default_density_tf() -> IsoContours:
+    """Three concentric semi-transparent surfaces for an 8-bit electron density map (1UBI).
+
+    Increasing density inwards: a faint blue outer envelope, a green middle shell and a
+    nearly opaque orange core; the outermost is the most transparent so the inner ones
+    show through.
+    """
+    return IsoContours(surfaces=(
+        IsoContour(value=40.0, opacity=0.15, thickness=1.5, colour=(0.35, 0.55, 1.0)),
+        IsoContour(value=100.0, opacity=0.4, thickness=1.5, colour=(0.35, 0.9, 0.45)),
+        IsoContour(value=170.0, opacity=0.85, thickness=1.5, colour=(1.0, 0.6, 0.2)),
+    ))
+
+
+# --------------------------------------------------------------------------------------
+# result
+# --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Classified:
+    """Per-voxel classification of the working volume (mx, my, mz).
+
+    ``opacity`` uint8 (0-255), ``normal_code`` uint16 (13-bit code, see
+    :mod:`volren.shading`), ``colour_index`` uint8, ``colour_lut`` float32 (256, 3) in
+    [0, 1], ``c_reference``: whether the C reference's rules made it (its zero-normal code
+    differs).  Compared and hashed by identity (``eq=False``), so it can key a cache.
+    """
+
+    opacity: np.ndarray
+    normal_code: np.ndarray
+    colour_index: np.ndarray
+    colour_lut: np.ndarray
+    c_reference: bool = False
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Working-volume shape (mx, my, mz)."""
+        return tuple(self.opacity.shape)
+
+
+# --------------------------------------------------------------------------------------
+# gradients
+# --------------------------------------------------------------------------------------
+
+def _validate(data) -> np.ndarray:
+    a = np.asarray(data)
+    if a.ndim != 3:
+        raise ValueError(f"volume must be 3-D (nx, ny, nz), got shape {a.shape}")
+    if min(a.shape) < 3:
+        raise ValueError(f"volume too small: need >= 3 voxels per axis (1 interior voxel "
+                         f"after the 1-voxel inset), got shape {a.shape}")
+    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.integer)
+                                   or np.issubdtype(a.dtype, np.floating)):
+        raise TypeError(f"volume must have an integer or float dtype, got {a.dtype}")
+    if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+        raise ValueError("volume contains NaN or infinite values")
+    return np.ascontiguousarray(a)
+
+
+def _work_dtype(a: np.ndarray):
+    """Dtype of differences: int32 for integers of <= 16 bits, int64 wider, float32 floats."""
+    if np.issubdtype(a.dtype, np.integer):
+        return np.int32 if a.dtype.itemsize <= 2 else np.int64
+    return np.float32
+
+
+def _slab_gradients(a: np.ndarray, x0: int, x1: int):
+    """Un-halved central differences of working x-slabs [x0, x1): three (x1-x0, my, mz) arrays."""
+    wt = _work_dtype(a)
+    c = a[x0:x1 + 2].astype(wt)  # input x in [x0, x1 + 2) covers neighbours of working x0..x1-1
+    gx = c[2:, 1:-1, 1:-1] - c[:-2, 1:-1, 1:-1]
+    gy = c[1:-1, 2:, 1:-1] - c[1:-1, :-2, 1:-1]
+    gz = c[1:-1, 1:-1, 2:] - c[1:-1, 1:-1, :-2]
+    return gx, gy, gz
+
+
+def gradients(data) -> np.ndarray:
+    """Un-halved central differences ``f(x+1) - f(x-1)`` per axis over interior voxels.
+
+    ``data`` (nx, ny, nz) -> (nx-2, ny-2, nz-2, 3): int32 for integer data, float32 for
+    float data.  Component order (x, y, z).
+    """
+    a = _validate(data)
+    gx, gy, gz = _slab_gradients(a, 0, a.shape[0] - 2)
+    g = np.stack([gx, gy, gz], axis=-1)
+    if np.issubdtype(g.dtype, np.integer):
+        if g.dtype != np.int32:
+            if g.size and (g.max() > np.iinfo(np.int32).max or g.min() < np.iinfo(np.int32).min):
+                raise ValueError("gradients do not fit int32")
+            g = g.astype(np.int32)
+    return g
+
+
+# --------------------------------------------------------------------------------------
+# C reference look-up tables
+# --------------------------------------------------------------------------------------
+
+def _ramp_table_c(low: int, high: int, size: int) -> np.ndarray:
+    """The C code's float32 ramp table: 0 up to ``low``, repeated float32 addition of
+    ``(float)(1.0/(high-low))`` from ``low`` up to ``high - 1``, 1 from ``high`` on."""
+    t = np.zeros(size, dtype=np.float32)
+    inc = np.float32(1.0 / (float(high) - float(low)))
+    for i in range(low, high - 1):
+        t[i + 1] = np.float32(t[i] + inc)  # float + float in C: one float32 rounding
+    t[high:] = np.float32(1.0)
+    return t
+
+
+@lru_cache(maxsize=8)  # tf is frozen and hashable; the tables are read-only afterwards
+def _c_opacity_lut(tf: RegionBoundary):
+    """C reference (density 0..255) x (truncated |grad| 0..max) -> uint8 opacity table, and
+    the squared-length -> truncated |grad| index table."""
+    for name in ("low", "high", "grad_scale"):
+        v = getattr(tf, name)
+        if float(v) != int(v):
+            raise ValueError(f"c_reference needs an integer RegionBoundary.{name}, got {v}")
+    low, high, gs = int(tf.low), int(tf.high), int(tf.grad_scale)
+    if not (0 <= low < high <= 255):
+        raise ValueError(f"c_reference needs 0 <= low < high <= 255, got {low}, {high}")
+    max_g2 = 3 * 255 * 255  # largest squared un-halved difference length of 8-bit data
+    g2 = np.arange(max_g2 + 1, dtype=np.float64)
+    # C: magnitude (float) = .5*sqrt((double)magnitude); index = (int)magnitude
+    mag_index = np.trunc((0.5 * np.sqrt(g2)).astype(np.float32)).astype(np.int32)
+    n_mag = int(mag_index[-1]) + 1
+    dens_t = _ramp_table_c(low, high, 256)
+    mag_t = _ramp_table_c(0, gs, max(n_mag, gs + 1))[:n_mag]
+    a = (dens_t[:, None] * mag_t[None, :]).astype(np.float32)   # float * float
+    x = (a * np.float32(255)).astype(np.float32)                 # opacity * MAX_OPC (float)
+    lut = np.floor(x.astype(np.float64) + 0.5)                   # NINT: (int)(x + 0.5), x double
+    lut = np.where(a > 0, lut, 0).astype(np.uint8)               # C stores only opacity > 0
+    lut.flags.writeable = False
+    mag_index.flags.writeable = False
+    return lut, mag_index
+
+
+# --------------------------------------------------------------------------------------
+# classification
+# --------------------------------------------------------------------------------------
+
+def _colour_tables(a: np.ndarray, tf, interior_slab: np.ndarray) -> np.ndarray:
+    """Colour index (uint8) of one slab of interior voxels."""
+    if isinstance(tf, RegionBoundary):
+        return np.zeros(interior_slab.shape, np.uint8)
+    lo, hi = tf.value_range
+    if a.dtype == np.uint8 and (lo, hi) == (0.0, 255.0):
+        return interior_slab.astype(np.uint8, copy=True)
+    v = (interior_slab.astype(np.float32) - np.float32(lo)) * np.float32(255.0 / (hi - lo))
+    return np.clip(np.rint(v), 0, 255).astype(np.uint8)
+
+
+def _colour_lut(tf) -> np.ndarray:
+    if isinstance(tf, RegionBoundary):
+        return np.tile(np.asarray(tf.colour, np.float32), (256, 1))
+    lo, hi = tf.value_range
+    values = lo + np.arange(256, dtype=np.float64) * (hi - lo) / 255.0
+    surf = sorted(tf.surfaces, key=lambda s: s.value)
+    xs = np.array([s.value for s in surf], np.float64)
+    cols = np.array([s.colour for s in surf], np.float64)
+    lut = np.stack([np.interp(values, xs, cols[:, c]) for c in range(3)], axis=1)
+    return lut.astype(np.float32)
+
+
+def _opacity_region_default(f, g2, tf: RegionBoundary) -> np.ndarray:
+    f = f.astype(np.float32)
+    gmag = np.float32(0.5) * np.sqrt(g2.astype(np.float32))
+    a_d = np.clip((f - np.float32(tf.low)) * np.float32(1.0 / (tf.high - tf.low)), 0, 1)
+    a_g = np.minimum(gmag * np.float32(1.0 / tf.grad_scale), np.float32(1))
+    a = a_d * a_g
+    a[(f <= tf.min_density) | (g2 <= tf.min_grad_sq)] = 0
+    return np.rint(a * np.float32(255)).astype(np.uint8)
+
+
+def _opacity_iso(f, g2, tf: IsoContours) -> np.ndarray:
+    f = f.astype(np.float32)
+    gmag = np.float32(0.5) * np.sqrt(g2.astype(np.float32))  # halved: a derivative estimate
+    flat = gmag == 0
+    transparency = np.ones(f.shape, np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for s in tf.surfaces:
+            dist = np.abs(np.float32(s.value) - f)
+            an = np.float32(s.opacity) * (1 - dist / (np.float32(s.thickness) * gmag))
+            an = np.where(flat, np.where(dist == 0, np.float32(s.opacity), 0), an)
+            transparency *= 1 - np.clip(an, 0, 1)
+    a = 1 - transparency
+    return np.rint(np.clip(a, 0, 1) * np.float32(255)).astype(np.uint8)
+
+
+def classify(data, tf=None, c_reference: bool = False) -> Classified:
+    """Classify and encode normals of the working volume of ``data``.
+
+    ``data``: (nx, ny, nz) real array, each axis >= 3, no NaN/inf.  ``tf``: a
+    :class:`RegionBoundary` (default :func:`default_ct_tf`) or :class:`IsoContours`.
+    ``c_reference=True`` follows the C reference exactly (DESIGN.md 3.1): integer
+    un-halved gradients, truncated integer ``|grad|``, its float32 tables and
+    round-half-up, and its normal-code rules; it needs a RegionBoundary with integer
+    ``low``, ``high``, ``grad_scale`` and integer data in 0 ... 255.
+
+    Returns :class:`Classified` for the (nx-2, ny-2, nz-2) working volume.  Colours: for
+    a RegionBoundary every ``colour_index`` is 0 and ``colour_lut`` is ``tf.colour``
+    everywhere; for IsoContours ``colour_index`` is the 8-bit density (see
+    :class:`IsoContours` ``value_range`` for non-uint8 data) and ``colour_lut[i]`` the
+    piecewise-linear interpolation of the surfaces' colours over their isovalues at that
+    density (constant beyond the first and last isovalue).  Vectorised over x-slabs; a
+    256 x 256 x 226 volume takes about a second.
+    """
+    if tf is None:
+        tf = default_ct_tf()
+    if not isinstance(tf, (RegionBoundary, IsoContours)):
+        raise TypeError(f"tf must be a RegionBoundary or IsoContours, got {type(tf).__name__}")
+    a = _validate(data)
+    if c_reference:
+        if not isinstance(tf, RegionBoundary):
+            raise ValueError("c_reference mode exists only for the CT RegionBoundary transfer function")
+        if not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() > 255:
+            raise ValueError("c_reference mode needs integer data in 0 ... 255 (8-bit)")
+        lut, mag_index = _c_opacity_lut(tf)
+
+    mx, my, mz = (s - 2 for s in a.shape)
+    opacity = np.empty((mx, my, mz), np.uint8)
+    codes = np.empty((mx, my, mz), np.uint16)
+    cindex = np.empty((mx, my, mz), np.uint8)
+    for x0 in range(0, mx, _SLAB):
+        x1 = min(x0 + _SLAB, mx)
+        gx, gy, gz = _slab_gradients(a, x0, x1)
+        g2 = gx * gx + gy * gy + gz * gz
+        f = a[x0 + 1:x1 + 1, 1:-1, 1:-1]
+        if c_reference:
+            keep = (f > tf.min_density) & (g2 > tf.min_grad_sq)
+            op = lut[f.astype(np.intp), mag_index[g2]]
+            opacity[x0:x1] = np.where(keep, op, 0)
+        elif isinstance(tf, RegionBoundary):
+            opacity[x0:x1] = _opacity_region_default(f, g2, tf)
+        else:
+            opacity[x0:x1] = _opacity_iso(f, g2, tf)
+        codes[x0:x1] = shading.normal_codes(np.stack([gx, gy, gz], axis=-1), c_reference=c_reference)
+        cindex[x0:x1] = _colour_tables(a, tf, f)
+    return Classified(opacity=opacity, normal_code=codes, colour_index=cindex,
+                      colour_lut=_colour_lut(tf), c_reference=bool(c_reference))
