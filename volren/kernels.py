@@ -79,30 +79,41 @@ def _corner_offsets(mx: int, my: int) -> np.ndarray:
     return np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int32)
 
 
-def _weights(f):
-    """Trilinear weights (B, 8) for fractions f (B, 3), corner order as _corner_offsets."""
-    fx, fy, fz = f[:, 0:1], f[:, 1:2], f[:, 2:3]
-    wx = jnp.concatenate([1 - fx, fx], axis=1)  # (B, 2)
-    wy = jnp.concatenate([1 - fy, fy], axis=1)
-    wz = jnp.concatenate([1 - fz, fz], axis=1)
-    w = wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]
-    return w.reshape(-1, 8)
+def corner_weights(fr):
+    """Trilinear weights of the 8 corners, in CORNERS order, for fractions (fx, fy, fz)."""
+    wx = (1.0 - fr[0], fr[0])
+    wy = (1.0 - fr[1], fr[1])
+    wz = (1.0 - fr[2], fr[2])
+    return [wz[dz] * wy[dy] * wx[dx] for dz, dy, dx in CORNERS]
+
+
+def corner_cell(points, clamp_hi, vol_shape):
+    """Clamp sample points (per-axis arrays) and find their corner cell and fractions.
+
+    Coordinates are clamped to ``[0, clamp_hi]``; the corner cell is ``min(floor, n - 2)``
+    so a point on a far face interpolates exactly (fraction 1).  Returns the clamped
+    points, the cell (per-axis int32) and the fractions.
+    """
+    pc = [jnp.clip(points[ax], 0.0, clamp_hi[ax]) for ax in range(3)]
+    i0 = [jnp.minimum(jnp.floor(pc[ax]).astype(jnp.int32), vol_shape[ax] - 2) for ax in range(3)]
+    fr = [pc[ax] - i0[ax].astype(pc[ax].dtype) for ax in range(3)]
+    return pc, i0, fr
 
 
 def trilinear(values, shape, points):
     """Trilinear interpolation of a flat (x fastest) float field at points (B, 3).
 
-    Points are clamped to the box ``[0, n-1]``; the corner cell is ``min(floor, n-2)`` so
-    the far faces interpolate exactly.  The kernels use the same corner and weight rules.
+    The same clamp, corner and weight rules as the kernels (:func:`corner_cell`,
+    :func:`corner_weights`), with the clamp at the box ``[0, n-1]``.
     """
     mx, my, mz = shape
-    hi = jnp.asarray([mx - 1, my - 1, mz - 1], points.dtype)
-    pc = jnp.clip(points, 0, hi)
-    i0 = jnp.minimum(jnp.floor(pc).astype(jnp.int32), jnp.asarray([mx - 2, my - 2, mz - 2]))
-    f = pc - i0
-    base = (i0[:, 2] * my + i0[:, 1]) * mx + i0[:, 0]
-    v = values[base[:, None] + _corner_offsets(mx, my)[None, :]]
-    return jnp.sum(_weights(f) * v, axis=1)
+    pts = [points[:, ax] for ax in range(3)]
+    _, i0, fr = corner_cell(pts, [mx - 1.0, my - 1.0, mz - 1.0], shape)
+    base = (i0[2] * my + i0[1]) * mx + i0[0]
+    out = 0.0
+    for w, off in zip(corner_weights(fr), _corner_offsets(mx, my)):
+        out = out + w * values[base + int(off)]
+    return out
 
 
 def block_footprint(block_size: int, pixel_spacing: float, tile: int) -> int:
@@ -244,11 +255,10 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         kf = k.astype(f32)
         ks = kf * step
         p = [s["o%d" % ax] + ks * s["d%d" % ax] for ax in range(3)]
-        pc = [jnp.clip(p[ax], 0.0, clamp_hi[ax]) for ax in range(3)]
-        i0 = [jnp.minimum(jnp.floor(pc[ax]).astype(jnp.int32), vol_shape[ax] - 2) for ax in range(3)]
+        pc, i0, fr = corner_cell(p, clamp_hi, vol_shape)
         cell = (i0[2] * cy + i0[1]) * cx + i0[0]
         lvl = jnp.where(use_octree, empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
-        return k, kf, p, pc, i0, lvl
+        return k, kf, p, fr, i0, lvl
 
     def leap_to(s, k, kf, p, i0, lvl):
         """First sample index past the empty cube of level ``lvl`` that holds cell ``i0``."""
@@ -274,7 +284,7 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         """A cheap step that only leaps: slots in empty space advance, others wait."""
         s = dict(s)
         live = (s["rid"] < npix) & (s["k"] <= s["k1"])
-        k, kf, p, pc, i0, lvl = locate(s)
+        k, kf, p, _, i0, lvl = locate(s)
         leap = live & (lvl >= 0)
         s["k"] = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), k)
         visit(s, leap, lvl)
@@ -284,21 +294,17 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         for _ in range(pre_leaps):
             s = pre_leap(s)
         live = (s["rid"] < npix) & (s["k"] <= s["k1"])
-        k, kf, p, pc, i0, lvl = locate(s)
-        fr = [pc[ax] - i0[ax].astype(f32) for ax in range(3)]
+        k, kf, p, fr, i0, lvl = locate(s)
         base = (i0[2] * my + i0[1]) * mx + i0[0]
         leap = live & (lvl >= 0)
         sample = live & (lvl < 0)
 
         # trilinear resampling of opacity and shade (x colour): 8 gathers of (B,)
-        wx = (1.0 - fr[0], fr[0])
-        wy = (1.0 - fr[1], fr[1])
-        wz = (1.0 - fr[2], fr[2])
         a_s = 0.0
         c_acc = [0.0] * n_chan
-        for n, (dz, dy, dx) in enumerate(CORNERS):
-            v = packed.at[base + (dz * mx * my + dy * mx + dx)].get(mode="promise_in_bounds")
-            wa = (wz[dz] * wy[dy] * wx[dx]) * (v & 255).astype(f32)
+        for w, off in zip(corner_weights(fr), _corner_offsets(mx, my)):
+            v = packed.at[base + int(off)].get(mode="promise_in_bounds")
+            wa = w * (v & 255).astype(f32)
             a_s = a_s + wa
             ws = wa * table.at[(v >> 8) & 8191].get(mode="promise_in_bounds")
             if coloured:

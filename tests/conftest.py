@@ -1,0 +1,50 @@
+"""Shared fixtures.  Scenes are prepared once per session (preparation is cached in
+volren.render too) and tests reuse a few fixed image and volume shapes, so the jitted
+kernel compiles only a handful of times for the whole suite."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+
+from volren import shading
+from volren.volume import data_dir
+
+
+def have_data(name: str) -> bool:
+    return (data_dir() / name).exists()
+
+
+def need_data(name: str):
+    return pytest.mark.skipif(not have_data(name), reason=f"shared data file {data_dir() / name} is absent")
+
+
+def hand_classified(opacity: np.ndarray, code: int = shading.ZERO_NORMAL_CODE, colour=(1.0, 1.0, 1.0)):
+    """A hand-made classification: given opacity (uint8), one normal code, one colour."""
+    opacity = np.asarray(opacity, np.uint8)
+    lut = np.tile(np.asarray(colour, np.float32), (256, 1))
+    return types.SimpleNamespace(opacity=opacity, normal_code=np.full(opacity.shape, code, np.uint16),
+                                 colour_index=np.zeros(opacity.shape, np.uint8), colour_lut=lut,
+                                 shape=opacity.shape, c_reference=False)
+
+
+@pytest.fixture(scope="session")
+def head2_volume():
+    if not have_data("head-scaleddown2.den"):
+        pytest.skip(f"shared data file {data_dir() / 'head-scaleddown2.den'} is absent")
+    from volren.volume import dataset
+    return dataset("head-scaleddown2")
+
+
+@pytest.fixture(scope="session")
+def head2_cref(head2_volume):
+    from volren.render import prepare
+    return prepare(head2_volume, c_reference=True)
+
+
+@pytest.fixture(scope="session")
+def head2(head2_volume):
+    from volren.render import prepare
+    return prepare(head2_volume)

@@ -1,0 +1,213 @@
+"""Whole-frame checks of the optimized renderer: invariants, hand-counted work, the
+early-termination bound, and agreement with the float64 reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from conftest import hand_classified, need_data
+from volren import camera, kernels, shading
+from volren.images import error_stats
+from volren.reference import render_reference
+from volren.render import RenderOptions, prepare, render, scene_from_classified
+from volren.volume import phantom_orientation
+
+N = 5  # working volume of the hand-made scenes: 5 x 5 x 5 voxels
+
+
+def axis_camera(w=(0.0, 0.0, 1.0)) -> camera.Camera:
+    """Rays through integer (x, y) = pixel (i, j), starting at z = -2; samples k at z = k - 2."""
+    w = np.asarray(w, float) / np.linalg.norm(w)
+    return camera.Camera(width=N, height=N, origin=np.array([0.0, 0.0, -2.0]), u=np.array([1.0, 0, 0]),
+                         v=np.array([0, 1.0, 0]), w=w, rotation=np.eye(3), matrix=np.eye(4),
+                         volume_shape=(N, N, N), step=1.0, depth=8.0)
+
+
+def single_voxel_scene():
+    op = np.zeros((N, N, N), np.uint8)
+    op[2, 2, 2] = 255
+    return scene_from_classified(hand_classified(op))
+
+
+@pytest.mark.parametrize("skip_tiles", [True, False])
+def test_counters_by_hand(skip_tiles):
+    """One opaque voxel at (2, 2, 2); octree of 4^3 level-0 cells, top level 2.
+
+    Occupied level-0 cells are {1, 2}^3 (the voxel's trilinear footprint); every level-1
+    node holds one of them, so each empty level-0 cell is the largest empty cube around
+    itself and every descent examines 3 nodes.  Every ray hits the box (samples k = 2 ... 6,
+    z = 0 ... 4).  Rays with (i, j) in {1, 2}^2 interpolate the samples at z = 1 and z = 2
+    (8 samples); the ray (2, 2) reaches opacity 1 at z = 2 and stops early there, after
+    3 positions; every other ray visits all 5 positions.  Positions: 24 * 5 + 3 = 123;
+    skips = 123 - 8 = 115; cells visited = 3 * 123 = 369.
+    """
+    scene = single_voxel_scene()
+    assert scene.octree.top == 2
+    f = render(scene, axis_camera(), RenderOptions(skip_tiles=skip_tiles))
+    t = f.work.totals()
+    assert (t["rays_cast"], t["rays_hit"], t["samples"]) == (25, 25, 8)
+    assert (t["cells_visited"], t["cells_skipped"], t["rays_early"]) == (369, 115, 1)
+    # the one visible pixel: ambient shade 30, depth cue 1 - 0.6 * 4 / 8 at sample k = 4
+    expect = np.zeros((N, N, 4), np.float32)
+    expect[2, 2] = [30 * 0.7 / 255] * 3 + [1.0]
+    np.testing.assert_allclose(f.rgba, expect, atol=1e-6)
+
+
+def test_empty_volume_renders_background():
+    scene = scene_from_classified(hand_classified(np.zeros((N, N, N), np.uint8)))
+    for octree in (True, False):
+        f = render(scene, axis_camera((0.3, 0.2, 1.0)), RenderOptions(octree=octree, skip_tiles=octree))
+        assert np.all(f.rgba == 0)
+    assert f.work.totals()["samples"] > 0  # with the octree off, empty samples are interpolated
+    f = render(scene, axis_camera((0.3, 0.2, 1.0)))
+    assert f.work.totals()["samples"] == 0 and f.stats["tiles_seen"] == 0
+
+
+def test_opaque_slab_stops_at_first_sample():
+    scene = scene_from_classified(hand_classified(np.full((N, N, N), 255, np.uint8)))
+    cam = axis_camera((0.3, 0.2, 1.0))
+    f = render(scene, cam)
+    _, _, k0, k1 = camera.ray_setup(cam)
+    hit = k0 <= k1
+    t = f.work.totals()
+    assert t["samples"] == hit.sum() == t["rays_hit"]
+    assert t["rays_early"] == np.sum(hit & (k0 < k1))
+    alpha = f.rgba[..., 3].reshape(-1)
+    np.testing.assert_allclose(alpha[hit], 1.0, atol=1e-6)
+    assert np.all(alpha[~hit] == 0)
+
+
+def test_orientation_phantom_axes():
+    """1 cube on +x, 2 on +y, 3 on +z: seen along +z and along +x (image x right, y down)."""
+    scene = prepare(phantom_orientation((64, 64, 64)))
+    c = (camera.reference_side(scene.shape) - 1) / 2
+
+    def blobs(rotation):
+        f = render(scene, camera.orthographic(scene.shape, rotation=rotation))
+        lab, n = ndimage.label(f.rgba[..., 3] > 0.5)
+        cy_cx = np.array(ndimage.center_of_mass(np.ones_like(lab), lab, range(1, n + 1)))
+        right = np.sum((cy_cx[:, 1] > c + 3) & (abs(cy_cx[:, 0] - c) < 3))
+        down = np.sum((cy_cx[:, 0] > c + 3) & (abs(cy_cx[:, 1] - c) < 3))
+        return n, right, down
+
+    assert blobs(np.eye(3)) == (4, 1, 2)  # along +z: x right, y down, the z cubes overlap
+    assert blobs(np.array([[0, 1, 0], [0, 0, 1], [1, 0, 0.0]])) == (6, 2, 3)  # along +x
+
+
+@need_data("head-scaleddown2.den")
+def test_c_reference_counts(head2_cref):
+    """DESIGN.md 3.1: 186 x 186, 34,596 rays, 51,453 samples (1%), 4,947 non-black, brightest 178."""
+    f = render(head2_cref, camera.orthographic(head2_cref.shape, 90, -36))
+    t = f.work.totals()
+    px = f.pixels8()
+    print(f"\nC-reference mode: {px.shape}, rays {t['rays_cast']}, samples {t['samples']} "
+          f"(C: 51453, {100 * (t['samples'] / 51453 - 1):+.3f}%), non-black {np.sum(px > 0)}, max {px.max()}")
+    assert px.shape == (186, 186) and t["rays_cast"] == 34596
+    assert abs(t["samples"] - 51453) <= 0.01 * 51453
+    assert np.sum(px > 0) == 4947 and px.max() == 178
+
+
+@need_data("head-scaleddown2.den")
+def test_octree_changes_no_pixel(head2):
+    cam = camera.orthographic(head2.shape, 90, -36)
+    on = render(head2, cam)
+    off = render(head2, cam, RenderOptions(octree=False, skip_tiles=False))
+    # a sample in an empty cell adds exactly 0 to colour and opacity, so skipping it is exact
+    assert np.max(np.abs(on.rgba - off.rgba)) <= 1e-6
+    assert on.work.totals()["samples"] < off.work.totals()["samples"]
+
+
+@need_data("head-scaleddown2.den")
+def test_early_termination_bound(head2):
+    """Bound: a ray stopped at opacity a_t leaves transmittance 1 - a_t; later samples add
+    sum(c_s T_s) <= s_max * sum(a_s T_s) <= s_max * (1 - a_t) of colour (s_max the largest
+    shade, 0-1 scale) and at most 1 - a_t of opacity.  So per pixel
+    |colour_full - colour_ert| <= (1 - a_t) * s_max and 0 <= a_full - a_t <= 1 - a_t < 0.05."""
+    cam = camera.orthographic(head2.shape, 90, -36)
+    ert = render(head2, cam)
+    full = render(head2, cam, RenderOptions(early_stop=False))
+    s_max = float(np.max(shading.shading_table(*shading.light_vectors(cam.rotation)))) / 255
+    slack = 1e-5  # float32 compositing
+    a_t = ert.rgba[..., 3]
+    stopped = a_t > 0.95
+    # rays that pass the cutoff on their last sample are not "stopped early"
+    assert stopped.sum() >= ert.work.totals()["rays_early"] > 0.9 * stopped.sum()
+    dc = np.abs(full.rgba[..., :3] - ert.rgba[..., :3]).max(axis=-1)
+    assert np.all(dc <= (1 - a_t) * s_max + slack)
+    da = full.rgba[..., 3] - a_t
+    assert np.all(da >= -slack) and np.all(da <= 1 - a_t + slack)
+    assert np.all(da[~stopped] <= slack)  # rays that did not stop are untouched
+
+
+@need_data("head-scaleddown2.den")
+@pytest.mark.parametrize("opts", [dict(tile=4, batch_tiles=16), dict(tile=16, batch_tiles=2),
+                                  dict(batch_tiles=1), dict(tile_order="shuffled")])
+def test_image_independent_of_tiling_batching_order(head2, opts):
+    cam = camera.orthographic(head2.shape, 75, -20)
+    base = render(head2, cam)
+    if opts.get("tile_order") == "shuffled":
+        n = int(np.prod(base.work.grid))
+        opts = dict(tile_order=tuple(np.random.default_rng(3).permutation(n)))
+    other = render(head2, cam, RenderOptions(**opts))
+    assert np.array_equal(base.rgba, other.rgba)
+    assert base.work.totals()["samples"] == other.work.totals()["samples"]
+
+
+@need_data("head-scaleddown2.den")
+def test_against_float64_reference(head2):
+    cam = camera.orthographic(head2.shape, 90, -36)
+    ref = render_reference(head2, cam)
+    dense = render(head2, cam, RenderOptions(octree=False, early_stop=False, skip_tiles=False))
+    # same samples, float32 against float64: sums of <= 185 samples of colour <= 1
+    assert np.max(np.abs(dense.rgba - ref)) <= 1e-4
+    opt = render(head2, cam)
+    e = error_stats(opt.rgba[..., :3], ref[..., :3])
+    fine = error_stats(opt.rgba[..., :3], render_reference(head2, cam, step=0.5)[..., :3])
+    print(f"\nhead-scaleddown2 vs float64 reference step 1: mean dE00 {e['ciede2000_mean']:.3f}, "
+          f"p99 {e['ciede2000_p99']:.3f}; vs step 0.5: mean {fine['ciede2000_mean']:.3f}, "
+          f"p99 {fine['ciede2000_p99']:.3f}")
+    # early termination is the only difference at equal steps: far below a visible difference
+    assert e["ciede2000_mean"] <= 0.25 and e["ciede2000_p99"] <= 2.0
+    # the 1-voxel step's discretisation error against a finer integral stays small
+    assert fine["ciede2000_mean"] <= 0.5 and fine["ciede2000_p99"] <= 4.0
+
+
+@need_data("head-scaleddown2.den")
+def test_perspective_against_reference(head2):
+    n = np.asarray(head2.shape, float)
+    cam = camera.look_at(head2.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0.3 * n[2]]),
+                         size=64, fov=35)
+    opt = render(head2, cam)
+    ref = render_reference(head2, cam)
+    assert opt.rgba[..., 3].max() > 0.9  # the head is in view
+    e = error_stats(opt.rgba[..., :3], ref[..., :3])
+    assert e["ciede2000_mean"] <= 0.25 and e["ciede2000_p99"] <= 2.0
+
+
+@need_data("head-scaleddown2.den")
+def test_new_view_recompiles_nothing(head2):
+    render(head2, camera.orthographic(head2.shape, 90, -36))
+    before = kernels.render_frame._cache_size()
+    for cam, opts in [(camera.orthographic(head2.shape, 93, -36), RenderOptions()),
+                      (camera.orthographic(head2.shape, 90, -30), RenderOptions(cutoff=0.5)),
+                      (camera.orthographic(head2.shape, 60, 10), RenderOptions(octree=False, step=0.5))]:
+        render(head2, cam, opts)
+    assert kernels.render_frame._cache_size() == before
+
+
+@need_data("1ubi.pdb")
+def test_density_map_against_reference():
+    from volren.volume import dataset
+    scene = prepare(dataset("1ubi"))
+    assert scene.coloured
+    cam = camera.orthographic(scene.shape, 90, -36, size=96)
+    opt = render(scene, cam)
+    ref = render_reference(scene, cam)
+    rgb = opt.rgba[..., :3]
+    assert np.ptp(rgb.reshape(-1, 3).mean(axis=0)) > 0 or np.max(np.ptp(rgb, axis=-1)) > 0.01  # in colour
+    e = error_stats(rgb, ref[..., :3])
+    print(f"\n1ubi density map vs float64 reference: mean dE00 {e['ciede2000_mean']:.3f}, "
+          f"p99 {e['ciede2000_p99']:.3f}")
+    assert e["ciede2000_mean"] <= 0.25 and e["ciede2000_p99"] <= 2.0
