@@ -1,0 +1,254 @@
+"""Compute cost model: processor cycles per unit of rendering work, fitted to the paper.
+
+Contract
+--------
+``Costs(ray, sample, cell, pixel, entry)`` charges, in cycles of the 33 MHz R3000,
+
+* ``ray``    per ray traced (``FrameWork.rays``: ``rays_traced`` if the record has it, else
+  ``rays_cast``; setup, box clipping, and -- while octree cells are not counted -- the
+  octree traversal of the ray's empty space),
+* ``sample`` per sample trilinearly interpolated and composited,
+* ``cell``   per octree node examined (``cells_visited``),
+* ``pixel``  per untraced pixel filled by bilinear interpolation (adaptive mode; charged in
+  the interpolation phase, not to the tile),
+* ``entry``  per shading-table entry (the shading phase).
+
+A tile costs ``ray * rays + sample * samples + cell * cells_visited`` rounded to an
+integer, plus the tile's directly charged ``FrameWork.cycles``.  These are *compute* cycles
+only (CPU busy time at an assumed CPI folded into the coefficients); memory stall is
+the memory model's (:mod:`dashsim.memory`), never part of this fit.
+
+The fit
+-------
+Targets are the CPU share of the paper's uniprocessor (SGI 4D/320) times: Table 1 time x
+speedup, times Table 3's CPU utilization on one processor (80% nonadaptive, 76%
+adaptive), at 33,000 cycles per ms.  For the head: 700 ms x 40 x 0.80 = 22.4 s = 739.2 M
+cycles (nonadaptive) and 340 ms x 33 x 0.76 = 8.53 s = 281.4 M cycles (adaptive).
+Table 3 is measured on the head only; headsmall's targets assume the same shares
+(120 x 40 x 0.80 -> 126.7 M; 90 x 30 x 0.76 -> 67.7 M cycles).
+
+Two head cases give two equations, so two coefficients are fitted (``ray``, ``sample``)
+and the others are fixed priors, each from an instruction count of the C loop:
+``entry`` = 300 (normal from the 13-bit code with a software square root -- MIPS I has no
+sqrt --, two dot products, a 10th power by 4 multiplies, clamp: 0.3% of the frame, so the
+value hardly matters); ``pixel`` = 60 (4 loads and 3 linear blends with R3010 latencies);
+``cell`` = 0 because neither the paper nor the C reference reports octree cells: the
+traversal is folded into ``ray``.  :func:`fit` re-runs with any coefficients free (e.g.
+``cell`` once the renderer's real ``TileWork`` gives ``cells_visited``):
+:func:`fit_tilework` takes frames and their target cycles.
+
+Counts: the default fit uses the C reference's counts for the head at 423 x 423
+(DESIGN.md 3.1), the geometry this project renders, so the cost model is consistent with
+the TileWork the renderer produces; the fit on the paper's own Table 1 counts is reported
+next to it (:func:`report`).  Results (cycles; residual = predicted / target - 1):
+
+=========================  ======  =======  ==============  ==============
+counts                      ray     sample   headsmall non   headsmall ad
+=========================  ======  =======  ==============  ==============
+C reference (default)       1402     666      +3.5%           (no counts)
+paper Table 1               473      1059     -8.5%           +9.8%
+=========================  ======  =======  ==============  ==============
+
+Head residuals are zero by construction (two equations, two unknowns).  Sensitivity to the
+``pixel`` prior (C-reference counts): 0 -> (1253, 703), 200 -> (1750, 581).
+
+Per-sample check: the paper counts ~320 instructions per interpolated sample.  At the
+assumed CPI of 1 (the R3000 issues one instruction per cycle) that would be 320 cycles;
+the fit gives 666 (2.1 cycles per instruction; 3.3 with the paper's counts).  A CPI near 2
+is plausible for this FP-heavy loop on the R3000/R3010 (FP multiply 4-5 cycles, add 2,
+load and branch delay slots), and the sample coefficient also absorbs per-step octree
+work.  Forcing ``sample`` = 320 and fitting ``ray`` and ``pixel`` instead fits the head
+exactly but mispredicts headsmall by +25% (C reference) / +31% (paper): the data favour
+the higher CPI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from functools import lru_cache
+
+import numpy as np
+
+from .machine import CLOCK_HZ
+
+CYCLES_PER_MS = CLOCK_HZ / 1000
+INSTRUCTIONS_PER_SAMPLE = 320  # the paper's disassembly count
+ASSUMED_CPI = 1.0  # R3000: single issue; what the per-sample check compares against
+
+# The work units each coefficient multiplies, named as in FrameWork.counts.
+UNIT_OF = {"ray": "rays", "sample": "samples", "cell": "cells_visited",
+           "pixel": "pixels_interpolated", "entry": "shading_entries"}
+
+
+@dataclass(frozen=True)
+class Costs:
+    """Cycles per unit of work; see the module docstring."""
+
+    ray: float = 0.0
+    sample: float = 0.0
+    cell: float = 0.0
+    pixel: float = 60.0
+    entry: float = 300.0
+
+    def tile_cycles(self, work) -> np.ndarray:
+        """Compute cycles per tile, (tiles_y, tiles_x) int64 (pixels excluded: see module doc)."""
+        c = (self.ray * work.rays + self.sample * work.count("samples")
+             + self.cell * work.count("cells_visited"))
+        return np.rint(c).astype(np.int64) + work.cycles
+
+    def cycles(self, totals: dict) -> float:
+        """Compute cycles of a whole frame from summed counts (keys as in ``UNIT_OF``)."""
+        return sum(getattr(self, k) * float(totals.get(u, 0)) for k, u in UNIT_OF.items())
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+PRIORS = Costs(ray=0.0, sample=0.0, cell=0.0, pixel=60.0, entry=300.0)
+
+# Paper, Table 1 (48 processors): time in ms, speedup; Table 3: uniprocessor CPU share.
+PAPER_TABLE1 = {
+    ("head", "nonadaptive"): dict(rays=173_056, samples=618_428, ms=700, speedup=40),
+    ("head", "adaptive"): dict(rays=21_723, samples=245_132, ms=340, speedup=33),
+    ("headsmall", "nonadaptive"): dict(rays=43_681, samples=87_683, ms=120, speedup=40),
+    ("headsmall", "adaptive"): dict(rays=7_844, samples=62_337, ms=90, speedup=30),
+    ("ribonuclease", "nonadaptive"): dict(rays=186_624, samples=882_553, ms=850, speedup=40),
+    ("ribonuclease", "adaptive"): dict(rays=38_141, samples=456_258, ms=480, speedup=33),
+}
+PAPER_CPU_SHARE = {"nonadaptive": 0.80, "adaptive": 0.76}
+PAPER_PIXELS = {"head": 416 * 416, "headsmall": 209 * 209, "ribonuclease": 432 * 432}
+PAPER_TABLE_ENTRIES = 2**13
+# The C reference at the same datasets (DESIGN.md 3.1): 423^2 and 209^2 images.
+CREF_COUNTS = {
+    ("head", "nonadaptive"): dict(rays=178_929, samples=729_333),
+    ("head", "adaptive"): dict(rays=24_581, samples=353_144),
+    ("headsmall", "nonadaptive"): dict(rays=43_681, samples=101_436),
+}
+CREF_PIXELS = {"head": 423 * 423, "headsmall": 209 * 209}
+CREF_TABLE_ENTRIES = 7_938
+
+
+def paper_target_cycles(dataset: str, mode: str) -> float:
+    """CPU cycles of the paper's uniprocessor frame: ms x speedup x CPU share x 33,000."""
+    row = PAPER_TABLE1[(dataset, mode)]
+    return row["ms"] * row["speedup"] * PAPER_CPU_SHARE[mode] * CYCLES_PER_MS
+
+
+@dataclass(frozen=True)
+class Case:
+    """One frame's summed work (keys as ``UNIT_OF``'s values) and its target CPU cycles."""
+
+    name: str
+    totals: dict
+    target: float
+
+
+def paper_cases(counts: str = "cref") -> list[Case]:
+    """Head and headsmall cases with the paper's targets; ``counts`` = "cref" or "paper"."""
+    table, pixels, entries = {
+        "cref": (CREF_COUNTS, CREF_PIXELS, CREF_TABLE_ENTRIES),
+        "paper": ({k: v for k, v in PAPER_TABLE1.items() if k[0] != "ribonuclease"},
+                  PAPER_PIXELS, PAPER_TABLE_ENTRIES),
+    }[counts]
+    out = []
+    for (ds, mode), row in table.items():
+        interp = pixels[ds] - row["rays"] if mode == "adaptive" else 0
+        out.append(Case(f"{ds}-{mode}", {"rays": row["rays"], "samples": row["samples"],
+                                         "pixels_interpolated": interp, "shading_entries": entries},
+                        paper_target_cycles(ds, mode)))
+    return out
+
+
+@dataclass(frozen=True)
+class Fit:
+    costs: Costs
+    free: tuple
+    fitted_on: tuple  # case names
+    cases: tuple  # all cases, fitted and predicted
+    predicted: dict  # name -> cycles
+    residual: dict  # name -> predicted / target - 1
+
+    def table(self) -> str:
+        lines = [f"costs: " + ", ".join(f"{k}={v:.1f}" for k, v in self.costs.as_dict().items())
+                 + f"  (free: {', '.join(self.free)})",
+                 f"{'case':26s} {'target Mcyc':>12s} {'model Mcyc':>11s} {'residual':>9s}  role"]
+        for c in self.cases:
+            role = "fit" if c.name in self.fitted_on else "predict"
+            lines.append(f"{c.name:26s} {c.target / 1e6:12.2f} {self.predicted[c.name] / 1e6:11.2f} "
+                         f"{100 * self.residual[c.name]:+8.2f}%  {role}")
+        s = self.costs.sample
+        lines.append(f"per sample: {s:.0f} cycles = {s / INSTRUCTIONS_PER_SAMPLE:.2f} cycles per "
+                     f"instruction at the paper's {INSTRUCTIONS_PER_SAMPLE} instructions "
+                     f"(assumed CPI {ASSUMED_CPI:g} -> {ASSUMED_CPI * INSTRUCTIONS_PER_SAMPLE:.0f} cycles)")
+        return "\n".join(lines)
+
+
+def fit(cases, free=("ray", "sample"), fixed: Costs = PRIORS, fit_on=None) -> Fit:
+    """Least-squares fit of the ``free`` coefficients to the cases' target cycles.
+
+    ``fit_on`` names the cases used for the fit (default: the head cases); the others are
+    predicted.  Fixed coefficients come from ``fixed``.  The fit is on relative error
+    (rows scaled by 1/target) so small frames weigh as much as large ones.  Raises if
+    there are fewer fitted cases than free coefficients or a coefficient comes out negative.
+    """
+    cases = tuple(cases)
+    free = tuple(free)
+    for k in free:
+        if k not in UNIT_OF:
+            raise ValueError(f"unknown coefficient {k!r}; choose from {list(UNIT_OF)}")
+    if fit_on is None:
+        fit_on = tuple(c.name for c in cases if c.name.startswith("head-"))
+    used = [c for c in cases if c.name in fit_on]
+    if len(used) < len(free):
+        raise ValueError(f"{len(used)} cases cannot determine {len(free)} coefficients {free}")
+    fixed_part = replace(fixed, **{k: 0.0 for k in free})
+    A = np.array([[float(c.totals.get(UNIT_OF[k], 0)) / c.target for k in free] for c in used])
+    b = np.array([1.0 - fixed_part.cycles(c.totals) / c.target for c in used])
+    x, *_ = np.linalg.lstsq(A, b, rcond=None)
+    if np.any(x < 0):
+        raise ValueError(f"fit gives negative costs {dict(zip(free, x))}: the fixed priors "
+                         "leave no room, or the cases are inconsistent")
+    costs = replace(fixed, **{k: float(v) for k, v in zip(free, x)})
+    pred = {c.name: costs.cycles(c.totals) for c in cases}
+    res = {c.name: pred[c.name] / c.target - 1 for c in cases}
+    return Fit(costs, free, tuple(fit_on), cases, pred, res)
+
+
+def fit_tilework(records, free=("ray", "sample"), fixed: Costs = PRIORS, fit_on=None) -> Fit:
+    """Fit on rendered frames: ``records`` = iterable of ``(name, work, target_cycles)``.
+
+    ``work`` is anything :meth:`dashsim.work.FrameWork.load` accepts (a TileWork, its
+    ``.npz``, a FrameWork); ``target_cycles`` e.g. :func:`paper_target_cycles`.  With
+    ``fit_on=None`` all records are fitted.
+    """
+    from .work import FrameWork
+
+    cases = []
+    for name, work, target in records:
+        fw = FrameWork.load(work)
+        t = fw.totals()
+        cases.append(Case(name, {u: t.get(u, 0) for u in UNIT_OF.values()}, float(target)))
+    return fit(cases, free, fixed, fit_on=fit_on if fit_on is not None else tuple(c.name for c in cases))
+
+
+@lru_cache(maxsize=None)
+def default_fit() -> Fit:
+    return fit(paper_cases("cref"))
+
+
+def default_costs() -> Costs:
+    """The C-reference-count fit (see the module docstring): the simulator's default."""
+    return default_fit().costs
+
+
+def report() -> str:
+    """The fits on both sets of counts and the sample = 320 sensitivity check, as text."""
+    parts = []
+    for counts in ("cref", "paper"):
+        parts.append(f"== {counts} counts, ray and sample free ==\n" + fit(paper_cases(counts)).table())
+    for counts in ("cref", "paper"):
+        f = fit(paper_cases(counts), free=("ray", "pixel"),
+                fixed=replace(PRIORS, sample=INSTRUCTIONS_PER_SAMPLE * ASSUMED_CPI))
+        parts.append(f"== {counts} counts, sample fixed at {INSTRUCTIONS_PER_SAMPLE} cycles, "
+                     f"ray and pixel free ==\n" + f.table())
+    return "\n\n".join(parts)

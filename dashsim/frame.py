@@ -1,0 +1,270 @@
+"""One frame on P simulated DASH processors: the paper's phases, in logical time.
+
+Contract
+--------
+``simulate(work, P, scheme, ...) -> FrameResult`` runs one frame.  Every processor runs
+the same process:
+
+1. **shading**: the ``shading_entries`` of the table are split into P contiguous runs
+   (``partition.split``); each processor computes its run (busy; the memory model's
+   ``phase_stall`` as stall);
+2. **barrier** (synchronization): nobody traces before the table is complete;
+3. **ray tracing**: the scheme hands out tiles (``partition``); queue accesses are
+   synchronization, tile compute is busy, the tile's memory stall is stall;
+4. **adaptive only** (the frame has ``pixels_interpolated``): barrier (synchronization),
+   then the untraced pixels of the frame are split into P contiguous runs and
+   interpolated (busy + stall);
+5. **frame barrier**: the time from a processor's arrival until the frame ends is
+   **idle** -- it is the end-of-frame load imbalance, which the paper's Table 3 folds
+   into "idle synchronization" (``FrameResult.breakdown()['sync_idle']``).
+
+Each barrier costs the arrival latency to cluster 0 plus the release latency
+(``Machine.barrier_arrive``/``barrier_release``).  Per processor the four categories sum
+to the frame time exactly: every cycle from 0 to the frame's end is charged to one.
+
+Where adaptive sampling across processors (issue 4, item 4) goes: a :class:`Tracer` turns
+one tile into engine commands (``run_tile``) and has a hook after the scheme finds all
+task queues empty (``after_queues``).  :class:`NonadaptiveTracer` charges each tile its
+cost-model cycles.  The corner-pixel protocol will be another Tracer: per region it reads
+and sets pixel states (untraced / in progress / traced), defers regions whose corners
+another processor is tracing to the processor's wait queue, and in ``after_queues``
+busy-waits on :class:`dashsim.engine.Event` objects, charging the wait as
+synchronization.  Until then an adaptive frame runs phases 1-5 with each tile's recorded
+cost and no cross-processor corner dependencies (``FrameResult.adaptive_protocol`` is
+False).
+
+``sequential_cycles`` is the paper's baseline: the same work in one sequential program on
+the SGI 4D/320 (no locks, no barriers, memory model queried with that machine).
+"""
+
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+
+from .costs import Costs, default_costs
+from .engine import Barrier, Environment
+from .machine import Machine, check_processors
+from .memory import NoStall
+from .partition import BUSY, IDLE, STALL, SYNC, get_scheme, initial_owner, split
+from .results import FrameResult
+from .work import FrameWork
+
+
+class Proc:
+    """Per-processor accounting, updated by the processes as they run."""
+
+    __slots__ = ("id", "cluster", "busy", "stall", "sync", "idle", "lock_wait", "barrier_wait",
+                 "tiles", "steals", "accesses", "segs")
+
+    def __init__(self, p, cluster, record):
+        self.id = p
+        self.cluster = cluster
+        self.busy = self.stall = self.sync = self.idle = self.lock_wait = self.barrier_wait = 0
+        self.tiles = self.steals = self.accesses = 0
+        self.segs = [] if record else None
+
+
+class NonadaptiveTracer:
+    """A tile is one block of compute (its cost-model cycles) followed by its stall."""
+
+    def __init__(self, frame):
+        self.frame = frame
+
+    def run_tile(self, proc, t):
+        f = self.frame
+        env = f.env
+        c = f.tile_cost[t]
+        s = f.tile_stall(proc.id, t)
+        t0 = env.now
+        log = f.log
+        if log is not None:
+            log.append((t0, proc.id, "start", t))
+        yield c + s
+        if log is not None:
+            log.append((env.now, proc.id, "end", t))
+        proc.busy += c
+        proc.stall += s
+        proc.tiles += 1
+        f.owner[t] = proc.id
+        f.visits[t] += 1
+        f.start[t] = t0
+        f.end[t] = env.now
+        if proc.segs is not None:
+            proc.segs.append((t0, t0 + c, BUSY, t))
+            if s:
+                proc.segs.append((t0 + c, t0 + c + s, STALL, t))
+
+    def after_queues(self, proc):
+        """Nothing deferred without the corner-pixel protocol."""
+        return
+        yield  # pragma: no cover  (makes this a generator)
+
+
+class Frame:
+    """The live state of one simulated frame (what schemes and tracers see as ``ctx``)."""
+
+    def __init__(self, work, machine, scheme, costs, memory, record, log, tracer_cls):
+        self.work = work
+        self.machine = machine
+        self.env = Environment()
+        self.scheme = scheme
+        self.costs = costs
+        self.memory = memory
+        self.record = record
+        self.log = [] if log else None
+        grid = work.grid
+        n = work.ntiles
+        # Plain Python ints: the engine's timeouts must be int, and list indexing is
+        # faster than numpy scalar access in the hot loop.
+        self.tile_cost = costs.tile_cycles(work).ravel().tolist()
+        self.tile_stall = memory.tile_stall
+        self.owner = [-1] * n
+        self.visits = [0] * n
+        self.start = [0] * n
+        self.end = [0] * n
+        P = machine.P
+        self.procs = [Proc(p, machine.cluster_of(p), record) for p in range(P)]
+        rel = machine.barrier_release()
+        self.barriers = {name: Barrier(self.env, P, rel, name) for name in ("shade", "trace", "frame")}
+        self.shade_share = _shares(work.shading_entries, P, costs.entry)
+        npix = int(work.count("pixels_interpolated").sum())
+        self.interpolate = npix > 0
+        self.interp_share = _shares(npix, P, costs.pixel)
+        self.tracer = tracer_cls(self)
+        self.run_tile = self.tracer.run_tile
+        scheme.setup(self, grid)
+
+    # -- pieces of the processor process -------------------------------------------
+    def _compute(self, proc, share, phase):
+        """A phase's share ``(units, cycles)``: busy cycles, then the memory model's stall."""
+        units, c = share
+        if not units:
+            return
+        env = self.env
+        s = self.memory.phase_stall(proc.id, phase, units)
+        t0 = env.now
+        yield c + s
+        proc.busy += c
+        proc.stall += s
+        if proc.segs is not None:
+            proc.segs.append((t0, t0 + c, BUSY, -1))
+            if s:
+                proc.segs.append((t0 + c, t0 + c + s, STALL, -1))
+
+    def _barrier(self, proc, name, category):
+        env = self.env
+        t0 = env.now
+        if self.log is not None:
+            self.log.append((t0, proc.id, "arrive", name))
+        yield self.machine.barrier_arrive(proc.id)  # fetch-and-increment of the counter
+        yield self.barriers[name]
+        dt = env.now - t0
+        if category == SYNC:
+            proc.sync += dt
+            proc.barrier_wait += dt
+        else:
+            proc.idle += dt
+        if proc.segs is not None and category == SYNC:
+            proc.segs.append((t0, env.now, SYNC, -1))
+        if self.log is not None:
+            self.log.append((env.now, proc.id, "leave", name))
+
+    def processor(self, proc):
+        p = proc.id
+        yield from self._compute(proc, self.shade_share[p], "shade")
+        yield from self._barrier(proc, "shade", SYNC)
+        yield from self.scheme.trace(self, proc)
+        yield from self.tracer.after_queues(proc)
+        if self.interpolate:
+            yield from self._barrier(proc, "trace", SYNC)
+            yield from self._compute(proc, self.interp_share[p], "interp")
+        yield from self._barrier(proc, "frame", IDLE)
+
+    def run(self) -> int:
+        self.memory.start_frame(self.machine, self.work)
+        for proc in self.procs:
+            self.env.process(self.processor(proc), f"P{proc.id}")
+        return self.env.run()
+
+
+def _shares(n, P, per_unit):
+    """Per processor ``(units, cycles)`` of a phase of n units split into P contiguous runs.
+
+    Cycles are rounded cumulatively, so they sum to ``round(n * per_unit)`` exactly, as in
+    the sequential baseline (work is conserved whatever the per-unit cost).
+    """
+    b = split(n, P)
+    r = [int(round(x * per_unit)) for x in b]
+    return [(b[p + 1] - b[p], r[p + 1] - r[p]) for p in range(P)]
+
+
+def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = None,
+             memory=None, machine: Machine | None = None, tile: int | None = None,
+             record: bool = True, log: bool = False) -> FrameResult:
+    """Simulate one frame of ``work`` on P DASH processors under ``scheme``.
+
+    ``work``: a FrameWork, a TileWork-like object or a TileWork ``.npz`` path.  ``tile``
+    reschedules with larger tiles (a multiple of the record's).  ``costs`` defaults to the
+    fitted :func:`dashsim.costs.default_costs`; ``memory`` to :class:`NoStall`;
+    ``machine`` to ``Machine(P)`` (pass one to change latencies; its P must equal P).
+    ``record`` keeps timeline segments; ``log`` keeps the event log.
+    """
+    P = check_processors(P)
+    work = FrameWork.load(work).at_tile(tile)
+    costs = default_costs() if costs is None else costs
+    memory = NoStall() if memory is None else memory
+    if machine is None:
+        machine = Machine(P)
+    elif machine.P != P:
+        raise ValueError(f"machine has P={machine.P}, simulate was asked for P={P}")
+    sch = get_scheme(scheme)
+    wall = _time.perf_counter()
+    f = Frame(work, machine, sch, costs, memory, record, log, NonadaptiveTracer)
+    frame_cycles = f.run()
+    wall = _time.perf_counter() - wall
+    grid = work.grid
+
+    def per_proc(attr):
+        return np.array([getattr(pr, attr) for pr in f.procs], np.int64)
+
+    res = FrameResult(
+        work_name=work.name, scheme=sch.name, P=P, machine=machine, costs=costs, tile=work.tile,
+        image_shape=work.image_shape, frame_cycles=int(frame_cycles),
+        busy=per_proc("busy"), stall=per_proc("stall"), sync=per_proc("sync"), idle=per_proc("idle"),
+        lock_wait=per_proc("lock_wait"), barrier_wait=per_proc("barrier_wait"), tiles=per_proc("tiles"), steals=per_proc("steals"),
+        accesses=per_proc("accesses"),
+        owner=np.array(f.owner, np.int64).reshape(grid),
+        initial_owner=initial_owner(sch.assignment(), grid),
+        visits=np.array(f.visits, np.int64).reshape(grid),
+        tile_start=np.array(f.start, np.int64).reshape(grid),
+        tile_end=np.array(f.end, np.int64).reshape(grid),
+        baseline_cycles=sequential_cycles(work, costs, memory),
+        events=f.env.events, wall_s=wall,
+        segments=[pr.segs for pr in f.procs] if record else None, log=f.log)
+    return res
+
+
+def sequential_cycles(work, costs: Costs | None = None, memory=None,
+                      machine: Machine | None = None) -> int:
+    """The paper's baseline: one SGI 4D/320 processor, sequential (no locks, no barriers).
+
+    Shading table, every tile in scan-line order, then interpolation, each with the
+    memory model's stall for that machine (zero with :class:`NoStall`).
+    """
+    work = FrameWork.load(work)
+    costs = default_costs() if costs is None else costs
+    memory = NoStall() if memory is None else memory
+    machine = Machine.sgi_4d320() if machine is None else machine
+    memory.start_frame(machine, work)
+    total = int(round(work.shading_entries * costs.entry))
+    total += memory.phase_stall(0, "shade", work.shading_entries)
+    cost = costs.tile_cycles(work).ravel()
+    total += int(cost.sum())
+    stall = memory.tile_stall
+    total += sum(stall(0, t) for t in range(work.ntiles))
+    npix = int(work.count("pixels_interpolated").sum())
+    if npix:
+        total += int(round(npix * costs.pixel)) + memory.phase_stall(0, "interp", npix)
+    return total

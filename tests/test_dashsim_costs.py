@@ -1,0 +1,85 @@
+"""The compute cost model and its fit to the paper's uniprocessor times."""
+
+import numpy as np
+import pytest
+
+from dashsim import Costs, FrameWork, default_costs, fit, fit_tilework, paper_cases, paper_target_cycles
+from dashsim import costs as C
+
+
+def test_targets_are_the_cpu_share_of_table_1():
+    assert paper_target_cycles("head", "nonadaptive") == pytest.approx(700 * 40 * 0.80 * 33_000)
+    assert paper_target_cycles("head", "nonadaptive") == pytest.approx(739.2e6)
+    assert paper_target_cycles("head", "adaptive") == pytest.approx(340 * 33 * 0.76 * 33_000)
+
+
+@pytest.mark.parametrize("counts", ["cref", "paper"])
+def test_fit_on_head_predicts_headsmall(counts):
+    f = fit(paper_cases(counts))
+    assert set(f.fitted_on) == {"head-nonadaptive", "head-adaptive"}
+    for name in f.fitted_on:
+        assert abs(f.residual[name]) < 1e-9  # two equations, two unknowns
+    for name, res in f.residual.items():
+        if name.startswith("headsmall"):
+            assert abs(res) < 0.12, (name, res)  # prediction, reported in the docstring
+    assert f.costs.ray > 0 and f.costs.sample > 0
+
+
+def test_per_sample_cost_against_320_instructions():
+    # The paper: ~320 instructions per interpolated sample; at CPI 1 that is 320 cycles.
+    # The fit lands at 1-4 cycles per instruction (2.1 with the C reference's counts),
+    # which is plausible for FP-heavy R3000/R3010 code; the docstring discusses it.
+    for counts in ("cref", "paper"):
+        cpi = fit(paper_cases(counts)).costs.sample / C.INSTRUCTIONS_PER_SAMPLE
+        assert 1.0 <= cpi <= 4.0
+    assert default_costs().sample / 320 == pytest.approx(2.08, abs=0.01)
+
+
+def test_forcing_320_cycles_per_sample_mispredicts_headsmall():
+    from dataclasses import replace
+
+    f = fit(paper_cases("cref"), free=("ray", "pixel"), fixed=replace(C.PRIORS, sample=320.0))
+    assert f.residual["headsmall-nonadaptive"] > 0.2
+
+
+def test_default_costs_are_the_cref_fit():
+    c = default_costs()
+    assert (round(c.ray), round(c.sample), c.cell, c.pixel, c.entry) == (1402, 666, 0.0, 60.0, 300.0)
+    text = C.report()
+    assert "headsmall-nonadaptive" in text and "predict" in text
+
+
+def test_tile_cycles_and_totals():
+    w = FrameWork(tile=8, image_shape=(8, 16),
+                  counts={"rays_cast": [[64, 10]], "samples": [[100, 0]], "cells_visited": [[5, 1]]},
+                  cycles=[[7, 0]])
+    c = Costs(ray=2.5, sample=3, cell=10, pixel=1, entry=1)
+    assert c.tile_cycles(w).tolist() == [[160 + 300 + 50 + 7, 25 + 10]]
+    assert c.cycles({"rays": 2, "samples": 1, "shading_entries": 4}) == 2 * 2.5 + 3 + 4
+    # an adaptive record's rays_traced, where present, is what a ray costs
+    w2 = FrameWork(tile=8, image_shape=(8, 8), counts={"rays_cast": [[64]], "rays_traced": [[9]]})
+    assert c.tile_cycles(w2).tolist() == [[round(9 * 2.5)]] and w2.totals()["rays"] == 9
+
+
+def test_fit_tilework_recovers_known_costs():
+    truth = Costs(ray=900, sample=700, cell=35, pixel=60, entry=300)
+    rng = np.random.default_rng(3)
+    recs = []
+    for i in range(4):
+        counts = {k: rng.integers(0, 1000, (4, 4)) for k in ("rays_cast", "samples", "cells_visited")}
+        w = FrameWork(8, (32, 32), counts, shading_entries=8192)
+        recs.append((f"f{i}", w, truth.cycles(w.totals())))
+    f = fit_tilework(recs, free=("ray", "sample", "cell"))
+    assert f.costs.ray == pytest.approx(900) and f.costs.cell == pytest.approx(35)
+    assert max(abs(v) for v in f.residual.values()) < 1e-9
+
+
+def test_fit_errors():
+    with pytest.raises(ValueError, match="cannot determine"):
+        fit(paper_cases("cref"), free=("ray", "sample", "cell"))
+    with pytest.raises(ValueError, match="unknown coefficient"):
+        fit(paper_cases("cref"), free=("rays",))
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="negative"):
+        fit(paper_cases("cref"), fixed=replace(C.PRIORS, pixel=5000.0))
