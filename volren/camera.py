@@ -250,7 +250,8 @@ def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None):
     origin, u, v, w, eye = (xp.asarray(p[k], dtype) for k in ("origin", "u", "v", "w", "eye"))
     start = origin + xp.asarray(i, dtype)[:, None] * u + xp.asarray(j, dtype)[:, None] * v
     toward = start - eye
-    norm = xp.sqrt(xp.sum(toward * toward, axis=1, keepdims=True))
+    # an explicit sum of three squares: a reduction over the last axis is far slower in XLA
+    norm = xp.sqrt(toward[:, 0:1] ** 2 + toward[:, 1:2] ** 2 + toward[:, 2:3] ** 2)
     persp = xp.asarray(p["persp"], dtype) > 0
     d = xp.where(persp, toward / xp.where(norm > 0, norm, 1), w)
     k0, k1 = clip_to_box(start, d, xp.asarray(p["step"], dtype), p["kmax"], volume_shape, xp)

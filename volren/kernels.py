@@ -163,7 +163,8 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
 
 @partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
                                    "coloured", "block_size", "footprint", "pre_leaps"))
-def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, *,
+def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
+                 pixel_mask, *,
                  width, height, tile, slots, vol_shape, top, coloured, block_size, footprint,
                  pre_leaps=1):
     """Render one frame.
@@ -179,6 +180,8 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         strength, ``cue_depth`` depth (voxels) at which the cue reaches ``1 - cue``.
       tile_order: int32 (tiles,) order in which tiles enter the queue.
       tile_mask: bool (tiles,) tiles to trace; rays of the others are not traced.
+      pixel_mask: bool (height * width,) pixels to trace (adaptive sampling traces a few
+        per refinement level); the others keep the background.
 
     Returns dict: ``rgba`` float32 (height, width, 4) premultiplied linear colour and
     opacity (colour on the 0-1 scale), ``counters`` int32 (height, width, 4) per pixel
@@ -206,7 +209,7 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
     sees = jnp.where(use_blocks, kmin_t <= kmax_t, True)
     k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
     k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    want = hit & tile_mask[pix_tile] & sees[pix_tile] & (k0 <= k1)
+    want = hit & tile_mask[pix_tile] & sees[pix_tile] & (k0 <= k1) & pixel_mask
     order = tp[tile_order].reshape(-1)
     valid = order < npix
     valid = valid & want[jnp.minimum(order, npix - 1)]

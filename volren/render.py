@@ -34,6 +34,9 @@ from .volume import Volume
 BLOCK_LEVEL = 3
 # Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the sampling step.
 PRE_LEAPS = 2
+# Pool size divisor for kernel calls that trace fewer rays than the pool holds.
+SMALL_POOL = 8
+SMALL_POOL_RAYS = 1
 # Coordinate clamp of the C reference: n - 1 - 1e-5 - 1/255 (DESIGN.md 3.1).
 C_CLAMP = 1e-5 + 1.0 / 255.0
 
@@ -102,13 +105,15 @@ class Frame:
 
     ``rgba``: float32 (height, width, 4), linear premultiplied colour (0-1) and opacity over
     a black background, row 0 at the top.  ``work``: the frame's :class:`TileWork`.
-    ``stats``: counters summed, timings and kernel figures (JSON-ready).
+    ``stats``: counters summed, timings and kernel figures (JSON-ready).  ``trace``: the
+    :class:`volren.adaptive.AdaptiveTrace` of an adaptive frame (None otherwise).
     """
 
     rgba: np.ndarray
     work: TileWork
     stats: dict
     c_reference: bool = False
+    trace: object = None  # adaptive frames: the volren.adaptive.AdaptiveTrace record
 
     def pixels8(self) -> np.ndarray:
         """uint8 (height, width): the C reference's output, round(c_ray) of the grey channel."""
@@ -190,7 +195,7 @@ def _check_camera(scene: Scene, camera: Camera):
                          f"the scene's is {scene.shape} (make cameras from scene.shape)")
 
 
-def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions):
+def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None):
     """Positional and static arguments of :func:`volren.kernels.render_frame`."""
     _check_camera(scene, camera)
     if not np.isclose(camera.step, options.step):
@@ -213,8 +218,14 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions):
     d = scene.device
     spacing = float(np.linalg.norm(camera.u))
     args = (d["packed"], d["empty_level"], d["colour_lut"], d["blocks"], cam, view_table(scene, camera),
-            opts, order, np.ones(n_tiles, bool))
-    static = dict(pre_leaps=PRE_LEAPS, width=camera.width, height=camera.height, tile=int(options.tile), slots=options.slots,
+            opts, order, np.ones(n_tiles, bool),
+            np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1))
+    slots = options.slots
+    if pixel_mask is not None and np.count_nonzero(pixel_mask) <= SMALL_POOL_RAYS * slots:
+        # a few rays (adaptive refinement levels): a smaller pool iterates far faster
+        # while its slowest ray finishes; one more compiled size, shared by all levels
+        slots = max(64, slots // SMALL_POOL)
+    static = dict(pre_leaps=PRE_LEAPS, width=camera.width, height=camera.height, tile=int(options.tile), slots=slots,
                   vol_shape=tuple(scene.shape), top=scene.octree.top, coloured=scene.coloured,
                   block_size=d["block_size"],
                   footprint=kernels.block_footprint(d["block_size"], max(spacing, 1e-6), int(options.tile)))
@@ -230,37 +241,57 @@ def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
     return p.reshape(ty, tile, tx, tile).sum(axis=(1, 3))
 
 
-def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -> Frame:
-    """Render one frame of a prepared scene.  See :class:`Frame`."""
-    options = options or RenderOptions()
-    t0 = time.perf_counter()
-    args, static, camera = kernel_inputs(scene, camera, options)
-    out = kernels.render_frame(*args, **static)
-    out = jax.device_get(out)
-    seconds = time.perf_counter() - t0
+def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
+    """Trace the rays of ``pixel_mask`` (default: all pixels) in one kernel call.
+
+    Returns host arrays: ``rgba`` (h, w, 4) float32 (grey replicated; 8-bit rounded in
+    C-reference mode), ``counters`` (h, w, 4) int32 (samples, cells visited, cells
+    skipped, stopped early), ``hit`` (h, w) bool, and the kernel's figures.
+    """
+    args, static, camera = kernel_inputs(scene, camera, options, pixel_mask)
+    out = jax.device_get(kernels.render_frame(*args, **static))
     rgba = np.array(out["rgba"], np.float32)
     if not scene.coloured:  # grey: the kernel composited one channel
         rgba[..., 1] = rgba[..., 0]
         rgba[..., 2] = rgba[..., 0]
     if scene.c_reference:  # the C reference stores round(c_ray) per pixel
         rgba[..., :3] = np.floor(rgba[..., :3] * 255.0 + 0.5) / 255.0
-    counters = np.asarray(out["counters"])
-    tile = int(options.tile)
-    ones = np.ones((camera.height, camera.width), np.int64)
-    work = TileWork(tile=tile, image_shape=(camera.height, camera.width),
-                    rays_cast=_per_tile(ones, tile), rays_hit=_per_tile(np.asarray(out["hit"]), tile),
-                    samples=_per_tile(counters[..., 0], tile),
+    hit = np.asarray(out["hit"])
+    if pixel_mask is not None:
+        hit = hit & np.asarray(pixel_mask, bool).reshape(hit.shape)
+    return dict(rgba=rgba, counters=np.asarray(out["counters"]), hit=hit,
+                traced_in_kernel=int(np.asarray(out["traced"]).sum()),
+                tiles_seen=int(np.asarray(out["tiles_seen"]).sum()),
+                block_overflow=bool(out["block_overflow"]), iterations=int(out["iterations"]))
+
+
+def make_tilework(tile: int, counters: np.ndarray, hit: np.ndarray, traced: np.ndarray,
+                  interpolated: np.ndarray) -> TileWork:
+    """Per-tile sums of per-pixel work (all (h, w) arrays; counters (h, w, 4))."""
+    h, w = hit.shape
+    return TileWork(tile=tile, image_shape=(h, w),
+                    rays_cast=_per_tile(np.ones((h, w), np.int64), tile),
+                    rays_traced=_per_tile(traced, tile), pixels_interpolated=_per_tile(interpolated, tile),
+                    rays_hit=_per_tile(hit, tile), samples=_per_tile(counters[..., 0], tile),
                     cells_visited=_per_tile(counters[..., 1], tile),
                     cells_skipped=_per_tile(counters[..., 2], tile),
-                    rays_early=_per_tile(counters[..., 3], tile),
-                    shading_entries=shading.N_CODES)
+                    rays_early=_per_tile(counters[..., 3], tile), shading_entries=shading.N_CODES)
+
+
+def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -> Frame:
+    """Render one frame of a prepared scene, every pixel traced.  See :class:`Frame`."""
+    options = options or RenderOptions()
+    t0 = time.perf_counter()
+    out = trace_pixels(scene, camera, options)
+    seconds = time.perf_counter() - t0
+    shape = out["hit"].shape
+    work = make_tilework(int(options.tile), out["counters"], out["hit"], np.ones(shape, bool),
+                         np.zeros(shape, bool))
     stats = work.totals()
-    stats.update(rays_traced_in_kernel=int(np.asarray(out["traced"]).sum()),
-                 tiles_seen=int(np.asarray(out["tiles_seen"]).sum()),
-                 block_overflow=bool(out["block_overflow"]),
-                 kernel_iterations=int(out["iterations"]), slots=options.slots,
-                 seconds=seconds, image=[camera.height, camera.width])
-    return Frame(rgba=rgba, work=work, stats=stats, c_reference=scene.c_reference)
+    stats.update(rays_traced_in_kernel=out["traced_in_kernel"], tiles_seen=out["tiles_seen"],
+                 block_overflow=out["block_overflow"], kernel_iterations=out["iterations"],
+                 slots=options.slots, seconds=seconds, image=list(shape))
+    return Frame(rgba=out["rgba"], work=work, stats=stats, c_reference=scene.c_reference)
 
 
 def render_sequence(scene: Scene, cameras, options: RenderOptions | None = None, progress: bool = False):

@@ -12,11 +12,16 @@ shape ``(tiles_y, tiles_x)`` and dtype int64.
 Counter definitions (per tile, summed over the tile's pixels):
 
 ``rays_cast``
-    Pixels of the tile for which a ray was set up: every pixel of the tile in the
-    nonadaptive mode, including rays that miss the volume (the C reference counts
-    them too).
+    Pixels of the tile (every pixel is a ray of the image plane):
+    ``rays_cast = rays_traced + pixels_interpolated``.
+``rays_traced``
+    Rays actually traced: every pixel in the nonadaptive mode, including rays that miss
+    the volume (the C reference counts them too); in adaptive mode, the corner and
+    subdivision pixels (each traced once per frame).
+``pixels_interpolated``
+    Pixels filled by interpolation of traced ones (adaptive mode; 0 otherwise).
 ``rays_hit``
-    Rays whose sample range inside the volume box is non-empty (at least one
+    Traced rays whose sample range inside the volume box is non-empty (at least one
     integer sample index ``k`` with the sample position inside ``[0, n-1]^3``).
 ``samples``
     Samples trilinearly interpolated: samples that lie in an occupied level-0
@@ -45,7 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
-COUNTERS = ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")
+COUNTERS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
+            "cells_skipped", "rays_early")
 
 
 @dataclass(frozen=True)
@@ -55,6 +61,8 @@ class TileWork:
     tile: int
     image_shape: tuple[int, int]  # (height, width) in pixels
     rays_cast: np.ndarray  # (tiles_y, tiles_x) int64
+    rays_traced: np.ndarray
+    pixels_interpolated: np.ndarray
     rays_hit: np.ndarray
     samples: np.ndarray
     cells_visited: np.ndarray

@@ -1,0 +1,503 @@
+"""The ``volren`` command line (also ``python -m volren``).
+
+::
+
+    volren render [INPUT] -o OUT.png
+        [--size N] [--angles AX AY] [--frames K] [--c-reference]
+        [--adaptive] [--threshold T] [--wmax W] [--tile 8]
+        [--step S] [--cutoff 0.95] [--no-octree] [--no-early-stop]
+        [--stats STATS.json] [--raw-shape X Y Z] [--raw-dtype DTYPE]
+    volren info INPUT [--json] [--raw-shape X Y Z] [--raw-dtype DTYPE]
+
+INPUT is a ``.den``, ``.npy``, ``.pdb`` or ``.raw`` file or a built-in name (see
+:func:`volren.volume.load`).  This command line is the one proposed in DESIGN.md section 2;
+scripts rely on it, so keep it stable (say so in the README when it changes).
+
+Exit status: 0 on success; 2 on any bad input (bad arguments, a missing or malformed
+volume file, an impossible camera, an unknown image extension, a failed write), with a
+one-line message ``volren: error: ...`` on stderr and no traceback.  Output files are
+written atomically (temp file + ``os.replace``): a failed run leaves no partial file.
+Library errors that are not about the input (anything but ValueError / OSError) are bugs
+and raise normally.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import secrets
+import statistics
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+__all__ = ["main", "build_parser", "default_input", "frame_paths"]
+
+PROG = "volren"
+DEFAULT_DATASET = "head-scaleddown2"
+DEFAULT_BUILTIN = "phantom"
+ADAPTIVE_MESSAGE = "adaptive sampling is not implemented yet"
+
+# Image extensions per mode (volren.images.FORMATS / GRAY8_FORMATS); checked before any work.
+IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr")
+C_REFERENCE_EXTS = (".png", ".tif", ".tiff", ".pgm", ".exr")
+
+
+class CLIError(Exception):
+    """A bad input: reported as one line on stderr, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but errors are one line ``volren: error: ...`` (exit status 2)."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        _print_error(f"{message} (see '{self.prog} --help')")
+        raise SystemExit(2)
+
+
+def _print_error(message: str) -> None:
+    one_line = " ".join(str(message).split())
+    print(f"{PROG}: error: {one_line}", file=sys.stderr)
+
+
+@contextmanager
+def _user_errors(what: str = "") -> Iterator[None]:
+    """Turn the library's input errors (ValueError, OSError and their subclasses:
+    FileNotFoundError, VolumeFormatError, ImageWriteError) into a CLIError."""
+    try:
+        yield
+    except (ValueError, OSError) as exc:
+        text = str(exc) or type(exc).__name__
+        raise CLIError(f"{what}: {text}" if what else text) from exc
+
+
+# --------------------------------------------------------------------------- argument types
+
+
+def _int_at_least(lo: int, what: str):
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {s!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{what} must be at least {lo}, got {v}")
+        return v
+
+    return parse
+
+
+def _float(what: str, *, positive: bool = False, nonneg: bool = False, unit_interval: bool = False):
+    def parse(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {s!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{what} must be finite, got {s!r}")
+        if positive and not v > 0:
+            raise argparse.ArgumentTypeError(f"{what} must be positive, got {v:g}")
+        if nonneg and v < 0:
+            raise argparse.ArgumentTypeError(f"{what} must be >= 0, got {v:g}")
+        if unit_interval and not 0.0 < v <= 1.0:
+            raise argparse.ArgumentTypeError(f"{what} must lie in (0, 1], got {v:g}")
+        return v
+
+    return parse
+
+
+def _dtype(s: str) -> np.dtype:
+    try:
+        dt = np.dtype(s)
+    except TypeError:
+        raise argparse.ArgumentTypeError(f"unknown dtype {s!r} (try uint8, uint16, <i2, >f4)") from None
+    if dt.kind not in "biuf":
+        raise argparse.ArgumentTypeError(f"dtype {s!r} is not numeric")
+    return dt
+
+
+# --------------------------------------------------------------------------- parser
+
+
+_RENDER_EPILOG = f"""\
+INPUT: a .den, .npy, .pdb or .raw file (.raw needs --raw-shape; --raw-dtype defaults to
+uint8), or a built-in name: phantom, head-phantom, orientation, or a data set
+(head-scaleddown2, head-scaleddown4, head, headsmall, 1ubi) read from $VOLREN_DATA.
+Without INPUT: {DEFAULT_DATASET} if the shared data holds it, else the built-in
+'{DEFAULT_BUILTIN}' (the choice is printed on stderr).
+
+--frames K renders the C reference's default run: 3 sequences of K frames (3*K frames
+in all; the first sequence turns about x by 3 degrees a frame, the second about y, the
+third repeats the first view) and writes numbered files OUT_000.png, OUT_001.png, ...
+(OUT.png itself is not written).  The stats JSON then holds a list of per-frame stats,
+the per-frame seconds, and compile_seconds = first frame minus the median of the rest.
+
+Output: PNG (8-bit sRGB; CT grey, density maps in colour), TIFF (16-bit sRGB) or EXR
+(float32 linear premultiplied RGBA).  With --c-reference the 8-bit pixels are written
+as they are (no sRGB encoding) to PNG, TIFF or PGM, so the file matches the C
+reference's output; EXR holds the same values / 255.  Files are written atomically.
+
+Exit status 0 on success, 2 on any bad input (one line 'volren: error: ...' on stderr).
+"""
+
+
+def _add_input_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("raw input")
+    g.add_argument("--raw-shape", nargs=3, type=_int_at_least(3, "each side (voxels)"), metavar=("X", "Y", "Z"),
+                   help="voxels per axis of a headerless .raw file (x varies fastest in the file)")
+    g.add_argument("--raw-dtype", type=_dtype, default=None, metavar="DTYPE",
+                   help="voxel type of a .raw file, e.g. uint8 (default), uint16, '<i2', '>f4'")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog=PROG, description="volren: a JAX volume ray tracer after Nieh & Levoy (1992).")
+    sub = ap.add_subparsers(dest="command", metavar="{render,info}", parser_class=_Parser)
+
+    r = sub.add_parser("render", help="render a volume to an image file",
+                       description="Render a volume with the paper's orthographic view and write an image.",
+                       epilog=_RENDER_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("input", nargs="?", metavar="INPUT", help="volume file or built-in name (see below)")
+    r.add_argument("-o", "--output", required=True, metavar="OUT.png",
+                   help="output image (.png, .tif, .tiff, .exr; .pgm with --c-reference)")
+    view = r.add_argument_group("view")
+    view.add_argument("--size", type=_int_at_least(2, "impossible camera: the image side (pixels)"), metavar="N",
+                      help="image side in pixels (default: the C reference's side, round(|n-1|)+1 "
+                           "for the working volume n; N renders the same extent with N pixels)")
+    view.add_argument("--angles", nargs=2, type=_float("an angle (degrees)"), default=(90.0, -36.0),
+                      metavar=("AX", "AY"), help="view angles in degrees (default: 90 -36, the paper's first frame)")
+    view.add_argument("--frames", type=_int_at_least(1, "the number of frames per sequence"), metavar="K",
+                      help="render the C reference's default run of 3*K frames to OUT_000.png ... (see below)")
+    view.add_argument("--c-reference", action="store_true",
+                      help="the C reference's exact classification, lighting and 8-bit pixels (DESIGN.md 3.1; CT only)")
+    ad = r.add_argument_group("adaptive sampling (not implemented yet: these exit with status 2)")
+    ad.add_argument("--adaptive", action="store_true", help="adaptive image sampling")
+    ad.add_argument("--threshold", type=_float("the threshold", nonneg=True), metavar="T",
+                    help="colour difference (0-255) above which a region is subdivided (with --adaptive)")
+    ad.add_argument("--wmax", type=_int_at_least(1, "the region side (pixels)"), metavar="W",
+                    help="largest region side in pixels (with --adaptive)")
+    k = r.add_argument_group("kernel")
+    k.add_argument("--tile", type=_int_at_least(1, "the tile side (pixels)"), default=8, metavar="TILE",
+                   help="tile side in pixels (default: 8, the paper's)")
+    k.add_argument("--step", type=_float("impossible camera: the sample step (voxels)", positive=True), default=1.0, metavar="S",
+                   help="sample spacing along a ray in voxels (default: 1)")
+    k.add_argument("--cutoff", type=_float("the opacity cutoff", unit_interval=True), default=0.95, metavar="A",
+                   help="early ray termination once accumulated opacity exceeds A (default: 0.95)")
+    k.add_argument("--no-octree", action="store_true", help="do not skip empty space with the octree")
+    k.add_argument("--no-early-stop", action="store_true", help="no early ray termination")
+    r.add_argument("--stats", metavar="STATS.json",
+                   help="write the frame's summed TileWork counters, timings and settings as JSON")
+    _add_input_options(r)
+
+    i = sub.add_parser("info", help="describe a volume: shape, values, opacity and octree statistics",
+                       description="Shape, value range, opacity (default classification) and octree statistics "
+                                   "of a volume, and the C reference's image side.")
+    i.add_argument("input", metavar="INPUT", help="volume file or built-in name")
+    i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    _add_input_options(i)
+    return ap
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def default_input() -> str:
+    """``head-scaleddown2`` when the shared data holds it, else the built-in phantom."""
+    from .volume import data_dir
+
+    return DEFAULT_DATASET if (data_dir() / f"{DEFAULT_DATASET}.den").is_file() else DEFAULT_BUILTIN
+
+
+def frame_paths(output: str | os.PathLike, n: int) -> list[Path]:
+    """``OUT_000.ext`` ... for ``n`` frames (more digits past 1000 frames)."""
+    out = Path(output)
+    digits = max(3, len(str(n - 1)))
+    return [out.with_name(f"{out.stem}_{i:0{digits}d}{out.suffix}") for i in range(n)]
+
+
+def _check_output_path(path: Path, allowed: Sequence[str], what: str) -> None:
+    ext = path.suffix.lower()
+    if ext not in allowed:
+        raise CLIError(f"{what} {str(path)!r}: unknown image extension {path.suffix or '(none)'!r}; "
+                       f"use one of {', '.join(allowed)}")
+    _check_parent(path, what)
+
+
+def _check_parent(path: Path, what: str) -> None:
+    parent = path.parent
+    if not parent.is_dir():
+        raise CLIError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
+    if path.is_dir():
+        raise CLIError(f"{what} {str(path)!r} is a directory")
+
+
+def _load(args) -> Any:
+    """The volume named by ``args.input`` (with the .raw options)."""
+    from .volume import load
+
+    is_raw = Path(args.input).suffix.lower() == ".raw"
+    kw: dict[str, Any] = {}
+    if is_raw:
+        if args.raw_shape is None:
+            raise CLIError(f"{args.input}: a .raw file needs --raw-shape X Y Z (and --raw-dtype, default uint8)")
+        kw = dict(shape=tuple(args.raw_shape), dtype=args.raw_dtype if args.raw_dtype is not None else np.uint8)
+    elif args.raw_shape is not None or args.raw_dtype is not None:
+        raise CLIError(f"--raw-shape and --raw-dtype apply to .raw files only, not {args.input!r}")
+    with _user_errors():
+        return load(args.input, **kw)
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    """JSON to ``path`` via a temp file in the same directory + os.replace."""
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    text = json.dumps(obj, indent=2, default=_json_default) + "\n"
+    try:
+        with open(tmp, "x", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _write_frame(path: Path, frame, *, grey: bool) -> None:
+    """One frame to ``path`` (format by extension; atomic, via volren.images)."""
+    from .images import to_display, write_gray8, write_image
+
+    ext = path.suffix.lower()
+    with _user_errors():  # the library's messages name the file
+        if ext == ".exr":
+            # float32 linear premultiplied RGBA (in C-reference mode: the 8-bit values / 255)
+            write_image(path, frame.rgba)
+        elif frame.c_reference:
+            write_gray8(path, frame.pixels8())  # the C reference's 8-bit codes, as they are
+        else:
+            rgb = to_display(frame.rgba, "grey" if grey else "colour")
+            write_image(path, rgb[..., :1] if grey else rgb)
+
+
+def _sequence_angles(frames: int, ax: float, ay: float, delta: float = 3.0) -> list[list[float]]:
+    """The (angle_x, angle_y) of each frame of camera.reference_sequence."""
+    out = []
+    for seq in range(3):
+        for f in range(frames):
+            out.append([ax + (delta * f if seq == 0 else 0.0), ay + (delta * f if seq == 1 else 0.0)])
+    return out
+
+
+# --------------------------------------------------------------------------- render
+
+
+def _render(args) -> int:
+    # Checks that need no work first, so a bad invocation fails at once.
+    if args.adaptive:
+        raise CLIError(f"{ADAPTIVE_MESSAGE} (--adaptive, --threshold, --wmax); "
+                       f"render without them for full sampling")
+    if args.threshold is not None or args.wmax is not None:
+        raise CLIError("--threshold and --wmax apply to adaptive sampling: they need --adaptive "
+                       f"({ADAPTIVE_MESSAGE})")
+    out = Path(args.output)
+    _check_output_path(out, C_REFERENCE_EXTS if args.c_reference else IMAGE_EXTS, "output")
+    stats_path = Path(args.stats) if args.stats else None
+    if stats_path is not None:
+        _check_parent(stats_path, "--stats")
+
+    from .camera import orthographic, reference_sequence
+    from .render import RenderOptions, prepare, render
+
+    with _user_errors():
+        options = RenderOptions(tile=args.tile, step=args.step, cutoff=args.cutoff,
+                                octree=not args.no_octree, early_stop=not args.no_early_stop)
+
+    if args.input is None:
+        args.input = default_input()
+        print(f"{PROG}: no INPUT given, using {args.input!r}", file=sys.stderr)
+    volume = _load(args)
+    if args.c_reference and volume.kind != "ct":
+        raise CLIError(f"--c-reference reproduces the C reference's CT classification; "
+                       f"{volume.name or args.input!r} is a {volume.kind} volume")
+    with _user_errors(f"cannot prepare {volume.name or args.input!r}"):
+        scene = prepare(volume, c_reference=args.c_reference)
+    ax, ay = args.angles
+    with _user_errors("impossible camera"):
+        if args.frames is None:
+            cameras = [orthographic(scene.shape, ax, ay, size=args.size, step=args.step)]
+        else:
+            cameras = reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
+    sequence = args.frames is not None
+    paths = frame_paths(out, len(cameras)) if sequence else [out]
+    angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
+    grey = volume.kind == "ct"
+
+    it = zip(cameras, paths)
+    if sequence:
+        from tqdm import tqdm
+
+        it = tqdm(it, total=len(cameras), desc="frames", unit="frame", file=sys.stderr, disable=None)
+    frames_stats: list[dict] = []
+    for cam, path in it:
+        with _user_errors("render failed"):
+            frame = render(scene, cam, options)
+        _write_frame(path, frame, grey=grey)
+        frames_stats.append(dict(frame.stats))
+
+    seconds = [float(s["seconds"]) for s in frames_stats]
+    height, width = frames_stats[0]["image"]
+    report: dict[str, Any] = {
+        "command": "render",
+        "input": args.input,
+        "volume": {"name": volume.name, "kind": volume.kind, "shape": list(volume.shape),
+                   "dtype": str(volume.data.dtype)},
+        "working_shape": list(scene.shape),
+        "image": {"width": int(width), "height": int(height)},
+        "options": {"size": args.size, "angles": [ax, ay], "frames": args.frames,
+                    "c_reference": bool(args.c_reference), "adaptive": False,
+                    "tile": options.tile, "step": options.step, "cutoff": options.cutoff,
+                    "octree": options.octree, "early_stop": options.early_stop,
+                    "batch_tiles": options.batch_tiles},
+        "prep_seconds": float(scene.prep_seconds),
+    }
+    if sequence:
+        rest = seconds[1:]
+        median_rest = statistics.median(rest) if rest else None
+        for s, a, p in zip(frames_stats, angles, paths):
+            s["angles"] = a
+            s["file"] = str(p)
+        report.update(
+            outputs=[str(p) for p in paths],
+            frames=frames_stats,
+            frame_seconds=seconds,
+            median_frame_seconds=median_rest,
+            compile_seconds=(seconds[0] - median_rest) if median_rest is not None else None,
+            totals={k: int(sum(s[k] for s in frames_stats))
+                    for k in ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")},
+        )
+    else:
+        report.update(output=str(out), stats=frames_stats[0])
+    if stats_path is not None:
+        with _user_errors(f"cannot write {stats_path}"):
+            _write_json_atomic(stats_path, report)
+
+    if sequence:
+        ms = 1e3 * (report["median_frame_seconds"] or seconds[0])
+        rays = report["totals"]["rays_cast"] / len(seconds)
+        samples = report["totals"]["samples"] / len(seconds)
+        print(f"wrote {len(paths)} frames {paths[0]} ... {paths[-1]}: {width} x {height}, "
+              f"{rays:.0f} rays, {samples:.0f} samples per frame, {ms:.1f} ms per frame "
+              f"(median after the first; first {1e3 * seconds[0]:.1f} ms includes compilation)")
+    else:
+        s = frames_stats[0]
+        print(f"wrote {out}: {width} x {height}, {s['rays_cast']} rays, {s['samples']} samples, "
+              f"{1e3 * seconds[0]:.1f} ms per frame (first frame: includes compilation)")
+    return 0
+
+
+# --------------------------------------------------------------------------- info
+
+
+def info_dict(volume) -> dict[str, Any]:
+    """What ``volren info`` reports, JSON-ready."""
+    from .camera import reference_side
+    from .render import prepare
+    from .volume import describe
+
+    with _user_errors(f"cannot classify {volume.name!r}"):
+        scene = prepare(volume)
+    opacity = np.asarray(scene.classified.opacity)
+    nonzero = int(np.count_nonzero(opacity))
+    levels = scene.octree.levels
+    return {
+        "volume": describe(volume),
+        "working_shape": list(scene.shape),
+        "transfer_function": type(scene.tf).__name__,
+        "opacity": {
+            "voxels": int(opacity.size),
+            "nonzero_voxels": nonzero,
+            "nonzero_fraction": nonzero / opacity.size if opacity.size else 0.0,
+            "max": float(opacity.max()) / 255.0 if opacity.size else 0.0,
+            "max_uint8": int(opacity.max()) if opacity.size else 0,
+        },
+        "octree": {
+            "levels": len(levels),
+            "top": scene.octree.top,
+            "level_shapes": [list(lv.shape) for lv in levels],
+            "occupied": list(scene.octree.occupied_counts()),
+            "cells": [int(lv.size) for lv in levels],
+        },
+        "c_reference_side": reference_side(scene.shape),
+        "prep_seconds": float(scene.prep_seconds),
+    }
+
+
+def _format_info(d: dict[str, Any]) -> str:
+    v, op, oc = d["volume"], d["opacity"], d["octree"]
+    x = " x ".join
+    lines = [
+        f"name            {v['name']}",
+        f"kind            {v['kind']} ({d['transfer_function']} classification)",
+        f"shape           {x(map(str, v['shape']))} voxels, {v['dtype']}, {v['nbytes']} bytes",
+        f"values          min {v['min']:g}, max {v['max']:g}, mean {v['mean']:.4g}",
+        f"spacing         {x(f'{s:g}' for s in v['spacing'])}",
+        f"working shape   {x(map(str, d['working_shape']))} (input minus 1 voxel on every side)",
+        f"opacity         {100 * op['nonzero_fraction']:.2f}% of voxels non-zero "
+        f"({op['nonzero_voxels']} of {op['voxels']}), max {op['max']:.4f} ({op['max_uint8']}/255)",
+        f"octree          {oc['levels']} levels (0 ... {oc['top']}), occupied / cells per level:",
+    ]
+    for level, (shape, occ, cells) in enumerate(zip(oc["level_shapes"], oc["occupied"], oc["cells"])):
+        lines.append(f"  level {level:<2d}      {occ:>10d} / {cells:<10d} ({x(map(str, shape))})")
+    side = d["c_reference_side"]
+    lines.append(f"C-ref image     {side} x {side}")
+    return "\n".join(lines)
+
+
+def _info(args) -> int:
+    volume = _load(args)
+    d = info_dict(volume)
+    if args.json:
+        print(json.dumps(d, indent=2, default=_json_default))
+    else:
+        print(_format_info(d))
+    return 0
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (0 ok, 2 bad input)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad argument (2, already reported)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return _render(args) if args.command == "render" else _info(args)
+    except CLIError as exc:
+        _print_error(str(exc))
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
