@@ -213,11 +213,14 @@ def test_help_documents_frames(capsys):
 # --------------------------------------------------------------------------- errors
 
 
-def test_adaptive_is_refused(tmp_path, capsys):
-    for extra in ([], ["--threshold", "16", "--wmax", "4"]):
-        rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "a.png", "--adaptive", *extra)
-        _assert_clean_error(rc, out, err, "adaptive sampling is not implemented yet")
-    assert _files(tmp_path) == []
+def test_adaptive_render(tmp_path, capsys):
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "a.png", "--adaptive",
+                        "--threshold", "8", "--stats", tmp_path / "a.json")
+    assert rc == 0, err
+    st = json.loads((tmp_path / "a.json").read_text())["stats"]
+    assert 0 < st["rays_traced"] < st["rays_cast"] == st["rays_traced"] + st["pixels_interpolated"]
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "b.png", "--adaptive", "--wmax", "3")
+    _assert_clean_error(rc, out, err, "wmax")
 
 
 @pytest.mark.parametrize("flag", [["--threshold", "16"], ["--wmax", "4"]])

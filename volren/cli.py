@@ -41,7 +41,6 @@ __all__ = ["main", "build_parser", "default_input", "frame_paths"]
 PROG = "volren"
 DEFAULT_DATASET = "head-scaleddown2"
 DEFAULT_BUILTIN = "phantom"
-ADAPTIVE_MESSAGE = "adaptive sampling is not implemented yet"
 
 # Image extensions per mode (volren.images.FORMATS / GRAY8_FORMATS); checked before any work.
 IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr")
@@ -174,12 +173,13 @@ def build_parser() -> argparse.ArgumentParser:
                       help="render the C reference's default run of 3*K frames to OUT_000.png ... (see below)")
     view.add_argument("--c-reference", action="store_true",
                       help="the C reference's exact classification, lighting and 8-bit pixels (DESIGN.md 3.1; CT only)")
-    ad = r.add_argument_group("adaptive sampling (not implemented yet: these exit with status 2)")
+    ad = r.add_argument_group("adaptive sampling (the paper's section 2)")
     ad.add_argument("--adaptive", action="store_true", help="adaptive image sampling")
     ad.add_argument("--threshold", type=_float("the threshold", nonneg=True), metavar="T",
-                    help="colour difference (0-255) above which a region is subdivided (with --adaptive)")
+                    help="colour difference (0-255) above which a region is subdivided (default 16; "
+                         "with --c-reference at or above, as the C reference does)")
     ad.add_argument("--wmax", type=_int_at_least(1, "the region side (pixels)"), metavar="W",
-                    help="largest region side in pixels (with --adaptive)")
+                    help="largest region side in pixels, a power of two dividing --tile (default 4)")
     k = r.add_argument_group("kernel")
     k.add_argument("--tile", type=_int_at_least(1, "the tile side (pixels)"), default=8, metavar="TILE",
                    help="tile side in pixels (default: 8, the paper's)")
@@ -309,12 +309,8 @@ def _sequence_angles(frames: int, ax: float, ay: float, delta: float = 3.0) -> l
 
 def _render(args) -> int:
     # Checks that need no work first, so a bad invocation fails at once.
-    if args.adaptive:
-        raise CLIError(f"{ADAPTIVE_MESSAGE} (--adaptive, --threshold, --wmax); "
-                       f"render without them for full sampling")
-    if args.threshold is not None or args.wmax is not None:
-        raise CLIError("--threshold and --wmax apply to adaptive sampling: they need --adaptive "
-                       f"({ADAPTIVE_MESSAGE})")
+    if not args.adaptive and (args.threshold is not None or args.wmax is not None):
+        raise CLIError("--threshold and --wmax apply to adaptive sampling: they need --adaptive")
     out = Path(args.output)
     _check_output_path(out, C_REFERENCE_EXTS if args.c_reference else IMAGE_EXTS, "output")
     stats_path = Path(args.stats) if args.stats else None
@@ -324,9 +320,19 @@ def _render(args) -> int:
     from .camera import orthographic, reference_sequence
     from .render import RenderOptions, prepare, render
 
+    from .adaptive import AdaptiveOptions, render_adaptive
+
     with _user_errors():
         options = RenderOptions(tile=args.tile, step=args.step, cutoff=args.cutoff,
                                 octree=not args.no_octree, early_stop=not args.no_early_stop)
+        adaptive = None
+        if args.adaptive:
+            # the C reference splits at >=, the paper at >
+            adaptive = AdaptiveOptions(wmax=4 if args.wmax is None else args.wmax,
+                                       threshold=16.0 if args.threshold is None else args.threshold,
+                                       compare=">=" if args.c_reference else ">")
+            if options.tile % adaptive.wmax:
+                raise ValueError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
 
     if args.input is None:
         args.input = default_input()
@@ -356,7 +362,8 @@ def _render(args) -> int:
     frames_stats: list[dict] = []
     for cam, path in it:
         with _user_errors("render failed"):
-            frame = render(scene, cam, options)
+            frame = render(scene, cam, options) if adaptive is None else \
+                render_adaptive(scene, cam, options, adaptive)
         _write_frame(path, frame, grey=grey)
         frames_stats.append(dict(frame.stats))
 
@@ -370,7 +377,9 @@ def _render(args) -> int:
         "working_shape": list(scene.shape),
         "image": {"width": int(width), "height": int(height)},
         "options": {"size": args.size, "angles": [ax, ay], "frames": args.frames,
-                    "c_reference": bool(args.c_reference), "adaptive": False,
+                    "c_reference": bool(args.c_reference),
+                    "adaptive": None if adaptive is None else {
+                        "wmax": adaptive.wmax, "threshold": adaptive.threshold, "compare": adaptive.compare},
                     "tile": options.tile, "step": options.step, "cutoff": options.cutoff,
                     "octree": options.octree, "early_stop": options.early_stop,
                     "batch_tiles": options.batch_tiles},
@@ -389,7 +398,8 @@ def _render(args) -> int:
             median_frame_seconds=median_rest,
             compile_seconds=(seconds[0] - median_rest) if median_rest is not None else None,
             totals={k: int(sum(s[k] for s in frames_stats))
-                    for k in ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")},
+                    for k in ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples",
+                              "cells_visited", "cells_skipped", "rays_early")},
         )
     else:
         report.update(output=str(out), stats=frames_stats[0])
@@ -399,14 +409,14 @@ def _render(args) -> int:
 
     if sequence:
         ms = 1e3 * (report["median_frame_seconds"] or seconds[0])
-        rays = report["totals"]["rays_cast"] / len(seconds)
+        rays = report["totals"]["rays_traced"] / len(seconds)
         samples = report["totals"]["samples"] / len(seconds)
         print(f"wrote {len(paths)} frames {paths[0]} ... {paths[-1]}: {width} x {height}, "
               f"{rays:.0f} rays, {samples:.0f} samples per frame, {ms:.1f} ms per frame "
               f"(median after the first; first {1e3 * seconds[0]:.1f} ms includes compilation)")
     else:
         s = frames_stats[0]
-        print(f"wrote {out}: {width} x {height}, {s['rays_cast']} rays, {s['samples']} samples, "
+        print(f"wrote {out}: {width} x {height}, {s['rays_traced']} rays traced, {s['samples']} samples, "
               f"{1e3 * seconds[0]:.1f} ms per frame (first frame: includes compilation)")
     return 0
 
