@@ -196,11 +196,10 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
 
     # -- ray setup for every pixel, and the queue of rays worth tracing -------------------
     j, i = jnp.divmod(jnp.arange(npix, dtype=jnp.int32), width)
-    start, direc, k0, k1 = pixel_rays(cam, i, j, vol_shape, jnp, f32)
+    _, _, k0, k1 = pixel_rays(cam, i, j, vol_shape, jnp, f32)
     hit = k0 <= k1
-    tp = jnp.asarray(tile_pixels(width, height, tile))
-    pix_tile = jnp.zeros(npix + 1, jnp.int32).at[tp.reshape(-1)].set(
-        jnp.repeat(jnp.arange(tp.shape[0], dtype=jnp.int32), tile * tile))[:npix]
+    tiles_x = -(-width // tile)
+    pix_tile = (j // tile) * tiles_x + i // tile
     # tiles that see no occupied block are not traced; the others start and end their
     # rays at the first and last sample that can meet one (orthographic views)
     kmin_t, kmax_t, overflow = _project_blocks(blocks, block_size, cam, vol_shape, width, height,
@@ -210,21 +209,21 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
     k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
     k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
     want = hit & tile_mask[pix_tile] & sees[pix_tile] & (k0 <= k1) & pixel_mask
-    order = tp[tile_order].reshape(-1)
-    valid = order < npix
-    valid = valid & want[jnp.minimum(order, npix - 1)]
-    n_queue = jnp.sum(valid, dtype=jnp.int32)
-    (qidx,) = jnp.nonzero(valid, size=order.shape[0], fill_value=0)
-    queue = order[qidx]
+    order = jnp.asarray(tile_pixels(width, height, tile))[tile_order].reshape(-1)
+    valid = (order < npix) & want[jnp.minimum(order, npix - 1)]
+    # compact the wanted rays, keeping tile order (a prefix sum and a scatter: cheaper
+    # than jnp.nonzero on CPU)
+    rank = lax.associative_scan(jnp.add, valid.astype(jnp.int32)) - 1
+    n_queue = rank[-1] + 1
+    queue = jnp.zeros(order.shape[0], jnp.int32).at[jnp.where(valid, rank, order.shape[0])].set(
+        order, mode="drop")
 
     step = jnp.asarray(cam["step"], f32)
     cutoff = jnp.asarray(opts["cutoff"], f32)
     use_octree = jnp.asarray(opts["octree"], bool)
     clamp_hi = jnp.asarray(opts["clamp"], f32)
     cue_k = jnp.asarray(opts["cue"], f32) * step / jnp.asarray(opts["cue_depth"], f32)
-    # structure of arrays: per-axis (npix,) rows gather faster than (npix, 3) rows
-    start, direc = start.T, direc.T
-    colour_lut = colour_lut.T
+    colour_lut = colour_lut.T  # per-channel rows gather faster than (256, 3) rows
     # Opacity per unit length is defined at 1-voxel spacing: correct it for other steps.
     unit_step = step == 1
 
@@ -239,9 +238,12 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         s["rid"] = jnp.where(take, new, rid)
         s["k"] = jnp.where(take, k0[new], s["k"])
         s["k1"] = jnp.where(take, k1[new], s["k1"])
+        # the ray of pixel `new`, recomputed here rather than gathered from per-pixel rows
+        nj, ni = jnp.divmod(new, width)
+        o_new, d_new, _, _ = pixel_rays(cam, ni, nj, vol_shape, jnp, f32)
         for ax in range(3):
-            s["o%d" % ax] = jnp.where(take, start[ax][new], s["o%d" % ax])
-            s["d%d" % ax] = jnp.where(take, direc[ax][new], s["d%d" % ax])
+            s["o%d" % ax] = jnp.where(take, o_new[:, ax], s["o%d" % ax])
+            s["d%d" % ax] = jnp.where(take, d_new[:, ax], s["d%d" % ax])
         for ch in range(n_chan):
             s["c%d" % ch] = jnp.where(take, 0.0, s["c%d" % ch])
         s["a"] = jnp.where(take, 0.0, s["a"])
@@ -360,8 +362,7 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         init["c%d" % ch] = jnp.zeros(slots, f32)
     final = lax.while_loop(cond, lambda s: march(refill(s)), init)
     out = final["out"]
-    in_queue = jnp.arange(queue.shape[0]) < n_queue
-    traced = jnp.zeros(npix, bool).at[jnp.where(in_queue, queue, npix)].set(True, mode="drop")
+    traced = want  # every wanted ray entered the queue and was traced
     rgba = jnp.concatenate([out[:, :3] / 255.0, out[:, 3:4]], axis=1)
     return dict(rgba=rgba.reshape(height, width, 4),
                 counters=out[:, 4:8].astype(jnp.int32).reshape(height, width, 4),
