@@ -246,6 +246,13 @@ def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None):
     along the whole ray is below 1e-5 is skipped (or the ray dropped when its start lies
     outside that slab), samples run from ceil of the entry to floor of the exit.
     """
+    start, d = pixel_ray_lines(p, i, j, xp, dtype)
+    k0, k1 = clip_to_box(start, d, xp.asarray(p["step"], start.dtype), p["kmax"], volume_shape, xp)
+    return start, d, k0, k1
+
+
+def pixel_ray_lines(p: dict, i, j, xp=np, dtype=None):
+    """Start points (P, 3) and unit directions (P, 3) of the rays of pixels ``(i, j)``."""
     dtype = dtype or xp.float64
     origin, u, v, w, eye = (xp.asarray(p[k], dtype) for k in ("origin", "u", "v", "w", "eye"))
     start = origin + xp.asarray(i, dtype)[:, None] * u + xp.asarray(j, dtype)[:, None] * v
@@ -254,8 +261,7 @@ def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None):
     norm = xp.sqrt(toward[:, 0:1] ** 2 + toward[:, 1:2] ** 2 + toward[:, 2:3] ** 2)
     persp = xp.asarray(p["persp"], dtype) > 0
     d = xp.where(persp, toward / xp.where(norm > 0, norm, 1), w)
-    k0, k1 = clip_to_box(start, d, xp.asarray(p["step"], dtype), p["kmax"], volume_shape, xp)
-    return start, d, k0, k1
+    return start, d
 
 
 def clip_to_box(start, d, step, kmax, volume_shape, xp=np):
