@@ -118,8 +118,7 @@ def test_the_renderers_own_tilework_record(tmp_path, monkeypatch):
         pytest.skip(f"tilework.py no longer loads on its own: {e}")
     rng = np.random.default_rng(7)
     kw = {k: rng.integers(0, 50, GRID) for k in mod.COUNTERS}
-    tw = mod.TileWork(tile=8, image_shape=(20, 30), shading_entries=7938,
-                      extra={"pixels_interpolated": rng.integers(0, 5, GRID)}, **kw)
+    tw = mod.TileWork(tile=8, image_shape=(20, 30), shading_entries=7938, **kw)
     tw.save(tmp_path / "tw.npz")
     a, b = FrameWork.load(tw), FrameWork.load(tmp_path / "tw.npz")
     assert a.totals() == b.totals()

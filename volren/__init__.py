@@ -1,5 +1,8 @@
 """volren: a JAX volume ray tracer after Nieh & Levoy (1992).
 
+Module names (``volren.render``, ``volren.classify``, ...) are never shadowed by the
+functions re-exported here.
+
 The public names, re-exported from the small modules that define them::
 
     vol = volren.load("head-scaleddown2")          # or a path, or "phantom"
@@ -9,13 +12,13 @@ The public names, re-exported from the small modules that define them::
 """
 
 from .camera import Camera, look_at, orthographic, reference_sequence, rotation_sequence
-from .classify import IsoContour, IsoContours, RegionBoundary, classify
+from .classify import IsoContour, IsoContours, RegionBoundary
 from . import render  # the module: volren.render.render(scene, camera, options)
 from .render import Frame, RenderOptions, Scene, prepare, render_sequence, scene_from_classified
 from .tilework import TileWork
 from .volume import Volume, dataset, load
 
 __all__ = ["Camera", "Frame", "IsoContour", "IsoContours", "RegionBoundary", "RenderOptions", "Scene",
-           "TileWork", "Volume", "classify", "dataset", "load", "look_at", "orthographic", "prepare",
+           "TileWork", "Volume", "dataset", "load", "look_at", "orthographic", "prepare",
            "reference_sequence", "render", "render_sequence", "rotation_sequence",
            "scene_from_classified"]
