@@ -196,7 +196,9 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
 
     # -- ray setup for every pixel, and the queue of rays worth tracing -------------------
     j, i = jnp.divmod(jnp.arange(npix, dtype=jnp.int32), width)
-    _, _, k0, k1 = pixel_rays(cam, i, j, vol_shape, jnp, f32)
+    start, direc, k0, k1 = pixel_rays(cam, i, j, vol_shape, jnp, f32)
+    # per-axis rows (structure of arrays) for the refill's gathers
+    start, direc = [start[:, ax] for ax in range(3)], [direc[:, ax] for ax in range(3)]
     hit = k0 <= k1
     tiles_x = -(-width // tile)
     pix_tile = (j // tile) * tiles_x + i // tile
@@ -238,12 +240,9 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         s["rid"] = jnp.where(take, new, rid)
         s["k"] = jnp.where(take, k0[new], s["k"])
         s["k1"] = jnp.where(take, k1[new], s["k1"])
-        # the ray of pixel `new`, recomputed here rather than gathered from per-pixel rows
-        nj, ni = jnp.divmod(new, width)
-        o_new, d_new, _, _ = pixel_rays(cam, ni, nj, vol_shape, jnp, f32)
         for ax in range(3):
-            s["o%d" % ax] = jnp.where(take, o_new[:, ax], s["o%d" % ax])
-            s["d%d" % ax] = jnp.where(take, d_new[:, ax], s["d%d" % ax])
+            s["o%d" % ax] = jnp.where(take, start[ax].at[new].get(mode="promise_in_bounds"), s["o%d" % ax])
+            s["d%d" % ax] = jnp.where(take, direc[ax].at[new].get(mode="promise_in_bounds"), s["d%d" % ax])
         for ch in range(n_chan):
             s["c%d" % ch] = jnp.where(take, 0.0, s["c%d" % ch])
         s["a"] = jnp.where(take, 0.0, s["a"])
@@ -295,12 +294,32 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         visit(s, leap, lvl)
         return s
 
-    def march(s):
+    def prepare(s):
+        """Refill, leap-only sub-steps, then locate the next sample of every slot.
+
+        The located sample (cell, fractions, octree level) is loop-carried state, so the
+        gathers of the next iteration read materialised arrays: computed in the same
+        iteration, XLA would fuse the whole chain of producers (refill, leaps) into each
+        of the 8 gathers and recompute it per corner.
+        """
+        s = refill(s)
         for _ in range(pre_leaps):
             s = pre_leap(s)
-        live = (s["rid"] < npix) & (s["k"] <= s["k1"])
         k, kf, p, fr, i0, lvl = locate(s)
-        base = (i0[2] * my + i0[1]) * mx + i0[0]
+        s = dict(s)
+        s["lvl"] = lvl
+        s["base"] = (i0[2] * my + i0[1]) * mx + i0[0]
+        for ax in range(3):
+            s["p%d" % ax], s["fr%d" % ax], s["i%d" % ax] = p[ax], fr[ax], i0[ax]
+        return s
+
+    def march(s):
+        live = (s["rid"] < npix) & (s["k"] <= s["k1"])
+        k, lvl, base = s["k"], s["lvl"], s["base"]
+        kf = k.astype(f32)
+        p = [s["p%d" % ax] for ax in range(3)]
+        fr = [s["fr%d" % ax] for ax in range(3)]
+        i0 = [s["i%d" % ax] for ax in range(3)]
         leap = live & (lvl >= 0)
         sample = live & (lvl < 0)
 
@@ -360,7 +379,13 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
         init["d%d" % ax] = jnp.zeros(slots, f32)
     for ch in range(n_chan):
         init["c%d" % ch] = jnp.zeros(slots, f32)
-    final = lax.while_loop(cond, lambda s: march(refill(s)), init)
+    init["lvl"] = jnp.zeros(slots, jnp.int32)
+    init["base"] = jnp.zeros(slots, jnp.int32)
+    for ax in range(3):
+        init["p%d" % ax] = jnp.zeros(slots, f32)
+        init["fr%d" % ax] = jnp.zeros(slots, f32)
+        init["i%d" % ax] = jnp.zeros(slots, jnp.int32)
+    final = lax.while_loop(cond, lambda s: prepare(march(s)), prepare(init))
     out = final["out"]
     traced = want  # every wanted ray entered the queue and was traced
     rgba = jnp.concatenate([out[:, :3] / 255.0, out[:, 3:4]], axis=1)
