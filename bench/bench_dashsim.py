@@ -1,6 +1,7 @@
 """Benchmark of dashsim: simulator speed (events/s, seconds per simulated frame).
 
     python bench/bench_dashsim.py [WORK.npz ...] [--repeat N] [--quick]
+                                  [--adaptive TRACE.npz [--threshold 16 --compare '>' --c-reference]]
 
 Without arguments it synthesizes head-like frames (dashsim.work.synthetic_head): the head
 at 423 x 423 (2,809 tiles of 8 x 8, 53 x 53), built at 4 x 4 so static interleaving can
@@ -10,9 +11,14 @@ also run with 4 x 4 tiles; with TileWork .npz paths it uses those instead.
 2. The sweep P in {1, 2, 4, 8, 16, 32, 48, 64} for every scheme on the head.
 3. The issue's target workload: that sweep for both modes on three datasets (head 423,
    headsmall 209, a 432 x 432 frame with ribonuclease-like sample counts), against the
-   one-minute target.  The adaptive frames are adaptive-*shaped* synthetic frames
-   (traced corner lattice + rim rays, interpolation phase): the corner-pixel protocol is
-   not simulated yet, so its cost is not in these timings.
+   one-minute target.  The adaptive frames here are adaptive-*shaped* synthetic frames
+   (traced corner lattice + rim rays, interpolation phase) without regions, so they run
+   without the corner-pixel protocol.
+4. The corner-pixel protocol on a real adaptive frame (``--adaptive``: an
+   ``AdaptiveTrace.save`` .npz, e.g. the head at 423 x 423 rendered by volren, with the
+   rule it was rendered with): the sweep P in {1, ..., 64} for every scheme, events/s and
+   seconds per frame, and per scheme at 48 processors the wait-queue entries, busy waits
+   and shared corners.  Skipped (with a message) when no trace is given.
 """
 
 from __future__ import annotations
@@ -60,9 +66,17 @@ def main(argv=None) -> int:
     ap.add_argument("work", nargs="*", help="TileWork .npz files (default: synthetic frames)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="skip the full target workload")
+    ap.add_argument("--adaptive", nargs="*", default=[], metavar="TRACE.npz",
+                    help="AdaptiveTrace .npz files for the corner-pixel protocol sweep (section 4)")
+    ap.add_argument("--threshold", type=float, default=16.0)
+    ap.add_argument("--compare", choices=(">", ">="), default=">")
+    ap.add_argument("--c-reference", action="store_true")
+    ap.add_argument("--only-adaptive", action="store_true", help="run section 4 only")
     args = ap.parse_args(argv)
 
     print("machine:", machine_info())
+    if args.only_adaptive:
+        return adaptive_section(args)
     t = time.perf_counter()
     works = datasets(args.work)
     print(f"built {len(works)} frames in {time.perf_counter() - t:.2f} s")
@@ -111,6 +125,43 @@ def main(argv=None) -> int:
         for d in rows:
             print(f"{d['work']:24s} {d['scheme']:22s} {d['frame_ms']:8.1f} {d['speedup']:7.2f} "
                   f"{100 * d['variation']:5.1f} {100 * d['sync_idle']:10.2f}")
+    return adaptive_section(args)
+
+
+def adaptive_section(args) -> int:
+    print("\n4. corner-pixel protocol on real adaptive traces")
+    if not args.adaptive:
+        print("   skipped: no adaptive trace given (--adaptive TRACE.npz, written by "
+              "volren's AdaptiveTrace.save; e.g. the head at 423 x 423)")
+        return 0
+    schemes = ["task-queue:8", "static-contiguous:8", "static-interleaved:8", "static-interleaved:4",
+               "central-queue:8"]
+    for path in args.adaptive:
+        t = time.perf_counter()
+        aw = dashsim.AdaptiveWork.load(path, args.threshold, args.compare, args.c_reference)
+        print(f"{Path(path).stem}: image {aw.image_shape}, wmax {aw.wmax}, record tile {aw.record_tile}, "
+              f"{aw.rays_traced} rays traced, {len(aw.region_size)} regions, rule {aw.rule}; "
+              f"loaded and verified in {time.perf_counter() - t:.2f} s")
+        sch = [s for s in schemes if int(s.split(":")[1]) % aw.wmax == 0]
+        best = None
+        for _ in range(args.repeat):
+            r = dashsim.simulate(aw, 48, "task-queue", tile=8, record=False)
+            best = r if best is None or r.wall_s < best.wall_s else best
+        print(f"   one 48-processor task-queue frame: {best.events} events, {1e3 * best.wall_s:.1f} ms, "
+              f"{best.events / best.wall_s:.0f} events/s (best of {args.repeat})")
+        t = time.perf_counter()
+        s = dashsim.sweep({aw.name: aw}, PAPER_P, sch, progress=False)
+        dt = time.perf_counter() - t
+        ev = sum(r.events for r in s.results)
+        print(f"   sweep: {len(s.results)} frames, {ev} events in {dt:.2f} s: {ev / dt:.0f} events/s, "
+              f"{dt / len(s.results) * 1e3:.1f} ms per frame")
+        print(s.table())
+        print()
+        print(s.load_table(48))
+        print()
+        print(s.adaptive_table(48))
+        bad = [r for r in s.results if not r.adaptive.matches_serial]
+        print(f"   every frame reproduces the serial decisions and traced set: {not bad}")
     return 0
 
 

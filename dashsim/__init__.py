@@ -3,15 +3,24 @@
 A pure-Python, logical-time simulator (cycles of a 33 MHz R3000) of Nieh & Levoy (1992)'s
 parallel ray tracer: the paper's task-queue image partitioning with tile stealing, the
 static and central-queue schemes it is compared with, the frame's phases and barriers,
-and a compute cost model fitted to the paper's times.  It reads the renderer's per-tile
+the corner-pixel protocol of adaptive sampling across processors, and a compute cost
+model fitted to the paper's times.  It reads the renderer's per-tile
 work (``TileWork`` or its ``.npz``) as plain NumPy and never imports jax or volren.
 
     >>> import dashsim
     >>> work = dashsim.synthetic_head()               # or dashsim.FrameWork.load("frame.npz")
     >>> r = dashsim.simulate(work, P=48, scheme="task-queue")
     >>> r.frame_ms, r.speedup, r.load()
+
+Adaptive frames replay the paper's corner-pixel protocol (wait queues, busy waiting) from
+the renderer's ``AdaptiveTrace`` record and the rule it was rendered with:
+
+    >>> aw = dashsim.AdaptiveWork.load("trace.npz", threshold=16, compare=">")
+    >>> r = dashsim.simulate(aw, P=48, scheme="task-queue")
+    >>> r.adaptive.wait_entries.sum(), r.adaptive.shared_corners, r.adaptive.pixel_owner
 """
 
+from .adaptive import AdaptiveResult, AdaptiveRule, AdaptiveWork, load_work
 from .costs import Costs, default_costs, fit, fit_tilework, paper_cases, paper_target_cycles
 from .engine import Barrier, Environment, Event, Lock
 from .experiment import PAPER_P, Sweep, sweep
@@ -23,7 +32,7 @@ from .results import FrameResult, shared_corners
 from .work import FrameWork, synthetic_head
 
 __all__ = [
-    "Barrier", "Costs", "Environment", "Event", "FrameResult", "FrameWork", "Lock", "Machine",
+    "AdaptiveResult", "AdaptiveRule", "AdaptiveWork", "load_work", "Barrier", "Costs", "Environment", "Event", "FrameResult", "FrameWork", "Lock", "Machine",
     "NoStall", "PAPER_P", "SCHEMES", "Sweep", "block_grid", "blocks", "check_processors",
     "default_costs", "fit", "fit_tilework", "get_scheme", "interleaved", "paper_cases",
     "paper_target_cycles", "sequential_cycles", "shared_corners", "simulate", "split", "sweep",

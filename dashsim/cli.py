@@ -4,12 +4,19 @@
 
     dashsim sweep WORK [WORK ...] [--schemes task-queue,static-interleaved:4,...]
                   [--P 1,2,4,8,16,32,48,64] [--json OUT.json] [--plots DIR] [--no-progress]
+                  [--threshold 16] [--compare '>'] [--c-reference]
     dashsim run WORK [--P 48] [--scheme task-queue] [--tile N]
                 [--timeline OUT.png] [--owners OUT.png] [--json OUT.json] [--log]
+                [--threshold 16] [--compare '>'] [--c-reference]
     dashsim fit                       # the cost-model fits and their residuals
 
-WORK is a TileWork ``.npz`` (``TileWork.save``) or ``synthetic`` (a head-like 423 x 423
-frame, :func:`dashsim.work.synthetic_head`); ``synthetic:SIZE`` picks another size.
+WORK is a TileWork ``.npz`` (``TileWork.save``), an adaptive frame's ``AdaptiveTrace``
+``.npz`` (``AdaptiveTrace.save``; recognised by its keys: the corner-pixel protocol is
+simulated), or ``synthetic`` (a head-like 423 x 423 frame, :func:`dashsim.work.synthetic_head`);
+``synthetic:SIZE`` picks another size.  For an adaptive trace, ``--threshold``,
+``--compare`` (``>`` the paper, ``>=`` the C reference) and ``--c-reference`` (corner values
+rounded to 8 bits) must be the rule it was rendered with (the record does not store it):
+the trace is verified against them and rejected (exit 1) if they do not reproduce it.
 Exit status 2 on bad arguments (argparse), 1 on an input that cannot be simulated.
 """
 
@@ -21,16 +28,26 @@ import sys
 from pathlib import Path
 
 from . import costs as _costs
+from .adaptive import COMPARES, load_work
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
 from .frame import simulate
 from .work import FrameWork, synthetic_head
 
 
-def _work(spec: str) -> FrameWork:
+def _work(spec: str, args=None):
     if spec == "synthetic" or spec.startswith("synthetic:"):
         size = int(spec.partition(":")[2] or 423)
         return synthetic_head(size=size, tile=4)
-    return FrameWork.load(spec)
+    if args is None:
+        return FrameWork.load(spec)
+    return load_work(spec, args.threshold, args.compare, args.c_reference)
+
+
+def _rule_args(p) -> None:
+    g = p.add_argument_group("adaptive traces (AdaptiveTrace .npz): the rule they were rendered with")
+    g.add_argument("--threshold", type=float, default=16.0, help="colour difference on 0-255 (default 16)")
+    g.add_argument("--compare", choices=COMPARES, default=">", help="'>' paper (default), '>=' C reference")
+    g.add_argument("--c-reference", action="store_true", help="corner values rounded to 8 bits")
 
 
 def _ints(s: str) -> list[int]:
@@ -48,6 +65,7 @@ def main(argv=None) -> int:
     sw.add_argument("--json", type=Path)
     sw.add_argument("--plots", type=Path, help="directory for speedup / owner / timeline pictures")
     sw.add_argument("--no-progress", action="store_true")
+    _rule_args(sw)
 
     rn = sub.add_parser("run", help="simulate one frame")
     rn.add_argument("work")
@@ -58,6 +76,7 @@ def main(argv=None) -> int:
     rn.add_argument("--owners", type=Path)
     rn.add_argument("--json", type=Path)
     rn.add_argument("--log", action="store_true", help="print the event log")
+    _rule_args(rn)
 
     sub.add_parser("fit", help="print the cost-model fits and residuals")
 
@@ -76,7 +95,7 @@ def main(argv=None) -> int:
 
 def _run(args) -> int:
     name, tile = parse_scheme(args.scheme)
-    r = simulate(_work(args.work), args.P, name, tile=args.tile or tile, log=args.log)
+    r = simulate(_work(args.work, args), args.P, name, tile=args.tile or tile, log=args.log)
     r.check()
     if args.log:
         for ev in r.log:
@@ -99,7 +118,7 @@ def _run(args) -> int:
 def _sweep(args) -> int:
     works = {}
     for spec in args.work:
-        fw = _work(spec)
+        fw = _work(spec, args)
         works[fw.name or spec] = fw
     P = _ints(args.P)
     s = sweep(works, P, [v for v in args.schemes.split(",") if v], progress=not args.no_progress,
@@ -107,6 +126,9 @@ def _sweep(args) -> int:
     print(s.table())
     print()
     print(s.load_table(48 if 48 in P else max(P)))
+    if any(r.adaptive is not None for r in s.results):
+        print()
+        print(s.adaptive_table(48 if 48 in P else max(P)))
     if args.json:
         args.json.write_text(json.dumps(s.rows(), indent=1))
     if args.plots:

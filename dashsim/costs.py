@@ -14,7 +14,9 @@ Contract
 * ``entry``  per shading-table entry (the shading phase).
 
 A tile costs ``ray * rays + sample * samples + cell * cells_visited`` rounded to an
-integer, plus the tile's directly charged ``FrameWork.cycles``.  These are *compute* cycles
+integer, plus the tile's directly charged ``FrameWork.cycles``.  In the adaptive protocol
+(:mod:`dashsim.adaptive`) the same formula is applied to each ray on its own and rounded
+per ray (:meth:`Costs.ray_cycles`), so a pixel becomes traced when its own ray is done.  These are *compute* cycles
 only (CPU busy time at an assumed CPI folded into the coefficients); memory stall is
 the memory model's (:mod:`dashsim.memory`), never part of this fit.
 
@@ -95,6 +97,12 @@ class Costs:
         c = (self.ray * work.rays + self.sample * work.count("samples")
              + self.cell * work.count("cells_visited"))
         return np.rint(c).astype(np.int64) + work.cycles
+
+    def ray_cycles(self, samples, cells_visited) -> np.ndarray:
+        """Compute cycles of single rays (the adaptive protocol charges each ray on its own):
+        ``rint(ray + sample * samples + cell * cells_visited)`` per element, int64."""
+        c = self.ray + self.sample * np.asarray(samples) + self.cell * np.asarray(cells_visited)
+        return np.rint(c).astype(np.int64)
 
     def cycles(self, totals: dict) -> float:
         """Compute cycles of a whole frame from summed counts (keys as in ``UNIT_OF``)."""

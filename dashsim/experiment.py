@@ -6,18 +6,21 @@ Contract
 combination (with a tqdm progress bar) and always includes P = 1 for each (frame,
 scheme), so every result has its speedup over one DASH processor as well as over the
 SGI baseline.  ``works`` is one frame or a ``{name: frame}`` dict (anything
-``FrameWork.load`` takes).  A scheme may carry a tile size as ``"name:tile"`` (e.g.
+``FrameWork.load`` takes, or an :class:`dashsim.adaptive.AdaptiveWork`: adaptive frames
+replay the corner-pixel protocol).  A scheme may carry a tile size as ``"name:tile"`` (e.g.
 ``"static-interleaved:4"``, Table 2's 4 x 4), which must be a multiple of the record's.
 
 ``Sweep.table()`` is a Table 1 / Table 3-like text table (frame time, both speedups,
 category shares); ``Sweep.load_table(P)`` the Table 2 load distribution;
-``Sweep.plot_speedups()`` the Figure 6 speedup curves.
+``Sweep.adaptive_table(P)`` the corner-pixel protocol's figures per scheme (wait-queue
+entries, busy waits, shared corners); ``Sweep.plot_speedups()`` the Figure 6 speedup curves.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .adaptive import AdaptiveWork, load_work
 from .frame import simulate
 from .partition import ALIASES, SCHEMES
 from .work import FrameWork
@@ -87,6 +90,22 @@ class Sweep:
                          f"{100 * ld['variation']:5.1f}%")
         return "\n".join(lines)
 
+    def adaptive_table(self, P: int = 48) -> str:
+        """Per adaptive frame and scheme at P: what the corner-pixel protocol did."""
+        lines = [f"adaptive sampling across {P} processors (corner-pixel protocol)",
+                 f"{'work':22s} {'scheme':22s} {'rays':>7s} {'waitq':>6s} {'early':>6s} {'spins':>6s} "
+                 f"{'spin cyc':>9s} {'shared':>7s} {'uses':>7s} {'serial?':>7s}"]
+        for r in self.results:
+            a = r.adaptive
+            if r.P != P or a is None:
+                continue
+            d = a.summary()
+            lines.append(f"{r.work_name[:22]:22s} {self.label(r)[:22]:22s} {d['rays_traced']:7d} "
+                         f"{d['wait_queue_entries']:6d} {d['early_splits']:6d} {d['busy_waits']:6d} "
+                         f"{d['busy_wait_cycles']:9d} {d['shared_corners']:7d} {d['shared_corner_uses']:7d} "
+                         f"{'yes' if d['matches_serial'] else 'NO':>7s}")
+        return "\n".join(lines)
+
     def plot_speedups(self, ax=None, work: str | None = None):
         """Figure 6: speedup over the SGI baseline against P, one curve per scheme."""
         import matplotlib.pyplot as plt
@@ -109,19 +128,29 @@ class Sweep:
         return ax
 
 
+def _load(w):
+    """A FrameWork or AdaptiveWork as given, else a TileWork or AdaptiveTrace record (its
+    rule then defaults to the paper's: difference > 16; load one with another rule first)."""
+    return load_work(w)
+
+
 def sweep(works, P=PAPER_P, schemes=SCHEME_ORDER, *, costs=None, memory=None,
           progress: bool = True, record: bool = False) -> Sweep:
     """Simulate every (frame, scheme, P); see the module docstring."""
     from tqdm import tqdm
 
     if not isinstance(works, dict):
-        fw = FrameWork.load(works)
+        fw = _load(works)
         works = {fw.name or "frame": fw}
     frames = {}
     for name, w in works.items():
-        fw = FrameWork.load(w)
-        frames[name] = fw if fw.name == name else FrameWork(fw.tile, fw.image_shape, fw.counts,
-                                                            fw.shading_entries, fw.cycles, name)
+        fw = _load(w)
+        if fw.name == name:
+            frames[name] = fw
+        elif isinstance(fw, AdaptiveWork):
+            frames[name] = fw.renamed(name)
+        else:
+            frames[name] = FrameWork(fw.tile, fw.image_shape, fw.counts, fw.shading_entries, fw.cycles, name)
     specs = [parse_scheme(s) for s in schemes]
     asked = {int(p) for p in P}
     Ps = sorted(asked | {1})  # P = 1 always runs: it is every speedup_p1's reference

@@ -10,10 +10,12 @@ the same process:
    ``phase_stall`` as stall);
 2. **barrier** (synchronization): nobody traces before the table is complete;
 3. **ray tracing**: the scheme hands out tiles (``partition``); queue accesses are
-   synchronization, tile compute is busy, the tile's memory stall is stall;
-4. **adaptive only** (the frame has ``pixels_interpolated``): barrier (synchronization),
-   then the untraced pixels of the frame are split into P contiguous runs and
-   interpolated (busy + stall);
+   synchronization, tile compute is busy, the tile's memory stall is stall; in adaptive
+   frames each ray is busy and busy waiting for another processor's corner pixel is
+   synchronization (the wait queues are drained here, after the task queues are empty);
+4. **adaptive only** (an AdaptiveWork, or a frame with ``pixels_interpolated``): barrier
+   (synchronization), then the untraced pixels of the frame are split into P contiguous
+   runs and interpolated (busy + stall);
 5. **frame barrier**: the time from a processor's arrival until the frame ends is
    **idle** -- it is the end-of-frame load imbalance, which the paper's Table 3 folds
    into "idle synchronization" (``FrameResult.breakdown()['sync_idle']``).
@@ -22,16 +24,18 @@ Each barrier costs the arrival latency to cluster 0 plus the release latency
 (``Machine.barrier_arrive``/``barrier_release``).  Per processor the four categories sum
 to the frame time exactly: every cycle from 0 to the frame's end is charged to one.
 
-Where adaptive sampling across processors (issue 4, item 4) goes: a :class:`Tracer` turns
-one tile into engine commands (``run_tile``) and has a hook after the scheme finds all
-task queues empty (``after_queues``).  :class:`NonadaptiveTracer` charges each tile its
-cost-model cycles.  The corner-pixel protocol will be another Tracer: per region it reads
-and sets pixel states (untraced / in progress / traced), defers regions whose corners
-another processor is tracing to the processor's wait queue, and in ``after_queues``
-busy-waits on :class:`dashsim.engine.Event` objects, charging the wait as
-synchronization.  Until then an adaptive frame runs phases 1-5 with each tile's recorded
-cost and no cross-processor corner dependencies (``FrameResult.adaptive_protocol`` is
-False).
+Tracers: a tracer turns one tile into engine commands (``run_tile``) and has a hook that
+runs once the scheme finds all task queues empty (``after_queues``).
+:class:`NonadaptiveTracer` charges each tile its cost-model cycles.  When ``work`` is a
+:class:`dashsim.adaptive.AdaptiveWork` (an adaptive frame's ``AdaptiveTrace``), the tracer
+is :class:`dashsim.adaptive.CornerProtocol`: the paper's six steps with per-pixel states
+in logical time, local wait queues drained in ``after_queues`` with busy waiting (charged
+as synchronization), each ray charged on its own; the result has
+``adaptive_protocol = True`` and ``FrameResult.adaptive`` (wait-queue entries, busy
+waits, shared corners, per-pixel owners and the traced pixels' colours).  A FrameWork
+with ``pixels_interpolated`` but no regions (e.g. ``synthetic_head(adaptive_rays=...)``)
+still runs phases 1-5 with each tile's summed cost and no corner dependencies
+(``adaptive_protocol`` False).
 
 ``sequential_cycles`` is the paper's baseline: the same work in one sequential program on
 the SGI 4D/320 (no locks, no barriers, memory model queried with that machine).
@@ -43,6 +47,7 @@ import time as _time
 
 import numpy as np
 
+from . import adaptive as _adaptive
 from .costs import Costs, default_costs
 from .engine import Barrier, Environment
 from .machine import Machine, check_processors
@@ -130,9 +135,11 @@ class Frame:
         self.barriers = {name: Barrier(self.env, P, rel, name) for name in ("shade", "trace", "frame")}
         self.shade_share = _shares(work.shading_entries, P, costs.entry)
         npix = int(work.count("pixels_interpolated").sum())
-        self.interpolate = npix > 0
         self.interp_share = _shares(npix, P, costs.pixel)
         self.tracer = tracer_cls(self)
+        # an adaptive protocol always ends tracing with the barrier (interpolation reads
+        # other processors' pixels), even when nothing is left to interpolate
+        self.interpolate = npix > 0 or getattr(self.tracer, "adaptive", False)
         self.run_tile = self.tracer.run_tile
         scheme.setup(self, grid)
 
@@ -205,14 +212,16 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
              record: bool = True, log: bool = False) -> FrameResult:
     """Simulate one frame of ``work`` on P DASH processors under ``scheme``.
 
-    ``work``: a FrameWork, a TileWork-like object or a TileWork ``.npz`` path.  ``tile``
-    reschedules with larger tiles (a multiple of the record's).  ``costs`` defaults to the
-    fitted :func:`dashsim.costs.default_costs`; ``memory`` to :class:`NoStall`;
-    ``machine`` to ``Machine(P)`` (pass one to change latencies; its P must equal P).
-    ``record`` keeps timeline segments; ``log`` keeps the event log.
+    ``work``: a FrameWork, a TileWork-like object or a TileWork ``.npz`` path (nonadaptive
+    scheduling of per-tile costs), or a :class:`dashsim.adaptive.AdaptiveWork` (the
+    corner-pixel protocol; make one with ``AdaptiveWork.load(trace, threshold, compare)``).
+    ``tile`` reschedules with larger tiles (a multiple of the record's; for an adaptive
+    frame, any multiple of ``wmax``).  ``costs`` defaults to the fitted
+    :func:`dashsim.costs.default_costs`; ``memory`` to :class:`NoStall`; ``machine`` to
+    ``Machine(P)`` (pass one to change latencies; its P must equal P).  ``record`` keeps
+    timeline segments; ``log`` keeps the event log.
     """
     P = check_processors(P)
-    work = FrameWork.load(work).at_tile(tile)
     costs = default_costs() if costs is None else costs
     memory = NoStall() if memory is None else memory
     if machine is None:
@@ -220,18 +229,28 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
     elif machine.P != P:
         raise ValueError(f"machine has P={machine.P}, simulate was asked for P={P}")
     sch = get_scheme(scheme)
+    if isinstance(work, _adaptive.AdaptiveWork):
+        aw = work.at_tile(tile)
+        fw = aw.framework()
+        tracer = lambda frame: _adaptive.CornerProtocol(frame, aw)  # noqa: E731
+        baseline = lambda: _adaptive.sequential_cycles(aw, costs, memory, Machine.sgi_4d320())  # noqa: E731
+    else:
+        fw = FrameWork.load(work).at_tile(tile)
+        tracer = NonadaptiveTracer
+        baseline = lambda: sequential_cycles(fw, costs, memory)  # noqa: E731
     wall = _time.perf_counter()
-    f = Frame(work, machine, sch, costs, memory, record, log, NonadaptiveTracer)
+    f = Frame(fw, machine, sch, costs, memory, record, log, tracer)
     frame_cycles = f.run()
     wall = _time.perf_counter() - wall
-    grid = work.grid
+    grid = fw.grid
+    adaptive = f.tracer.result() if isinstance(f.tracer, _adaptive.CornerProtocol) else None
 
     def per_proc(attr):
         return np.array([getattr(pr, attr) for pr in f.procs], np.int64)
 
     res = FrameResult(
-        work_name=work.name, scheme=sch.name, P=P, machine=machine, costs=costs, tile=work.tile,
-        image_shape=work.image_shape, frame_cycles=int(frame_cycles),
+        work_name=fw.name, scheme=sch.name, P=P, machine=machine, costs=costs, tile=fw.tile,
+        image_shape=fw.image_shape, frame_cycles=int(frame_cycles),
         busy=per_proc("busy"), stall=per_proc("stall"), sync=per_proc("sync"), idle=per_proc("idle"),
         lock_wait=per_proc("lock_wait"), barrier_wait=per_proc("barrier_wait"), tiles=per_proc("tiles"), steals=per_proc("steals"),
         accesses=per_proc("accesses"),
@@ -240,8 +259,8 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
         visits=np.array(f.visits, np.int64).reshape(grid),
         tile_start=np.array(f.start, np.int64).reshape(grid),
         tile_end=np.array(f.end, np.int64).reshape(grid),
-        baseline_cycles=sequential_cycles(work, costs, memory),
-        events=f.env.events, wall_s=wall,
+        baseline_cycles=baseline(),
+        events=f.env.events, wall_s=wall, adaptive_protocol=adaptive is not None, adaptive=adaptive,
         segments=[pr.segs for pr in f.procs] if record else None, log=f.log)
     return res
 

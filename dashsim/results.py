@@ -14,6 +14,11 @@ Contract
 * per tile, shape (tiles_y, tiles_x): ``owner`` (processor that traced it: the paper's
   Figure 1), ``initial_owner`` (the scheme's assignment; -1 for the central queue),
   ``visits`` (times traced: 1 everywhere), ``tile_start``/``tile_end`` cycles.
+* adaptive frames replayed with the corner-pixel protocol (``adaptive_protocol`` True):
+  ``adaptive`` is a :class:`dashsim.adaptive.AdaptiveResult` -- per processor the
+  wait-queue entries, busy waits and busy-wait cycles (part of ``sync``), early splits,
+  rays; per pixel the processor that traced it and the traced pixels' colours; and
+  ``shared_corners``, the corner pixels one processor traced and another used.
 * ``baseline_cycles``: the sequential SGI 4D/320 frame (same CPU, no locks, no
   barriers, all memory local); ``speedup`` is baseline / frame.  ``speedup_over(r1)``
   compares with another result, e.g. P = 1 on DASH.
@@ -62,7 +67,8 @@ class FrameResult:
     baseline_cycles: int
     events: int
     wall_s: float
-    adaptive_protocol: bool = False  # True once item 4's corner-pixel protocol ran
+    adaptive_protocol: bool = False  # True when the corner-pixel protocol ran (dashsim.adaptive)
+    adaptive: object = None  # dashsim.adaptive.AdaptiveResult of an adaptive frame
     segments: list | None = None
     log: list | None = None
     extra: dict = field(default_factory=dict)
@@ -115,17 +121,28 @@ class FrameResult:
         s = self.busy + self.stall + self.sync + self.idle
         assert np.all(s == self.frame_cycles), f"categories do not sum to the frame: {s}"
         assert np.all(self.visits == 1), "a tile was traced zero or several times"
+        a = self.adaptive
+        if a is not None:
+            assert a.matches_serial, f"the protocol differs from the serial run: {a.problems}"
+            assert a.trace_count.max(initial=0) <= 1, "a pixel was traced twice"
+            assert np.all(a.busy_wait_cycles <= self.sync), "busy waiting exceeds synchronization"
+            assert int(a.rays.sum()) == int(a.traced.sum())
 
     # -- adaptive sampling across processors -----------------------------------------
     def shared_corners(self, wmax: int = 4) -> int:
-        """Corner pixels of sample regions that tiles of different processors share.
+        """Corner pixels shared between processors.
 
-        Regions are ``wmax`` pixels on a side, aligned to the tile grid, with corners on
-        the lattice of multiples of ``wmax`` inside the image; a corner on a tile edge
-        belongs to the regions of up to 4 tiles.  Counts corners whose tiles were traced
-        by more than one processor: the pixels the adaptive protocol must communicate
-        (few under task-queue blocks, many under interleaved or central schemes).
+        Adaptive frames (``adaptive`` set): the protocol's measured count, pixels traced by
+        one processor and used in a region decision of another (``wmax`` is the frame's).
+        Otherwise an estimate from the tile owners: regions are ``wmax`` pixels on a side,
+        aligned to the tile grid, with corners on the lattice of multiples of ``wmax`` inside
+        the image; a corner on a tile edge belongs to the regions of up to 4 tiles; counts
+        corners whose tiles were traced by more than one processor: the pixels the adaptive
+        protocol must communicate (few under task-queue blocks, many under interleaved or
+        central schemes).
         """
+        if self.adaptive is not None:
+            return self.adaptive.shared_corners
         return shared_corners(self.owner, self.tile, self.image_shape, wmax)
 
     # -- export ------------------------------------------------------------------------
@@ -139,6 +156,7 @@ class FrameResult:
                 "queue_accesses": int(self.accesses.sum()), **self.load(),
                 "shared_corners": self.shared_corners() if self.tile % 4 == 0 else None,
                 "adaptive_protocol": self.adaptive_protocol,
+                **(self.adaptive.summary() if self.adaptive is not None else {}),
                 "events": int(self.events), "wall_s": self.wall_s}
 
     def to_dict(self) -> dict:
@@ -148,6 +166,9 @@ class FrameResult:
                   "accesses"):
             d[k + "_per_processor"] = getattr(self, k).tolist()
         d["owner"] = self.owner.tolist()
+        if self.adaptive is not None:
+            for k in ("wait_entries", "busy_waits", "busy_wait_cycles", "early_splits", "rays"):
+                d[k + "_per_processor"] = getattr(self.adaptive, k).tolist()
         return d
 
     # -- pictures ----------------------------------------------------------------------

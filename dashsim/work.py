@@ -158,14 +158,12 @@ class FrameWork:
                 if missing:
                     raise ValueError(f"{path}: not a TileWork .npz, missing keys {missing}")
                 counts = {k: z[k] for k in COUNTERS}
+                counts.update({k: z[k] for k in OPTIONAL if k in z.files})
                 direct = z["extra_cycles_direct"] if "extra_cycles_direct" in z.files else None
+                # extras never override a real counter (as in from_tilework)
                 for k in z.files:
-                    if k == "extra_cycles_direct":
-                        continue
-                    if k.startswith("extra_"):
-                        counts[k[6:]] = z[k]
-                    elif k in OPTIONAL:
-                        counts[k] = z[k]
+                    if k.startswith("extra_") and k != "extra_cycles_direct":
+                        counts.setdefault(k[6:], z[k])
                 entries = int(z["shading_entries"]) if "shading_entries" in z.files else 0
                 return cls(int(z["tile"]), tuple(int(v) for v in z["image_shape"]), counts,
                            entries, direct, name=path.stem if name is None else name)
