@@ -205,20 +205,26 @@ class AdaptiveWork:
 
     # -- construction ------------------------------------------------------------------
     @classmethod
-    def load(cls, src, threshold: float = 16.0, compare: str = ">", c_reference: bool = False, *,
+    def load(cls, src, threshold: float | None = None, compare: str | None = None,
+             c_reference: bool | None = None, *,
              rule: AdaptiveRule | None = None, shading_entries: int | None = None, tilework=None,
              name: str | None = None, verify: bool = True) -> "AdaptiveWork":
         """From an ``AdaptiveTrace``-like object or its ``.npz``; an AdaptiveWork is returned as is.
 
         The rule (``threshold``, ``compare``, ``c_reference``, or ``rule``) is the one the
-        frame was rendered with: the record does not store it.  ``tilework`` (a TileWork,
+        frame was rendered with; what is not given comes from the record when it stores its
+        rule (volren's traces do), else the paper's defaults (> 16, float colours).  ``tilework`` (a TileWork,
         its ``.npz`` or a FrameWork of the same frame) supplies ``shading_entries`` and is
         cross-checked (rays traced and samples per tile); otherwise ``shading_entries``
         defaults to 7,938.  ``verify`` re-runs the serial rule (:meth:`verify`).
         """
         if isinstance(src, AdaptiveWork):
             return src
-        rule = rule or AdaptiveRule(threshold, compare, c_reference)
+        def pick(given, key, default, conv, rec):
+            if given is not None:
+                return given
+            return conv(rec[key]) if key in rec else default
+
         if isinstance(src, (str, Path)):
             path = Path(src)
             if not path.exists():
@@ -228,12 +234,21 @@ class AdaptiveWork:
                 if missing:
                     raise ValueError(f"{path}: not an AdaptiveTrace .npz, missing keys {missing}")
                 d = {k: z[k] for k in TRACE_KEYS}
+                stored = {k: z[k] for k in ("threshold", "compare", "c_reference", "metric") if k in z.files}
             name = path.stem if name is None else name
         else:
             missing = [k for k in TRACE_KEYS if not hasattr(src, k)]
             if missing:
                 raise TypeError(f"{type(src).__name__} is not an AdaptiveTrace-like record: no {missing}")
             d = {k: getattr(src, k) for k in TRACE_KEYS}
+            stored = {k: getattr(src, k) for k in ("threshold", "compare", "c_reference", "metric")
+                      if hasattr(src, k)}
+        if str(stored.get("metric", "maxdiff")) != "maxdiff":
+            raise ValueError(f"the trace was decided by {stored['metric']}: only the max-difference "
+                             "rule is replayed")
+        rule = rule or AdaptiveRule(pick(threshold, "threshold", 16.0, float, stored),
+                                    pick(compare, "compare", ">", str, stored),
+                                    pick(c_reference, "c_reference", False, bool, stored))
         fw = None
         if tilework is not None:
             fw = FrameWork.load(tilework)
@@ -426,7 +441,8 @@ class AdaptiveWork:
         return got
 
 
-def load_work(src, threshold: float = 16.0, compare: str = ">", c_reference: bool = False, **kw):
+def load_work(src, threshold: float | None = None, compare: str | None = None,
+              c_reference: bool | None = None, **kw):
     """A FrameWork (TileWork record) or an AdaptiveWork (AdaptiveTrace record), by content.
 
     ``.npz`` files with ``region_size`` are adaptive traces; objects with

@@ -44,10 +44,11 @@ def _work(spec: str, args=None):
 
 
 def _rule_args(p) -> None:
-    g = p.add_argument_group("adaptive traces (AdaptiveTrace .npz): the rule they were rendered with")
-    g.add_argument("--threshold", type=float, default=16.0, help="colour difference on 0-255 (default 16)")
-    g.add_argument("--compare", choices=COMPARES, default=">", help="'>' paper (default), '>=' C reference")
-    g.add_argument("--c-reference", action="store_true", help="corner values rounded to 8 bits")
+    g = p.add_argument_group("adaptive traces (AdaptiveTrace .npz): the rule they were rendered with "
+                             "(default: the rule the trace stores)")
+    g.add_argument("--threshold", type=float, default=None, help="colour difference on 0-255 (paper: 16)")
+    g.add_argument("--compare", choices=COMPARES, default=None, help="'>' paper, '>=' C reference")
+    g.add_argument("--c-reference", action="store_true", default=None, help="corner values rounded to 8 bits")
 
 
 def _ints(s: str) -> list[int]:

@@ -75,6 +75,7 @@ class AdaptiveTrace:
     Pixels, (h, w): ``traced`` bool; ``traced_level`` int8 (the level whose kernel call
     traced it, 0 first; -1 untraced); ``samples``, ``cells_visited``, ``cells_skipped``
     int32 (each traced ray's own work); ``colour`` float32 (h, w, 4) of traced pixels.
+    The rule: ``threshold``, ``compare``, ``metric``, ``c_reference``.
     """
 
     wmax: int
@@ -93,6 +94,10 @@ class AdaptiveTrace:
     cells_visited: np.ndarray
     cells_skipped: np.ndarray
     colour: np.ndarray
+    threshold: float = 16.0  # the rule that decided the splits
+    compare: str = ">"
+    metric: str = "maxdiff"
+    c_reference: bool = False  # corner values were 8-bit (the C reference's pixels)
     level_seconds: list = field(default_factory=list)
 
     _ARRAYS = ("region_size", "region_xy", "region_tile", "region_corners", "region_split",
@@ -104,14 +109,17 @@ class AdaptiveTrace:
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp.npz")
         np.savez(tmp, wmax=self.wmax, tile=self.tile, width=self.width, height=self.height,
-                 **{k: getattr(self, k) for k in self._ARRAYS})
+                 threshold=self.threshold, compare=self.compare, metric=self.metric,
+                 c_reference=self.c_reference, **{k: getattr(self, k) for k in self._ARRAYS})
         tmp.replace(path)
 
     @classmethod
     def load(cls, path: str | Path) -> "AdaptiveTrace":
         with np.load(path) as z:
             return cls(wmax=int(z["wmax"]), tile=int(z["tile"]), width=int(z["width"]),
-                       height=int(z["height"]), **{k: z[k] for k in cls._ARRAYS})
+                       height=int(z["height"]), threshold=float(z["threshold"]), compare=str(z["compare"]),
+                       metric=str(z["metric"]), c_reference=bool(z["c_reference"]),
+                       **{k: z[k] for k in cls._ARRAYS})
 
 
 def _difference(vals: np.ndarray, inside: np.ndarray, metric: str) -> np.ndarray:
@@ -271,7 +279,8 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
         samples=counters[:, 0].reshape(h, w), cells_visited=counters[:, 1].reshape(h, w),
         cells_skipped=counters[:, 2].reshape(h, w),
         colour=np.where(traced[:, None], rgba, 0).reshape(h, w, 4).astype(np.float32),
-        level_seconds=level_seconds)
+        threshold=float(adaptive.threshold), compare=adaptive.compare, metric=adaptive.metric,
+        c_reference=bool(scene.c_reference), level_seconds=level_seconds)
     stats = work.totals()
     stats.update(adaptive=dict(wmax=wmax, threshold=adaptive.threshold, compare=adaptive.compare,
                                metric=adaptive.metric, levels=len(level_seconds)),
