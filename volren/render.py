@@ -33,7 +33,7 @@ from .volume import Volume
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
 BLOCK_LEVEL = 3
 # Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the sampling step.
-PRE_LEAPS = 2
+PRE_LEAPS = 1
 # Pool size divisor for kernel calls that trace fewer rays than the pool holds.
 SMALL_POOL = 8
 SMALL_POOL_RAYS = 1
@@ -54,7 +54,7 @@ class RenderOptions:
     """
 
     tile: int = 8
-    batch_tiles: int = 32
+    batch_tiles: int = 64
     step: float = 1.0
     cutoff: float = 0.95
     octree: bool = True
