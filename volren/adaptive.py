@@ -151,43 +151,44 @@ def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = Fal
     """Recursive midpoint interpolation of untraced pixels (see the module docstring).
 
     ``values`` (h, w, C) float, meaningful where ``traced`` (h, w); returns a filled copy.
+
+    Level by level (region side ``b = wmax ... 2``, half side ``s = b / 2``), the points
+    of all regions at once form the grid of pixels at multiples of ``s``: corners at even
+    grid indices (known from the level above), edge midpoints (one odd index) get the mean
+    of their two corners, centres the mean of four; a corner past the image edge is the
+    region's own first row or column.  These are the bilinear blends at (1/2, 0),
+    (0, 1/2) and (1/2, 1/2).  Only untraced points are written.
     """
-    h, w = traced.shape
     out = np.array(values, np.float64)
-    known = traced.copy()
-    xs, ys = np.meshgrid(np.arange(0, w, wmax), np.arange(0, h, wmax))
-    boxes = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    known = np.array(traced, bool)
     b = wmax
     while b >= 2:
-        x, y = boxes[:, 0], boxes[:, 1]
-        # corners, a corner past the edge replaced by the region's own first row / column
-        x1 = np.where(x + b < w, x + b, x)
-        y1 = np.where(y + b < h, y + b, y)
-        c00, c10, c01, c11 = out[y, x], out[y, x1], out[y1, x], out[y1, x1]
-        half = b // 2
-        for i in (0, half, b):
-            for j in (0, half, b):
-                px, py = x + j, y + i
-                ok = (px < w) & (py < h)
-                px, py = px[ok], py[ok]
-                todo = ~known[py, px]
-                if not todo.any():
-                    continue
-                wj, wi = j / b, i / b
-                v = ((1 - wj) * (1 - wi) * c00[ok] + wj * (1 - wi) * c10[ok]
-                     + (1 - wj) * wi * c01[ok] + wj * wi * c11[ok])
-                if truncate:  # C's (int) of a non-negative blend of integer values
-                    v = np.floor(v + 1e-9)
-                out[py[todo], px[todo]] = v[todo]
-        # every untraced point of this level is now written: they count as known below
-        for i in (0, half, b):
-            for j in (0, half, b):
-                px, py = x + j, y + i
-                ok = (px < w) & (py < h)
-                known[py[ok], px[ok]] = True
-        boxes = np.concatenate([boxes + np.array([dx, dy]) for dy in (0, half) for dx in (0, half)])
-        boxes = boxes[(boxes[:, 0] < w) & (boxes[:, 1] < h)]
-        b = half
+        s = b // 2
+        g = out[::s, ::s]  # views: writes go to `out`
+        kg = known[::s, ::s]
+        gy, gx = kg.shape
+
+        def nb(idx, n):  # the corner after an odd index, or the region's own first one
+            return np.where(idx + 1 < n, idx + 1, idx - 1)
+
+        ox, oy = np.arange(1, gx, 2), np.arange(1, gy, 2)
+        ex, ey = np.arange(0, gx, 2), np.arange(0, gy, 2)
+        blends = []
+        if len(ox):  # midpoints of horizontal edges: even row, odd column
+            blends.append((np.ix_(ey, ox), 0.5 * (g[np.ix_(ey, ox - 1)] + g[np.ix_(ey, nb(ox, gx))])))
+        if len(oy):  # midpoints of vertical edges: odd row, even column
+            blends.append((np.ix_(oy, ex), 0.5 * (g[np.ix_(oy - 1, ex)] + g[np.ix_(nb(oy, gy), ex)])))
+        if len(ox) and len(oy):  # centres
+            y0, y1, x0, x1 = oy - 1, nb(oy, gy), ox - 1, nb(ox, gx)
+            blends.append((np.ix_(oy, ox), 0.25 * (g[np.ix_(y0, x0)] + g[np.ix_(y0, x1)]
+                                                   + g[np.ix_(y1, x0)] + g[np.ix_(y1, x1)])))
+        for idx, v in blends:
+            if truncate:  # C's (int) of a non-negative blend of integer values
+                v = np.floor(v + 1e-9)
+            todo = ~kg[idx]
+            g[idx] = np.where(todo[..., None], v, g[idx])
+            kg[idx] = True
+        b = s
     return out
 
 

@@ -35,8 +35,8 @@ BLOCK_LEVEL = 3
 # Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the sampling step.
 PRE_LEAPS = 1
 # Pool size divisor for kernel calls that trace fewer rays than the pool holds.
-SMALL_POOL = 8
-SMALL_POOL_RAYS = 1
+SMALL_POOL = 4
+SMALL_POOL_RAYS = 4
 # Coordinate clamp of the C reference: n - 1 - 1e-5 - 1/255 (DESIGN.md 3.1).
 C_CLAMP = 1e-5 + 1.0 / 255.0
 
