@@ -72,12 +72,28 @@ def test_each_pixel_traced_at_most_once(head2, head2_view, monkeypatch):
         return real(scene, cam, options, mask)
 
     monkeypatch.setattr(ad, "trace_pixels", spy)
-    f = ad.render_adaptive(head2, head2_view)
+    f = ad.render_adaptive_levels(head2, head2_view)
     total = np.sum([m.sum() for m in masks])
     union = np.any(masks, axis=0)
     assert total == union.sum() == f.work.totals()["rays_traced"]  # disjoint levels
     assert np.array_equal(union, f.trace.traced)
     assert len(masks) == 3  # wmax 4: levels of side 4, 2, 1 (one kernel call each)
+
+
+@need_data("head-scaleddown2.den")
+@pytest.mark.parametrize("cref", [False, True])
+def test_fused_levels_equal_host_driven_levels(head2, head2_cref, head2_view, cref):
+    """The one-call adaptive kernel against the host-driven reference, one call per level."""
+    scene = head2_cref if cref else head2
+    a = ad.AdaptiveOptions(compare=">=" if cref else ">")
+    fused = ad.render_adaptive(scene, head2_view, adaptive=a)
+    host = ad.render_adaptive_levels(scene, head2_view, adaptive=a)
+    assert np.array_equal(fused.rgba, host.rgba)
+    assert fused.work.totals() == host.work.totals()
+    for k in ad.AdaptiveTrace._ARRAYS:
+        assert np.array_equal(getattr(fused.trace, k), getattr(host.trace, k)), k
+    # every traced pixel was traced by exactly one level
+    assert np.array_equal(fused.trace.traced_level >= 0, fused.trace.traced)
 
 
 @need_data("head-scaleddown2.den")

@@ -36,7 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .render import Frame, RenderOptions, Scene, make_tilework, trace_pixels
+import jax
+
+from . import kernels
+from .render import (Frame, RenderOptions, Scene, kernel_inputs, make_tilework,
+                     trace_pixels)
 
 METRICS = ("maxdiff", "ciede2000")
 
@@ -192,14 +196,128 @@ def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = Fal
     return out
 
 
-def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
-                    adaptive: AdaptiveOptions | None = None) -> Frame:
-    """Render one frame with adaptive image sampling; ``frame.trace`` holds the record."""
+def _check(options, adaptive):
     options = options or RenderOptions()
     adaptive = adaptive or AdaptiveOptions()
-    wmax, tile = int(adaptive.wmax), int(options.tile)
-    if tile % wmax:
-        raise ValueError(f"wmax = {wmax} must divide the tile size {tile} (regions are aligned to tiles)")
+    if int(options.tile) % int(adaptive.wmax):
+        raise ValueError(f"wmax = {adaptive.wmax} must divide the tile size {options.tile} "
+                         "(regions are aligned to tiles)")
+    return options, adaptive
+
+
+def _splits(diff: np.ndarray, adaptive: AdaptiveOptions) -> np.ndarray:
+    if adaptive.threshold <= 0:
+        return np.ones(len(diff), bool)
+    return diff > adaptive.threshold if adaptive.compare == ">" else diff >= adaptive.threshold
+
+
+def _children(xy: np.ndarray, split: np.ndarray, first: int, b: int, w: int, h: int):
+    """Half-size children of the split regions that start inside the image, in row-major
+    order (y, then x), with the index of each one's parent region."""
+    half = b // 2
+    idx = first + np.flatnonzero(split)
+    kids = np.concatenate([xy[split] + np.array([dx, dy]) for dy in (0, half) for dx in (0, half)])
+    parent = np.tile(idx, 4)
+    keep = (kids[:, 0] < w) & (kids[:, 1] < h)
+    kids, parent = kids[keep], parent[keep]
+    order = np.lexsort((kids[:, 0], kids[:, 1]))
+    return kids[order], parent[order]
+
+
+def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions,
+            level_seconds, kernel_iters, t0) -> Frame:
+    """Fill the untraced pixels, sum the work per tile and build the frame's record.
+
+    ``rgba`` (npix, 4) float32 of traced pixels (0-1 colour), ``counters`` (npix, 4),
+    ``hit``/``traced`` bool (npix,), ``level_of`` int8 (npix,), ``regions``: per level
+    ``(b, xy (R, 2), split (R,), parent (R,))``.
+    """
+    w, h, tile, wmax = camera.width, camera.height, int(options.tile), int(adaptive.wmax)
+    values = rgba.reshape(h, w, 4).astype(np.float64)
+    scale = 255.0 if scene.c_reference else 1.0
+    image = (fill(values * scale, traced.reshape(h, w), wmax, truncate=scene.c_reference) / scale)
+    work = make_tilework(tile, counters.reshape(h, w, 4), hit.reshape(h, w), traced.reshape(h, w),
+                         ~traced.reshape(h, w))
+    region_xy = np.concatenate([r[1] for r in regions]).astype(np.int32)
+    tiles_x = -(-w // tile)
+    trace = AdaptiveTrace(
+        wmax=wmax, tile=tile, width=w, height=h,
+        region_size=np.concatenate([np.full(len(r[1]), r[0]) for r in regions]).astype(np.int32),
+        region_xy=region_xy,
+        region_tile=((region_xy[:, 1] // tile) * tiles_x + region_xy[:, 0] // tile).astype(np.int32),
+        region_corners=np.concatenate([region_corners(r[1], r[0], w, h) for r in regions]).astype(np.int64),
+        region_split=np.concatenate([r[2] for r in regions]).astype(bool),
+        region_parent=np.concatenate([r[3] for r in regions]).astype(np.int64),
+        traced=traced.reshape(h, w), traced_level=level_of.reshape(h, w),
+        samples=counters[:, 0].reshape(h, w), cells_visited=counters[:, 1].reshape(h, w),
+        cells_skipped=counters[:, 2].reshape(h, w),
+        colour=np.where(traced[:, None], rgba, 0).reshape(h, w, 4).astype(np.float32),
+        threshold=float(adaptive.threshold), compare=adaptive.compare, metric=adaptive.metric,
+        c_reference=bool(scene.c_reference), level_seconds=level_seconds)
+    stats = work.totals()
+    stats.update(adaptive=dict(wmax=wmax, threshold=adaptive.threshold, compare=adaptive.compare,
+                               metric=adaptive.metric, levels=len(regions)),
+                 kernel_iterations=int(kernel_iters), slots=options.slots,
+                 seconds=time.perf_counter() - t0, image=[h, w])
+    return Frame(rgba=image.astype(np.float32), work=work, stats=stats, c_reference=scene.c_reference,
+                 trace=trace)
+
+
+def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
+                    adaptive: AdaptiveOptions | None = None) -> Frame:
+    """Render one frame with adaptive image sampling; ``frame.trace`` holds the record.
+
+    All refinement levels run in one jitted call (:func:`volren.kernels.render_adaptive_frame`:
+    tracing and split decisions on the device, one pass of the ray pool per level); only
+    the fill and the record are built on the host.  The CIEDE2000 metric, which needs
+    colour-science, takes :func:`render_adaptive_levels`.
+    """
+    options, adaptive = _check(options, adaptive)
+    if adaptive.metric != "maxdiff":
+        return render_adaptive_levels(scene, camera, options, adaptive)
+    t0 = time.perf_counter()
+    args, static, camera = kernel_inputs(scene, camera, options)
+    adapt = dict(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
+                 round8=np.bool_(scene.c_reference))
+    static = dict(static, wmax=int(adaptive.wmax))
+    out = jax.device_get(kernels.render_adaptive_frame(*args[:-1], adapt, **static))
+    w, h = camera.width, camera.height
+    rows = np.asarray(out["out"])
+    rgba = np.array(out["rgba"], np.float32)
+    if scene.c_reference:  # the C reference stores round(c_ray) per pixel
+        rgba[:, :3] = np.floor(rows[:, :3] + 0.5) / 255.0
+    traced = np.asarray(out["traced"])
+    counters = rows[:, 4:8].astype(np.int32)
+    regions, first, b = [], 0, int(adaptive.wmax)
+    parent_of = None
+    for grid, split in zip(out["regions"], out["splits"]):
+        grid, split = np.asarray(grid), np.asarray(split)
+        ys, xs = np.nonzero(grid)
+        xy = np.stack([xs, ys], axis=1) * b
+        if parent_of is None:
+            parent = np.full(len(xy), -1)
+        else:
+            parent = parent_of[ys // 2, xs // 2]
+        index = np.full(grid.shape, -1)
+        index[ys, xs] = first + np.arange(len(xy))
+        parent_of = index
+        regions.append((b, xy, split[ys, xs], parent))
+        first += len(xy)
+        b //= 2
+    iters = np.asarray(out["iterations"])
+    return _finish(scene, camera, options, adaptive, rgba, counters, np.asarray(out["hit"]) & traced,
+                   traced, np.asarray(out["level"]), regions, [], iters.sum(), t0)
+
+
+def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None = None,
+                           adaptive: AdaptiveOptions | None = None) -> Frame:
+    """The same frame driven from the host: one :func:`trace_pixels` call per level.
+
+    The straightforward reference of :func:`render_adaptive` (tests compare the two
+    exactly), and the path for the CIEDE2000 metric.
+    """
+    options, adaptive = _check(options, adaptive)
+    wmax = int(adaptive.wmax)
     t0 = time.perf_counter()
     w, h = camera.width, camera.height
     n = w * h
@@ -208,13 +326,10 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     rgba = np.zeros((n, 4), np.float32)
     counters = np.zeros((n, 4), np.int32)
     hit = np.zeros(n, bool)
-    tiles_x = -(-w // tile)
-
     xs, ys = np.meshgrid(np.arange(0, w, wmax), np.arange(0, h, wmax))
     xy = np.stack([xs.ravel(), ys.ravel()], axis=1)
     parent = np.full(len(xy), -1)
-    regs = dict(size=[], xy=[], corners=[], split=[], parent=[])
-    b, level, first_region = wmax, 0, 0
+    regions, b, level, first = [], wmax, 0, 0
     kernel_iters, level_seconds = 0, []
     while len(xy):
         corners = region_corners(xy, b, w, h)
@@ -231,60 +346,18 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
             hit[want] = out["hit"].reshape(n)[want]
             traced |= want
             level_of[want] = level
-        inside = corners >= 0
         if b > 1:
             vals = rgba[np.maximum(corners, 0), :3].astype(np.float64) * 255.0
             if scene.c_reference:  # the C reference compares its 8-bit pixels
                 vals = np.rint(vals)
-            diff = _difference(vals, inside, adaptive.metric)
-            if adaptive.threshold <= 0:
-                split = np.ones(len(xy), bool)
-            elif adaptive.compare == ">":
-                split = diff > adaptive.threshold
-            else:
-                split = diff >= adaptive.threshold
+            split = _splits(_difference(vals, corners >= 0, adaptive.metric), adaptive)
         else:
             split = np.zeros(len(xy), bool)
-        regs["size"].append(np.full(len(xy), b))
-        regs["xy"].append(xy)
-        regs["corners"].append(corners)
-        regs["split"].append(split)
-        regs["parent"].append(parent)
-        idx = first_region + np.flatnonzero(split)
-        first_region += len(xy)
-        half = b // 2
-        kids = [xy[split] + np.array([dx, dy]) for dy in (0, half) for dx in (0, half)]
-        xy = np.concatenate(kids) if b > 1 else np.zeros((0, 2), int)
-        # drop children that start outside the image (their corners all lie outside)
-        keep = (xy[:, 0] < w) & (xy[:, 1] < h)
-        parent = np.tile(idx, 4)[keep]
-        xy = xy[keep]
-        b, level = half, level + 1
-
-    values = rgba.reshape(h, w, 4).astype(np.float64)
-    scale = 255.0 if scene.c_reference else 1.0
-    filled = fill(values * scale, traced.reshape(h, w), wmax, truncate=scene.c_reference) / scale
-    image = filled.astype(np.float32)
-    interpolated = ~traced
-    work = make_tilework(tile, counters.reshape(h, w, 4), hit.reshape(h, w), traced.reshape(h, w),
-                         interpolated.reshape(h, w))
-    seconds = time.perf_counter() - t0
-    region_xy = np.concatenate(regs["xy"]).astype(np.int32)
-    trace = AdaptiveTrace(
-        wmax=wmax, tile=tile, width=w, height=h,
-        region_size=np.concatenate(regs["size"]).astype(np.int32), region_xy=region_xy,
-        region_tile=((region_xy[:, 1] // tile) * tiles_x + region_xy[:, 0] // tile).astype(np.int32),
-        region_corners=np.concatenate(regs["corners"]).astype(np.int64),
-        region_split=np.concatenate(regs["split"]), region_parent=np.concatenate(regs["parent"]).astype(np.int64),
-        traced=traced.reshape(h, w), traced_level=level_of.reshape(h, w),
-        samples=counters[:, 0].reshape(h, w), cells_visited=counters[:, 1].reshape(h, w),
-        cells_skipped=counters[:, 2].reshape(h, w),
-        colour=np.where(traced[:, None], rgba, 0).reshape(h, w, 4).astype(np.float32),
-        threshold=float(adaptive.threshold), compare=adaptive.compare, metric=adaptive.metric,
-        c_reference=bool(scene.c_reference), level_seconds=level_seconds)
-    stats = work.totals()
-    stats.update(adaptive=dict(wmax=wmax, threshold=adaptive.threshold, compare=adaptive.compare,
-                               metric=adaptive.metric, levels=len(level_seconds)),
-                 kernel_iterations=kernel_iters, slots=options.slots, seconds=seconds,
-                 image=[h, w])
-    return Frame(rgba=image, work=work, stats=stats, c_reference=scene.c_reference, trace=trace)
+        regions.append((b, xy, split, parent))
+        if b == 1:
+            break
+        xy, parent = _children(xy, split, first, b, w, h)
+        first += len(regions[-1][1])
+        b, level = b // 2, level + 1
+    return _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions,
+                   level_seconds, kernel_iters, t0)

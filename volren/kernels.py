@@ -28,6 +28,7 @@ opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index.
 from __future__ import annotations
 
 from functools import partial
+from functools import reduce as functools_reduce
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +41,9 @@ from .camera import pixel_rays
 # is visited once more rather than risk skipping one just past it (float32 positions of
 # a few hundred voxels carry ~1e-4 of error).
 LEAP_EPS = 2e-3
+# Once the queue is empty and at most 1/TAIL_SHRINK of the pool is live, the live rays
+# move to a pool that much smaller.
+TAIL_SHRINK = 8
 
 
 def pack_voxels(opacity, normal_code, colour_index) -> np.ndarray:
@@ -161,6 +165,235 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
     return lo, hi_k, overflow
 
 
+def _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, *,
+            width, height, tile, vol_shape, top, coloured, block_size, footprint, pre_leaps):
+    """The frame's per-pixel set-up, and ``run(pixel_mask, out, slots)`` that traces rays.
+
+    Traced inside the jitted entry points.  ``run`` queues the wanted rays of
+    ``pixel_mask`` (bool (npix,)) in tile order, marches them in a pool of ``slots`` and
+    writes each finished ray's row into ``out`` (float32 (npix, 8): c_ray (0-255 scale) x 3,
+    opacity, samples, cells visited, cells skipped, stopped early); it returns
+    ``(out, iterations)``.
+    """
+    mx, my, mz = vol_shape
+    cx, cy = mx - 1, my - 1
+    npix = width * height
+    f32 = jnp.float32
+    n_chan = 3 if coloured else 1
+
+    # -- ray setup for every pixel, and the queue of rays worth tracing -------------------
+    j, i = jnp.divmod(jnp.arange(npix, dtype=jnp.int32), width)
+    start, direc, k0, k1 = pixel_rays(cam, i, j, vol_shape, jnp, f32)
+    # per-axis rows (structure of arrays) for the refill's gathers
+    start, direc = [start[:, ax] for ax in range(3)], [direc[:, ax] for ax in range(3)]
+    hit = k0 <= k1
+    tiles_x = -(-width // tile)
+    pix_tile = (j // tile) * tiles_x + i // tile
+    # tiles that see no occupied block are not traced; the others start and end their
+    # rays at the first and last sample that can meet one (orthographic views)
+    kmin_t, kmax_t, overflow = _project_blocks(blocks, block_size, cam, vol_shape, width, height,
+                                               tile, footprint)
+    use_blocks = jnp.asarray(opts["skip_tiles"], bool) & (jnp.asarray(cam["persp"]) == 0) & ~overflow
+    sees = jnp.where(use_blocks, kmin_t <= kmax_t, True)
+    k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
+    k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
+    wanted = hit & tile_mask[pix_tile] & sees[pix_tile] & (k0 <= k1)
+    step = jnp.asarray(cam["step"], f32)
+    cutoff = jnp.asarray(opts["cutoff"], f32)
+    use_octree = jnp.asarray(opts["octree"], bool)
+    clamp_hi = jnp.asarray(opts["clamp"], f32)
+    cue_k = jnp.asarray(opts["cue"], f32) * step / jnp.asarray(opts["cue_depth"], f32)
+    colour_lut = colour_lut.T  # per-channel rows gather faster than (256, 3) rows
+    # Opacity per unit length is defined at 1-voxel spacing: correct it for other steps.
+    unit_step = step == 1
+
+
+    def run(pixel_mask, out, slots):
+        order = jnp.asarray(tile_pixels(width, height, tile))[tile_order].reshape(-1)
+        want = wanted & pixel_mask
+        valid = (order < npix) & want[jnp.minimum(order, npix - 1)]
+        # compact the wanted rays, keeping tile order (a prefix sum and a scatter: cheaper
+        # than jnp.nonzero on CPU)
+        rank = lax.associative_scan(jnp.add, valid.astype(jnp.int32)) - 1
+        n_queue = rank[-1] + 1
+        queue = jnp.zeros(order.shape[0], jnp.int32).at[jnp.where(valid, rank, order.shape[0])].set(
+            order, mode="drop")
+
+        def refill(s):
+            rid = s["rid"]
+            empty = rid >= npix
+            rank = jnp.cumsum(empty, dtype=jnp.int32) - 1
+            qi = s["qptr"] + rank
+            take = empty & (qi < n_queue)
+            new = queue[jnp.minimum(qi, queue.shape[0] - 1)]
+            s = dict(s)
+            s["rid"] = jnp.where(take, new, rid)
+            s["k"] = jnp.where(take, k0[new], s["k"])
+            s["k1"] = jnp.where(take, k1[new], s["k1"])
+            for ax in range(3):
+                s["o%d" % ax] = jnp.where(take, start[ax].at[new].get(mode="promise_in_bounds"), s["o%d" % ax])
+                s["d%d" % ax] = jnp.where(take, direc[ax].at[new].get(mode="promise_in_bounds"), s["d%d" % ax])
+            for ch in range(n_chan):
+                s["c%d" % ch] = jnp.where(take, 0.0, s["c%d" % ch])
+            s["a"] = jnp.where(take, 0.0, s["a"])
+            for name in ("ns", "nv", "nk"):
+                s[name] = jnp.where(take, 0, s[name])
+            s["qptr"] = s["qptr"] + jnp.sum(take, dtype=jnp.int32)
+            # Materialise the refilled state: otherwise XLA fuses the refill into every
+            # consumer below and recomputes it once per gathered corner.
+            return lax.optimization_barrier(s)
+
+        def locate(s):
+            """Sample position of each slot, its corner cell and the octree's verdict there."""
+            k = s["k"]
+            kf = k.astype(f32)
+            ks = kf * step
+            p = [s["o%d" % ax] + ks * s["d%d" % ax] for ax in range(3)]
+            pc, i0, fr = corner_cell(p, clamp_hi, vol_shape)
+            cell = (i0[2] * cy + i0[1]) * cx + i0[0]
+            lvl = jnp.where(use_octree, empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
+            return k, kf, p, fr, i0, lvl
+
+        def leap_to(s, k, kf, p, i0, lvl):
+            """First sample index past the empty cube of level ``lvl`` that holds cell ``i0``."""
+            lv = jnp.maximum(lvl, 0)
+            size = (1 << lv).astype(f32)
+            t_exit = jnp.inf
+            for ax in range(3):
+                d = s["d%d" % ax]
+                lo = ((i0[ax] >> lv) << lv).astype(f32)
+                bound = jnp.where(d > 0, lo + size, lo)
+                tiny = jnp.abs(d) < 1e-12
+                t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d)))
+            k_exit = kf + t_exit / step
+            return jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
+
+        def visit(s, live, lvl):
+            """Count one octree descent per live slot (see TileWork.cells_visited)."""
+            visits = jnp.where(lvl >= 0, top - lvl + 1, top + 1)
+            s["nv"] = s["nv"] + jnp.where(live & use_octree, visits, 0)
+            s["nk"] = s["nk"] + (live & (lvl >= 0)).astype(jnp.int32)
+
+        def pre_leap(s):
+            """A cheap step that only leaps: slots in empty space advance, others wait."""
+            s = dict(s)
+            live = (s["rid"] < npix) & (s["k"] <= s["k1"])
+            k, kf, p, _, i0, lvl = locate(s)
+            leap = live & (lvl >= 0)
+            s["k"] = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), k)
+            visit(s, leap, lvl)
+            return s
+
+        def prepare(s):
+            """Refill, leap-only sub-steps, then locate the next sample of every slot.
+
+            The located sample (cell, fractions, octree level) is loop-carried state, so the
+            gathers of the next iteration read materialised arrays: computed in the same
+            iteration, XLA would fuse the whole chain of producers (refill, leaps) into each
+            of the 8 gathers and recompute it per corner.
+            """
+            s = refill(s)
+            for _ in range(pre_leaps):
+                s = pre_leap(s)
+            k, kf, p, fr, i0, lvl = locate(s)
+            s = dict(s)
+            s["lvl"] = lvl
+            s["base"] = (i0[2] * my + i0[1]) * mx + i0[0]
+            for ax in range(3):
+                s["p%d" % ax], s["fr%d" % ax], s["i%d" % ax] = p[ax], fr[ax], i0[ax]
+            return s
+
+        def march(s):
+            live = (s["rid"] < npix) & (s["k"] <= s["k1"])
+            k, lvl, base = s["k"], s["lvl"], s["base"]
+            kf = k.astype(f32)
+            p = [s["p%d" % ax] for ax in range(3)]
+            fr = [s["fr%d" % ax] for ax in range(3)]
+            i0 = [s["i%d" % ax] for ax in range(3)]
+            leap = live & (lvl >= 0)
+            sample = live & (lvl < 0)
+
+            # trilinear resampling of opacity and shade (x colour): 8 gathers of (B,)
+            a_s = 0.0
+            c_acc = [0.0] * n_chan
+            for w, off in zip(corner_weights(fr), _corner_offsets(mx, my)):
+                v = packed.at[base + int(off)].get(mode="promise_in_bounds")
+                wa = w * (v & 255).astype(f32)
+                a_s = a_s + wa
+                ws = wa * table.at[(v >> 8) & 8191].get(mode="promise_in_bounds")
+                if coloured:
+                    ci = (v >> 21) & 255
+                    for ch in range(3):
+                        c_acc[ch] = c_acc[ch] + ws * colour_lut[ch][ci]
+                else:
+                    c_acc[0] = c_acc[0] + ws
+            a_s = a_s / 255.0
+            cue_f = (1.0 - cue_k * kf) / 255.0
+            c_s = [c * cue_f for c in c_acc]
+            a_corr = 1.0 - jnp.power(jnp.clip(1.0 - a_s, 0.0, 1.0), step)
+            scale = jnp.where(unit_step, 1.0, jnp.where(a_s > 0, a_corr / jnp.where(a_s > 0, a_s, 1.0), 0.0))
+            a_s = jnp.where(unit_step, a_s, a_corr)
+
+            trans = 1.0 - s["a"]
+            s = dict(s)
+            for ch in range(n_chan):
+                s["c%d" % ch] = jnp.where(sample, s["c%d" % ch] + c_s[ch] * scale * trans, s["c%d" % ch])
+            a = jnp.where(sample, s["a"] + a_s * trans, s["a"])
+            k_new = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), jnp.where(sample, k + 1, k))
+            visit(s, live, lvl)
+            live = s["rid"] < npix
+            s["a"], s["k"] = a, k_new
+            s["ns"] = s["ns"] + sample.astype(jnp.int32)
+
+            done = live & ((k_new > s["k1"]) | (a > cutoff))
+            early = done & (a > cutoff) & (k_new <= s["k1"])
+            cols = [s["c%d" % (ch if coloured else 0)] for ch in range(3)]
+            rows = jnp.stack(cols + [a, s["ns"].astype(f32), s["nv"].astype(f32), s["nk"].astype(f32),
+                                     early.astype(f32)], axis=1)
+            s["out"] = s["out"].at[jnp.where(done, s["rid"], npix)].set(rows, mode="drop")
+            s["rid"] = jnp.where(done, npix, s["rid"])
+            s["iters"] = s["iters"] + 1
+            return s
+
+        def cond(s):
+            return (s["qptr"] < n_queue) | jnp.any(s["rid"] < npix)
+
+        init = dict(
+            qptr=jnp.int32(0), iters=jnp.int32(0),
+            rid=jnp.full(slots, npix, jnp.int32), k=jnp.zeros(slots, jnp.int32),
+            k1=jnp.zeros(slots, jnp.int32), a=jnp.zeros(slots, f32),
+            ns=jnp.zeros(slots, jnp.int32), nv=jnp.zeros(slots, jnp.int32), nk=jnp.zeros(slots, jnp.int32),
+            out=out)
+        for ax in range(3):
+            init["o%d" % ax] = jnp.zeros(slots, f32)
+            init["d%d" % ax] = jnp.zeros(slots, f32)
+        for ch in range(n_chan):
+            init["c%d" % ch] = jnp.zeros(slots, f32)
+        init["lvl"] = jnp.zeros(slots, jnp.int32)
+        init["base"] = jnp.zeros(slots, jnp.int32)
+        for ax in range(3):
+            init["p%d" % ax] = jnp.zeros(slots, f32)
+            init["fr%d" % ax] = jnp.zeros(slots, f32)
+            init["i%d" % ax] = jnp.zeros(slots, jnp.int32)
+        # Stage 1: the full pool, until the queue is empty and few slots are live.  Then
+        # the live slots move into a pool TAIL_SHRINK times smaller that runs the longest
+        # rays to their end: tail iterations cost in proportion to the pool, not to the
+        # rays still live.
+        small = max(1, slots // TAIL_SHRINK)
+        n_live = lambda s: jnp.sum(s["rid"] < npix, dtype=jnp.int32)
+        stage1 = lambda s: (s["qptr"] < n_queue) | (n_live(s) > small)
+        s1 = lax.while_loop(stage1, lambda s: prepare(march(s)), prepare(init))
+        if small == slots:
+            return s1["out"], s1["iters"]
+        keep = jnp.argsort(s1["rid"] >= npix, stable=True)[:small]  # live slots first
+        s2 = {k: (v[keep] if getattr(v, "shape", ()) == (slots,) else v) for k, v in s1.items()}
+        final = lax.while_loop(cond, lambda s: prepare(march(s)), s2)
+        return final["out"], final["iters"]
+
+    setup = dict(hit=hit, wanted=wanted, tiles_seen=sees, block_overflow=overflow, npix=npix)
+    return setup, run
+
+
 @partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
                                    "coloured", "block_size", "footprint", "pre_leaps"))
 def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
@@ -188,208 +421,90 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
     (samples, cells visited, cells skipped, stopped early), ``hit`` bool (height, width)
     ray meets the volume box, ``traced`` bool (height, width), ``iterations`` int32.
     """
-    mx, my, mz = vol_shape
-    cx, cy = mx - 1, my - 1
+    setup, run = _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
+                         width=width, height=height, tile=tile, vol_shape=vol_shape, top=top,
+                         coloured=coloured, block_size=block_size, footprint=footprint,
+                         pre_leaps=pre_leaps)
     npix = width * height
-    f32 = jnp.float32
-    n_chan = 3 if coloured else 1
-
-    # -- ray setup for every pixel, and the queue of rays worth tracing -------------------
-    j, i = jnp.divmod(jnp.arange(npix, dtype=jnp.int32), width)
-    start, direc, k0, k1 = pixel_rays(cam, i, j, vol_shape, jnp, f32)
-    # per-axis rows (structure of arrays) for the refill's gathers
-    start, direc = [start[:, ax] for ax in range(3)], [direc[:, ax] for ax in range(3)]
-    hit = k0 <= k1
-    tiles_x = -(-width // tile)
-    pix_tile = (j // tile) * tiles_x + i // tile
-    # tiles that see no occupied block are not traced; the others start and end their
-    # rays at the first and last sample that can meet one (orthographic views)
-    kmin_t, kmax_t, overflow = _project_blocks(blocks, block_size, cam, vol_shape, width, height,
-                                               tile, footprint)
-    use_blocks = jnp.asarray(opts["skip_tiles"], bool) & (jnp.asarray(cam["persp"]) == 0) & ~overflow
-    sees = jnp.where(use_blocks, kmin_t <= kmax_t, True)
-    k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
-    k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    want = hit & tile_mask[pix_tile] & sees[pix_tile] & (k0 <= k1) & pixel_mask
-    order = jnp.asarray(tile_pixels(width, height, tile))[tile_order].reshape(-1)
-    valid = (order < npix) & want[jnp.minimum(order, npix - 1)]
-    # compact the wanted rays, keeping tile order (a prefix sum and a scatter: cheaper
-    # than jnp.nonzero on CPU)
-    rank = lax.associative_scan(jnp.add, valid.astype(jnp.int32)) - 1
-    n_queue = rank[-1] + 1
-    queue = jnp.zeros(order.shape[0], jnp.int32).at[jnp.where(valid, rank, order.shape[0])].set(
-        order, mode="drop")
-
-    step = jnp.asarray(cam["step"], f32)
-    cutoff = jnp.asarray(opts["cutoff"], f32)
-    use_octree = jnp.asarray(opts["octree"], bool)
-    clamp_hi = jnp.asarray(opts["clamp"], f32)
-    cue_k = jnp.asarray(opts["cue"], f32) * step / jnp.asarray(opts["cue_depth"], f32)
-    colour_lut = colour_lut.T  # per-channel rows gather faster than (256, 3) rows
-    # Opacity per unit length is defined at 1-voxel spacing: correct it for other steps.
-    unit_step = step == 1
-
-    def refill(s):
-        rid = s["rid"]
-        empty = rid >= npix
-        rank = jnp.cumsum(empty, dtype=jnp.int32) - 1
-        qi = s["qptr"] + rank
-        take = empty & (qi < n_queue)
-        new = queue[jnp.minimum(qi, queue.shape[0] - 1)]
-        s = dict(s)
-        s["rid"] = jnp.where(take, new, rid)
-        s["k"] = jnp.where(take, k0[new], s["k"])
-        s["k1"] = jnp.where(take, k1[new], s["k1"])
-        for ax in range(3):
-            s["o%d" % ax] = jnp.where(take, start[ax].at[new].get(mode="promise_in_bounds"), s["o%d" % ax])
-            s["d%d" % ax] = jnp.where(take, direc[ax].at[new].get(mode="promise_in_bounds"), s["d%d" % ax])
-        for ch in range(n_chan):
-            s["c%d" % ch] = jnp.where(take, 0.0, s["c%d" % ch])
-        s["a"] = jnp.where(take, 0.0, s["a"])
-        for name in ("ns", "nv", "nk"):
-            s[name] = jnp.where(take, 0, s[name])
-        s["qptr"] = s["qptr"] + jnp.sum(take, dtype=jnp.int32)
-        # Materialise the refilled state: otherwise XLA fuses the refill into every
-        # consumer below and recomputes it once per gathered corner.
-        return lax.optimization_barrier(s)
-
-    def locate(s):
-        """Sample position of each slot, its corner cell and the octree's verdict there."""
-        k = s["k"]
-        kf = k.astype(f32)
-        ks = kf * step
-        p = [s["o%d" % ax] + ks * s["d%d" % ax] for ax in range(3)]
-        pc, i0, fr = corner_cell(p, clamp_hi, vol_shape)
-        cell = (i0[2] * cy + i0[1]) * cx + i0[0]
-        lvl = jnp.where(use_octree, empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
-        return k, kf, p, fr, i0, lvl
-
-    def leap_to(s, k, kf, p, i0, lvl):
-        """First sample index past the empty cube of level ``lvl`` that holds cell ``i0``."""
-        lv = jnp.maximum(lvl, 0)
-        size = (1 << lv).astype(f32)
-        t_exit = jnp.inf
-        for ax in range(3):
-            d = s["d%d" % ax]
-            lo = ((i0[ax] >> lv) << lv).astype(f32)
-            bound = jnp.where(d > 0, lo + size, lo)
-            tiny = jnp.abs(d) < 1e-12
-            t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d)))
-        k_exit = kf + t_exit / step
-        return jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
-
-    def visit(s, live, lvl):
-        """Count one octree descent per live slot (see TileWork.cells_visited)."""
-        visits = jnp.where(lvl >= 0, top - lvl + 1, top + 1)
-        s["nv"] = s["nv"] + jnp.where(live & use_octree, visits, 0)
-        s["nk"] = s["nk"] + (live & (lvl >= 0)).astype(jnp.int32)
-
-    def pre_leap(s):
-        """A cheap step that only leaps: slots in empty space advance, others wait."""
-        s = dict(s)
-        live = (s["rid"] < npix) & (s["k"] <= s["k1"])
-        k, kf, p, _, i0, lvl = locate(s)
-        leap = live & (lvl >= 0)
-        s["k"] = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), k)
-        visit(s, leap, lvl)
-        return s
-
-    def prepare(s):
-        """Refill, leap-only sub-steps, then locate the next sample of every slot.
-
-        The located sample (cell, fractions, octree level) is loop-carried state, so the
-        gathers of the next iteration read materialised arrays: computed in the same
-        iteration, XLA would fuse the whole chain of producers (refill, leaps) into each
-        of the 8 gathers and recompute it per corner.
-        """
-        s = refill(s)
-        for _ in range(pre_leaps):
-            s = pre_leap(s)
-        k, kf, p, fr, i0, lvl = locate(s)
-        s = dict(s)
-        s["lvl"] = lvl
-        s["base"] = (i0[2] * my + i0[1]) * mx + i0[0]
-        for ax in range(3):
-            s["p%d" % ax], s["fr%d" % ax], s["i%d" % ax] = p[ax], fr[ax], i0[ax]
-        return s
-
-    def march(s):
-        live = (s["rid"] < npix) & (s["k"] <= s["k1"])
-        k, lvl, base = s["k"], s["lvl"], s["base"]
-        kf = k.astype(f32)
-        p = [s["p%d" % ax] for ax in range(3)]
-        fr = [s["fr%d" % ax] for ax in range(3)]
-        i0 = [s["i%d" % ax] for ax in range(3)]
-        leap = live & (lvl >= 0)
-        sample = live & (lvl < 0)
-
-        # trilinear resampling of opacity and shade (x colour): 8 gathers of (B,)
-        a_s = 0.0
-        c_acc = [0.0] * n_chan
-        for w, off in zip(corner_weights(fr), _corner_offsets(mx, my)):
-            v = packed.at[base + int(off)].get(mode="promise_in_bounds")
-            wa = w * (v & 255).astype(f32)
-            a_s = a_s + wa
-            ws = wa * table.at[(v >> 8) & 8191].get(mode="promise_in_bounds")
-            if coloured:
-                ci = (v >> 21) & 255
-                for ch in range(3):
-                    c_acc[ch] = c_acc[ch] + ws * colour_lut[ch][ci]
-            else:
-                c_acc[0] = c_acc[0] + ws
-        a_s = a_s / 255.0
-        cue_f = (1.0 - cue_k * kf) / 255.0
-        c_s = [c * cue_f for c in c_acc]
-        a_corr = 1.0 - jnp.power(jnp.clip(1.0 - a_s, 0.0, 1.0), step)
-        scale = jnp.where(unit_step, 1.0, jnp.where(a_s > 0, a_corr / jnp.where(a_s > 0, a_s, 1.0), 0.0))
-        a_s = jnp.where(unit_step, a_s, a_corr)
-
-        trans = 1.0 - s["a"]
-        s = dict(s)
-        for ch in range(n_chan):
-            s["c%d" % ch] = jnp.where(sample, s["c%d" % ch] + c_s[ch] * scale * trans, s["c%d" % ch])
-        a = jnp.where(sample, s["a"] + a_s * trans, s["a"])
-        k_new = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), jnp.where(sample, k + 1, k))
-        visit(s, live, lvl)
-        live = s["rid"] < npix
-        s["a"], s["k"] = a, k_new
-        s["ns"] = s["ns"] + sample.astype(jnp.int32)
-
-        done = live & ((k_new > s["k1"]) | (a > cutoff))
-        early = done & (a > cutoff) & (k_new <= s["k1"])
-        cols = [s["c%d" % (ch if coloured else 0)] for ch in range(3)]
-        rows = jnp.stack(cols + [a, s["ns"].astype(f32), s["nv"].astype(f32), s["nk"].astype(f32),
-                                 early.astype(f32)], axis=1)
-        s["out"] = s["out"].at[jnp.where(done, s["rid"], npix)].set(rows, mode="drop")
-        s["rid"] = jnp.where(done, npix, s["rid"])
-        s["iters"] = s["iters"] + 1
-        return s
-
-    def cond(s):
-        return (s["qptr"] < n_queue) | jnp.any(s["rid"] < npix)
-
-    init = dict(
-        qptr=jnp.int32(0), iters=jnp.int32(0),
-        rid=jnp.full(slots, npix, jnp.int32), k=jnp.zeros(slots, jnp.int32),
-        k1=jnp.zeros(slots, jnp.int32), a=jnp.zeros(slots, f32),
-        ns=jnp.zeros(slots, jnp.int32), nv=jnp.zeros(slots, jnp.int32), nk=jnp.zeros(slots, jnp.int32),
-        out=jnp.zeros((npix, 8), f32))
-    for ax in range(3):
-        init["o%d" % ax] = jnp.zeros(slots, f32)
-        init["d%d" % ax] = jnp.zeros(slots, f32)
-    for ch in range(n_chan):
-        init["c%d" % ch] = jnp.zeros(slots, f32)
-    init["lvl"] = jnp.zeros(slots, jnp.int32)
-    init["base"] = jnp.zeros(slots, jnp.int32)
-    for ax in range(3):
-        init["p%d" % ax] = jnp.zeros(slots, f32)
-        init["fr%d" % ax] = jnp.zeros(slots, f32)
-        init["i%d" % ax] = jnp.zeros(slots, jnp.int32)
-    final = lax.while_loop(cond, lambda s: prepare(march(s)), prepare(init))
-    out = final["out"]
-    traced = want  # every wanted ray entered the queue and was traced
+    out, iters = run(pixel_mask, jnp.zeros((npix, 8), jnp.float32), slots)
+    traced = setup["wanted"] & pixel_mask  # every wanted ray entered the queue and was traced
     rgba = jnp.concatenate([out[:, :3] / 255.0, out[:, 3:4]], axis=1)
+    hit = setup["hit"]
     return dict(rgba=rgba.reshape(height, width, 4),
                 counters=out[:, 4:8].astype(jnp.int32).reshape(height, width, 4),
                 hit=hit.reshape(height, width), traced=traced.reshape(height, width),
-                iterations=final["iters"], tiles_seen=sees, block_overflow=overflow)
+                iterations=iters, tiles_seen=setup["tiles_seen"], block_overflow=setup["block_overflow"])
+
+
+def _region_grid(height: int, width: int, b: int) -> tuple[int, int]:
+    """Regions of side ``b`` that start inside the image: (rows, columns)."""
+    return -(-height // b), -(-width // b)
+
+
+@partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
+                                   "coloured", "block_size", "footprint", "pre_leaps", "wmax"))
+def render_adaptive_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order,
+                          tile_mask, adapt, *, width, height, tile, slots, vol_shape, top, coloured,
+                          block_size, footprint, pre_leaps, wmax):
+    """Adaptive image sampling in one call: every refinement level on the device.
+
+    Level by level (region side ``b = wmax ... 1``) it traces, in one pass of the ray
+    pool, the corners of the level's regions not traced yet, then decides on the device
+    which regions split (colour difference of their in-image corners, max over channels
+    of max - min on the 0-255 scale, against ``adapt["threshold"]``; ``adapt["ge"]`` for
+    ``>=``; ``adapt["round8"]`` compares 8-bit values; threshold <= 0 splits all).  The
+    same rules as :func:`volren.adaptive.render_adaptive_levels`, which drives
+    :func:`render_frame` from the host one level at a time and is its reference.
+
+    Returns dict: ``out`` float32 (npix, 8) rows of traced pixels (see ``_tracer``),
+    ``traced`` bool (npix,), ``level`` int8 (npix,) the level that traced each pixel (-1
+    none), ``hit`` bool (npix,), ``regions`` and ``splits``: per level, bool grids of the
+    regions examined and of those that split, ``iterations`` per level.
+    """
+    setup, run = _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
+                         width=width, height=height, tile=tile, vol_shape=vol_shape, top=top,
+                         coloured=coloured, block_size=block_size, footprint=footprint,
+                         pre_leaps=pre_leaps)
+    npix = width * height
+    out = jnp.zeros((npix, 8), jnp.float32)
+    traced = jnp.zeros(npix, bool)
+    level_of = jnp.full(npix, -1, jnp.int8)
+    thr = jnp.asarray(adapt["threshold"], jnp.float32)
+    ge = jnp.asarray(adapt["ge"], bool)
+    round8 = jnp.asarray(adapt["round8"], bool)
+    b, level = wmax, 0
+    regions = jnp.ones(_region_grid(height, width, b), bool)
+    region_list, split_list, iters = [], [], []
+    while True:
+        ry, rx = regions.shape
+        # corners (ry + 1, rx + 1): those of any examined region around them
+        pad = jnp.pad(regions, 1)
+        corner = pad[:-1, :-1] | pad[:-1, 1:] | pad[1:, :-1] | pad[1:, 1:]
+        mask = jnp.zeros((height, width), bool).at[::b, ::b].set(corner[:ry, :rx]).reshape(-1)
+        mask = mask & ~traced
+        out, it = run(mask, out, slots)
+        traced = traced | mask
+        level_of = jnp.where(mask, jnp.int8(level), level_of)
+        iters.append(it)
+        region_list.append(regions)
+        if b == 1:
+            split_list.append(jnp.zeros_like(regions))
+            break
+        v = out[:, :3].reshape(height, width, 3)[::b, ::b]  # (ry, rx, 3): corner values, 0-255
+        v = jnp.where(round8, jnp.floor(v + 0.5), v)
+        # corners past the image edge are left out: pad with +-inf for the max and the min
+        lo_pad = jnp.pad(v, ((0, 1), (0, 1), (0, 0)), constant_values=jnp.inf)
+        hi_pad = jnp.pad(v, ((0, 1), (0, 1), (0, 0)), constant_values=-jnp.inf)
+        quad = lambda a: (a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:])
+        hi = functools_reduce(jnp.maximum, quad(hi_pad))
+        lo = functools_reduce(jnp.minimum, quad(lo_pad))
+        diff = jnp.max(hi - lo, axis=-1)
+        split = regions & ((thr <= 0) | jnp.where(ge, diff >= thr, diff > thr))
+        split_list.append(split)
+        b //= 2
+        level += 1
+        nry, nrx = _region_grid(height, width, b)
+        regions = jnp.repeat(jnp.repeat(split, 2, axis=0), 2, axis=1)[:nry, :nrx]
+    rgba = jnp.concatenate([out[:, :3] / 255.0, out[:, 3:4]], axis=1)  # as render_frame's
+    return dict(out=out, rgba=rgba, traced=traced, level=level_of, hit=setup["hit"], regions=tuple(region_list),
+                splits=tuple(split_list), iterations=jnp.stack(iters))
