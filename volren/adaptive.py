@@ -39,6 +39,7 @@ import numpy as np
 import jax
 
 from . import kernels
+from .atomic import atomic_target
 from .render import (Frame, RenderOptions, Scene, kernel_inputs, make_tilework,
                      trace_pixels)
 
@@ -110,12 +111,10 @@ class AdaptiveTrace:
 
     def save(self, path: str | Path) -> None:
         """Write an ``.npz`` (atomically: temporary file, then rename)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, wmax=self.wmax, tile=self.tile, width=self.width, height=self.height,
-                 threshold=self.threshold, compare=self.compare, metric=self.metric,
-                 c_reference=self.c_reference, **{k: getattr(self, k) for k in self._ARRAYS})
-        tmp.replace(path)
+        with atomic_target(path) as tmp, open(tmp, "xb") as fh:
+            np.savez(fh, wmax=self.wmax, tile=self.tile, width=self.width, height=self.height,
+                     threshold=self.threshold, compare=self.compare, metric=self.metric,
+                     c_reference=self.c_reference, **{k: getattr(self, k) for k in self._ARRAYS})
 
     @classmethod
     def load(cls, path: str | Path) -> "AdaptiveTrace":

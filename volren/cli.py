@@ -27,7 +27,6 @@ import argparse
 import json
 import math
 import os
-import secrets
 import statistics
 import sys
 from contextlib import contextmanager
@@ -35,6 +34,8 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 import numpy as np
+
+from .atomic import write_bytes
 
 __all__ = ["main", "build_parser", "default_input", "frame_paths"]
 
@@ -252,21 +253,9 @@ def _load(args) -> Any:
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
-    """JSON to ``path`` via a temp file in the same directory + os.replace."""
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    """JSON to ``path`` atomically (volren.atomic)."""
     text = json.dumps(obj, indent=2, default=_json_default) + "\n"
-    try:
-        with open(tmp, "x", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
-        raise
+    write_bytes(path, [text.encode("utf-8")])
 
 
 def _json_default(o: Any) -> Any:

@@ -33,14 +33,13 @@ Contract
 from __future__ import annotations
 
 import os
-import secrets
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 import colour
 import numpy as np
 import OpenImageIO as oiio
+
+from .atomic import atomic_target
 
 __all__ = [
     "FORMATS",
@@ -133,22 +132,6 @@ def _extension(path: Path, allowed) -> str:
     return ext
 
 
-@contextmanager
-def _atomic_target(path: Path) -> Iterator[Path]:
-    """Yield a temp path next to ``path`` (same extension, so OIIO picks the format);
-    on success move it onto ``path``, on any error delete it."""
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix.lower()}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
-        raise
-
-
 def _oiio_write(target: Path, tmp: Path, pixels: np.ndarray, *, names, alpha: bool, attrs=()) -> None:
     """Write ``pixels`` ``(h, w, c)`` (uint8, uint16 or float32) to ``tmp`` with OIIO."""
     h, w, c = pixels.shape
@@ -192,7 +175,7 @@ def write_image(path: str | os.PathLike, rgba: np.ndarray, *, alpha: bool = Fals
     if ext == ".exr":
         names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[c]
         pixels = np.ascontiguousarray(img, dtype=np.float32)
-        with _atomic_target(path) as tmp:
+        with atomic_target(path) as tmp:
             _oiio_write(path, tmp, pixels, names=names, alpha=(c == 4), attrs=[("compression", "zip")])
         return
     if not np.isfinite(img).all():
@@ -213,7 +196,7 @@ def write_image(path: str | os.PathLike, rgba: np.ndarray, *, alpha: bool = Fals
     pixels = np.rint(channels.astype(np.float64) * scale).astype(dtype)
     names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[pixels.shape[2]]
     # UnassociatedAlpha: our alpha is already straight; without it OIIO would divide again.
-    with _atomic_target(path) as tmp:
+    with atomic_target(path) as tmp:
         _oiio_write(path, tmp, pixels, names=names, alpha=alpha, attrs=[("oiio:UnassociatedAlpha", 1)])
 
 
@@ -237,7 +220,7 @@ def write_gray8(path: str | os.PathLike, values_uint8: np.ndarray) -> None:
         raise ValueError(f"write_gray8({path}): .pgm holds one grey channel, got {a.shape[2]}")
     c = a.shape[2]
     names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[c]
-    with _atomic_target(path) as tmp:
+    with atomic_target(path) as tmp:
         _oiio_write(path, tmp, a, names=names, alpha=(c == 4), attrs=[("oiio:UnassociatedAlpha", 1)])
 
 

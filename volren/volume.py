@@ -30,13 +30,14 @@ from __future__ import annotations
 
 import functools
 import os
-import secrets
 import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .atomic import write_bytes
 import scipy.ndimage
 
 __all__ = [
@@ -142,25 +143,6 @@ class Volume:
             f"Volume(name={self.name!r}, shape={self.shape}, dtype={self.data.dtype}, "
             f"spacing={self.spacing}, kind={self.kind!r})"
         )
-
-
-# --------------------------------------------------------------------------- atomic write
-
-
-def _atomic_write_bytes(path: Path, chunks: list[bytes]) -> None:
-    """Write ``chunks`` to ``path`` via a temp file in the same directory + os.replace,
-    so a reader never sees a partial file and a failed write leaves the old file."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        # "xb" (not mkstemp) so the final file gets the usual umask permissions.
-        with open(tmp, "xb") as f:
-            for c in chunks:
-                f.write(c)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 # --------------------------------------------------------------------------- .den
@@ -271,7 +253,7 @@ def write_den(path: str | os.PathLike, volume: Volume | np.ndarray) -> None:
     fields = [1, *mins, *maxs, *shape, *mins, *maxs, *shape, *mins, *maxs, *shape, 0, int(np.prod(shape))]
     header = _DEN_HEADER.pack(*fields)
     body = np.ascontiguousarray(data.transpose(2, 1, 0)).tobytes()  # x fastest
-    _atomic_write_bytes(Path(path), [header, body])
+    write_bytes(path, [header, body])
 
 
 # --------------------------------------------------------------------------- .npy, raw
