@@ -4,19 +4,19 @@
 
     dashsim sweep WORK [WORK ...] [--schemes task-queue,static-interleaved:4,...]
                   [--P 1,2,4,8,16,32,48,64] [--json OUT.json] [--plots DIR] [--no-progress]
-                  [--threshold 16] [--compare '>'] [--c-reference]
+                  [--threshold T] [--compare '>'] [--c-reference]
     dashsim run WORK [--P 48] [--scheme task-queue] [--tile N]
                 [--timeline OUT.png] [--owners OUT.png] [--json OUT.json] [--log]
-                [--threshold 16] [--compare '>'] [--c-reference]
+                [--threshold T] [--compare '>'] [--c-reference]
     dashsim fit                       # the cost-model fits and their residuals
 
 WORK is a TileWork ``.npz`` (``TileWork.save``), an adaptive frame's ``AdaptiveTrace``
 ``.npz`` (``AdaptiveTrace.save``; recognised by its keys: the corner-pixel protocol is
 simulated), or ``synthetic`` (a head-like 423 x 423 frame, :func:`dashsim.work.synthetic_head`);
-``synthetic:SIZE`` picks another size.  For an adaptive trace, ``--threshold``,
-``--compare`` (``>`` the paper, ``>=`` the C reference) and ``--c-reference`` (corner values
-rounded to 8 bits) must be the rule it was rendered with (the record does not store it):
-the trace is verified against them and rejected (exit 1) if they do not reproduce it.
+``synthetic:SIZE`` picks another size.  An adaptive trace stores the rule it was rendered
+with; ``--threshold``, ``--compare`` (``>`` the paper, ``>=`` the C reference) and
+``--c-reference`` (corner values rounded to 8 bits) override it.  The trace is verified
+against the rule and rejected (exit 1) if the rule does not reproduce it.
 Exit status 2 on bad arguments (argparse), 1 on an input that cannot be simulated.
 """
 
