@@ -1,8 +1,10 @@
 """JIT-compiled ray-marching kernels: octree leaps, trilinear resampling, compositing.
 
-One call renders one frame.  The rays of the frame's tiles (those not skipped before the
-kernel) form a queue in tile order; a pool of ``slots`` rays marches in one
-``lax.while_loop``.  Each iteration every live slot takes one step, which is either
+One call renders one frame (:func:`render_frame`, or :func:`render_adaptive_frame` for
+adaptive sampling, all refinement levels in the same call).  The rays of the frame's tiles
+(those not skipped before the kernel) form a queue in tile order; a pool of ``slots`` rays
+marches in one ``lax.while_loop``.  Each iteration every live slot first takes up to
+``pre_leaps`` leap-only sub-steps (one octree look-up each), then one step, which is either
 
 * a **leap**: the sample's level-0 octree cell lies in an empty octree cube (one lookup
   in :attr:`volren.octree.Octree.empty_level` gives the largest such cube, the result of
@@ -12,14 +14,18 @@ kernel) form a queue in tile order; a pool of ``slots`` rays marches in one
 
 A slot whose ray has finished writes the ray's colour and counters and takes the next
 ray of the queue in the same iteration, so the pool stays full until the queue drains
-(no padding to the slowest ray of a batch).  Every ray is computed by the same
+(no padding to the slowest ray of a batch); once the queue is empty and few slots are
+live, they move into a pool ``TAIL_SHRINK`` times smaller for the longest rays' tail.  The
+next sample of every slot is located at the end of an iteration and carried in the loop
+state, so the gathers read materialised arrays.  Every ray is computed by the same
 element-wise operations whatever slot or iteration it lands in, so the image does not
 depend on tile order, tile size or pool size.
 
 Static (recompiles): image width and height, tile size, pool size (``slots``), the volume
-shape, octree depth and whether colour is gathered.  Traced (no recompilation): the camera,
+shape, octree depth, whether colour is gathered, the projected block size and footprint,
+``pre_leaps`` and (adaptive) ``wmax``.  Traced (no recompilation): the camera,
 shading table, colour table, cutoff, clamp, depth cue, the octree switch, the tile order
-and the tile mask.
+the tile mask, the pixel mask and the adaptive threshold and comparison.
 
 Packed voxel layout (uint32, x fastest, index ``(z * my + y) * mx + x``): bits 0-7
 opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index.
