@@ -282,9 +282,7 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     out = jax.device_get(kernels.render_adaptive_frame(*args[:-1], adapt, **static))
     w, h = camera.width, camera.height
     rows = np.asarray(out["out"])
-    rgba = np.array(out["rgba"], np.float32)
-    if scene.c_reference:  # the C reference stores round(c_ray) per pixel
-        rgba[:, :3] = np.floor(rows[:, :3] + 0.5) / 255.0
+    rgba = np.asarray(out["rgba"], np.float32)
     traced = np.asarray(out["traced"])
     counters = rows[:, 4:8].astype(np.int32)
     regions, first, b = [], 0, int(adaptive.wmax)

@@ -434,12 +434,30 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
     npix = width * height
     out, iters = run(pixel_mask, jnp.zeros((npix, 8), jnp.float32), slots)
     traced = setup["wanted"] & pixel_mask  # every wanted ray entered the queue and was traced
-    rgba = jnp.concatenate([out[:, :3] / 255.0, out[:, 3:4]], axis=1)
-    hit = setup["hit"]
-    return dict(rgba=rgba.reshape(height, width, 4),
-                counters=out[:, 4:8].astype(jnp.int32).reshape(height, width, 4),
+    rgba = _rgba(out, opts)
+    hit = setup["hit"] & pixel_mask
+    counters = out[:, 4:8].astype(jnp.int32)
+    per_tile = jnp.concatenate([counters, hit[:, None].astype(jnp.int32)], axis=1)
+    return dict(rgba=rgba.reshape(height, width, 4), counters=counters.reshape(height, width, 4),
                 hit=hit.reshape(height, width), traced=traced.reshape(height, width),
+                tile_sums=tile_sums(per_tile.reshape(height, width, 5), tile),
                 iterations=iters, tiles_seen=setup["tiles_seen"], block_overflow=setup["block_overflow"])
+
+
+def _rgba(out, opts):
+    """(npix, 4) colour on 0-1 and opacity from the rows of ``out``; ``opts["round8"]``:
+    colour rounded to 8 bits as the C reference stores round(c_ray)."""
+    c = out[:, :3]
+    c = jnp.where(jnp.asarray(opts["round8"], bool), jnp.floor(c + 0.5), c)
+    return jnp.concatenate([c / 255.0, out[:, 3:4]], axis=1)
+
+
+def tile_sums(a, tile: int):
+    """Sum an (h, w, C) array over tile x tile squares -> (tiles_y, tiles_x, C)."""
+    h, w, c = a.shape
+    ty, tx = -(-h // tile), -(-w // tile)
+    a = jnp.pad(a, ((0, ty * tile - h), (0, tx * tile - w), (0, 0)))
+    return a.reshape(ty, tile, tx, tile, c).sum(axis=(1, 3))
 
 
 def _region_grid(height: int, width: int, b: int) -> tuple[int, int]:
@@ -511,6 +529,6 @@ def render_adaptive_frame(packed, empty_level, colour_lut, blocks, cam, table, o
         level += 1
         nry, nrx = _region_grid(height, width, b)
         regions = jnp.repeat(jnp.repeat(split, 2, axis=0), 2, axis=1)[:nry, :nrx]
-    rgba = jnp.concatenate([out[:, :3] / 255.0, out[:, 3:4]], axis=1)  # as render_frame's
+    rgba = _rgba(out, opts)  # as render_frame's
     return dict(out=out, rgba=rgba, traced=traced, level=level_of, hit=setup["hit"], regions=tuple(region_list),
                 splits=tuple(split_list), iterations=jnp.stack(iters))

@@ -214,7 +214,7 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
     opts = dict(cutoff=np.float32(options.cutoff if options.early_stop else 2.0),
                 octree=np.bool_(options.octree), clamp=clamp.astype(np.float32),
                 cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
-                skip_tiles=np.bool_(options.skip_tiles))
+                skip_tiles=np.bool_(options.skip_tiles), round8=np.bool_(scene.c_reference))
     d = scene.device
     spacing = float(np.linalg.norm(camera.u))
     args = (d["packed"], d["empty_level"], d["colour_lut"], d["blocks"], cam, view_table(scene, camera),
@@ -244,22 +244,15 @@ def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
 def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
     """Trace the rays of ``pixel_mask`` (default: all pixels) in one kernel call.
 
-    Returns host arrays: ``rgba`` (h, w, 4) float32 (grey replicated; 8-bit rounded in
-    C-reference mode), ``counters`` (h, w, 4) int32 (samples, cells visited, cells
-    skipped, stopped early), ``hit`` (h, w) bool, and the kernel's figures.
+    Returns host arrays: ``rgba`` (h, w, 4) float32 (8-bit rounded in C-reference mode),
+    ``counters`` (h, w, 4) int32 (samples, cells visited, cells skipped, stopped early),
+    ``hit`` (h, w) bool (traced rays that meet the box), ``tile_sums`` (tiles_y, tiles_x, 5)
+    the counters and hits summed per tile, and the kernel's figures.
     """
     args, static, camera = kernel_inputs(scene, camera, options, pixel_mask)
     out = jax.device_get(kernels.render_frame(*args, **static))
-    rgba = np.array(out["rgba"], np.float32)
-    if not scene.coloured:  # grey: the kernel composited one channel
-        rgba[..., 1] = rgba[..., 0]
-        rgba[..., 2] = rgba[..., 0]
-    if scene.c_reference:  # the C reference stores round(c_ray) per pixel
-        rgba[..., :3] = np.floor(rgba[..., :3] * 255.0 + 0.5) / 255.0
-    hit = np.asarray(out["hit"])
-    if pixel_mask is not None:
-        hit = hit & np.asarray(pixel_mask, bool).reshape(hit.shape)
-    return dict(rgba=rgba, counters=np.asarray(out["counters"]), hit=hit,
+    return dict(rgba=np.asarray(out["rgba"]), counters=np.asarray(out["counters"]),
+                hit=np.asarray(out["hit"]), tile_sums=np.asarray(out["tile_sums"]),
                 traced_in_kernel=int(np.asarray(out["traced"]).sum()),
                 tiles_seen=int(np.asarray(out["tiles_seen"]).sum()),
                 block_overflow=bool(out["block_overflow"]), iterations=int(out["iterations"]))
@@ -285,8 +278,12 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     out = trace_pixels(scene, camera, options)
     seconds = time.perf_counter() - t0
     shape = out["hit"].shape
-    work = make_tilework(int(options.tile), out["counters"], out["hit"], np.ones(shape, bool),
-                         np.zeros(shape, bool))
+    sums = out["tile_sums"].astype(np.int64)
+    cast = _per_tile(np.ones(shape, np.int64), int(options.tile))
+    work = TileWork(tile=int(options.tile), image_shape=shape, rays_cast=cast, rays_traced=cast,
+                    pixels_interpolated=np.zeros_like(cast), rays_hit=sums[..., 4],
+                    samples=sums[..., 0], cells_visited=sums[..., 1], cells_skipped=sums[..., 2],
+                    rays_early=sums[..., 3], shading_entries=shading.N_CODES)
     stats = work.totals()
     stats.update(rays_traced_in_kernel=out["traced_in_kernel"], tiles_seen=out["tiles_seen"],
                  block_overflow=out["block_overflow"], kernel_iterations=out["iterations"],
