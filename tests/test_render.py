@@ -143,7 +143,7 @@ def test_early_termination_bound(head2):
 
 @need_data("head-scaleddown2.den")
 @pytest.mark.parametrize("opts", [dict(tile=4, batch_tiles=16), dict(tile=16, batch_tiles=2),
-                                  dict(batch_tiles=1), dict(tile_order="shuffled")])
+                                  dict(batch_tiles=1), dict(tile_order="shuffled"), dict(devices=1)])
 def test_image_independent_of_tiling_batching_order(head2, opts):
     cam = camera.orthographic(head2.shape, 75, -20)
     base = render(head2, cam)
@@ -152,7 +152,11 @@ def test_image_independent_of_tiling_batching_order(head2, opts):
         opts = dict(tile_order=tuple(np.random.default_rng(3).permutation(n)))
     other = render(head2, cam, RenderOptions(**opts))
     assert np.array_equal(base.rgba, other.rgba)
-    assert base.work.totals()["samples"] == other.work.totals()["samples"]
+    t, u = base.work.totals(), other.work.totals()
+    assert t["samples"] == u["samples"] and t["rays_hit"] == u["rays_hit"]
+    if opts.get("tile", 8) == 8:  # same tiles: the same work per tile, however it is split
+        for k in ("samples", "cells_visited", "cells_skipped", "rays_early", "rays_hit"):
+            assert np.array_equal(getattr(base.work, k), getattr(other.work, k)), k
 
 
 @need_data("head-scaleddown2.den")

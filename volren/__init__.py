@@ -11,6 +11,17 @@ The public names, re-exported from the small modules that define them::
     frame = volren.render.render(scene, cam)        # frame.rgba, frame.work (TileWork)
 """
 
+import os as _os
+
+# One XLA CPU device per core (up to 8), set before JAX starts its backend: a frame's tiles
+# are split among them and traced at once, which uses the cores far better than XLA's
+# intra-op threads do on the small per-step operations of the ray pool.  Skipped when
+# XLA_FLAGS already sets a device count; VOLREN_CPU_DEVICES=N picks N (1: no split).
+if "xla_force_host_platform_device_count" not in _os.environ.get("XLA_FLAGS", ""):
+    _n = int(_os.environ.get("VOLREN_CPU_DEVICES", "0") or 0) or min(_os.cpu_count() or 1, 8)
+    _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "")
+                                + f" --xla_force_host_platform_device_count={_n}").strip()
+
 from .camera import Camera, look_at, orthographic, reference_sequence, rotation_sequence
 from .classify import IsoContour, IsoContours, RegionBoundary
 from . import render  # the module: volren.render.render(scene, camera, options)

@@ -396,7 +396,8 @@ def _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_orde
         final = lax.while_loop(cond, lambda s: prepare(march(s)), s2)
         return final["out"], final["iters"]
 
-    setup = dict(hit=hit, wanted=wanted, tiles_seen=sees, block_overflow=overflow, npix=npix)
+    setup = dict(hit=hit, wanted=wanted, tiles_seen=sees, block_overflow=overflow, npix=npix,
+                 in_tiles=tile_mask[pix_tile])
     return setup, run
 
 
@@ -435,7 +436,7 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
     out, iters = run(pixel_mask, jnp.zeros((npix, 8), jnp.float32), slots)
     traced = setup["wanted"] & pixel_mask  # every wanted ray entered the queue and was traced
     rgba = _rgba(out, opts)
-    hit = setup["hit"] & pixel_mask
+    hit = setup["hit"] & pixel_mask & setup["in_tiles"]
     counters = out[:, 4:8].astype(jnp.int32)
     per_tile = jnp.concatenate([counters, hit[:, None].astype(jnp.int32)], axis=1)
     return dict(rgba=rgba.reshape(height, width, 4), counters=counters.reshape(height, width, 4),

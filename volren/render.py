@@ -51,6 +51,9 @@ class RenderOptions:
     than 1).  ``cutoff``: early ray termination once accumulated opacity exceeds it.
     ``octree``, ``early_stop``, ``skip_tiles``: switch the optimizations off one by one.
     ``tile_order``: order of tiles in the ray queue (a permutation; default scan-line).
+    ``devices``: how many JAX devices share a frame's tiles (default: all of the default
+    backend's; volren asks XLA for one CPU device per core, see :mod:`volren`); each
+    traces every ``devices``-th tile with a pool of ``slots / devices`` rays, at once.
     """
 
     tile: int = 8
@@ -62,6 +65,7 @@ class RenderOptions:
     skip_tiles: bool = True
     depth_cue: float = 0.6
     tile_order: tuple[int, ...] | None = None
+    devices: int | None = None
 
     def __post_init__(self):
         if int(self.tile) != self.tile or self.tile < 1:
@@ -74,6 +78,8 @@ class RenderOptions:
             raise ValueError(f"cutoff must lie in (0, 1], got {self.cutoff!r}")
         if not (0.0 <= self.depth_cue < 1.0):
             raise ValueError(f"depth_cue must lie in [0, 1), got {self.depth_cue!r}")
+        if self.devices is not None and (int(self.devices) != self.devices or self.devices < 1):
+            raise ValueError(f"devices must be a positive integer, got {self.devices!r}")
 
     @property
     def slots(self) -> int:
@@ -241,21 +247,55 @@ def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
     return p.reshape(ty, tile, tx, tile).sum(axis=(1, 3))
 
 
-def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
-    """Trace the rays of ``pixel_mask`` (default: all pixels) in one kernel call.
+def devices_for(options: RenderOptions) -> list:
+    """The devices that share a frame (the default backend's, at most ``options.devices``)."""
+    devs = jax.devices()
+    return devs[:options.devices] if options.devices else devs
 
-    Returns host arrays: ``rgba`` (h, w, 4) float32 (8-bit rounded in C-reference mode),
-    ``counters`` (h, w, 4) int32 (samples, cells visited, cells skipped, stopped early),
-    ``hit`` (h, w) bool (traced rays that meet the box), ``tile_sums`` (tiles_y, tiles_x, 5)
-    the counters and hits summed per tile, and the kernel's figures.
+
+def _replicas(scene: Scene, devs) -> list[tuple]:
+    """The scene's device arrays on each device, copied once per scene and device."""
+    names = ("packed", "empty_level", "colour_lut", "blocks")
+    cache = scene.device.setdefault("replicas", {})
+    out = []
+    for dev in devs:
+        if dev not in cache:
+            cache[dev] = tuple(jax.device_put(scene.device[k], dev) for k in names)
+        out.append(cache[dev])
+    return out
+
+
+def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
+    """Trace the rays of ``pixel_mask`` (default: all pixels): one kernel call per device.
+
+    With several devices, device ``d`` traces the tiles ``t % D == d`` (interleaved, so the
+    load balances) with a pool of ``slots / D`` rays; the calls run at once and their
+    disjoint outputs are summed.  Returns host arrays: ``rgba`` (h, w, 4) float32 (8-bit
+    rounded in C-reference mode), ``counters`` (h, w, 4) int32 (samples, cells visited,
+    cells skipped, stopped early), ``hit`` (h, w) bool (traced rays that meet the box),
+    ``tile_sums`` (tiles_y, tiles_x, 5) the counters and hits summed per tile, and the
+    kernel's figures.
     """
     args, static, camera = kernel_inputs(scene, camera, options, pixel_mask)
-    out = jax.device_get(kernels.render_frame(*args, **static))
-    return dict(rgba=np.asarray(out["rgba"]), counters=np.asarray(out["counters"]),
-                hit=np.asarray(out["hit"]), tile_sums=np.asarray(out["tile_sums"]),
-                traced_in_kernel=int(np.asarray(out["traced"]).sum()),
-                tiles_seen=int(np.asarray(out["tiles_seen"]).sum()),
-                block_overflow=bool(out["block_overflow"]), iterations=int(out["iterations"]))
+    devs = devices_for(options)
+    n_dev = len(devs)
+    if n_dev > 1:
+        static = dict(static, slots=max(64, static["slots"] // n_dev))
+    tiles = np.arange(len(args[8]))
+    calls = []
+    for d, (dev, rep) in enumerate(zip(devs, _replicas(scene, devs))):
+        a = rep + tuple(args[4:8]) + ((tiles % n_dev) == d, args[9])
+        calls.append(kernels.render_frame(*jax.device_put(a, dev), **static))  # asynchronous
+    outs = jax.device_get(calls)
+    first = outs[0]
+    merged = {k: (sum(o[k] for o in outs) if n_dev > 1 else first[k])
+              for k in ("rgba", "counters", "tile_sums")}
+    return dict(rgba=np.asarray(merged["rgba"]), counters=np.asarray(merged["counters"]),
+                hit=np.any([o["hit"] for o in outs], axis=0), tile_sums=np.asarray(merged["tile_sums"]),
+                traced_in_kernel=int(sum(np.asarray(o["traced"]).sum() for o in outs)),
+                tiles_seen=int(np.asarray(first["tiles_seen"]).sum()),
+                block_overflow=bool(first["block_overflow"]),
+                iterations=int(max(int(o["iterations"]) for o in outs)), devices=n_dev)
 
 
 def make_tilework(tile: int, counters: np.ndarray, hit: np.ndarray, traced: np.ndarray,
@@ -287,7 +327,7 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     stats = work.totals()
     stats.update(rays_traced_in_kernel=out["traced_in_kernel"], tiles_seen=out["tiles_seen"],
                  block_overflow=out["block_overflow"], kernel_iterations=out["iterations"],
-                 slots=options.slots, seconds=seconds, image=list(shape))
+                 slots=options.slots, devices=out["devices"], seconds=seconds, image=list(shape))
     return Frame(rgba=out["rgba"], work=work, stats=stats, c_reference=scene.c_reference)
 
 
