@@ -1,7 +1,7 @@
 """Benchmark of dashsim: simulator speed (events/s, seconds per simulated frame).
 
     python bench/bench_dashsim.py [WORK.npz ...] [--repeat N] [--quick]
-                                  [--adaptive TRACE.npz [--threshold 16 --compare '>' --c-reference]]
+                                  [--adaptive TRACE.npz ... [--threshold T --compare '>' --c-reference]]
 
 Without arguments it synthesizes head-like frames (dashsim.work.synthetic_head): the head
 at 423 x 423 (2,809 tiles of 8 x 8, 53 x 53), built at 4 x 4 so static interleaving can
@@ -68,9 +68,10 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="skip the full target workload")
     ap.add_argument("--adaptive", nargs="*", default=[], metavar="TRACE.npz",
                     help="AdaptiveTrace .npz files for the corner-pixel protocol sweep (section 4)")
-    ap.add_argument("--threshold", type=float, default=16.0)
-    ap.add_argument("--compare", choices=(">", ">="), default=">")
-    ap.add_argument("--c-reference", action="store_true")
+    # the rule defaults to the one each trace stores
+    ap.add_argument("--threshold", type=float, default=None)
+    ap.add_argument("--compare", choices=(">", ">="), default=None)
+    ap.add_argument("--c-reference", action="store_true", default=None)
     ap.add_argument("--only-adaptive", action="store_true", help="run section 4 only")
     args = ap.parse_args(argv)
 

@@ -40,8 +40,8 @@ import jax
 
 from . import kernels
 from .atomic import atomic_target
-from .render import (Frame, RenderOptions, Scene, kernel_inputs, make_tilework,
-                     trace_pixels)
+from .render import (Frame, RenderOptions, Scene, _mesh_replicas, devices_for, kernel_inputs,
+                     make_tilework, trace_pixels)
 
 METRICS = ("maxdiff", "ciede2000")
 
@@ -278,8 +278,14 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     args, static, camera = kernel_inputs(scene, camera, options)
     adapt = dict(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
                  round8=np.bool_(scene.c_reference))
-    static = dict(static, wmax=int(adaptive.wmax))
-    out = jax.device_get(kernels.render_adaptive_frame(*args[:-1], adapt, **static))
+    devs = devices_for(options)
+    static = dict(static, wmax=int(adaptive.wmax), n_dev=len(devs))
+    if len(devs) > 1:
+        static["slots"] = max(64, static["slots"] // len(devs))
+        args = _mesh_replicas(scene, devs) + tuple(args[4:9])
+    else:
+        args = tuple(args[:9])
+    out = jax.device_get(kernels.render_adaptive_frame(*args, adapt, **static))
     w, h = camera.width, camera.height
     rows = np.asarray(out["out"])
     rgba = np.asarray(out["rgba"], np.float32)

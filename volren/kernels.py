@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.sharding import Mesh, PartitionSpec as P
 
 from .camera import pixel_rays
 
@@ -467,10 +468,11 @@ def _region_grid(height: int, width: int, b: int) -> tuple[int, int]:
 
 
 @partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
-                                   "coloured", "block_size", "footprint", "pre_leaps", "wmax"))
+                                   "coloured", "block_size", "footprint", "pre_leaps", "wmax",
+                                   "n_dev"))
 def render_adaptive_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order,
                           tile_mask, adapt, *, width, height, tile, slots, vol_shape, top, coloured,
-                          block_size, footprint, pre_leaps, wmax):
+                          block_size, footprint, pre_leaps, wmax, n_dev=1):
     """Adaptive image sampling in one call: every refinement level on the device.
 
     Level by level (region side ``b = wmax ... 1``) it traces, in one pass of the ray
@@ -481,11 +483,33 @@ def render_adaptive_frame(packed, empty_level, colour_lut, blocks, cam, table, o
     same rules as :func:`volren.adaptive.render_adaptive_levels`, which drives
     :func:`render_frame` from the host one level at a time and is its reference.
 
+    With ``n_dev > 1`` the frame runs on the first ``n_dev`` devices at once (``shard_map``;
+    inputs replicated, e.g. committed with a replicated ``NamedSharding``): device ``d``
+    traces the wanted pixels of tiles ``t % n_dev == d``, and after each level the devices
+    sum their disjoint rows, so every device takes the same split decisions.
+
     Returns dict: ``out`` float32 (npix, 8) rows of traced pixels (see ``_tracer``),
     ``traced`` bool (npix,), ``level`` int8 (npix,) the level that traced each pixel (-1
     none), ``hit`` bool (npix,), ``regions`` and ``splits``: per level, bool grids of the
     regions examined and of those that split, ``iterations`` per level.
     """
+    kw = dict(width=width, height=height, tile=tile, slots=slots, vol_shape=vol_shape, top=top,
+              coloured=coloured, block_size=block_size, footprint=footprint, pre_leaps=pre_leaps,
+              wmax=wmax)
+    args = (packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, adapt)
+    if n_dev == 1:
+        return _adaptive_levels(*args, part=None, **kw)
+    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("d",))
+    body = partial(_adaptive_levels, part=n_dev, **kw)
+    return jax.shard_map(body, mesh=mesh, in_specs=P(), out_specs=P(), check_vma=False)(*args)
+
+
+def _adaptive_levels(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
+                     adapt, *, part, width, height, tile, slots, vol_shape, top, coloured, block_size,
+                     footprint, pre_leaps, wmax):
+    """The body of :func:`render_adaptive_frame` (``part``: devices sharing it, or None)."""
+    if part is not None:  # this device's share of the tiles
+        tile_mask = tile_mask & (jnp.arange(tile_mask.shape[0]) % part == lax.axis_index("d"))
     setup, run = _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
                          width=width, height=height, tile=tile, vol_shape=vol_shape, top=top,
                          coloured=coloured, block_size=block_size, footprint=footprint,
@@ -507,7 +531,12 @@ def render_adaptive_frame(packed, empty_level, colour_lut, blocks, cam, table, o
         corner = pad[:-1, :-1] | pad[:-1, 1:] | pad[1:, :-1] | pad[1:, 1:]
         mask = jnp.zeros((height, width), bool).at[::b, ::b].set(corner[:ry, :rx]).reshape(-1)
         mask = mask & ~traced
-        out, it = run(mask, out, slots)
+        if part is None:
+            out, it = run(mask, out, slots)
+        else:  # the devices' rows are disjoint: their sum is every traced row
+            rows, it = run(mask, jnp.zeros_like(out), slots)
+            out = out + lax.psum(rows, "d")
+            it = lax.pmax(it, "d")
         traced = traced | mask
         level_of = jnp.where(mask, jnp.int8(level), level_of)
         iters.append(it)

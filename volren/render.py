@@ -265,6 +265,19 @@ def _replicas(scene: Scene, devs) -> list[tuple]:
     return out
 
 
+def _mesh_replicas(scene: Scene, devs) -> tuple:
+    """The scene's device arrays replicated over ``devs`` (one copy per device, made once)."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    names = ("packed", "empty_level", "colour_lut", "blocks")
+    key = tuple(d.id for d in devs)
+    cache = scene.device.setdefault("mesh_replicas", {})
+    if key not in cache:
+        sharding = NamedSharding(Mesh(np.array(devs), ("d",)), PartitionSpec())
+        cache[key] = tuple(jax.device_put(scene.device[k], sharding) for k in names)
+    return cache[key]
+
+
 def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
     """Trace the rays of ``pixel_mask`` (default: all pixels): one kernel call per device.
 
