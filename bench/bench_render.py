@@ -13,7 +13,8 @@ the orthographic first frame ``orthographic(shape, 90, -36)``, 1-voxel steps, 8 
    the first call and the compiles it caused (counted with ``jax.monitoring``), the steady-state frame
    time (median and min of ``--repeats`` calls of ``volren.render``, which returns host arrays, so it
    has synchronised; the variants are timed round-robin, one call each per round, so that load from
-   other processes falls on all of them alike), the kernel-only time (``volren.kernels.render_frame`` on ``kernel_inputs``,
+   other processes falls on all of them alike), the kernel-only time (``volren.render.launch``: the frame's
+   ``render_frame`` calls, one per device,
    ``jax.block_until_ready``), the host overhead (frame - kernel), rays/s and samples/s, the counters,
    and the error against the float64 reference (``volren.reference.render_reference``) at step 1 and
    at step 0.5 (the discretisation error of 1-voxel steps) as mean / p99 CIEDE2000.
@@ -73,7 +74,7 @@ from volren import kernels  # noqa: E402
 from volren.camera import orthographic, rotation_sequence  # noqa: E402
 from volren.images import error_stats  # noqa: E402
 from volren.reference import render_reference  # noqa: E402
-from volren.render import RenderOptions, kernel_inputs, prepare, render  # noqa: E402
+from volren.render import RenderOptions, kernel_inputs, launch, prepare, render  # noqa: E402
 
 OUT_DIR = Path(__file__).resolve().parent / "out"
 CASES = ("head-scaleddown2", "headsmall", "head")
@@ -310,7 +311,8 @@ def time_variants(scene, camera, runs: list[dict], repeats: int, log: CompileLog
         for r in runs:
             m, opts, args, static = r["meter"], r["opts"], r["args"], r["static"]
             r["frame_ts"].append(m.time(lambda: render(scene, camera, opts)))
-            r["kernel_ts"].append(m.time(lambda: jax.block_until_ready(kernels.render_frame(*args, **static))))
+            # the frame's kernel calls, one per device, as volren.render dispatches them
+            r["kernel_ts"].append(m.time(lambda: jax.block_until_ready(launch(scene, camera, opts))))
             r["inputs_ts"].append(m.time(lambda: kernel_inputs(scene, camera, opts)))
     steady_compiles = log.since(mark)["compiles"]
     out = []

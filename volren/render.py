@@ -278,6 +278,25 @@ def _mesh_replicas(scene: Scene, devs) -> tuple:
     return cache[key]
 
 
+def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> list[dict]:
+    """Dispatch the frame's kernel calls, one per device (asynchronous); their outputs.
+
+    Device ``d`` of D traces the tiles ``t % D == d`` (interleaved, so the load balances)
+    with a pool of ``slots / D`` rays; the outputs are disjoint (see :func:`trace_pixels`).
+    """
+    args, static, camera = kernel_inputs(scene, camera, options, pixel_mask)
+    devs = devices_for(options)
+    n_dev = len(devs)
+    if n_dev > 1:
+        static = dict(static, slots=max(64, static["slots"] // n_dev))
+    tiles = np.arange(len(args[8]))
+    calls = []
+    for d, (dev, rep) in enumerate(zip(devs, _replicas(scene, devs))):
+        a = rep + tuple(args[4:8]) + ((tiles % n_dev) == d, args[9])
+        calls.append(kernels.render_frame(*jax.device_put(a, dev), **static))
+    return calls
+
+
 def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
     """Trace the rays of ``pixel_mask`` (default: all pixels): one kernel call per device.
 
@@ -289,17 +308,8 @@ def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mas
     ``tile_sums`` (tiles_y, tiles_x, 5) the counters and hits summed per tile, and the
     kernel's figures.
     """
-    args, static, camera = kernel_inputs(scene, camera, options, pixel_mask)
-    devs = devices_for(options)
-    n_dev = len(devs)
-    if n_dev > 1:
-        static = dict(static, slots=max(64, static["slots"] // n_dev))
-    tiles = np.arange(len(args[8]))
-    calls = []
-    for d, (dev, rep) in enumerate(zip(devs, _replicas(scene, devs))):
-        a = rep + tuple(args[4:8]) + ((tiles % n_dev) == d, args[9])
-        calls.append(kernels.render_frame(*jax.device_put(a, dev), **static))  # asynchronous
-    outs = jax.device_get(calls)
+    outs = jax.device_get(launch(scene, camera, options, pixel_mask))
+    n_dev = len(outs)
     first = outs[0]
     merged = {k: (sum(o[k] for o in outs) if n_dev > 1 else first[k])
               for k in ("rgba", "counters", "tile_sums")}
