@@ -101,12 +101,7 @@ def main(argv=None) -> int:
     print(f"   (task-queue with timeline recording: {1e3 * r.wall_s:.2f} ms)")
 
     print(f"\n2. sweep P in {list(PAPER_P)}, every scheme, {first_name}")
-    t = time.perf_counter()
-    s = dashsim.sweep({first_name: first}, PAPER_P, schemes, progress=False)
-    dt = time.perf_counter() - t
-    ev = sum(r.events for r in s.results)
-    print(f"{len(s.results)} frames, {ev} events in {dt:.2f} s: {ev / dt:.0f} events/s, "
-          f"{dt / len(s.results) * 1e3:.1f} ms per frame")
+    s = timed_sweep({first_name: first}, schemes)
     print(s.table())
     print()
     print(s.load_table(48))
@@ -114,12 +109,7 @@ def main(argv=None) -> int:
     if not args.quick:
         print(f"\n3. target workload: {len(works)} frames x {len(schemes)} schemes x {len(PAPER_P)} P "
               "(target: under 60 s)")
-        t = time.perf_counter()
-        full = dashsim.sweep(works, PAPER_P, schemes, progress=True)
-        dt = time.perf_counter() - t
-        ev = sum(r.events for r in full.results)
-        print(f"{len(full.results)} frames, {ev} events in {dt:.2f} s: {ev / dt:.0f} events/s, "
-              f"{dt / len(full.results) * 1e3:.1f} ms per frame")
+        full = timed_sweep(works, schemes, progress=True)
         print("\nat 48 processors (adaptive rows: phases only, no corner-pixel protocol):")
         rows = [d for d in full.rows() if d["P"] == 48]
         print(f"{'frame':24s} {'scheme':22s} {'ms':>8s} {'speedup':>7s} {'var%':>5s} {'sync+idle%':>10s}")
@@ -127,6 +117,17 @@ def main(argv=None) -> int:
             print(f"{d['work']:24s} {d['scheme']:22s} {d['frame_ms']:8.1f} {d['speedup']:7.2f} "
                   f"{100 * d['variation']:5.1f} {100 * d['sync_idle']:10.2f}")
     return adaptive_section(args)
+
+
+def timed_sweep(works, schemes, progress=False, prefix=""):
+    """dashsim.sweep over PAPER_P, timed: prints frames, events/s and seconds per frame."""
+    t = time.perf_counter()
+    s = dashsim.sweep(works, PAPER_P, schemes, progress=progress)
+    dt = time.perf_counter() - t
+    ev = sum(r.events for r in s.results)
+    print(f"{prefix}{len(s.results)} frames, {ev} events in {dt:.2f} s: {ev / dt:.0f} events/s, "
+          f"{dt / len(s.results) * 1e3:.1f} ms per frame")
+    return s
 
 
 def adaptive_section(args) -> int:
@@ -150,12 +151,7 @@ def adaptive_section(args) -> int:
             best = r if best is None or r.wall_s < best.wall_s else best
         print(f"   one 48-processor task-queue frame: {best.events} events, {1e3 * best.wall_s:.1f} ms, "
               f"{best.events / best.wall_s:.0f} events/s (best of {args.repeat})")
-        t = time.perf_counter()
-        s = dashsim.sweep({aw.name: aw}, PAPER_P, sch, progress=False)
-        dt = time.perf_counter() - t
-        ev = sum(r.events for r in s.results)
-        print(f"   sweep: {len(s.results)} frames, {ev} events in {dt:.2f} s: {ev / dt:.0f} events/s, "
-              f"{dt / len(s.results) * 1e3:.1f} ms per frame")
+        s = timed_sweep({aw.name: aw}, sch, prefix="   sweep: ")
         print(s.table())
         print()
         print(s.load_table(48))
