@@ -204,7 +204,8 @@ def _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_orde
     sees = jnp.where(use_blocks, kmin_t <= kmax_t, True)
     k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
     k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    wanted = hit & tile_mask[pix_tile] & sees[pix_tile] & (k0 <= k1)
+    candidate = hit & sees[pix_tile] & (k0 <= k1)  # rays worth tracing, in any tile
+    wanted = candidate & tile_mask[pix_tile]
     step = jnp.asarray(cam["step"], f32)
     cutoff = jnp.asarray(opts["cutoff"], f32)
     use_octree = jnp.asarray(opts["octree"], bool)
@@ -397,17 +398,17 @@ def _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_orde
         final = lax.while_loop(cond, lambda s: prepare(march(s)), s2)
         return final["out"], final["iters"]
 
-    setup = dict(hit=hit, wanted=wanted, tiles_seen=sees, block_overflow=overflow, npix=npix,
-                 in_tiles=tile_mask[pix_tile])
+    setup = dict(hit=hit, wanted=wanted, candidate=candidate, pix_tile=pix_tile, tiles_seen=sees,
+                 block_overflow=overflow, npix=npix, in_tiles=tile_mask[pix_tile])
     return setup, run
 
 
 @partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
-                                   "coloured", "block_size", "footprint", "pre_leaps"))
+                                   "coloured", "block_size", "footprint", "pre_leaps", "n_dev"))
 def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
                  pixel_mask, *,
                  width, height, tile, slots, vol_shape, top, coloured, block_size, footprint,
-                 pre_leaps=1):
+                 pre_leaps=1, n_dev=1):
     """Render one frame.
 
     Args:
@@ -418,26 +419,56 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
       table: float32 (8192,) shade per normal code (0-255 scale), for this view.
       opts: dict of traced scalars: ``cutoff`` (stop when opacity > cutoff), ``octree``
         (bool), ``clamp`` (3,) upper clamp of sample coordinates, ``cue`` depth-cue
-        strength, ``cue_depth`` depth (voxels) at which the cue reaches ``1 - cue``.
+        strength, ``cue_depth`` depth (voxels) at which the cue reaches ``1 - cue``,
+        ``skip_tiles``, ``round8``.
       tile_order: int32 (tiles,) order in which tiles enter the queue.
       tile_mask: bool (tiles,) tiles to trace; rays of the others are not traced.
       pixel_mask: bool (height * width,) pixels to trace (adaptive sampling traces a few
         per refinement level); the others keep the background.
+      n_dev: devices that share the frame (``shard_map``, inputs replicated, e.g. committed
+        with a replicated ``NamedSharding``): device ``d`` traces the tiles
+        ``t % n_dev == d`` with its own pool of ``slots``; the rows are summed at the end.
 
     Returns dict: ``rgba`` float32 (height, width, 4) premultiplied linear colour and
     opacity (colour on the 0-1 scale), ``counters`` int32 (height, width, 4) per pixel
     (samples, cells visited, cells skipped, stopped early), ``hit`` bool (height, width)
-    ray meets the volume box, ``traced`` bool (height, width), ``iterations`` int32.
+    traced rays that meet the volume box, ``traced`` bool (height, width), ``tile_sums``
+    int32 (tiles_y, tiles_x, 5) the counters and hits per tile, ``iterations`` int32.
     """
-    setup, run = _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
-                         width=width, height=height, tile=tile, vol_shape=vol_shape, top=top,
-                         coloured=coloured, block_size=block_size, footprint=footprint,
-                         pre_leaps=pre_leaps)
+    kw = dict(width=width, height=height, tile=tile, slots=slots, vol_shape=vol_shape, top=top,
+              coloured=coloured, block_size=block_size, footprint=footprint, pre_leaps=pre_leaps)
+    args = (packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, pixel_mask)
+    if n_dev == 1:
+        return _frame(*args, part=None, **kw)
+    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("d",))
+    body = partial(_frame, part=n_dev, **kw)
+    return jax.shard_map(body, mesh=mesh, in_specs=P(), out_specs=P(), check_vma=False)(*args)
+
+
+def _share(tile_mask, part):
+    """This device's tiles (every ``part``-th one), or all of ``tile_mask`` (part None)."""
+    if part is None:
+        return tile_mask
+    return tile_mask & (jnp.arange(tile_mask.shape[0]) % part == lax.axis_index("d"))
+
+
+def _frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, pixel_mask,
+           *, part, width, height, tile, slots, vol_shape, top, coloured, block_size, footprint,
+           pre_leaps):
+    """The body of :func:`render_frame` (``part``: devices sharing it, or None)."""
+    setup, run = _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order,
+                         _share(tile_mask, part), width=width, height=height, tile=tile,
+                         vol_shape=vol_shape, top=top, coloured=coloured, block_size=block_size,
+                         footprint=footprint, pre_leaps=pre_leaps)
     npix = width * height
     out, iters = run(pixel_mask, jnp.zeros((npix, 8), jnp.float32), slots)
-    traced = setup["wanted"] & pixel_mask  # every wanted ray entered the queue and was traced
+    if part is not None:  # the devices' rows are disjoint: their sum is every traced row
+        out = lax.psum(out, "d")
+        iters = lax.pmax(iters, "d")
+    in_tiles = tile_mask[setup["pix_tile"]]
+    traced = setup["candidate"] & in_tiles & pixel_mask  # every wanted ray was traced
     rgba = _rgba(out, opts)
-    hit = setup["hit"] & pixel_mask & setup["in_tiles"]
+    hit = setup["hit"] & pixel_mask & in_tiles
     counters = out[:, 4:8].astype(jnp.int32)
     per_tile = jnp.concatenate([counters, hit[:, None].astype(jnp.int32)], axis=1)
     return dict(rgba=rgba.reshape(height, width, 4), counters=counters.reshape(height, width, 4),
@@ -508,8 +539,7 @@ def _adaptive_levels(packed, empty_level, colour_lut, blocks, cam, table, opts, 
                      adapt, *, part, width, height, tile, slots, vol_shape, top, coloured, block_size,
                      footprint, pre_leaps, wmax):
     """The body of :func:`render_adaptive_frame` (``part``: devices sharing it, or None)."""
-    if part is not None:  # this device's share of the tiles
-        tile_mask = tile_mask & (jnp.arange(tile_mask.shape[0]) % part == lax.axis_index("d"))
+    tile_mask = _share(tile_mask, part)
     setup, run = _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
                          width=width, height=height, tile=tile, vol_shape=vol_shape, top=top,
                          coloured=coloured, block_size=block_size, footprint=footprint,

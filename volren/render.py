@@ -253,18 +253,6 @@ def devices_for(options: RenderOptions) -> list:
     return devs[:options.devices] if options.devices else devs
 
 
-def _replicas(scene: Scene, devs) -> list[tuple]:
-    """The scene's device arrays on each device, copied once per scene and device."""
-    names = ("packed", "empty_level", "colour_lut", "blocks")
-    cache = scene.device.setdefault("replicas", {})
-    out = []
-    for dev in devs:
-        if dev not in cache:
-            cache[dev] = tuple(jax.device_put(scene.device[k], dev) for k in names)
-        out.append(cache[dev])
-    return out
-
-
 def _mesh_replicas(scene: Scene, devs) -> tuple:
     """The scene's device arrays replicated over ``devs`` (one copy per device, made once)."""
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -278,47 +266,36 @@ def _mesh_replicas(scene: Scene, devs) -> tuple:
     return cache[key]
 
 
-def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> list[dict]:
-    """Dispatch the frame's kernel calls, one per device (asynchronous); their outputs.
+def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
+    """Dispatch the frame's kernel call (asynchronous) and return its device outputs.
 
-    Device ``d`` of D traces the tiles ``t % D == d`` (interleaved, so the load balances)
-    with a pool of ``slots / D`` rays; the outputs are disjoint (see :func:`trace_pixels`).
+    With D devices (:func:`devices_for`) one program runs on all of them: device ``d`` traces
+    the tiles ``t % D == d`` (interleaved, so the load balances) with a pool of ``slots / D``
+    rays, and the devices sum their disjoint rows at the end.
     """
     args, static, camera = kernel_inputs(scene, camera, options, pixel_mask)
     devs = devices_for(options)
-    n_dev = len(devs)
-    if n_dev > 1:
-        static = dict(static, slots=max(64, static["slots"] // n_dev))
-    tiles = np.arange(len(args[8]))
-    calls = []
-    for d, (dev, rep) in enumerate(zip(devs, _replicas(scene, devs))):
-        a = rep + tuple(args[4:8]) + ((tiles % n_dev) == d, args[9])
-        calls.append(kernels.render_frame(*jax.device_put(a, dev), **static))
-    return calls
+    if len(devs) > 1:
+        static = dict(static, slots=max(64, static["slots"] // len(devs)), n_dev=len(devs))
+        args = _mesh_replicas(scene, devs) + tuple(args[4:])
+    return kernels.render_frame(*args, **static)
 
 
 def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
-    """Trace the rays of ``pixel_mask`` (default: all pixels): one kernel call per device.
-
-    With several devices, device ``d`` traces the tiles ``t % D == d`` (interleaved, so the
-    load balances) with a pool of ``slots / D`` rays; the calls run at once and their
-    disjoint outputs are summed.  Returns host arrays: ``rgba`` (h, w, 4) float32 (8-bit
+    """Trace the rays of ``pixel_mask`` (default: all pixels) in one kernel call
+    (:func:`launch`, on all devices).  Returns host arrays: ``rgba`` (h, w, 4) float32 (8-bit
     rounded in C-reference mode), ``counters`` (h, w, 4) int32 (samples, cells visited,
     cells skipped, stopped early), ``hit`` (h, w) bool (traced rays that meet the box),
     ``tile_sums`` (tiles_y, tiles_x, 5) the counters and hits summed per tile, and the
     kernel's figures.
     """
-    outs = jax.device_get(launch(scene, camera, options, pixel_mask))
-    n_dev = len(outs)
-    first = outs[0]
-    merged = {k: (sum(o[k] for o in outs) if n_dev > 1 else first[k])
-              for k in ("rgba", "counters", "tile_sums")}
-    return dict(rgba=np.asarray(merged["rgba"]), counters=np.asarray(merged["counters"]),
-                hit=np.any([o["hit"] for o in outs], axis=0), tile_sums=np.asarray(merged["tile_sums"]),
-                traced_in_kernel=int(sum(np.asarray(o["traced"]).sum() for o in outs)),
-                tiles_seen=int(np.asarray(first["tiles_seen"]).sum()),
-                block_overflow=bool(first["block_overflow"]),
-                iterations=int(max(int(o["iterations"]) for o in outs)), devices=n_dev)
+    out = jax.device_get(launch(scene, camera, options, pixel_mask))
+    return dict(rgba=np.asarray(out["rgba"]), counters=np.asarray(out["counters"]),
+                hit=np.asarray(out["hit"]), tile_sums=np.asarray(out["tile_sums"]),
+                traced_in_kernel=int(np.asarray(out["traced"]).sum()),
+                tiles_seen=int(np.asarray(out["tiles_seen"]).sum()),
+                block_overflow=bool(out["block_overflow"]), iterations=int(out["iterations"]),
+                devices=len(devices_for(options)))
 
 
 def make_tilework(tile: int, counters: np.ndarray, hit: np.ndarray, traced: np.ndarray,
