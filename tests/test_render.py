@@ -168,7 +168,11 @@ def test_against_float64_reference(head2):
     assert np.max(np.abs(dense.rgba - ref)) <= 1e-4
     opt = render(head2, cam)
     e = error_stats(opt.rgba[..., :3], ref[..., :3])
-    fine = error_stats(opt.rgba[..., :3], render_reference(head2, cam, step=0.5)[..., :3])
+    ref_half = render_reference(head2, cam, step=0.5)
+    fine = error_stats(opt.rgba[..., :3], ref_half[..., :3])
+    # the kernel's opacity correction for other steps, against the reference's
+    dense_half = render(head2, cam, RenderOptions(step=0.5, octree=False, early_stop=False, skip_tiles=False))
+    assert np.max(np.abs(dense_half.rgba - ref_half)) <= 1e-4
     print(f"\nhead-scaleddown2 vs float64 reference step 1: mean dE00 {e['ciede2000_mean']:.3f}, "
           f"p99 {e['ciede2000_p99']:.3f}; vs step 0.5: mean {fine['ciede2000_mean']:.3f}, "
           f"p99 {fine['ciede2000_p99']:.3f}")

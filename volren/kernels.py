@@ -338,9 +338,12 @@ def _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_orde
             a_s = a_s / 255.0
             cue_f = (1.0 - cue_k * kf) / 255.0
             c_s = [c * cue_f for c in c_acc]
-            a_corr = 1.0 - jnp.power(jnp.clip(1.0 - a_s, 0.0, 1.0), step)
-            scale = jnp.where(unit_step, 1.0, jnp.where(a_s > 0, a_corr / jnp.where(a_s > 0, a_s, 1.0), 0.0))
-            a_s = jnp.where(unit_step, a_s, a_corr)
+            def corrected(a):  # opacity for a step other than 1 voxel, and the colour factor
+                a_corr = 1.0 - jnp.power(jnp.clip(1.0 - a, 0.0, 1.0), step)
+                return a_corr, jnp.where(a > 0, a_corr / jnp.where(a > 0, a, 1.0), 0.0)
+
+            # a branch on the traced step, so the power is not paid at the default 1 voxel
+            a_s, scale = lax.cond(unit_step, lambda a: (a, jnp.ones_like(a)), corrected, a_s)
 
             trans = 1.0 - s["a"]
             s = dict(s)
