@@ -40,8 +40,7 @@ import jax
 
 from . import kernels
 from .atomic import atomic_target
-from .render import (Frame, RenderOptions, Scene, _mesh_replicas, devices_for, kernel_inputs,
-                     make_tilework, trace_pixels)
+from .render import Frame, RenderOptions, Scene, device_inputs, make_tilework, trace_pixels
 
 METRICS = ("maxdiff", "ciede2000")
 
@@ -275,16 +274,11 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     if adaptive.metric != "maxdiff":
         return render_adaptive_levels(scene, camera, options, adaptive)
     t0 = time.perf_counter()
-    args, static, camera = kernel_inputs(scene, camera, options)
+    args, static, camera = device_inputs(scene, camera, options)
     adapt = dict(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
                  round8=np.bool_(scene.c_reference))
-    devs = devices_for(options)
-    static = dict(static, wmax=int(adaptive.wmax), n_dev=len(devs))
-    if len(devs) > 1:
-        static["slots"] = max(64, static["slots"] // len(devs))
-        args = _mesh_replicas(scene, devs) + tuple(args[4:9])
-    else:
-        args = tuple(args[:9])
+    static = dict(static, wmax=int(adaptive.wmax))
+    args = tuple(args[:9])  # everything but the pixel mask: the levels make their own
     out = jax.device_get(kernels.render_adaptive_frame(*args, adapt, **static))
     w, h = camera.width, camera.height
     rows = np.asarray(out["out"])

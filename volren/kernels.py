@@ -401,8 +401,7 @@ def _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_orde
         final = lax.while_loop(cond, lambda s: prepare(march(s)), s2)
         return final["out"], final["iters"]
 
-    setup = dict(hit=hit, wanted=wanted, candidate=candidate, pix_tile=pix_tile, tiles_seen=sees,
-                 block_overflow=overflow, npix=npix, in_tiles=tile_mask[pix_tile])
+    setup = dict(hit=hit, candidate=candidate, pix_tile=pix_tile, tiles_seen=sees, block_overflow=overflow)
     return setup, run
 
 
@@ -441,11 +440,20 @@ def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile
     kw = dict(width=width, height=height, tile=tile, slots=slots, vol_shape=vol_shape, top=top,
               coloured=coloured, block_size=block_size, footprint=footprint, pre_leaps=pre_leaps)
     args = (packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, pixel_mask)
+    return _on_devices(_frame, args, n_dev, kw)
+
+
+def _on_devices(body, args, n_dev, kw):
+    """``body(*args, part=..., **kw)`` on one device, or on the first ``n_dev`` at once.
+
+    With several devices the body runs under ``shard_map`` with every input and output
+    replicated; ``part = n_dev`` tells it to trace its share of the tiles and sum rows.
+    """
     if n_dev == 1:
-        return _frame(*args, part=None, **kw)
+        return body(*args, part=None, **kw)
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("d",))
-    body = partial(_frame, part=n_dev, **kw)
-    return jax.shard_map(body, mesh=mesh, in_specs=P(), out_specs=P(), check_vma=False)(*args)
+    return jax.shard_map(partial(body, part=n_dev, **kw), mesh=mesh, in_specs=P(), out_specs=P(),
+                         check_vma=False)(*args)
 
 
 def _share(tile_mask, part):
@@ -531,11 +539,7 @@ def render_adaptive_frame(packed, empty_level, colour_lut, blocks, cam, table, o
               coloured=coloured, block_size=block_size, footprint=footprint, pre_leaps=pre_leaps,
               wmax=wmax)
     args = (packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, adapt)
-    if n_dev == 1:
-        return _adaptive_levels(*args, part=None, **kw)
-    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("d",))
-    body = partial(_adaptive_levels, part=n_dev, **kw)
-    return jax.shard_map(body, mesh=mesh, in_specs=P(), out_specs=P(), check_vma=False)(*args)
+    return _on_devices(_adaptive_levels, args, n_dev, kw)
 
 
 def _adaptive_levels(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,

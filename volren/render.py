@@ -273,12 +273,19 @@ def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None
     the tiles ``t % D == d`` (interleaved, so the load balances) with a pool of ``slots / D``
     rays, and the devices sum their disjoint rows at the end.
     """
+    args, static, camera = device_inputs(scene, camera, options, pixel_mask)
+    return kernels.render_frame(*args, **static)
+
+
+def device_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None):
+    """:func:`kernel_inputs` for all of :func:`devices_for`: with D > 1 devices the scene's
+    arrays replicated over them, ``n_dev = D`` and a pool of ``slots / D`` per device."""
     args, static, camera = kernel_inputs(scene, camera, options, pixel_mask)
     devs = devices_for(options)
     if len(devs) > 1:
         static = dict(static, slots=max(64, static["slots"] // len(devs)), n_dev=len(devs))
         args = _mesh_replicas(scene, devs) + tuple(args[4:])
-    return kernels.render_frame(*args, **static)
+    return args, static, camera
 
 
 def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
