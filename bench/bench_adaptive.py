@@ -24,11 +24,14 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
+import volren
 from volren import adaptive as ad
 from volren import camera
 from volren.images import error_stats
-from volren.render import RenderOptions, prepare, render
+from volren import RenderOptions, prepare, render
 from volren.volume import dataset
+
+volren.use_cpu_devices()
 
 THRESHOLDS = (0, 4, 8, 16, 32, 64)
 WMAX = (2, 4, 8)

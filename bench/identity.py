@@ -29,6 +29,8 @@ sys.path.insert(0, str(ROOT))
 
 import volren  # noqa: E402
 
+volren.use_cpu_devices()
+
 # name, dataset, c_reference, angles, tile
 CASES = (
     ("head2-cref", "head-scaleddown2", True, (90.0, -36.0), 8),

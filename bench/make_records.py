@@ -13,9 +13,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import volren
 from volren import adaptive, camera
-from volren.render import prepare, render
+from volren import prepare, render
 from volren.volume import dataset
+
+volren.use_cpu_devices()
 
 CASES = (("head", True), ("headsmall", True), ("1ubi", False))
 

@@ -1,5 +1,5 @@
 """Shared fixtures.  Scenes are prepared once per session (preparation is cached in
-volren.render too) and tests reuse a few fixed image and volume shapes, so the jitted
+volren.scene too) and tests reuse a few fixed image and volume shapes, so the jitted
 kernel compiles only a handful of times for the whole suite."""
 
 from __future__ import annotations
@@ -9,8 +9,13 @@ import types
 import numpy as np
 import pytest
 
+import volren
 from volren import shading
 from volren.volume import data_dir
+
+# The suite runs as the command line does: one XLA CPU device per core (at least 2, so the
+# multi-device path is always exercised).
+volren.use_cpu_devices(max(2, volren.devices.default_count()))
 
 
 def have_data(name: str) -> bool:
@@ -40,11 +45,11 @@ def head2_volume():
 
 @pytest.fixture(scope="session")
 def head2_cref(head2_volume):
-    from volren.render import prepare
+    from volren import prepare
     return prepare(head2_volume, c_reference=True)
 
 
 @pytest.fixture(scope="session")
 def head2(head2_volume):
-    from volren.render import prepare
+    from volren import prepare
     return prepare(head2_volume)

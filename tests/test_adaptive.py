@@ -10,7 +10,7 @@ from conftest import need_data
 from volren import adaptive as ad
 from volren import camera
 from volren.images import error_stats
-from volren.render import RenderOptions, render
+from volren import RenderOptions, render
 
 
 def _bilinear_image(h, w, rng):
@@ -154,7 +154,7 @@ def test_c_reference_adaptive_rays(head2_cref):
 def test_head_adaptive_ray_ratio():
     """The head (256 x 256 x 226, 423 x 423): the paper traces 13% (21,723 of 173,056), the
     C reference 24,581 of 178,929 (and 353,144 samples)."""
-    from volren.render import prepare
+    from volren import prepare
     from volren.volume import dataset
     scene = prepare(dataset("head"), c_reference=True)
     f = ad.render_adaptive(scene, camera.orthographic(scene.shape, 90, -36),

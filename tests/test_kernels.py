@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
-from volren.kernels import flat_xyz, tile_pixels, trilinear
+from volren.kernels import tile_pixels, trilinear
+from volren.scene import flat_xyz
 
 SHAPE = (7, 6, 5)
 _tri = jax.jit(trilinear, static_argnums=1)

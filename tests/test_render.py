@@ -11,7 +11,7 @@ from conftest import hand_classified, need_data
 from volren import camera, kernels, shading
 from volren.images import error_stats
 from volren.reference import render_reference
-from volren.render import RenderOptions, prepare, render, scene_from_classified
+from volren import RenderOptions, prepare, render, scene_from_classified
 from volren.volume import phantom_orientation
 
 N = 5  # working volume of the hand-made scenes: 5 x 5 x 5 voxels

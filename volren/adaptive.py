@@ -40,7 +40,8 @@ import jax
 
 from . import kernels
 from .atomic import atomic_target
-from .render import Frame, RenderOptions, Scene, device_inputs, make_tilework, trace_pixels
+from .frame import Frame, RenderOptions, device_inputs, make_tilework, trace_pixels
+from .scene import Scene
 
 METRICS = ("maxdiff", "ciede2000")
 

@@ -36,6 +36,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from .atomic import write_bytes
+from .devices import use_cpu_devices
 
 __all__ = ["main", "build_parser", "default_input", "frame_paths"]
 
@@ -307,7 +308,8 @@ def _render(args) -> int:
         _check_parent(stats_path, "--stats")
 
     from .camera import orthographic, reference_sequence
-    from .render import RenderOptions, prepare, render
+    from .frame import RenderOptions, render
+    from .scene import prepare
 
     from .adaptive import AdaptiveOptions, render_adaptive
 
@@ -416,7 +418,7 @@ def _render(args) -> int:
 def info_dict(volume) -> dict[str, Any]:
     """What ``volren info`` reports, JSON-ready."""
     from .camera import reference_side
-    from .render import prepare
+    from .scene import prepare
     from .volume import describe
 
     with _user_errors(f"cannot classify {volume.name!r}"):
@@ -492,6 +494,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
+        try:
+            use_cpu_devices()  # before anything starts JAX: one XLA CPU device per core
+        except ValueError as exc:
+            raise CLIError(str(exc)) from None
         return _render(args) if args.command == "render" else _info(args)
     except CLIError as exc:
         _print_error(str(exc))

@@ -53,21 +53,6 @@ LEAP_EPS = 2e-3
 TAIL_SHRINK = 8
 
 
-def pack_voxels(opacity, normal_code, colour_index) -> np.ndarray:
-    """Pack per-voxel uint8 opacity, uint16 13-bit normal code, uint8 colour index.
-
-    Inputs (mx, my, mz) indexed [x, y, z]; returns uint32 (mz * my * mx,), x fastest.
-    """
-    packed = (opacity.astype(np.uint32) | (normal_code.astype(np.uint32) & 8191) << 8
-              | colour_index.astype(np.uint32) << 21)
-    return np.ascontiguousarray(packed.transpose(2, 1, 0)).reshape(-1)
-
-
-def flat_xyz(a) -> np.ndarray:
-    """(nx, ny, nz) array -> flat, x fastest."""
-    return np.ascontiguousarray(np.asarray(a).transpose(2, 1, 0)).reshape(-1)
-
-
 def tile_pixels(width: int, height: int, tile: int) -> np.ndarray:
     """(tiles, tile*tile) int32 pixel indices of each tile in scan-line order.
 

@@ -19,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import Camera, ray_setup
-from .render import C_CLAMP, Scene, view_table
+from .frame import C_CLAMP, view_table
+from .scene import Scene
 
 
 def _trilinear_fields(scene: Scene, table: np.ndarray):

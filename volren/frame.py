@@ -1,10 +1,8 @@
-"""Scene preparation (cached) and frame rendering: ``render(scene, camera, options)``.
+"""A frame: ``render(scene, camera, options) -> Frame``, and the kernel call behind it.
 
-:func:`prepare` does everything that depends only on the volume and the transfer
-function (classification, gradients and 13-bit normals, the opacity octree, the packed
-voxel array on the device) and caches it, so a new view redoes none of it.  Per view,
-:func:`render` computes only the 2^13-entry shading table (on the host: 8,192 entries,
-microseconds) and runs the jitted kernel.
+Per view, :func:`render` computes only the 2^13-entry shading table (on the host: 8,192
+entries, microseconds) and runs the jitted kernel (:mod:`volren.kernels`) on a prepared
+:class:`volren.scene.Scene`.
 
 Modes.  ``c_reference=True`` reproduces the C reference (DESIGN.md 3.1): its classification
 rounding, normal truncation, integer shading table, light quirk, coordinate clamp, and
@@ -14,24 +12,17 @@ not translated), keeps float shades and returns float pixels.
 
 from __future__ import annotations
 
-import hashlib
 import time
-from collections import OrderedDict
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import kernels, shading
 from .camera import Camera
-from .classify import IsoContours, RegionBoundary, classify, default_ct_tf, default_density_tf
-from .octree import Octree, build_octree
+from .scene import Scene
 from .tilework import TileWork, tile_grid
-from .volume import Volume
 
-# Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
-BLOCK_LEVEL = 3
 # Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the sampling step.
 PRE_LEAPS = 1
 # Pool size divisor for kernel calls that trace fewer rays than the pool holds.
@@ -87,25 +78,6 @@ class RenderOptions:
 
 
 @dataclass(frozen=True, eq=False)
-class Scene:
-    """A volume prepared for rendering under one transfer function and mode."""
-
-    volume: Volume
-    tf: RegionBoundary | IsoContours
-    c_reference: bool
-    classified: object  # volren.classify.Classified
-    octree: Octree
-    coloured: bool
-    device: dict = field(repr=False)  # packed, empty_level, colour_lut, blocks (jax arrays)
-    prep_seconds: float = 0.0
-
-    @property
-    def shape(self) -> tuple[int, int, int]:
-        """Working-volume shape (the input minus one voxel on every side)."""
-        return self.classified.shape
-
-
-@dataclass(frozen=True, eq=False)
 class Frame:
     """One rendered frame.
 
@@ -124,66 +96,6 @@ class Frame:
     def pixels8(self) -> np.ndarray:
         """uint8 (height, width): the C reference's output, round(c_ray) of the grey channel."""
         return np.clip(np.floor(self.rgba[..., 0].astype(np.float64) * 255.0 + 0.5), 0, 255).astype(np.uint8)
-
-
-_CACHE: OrderedDict = OrderedDict()
-_CACHE_SIZE = 4
-
-
-def _volume_key(volume: Volume) -> str:
-    h = hashlib.blake2b(digest_size=16)
-    h.update(str((volume.shape, volume.data.dtype.str)).encode())
-    h.update(np.ascontiguousarray(volume.data).tobytes())
-    return h.hexdigest()
-
-
-def default_tf(volume: Volume):
-    """The transfer function for a volume's kind: region boundaries for CT, contours otherwise."""
-    return default_density_tf() if volume.kind == "density" else default_ct_tf()
-
-
-def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
-    """Classify, shade-code and octree a volume; cached per (voxels, tf, mode)."""
-    tf = default_tf(volume) if tf is None else tf
-    if c_reference and not isinstance(tf, RegionBoundary):
-        raise ValueError("c_reference mode reproduces the C reference's CT classification: "
-                         "it needs a RegionBoundary transfer function")
-    key = (_volume_key(volume), tf, bool(c_reference))
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
-    t0 = time.perf_counter()
-    cl = classify(volume.data, tf, c_reference=c_reference)
-    scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference)
-    scene = replace(scene, prep_seconds=time.perf_counter() - t0)
-    _CACHE[key] = scene
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return scene
-
-
-def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_reference: bool = False) -> Scene:
-    """Octree and device arrays for an already classified working volume.
-
-    ``cl``: a :class:`volren.classify.Classified` (or any object with its four arrays);
-    tests use this to render hand-made opacity fields.
-    """
-    t0 = time.perf_counter()
-    tree = build_octree(cl.opacity)
-    # white everywhere (CT): composite one grey channel instead of three
-    coloured = not bool(np.all(np.asarray(cl.colour_lut) == 1.0))
-    level = min(BLOCK_LEVEL, tree.top)
-    blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
-    if len(blocks) == 0:  # an empty volume: one far-away dummy block keeps shapes non-empty
-        blocks = np.full((1, 3), -(1 << 20), np.int32)
-    device = dict(
-        packed=jnp.asarray(kernels.pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
-        empty_level=jnp.asarray(kernels.flat_xyz(tree.empty_level)),
-        colour_lut=jnp.asarray(cl.colour_lut, jnp.float32),
-        blocks=jnp.asarray(blocks), block_size=1 << level)
-    jax.block_until_ready([v for v in device.values() if isinstance(v, jax.Array)])
-    return Scene(volume=volume, tf=tf, c_reference=bool(c_reference), classified=cl, octree=tree,
-                 coloured=coloured, device=device, prep_seconds=time.perf_counter() - t0)
 
 
 def view_table(scene: Scene, camera: Camera) -> np.ndarray:

@@ -1,0 +1,122 @@
+"""A volume prepared for rendering: classification, normals, octree, device arrays (cached).
+
+:func:`prepare` does everything that depends only on the volume and the transfer function
+(classification, gradients and 13-bit normals, the opacity octree, the packed voxel array
+on the device) and caches it per (voxels, transfer function, mode), so a new view redoes
+none of it.  :class:`Scene` is the result; :func:`volren.frame.render` renders views of it.
+
+Packed voxel layout (uint32, x fastest, index ``(z * my + y) * mx + x``): bits 0-7
+opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .classify import IsoContours, RegionBoundary, classify, default_ct_tf, default_density_tf
+from .octree import Octree, build_octree
+from .volume import Volume
+
+# Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
+BLOCK_LEVEL = 3
+
+
+def pack_voxels(opacity, normal_code, colour_index) -> np.ndarray:
+    """Pack per-voxel uint8 opacity, uint16 13-bit normal code, uint8 colour index.
+
+    Inputs (mx, my, mz) indexed [x, y, z]; returns uint32 (mz * my * mx,), x fastest.
+    """
+    packed = (opacity.astype(np.uint32) | (normal_code.astype(np.uint32) & 8191) << 8
+              | colour_index.astype(np.uint32) << 21)
+    return np.ascontiguousarray(packed.transpose(2, 1, 0)).reshape(-1)
+
+
+def flat_xyz(a) -> np.ndarray:
+    """(nx, ny, nz) array -> flat, x fastest."""
+    return np.ascontiguousarray(np.asarray(a).transpose(2, 1, 0)).reshape(-1)
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """A volume prepared for rendering under one transfer function and mode."""
+
+    volume: Volume
+    tf: RegionBoundary | IsoContours
+    c_reference: bool
+    classified: object  # volren.classify.Classified
+    octree: Octree
+    coloured: bool
+    device: dict = field(repr=False)  # packed, empty_level, colour_lut, blocks (jax arrays)
+    prep_seconds: float = 0.0
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Working-volume shape (the input minus one voxel on every side)."""
+        return self.classified.shape
+
+
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_SIZE = 4
+
+
+def _volume_key(volume: Volume) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    h.update(str((volume.shape, volume.data.dtype.str)).encode())
+    h.update(np.ascontiguousarray(volume.data).tobytes())
+    return h.hexdigest()
+
+
+def default_tf(volume: Volume):
+    """The transfer function for a volume's kind: region boundaries for CT, contours otherwise."""
+    return default_density_tf() if volume.kind == "density" else default_ct_tf()
+
+
+def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
+    """Classify, shade-code and octree a volume; cached per (voxels, tf, mode)."""
+    tf = default_tf(volume) if tf is None else tf
+    if c_reference and not isinstance(tf, RegionBoundary):
+        raise ValueError("c_reference mode reproduces the C reference's CT classification: "
+                         "it needs a RegionBoundary transfer function")
+    key = (_volume_key(volume), tf, bool(c_reference))
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    t0 = time.perf_counter()
+    cl = classify(volume.data, tf, c_reference=c_reference)
+    scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference)
+    scene = replace(scene, prep_seconds=time.perf_counter() - t0)
+    _CACHE[key] = scene
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return scene
+
+
+def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_reference: bool = False) -> Scene:
+    """Octree and device arrays for an already classified working volume.
+
+    ``cl``: a :class:`volren.classify.Classified` (or any object with its four arrays);
+    tests use this to render hand-made opacity fields.
+    """
+    t0 = time.perf_counter()
+    tree = build_octree(cl.opacity)
+    # white everywhere (CT): composite one grey channel instead of three
+    coloured = not bool(np.all(np.asarray(cl.colour_lut) == 1.0))
+    level = min(BLOCK_LEVEL, tree.top)
+    blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
+    if len(blocks) == 0:  # an empty volume: one far-away dummy block keeps shapes non-empty
+        blocks = np.full((1, 3), -(1 << 20), np.int32)
+    device = dict(
+        packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
+        empty_level=jnp.asarray(flat_xyz(tree.empty_level)),
+        colour_lut=jnp.asarray(cl.colour_lut, jnp.float32),
+        blocks=jnp.asarray(blocks), block_size=1 << level)
+    jax.block_until_ready([v for v in device.values() if isinstance(v, jax.Array)])
+    return Scene(volume=volume, tf=tf, c_reference=bool(c_reference), classified=cl, octree=tree,
+                 coloured=coloured, device=device, prep_seconds=time.perf_counter() - t0)
