@@ -297,8 +297,7 @@ def first_call(scene, camera, name: str, overrides: dict, log: CompileLog) -> di
     frame = render(scene, camera, opts)
     first = time.perf_counter() - t
     comp = log.since(mark)
-    args, static, _ = kernel_inputs(scene, camera, opts)
-    return dict(variant=name, options=dict(overrides), opts=opts, frame=frame, args=args, static=static,
+    return dict(variant=name, options=dict(overrides), opts=opts, frame=frame,
                 first_call_s=first, compiles=comp["compiles"], compiled=comp["functions"],
                 xla_compile_s=comp["backend_compile_s"], compile_pipeline_s=comp["compile_pipeline_s"],
                 frame_ts=[], kernel_ts=[], inputs_ts=[], meter=Meter())
@@ -312,7 +311,7 @@ def time_variants(scene, camera, runs: list[dict], repeats: int, log: CompileLog
     for _ in range(repeats):
         wait_quiet()
         for r in runs:
-            m, opts, args, static = r["meter"], r["opts"], r["args"], r["static"]
+            m, opts = r["meter"], r["opts"]
             r["frame_ts"].append(m.time(lambda: render(scene, camera, opts)))
             # the frame's kernel calls, one per device, as volren.render dispatches them
             r["kernel_ts"].append(m.time(lambda: jax.block_until_ready(launch(scene, camera, opts))))
@@ -401,12 +400,13 @@ def sweep_batch(scene, camera, batch_tiles: list[int], repeats: int, log: Compil
     rows = []
     for bt in batch_tiles:
         opts = RenderOptions(batch_tiles=bt)
-        args, static, _ = kernel_inputs(scene, camera, opts)
+        k = kernel_inputs(scene, camera, opts)
+        call = lambda: kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg)  # noqa: E731
         mark = log.mark()
-        out = jax.device_get(kernels.render_frame(*args, **static))
+        out = jax.device_get(call())
         comp = log.since(mark)
-        (ts,), _, others = _times([lambda: jax.block_until_ready(kernels.render_frame(*args, **static))], repeats)
-        iters, slots = int(out["iterations"]), int(static["slots"])
+        (ts,), _, others = _times([lambda: jax.block_until_ready(call())], repeats)
+        iters, slots = int(out["iterations"]), int(k.cfg.slots * k.cfg.n_dev)
         med = statistics.median(ts)
         rows.append(dict(batch_tiles=bt, slots=slots, iterations=iters, compiles=comp["compiles"],
                          kernel_ms_median=med * 1e3, kernel_ms_min=min(ts) * 1e3,
@@ -485,9 +485,10 @@ def profile_case(case: str, variant: str, calls: int, log: CompileLog) -> dict:
     scene = prepare(volren.dataset(case), c_reference=True)
     camera = orthographic(scene.shape, 90, -36)
     opts = RenderOptions(**VARIANTS[variant])
-    args, static, _ = kernel_inputs(scene, camera, opts)
+    k = kernel_inputs(scene, camera, opts)
+    call = lambda: kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg)  # noqa: E731
     for _ in range(2):
-        jax.block_until_ready(kernels.render_frame(*args, **static))
+        jax.block_until_ready(call())
     pdir = OUT_DIR / "profile"
     pdir.mkdir(parents=True, exist_ok=True)
     wait_quiet()
@@ -496,7 +497,7 @@ def profile_case(case: str, variant: str, calls: int, log: CompileLog) -> dict:
     with jax.profiler.trace(str(pdir), create_perfetto_trace=True):
         for _ in range(calls):
             t = time.perf_counter()
-            jax.block_until_ready(kernels.render_frame(*args, **static))
+            jax.block_until_ready(call())
             walls.append(time.perf_counter() - t)
     traces = [p for p in glob.glob(str(pdir / "**" / "perfetto_trace.json.gz"), recursive=True)
               if os.path.getmtime(p) >= t0 - 1]
@@ -530,7 +531,7 @@ def profile_case(case: str, variant: str, calls: int, log: CompileLog) -> dict:
         count[name] += 1
         by_thread[short.get((e.get("pid"), e.get("tid")), tname)] += e.get("dur", 0.0)
     mark = log.mark()
-    hlo = kernels.render_frame.lower(*args, **static).compile().as_text()
+    hlo = kernels.render_frame.lower(k.scene, k.view, k.pixel_mask, k.cfg).compile().as_text()
     index = _hlo_index(hlo)
     total = sum(dur.values())
     groups = collections.Counter()
@@ -539,7 +540,7 @@ def profile_case(case: str, variant: str, calls: int, log: CompileLog) -> dict:
     in_loop = sum(d for n, d in dur.items() if "while/" in (index.get(n) or {}).get("op_name", ""))
     top = [dict(name=n, ms_per_call=d / 1e3 / calls, share=d / total if total else 0.0,
                 count_per_call=count[n] / calls, what=_describe(index.get(n))) for n, d in dur.most_common(20)]
-    iters = int(jax.device_get(kernels.render_frame(*args, **static))["iterations"])
+    iters = int(jax.device_get(call())["iterations"])
     n_ops = sum(count.values()) / calls
     return dict(case=case, variant=variant, calls=calls, trace=os.path.relpath(path, ROOT),
                 kernel_wall_ms_per_call=statistics.median(walls) * 1e3, iterations=iters,
@@ -689,6 +690,8 @@ def main(argv=None) -> int:
                     help="before each round of timings wait until other processes go quiet, at most S "
                          "seconds over the whole run (a shared machine); the 'others' column still says "
                          "what they did meanwhile")
+    ap.add_argument("--volrend", metavar="BIN", help="also time the C reference's binary alternately with volren "
+                    "(bench/side_by_side.py) and print the ratios of medians from the same run")
     ap.add_argument("--cpus", help="pin the process to these CPUs, e.g. 0 (one core: XLA then runs one "
                     "thread; compare with the C reference's 1-thread time)")
     args = ap.parse_args(argv)
@@ -721,6 +724,13 @@ def main(argv=None) -> int:
     pbar.close()
     print_c_table(results)
 
+    side = None
+    if args.volrend:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from side_by_side import side_by_side
+        print("\nside by side with the C reference (medians of alternating rounds):")
+        side = side_by_side(args.volrend, cases)
+
     prof = None
     if args.profile:
         pcase = "head" if "head" in cases else cases[-1]
@@ -734,6 +744,7 @@ def main(argv=None) -> int:
 
     if args.json:
         out = dict(machine=mach, loadavg_end=load_end, repeats=args.repeats, cases=results, profile=prof,
+                   side_by_side=side,
                    c_reference=C_REFERENCE)
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=1, default=float))

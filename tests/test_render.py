@@ -143,7 +143,8 @@ def test_early_termination_bound(head2):
 
 @need_data("head-scaleddown2.den")
 @pytest.mark.parametrize("opts", [dict(tile=4, batch_tiles=16), dict(tile=16, batch_tiles=2),
-                                  dict(batch_tiles=1), dict(tile_order="shuffled"), dict(devices=1)])
+                                  dict(batch_tiles=1), dict(tile_order="shuffled"), dict(devices=1),
+                                  dict(packet=1), dict(packet=7)])
 def test_image_independent_of_tiling_batching_order(head2, opts):
     cam = camera.orthographic(head2.shape, 75, -20)
     base = render(head2, cam)

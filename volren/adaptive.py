@@ -30,6 +30,7 @@ the simulator needs to replay the paper's parallel protocol.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +41,7 @@ import jax
 
 from . import kernels
 from .atomic import atomic_target
-from .frame import Frame, RenderOptions, device_inputs, make_tilework, trace_pixels
+from .frame import Frame, RenderOptions, kernel_inputs, make_tilework, trace_pixels
 from .scene import Scene
 
 METRICS = ("maxdiff", "ciede2000")
@@ -275,12 +276,12 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     if adaptive.metric != "maxdiff":
         return render_adaptive_levels(scene, camera, options, adaptive)
     t0 = time.perf_counter()
-    args, static, camera = device_inputs(scene, camera, options)
-    adapt = dict(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
-                 round8=np.bool_(scene.c_reference))
-    static = dict(static, wmax=int(adaptive.wmax))
-    args = tuple(args[:9])  # everything but the pixel mask: the levels make their own
-    out = jax.device_get(kernels.render_adaptive_frame(*args, adapt, **static))
+    k = kernel_inputs(scene, camera, options)
+    camera = k.camera
+    rule = kernels.AdaptiveRule(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
+                                round8=np.bool_(scene.c_reference))
+    cfg = dataclasses.replace(k.cfg, wmax=int(adaptive.wmax))
+    out = jax.device_get(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
     w, h = camera.width, camera.height
     rows = np.asarray(out["out"])
     rgba = np.asarray(out["rgba"], np.float32)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -23,8 +24,10 @@ from .camera import Camera
 from .scene import Scene
 from .tilework import TileWork, tile_grid
 
-# Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the sampling step.
+# Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the packet.
 PRE_LEAPS = 1
+# Consecutive samples per ray slot per kernel iteration (volren.kernels: one packet).
+PACKET = 2
 # Pool size divisor for kernel calls that trace fewer rays than the pool holds.
 SMALL_POOL = 4
 SMALL_POOL_RAYS = 4
@@ -45,6 +48,8 @@ class RenderOptions:
     ``devices``: how many JAX devices share a frame's tiles (default: all of the default
     backend's; volren asks XLA for one CPU device per core, see :mod:`volren`); each
     traces every ``devices``-th tile with a pool of ``slots / devices`` rays, at once.
+    ``packet``: consecutive samples each ray slot takes per kernel iteration (static; the
+    image and counters do not depend on it, only the speed).
     """
 
     tile: int = 8
@@ -57,6 +62,7 @@ class RenderOptions:
     depth_cue: float = 0.6
     tile_order: tuple[int, ...] | None = None
     devices: int | None = None
+    packet: int = PACKET
 
     def __post_init__(self):
         if int(self.tile) != self.tile or self.tile < 1:
@@ -71,6 +77,8 @@ class RenderOptions:
             raise ValueError(f"depth_cue must lie in [0, 1), got {self.depth_cue!r}")
         if self.devices is not None and (int(self.devices) != self.devices or self.devices < 1):
             raise ValueError(f"devices must be a positive integer, got {self.devices!r}")
+        if int(self.packet) != self.packet or not 1 <= self.packet <= 64:
+            raise ValueError(f"packet must be an integer from 1 to 64, got {self.packet!r}")
 
     @property
     def slots(self) -> int:
@@ -113,8 +121,22 @@ def _check_camera(scene: Scene, camera: Camera):
                          f"the scene's is {scene.shape} (make cameras from scene.shape)")
 
 
-def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None):
-    """Positional and static arguments of :func:`volren.kernels.render_frame`."""
+class KernelInputs(NamedTuple):
+    """One kernel call's arguments: :class:`volren.kernels.SceneArrays`, the traced
+    :class:`volren.kernels.View`, the pixel mask (bool (npix,)), the static
+    :class:`volren.kernels.Config`, and the camera they were made from."""
+
+    scene: kernels.SceneArrays
+    view: kernels.View
+    pixel_mask: np.ndarray
+    cfg: kernels.Config
+    camera: Camera
+
+
+def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> KernelInputs:
+    """The arguments of :func:`volren.kernels.render_frame` for one view on all of
+    :func:`devices_for` (with D > 1 devices: the scene's arrays replicated over them,
+    ``cfg.n_dev = D`` and a pool of ``slots / D`` per device)."""
     _check_camera(scene, camera)
     if not np.isclose(camera.step, options.step):
         camera = camera.with_step(options.step)
@@ -125,29 +147,31 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
         order = np.asarray(options.tile_order, np.int32)
         if order.shape != (n_tiles,) or not np.array_equal(np.sort(order), np.arange(n_tiles)):
             raise ValueError(f"tile_order must be a permutation of the {n_tiles} tiles")
-    cam = {k: (np.asarray(v, np.float32) if k != "kmax" else np.int32(v))
-           for k, v in camera.params().items()}
+    cam = kernels.CameraParams(**{k: (np.asarray(v, np.float32) if k != "kmax" else np.int32(v))
+                                  for k, v in camera.params().items()})
     hi = np.asarray(scene.shape, np.float32) - 1
     clamp = hi - C_CLAMP if scene.c_reference else hi
-    opts = dict(cutoff=np.float32(options.cutoff if options.early_stop else 2.0),
-                octree=np.bool_(options.octree), clamp=clamp.astype(np.float32),
-                cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
-                skip_tiles=np.bool_(options.skip_tiles), round8=np.bool_(scene.c_reference))
-    d = scene.device
-    spacing = float(np.linalg.norm(camera.u))
-    args = (d["packed"], d["empty_level"], d["colour_lut"], d["blocks"], cam, view_table(scene, camera),
-            opts, order, np.ones(n_tiles, bool),
-            np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1))
+    view = kernels.View(cam=cam, table=view_table(scene, camera),
+                        cutoff=np.float32(options.cutoff if options.early_stop else 2.0),
+                        octree=np.bool_(options.octree), clamp=clamp.astype(np.float32),
+                        cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
+                        skip_tiles=np.bool_(options.skip_tiles), round8=np.bool_(scene.c_reference),
+                        tile_order=order, tile_mask=np.ones(n_tiles, bool))
+    mask = np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1)
     slots = options.slots
     if pixel_mask is not None and np.count_nonzero(pixel_mask) <= SMALL_POOL_RAYS * slots:
         # a few rays (adaptive refinement levels): a smaller pool iterates far faster
         # while its slowest ray finishes; one more compiled size, shared by all levels
         slots = max(64, slots // SMALL_POOL)
-    static = dict(pre_leaps=PRE_LEAPS, width=camera.width, height=camera.height, tile=int(options.tile), slots=slots,
-                  vol_shape=tuple(scene.shape), top=scene.octree.top, coloured=scene.coloured,
-                  block_size=d["block_size"],
-                  footprint=kernels.block_footprint(d["block_size"], max(spacing, 1e-6), int(options.tile)))
-    return args, static, camera
+    devs = devices_for(options)
+    spacing = float(np.linalg.norm(camera.u))
+    cfg = kernels.Config(width=camera.width, height=camera.height, tile=int(options.tile),
+                         slots=max(64, slots // len(devs)) if len(devs) > 1 else slots,
+                         vol_shape=tuple(scene.shape), top=scene.octree.top, coloured=scene.coloured,
+                         block_size=scene.block_size,
+                         footprint=kernels.block_footprint(scene.block_size, max(spacing, 1e-6), int(options.tile)),
+                         pre_leaps=PRE_LEAPS, packet=int(options.packet), n_dev=len(devs))
+    return KernelInputs(_scene_arrays(scene, devs), view, mask, cfg, camera)
 
 
 def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
@@ -165,16 +189,17 @@ def devices_for(options: RenderOptions) -> list:
     return devs[:options.devices] if options.devices else devs
 
 
-def _mesh_replicas(scene: Scene, devs) -> tuple:
-    """The scene's device arrays replicated over ``devs`` (one copy per device, made once)."""
+def _scene_arrays(scene: Scene, devs) -> kernels.SceneArrays:
+    """The scene's device arrays, replicated over ``devs`` when there are several (once)."""
+    if len(devs) == 1:
+        return scene.arrays
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    names = ("packed", "empty_level", "colour_lut", "blocks")
     key = tuple(d.id for d in devs)
-    cache = scene.device.setdefault("mesh_replicas", {})
+    cache = scene.replicas
     if key not in cache:
         sharding = NamedSharding(Mesh(np.array(devs), ("d",)), PartitionSpec())
-        cache[key] = tuple(jax.device_put(scene.device[k], sharding) for k in names)
+        cache[key] = jax.device_put(scene.arrays, sharding)
     return cache[key]
 
 
@@ -185,19 +210,8 @@ def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None
     the tiles ``t % D == d`` (interleaved, so the load balances) with a pool of ``slots / D``
     rays, and the devices sum their disjoint rows at the end.
     """
-    args, static, camera = device_inputs(scene, camera, options, pixel_mask)
-    return kernels.render_frame(*args, **static)
-
-
-def device_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None):
-    """:func:`kernel_inputs` for all of :func:`devices_for`: with D > 1 devices the scene's
-    arrays replicated over them, ``n_dev = D`` and a pool of ``slots / D`` per device."""
-    args, static, camera = kernel_inputs(scene, camera, options, pixel_mask)
-    devs = devices_for(options)
-    if len(devs) > 1:
-        static = dict(static, slots=max(64, static["slots"] // len(devs)), n_dev=len(devs))
-        args = _mesh_replicas(scene, devs) + tuple(args[4:])
-    return args, static, camera
+    k = kernel_inputs(scene, camera, options, pixel_mask)
+    return kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg)
 
 
 def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:

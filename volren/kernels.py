@@ -1,40 +1,56 @@
-"""JIT-compiled ray-marching kernels: octree leaps, trilinear resampling, compositing.
+"""JIT-compiled ray marching: octree leaps, trilinear resampling, compositing, in packets.
 
-One call renders one frame (:func:`render_frame`, or :func:`render_adaptive_frame` for
-adaptive sampling, all refinement levels in the same call).  The rays of the frame's tiles
-(those not skipped before the kernel) form a queue in tile order; a pool of ``slots`` rays
-marches in one ``lax.while_loop``.  Each iteration every live slot first takes up to
-``pre_leaps`` leap-only sub-steps (one octree look-up each), then one step, which is either
+One call renders one frame (:func:`render_frame`; :func:`render_adaptive_frame` runs every
+refinement level of adaptive sampling in the same call).  Its inputs are three named
+structures: :class:`SceneArrays` (the prepared volume on the device), :class:`View` (the
+camera, shading table, thresholds, switches and tile choice of this frame: traced, so a
+new view never recompiles) and :class:`Config` (frozen and hashable: image size, tile,
+pool, packet, volume shape ...: static, each new value compiles once).
 
-* a **leap**: the sample's level-0 octree cell lies in an empty octree cube (one lookup
-  in :attr:`volren.octree.Octree.empty_level` gives the largest such cube, the result of
-  the paper's descent from the root); the ray jumps to its first sample past that cube, or
-* a **sample**: 8 packed voxels are gathered, opacity and shade trilinearly interpolated
-  and composited front to back; the ray stops once its opacity passes the cutoff.
+The loop.  The rays of the frame's tiles that can meet an occupied octree block (tiles
+that see none are dropped before the kernel, and each ray starts and ends at the first
+and last sample that can meet one) form a queue in tile order.  A pool of
+``Config.slots`` ray slots marches them in one ``lax.while_loop``; one iteration is
 
-A slot whose ray has finished writes the ray's colour and counters and takes the next
-ray of the queue in the same iteration, so the pool stays full until the queue drains
-(no padding to the slowest ray of a batch); once the queue is empty and few slots are
-live, they move into a pool ``TAIL_SHRINK`` times smaller for the longest rays' tail.  The
-next sample of every slot is located at the end of an iteration and carried in the loop
-state, so the gathers read materialised arrays.  Every ray is computed by the same
-element-wise operations whatever slot or iteration it lands in, so the image does not
-depend on tile order, tile size or pool size.
+1. :func:`refill`: slots whose ray has finished take the next rays of the queue;
+2. :func:`pre_leap` (``Config.pre_leaps`` times): a slot whose sample lies in an empty
+   octree cube leaps past it (one look-up in :attr:`volren.octree.Octree.empty_level`
+   gives the largest empty cube around the cell: the result of the paper's descent);
+3. :func:`locate_packet`: the next ``Config.packet`` (K) consecutive sample positions of
+   every slot, their corner cells and the octree's verdict at each, in one gather;
+4. :func:`resample`: the 8 packed voxels of all K positions gathered at once, opacity and
+   shade (x colour) trilinearly interpolated and depth-cued, for every lane;
+5. :func:`advance`: the ray's own chain through the packet, lane by lane: a lane the
+   chain reaches either leaps (empty cell: to the first sample past its empty cube, which
+   may lie beyond the packet) or is composited front to back; the chain stops at the
+   packet's end, the ray's last sample, or once opacity passes the cutoff;
+6. :func:`retire`: finished rays write their colour and counters; their slots are free.
 
-Static (recompiles): image width and height, tile size, pool size (``slots``), the volume
-shape, octree depth, whether colour is gathered, the projected block size and footprint,
-``pre_leaps`` and (adaptive) ``wmax``.  Traced (no recompilation): the camera,
-shading table, colour table, cutoff, clamp, depth cue, the octree switch, the tile order
-the tile mask, the pixel mask and the adaptive threshold and comparison.
+Steps 3-5 do the work of up to K sequential steps with a fixed number of XLA operations,
+each K times wider: the cost of an iteration is mostly per-operation overhead, not
+arithmetic, so packets divide it.  Lanes the chain does not reach (past a leap, past the
+ray's end) are computed and discarded.  Every ray is computed by the same element-wise
+operations, lane by lane in the order of its samples, whatever slot, packet boundary or
+iteration it lands in, so the image and the counters do not depend on tile order, tile
+size, pool size or packet size.  Once the queue is empty and at most ``1/TAIL_SHRINK`` of
+the pool is live, the live rays move to a pool that much smaller for the longest rays'
+tail.
+
+Static (recompiles): everything in :class:`Config`.  Traced: everything in
+:class:`View` and :class:`SceneArrays` (a new transfer function of the same volume shape
+recompiles nothing either), the pixel mask and the adaptive rule.
 
 Packed voxel layout (uint32, x fastest, index ``(z * my + y) * mx + x``): bits 0-7
-opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index.
+opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index
+(:func:`volren.scene.pack_voxels`).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import partial
 from functools import reduce as functools_reduce
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -51,8 +67,84 @@ LEAP_EPS = 2e-3
 # Once the queue is empty and at most 1/TAIL_SHRINK of the pool is live, the live rays
 # move to a pool that much smaller.
 TAIL_SHRINK = 8
+f32 = jnp.float32
 
 
+# -- the kernel's inputs ---------------------------------------------------------------------
+class SceneArrays(NamedTuple):
+    """The prepared volume on the device (:attr:`volren.scene.Scene.arrays`)."""
+
+    packed: jax.Array  # uint32 (mx*my*mz,) packed voxels, x fastest
+    empty_level: jax.Array  # int8 ((mx-1)*(my-1)*(mz-1),) largest empty octree level per cell, -1 occupied
+    colour_lut: jax.Array  # float32 (256, 3) base colour per colour index
+    blocks: jax.Array  # int32 (nb, 3) lower corners of the occupied blocks (Config.block_size voxels)
+
+
+class CameraParams(NamedTuple):
+    """A camera as traced values (:meth:`volren.camera.Camera.params`, float32)."""
+
+    origin: jax.Array  # (3,) plane point of pixel (0, 0)
+    u: jax.Array  # (3,) per column
+    v: jax.Array  # (3,) per row
+    w: jax.Array  # (3,) unit view direction
+    eye: jax.Array  # (3,) centre of projection (perspective)
+    persp: jax.Array  # () > 0 for perspective
+    step: jax.Array  # () sample spacing, voxels
+    kmax: jax.Array  # () int32 last sample index
+
+
+class View(NamedTuple):
+    """Everything about one frame that is traced (no recompilation when it changes)."""
+
+    cam: CameraParams
+    table: jax.Array  # float32 (8192,) shade per normal code, 0-255 scale
+    cutoff: jax.Array  # () stop once accumulated opacity exceeds it (> 1: never)
+    octree: jax.Array  # () bool: leap over empty octree cubes
+    clamp: jax.Array  # (3,) upper clamp of sample coordinates
+    cue: jax.Array  # () depth-cue strength
+    cue_depth: jax.Array  # () depth (voxels) at which the cue reaches 1 - cue
+    skip_tiles: jax.Array  # () bool: drop tiles that see no occupied block, clip rays to blocks
+    round8: jax.Array  # () bool: colour rounded to 8 bits (the C reference's pixels)
+    tile_order: jax.Array  # int32 (tiles,) order in which tiles enter the queue
+    tile_mask: jax.Array  # bool (tiles,) tiles to trace
+
+
+class AdaptiveRule(NamedTuple):
+    """When an adaptive region splits (traced)."""
+
+    threshold: jax.Array  # () colour difference, 0-255 scale; <= 0 splits every region
+    ge: jax.Array  # () bool: split at >= (the C reference) instead of > (the paper)
+    round8: jax.Array  # () bool: compare 8-bit corner values
+
+
+@dataclass(frozen=True)
+class Config:
+    """The static configuration of a compiled kernel (hashable; each new value compiles)."""
+
+    width: int
+    height: int
+    tile: int
+    slots: int  # ray slots per device
+    vol_shape: tuple[int, int, int]  # working volume (mx, my, mz)
+    top: int  # octree root level
+    coloured: bool  # three colour channels (else one grey channel)
+    block_size: int  # side of the projected occupied blocks, voxels
+    footprint: int  # tiles a side that one block's projection can touch
+    pre_leaps: int = 1  # leap-only sub-steps per iteration
+    packet: int = 4  # consecutive samples per slot per iteration
+    n_dev: int = 1  # devices sharing the frame (shard_map over tile parity)
+    wmax: int = 0  # adaptive region side (render_adaptive_frame only)
+
+    @property
+    def npix(self) -> int:
+        return self.width * self.height
+
+    @property
+    def channels(self) -> int:
+        return 3 if self.coloured else 1
+
+
+# -- geometry helpers ------------------------------------------------------------------------
 def tile_pixels(width: int, height: int, tile: int) -> np.ndarray:
     """(tiles, tile*tile) int32 pixel indices of each tile in scan-line order.
 
@@ -126,16 +218,15 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
     through its 8 corners; the tiles its pixel bounding box touches take the min / max of
     the corners' sample depths.  Tiles no block touches get ``kmin = +inf``.
     """
-    f32 = jnp.float32
     ty, tx = -(-height // tile), -(-width // tile)
     hi = jnp.asarray([s - 1 for s in vol_shape], f32)
     cs = jnp.asarray(CORNERS, f32)[:, ::-1] * block_size  # (8, 3) as (dx, dy, dz)
     corners = jnp.minimum(blocks.astype(f32)[:, None, :] + cs[None], hi)  # (nb, 8, 3)
-    origin, u, v, w = (jnp.asarray(cam[k], f32) for k in ("origin", "u", "v", "w"))
+    origin, u, v, w = (jnp.asarray(getattr(cam, k), f32) for k in ("origin", "u", "v", "w"))
     rel = corners - origin
     ci = rel @ u / jnp.dot(u, u)
     cj = rel @ v / jnp.dot(v, v)
-    ck = rel @ w / jnp.asarray(cam["step"], f32)
+    ck = rel @ w / jnp.asarray(cam.step, f32)
     tx0 = jnp.floor(jnp.ceil(jnp.min(ci, 1) - 1e-3) / tile).astype(jnp.int32)
     tx1 = jnp.floor(jnp.floor(jnp.max(ci, 1) + 1e-3) / tile).astype(jnp.int32)
     ty0 = jnp.floor(jnp.ceil(jnp.min(cj, 1) - 1e-3) / tile).astype(jnp.int32)
@@ -157,287 +248,376 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
     return lo, hi_k, overflow
 
 
-def _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, *,
-            width, height, tile, vol_shape, top, coloured, block_size, footprint, pre_leaps):
-    """The frame's per-pixel set-up, and ``run(pixel_mask, out, slots)`` that traces rays.
+# -- per-frame set-up -------------------------------------------------------------------------
+class Rays(NamedTuple):
+    """Every pixel's ray, set up once per frame (npix = width * height, scan-line order)."""
 
-    Traced inside the jitted entry points.  ``run`` queues the wanted rays of
-    ``pixel_mask`` (bool (npix,)) in tile order, marches them in a pool of ``slots`` and
-    writes each finished ray's row into ``out`` (float32 (npix, 8): c_ray (0-255 scale) x 3,
-    opacity, samples, cells visited, cells skipped, stopped early); it returns
-    ``(out, iterations)``.
-    """
-    mx, my, mz = vol_shape
-    cx, cy = mx - 1, my - 1
-    npix = width * height
-    f32 = jnp.float32
-    n_chan = 3 if coloured else 1
+    start: tuple  # 3 x float32 (npix,) ray start per axis (structure of arrays)
+    direc: tuple  # 3 x float32 (npix,) unit direction
+    k0: jax.Array  # int32 (npix,) first sample worth taking (box and blocks)
+    k1: jax.Array  # int32 (npix,) last one
+    hit: jax.Array  # bool (npix,) the ray meets the volume box
+    candidate: jax.Array  # bool (npix,) worth tracing: meets the box and an occupied block
+    pix_tile: jax.Array  # int32 (npix,) the pixel's tile
+    tiles_seen: jax.Array  # bool (tiles,) tiles that see an occupied block
+    overflow: jax.Array  # bool () a block's projection was wider than Config.footprint
 
-    # -- ray setup for every pixel, and the queue of rays worth tracing -------------------
-    j, i = jnp.divmod(jnp.arange(npix, dtype=jnp.int32), width)
-    start, direc, k0, k1 = pixel_rays(cam, i, j, vol_shape, jnp, f32)
-    # per-axis rows (structure of arrays) for the refill's gathers
-    start, direc = [start[:, ax] for ax in range(3)], [direc[:, ax] for ax in range(3)]
+
+def frame_rays(scene: SceneArrays, view: View, cfg: Config) -> Rays:
+    """Rays of every pixel, clipped to the box and (orthographic views) to the blocks."""
+    width, height, tile = cfg.width, cfg.height, cfg.tile
+    j, i = jnp.divmod(jnp.arange(cfg.npix, dtype=jnp.int32), width)
+    start, direc, k0, k1 = pixel_rays(view.cam._asdict(), i, j, cfg.vol_shape, jnp, f32)
     hit = k0 <= k1
-    tiles_x = -(-width // tile)
-    pix_tile = (j // tile) * tiles_x + i // tile
-    # tiles that see no occupied block are not traced; the others start and end their
-    # rays at the first and last sample that can meet one (orthographic views)
-    kmin_t, kmax_t, overflow = _project_blocks(blocks, block_size, cam, vol_shape, width, height,
-                                               tile, footprint)
-    use_blocks = jnp.asarray(opts["skip_tiles"], bool) & (jnp.asarray(cam["persp"]) == 0) & ~overflow
+    pix_tile = (j // tile) * (-(-width // tile)) + i // tile
+    kmin_t, kmax_t, overflow = _project_blocks(scene.blocks, cfg.block_size, view.cam, cfg.vol_shape,
+                                               width, height, tile, cfg.footprint)
+    use_blocks = jnp.asarray(view.skip_tiles, bool) & (jnp.asarray(view.cam.persp) == 0) & ~overflow
     sees = jnp.where(use_blocks, kmin_t <= kmax_t, True)
     k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
     k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    candidate = hit & sees[pix_tile] & (k0 <= k1)  # rays worth tracing, in any tile
-    wanted = candidate & tile_mask[pix_tile]
-    step = jnp.asarray(cam["step"], f32)
-    cutoff = jnp.asarray(opts["cutoff"], f32)
-    use_octree = jnp.asarray(opts["octree"], bool)
-    clamp_hi = jnp.asarray(opts["clamp"], f32)
-    cue_k = jnp.asarray(opts["cue"], f32) * step / jnp.asarray(opts["cue_depth"], f32)
-    colour_lut = colour_lut.T  # per-channel rows gather faster than (256, 3) rows
-    # Opacity per unit length is defined at 1-voxel spacing: correct it for other steps.
-    unit_step = step == 1
+    return Rays(start=tuple(start[:, ax] for ax in range(3)), direc=tuple(direc[:, ax] for ax in range(3)),
+                k0=k0, k1=k1, hit=hit, candidate=hit & sees[pix_tile] & (k0 <= k1), pix_tile=pix_tile,
+                tiles_seen=sees, overflow=overflow)
 
 
-    def run(pixel_mask, out, slots):
-        order = jnp.asarray(tile_pixels(width, height, tile))[tile_order].reshape(-1)
-        want = wanted & pixel_mask
-        valid = (order < npix) & want[jnp.minimum(order, npix - 1)]
-        # compact the wanted rays, keeping tile order (a prefix sum and a scatter: cheaper
-        # than jnp.nonzero on CPU)
-        rank = lax.associative_scan(jnp.add, valid.astype(jnp.int32)) - 1
-        n_queue = rank[-1] + 1
-        queue = jnp.zeros(order.shape[0], jnp.int32).at[jnp.where(valid, rank, order.shape[0])].set(
-            order, mode="drop")
+class Queue(NamedTuple):
+    """The rays to trace, in tile order: pixel indices, the first ``n`` valid."""
 
-        def refill(s):
-            rid = s["rid"]
-            empty = rid >= npix
-            rank = jnp.cumsum(empty, dtype=jnp.int32) - 1
-            qi = s["qptr"] + rank
-            take = empty & (qi < n_queue)
-            new = queue[jnp.minimum(qi, queue.shape[0] - 1)]
-            s = dict(s)
-            s["rid"] = jnp.where(take, new, rid)
-            s["k"] = jnp.where(take, k0[new], s["k"])
-            s["k1"] = jnp.where(take, k1[new], s["k1"])
-            for ax in range(3):
-                s["o%d" % ax] = jnp.where(take, start[ax].at[new].get(mode="promise_in_bounds"), s["o%d" % ax])
-                s["d%d" % ax] = jnp.where(take, direc[ax].at[new].get(mode="promise_in_bounds"), s["d%d" % ax])
-            for ch in range(n_chan):
-                s["c%d" % ch] = jnp.where(take, 0.0, s["c%d" % ch])
-            s["a"] = jnp.where(take, 0.0, s["a"])
-            for name in ("ns", "nv", "nk"):
-                s[name] = jnp.where(take, 0, s[name])
-            s["qptr"] = s["qptr"] + jnp.sum(take, dtype=jnp.int32)
-            # Materialise the refilled state: otherwise XLA fuses the refill into every
-            # consumer below and recomputes it once per gathered corner.
-            return lax.optimization_barrier(s)
-
-        def locate(s):
-            """Sample position of each slot, its corner cell and the octree's verdict there."""
-            k = s["k"]
-            kf = k.astype(f32)
-            ks = kf * step
-            p = [s["o%d" % ax] + ks * s["d%d" % ax] for ax in range(3)]
-            pc, i0, fr = corner_cell(p, clamp_hi, vol_shape)
-            cell = (i0[2] * cy + i0[1]) * cx + i0[0]
-            lvl = jnp.where(use_octree, empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
-            return k, kf, p, fr, i0, lvl
-
-        def leap_to(s, k, kf, p, i0, lvl):
-            """First sample index past the empty cube of level ``lvl`` that holds cell ``i0``."""
-            lv = jnp.maximum(lvl, 0)
-            size = (1 << lv).astype(f32)
-            t_exit = jnp.inf
-            for ax in range(3):
-                d = s["d%d" % ax]
-                lo = ((i0[ax] >> lv) << lv).astype(f32)
-                bound = jnp.where(d > 0, lo + size, lo)
-                tiny = jnp.abs(d) < 1e-12
-                t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d)))
-            k_exit = kf + t_exit / step
-            return jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
-
-        def visit(s, live, lvl):
-            """Count one octree descent per live slot (see TileWork.cells_visited)."""
-            visits = jnp.where(lvl >= 0, top - lvl + 1, top + 1)
-            s["nv"] = s["nv"] + jnp.where(live & use_octree, visits, 0)
-            s["nk"] = s["nk"] + (live & (lvl >= 0)).astype(jnp.int32)
-
-        def pre_leap(s):
-            """A cheap step that only leaps: slots in empty space advance, others wait."""
-            s = dict(s)
-            live = (s["rid"] < npix) & (s["k"] <= s["k1"])
-            k, kf, p, _, i0, lvl = locate(s)
-            leap = live & (lvl >= 0)
-            s["k"] = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), k)
-            visit(s, leap, lvl)
-            return s
-
-        def prepare(s):
-            """Refill, leap-only sub-steps, then locate the next sample of every slot.
-
-            The located sample (cell, fractions, octree level) is loop-carried state, so the
-            gathers of the next iteration read materialised arrays: computed in the same
-            iteration, XLA would fuse the whole chain of producers (refill, leaps) into each
-            of the 8 gathers and recompute it per corner.
-            """
-            s = refill(s)
-            for _ in range(pre_leaps):
-                s = pre_leap(s)
-            k, kf, p, fr, i0, lvl = locate(s)
-            s = dict(s)
-            s["lvl"] = lvl
-            s["base"] = (i0[2] * my + i0[1]) * mx + i0[0]
-            for ax in range(3):
-                s["p%d" % ax], s["fr%d" % ax], s["i%d" % ax] = p[ax], fr[ax], i0[ax]
-            return s
-
-        def march(s):
-            live = (s["rid"] < npix) & (s["k"] <= s["k1"])
-            k, lvl, base = s["k"], s["lvl"], s["base"]
-            kf = k.astype(f32)
-            p = [s["p%d" % ax] for ax in range(3)]
-            fr = [s["fr%d" % ax] for ax in range(3)]
-            i0 = [s["i%d" % ax] for ax in range(3)]
-            leap = live & (lvl >= 0)
-            sample = live & (lvl < 0)
-
-            # trilinear resampling of opacity and shade (x colour): 8 gathers of (B,)
-            a_s = 0.0
-            c_acc = [0.0] * n_chan
-            for w, off in zip(corner_weights(fr), _corner_offsets(mx, my)):
-                v = packed.at[base + int(off)].get(mode="promise_in_bounds")
-                wa = w * (v & 255).astype(f32)
-                a_s = a_s + wa
-                ws = wa * table.at[(v >> 8) & 8191].get(mode="promise_in_bounds")
-                if coloured:
-                    ci = (v >> 21) & 255
-                    for ch in range(3):
-                        c_acc[ch] = c_acc[ch] + ws * colour_lut[ch][ci]
-                else:
-                    c_acc[0] = c_acc[0] + ws
-            a_s = a_s / 255.0
-            cue_f = (1.0 - cue_k * kf) / 255.0
-            c_s = [c * cue_f for c in c_acc]
-            def corrected(a):  # opacity for a step other than 1 voxel, and the colour factor
-                a_corr = 1.0 - jnp.power(jnp.clip(1.0 - a, 0.0, 1.0), step)
-                return a_corr, jnp.where(a > 0, a_corr / jnp.where(a > 0, a, 1.0), 0.0)
-
-            # a branch on the traced step, so the power is not paid at the default 1 voxel
-            a_s, scale = lax.cond(unit_step, lambda a: (a, jnp.ones_like(a)), corrected, a_s)
-
-            trans = 1.0 - s["a"]
-            s = dict(s)
-            for ch in range(n_chan):
-                s["c%d" % ch] = jnp.where(sample, s["c%d" % ch] + c_s[ch] * scale * trans, s["c%d" % ch])
-            a = jnp.where(sample, s["a"] + a_s * trans, s["a"])
-            k_new = jnp.where(leap, leap_to(s, k, kf, p, i0, lvl), jnp.where(sample, k + 1, k))
-            visit(s, live, lvl)
-            live = s["rid"] < npix
-            s["a"], s["k"] = a, k_new
-            s["ns"] = s["ns"] + sample.astype(jnp.int32)
-
-            done = live & ((k_new > s["k1"]) | (a > cutoff))
-            early = done & (a > cutoff) & (k_new <= s["k1"])
-            cols = [s["c%d" % (ch if coloured else 0)] for ch in range(3)]
-            rows = jnp.stack(cols + [a, s["ns"].astype(f32), s["nv"].astype(f32), s["nk"].astype(f32),
-                                     early.astype(f32)], axis=1)
-            s["out"] = s["out"].at[jnp.where(done, s["rid"], npix)].set(rows, mode="drop")
-            s["rid"] = jnp.where(done, npix, s["rid"])
-            s["iters"] = s["iters"] + 1
-            return s
-
-        def cond(s):
-            return (s["qptr"] < n_queue) | jnp.any(s["rid"] < npix)
-
-        init = dict(
-            qptr=jnp.int32(0), iters=jnp.int32(0),
-            rid=jnp.full(slots, npix, jnp.int32), k=jnp.zeros(slots, jnp.int32),
-            k1=jnp.zeros(slots, jnp.int32), a=jnp.zeros(slots, f32),
-            ns=jnp.zeros(slots, jnp.int32), nv=jnp.zeros(slots, jnp.int32), nk=jnp.zeros(slots, jnp.int32),
-            out=out)
-        for ax in range(3):
-            init["o%d" % ax] = jnp.zeros(slots, f32)
-            init["d%d" % ax] = jnp.zeros(slots, f32)
-        for ch in range(n_chan):
-            init["c%d" % ch] = jnp.zeros(slots, f32)
-        init["lvl"] = jnp.zeros(slots, jnp.int32)
-        init["base"] = jnp.zeros(slots, jnp.int32)
-        for ax in range(3):
-            init["p%d" % ax] = jnp.zeros(slots, f32)
-            init["fr%d" % ax] = jnp.zeros(slots, f32)
-            init["i%d" % ax] = jnp.zeros(slots, jnp.int32)
-        # Stage 1: the full pool, until the queue is empty and few slots are live.  Then
-        # the live slots move into a pool TAIL_SHRINK times smaller that runs the longest
-        # rays to their end: tail iterations cost in proportion to the pool, not to the
-        # rays still live.
-        small = max(1, slots // TAIL_SHRINK)
-        n_live = lambda s: jnp.sum(s["rid"] < npix, dtype=jnp.int32)
-        stage1 = lambda s: (s["qptr"] < n_queue) | (n_live(s) > small)
-        s1 = lax.while_loop(stage1, lambda s: prepare(march(s)), prepare(init))
-        if small == slots:
-            return s1["out"], s1["iters"]
-        keep = jnp.argsort(s1["rid"] >= npix, stable=True)[:small]  # live slots first
-        s2 = {k: (v[keep] if getattr(v, "shape", ()) == (slots,) else v) for k, v in s1.items()}
-        final = lax.while_loop(cond, lambda s: prepare(march(s)), s2)
-        return final["out"], final["iters"]
-
-    setup = dict(hit=hit, candidate=candidate, pix_tile=pix_tile, tiles_seen=sees, block_overflow=overflow)
-    return setup, run
+    rays: jax.Array  # int32 (tiles * tile**2,)
+    n: jax.Array  # int32 ()
 
 
-@partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
-                                   "coloured", "block_size", "footprint", "pre_leaps", "n_dev"))
-def render_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
-                 pixel_mask, *,
-                 width, height, tile, slots, vol_shape, top, coloured, block_size, footprint,
-                 pre_leaps=1, n_dev=1):
-    """Render one frame.
+def make_queue(rays: Rays, view: View, cfg: Config, tile_mask, pixel_mask) -> Queue:
+    """Queue the candidate rays of ``tile_mask`` and ``pixel_mask`` (bool (npix,)), in tile order."""
+    npix = cfg.npix
+    order = jnp.asarray(tile_pixels(cfg.width, cfg.height, cfg.tile))[view.tile_order].reshape(-1)
+    want = rays.candidate & tile_mask[rays.pix_tile] & pixel_mask
+    valid = (order < npix) & want[jnp.minimum(order, npix - 1)]
+    # compact, keeping tile order: a prefix sum and a scatter (cheaper than nonzero on CPU)
+    rank = lax.associative_scan(jnp.add, valid.astype(jnp.int32)) - 1
+    queue = jnp.zeros(order.shape[0], jnp.int32).at[jnp.where(valid, rank, order.shape[0])].set(
+        order, mode="drop")
+    return Queue(queue, rank[-1] + 1)
 
-    Args:
-      packed: uint32 (mx*my*mz,) packed voxels (see module docstring).
-      empty_level: int8 ((mx-1)*(my-1)*(mz-1),) per level-0 cell, x fastest.
-      colour_lut: float32 (256, 3) base colour per colour index.
-      cam: dict of traced camera params (:meth:`volren.camera.Camera.params`).
-      table: float32 (8192,) shade per normal code (0-255 scale), for this view.
-      opts: dict of traced scalars: ``cutoff`` (stop when opacity > cutoff), ``octree``
-        (bool), ``clamp`` (3,) upper clamp of sample coordinates, ``cue`` depth-cue
-        strength, ``cue_depth`` depth (voxels) at which the cue reaches ``1 - cue``,
-        ``skip_tiles``, ``round8``.
-      tile_order: int32 (tiles,) order in which tiles enter the queue.
-      tile_mask: bool (tiles,) tiles to trace; rays of the others are not traced.
-      pixel_mask: bool (height * width,) pixels to trace (adaptive sampling traces a few
-        per refinement level); the others keep the background.
-      n_dev: devices that share the frame (``shard_map``, inputs replicated, e.g. committed
-        with a replicated ``NamedSharding``): device ``d`` traces the tiles
-        ``t % n_dev == d`` with its own pool of ``slots``; the rows are summed at the end.
+
+class March(NamedTuple):
+    """The frame's constants that every step reads (built once per traced call)."""
+
+    packed: jax.Array
+    empty_level: jax.Array
+    colour_rows: tuple  # 3 x float32 (256,): per-channel rows gather faster than (256, 3) rows
+    table: jax.Array
+    step: jax.Array
+    cutoff: jax.Array
+    use_octree: jax.Array
+    clamp_hi: jax.Array
+    cue_k: jax.Array  # depth cue per sample index
+    unit_step: jax.Array  # bool: step == 1 voxel (no opacity correction)
+
+
+def march_constants(scene: SceneArrays, view: View) -> March:
+    step = jnp.asarray(view.cam.step, f32)
+    lut = scene.colour_lut.T
+    return March(packed=scene.packed, empty_level=scene.empty_level, colour_rows=(lut[0], lut[1], lut[2]),
+                 table=view.table, step=step, cutoff=jnp.asarray(view.cutoff, f32),
+                 use_octree=jnp.asarray(view.octree, bool), clamp_hi=jnp.asarray(view.clamp, f32),
+                 cue_k=jnp.asarray(view.cue, f32) * step / jnp.asarray(view.cue_depth, f32),
+                 unit_step=step == 1)
+
+
+# -- the ray pool ----------------------------------------------------------------------------
+class Pool(NamedTuple):
+    """Loop state: the pool's slots (S of them) and the frame's output rows."""
+
+    rid: jax.Array  # int32 (S,) pixel of the slot's ray; npix: the slot is free
+    k: jax.Array  # int32 (S,) next sample index to examine
+    k1: jax.Array  # int32 (S,) the ray's last sample index
+    o: tuple  # 3 x float32 (S,) ray start
+    d: tuple  # 3 x float32 (S,) unit direction
+    c: tuple  # channels x float32 (S,) accumulated colour, 0-255 scale, premultiplied
+    a: jax.Array  # float32 (S,) accumulated opacity
+    ns: jax.Array  # int32 (S,) samples interpolated
+    nv: jax.Array  # int32 (S,) octree nodes examined
+    nk: jax.Array  # int32 (S,) descents ending in an empty node (leaps)
+    qptr: jax.Array  # int32 () next queue entry
+    iters: jax.Array  # int32 () loop iterations
+    out: jax.Array  # float32 (npix, 8) rows of finished rays (see retire)
+
+
+def empty_pool(slots: int, channels: int, out) -> Pool:
+    z = lambda dt: jnp.zeros(slots, dt)  # noqa: E731
+    npix = out.shape[0]
+    return Pool(rid=jnp.full(slots, npix, jnp.int32), k=z(jnp.int32), k1=z(jnp.int32),
+                o=(z(f32),) * 3, d=(z(f32),) * 3, c=(z(f32),) * channels, a=z(f32), ns=z(jnp.int32),
+                nv=z(jnp.int32), nk=z(jnp.int32), qptr=jnp.int32(0), iters=jnp.int32(0), out=out)
+
+
+def refill(pool: Pool, rays: Rays, queue: Queue) -> Pool:
+    """Free slots take the next rays of the queue (in slot order), their state reset."""
+    npix = pool.out.shape[0]
+    free = pool.rid >= npix
+    rank = jnp.cumsum(free, dtype=jnp.int32) - 1
+    qi = pool.qptr + rank
+    take = free & (qi < queue.n)
+    new = queue.rays[jnp.minimum(qi, queue.rays.shape[0] - 1)]
+    get = lambda a: a.at[new].get(mode="promise_in_bounds")  # noqa: E731
+    pick = lambda fresh, old: jnp.where(take, fresh, old)  # noqa: E731
+    zero = lambda old: jnp.where(take, jnp.zeros_like(old), old)  # noqa: E731
+    pool = pool._replace(
+        rid=pick(new, pool.rid), k=pick(rays.k0[new], pool.k), k1=pick(rays.k1[new], pool.k1),
+        o=tuple(pick(get(rays.start[ax]), pool.o[ax]) for ax in range(3)),
+        d=tuple(pick(get(rays.direc[ax]), pool.d[ax]) for ax in range(3)),
+        c=tuple(zero(c) for c in pool.c), a=zero(pool.a), ns=zero(pool.ns), nv=zero(pool.nv),
+        nk=zero(pool.nk), qptr=pool.qptr + jnp.sum(take, dtype=jnp.int32))
+    # Materialise the refilled state: otherwise XLA fuses the refill into every consumer
+    # below and recomputes it once per gathered corner.
+    return lax.optimization_barrier(pool)
+
+
+def locate(k, o, d, m: March, cfg: Config):
+    """Sample positions ``o + k * step * d`` (any shape), their corner cells, fractions and
+    the octree's verdict: ``(kf, p, fr, i0, lvl)``, ``lvl`` = largest empty level, -1 occupied."""
+    mx, my, _ = cfg.vol_shape
+    kf = k.astype(f32)
+    ks = kf * m.step
+    p = [o[ax] + ks * d[ax] for ax in range(3)]
+    _, i0, fr = corner_cell(p, m.clamp_hi, cfg.vol_shape)
+    cell = (i0[2] * (my - 1) + i0[1]) * (mx - 1) + i0[0]
+    lvl = jnp.where(m.use_octree, m.empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
+    return kf, p, fr, i0, lvl
+
+
+def leap_to(k, kf, p, i0, lvl, d, m: March):
+    """First sample index past the empty cube of level ``lvl`` around cell ``i0`` (>= k + 1)."""
+    lv = jnp.maximum(lvl, 0)
+    size = (1 << lv).astype(f32)
+    t_exit = jnp.inf
+    for ax in range(3):
+        lo = ((i0[ax] >> lv) << lv).astype(f32)
+        bound = jnp.where(d[ax] > 0, lo + size, lo)
+        tiny = jnp.abs(d[ax]) < 1e-12
+        t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d[ax])))
+    k_exit = kf + t_exit / m.step
+    return jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
+
+
+def descents(lvl, cfg: Config):
+    """Octree nodes a descent from the root examines (see TileWork.cells_visited)."""
+    return jnp.where(lvl >= 0, cfg.top - lvl + 1, cfg.top + 1)
+
+
+def pre_leap(pool: Pool, m: March, cfg: Config) -> Pool:
+    """A cheap leap-only step: slots whose sample lies in an empty cube leap past it."""
+    npix = pool.out.shape[0]
+    live = (pool.rid < npix) & (pool.k <= pool.k1)
+    kf, p, _, i0, lvl = locate(pool.k, pool.o, pool.d, m, cfg)
+    leap = live & (lvl >= 0)
+    return pool._replace(k=jnp.where(leap, leap_to(pool.k, kf, p, i0, lvl, pool.d, m), pool.k),
+                         nv=pool.nv + jnp.where(leap & m.use_octree, descents(lvl, cfg), 0),
+                         nk=pool.nk + leap.astype(jnp.int32))
+
+
+class Packet(NamedTuple):
+    """The next K sample positions of every slot (arrays (K, S): lane-major, so that one
+    lane of every slot is a contiguous row)."""
+
+    kk: jax.Array  # int32 sample index of each lane: k, k + 1, ..., k + K - 1
+    kf: jax.Array  # float32 the same
+    base: jax.Array  # int32 packed index of the corner cell's (0, 0, 0) voxel
+    fr: tuple  # 3 x float32 fractions in the cell
+    lvl: jax.Array  # int32 octree verdict (-1: occupied, sample here)
+    target: jax.Array  # int32 the chain's next sample index after this lane
+
+
+def locate_packet(pool: Pool, m: March, cfg: Config) -> Packet:
+    """The K lanes of every slot: positions, cells, octree verdicts and leap targets."""
+    mx, my, _ = cfg.vol_shape
+    kk = pool.k[None, :] + jnp.arange(cfg.packet, dtype=jnp.int32)[:, None]
+    o = [a[None, :] for a in pool.o]
+    d = [a[None, :] for a in pool.d]
+    kf, p, fr, i0, lvl = locate(kk, o, d, m, cfg)
+    target = jnp.where(lvl >= 0, leap_to(kk, kf, p, i0, lvl, d, m), kk + 1)
+    base = (i0[2] * my + i0[1]) * mx + i0[0]
+    return Packet(kk=kk, kf=kf, base=base, fr=tuple(fr), lvl=lvl, target=target)
+
+
+_PAIR = lax.GatherDimensionNumbers(offset_dims=(1,), collapsed_slice_dims=(), start_index_map=(0,))
+
+
+def _gather_pairs(values, index):
+    """``(values[index], values[index + 1])`` as (N, 2): one gather of 2-element slices,
+    about half the cost of two scalar gathers on XLA:CPU (one index computation)."""
+    return lax.gather(values, index[:, None], _PAIR, slice_sizes=(2,),
+                      mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+
+
+def resample(pk: Packet, m: March, cfg: Config):
+    """Trilinear opacity and shade (x colour) of every lane, depth-cued and step-corrected.
+
+    Returns ``(a_s, c_s)``: opacity (K, S) and ``channels`` colour arrays (K, S) on the
+    0-255 scale (premultiplied by opacity), before compositing."""
+    mx, my, _ = cfg.vol_shape
+    a_s = 0.0
+    c_acc = [0.0] * cfg.channels
+    shape = pk.base.shape
+    base = pk.base.reshape(-1)
+    weights = corner_weights(pk.fr)
+    offsets = _corner_offsets(mx, my)
+    for n in range(0, 8, 2):  # corners n and n + 1 differ only in x: one gather of 2 voxels
+        pair = _gather_pairs(m.packed, base + int(offsets[n]))
+        for x in range(2):
+            v = pair[:, x].reshape(shape)
+            wa = weights[n + x] * (v & 255).astype(f32)
+            a_s = a_s + wa
+            ws = wa * m.table.at[(v >> 8) & 8191].get(mode="promise_in_bounds")
+            if cfg.coloured:
+                ci = (v >> 21) & 255
+                for ch in range(3):
+                    c_acc[ch] = c_acc[ch] + ws * m.colour_rows[ch][ci]
+            else:
+                c_acc[0] = c_acc[0] + ws
+    a_s = a_s / 255.0
+    cue_f = (1.0 - m.cue_k * pk.kf) / 255.0
+    c_s = [c * cue_f for c in c_acc]
+
+    def corrected(a):  # opacity for a step other than 1 voxel, and the colour factor
+        a_corr = 1.0 - jnp.power(jnp.clip(1.0 - a, 0.0, 1.0), m.step)
+        return a_corr, jnp.where(a > 0, a_corr / jnp.where(a > 0, a, 1.0), 0.0)
+
+    # a branch on the traced step, so the power is not paid at the default 1 voxel
+    a_s, scale = lax.cond(m.unit_step, lambda a: (a, jnp.ones_like(a)), corrected, a_s)
+    return a_s, [c * scale for c in c_s]
+
+
+def advance(pool: Pool, pk: Packet, a_s, c_s, m: March, cfg: Config):
+    """Each ray's chain through its packet, lane by lane (see the module docstring).
+
+    Returns the pool and the slots whose ray is done (bool (S,)) and stopped early."""
+    npix = pool.out.shape[0]
+    alive = pool.rid < npix
+    going = alive
+    cur, c, a = pool.k, list(pool.c), pool.a
+    ns, nv, nk = pool.ns, pool.nv, pool.nk
+    for j in range(cfg.packet):
+        at = going & (cur == pk.kk[j]) & (cur <= pool.k1)
+        lvl = pk.lvl[j]
+        samp = at & (lvl < 0)
+        trans = 1.0 - a
+        c = [jnp.where(samp, c[ch] + c_s[ch][j] * trans, c[ch]) for ch in range(cfg.channels)]
+        a = jnp.where(samp, a + a_s[j] * trans, a)
+        nv = nv + jnp.where(at & m.use_octree, descents(lvl, cfg), 0)
+        nk = nk + (at & (lvl >= 0)).astype(jnp.int32)
+        ns = ns + samp.astype(jnp.int32)
+        cur = jnp.where(at, pk.target[j], cur)
+        going = going & ~(samp & (a > m.cutoff))
+    stopped = alive & ~going
+    done = stopped | (alive & (cur > pool.k1))
+    early = stopped & (cur <= pool.k1)
+    return pool._replace(k=cur, c=tuple(c), a=a, ns=ns, nv=nv, nk=nk), done, early
+
+
+def retire(pool: Pool, done, early, cfg: Config) -> Pool:
+    """Finished rays write their row of ``out`` -- colour x 3 (0-255 scale), opacity,
+    samples, cells visited, cells skipped, stopped early -- and free their slot."""
+    npix = pool.out.shape[0]
+    cols = [pool.c[ch if cfg.coloured else 0] for ch in range(3)]
+    rows = jnp.stack(cols + [pool.a, pool.ns.astype(f32), pool.nv.astype(f32), pool.nk.astype(f32),
+                             early.astype(f32)], axis=1)
+    return pool._replace(out=pool.out.at[jnp.where(done, pool.rid, npix)].set(rows, mode="drop"),
+                         rid=jnp.where(done, npix, pool.rid), iters=pool.iters + 1)
+
+
+def prepare(pool: Pool, rays: Rays, queue: Queue, m: March, cfg: Config):
+    """Refill, leap-only steps, then locate the next packet of every slot.
+
+    The packet is loop-carried state, so the next iteration's gathers read materialised
+    arrays: computed in the same iteration, XLA would fuse the whole chain of producers
+    (refill, leaps, positions) into each of the 8 gathers and recompute it per corner.
+    """
+    pool = refill(pool, rays, queue)
+    for _ in range(cfg.pre_leaps):
+        pool = pre_leap(pool, m, cfg)
+    return pool, locate_packet(pool, m, cfg)
+
+
+def fence(tree, pred):
+    """``tree`` materialised: the result of a conditional (``pred`` is always true at run
+    time but not known to the compiler), so XLA cannot fuse the computation of ``tree``
+    into each of its consumers and recompute it there (``optimization_barrier`` does not
+    stop that on XLA:CPU)."""
+    return lax.cond(pred, lambda t: t, lambda t: jax.tree.map(jnp.zeros_like, t), tree)
+
+
+def iteration(state, rays: Rays, queue: Queue, m: March, cfg: Config):
+    """One loop iteration on ``(pool, packet)``: resample and advance the packet, retire
+    finished rays, then :func:`prepare` the next packet."""
+    pool, pk = state
+    fenced = pool.iters >= 0
+    # the samples feed every lane step of the chain: materialise them once
+    a_s, c_s = fence(resample(pk, m, cfg), fenced)
+    pool, done, early = advance(pool, pk, a_s, c_s, m, cfg)
+    # the chain's results feed both the loop state and retire's rows: materialise them once
+    k, c, a, ns, nv, nk, done, early = fence((pool.k, pool.c, pool.a, pool.ns, pool.nv, pool.nk, done, early),
+                                             fenced)
+    pool = pool._replace(k=k, c=c, a=a, ns=ns, nv=nv, nk=nk)
+    return prepare(retire(pool, done, early, cfg), rays, queue, m, cfg)
+
+
+def run_pool(rays: Rays, queue: Queue, m: March, cfg: Config, out, slots: int):
+    """March every ray of ``queue`` to its end; their rows land in ``out`` (float32 (npix, 8)).
+
+    Returns ``(out, iterations)``.  Stage 1 runs the full pool until the queue is empty and
+    at most ``slots / TAIL_SHRINK`` slots are live; then the live slots move into a pool
+    that much smaller, which runs the longest rays to their end (tail iterations cost in
+    proportion to the pool, not to the rays still live)."""
+    npix = cfg.npix
+    body = lambda st: iteration(st, rays, queue, m, cfg)  # noqa: E731
+    small = max(1, slots // TAIL_SHRINK)
+    live = lambda p: jnp.sum(p.rid < npix, dtype=jnp.int32)  # noqa: E731
+    state = lax.while_loop(lambda st: (st[0].qptr < queue.n) | (live(st[0]) > small), body,
+                           prepare(empty_pool(slots, cfg.channels, out), rays, queue, m, cfg))
+    if small == slots:
+        return state[0].out, state[0].iters
+    pool, pk = state
+    keep = jnp.argsort(pool.rid >= npix, stable=True)[:small]  # live slots first
+    pool = jax.tree.map(lambda v: v[keep] if getattr(v, "shape", ()) == (slots,) else v, pool)
+    pk = jax.tree.map(lambda v: v[:, keep], pk)
+    pool, _ = lax.while_loop(lambda st: (st[0].qptr < queue.n) | jnp.any(st[0].rid < npix), body, (pool, pk))
+    return pool.out, pool.iters
+
+
+# -- entry points ------------------------------------------------------------------------------
+@partial(jax.jit, static_argnames=("cfg",))
+def render_frame(scene: SceneArrays, view: View, pixel_mask, cfg: Config) -> dict:
+    """Render one frame: the rays of ``pixel_mask`` (bool (height * width,)) in the tiles
+    of ``view.tile_mask``.
+
+    With ``cfg.n_dev > 1`` the frame runs on the first ``n_dev`` devices at once
+    (``shard_map``; inputs replicated, e.g. committed with a replicated ``NamedSharding``):
+    device ``d`` traces the tiles ``t % n_dev == d`` with its own pool of ``cfg.slots``;
+    the rows are summed at the end.
 
     Returns dict: ``rgba`` float32 (height, width, 4) premultiplied linear colour and
     opacity (colour on the 0-1 scale), ``counters`` int32 (height, width, 4) per pixel
     (samples, cells visited, cells skipped, stopped early), ``hit`` bool (height, width)
     traced rays that meet the volume box, ``traced`` bool (height, width), ``tile_sums``
-    int32 (tiles_y, tiles_x, 5) the counters and hits per tile, ``iterations`` int32.
+    int32 (tiles_y, tiles_x, 5) the counters and hits per tile, ``iterations`` int32,
+    ``tiles_seen`` bool (tiles,), ``block_overflow`` bool.
     """
-    kw = dict(width=width, height=height, tile=tile, slots=slots, vol_shape=vol_shape, top=top,
-              coloured=coloured, block_size=block_size, footprint=footprint, pre_leaps=pre_leaps)
-    args = (packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, pixel_mask)
-    return _on_devices(_frame, args, n_dev, kw)
+    return _on_devices(_frame, (scene, view, pixel_mask), cfg)
 
 
-def _on_devices(body, args, n_dev, kw):
-    """``body(*args, part=..., **kw)`` on one device, or on the first ``n_dev`` at once.
+def _on_devices(body, args, cfg: Config):
+    """``body(*args, cfg, part)`` on one device, or on the first ``cfg.n_dev`` at once.
 
     With several devices the body runs under ``shard_map`` with every input and output
     replicated; ``part = n_dev`` tells it to trace its share of the tiles and sum rows.
     """
-    if n_dev == 1:
-        return body(*args, part=None, **kw)
-    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("d",))
-    return jax.shard_map(partial(body, part=n_dev, **kw), mesh=mesh, in_specs=P(), out_specs=P(),
+    if cfg.n_dev == 1:
+        return body(*args, cfg=cfg, part=None)
+    mesh = Mesh(np.array(jax.devices()[:cfg.n_dev]), ("d",))
+    return jax.shard_map(partial(body, cfg=cfg, part=cfg.n_dev), mesh=mesh, in_specs=P(), out_specs=P(),
                          check_vma=False)(*args)
 
 
@@ -448,36 +628,44 @@ def _share(tile_mask, part):
     return tile_mask & (jnp.arange(tile_mask.shape[0]) % part == lax.axis_index("d"))
 
 
-def _frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, pixel_mask,
-           *, part, width, height, tile, slots, vol_shape, top, coloured, block_size, footprint,
-           pre_leaps):
+def _trace(rays, view, m, cfg, part, pixel_mask, out):
+    """Trace the rays of ``pixel_mask`` in this device's tiles; their rows land in ``out``.
+
+    Returns this device's ``(out, iterations)``: with several devices each holds only the
+    rows it traced (the devices' rows are disjoint; :func:`_gather_rows` sums them)."""
+    queue = make_queue(rays, view, cfg, _share(view.tile_mask, part), pixel_mask)
+    return run_pool(rays, queue, m, cfg, out, cfg.slots)
+
+
+def _gather_rows(a, part):
+    """The sum over devices of an array of disjoint per-device rows (identity on one device)."""
+    return a if part is None else lax.psum(a, "d")
+
+
+def _frame(scene, view, pixel_mask, *, cfg, part):
     """The body of :func:`render_frame` (``part``: devices sharing it, or None)."""
-    setup, run = _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order,
-                         _share(tile_mask, part), width=width, height=height, tile=tile,
-                         vol_shape=vol_shape, top=top, coloured=coloured, block_size=block_size,
-                         footprint=footprint, pre_leaps=pre_leaps)
-    npix = width * height
-    out, iters = run(pixel_mask, jnp.zeros((npix, 8), jnp.float32), slots)
-    if part is not None:  # the devices' rows are disjoint: their sum is every traced row
-        out = lax.psum(out, "d")
-        iters = lax.pmax(iters, "d")
-    in_tiles = tile_mask[setup["pix_tile"]]
-    traced = setup["candidate"] & in_tiles & pixel_mask  # every wanted ray was traced
-    rgba = _rgba(out, opts)
-    hit = setup["hit"] & pixel_mask & in_tiles
+    rays = frame_rays(scene, view, cfg)
+    m = march_constants(scene, view)
+    out, iters = _trace(rays, view, m, cfg, part, pixel_mask, jnp.zeros((cfg.npix, 8), f32))
+    out = _gather_rows(out, part)
+    iters = iters if part is None else lax.pmax(iters, "d")
+    in_tiles = view.tile_mask[rays.pix_tile]
+    traced = rays.candidate & in_tiles & pixel_mask  # every wanted ray was traced
+    hit = rays.hit & pixel_mask & in_tiles
     counters = out[:, 4:8].astype(jnp.int32)
     per_tile = jnp.concatenate([counters, hit[:, None].astype(jnp.int32)], axis=1)
-    return dict(rgba=rgba.reshape(height, width, 4), counters=counters.reshape(height, width, 4),
-                hit=hit.reshape(height, width), traced=traced.reshape(height, width),
-                tile_sums=tile_sums(per_tile.reshape(height, width, 5), tile),
-                iterations=iters, tiles_seen=setup["tiles_seen"], block_overflow=setup["block_overflow"])
+    h, w = cfg.height, cfg.width
+    return dict(rgba=_rgba(out, view).reshape(h, w, 4), counters=counters.reshape(h, w, 4),
+                hit=hit.reshape(h, w), traced=traced.reshape(h, w),
+                tile_sums=tile_sums(per_tile.reshape(h, w, 5), cfg.tile),
+                iterations=iters, tiles_seen=rays.tiles_seen, block_overflow=rays.overflow)
 
 
-def _rgba(out, opts):
-    """(npix, 4) colour on 0-1 and opacity from the rows of ``out``; ``opts["round8"]``:
+def _rgba(out, view: View):
+    """(npix, 4) colour on 0-1 and opacity from the rows of ``out``; ``view.round8``:
     colour rounded to 8 bits as the C reference stores round(c_ray)."""
     c = out[:, :3]
-    c = jnp.where(jnp.asarray(opts["round8"], bool), jnp.floor(c + 0.5), c)
+    c = jnp.where(jnp.asarray(view.round8, bool), jnp.floor(c + 0.5), c)
     return jnp.concatenate([c / 255.0, out[:, 3:4]], axis=1)
 
 
@@ -494,56 +682,43 @@ def _region_grid(height: int, width: int, b: int) -> tuple[int, int]:
     return -(-height // b), -(-width // b)
 
 
-@partial(jax.jit, static_argnames=("width", "height", "tile", "slots", "vol_shape", "top",
-                                   "coloured", "block_size", "footprint", "pre_leaps", "wmax",
-                                   "n_dev"))
-def render_adaptive_frame(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order,
-                          tile_mask, adapt, *, width, height, tile, slots, vol_shape, top, coloured,
-                          block_size, footprint, pre_leaps, wmax, n_dev=1):
+@partial(jax.jit, static_argnames=("cfg",))
+def render_adaptive_frame(scene: SceneArrays, view: View, rule: AdaptiveRule, cfg: Config) -> dict:
     """Adaptive image sampling in one call: every refinement level on the device.
 
-    Level by level (region side ``b = wmax ... 1``) it traces, in one pass of the ray
+    Level by level (region side ``b = cfg.wmax ... 1``) it traces, in one pass of the ray
     pool, the corners of the level's regions not traced yet, then decides on the device
     which regions split (colour difference of their in-image corners, max over channels
-    of max - min on the 0-255 scale, against ``adapt["threshold"]``; ``adapt["ge"]`` for
-    ``>=``; ``adapt["round8"]`` compares 8-bit values; threshold <= 0 splits all).  The
-    same rules as :func:`volren.adaptive.render_adaptive_levels`, which drives
-    :func:`render_frame` from the host one level at a time and is its reference.
+    of max - min on the 0-255 scale, against ``rule.threshold``; ``rule.ge`` for ``>=``;
+    ``rule.round8`` compares 8-bit values; threshold <= 0 splits all).  The same rules as
+    :func:`volren.adaptive.render_adaptive_levels`, which drives :func:`render_frame` from
+    the host one level at a time and is its reference.
 
-    With ``n_dev > 1`` the frame runs on the first ``n_dev`` devices at once (``shard_map``;
-    inputs replicated, e.g. committed with a replicated ``NamedSharding``): device ``d``
-    traces the wanted pixels of tiles ``t % n_dev == d``, and after each level the devices
-    sum their disjoint rows, so every device takes the same split decisions.
+    With ``cfg.n_dev > 1`` device ``d`` traces the wanted pixels of tiles
+    ``t % n_dev == d``; after each level the devices sum the level's corner values (each
+    pixel was traced by one of them), so every device takes the same split decisions, and
+    their disjoint rows are summed once, at the end.
 
-    Returns dict: ``out`` float32 (npix, 8) rows of traced pixels (see ``_tracer``),
-    ``traced`` bool (npix,), ``level`` int8 (npix,) the level that traced each pixel (-1
-    none), ``hit`` bool (npix,), ``regions`` and ``splits``: per level, bool grids of the
-    regions examined and of those that split, ``iterations`` per level.
+    Returns dict: ``out`` float32 (npix, 8) rows of traced pixels (see :func:`retire`),
+    ``rgba``, ``traced`` bool (npix,), ``level`` int8 (npix,) the level that traced each
+    pixel (-1 none), ``hit`` bool (npix,), ``regions`` and ``splits``: per level, bool grids
+    of the regions examined and of those that split, ``iterations`` per level.
     """
-    kw = dict(width=width, height=height, tile=tile, slots=slots, vol_shape=vol_shape, top=top,
-              coloured=coloured, block_size=block_size, footprint=footprint, pre_leaps=pre_leaps,
-              wmax=wmax)
-    args = (packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask, adapt)
-    return _on_devices(_adaptive_levels, args, n_dev, kw)
+    return _on_devices(_adaptive_levels, (scene, view, rule), cfg)
 
 
-def _adaptive_levels(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
-                     adapt, *, part, width, height, tile, slots, vol_shape, top, coloured, block_size,
-                     footprint, pre_leaps, wmax):
+def _adaptive_levels(scene, view, rule, *, cfg, part):
     """The body of :func:`render_adaptive_frame` (``part``: devices sharing it, or None)."""
-    tile_mask = _share(tile_mask, part)
-    setup, run = _tracer(packed, empty_level, colour_lut, blocks, cam, table, opts, tile_order, tile_mask,
-                         width=width, height=height, tile=tile, vol_shape=vol_shape, top=top,
-                         coloured=coloured, block_size=block_size, footprint=footprint,
-                         pre_leaps=pre_leaps)
-    npix = width * height
-    out = jnp.zeros((npix, 8), jnp.float32)
+    width, height, npix = cfg.width, cfg.height, cfg.npix
+    rays = frame_rays(scene, view, cfg)
+    m = march_constants(scene, view)
+    out = jnp.zeros((npix, 8), f32)
     traced = jnp.zeros(npix, bool)
     level_of = jnp.full(npix, -1, jnp.int8)
-    thr = jnp.asarray(adapt["threshold"], jnp.float32)
-    ge = jnp.asarray(adapt["ge"], bool)
-    round8 = jnp.asarray(adapt["round8"], bool)
-    b, level = wmax, 0
+    thr = jnp.asarray(rule.threshold, f32)
+    ge = jnp.asarray(rule.ge, bool)
+    round8 = jnp.asarray(rule.round8, bool)
+    b, level = cfg.wmax, 0
     regions = jnp.ones(_region_grid(height, width, b), bool)
     region_list, split_list, iters = [], [], []
     while True:
@@ -553,12 +728,8 @@ def _adaptive_levels(packed, empty_level, colour_lut, blocks, cam, table, opts, 
         corner = pad[:-1, :-1] | pad[:-1, 1:] | pad[1:, :-1] | pad[1:, 1:]
         mask = jnp.zeros((height, width), bool).at[::b, ::b].set(corner[:ry, :rx]).reshape(-1)
         mask = mask & ~traced
-        if part is None:
-            out, it = run(mask, out, slots)
-        else:  # the devices' rows are disjoint: their sum is every traced row
-            rows, it = run(mask, jnp.zeros_like(out), slots)
-            out = out + lax.psum(rows, "d")
-            it = lax.pmax(it, "d")
+        out, it = _trace(rays, view, m, cfg, part, mask, out)  # this device's rows only
+        it = it if part is None else lax.pmax(it, "d")
         traced = traced | mask
         level_of = jnp.where(mask, jnp.int8(level), level_of)
         iters.append(it)
@@ -566,12 +737,13 @@ def _adaptive_levels(packed, empty_level, colour_lut, blocks, cam, table, opts, 
         if b == 1:
             split_list.append(jnp.zeros_like(regions))
             break
-        v = out[:, :3].reshape(height, width, 3)[::b, ::b]  # (ry, rx, 3): corner values, 0-255
+        # (ry, rx, 3): corner values, 0-255, of every device (each pixel was traced by one)
+        v = _gather_rows(out[:, :3].reshape(height, width, 3)[::b, ::b], part)
         v = jnp.where(round8, jnp.floor(v + 0.5), v)
         # corners past the image edge are left out: pad with +-inf for the max and the min
         lo_pad = jnp.pad(v, ((0, 1), (0, 1), (0, 0)), constant_values=jnp.inf)
         hi_pad = jnp.pad(v, ((0, 1), (0, 1), (0, 0)), constant_values=-jnp.inf)
-        quad = lambda a: (a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:])
+        quad = lambda a: (a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:])  # noqa: E731
         hi = functools_reduce(jnp.maximum, quad(hi_pad))
         lo = functools_reduce(jnp.minimum, quad(lo_pad))
         diff = jnp.max(hi - lo, axis=-1)
@@ -581,6 +753,6 @@ def _adaptive_levels(packed, empty_level, colour_lut, blocks, cam, table, opts, 
         level += 1
         nry, nrx = _region_grid(height, width, b)
         regions = jnp.repeat(jnp.repeat(split, 2, axis=0), 2, axis=1)[:nry, :nrx]
-    rgba = _rgba(out, opts)  # as render_frame's
-    return dict(out=out, rgba=rgba, traced=traced, level=level_of, hit=setup["hit"], regions=tuple(region_list),
-                splits=tuple(split_list), iterations=jnp.stack(iters))
+    out = _gather_rows(out, part)
+    return dict(out=out, rgba=_rgba(out, view), traced=traced, level=level_of, hit=rays.hit,
+                regions=tuple(region_list), splits=tuple(split_list), iterations=jnp.stack(iters))

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .kernels import SceneArrays
 from .classify import IsoContours, RegionBoundary, classify, default_ct_tf, default_density_tf
 from .octree import Octree, build_octree
 from .volume import Volume
@@ -53,8 +54,10 @@ class Scene:
     classified: object  # volren.classify.Classified
     octree: Octree
     coloured: bool
-    device: dict = field(repr=False)  # packed, empty_level, colour_lut, blocks (jax arrays)
+    arrays: SceneArrays = field(repr=False)  # what the kernel reads, on the default device
+    block_size: int = 8  # side of the occupied blocks in ``arrays.blocks`` (voxels)
     prep_seconds: float = 0.0
+    replicas: dict = field(default_factory=dict, repr=False)  # device ids -> replicated arrays
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -110,13 +113,14 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_refere
     coloured = not bool(np.all(np.asarray(cl.colour_lut) == 1.0))
     level = min(BLOCK_LEVEL, tree.top)
     blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
-    if len(blocks) == 0:  # an empty volume: one far-away dummy block keeps shapes non-empty
-        blocks = np.full((1, 3), -(1 << 20), np.int32)
-    device = dict(
-        packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
-        empty_level=jnp.asarray(flat_xyz(tree.empty_level)),
-        colour_lut=jnp.asarray(cl.colour_lut, jnp.float32),
-        blocks=jnp.asarray(blocks), block_size=1 << level)
-    jax.block_until_ready([v for v in device.values() if isinstance(v, jax.Array)])
+    # Far-away dummy blocks pad the list to a power of two (at least one: an empty volume
+    # keeps shapes non-empty): a new transfer function seldom changes the kernel's shapes.
+    pad = (1 << max(0, int(len(blocks) - 1).bit_length())) - len(blocks)
+    blocks = np.concatenate([blocks, np.full((pad, 3), -(1 << 20), np.int32)])
+    arrays = SceneArrays(packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
+                         empty_level=jnp.asarray(flat_xyz(tree.empty_level)),
+                         colour_lut=jnp.asarray(cl.colour_lut, jnp.float32), blocks=jnp.asarray(blocks))
+    jax.block_until_ready(arrays)
     return Scene(volume=volume, tf=tf, c_reference=bool(c_reference), classified=cl, octree=tree,
-                 coloured=coloured, device=device, prep_seconds=time.perf_counter() - t0)
+                 coloured=coloured, arrays=arrays, block_size=1 << level,
+                 prep_seconds=time.perf_counter() - t0)
