@@ -220,3 +220,18 @@ def test_density_map_against_reference():
     print(f"\n1ubi density map vs float64 reference: mean dE00 {e['ciede2000_mean']:.3f}, "
           f"p99 {e['ciede2000_p99']:.3f}")
     assert e["ciede2000_mean"] <= 0.25 and e["ciede2000_p99"] <= 2.0
+
+
+@need_data("head-scaleddown2.den")
+def test_perspective_memory_is_bounded_by_the_image(head2_cref):
+    """Perspective views project no blocks: the kernel's temporaries grow with the pixels
+    (about 100 bytes each: rays, queue, output rows), not with the pixel spacing."""
+    from volren.frame import kernel_inputs
+
+    n = np.asarray(head2_cref.shape, float)
+    cam = camera.look_at(head2_cref.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0.3 * n[2]]),
+                         size=256, fov=35)
+    k = kernel_inputs(head2_cref, cam, RenderOptions())
+    mem = kernels.render_frame.lower(k.scene, k.view, k.pixel_mask, k.cfg).compile().memory_analysis()
+    assert k.cfg.footprint == 1
+    assert mem.temp_size_in_bytes <= 160 * cam.n_pixels + (4 << 20)

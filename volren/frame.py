@@ -169,7 +169,10 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
                          slots=max(64, slots // len(devs)) if len(devs) > 1 else slots,
                          vol_shape=tuple(scene.shape), top=scene.octree.top, coloured=scene.coloured,
                          block_size=scene.block_size,
-                         footprint=kernels.block_footprint(scene.block_size, max(spacing, 1e-6), int(options.tile)),
+                         # perspective views do not project blocks (the kernel ignores them):
+                         # a footprint from their tiny pixel spacing would ask for GBs
+                         footprint=1 if camera.perspective else
+                         kernels.block_footprint(scene.block_size, max(spacing, 1e-6), int(options.tile)),
                          pre_leaps=PRE_LEAPS, packet=int(options.packet), n_dev=len(devs))
     return KernelInputs(_scene_arrays(scene, devs), view, mask, cfg, camera)
 
