@@ -33,8 +33,8 @@ ray's end) are computed and discarded.  Every ray is computed by the same elemen
 operations, lane by lane in the order of its samples, whatever slot, packet boundary or
 iteration it lands in, so the image and the counters do not depend on tile order, tile
 size, pool size or packet size.  Once the queue is empty and at most ``1/TAIL_SHRINK`` of
-the pool is live, the live rays move to a pool that much smaller for the longest rays'
-tail.
+the pool is live, the live rays move to a pool that much smaller, with ``TAIL_PACKET``
+times longer packets, for the longest rays' tail.
 
 Static (recompiles): everything in :class:`Config`.  Traced: everything in
 :class:`View` and :class:`SceneArrays` (a new transfer function of the same volume shape
@@ -47,7 +47,7 @@ opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from functools import reduce as functools_reduce
 from typing import NamedTuple
@@ -67,6 +67,8 @@ LEAP_EPS = 2e-3
 # Once the queue is empty and at most 1/TAIL_SHRINK of the pool is live, the live rays
 # move to a pool that much smaller.
 TAIL_SHRINK = 8
+# ... and take packets this many times longer.
+TAIL_PACKET = 4
 f32 = jnp.float32
 
 
@@ -579,11 +581,16 @@ def run_pool(rays: Rays, queue: Queue, m: March, cfg: Config, out, slots: int):
                            prepare(empty_pool(slots, cfg.channels, out), rays, queue, m, cfg))
     if small == slots:
         return state[0].out, state[0].iters
-    pool, pk = state
+    pool, _ = state
     keep = jnp.argsort(pool.rid >= npix, stable=True)[:small]  # live slots first
     pool = jax.tree.map(lambda v: v[keep] if getattr(v, "shape", ()) == (slots,) else v, pool)
-    pk = jax.tree.map(lambda v: v[:, keep], pk)
-    pool, _ = lax.while_loop(lambda st: (st[0].qptr < queue.n) | jnp.any(st[0].rid < npix), body, (pool, pk))
+    # The tail pool is small, so its iterations cost little more with longer packets, and
+    # its longest rays then finish in fewer of them.  (A packet is a function of the pool
+    # state alone, so it is simply located again at the new length.)
+    tail = replace(cfg, packet=cfg.packet * TAIL_PACKET)
+    body = lambda st: iteration(st, rays, queue, m, tail)  # noqa: E731
+    pool, _ = lax.while_loop(lambda st: (st[0].qptr < queue.n) | jnp.any(st[0].rid < npix), body,
+                             (pool, locate_packet(pool, m, tail)))
     return pool.out, pool.iters
 
 
