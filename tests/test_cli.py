@@ -20,7 +20,8 @@ import pytest
 from volren import cli
 from volren import images as I
 from volren.camera import reference_side
-from volren.volume import data_dir, load, write_den
+from volren.formats import write_den
+from volren.volume import data_dir, load
 
 HEAD4 = data_dir() / "head-scaleddown4.den"
 CASE = "head-scaleddown4" if HEAD4.is_file() else "orientation"

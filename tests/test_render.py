@@ -12,7 +12,7 @@ from volren import camera, kernels, shading
 from volren.images import error_stats
 from volren.reference import render_reference
 from volren import RenderOptions, prepare, render, scene_from_classified
-from volren.volume import phantom_orientation
+from volren.phantoms import phantom_orientation
 
 N = 5  # working volume of the hand-made scenes: 5 x 5 x 5 voxels
 

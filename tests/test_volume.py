@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 import scipy.ndimage
 
+from volren import density as D
+from volren import formats as F
+from volren import phantoms as P
 from volren import volume as V
 from volren.volume import Volume, VolumeFormatError
 
@@ -76,23 +79,23 @@ def test_den_round_trip_and_byte_order(tmp_path):
     rng = np.random.default_rng(1)
     data = rng.integers(0, 256, size=(5, 6, 7), dtype=np.uint8)
     p = tmp_path / "v.den"
-    V.write_den(p, Volume(data))
+    F.write_den(p, Volume(data))
     raw = p.read_bytes()
     assert len(raw) == 62 + data.size
     # voxel (x, y, z) is at byte 62 + ((z * ny) + y) * nx + x
     x, y, z = 4, 1, 6
     assert raw[62 + ((z * 6) + y) * 5 + x] == data[x, y, z]
-    v = V.read_den(p)
+    v = F.read_den(p)
     assert v.shape == (5, 6, 7) and v.data.dtype == np.uint8 and v.name == "v"
     np.testing.assert_array_equal(v.data, data)
-    h = V.read_den_header(p)
+    h = F.read_den_header(p)
     assert h.version == 1 and h.map_len == (5, 6, 7) and h.map_length == 210
     assert list(tmp_path.iterdir()) == [p]  # atomic write left no temp file
 
 
 def test_write_den_rejects_non_uint8(tmp_path):
     with pytest.raises(ValueError, match="uint8"):
-        V.write_den(tmp_path / "f.den", np.zeros((3, 3, 3), np.float32))
+        F.write_den(tmp_path / "f.den", np.zeros((3, 3, 3), np.float32))
 
 
 @pytest.mark.parametrize(
@@ -108,7 +111,7 @@ def test_den_header_errors(tmp_path, kw, words):
     p = tmp_path / "bad.den"
     p.write_bytes(_den_bytes(**kw))
     with pytest.raises(VolumeFormatError) as e:
-        V.read_den(p)
+        F.read_den(p)
     msg = str(e.value)
     assert str(p) in msg
     for w in words:
@@ -120,24 +123,24 @@ def test_den_truncated_and_trailing(tmp_path):
     p = tmp_path / "t.den"
     p.write_bytes(good[:-7])
     with pytest.raises(VolumeFormatError, match=r"truncated: header says 60 voxels, file holds 53 bytes after the header"):
-        V.read_den(p)
+        F.read_den(p)
     p.write_bytes(good + b"\0\0")
     with pytest.raises(VolumeFormatError, match=r"trailing bytes.*2 extra"):
-        V.read_den(p)
+        F.read_den(p)
     p.write_bytes(good[:30])
     with pytest.raises(VolumeFormatError, match=r"truncated header.*30 bytes"):
-        V.read_den(p)
+        F.read_den(p)
     assert isinstance(VolumeFormatError("x"), ValueError)
 
 
 def test_real_den_files_load():
     _need(HEAD2)
     _need(HEAD4)
-    v2 = V.read_den(HEAD2)
-    v4 = V.read_den(HEAD4)
+    v2 = F.read_den(HEAD2)
+    v4 = F.read_den(HEAD4)
     assert v2.shape == (128, 128, 56) and v2.data.dtype == np.uint8
     assert v4.shape == (64, 64, 28) and v4.data.dtype == np.uint8
-    assert V.read_den_header(HEAD2).map_length == 128 * 128 * 56
+    assert F.read_den_header(HEAD2).map_length == 128 * 128 * 56
     # A CT head: mostly air and soft tissue, some bone above the opacity threshold.
     assert 0.01 < (v2.data > 135).mean() < 0.2
     assert V.dataset("head-scaleddown4").shape == (64, 64, 28)
@@ -151,16 +154,16 @@ def test_read_raw_orders_and_size_check(tmp_path):
     data = rng.integers(0, 60000, size=(4, 5, 6), dtype=np.uint16)
     p = tmp_path / "v.raw"
     data.transpose(2, 1, 0).astype("<u2").tofile(p)  # x fastest
-    v = V.read_raw(p, (4, 5, 6), "<u2")
+    v = F.read_raw(p, (4, 5, 6), "<u2")
     np.testing.assert_array_equal(v.data, data)
     assert v.data.dtype == np.uint16
     q = tmp_path / "c.raw"
     data.astype("<u2").tofile(q)  # z fastest
-    np.testing.assert_array_equal(V.read_raw(q, (4, 5, 6), "<u2", order="zyx").data, data)
+    np.testing.assert_array_equal(F.read_raw(q, (4, 5, 6), "<u2", order="zyx").data, data)
     with pytest.raises(VolumeFormatError, match=r"needs 120 bytes, file holds 240"):
-        V.read_raw(p, (4, 5, 6), np.uint8)
+        F.read_raw(p, (4, 5, 6), np.uint8)
     with pytest.raises(VolumeFormatError, match=str(p)):
-        V.read_raw(p, (4, 5, 7), "<u2")
+        F.read_raw(p, (4, 5, 7), "<u2")
     with pytest.raises(TypeError, match="shape"):
         V.load(str(p))
 
@@ -174,17 +177,17 @@ def test_read_npy_and_nan(tmp_path):
     d[0, 1, 2] = np.nan
     np.save(p, d)
     with pytest.raises(ValueError, match=r"1 non-finite.*\(0, 1, 2\)"):
-        V.read_npy(p)
+        F.read_npy(p)
 
 
 # --------------------------------------------------------------------------- phantoms
 
 
 def test_phantom_head():
-    v = V.phantom_head()
+    v = P.phantom_head()
     assert v.shape == (128, 128, 112) and v.data.dtype == np.uint8 and v.kind == "ct"
     d = v.data
-    np.testing.assert_array_equal(d, V.phantom_head().data)  # deterministic
+    np.testing.assert_array_equal(d, P.phantom_head().data)  # deterministic
     body = d > 20
     soft = (d >= 40) & (d <= 80)
     bone = d >= 180
@@ -197,11 +200,11 @@ def test_phantom_head():
     assert (filled & ~body).sum() > 100
     # The brain (~60) is enclosed by the skull: the centre slice's centre is brain.
     assert 50 <= d[64, 64, 40] <= 70
-    assert V.phantom_head((64, 64, 56)).shape == (64, 64, 56)
+    assert P.phantom_head((64, 64, 56)).shape == (64, 64, 56)
 
 
 def test_phantom_orientation_counts_per_axis():
-    v = V.phantom_orientation()
+    v = P.phantom_orientation()
     assert v.shape == (64, 64, 64) and v.data.dtype == np.uint8
     assert set(np.unique(v.data)) == {0, 200}
     lab, n = scipy.ndimage.label(v.data > 0, structure=np.ones((3, 3, 3)))  # 26-connected
@@ -215,7 +218,7 @@ def test_phantom_orientation_counts_per_axis():
         assert np.all(np.abs(np.delete(off, axis)) < 1.0)  # and on that axis
         counts[axis] += 1
     assert counts == [1, 2, 3]
-    lab2, n2 = scipy.ndimage.label(V.phantom_orientation((20, 24, 30)).data > 0, structure=np.ones((3, 3, 3)))
+    lab2, n2 = scipy.ndimage.label(P.phantom_orientation((20, 24, 30)).data > 0, structure=np.ones((3, 3, 3)))
     assert n2 == 6
 
 
@@ -265,18 +268,18 @@ def _atom(serial, name, resn, x, y, z, el="", rec="ATOM"):
 def test_density_from_pdb_single_atom(tmp_path):
     p = tmp_path / "one.pdb"
     p.write_text("HEADER    TEST\n" + _atom(1, " C  ", "GLY", 1.0, 2.0, 3.0, "C") + "END\n")
-    v = V.density_from_pdb(p, shape=(21, 25, 15), sigma=1.0, margin=3.0)
+    v = D.density_from_pdb(p, shape=(21, 25, 15), sigma=1.0, margin=3.0)
     assert v.kind == "density" and v.data.dtype == np.uint8 and v.shape == (21, 25, 15)
     assert v.data.max() == 255
     assert np.unravel_index(np.argmax(v.data), v.shape) == (10, 12, 7)  # the atom is the centre
     # Two atoms: the peak is at the heavy one's grid position.
     q = tmp_path / "two.pdb"
     q.write_text(_atom(1, " SD ", "MET", 1.0, 2.0, 3.0, "S") + _atom(2, " H  ", "MET", 9.0, -4.0, 7.5, "H"))
-    xyz, zs = V.read_pdb_atoms(q)
+    xyz, zs = D.read_pdb_atoms(q)
     np.testing.assert_array_equal(zs, [16, 1])
     shape = (40, 33, 21)
-    origin, step = V.pdb_grid(xyz, shape, 2.0)
-    w = V.density_from_pdb(q, shape=shape, sigma=0.8, margin=2.0)
+    origin, step = D.pdb_grid(xyz, shape, 2.0)
+    w = D.density_from_pdb(q, shape=shape, sigma=0.8, margin=2.0)
     expect = tuple(int(i) for i in np.rint((xyz[0] - origin) / step))
     assert np.unravel_index(np.argmax(w.data), shape) == expect
     np.testing.assert_allclose(w.spacing, step / step.min())
@@ -294,26 +297,26 @@ def test_pdb_parsing_rules(tmp_path):
     ]
     p = tmp_path / "r.pdb"
     p.write_text("".join(lines))
-    xyz, zs = V.read_pdb_atoms(p)
+    xyz, zs = D.read_pdb_atoms(p)
     np.testing.assert_array_equal(zs, [6, 7, 30])
-    assert V.read_pdb_atoms(p, include_water=True)[1].tolist() == [6, 7, 30, 8]
+    assert D.read_pdb_atoms(p, include_water=True)[1].tolist() == [6, 7, 30, 8]
     empty = tmp_path / "empty.pdb"
     empty.write_text("HEADER    NOTHING\nEND\n")
     with pytest.raises(VolumeFormatError, match=r"empty\.pdb.*no atoms"):
-        V.density_from_pdb(empty)
+        D.density_from_pdb(empty)
 
 
 def test_density_from_real_1ubi():
     _need(PDB)
     t = time.perf_counter()
-    v = V.density_from_pdb(PDB)
+    v = D.density_from_pdb(PDB)
     elapsed = time.perf_counter() - t
     assert elapsed < 5.0, f"density_from_pdb took {elapsed:.2f} s"
     assert v.shape == (300, 300, 91) and v.data.dtype == np.uint8 and v.kind == "density"
     assert v.data.max() == 255
-    xyz, zs = V.read_pdb_atoms(PDB)
+    xyz, zs = D.read_pdb_atoms(PDB)
     assert len(xyz) == 602
-    origin, step = V.pdb_grid(xyz, v.shape, 3.0)
+    origin, step = D.pdb_grid(xyz, v.shape, 3.0)
     peak = origin + step * np.array(np.unravel_index(np.argmax(v.data), v.shape))
     assert np.linalg.norm(xyz - peak, axis=1).min() < 0.6  # the peak lies on an atom
     # Every atom's own voxel carries density (nothing fell off the grid).
@@ -346,7 +349,7 @@ def test_load_and_describe(tmp_path):
     with pytest.raises(FileNotFoundError):
         V.load(str(tmp_path / "missing.den"))
     p = tmp_path / "x.den"
-    V.write_den(p, Volume(np.full((3, 4, 5), 7, np.uint8)))
+    F.write_den(p, Volume(np.full((3, 4, 5), 7, np.uint8)))
     v = V.load(p)
     info = V.describe(v)
     assert info["shape"] == [3, 4, 5] and info["dtype"] == "uint8"

@@ -30,6 +30,7 @@ import os
 import statistics
 import sys
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -297,8 +298,19 @@ def _sequence_angles(frames: int, ax: float, ay: float, delta: float = 3.0) -> l
 # --------------------------------------------------------------------------- render
 
 
-def _render(args) -> int:
-    # Checks that need no work first, so a bad invocation fails at once.
+@dataclass
+class _RenderJob:
+    """What ``volren render`` was asked for, checked before any work (:func:`_render_options`)."""
+
+    output: Path
+    stats_path: Path | None
+    options: Any  # volren.frame.RenderOptions
+    adaptive: Any  # volren.adaptive.AdaptiveOptions or None
+
+
+def _render_options(args) -> _RenderJob:
+    """The render settings from the arguments; checks that need no work first, so a bad
+    invocation fails at once."""
     if not args.adaptive and (args.threshold is not None or args.wmax is not None):
         raise CLIError("--threshold and --wmax apply to adaptive sampling: they need --adaptive")
     out = Path(args.output)
@@ -307,11 +319,8 @@ def _render(args) -> int:
     if stats_path is not None:
         _check_parent(stats_path, "--stats")
 
-    from .camera import orthographic, reference_sequence
-    from .frame import RenderOptions, render
-    from .scene import prepare
-
-    from .adaptive import AdaptiveOptions, render_adaptive
+    from .adaptive import AdaptiveOptions
+    from .frame import RenderOptions
 
     with _user_errors():
         options = RenderOptions(tile=args.tile, step=args.step, cutoff=args.cutoff,
@@ -324,42 +333,41 @@ def _render(args) -> int:
                                        compare=">=" if args.c_reference else ">")
             if options.tile % adaptive.wmax:
                 raise ValueError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
+    return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive)
 
-    if args.input is None:
-        args.input = default_input()
-        print(f"{PROG}: no INPUT given, using {args.input!r}", file=sys.stderr)
-    volume = _load(args)
-    if args.c_reference and volume.kind != "ct":
-        raise CLIError(f"--c-reference reproduces the C reference's CT classification; "
-                       f"{volume.name or args.input!r} is a {volume.kind} volume")
-    with _user_errors(f"cannot prepare {volume.name or args.input!r}"):
-        scene = prepare(volume, c_reference=args.c_reference)
-    ax, ay = args.angles
-    with _user_errors("impossible camera"):
-        if args.frames is None:
-            cameras = [orthographic(scene.shape, ax, ay, size=args.size, step=args.step)]
-        else:
-            cameras = reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
-    sequence = args.frames is not None
-    paths = frame_paths(out, len(cameras)) if sequence else [out]
-    angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
-    grey = volume.kind == "ct"
+
+def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], *, grey: bool,
+                   progress: bool) -> list[dict]:
+    """Render and write every frame (a progress bar for sequences); their stats."""
+    from .adaptive import render_adaptive
+    from .frame import render
 
     it = zip(cameras, paths)
-    if sequence:
+    if progress:
         from tqdm import tqdm
 
         it = tqdm(it, total=len(cameras), desc="frames", unit="frame", file=sys.stderr, disable=None)
     frames_stats: list[dict] = []
     for cam, path in it:
         with _user_errors("render failed"):
-            frame = render(scene, cam, options) if adaptive is None else \
-                render_adaptive(scene, cam, options, adaptive)
+            frame = render(scene, cam, job.options) if job.adaptive is None else \
+                render_adaptive(scene, cam, job.options, job.adaptive)
         _write_frame(path, frame, grey=grey)
         frames_stats.append(dict(frame.stats))
+    return frames_stats
 
+
+_TOTALS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples",
+           "cells_visited", "cells_skipped", "rays_early")
+
+
+def _render_report(args, job: _RenderJob, volume, scene, frames_stats: list[dict],
+                   paths: list[Path], angles: list[list[float]], sequence: bool) -> dict[str, Any]:
+    """The ``--stats`` JSON of a render (one frame, or a sequence with per-frame stats)."""
+    options, adaptive = job.options, job.adaptive
     seconds = [float(s["seconds"]) for s in frames_stats]
     height, width = frames_stats[0]["image"]
+    ax, ay = args.angles
     report: dict[str, Any] = {
         "command": "render",
         "input": args.input,
@@ -388,17 +396,18 @@ def _render(args) -> int:
             frame_seconds=seconds,
             median_frame_seconds=median_rest,
             compile_seconds=(seconds[0] - median_rest) if median_rest is not None else None,
-            totals={k: int(sum(s[k] for s in frames_stats))
-                    for k in ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples",
-                              "cells_visited", "cells_skipped", "rays_early")},
+            totals={k: int(sum(s[k] for s in frames_stats)) for k in _TOTALS},
         )
     else:
-        report.update(output=str(out), stats=frames_stats[0])
-    if stats_path is not None:
-        with _user_errors(f"cannot write {stats_path}"):
-            _write_json_atomic(stats_path, report)
+        report.update(output=str(job.output), stats=frames_stats[0])
+    return report
 
+
+def _print_summary(report: dict[str, Any], paths: list[Path], sequence: bool) -> None:
+    """One line on stdout: what was written, rays, samples and the frame time."""
+    width, height = report["image"]["width"], report["image"]["height"]
     if sequence:
+        seconds = report["frame_seconds"]
         ms = 1e3 * (report["median_frame_seconds"] or seconds[0])
         rays = report["totals"]["rays_traced"] / len(seconds)
         samples = report["totals"]["samples"] / len(seconds)
@@ -406,9 +415,44 @@ def _render(args) -> int:
               f"{rays:.0f} rays, {samples:.0f} samples per frame, {ms:.1f} ms per frame "
               f"(median after the first; first {1e3 * seconds[0]:.1f} ms includes compilation)")
     else:
-        s = frames_stats[0]
-        print(f"wrote {out}: {width} x {height}, {s['rays_traced']} rays traced, {s['samples']} samples, "
-              f"{1e3 * seconds[0]:.1f} ms per frame (first frame: includes compilation)")
+        s = report["stats"]
+        print(f"wrote {report['output']}: {width} x {height}, {s['rays_traced']} rays traced, "
+              f"{s['samples']} samples, {1e3 * float(s['seconds']):.1f} ms per frame "
+              f"(first frame: includes compilation)")
+
+
+def _render(args) -> int:
+    job = _render_options(args)
+
+    from .camera import orthographic, reference_sequence
+    from .scene import prepare
+
+    if args.input is None:
+        args.input = default_input()
+        print(f"{PROG}: no INPUT given, using {args.input!r}", file=sys.stderr)
+    volume = _load(args)
+    if args.c_reference and volume.kind != "ct":
+        raise CLIError(f"--c-reference reproduces the C reference's CT classification; "
+                       f"{volume.name or args.input!r} is a {volume.kind} volume")
+    with _user_errors(f"cannot prepare {volume.name or args.input!r}"):
+        scene = prepare(volume, c_reference=args.c_reference)
+    ax, ay = args.angles
+    with _user_errors("impossible camera"):
+        if args.frames is None:
+            cameras = [orthographic(scene.shape, ax, ay, size=args.size, step=args.step)]
+        else:
+            cameras = reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
+    sequence = args.frames is not None
+    paths = frame_paths(job.output, len(cameras)) if sequence else [job.output]
+    angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
+
+    frames_stats = _render_frames(job, scene, cameras, paths, grey=volume.kind == "ct",
+                                  progress=sequence)
+    report = _render_report(args, job, volume, scene, frames_stats, paths, angles, sequence)
+    if job.stats_path is not None:
+        with _user_errors(f"cannot write {job.stats_path}"):
+            _write_json_atomic(job.stats_path, report)
+    _print_summary(report, paths, sequence)
     return 0
 
 

@@ -1,0 +1,162 @@
+"""Electron-density maps from atomic models: PDB records -> atoms -> a Gaussian sum on a grid.
+
+Pure NumPy (never imports jax).  :func:`density_from_pdb` gives a uint8 volume of kind
+``"density"``; :func:`pdb_grid` gives its grid in angstroms.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .volume import Volume, VolumeFormatError
+
+__all__ = ["DEFAULT_SIGMA", "read_pdb_atoms", "pdb_grid", "density_from_pdb"]
+
+# Atomic numbers of the elements that occur in macromolecular models (and a few more).
+_Z = {
+    "H": 1, "D": 1, "HE": 2, "LI": 3, "BE": 4, "B": 5, "C": 6, "N": 7, "O": 8, "F": 9,
+    "NE": 10, "NA": 11, "MG": 12, "AL": 13, "SI": 14, "P": 15, "S": 16, "CL": 17, "AR": 18,
+    "K": 19, "CA": 20, "SC": 21, "TI": 22, "V": 23, "CR": 24, "MN": 25, "FE": 26, "CO": 27,
+    "NI": 28, "CU": 29, "ZN": 30, "GA": 31, "GE": 32, "AS": 33, "SE": 34, "BR": 35, "KR": 36,
+    "RB": 37, "SR": 38, "MO": 42, "RU": 44, "RH": 45, "PD": 46, "AG": 47, "CD": 48, "SN": 50,
+    "I": 53, "XE": 54, "CS": 55, "BA": 56, "GD": 64, "W": 74, "OS": 76, "IR": 77, "PT": 78,
+    "AU": 79, "HG": 80, "PB": 82, "U": 92,
+}
+_WATER = {"HOH", "WAT", "DOD", "H2O", "TIP", "TIP3", "SOL"}
+
+DEFAULT_SIGMA = 1.0
+"""Default Gaussian width (angstroms) of one atom in :func:`density_from_pdb`.  At 1 A
+two bonded atoms (1.2-1.5 A apart) merge into one connected density, while atoms more
+than ~3.5 A apart stay separate, so isovalue contours give the blobby molecular
+surfaces of the paper's density maps; the map's maximum falls on the heaviest atoms
+(on 1ubi, within one voxel of the sulfur of Met 1).  Wider Gaussians (1.6 A) blur
+side chains together and move the maximum between atoms."""
+
+
+def _element(line: str, lineno: int, path: Path) -> int:
+    """Atomic number of one ATOM/HETATM record."""
+    el = "".join(ch for ch in line[76:78] if ch.isalpha()).upper()
+    if not el:
+        # Fallback on the atom name (columns 13-16).  The format right-justifies the
+        # element in columns 13-14 (" CA " is an alpha carbon, "CA  " calcium), but many
+        # writers left-justify protein atom names, so a two-letter element is trusted
+        # only on HETATM records (ions, ligands); otherwise the first letter is used.
+        name = line[12:16]
+        two = name[:2].upper()
+        if line.startswith("HETATM") and two.isalpha() and two in _Z:
+            el = two
+        else:
+            el = "".join(ch for ch in name if ch.isalpha()).upper()[:1]
+    if el not in _Z:
+        raise VolumeFormatError(f"{path}:{lineno}: unknown element {el!r} in record {line.rstrip()!r}")
+    return _Z[el]
+
+
+def read_pdb_atoms(path: str | os.PathLike, *, include_water: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Parse ATOM/HETATM records of a PDB file.
+
+    Returns ``(xyz, Z)``: ``xyz`` float64 ``(n_atoms, 3)`` in angstroms (columns 31-38,
+    39-46, 47-54), ``Z`` int64 ``(n_atoms,)`` atomic numbers from the element field
+    (columns 77-78, else guessed from the atom name).  Only the first MODEL and the
+    first alternate location of each atom are kept; waters (HOH, WAT, ...) are skipped
+    unless ``include_water``.  A file without atoms raises :class:`VolumeFormatError`.
+    """
+    path = Path(path)
+    xyz: list[tuple[float, float, float]] = []
+    zs: list[int] = []
+    first_alt = None
+    with open(path, encoding="ascii", errors="replace") as f:
+        for lineno, line in enumerate(f, 1):
+            rec = line[:6]
+            if rec.startswith("ENDMDL"):
+                break  # first model only
+            if rec not in ("ATOM  ", "HETATM"):
+                continue
+            if not include_water and line[17:21].strip().upper() in _WATER:
+                continue
+            alt = line[16:17]
+            if alt.strip():
+                if first_alt is None:
+                    first_alt = alt
+                if alt != first_alt:
+                    continue
+            try:
+                p = (float(line[30:38]), float(line[38:46]), float(line[46:54]))
+            except ValueError as exc:
+                raise VolumeFormatError(
+                    f"{path}:{lineno}: bad coordinates in columns 31-54 of {line.rstrip()!r}"
+                ) from exc
+            if not all(np.isfinite(p)):
+                raise VolumeFormatError(f"{path}:{lineno}: non-finite coordinates {p}")
+            xyz.append(p)
+            zs.append(_element(line, lineno, path))
+    if not xyz:
+        raise VolumeFormatError(
+            f"{path}: no atoms: no ATOM/HETATM records"
+            + ("" if include_water else " (waters skipped)")
+        )
+    return np.array(xyz, dtype=np.float64), np.array(zs, dtype=np.int64)
+
+
+def pdb_grid(xyz: np.ndarray, shape: tuple[int, int, int], margin: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """The grid :func:`density_from_pdb` uses: ``(origin, step)``, each float64 ``(3,)``
+    in angstroms.  Voxel ``i`` along an axis is at ``origin + i * step``; voxel 0 and
+    voxel ``n - 1`` lie ``margin`` outside the atoms' bounding box."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    n = np.array(shape, dtype=np.float64)
+    if n.shape != (3,) or np.any(n < 3):
+        raise ValueError(f"pdb_grid: shape must be 3 sides >= 3, got {shape}")
+    lo = xyz.min(axis=0) - margin
+    hi = xyz.max(axis=0) + margin
+    step = (hi - lo) / (n - 1)
+    if np.any(step <= 0):
+        raise ValueError(f"pdb_grid: zero extent along some axis (bounding box {lo}..{hi}); use margin > 0")
+    return lo, step
+
+
+def density_from_pdb(
+    path: str | os.PathLike,
+    shape: tuple[int, int, int] = (300, 300, 91),
+    sigma: float | None = None,
+    margin: float = 3.0,
+    *,
+    include_water: bool = False,
+) -> Volume:
+    """An electron-density map of a PDB model, as a uint8 :class:`Volume` of kind "density".
+
+    rho(p) = sum over atoms of Z * exp(-|p - p_atom|^2 / (2 sigma^2)): one isotropic
+    Gaussian per atom with peak height its atomic number Z and width ``sigma``
+    angstroms (default :data:`DEFAULT_SIGMA` = 1.0 A), evaluated only within +-3 sigma
+    of the atom (the Gaussian is below 1.1% of its peak beyond) as a separable outer
+    product on the atom's local box.  The grid has the requested ``shape`` and spans
+    the atoms' bounding box plus ``margin`` angstroms on every side (:func:`pdb_grid`),
+    so its step differs per axis; ``spacing`` holds that step *relative* to the
+    smallest one (min spacing = 1).  The map is scaled so its maximum is 255 and
+    rounded to uint8.
+    """
+    path = Path(path)
+    sigma = DEFAULT_SIGMA if sigma is None else float(sigma)
+    if not sigma > 0:
+        raise ValueError(f"density_from_pdb: sigma must be positive, got {sigma}")
+    shape = tuple(int(n) for n in shape)
+    xyz, zs = read_pdb_atoms(path, include_water=include_water)
+    origin, step = pdb_grid(xyz, shape, margin)
+    rho = np.zeros(shape, np.float64)
+    coords = [origin[a] + step[a] * np.arange(shape[a]) for a in range(3)]
+    reach = 3.0 * sigma
+    inv2s2 = 1.0 / (2.0 * sigma * sigma)
+    # Index window of each atom per axis, for all atoms at once.
+    lo = np.clip(np.ceil((xyz - reach - origin) / step), 0, np.array(shape) - 1).astype(np.int64)
+    hi = np.clip(np.floor((xyz + reach - origin) / step), 0, np.array(shape) - 1).astype(np.int64) + 1
+    for p, z, l, h in zip(xyz, zs, lo, hi):
+        gx = np.exp(-((coords[0][l[0] : h[0]] - p[0]) ** 2) * inv2s2) * float(z)
+        gy = np.exp(-((coords[1][l[1] : h[1]] - p[1]) ** 2) * inv2s2)
+        gz = np.exp(-((coords[2][l[2] : h[2]] - p[2]) ** 2) * inv2s2)
+        rho[l[0] : h[0], l[1] : h[1], l[2] : h[2]] += gx[:, None, None] * gy[None, :, None] * gz[None, None, :]
+    peak = rho.max()
+    data = np.clip(np.rint(rho * (255.0 / peak)), 0, 255).astype(np.uint8)
+    spacing = tuple(float(s) for s in step / step.min())
+    return Volume(data, spacing=spacing, name=path.stem, kind="density")
