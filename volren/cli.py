@@ -128,7 +128,10 @@ def _dtype(s: str) -> np.dtype:
 
 _RENDER_EPILOG = f"""\
 INPUT: a .den, .npy, .pdb or .raw file (.raw needs --raw-shape; --raw-dtype defaults to
-uint8), or a built-in name: phantom, head-phantom, orientation, or a data set
+uint8); with the optional libraries of volren[io] also NIfTI (.nii, .nii.gz), NRRD
+(.nrrd, .nhdr), TIFF stacks (.tif), zarr arrays (.zarr folders), CCP4/MRC maps (.mrc,
+.map, .ccp4), mmCIF structures (.cif) and DICOM series (a folder or one .dcm of it),
+with spacing and axis order from their headers; or a built-in name: phantom, head-phantom, orientation, or a data set
 (head-scaleddown2, head-scaleddown4, head, headsmall, 1ubi) read from $VOLREN_DATA.
 Without INPUT: {DEFAULT_DATASET} if the shared data holds it, else the built-in
 '{DEFAULT_BUILTIN}' (the choice is printed on stderr).
@@ -149,7 +152,11 @@ Exit status 0 on success, 2 on any bad input (one line 'volren: error: ...' on s
 
 
 def _add_input_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("raw input")
+    g = p.add_argument_group("input")
+    g.add_argument("--order", choices=("xyz", "zyx"), default=None,
+                   help="axis order of a .npy, .raw or .zarr input: xyz (indexed [x, y, z]; the default for "
+                        ".npy and .raw, where x varies fastest in the file) or zyx (indexed [z, y, x], as "
+                        "image stacks usually are; the default for .zarr)")
     g.add_argument("--raw-shape", nargs=3, type=_int_at_least(3, "each side (voxels)"), metavar=("X", "Y", "Z"),
                    help="voxels per axis of a headerless .raw file (x varies fastest in the file)")
     g.add_argument("--raw-dtype", type=_dtype, default=None, metavar="DTYPE",
@@ -242,7 +249,10 @@ def _load(args) -> Any:
     """The volume named by ``args.input`` (with the .raw options)."""
     from .volume import load
 
-    is_raw = Path(args.input).suffix.lower() == ".raw"
+    from .volume import file_suffix
+
+    ext = file_suffix(args.input)
+    is_raw = ext == ".raw"
     kw: dict[str, Any] = {}
     if is_raw:
         if args.raw_shape is None:
@@ -250,6 +260,10 @@ def _load(args) -> Any:
         kw = dict(shape=tuple(args.raw_shape), dtype=args.raw_dtype if args.raw_dtype is not None else np.uint8)
     elif args.raw_shape is not None or args.raw_dtype is not None:
         raise CLIError(f"--raw-shape and --raw-dtype apply to .raw files only, not {args.input!r}")
+    if args.order is not None:
+        if ext not in (".npy", ".raw", ".zarr"):
+            raise CLIError(f"--order applies to .npy, .raw and .zarr inputs only, not {args.input!r}")
+        kw["order"] = args.order
     with _user_errors():
         return load(args.input, **kw)
 

@@ -13,7 +13,8 @@ import numpy as np
 
 from .volume import Volume, VolumeFormatError
 
-__all__ = ["DEFAULT_SIGMA", "read_pdb_atoms", "pdb_grid", "density_from_pdb"]
+__all__ = ["DEFAULT_SIGMA", "read_pdb_atoms", "read_structure_atoms", "pdb_grid", "density_from_atoms",
+           "density_from_pdb", "density_from_structure"]
 
 # Atomic numbers of the elements that occur in macromolecular models (and a few more).
 _Z = {
@@ -138,11 +139,63 @@ def density_from_pdb(
     rounded to uint8.
     """
     path = Path(path)
+    xyz, zs = read_pdb_atoms(path, include_water=include_water)
+    return density_from_atoms(xyz, zs, shape, sigma, margin, name=path.stem)
+
+
+def read_structure_atoms(path: str | os.PathLike, *, include_water: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Atoms of a PDB or mmCIF model through gemmi (the ``io`` extra): ``(xyz, Z)`` as
+    :func:`read_pdb_atoms` returns them, first model only, the first alternate
+    location of each atom, waters skipped unless ``include_water``."""
+    from .formats import require
+
+    gemmi = require("gemmi", "mmCIF structures")
+    path = Path(path)
+    try:
+        st = gemmi.read_structure(str(path))
+    except (RuntimeError, ValueError) as exc:
+        raise VolumeFormatError(f"{path}: not a readable structure: {exc}") from exc
+    if not include_water:
+        st.remove_waters()
+    st.remove_alternative_conformations()
+    if len(st) == 0:
+        raise VolumeFormatError(f"{path}: no models")
+    xyz, zs = [], []
+    for chain in st[0]:
+        for res in chain:
+            for atom in res:
+                xyz.append((atom.pos.x, atom.pos.y, atom.pos.z))
+                zs.append(atom.element.atomic_number)
+    if not xyz:
+        raise VolumeFormatError(f"{path}: no atoms" + ("" if include_water else " (waters skipped)"))
+    return np.array(xyz, np.float64), np.array(zs, np.int64)
+
+
+def density_from_structure(
+    path: str | os.PathLike,
+    shape: tuple[int, int, int] = (300, 300, 91),
+    sigma: float | None = None,
+    margin: float = 3.0,
+    *,
+    include_water: bool = False,
+) -> Volume:
+    """:func:`density_from_pdb` for any structure file gemmi reads (mmCIF, PDB): the same
+    Gaussian sum on the same grid."""
+    path = Path(path)
+    xyz, zs = read_structure_atoms(path, include_water=include_water)
+    return density_from_atoms(xyz, zs, shape, sigma, margin, name=path.stem.split(".")[0])
+
+
+def density_from_atoms(xyz, zs, shape=(300, 300, 91), sigma: float | None = None, margin: float = 3.0,
+                       *, name: str = "") -> Volume:
+    """The Gaussian sum of :func:`density_from_pdb` for atoms ``xyz`` (angstroms, (n, 3))
+    of atomic numbers ``zs`` (n,)."""
     sigma = DEFAULT_SIGMA if sigma is None else float(sigma)
     if not sigma > 0:
         raise ValueError(f"density_from_pdb: sigma must be positive, got {sigma}")
     shape = tuple(int(n) for n in shape)
-    xyz, zs = read_pdb_atoms(path, include_water=include_water)
+    xyz = np.asarray(xyz, np.float64)
+    zs = np.asarray(zs)
     origin, step = pdb_grid(xyz, shape, margin)
     rho = np.zeros(shape, np.float64)
     coords = [origin[a] + step[a] * np.arange(shape[a]) for a in range(3)]
@@ -159,4 +212,4 @@ def density_from_pdb(
     peak = rho.max()
     data = np.clip(np.rint(rho * (255.0 / peak)), 0, 255).astype(np.uint8)
     spacing = tuple(float(s) for s in step / step.min())
-    return Volume(data, spacing=spacing, name=path.stem, kind="density")
+    return Volume(data, spacing=spacing, name=name, kind="density")

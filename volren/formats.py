@@ -20,7 +20,29 @@ import numpy as np
 from .atomic import write_bytes
 from .volume import Volume, VolumeFormatError
 
-__all__ = ["DenHeader", "DEN_HEADER_BYTES", "read_den_header", "read_den", "write_den", "read_npy", "read_raw"]
+__all__ = ["DenHeader", "DEN_HEADER_BYTES", "ORDERS", "MissingDependencyError", "require", "read_den_header",
+           "read_den", "write_den", "read_npy", "read_raw", "read_nifti", "read_nrrd", "read_tiff", "read_zarr",
+           "read_mrc", "read_dicom"]
+
+ORDERS = ("xyz", "zyx")
+EXTRA = "io"
+"""The optional-dependency extra that holds the format libraries: ``pip install 'volren[io]'``."""
+
+
+class MissingDependencyError(ImportError, ValueError):
+    """An optional library that a file format needs is not installed (names the extra)."""
+
+
+def require(module: str, what: str, *, package: str | None = None, extra: str = EXTRA):
+    """Import ``module`` or raise :class:`MissingDependencyError` naming the extra."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingDependencyError(
+            f"reading {what} needs the {package or module!r} package: pip install 'volren[{extra}]'"
+        ) from None
 
 # --------------------------------------------------------------------------- .den
 
@@ -136,9 +158,16 @@ def write_den(path: str | os.PathLike, volume: Volume | np.ndarray) -> None:
 # --------------------------------------------------------------------------- .npy, raw
 
 
-def read_npy(path: str | os.PathLike, *, kind: str = "ct", spacing=(1.0, 1.0, 1.0), name: str | None = None) -> Volume:
-    """Read a 3-D ``.npy`` array, already indexed ``[x, y, z]`` (no pickles)."""
+def read_npy(path: str | os.PathLike, *, kind: str = "ct", spacing=(1.0, 1.0, 1.0), order: str = "xyz",
+             name: str | None = None) -> Volume:
+    """Read a 3-D ``.npy`` array (no pickles).
+
+    ``order="xyz"`` (the default): the array is already indexed ``[x, y, z]``;
+    ``order="zyx"``: it is indexed ``[z, y, x]``, as numpy image stacks usually are
+    (slices first), and is transposed.
+    """
     path = Path(path)
+    _check_order(order, "read_npy")
     try:
         data = np.load(path, allow_pickle=False)
     except ValueError as exc:
@@ -147,7 +176,15 @@ def read_npy(path: str | os.PathLike, *, kind: str = "ct", spacing=(1.0, 1.0, 1.
         raise VolumeFormatError(f"{path}: expected a 3-D array (nx, ny, nz), got shape {data.shape}")
     if not data.dtype.isnative:
         data = data.astype(data.dtype.newbyteorder("="))
+    if order == "zyx":
+        data = data.transpose(2, 1, 0)
     return Volume(data, spacing=spacing, name=path.stem if name is None else name, kind=kind)
+
+
+def _check_order(order: str, what: str) -> None:
+    if order not in ORDERS:
+        raise ValueError(f"{what}: order must be 'xyz' (indexed [x, y, z]) or 'zyx' (indexed [z, y, x]), "
+                         f"got {order!r}")
 
 
 def read_raw(
@@ -186,3 +223,212 @@ def read_raw(
     data = flat.reshape(nz, ny, nx).transpose(2, 1, 0) if order == "xyz" else flat.reshape(nx, ny, nz)
     data = np.ascontiguousarray(data).astype(dt.newbyteorder("="), copy=False)
     return Volume(data, spacing=spacing, name=path.stem if name is None else name, kind=kind)
+
+
+# --------------------------------------------------------------------------- through libraries (extra "io")
+#
+# Every reader returns data indexed [x, y, z] with the file's own voxel spacing; where
+# the header says how the voxel axes lie in space (NIfTI's affine), the axes are turned
+# to the nearest of +x = right, +y = anterior, +z = superior (RAS).
+
+
+def _name(path: Path, name: str | None) -> str:
+    if name is not None:
+        return name
+    n = path.name
+    for ext in (".nii.gz", ".ome.zarr", ".ome.tif", ".ome.tiff"):
+        if n.lower().endswith(ext):
+            return n[: -len(ext)]
+    return path.stem
+
+
+def _spacing3(values, path: Path, what: str) -> tuple[float, float, float]:
+    try:
+        sp = tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        raise VolumeFormatError(f"{path}: bad {what} {values!r}") from None
+    if len(sp) != 3 or not all(np.isfinite(v) and v > 0 for v in sp):
+        raise VolumeFormatError(f"{path}: {what} must be 3 positive numbers, got {values!r}")
+    return sp  # type: ignore[return-value]
+
+
+def _check3d(data, path: Path) -> np.ndarray:
+    data = np.asarray(data)
+    if data.ndim == 4 and data.shape[-1] == 1:
+        data = data[..., 0]
+    if data.ndim != 3:
+        raise VolumeFormatError(f"{path}: expected a 3-D volume, got an array of shape {data.shape}")
+    if data.dtype.kind not in "biuf":
+        raise VolumeFormatError(f"{path}: voxels must be numeric, got dtype {data.dtype}")
+    if not data.dtype.isnative:
+        data = data.astype(data.dtype.newbyteorder("="))
+    return data
+
+
+def read_nifti(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
+    """A NIfTI-1/2 image (``.nii``, ``.nii.gz``) through nibabel.
+
+    The voxel axes are reoriented to the closest canonical (RAS) orientation of the
+    image's affine (``nibabel.as_closest_canonical``), so ``data[x, y, z]`` runs right,
+    anterior, superior; spacing is the header's voxel size (``get_zooms``).  Scaled
+    data (``scl_slope``) is read as float.
+    """
+    nib = require("nibabel", "NIfTI files")
+    path = Path(path)
+    try:
+        img = nib.as_closest_canonical(nib.load(str(path)))
+        data = _check3d(np.asanyarray(img.dataobj), path)
+        zooms = img.header.get_zooms()[:3]
+    except nib.filebasedimages.ImageFileError as exc:
+        raise VolumeFormatError(f"{path}: not a NIfTI image: {exc}") from exc
+    sp = _spacing3(zooms, path, "voxel size") if spacing is None else spacing
+    return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
+
+
+def read_nrrd(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
+    """An NRRD volume (``.nrrd``, ``.nhdr``) through pynrrd.
+
+    The file's fastest axis is x (NRRD's own index order); spacing is the header's
+    ``spacings`` or the lengths of its ``space directions``.
+    """
+    nrrd = require("nrrd", "NRRD files", package="pynrrd")
+    path = Path(path)
+    try:
+        data, header = nrrd.read(str(path), index_order="F")
+    except nrrd.NRRDError as exc:
+        raise VolumeFormatError(f"{path}: not a readable NRRD file: {exc}") from exc
+    data = _check3d(data, path)
+    sp = spacing
+    if sp is None:
+        if "spacings" in header:
+            sp = _spacing3(header["spacings"], path, "spacings")
+        elif header.get("space directions") is not None:
+            dirs = np.asarray(header["space directions"], np.float64)
+            sp = _spacing3(np.linalg.norm(dirs, axis=1), path, "space directions")
+        else:
+            sp = (1.0, 1.0, 1.0)
+    return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
+
+
+def read_tiff(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
+    """A multi-page TIFF stack (one page a z slice, rows y, columns x) through tifffile.
+
+    Spacing: x and y from the resolution tags (1 / pixels per unit), z from ImageJ's
+    ``spacing`` metadata; 1 where the file says nothing.
+    """
+    tifffile = require("tifffile", "TIFF stacks")
+    path = Path(path)
+    try:
+        with tifffile.TiffFile(str(path)) as tf:
+            data = tf.asarray()
+            sx = sy = sz = 1.0
+            page = tf.pages[0]
+            for tag, setter in (("XResolution", 0), ("YResolution", 1)):
+                t = page.tags.get(tag)
+                if t is not None:
+                    num, den = t.value
+                    if num > 0 and den > 0:
+                        if setter == 0:
+                            sx = den / num
+                        else:
+                            sy = den / num
+            ij = tf.imagej_metadata or {}
+            if "spacing" in ij:
+                sz = float(ij["spacing"])
+    except tifffile.TiffFileError as exc:
+        raise VolumeFormatError(f"{path}: not a readable TIFF file: {exc}") from exc
+    data = _check3d(data, path)  # (z, y, x)
+    sp = _spacing3((sx, sy, sz), path, "resolution") if spacing is None else spacing
+    return Volume(np.ascontiguousarray(data.transpose(2, 1, 0)), spacing=sp, name=_name(path, name), kind=kind)
+
+
+def read_zarr(path: str | os.PathLike, *, kind: str = "ct", spacing=None, order: str = "zyx",
+              name: str | None = None) -> Volume:
+    """A 3-D zarr array (a ``.zarr`` folder) through zarr.
+
+    ``order="zyx"`` (the default, the usual order of image stacks and OME-Zarr) or
+    ``"xyz"``; spacing from the array's ``spacing`` attribute (in the same axis order
+    as the array), else 1.
+    """
+    zarr = require("zarr", "zarr arrays")
+    path = Path(path)
+    _check_order(order, "read_zarr")
+    try:
+        arr = zarr.open_array(str(path), mode="r")
+    except Exception as exc:  # zarr raises several types for a folder that is not an array
+        raise VolumeFormatError(f"{path}: not a zarr array: {exc}") from exc
+    data = _check3d(arr[...], path)
+    sp = spacing
+    if sp is None:
+        attr = arr.attrs.get("spacing")
+        sp = (1.0, 1.0, 1.0) if attr is None else _spacing3(attr, path, "spacing attribute")
+        if order == "zyx":
+            sp = tuple(reversed(sp))
+    if order == "zyx":
+        data = data.transpose(2, 1, 0)
+    return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
+
+
+def read_mrc(path: str | os.PathLike, *, kind: str = "density", spacing=None, name: str | None = None) -> Volume:
+    """A CCP4/MRC map (``.mrc``, ``.map``, ``.ccp4``) through gemmi: the grid in the
+    cell's x, y, z order (``setup``), spacing the grid step in angstroms; float32."""
+    gemmi = require("gemmi", "CCP4/MRC maps")
+    path = Path(path)
+    try:
+        m = gemmi.read_ccp4_map(str(path), setup=True)
+    except (RuntimeError, ValueError) as exc:
+        raise VolumeFormatError(f"{path}: not a readable CCP4/MRC map: {exc}") from exc
+    data = _check3d(np.array(m.grid, copy=True), path)
+    sp = _spacing3(m.grid.spacing, path, "grid spacing") if spacing is None else spacing
+    return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
+
+
+def read_dicom(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
+    """A DICOM series through pydicom: a folder of single-slice files (or one file of it).
+
+    Slices are ordered along the slice normal (the cross product of
+    ImageOrientationPatient's row and column directions) by ImagePositionPatient;
+    values are RescaleSlope * stored + RescaleIntercept (int16 where both are integers,
+    as CT's Hounsfield units are, else float32); ``data[x, y, z]`` is (column, row,
+    slice); spacing is (column spacing, row spacing, slice distance).
+    """
+    pydicom = require("pydicom", "DICOM series")
+    path = Path(path)
+    folder = path if path.is_dir() else path.parent
+    files = sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
+    slices = []
+    for f in files:
+        try:
+            ds = pydicom.dcmread(str(f))
+        except pydicom.errors.InvalidDicomError:
+            continue
+        if "PixelData" in ds:
+            slices.append(ds)
+    if not slices:
+        raise VolumeFormatError(f"{folder}: no DICOM slices with pixel data")
+    if len(slices) < 3:
+        raise VolumeFormatError(f"{folder}: a DICOM series needs >= 3 slices, found {len(slices)}")
+    try:
+        row, col = (np.asarray(v, np.float64) for v in np.split(np.asarray(slices[0].ImageOrientationPatient, float), 2))
+        normal = np.cross(row, col)
+        pos = np.array([np.dot(np.asarray(s.ImagePositionPatient, float), normal) for s in slices])
+        dy, dx = (float(v) for v in slices[0].PixelSpacing)
+    except AttributeError as exc:
+        raise VolumeFormatError(f"{folder}: DICOM slices lack geometry ({exc})") from exc
+    order = np.argsort(pos, kind="stable")
+    slices = [slices[i] for i in order]
+    pos = pos[order]
+    gaps = np.diff(pos)
+    if np.any(gaps <= 0) or not np.allclose(gaps, gaps[0], rtol=1e-3, atol=1e-4):
+        raise VolumeFormatError(f"{folder}: DICOM slices are not evenly spaced (gaps {np.unique(np.round(gaps, 4))})")
+    slope = float(getattr(slices[0], "RescaleSlope", 1.0))
+    icept = float(getattr(slices[0], "RescaleIntercept", 0.0))
+    stack = np.stack([s.pixel_array for s in slices], axis=0)  # (z, rows=y, cols=x)
+    if slope == int(slope) and icept == int(icept):
+        vals = stack.astype(np.int32) * int(slope) + int(icept)
+        data = vals.astype(np.int16) if vals.min() >= -32768 and vals.max() <= 32767 else vals
+    else:
+        data = (stack.astype(np.float32) * np.float32(slope) + np.float32(icept))
+    sp = _spacing3((dx, dy, float(gaps[0])), folder, "pixel spacing") if spacing is None else spacing
+    return Volume(np.ascontiguousarray(data.transpose(2, 1, 0)), spacing=sp,
+                  name=folder.name if name is None else name, kind=kind)

@@ -40,6 +40,8 @@ __all__ = [
     "Volume",
     "VolumeFormatError",
     "resample",
+    "FILE_FORMATS",
+    "file_suffix",
     "data_dir",
     "dataset",
     "DATASETS",
@@ -176,7 +178,6 @@ BUILTINS: dict[str, str] = {
     "orientation": "orientation phantom: 1 cube on +x, 2 on +y, 3 on +z, 64^3",
 }
 _RESAMPLED = {"head": (256, 256, 226), "headsmall": (128, 128, 113)}
-_EXTENSIONS = (".den", ".npy", ".pdb", ".raw")
 
 
 def data_dir() -> Path:
@@ -226,50 +227,84 @@ def dataset(name: str) -> Volume:
     return _dataset_cached(name, str(data_dir()))
 
 
+# file suffix -> (module, reader); a folder ending in .zarr is a zarr array, any other
+# folder a DICOM series.  The readers behind "io" need the optional extra volren[io].
+FILE_FORMATS: dict[str, tuple[str, str]] = {
+    ".den": ("formats", "read_den"),
+    ".npy": ("formats", "read_npy"),
+    ".raw": ("formats", "read_raw"),
+    ".pdb": ("density", "density_from_pdb"),
+    ".nii": ("formats", "read_nifti"),
+    ".nii.gz": ("formats", "read_nifti"),
+    ".nrrd": ("formats", "read_nrrd"),
+    ".nhdr": ("formats", "read_nrrd"),
+    ".tif": ("formats", "read_tiff"),
+    ".tiff": ("formats", "read_tiff"),
+    ".zarr": ("formats", "read_zarr"),
+    ".mrc": ("formats", "read_mrc"),
+    ".map": ("formats", "read_mrc"),
+    ".ccp4": ("formats", "read_mrc"),
+    ".cif": ("density", "density_from_structure"),
+    ".mmcif": ("density", "density_from_structure"),
+    ".dcm": ("formats", "read_dicom"),
+}
+_EXTENSIONS = tuple(FILE_FORMATS)
+
+
+def file_suffix(path: str | os.PathLike) -> str:
+    """The format suffix of a path, lower case (``.nii.gz`` counts as one)."""
+    n = Path(path).name.lower()
+    return ".nii.gz" if n.endswith(".nii.gz") else Path(n).suffix
+
+
 def _valid_names() -> str:
     return (
         f"built-ins: {', '.join(BUILTINS)}; datasets: {', '.join(DATASETS)}; "
-        f"or a file path ending in {', '.join(_EXTENSIONS)}"
+        f"or a file path ending in {', '.join(_EXTENSIONS)} (or a DICOM folder)"
     )
 
 
 def load(spec: str | os.PathLike, **kw: Any) -> Volume:
     """A volume from a file path or a built-in name.
 
-    * ``*.den`` -> :func:`~volren.formats.read_den`; ``*.npy`` -> :func:`~volren.formats.read_npy`;
-      ``*.pdb`` -> :func:`~volren.density.density_from_pdb` (``shape=``, ``sigma=``, ``margin=`` accepted); ``*.raw``
-      -> :func:`read_raw` (needs ``shape=`` and ``dtype=``).
-    * ``"phantom"`` / ``"head-phantom"`` -> :func:`phantom_head` (``shape=``),
-      ``"orientation"`` -> :func:`phantom_orientation` (``shape=``), or a name in
-      :data:`DATASETS` -> :func:`dataset` (no keywords).
+    * A file by its suffix (:data:`FILE_FORMATS`): ``*.den`` -> :func:`~volren.formats.read_den`;
+      ``*.npy`` -> :func:`~volren.formats.read_npy` (``order=``); ``*.raw`` ->
+      :func:`~volren.formats.read_raw` (needs ``shape=`` and ``dtype=``); ``*.pdb`` ->
+      :func:`~volren.density.density_from_pdb` (``shape=``, ``sigma=``, ``margin=``); and
+      through the optional libraries of ``volren[io]``: NIfTI, NRRD, TIFF stacks, zarr
+      folders, CCP4/MRC maps, mmCIF structures, DICOM series (a folder, or one of its
+      ``.dcm`` files).
+    * ``"phantom"`` / ``"head-phantom"`` -> :func:`~volren.phantoms.phantom_head` (``shape=``),
+      ``"orientation"`` -> :func:`~volren.phantoms.phantom_orientation` (``shape=``), or a
+      name in :data:`DATASETS` -> :func:`dataset` (no keywords).
 
     An existing file wins over a built-in of the same name.  Anything else raises
     ValueError listing the valid names.
     """
-    from .density import density_from_pdb
-    from .formats import read_den, read_npy, read_raw
-    from .phantoms import phantom_head, phantom_orientation
+    import importlib
 
     s = os.fspath(spec)
     p = Path(s)
-    ext = p.suffix.lower()
-    if ext in _EXTENSIONS or p.is_file():
-        if not p.is_file():
+    ext = file_suffix(p)
+    if ext in FILE_FORMATS or p.exists():
+        if not p.exists():
             raise FileNotFoundError(f"volume file not found: {p}")
-        if ext == ".den":
-            return read_den(p, **kw)
-        if ext == ".npy":
-            return read_npy(p, **kw)
-        if ext == ".pdb":
-            return density_from_pdb(p, **kw)
-        if ext == ".raw":
-            if "shape" not in kw or "dtype" not in kw:
-                raise TypeError(f"{p}: a .raw file needs shape=(nx, ny, nz) and dtype= keywords")
-            return read_raw(p, **kw)
-        raise ValueError(f"{p}: unsupported file type {ext!r}; {_valid_names()}")
+        if p.is_dir():
+            module, reader = FILE_FORMATS[".zarr"] if ext == ".zarr" else FILE_FORMATS[".dcm"]
+        elif ext in FILE_FORMATS and ext != ".zarr":
+            module, reader = FILE_FORMATS[ext]
+        else:
+            raise ValueError(f"{p}: unsupported file type {ext or '(no suffix)'!r}; {_valid_names()}")
+        if reader == "read_raw" and ("shape" not in kw or "dtype" not in kw):
+            raise TypeError(f"{p}: a .raw file needs shape=(nx, ny, nz) and dtype= keywords")
+        return getattr(importlib.import_module(f"volren.{module}"), reader)(p, **kw)
     if s in ("phantom", "head-phantom"):
+        from .phantoms import phantom_head
+
         return phantom_head(**kw)
     if s == "orientation":
+        from .phantoms import phantom_orientation
+
         return phantom_orientation(**kw)
     if s in DATASETS:
         if kw:
