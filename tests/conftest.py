@@ -51,5 +51,8 @@ def head2_cref(head2_volume):
 
 @pytest.fixture(scope="session")
 def head2(head2_volume):
-    from volren import prepare
-    return prepare(head2_volume)
+    """head-scaleddown2 in the default mode, in its voxel geometry (unit spacing, so the
+    scene has the C-reference scene's shape and the two share compiled kernels); the
+    tests of physical spacing (test_spacing.py) render it with its real spacing."""
+    from volren import Volume, prepare
+    return prepare(Volume(head2_volume.data, name=head2_volume.name, kind=head2_volume.kind))

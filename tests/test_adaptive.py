@@ -86,6 +86,7 @@ def test_fused_levels_equal_host_driven_levels(head2, head2_cref, head2_view, cr
     """The one-call adaptive kernel against the host-driven reference, one call per level."""
     scene = head2_cref if cref else head2
     a = ad.AdaptiveOptions(compare=">=" if cref else ">")
+    assert scene.shape == head2_view.volume_shape
     fused = ad.render_adaptive(scene, head2_view, adaptive=a)
     host = ad.render_adaptive_levels(scene, head2_view, adaptive=a)
     assert np.array_equal(fused.rgba, host.rgba)

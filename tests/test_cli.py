@@ -34,9 +34,16 @@ def volume():
 
 
 @pytest.fixture(scope="module")
-def side(volume):
-    """The default image side of CASE: the C reference's, from the working (inset) shape."""
-    return reference_side(tuple(n - 2 for n in volume.shape))
+def working(volume):
+    """The default mode's working shape of CASE: resampled to cubic voxels, minus the inset."""
+    from volren import prepare
+    return list(prepare(volume).shape)
+
+
+@pytest.fixture(scope="module")
+def side(working):
+    """The default image side of CASE: the C reference's rule, on the working shape."""
+    return reference_side(tuple(working))
 
 
 def _run(capsys, *argv):
@@ -62,7 +69,7 @@ def _assert_clean_error(rc, out, err, *needles):
 # --------------------------------------------------------------------------- rendering
 
 
-def test_render_png_and_stats(tmp_path, capsys, side):
+def test_render_png_and_stats(tmp_path, capsys, side, working):
     png, stats = tmp_path / "out.png", tmp_path / "stats.json"
     rc, out, err = _run(capsys, "render", CASE, "-o", png, "--stats", stats)
     assert rc == 0, err
@@ -75,7 +82,7 @@ def test_render_png_and_stats(tmp_path, capsys, side):
     assert s["rays_cast"] == side * side == d["image"]["width"] * d["image"]["height"]
     assert s["samples"] > 0 and s["seconds"] > 0
     assert d["input"] == CASE
-    assert d["working_shape"] == [n - 2 for n in load(CASE).shape]
+    assert d["working_shape"] == working
     assert d["options"]["tile"] == 8 and d["options"]["cutoff"] == 0.95
     assert d["options"]["angles"] == [90.0, -36.0]
     assert d["options"]["octree"] is True and d["options"]["early_stop"] is True
@@ -152,7 +159,7 @@ def test_raw_input_matches_named_input(tmp_path, capsys, volume):
     np.ascontiguousarray(volume.data.transpose(2, 1, 0)).tofile(raw)  # x fastest
     assert _run(capsys, "render", CASE, "-o", tmp_path / "a.png")[0] == 0
     rc, _, err = _run(capsys, "render", raw, "--raw-shape", *volume.shape, "--raw-dtype", "uint8",
-                      "-o", tmp_path / "b.png")
+                      "--spacing", *volume.spacing, "-o", tmp_path / "b.png")
     assert rc == 0, err
     np.testing.assert_array_equal(I.read_image(tmp_path / "a.png"), I.read_image(tmp_path / "b.png"))
 
@@ -178,17 +185,16 @@ def test_default_input(tmp_path, capsys, monkeypatch, volume, side):
 # --------------------------------------------------------------------------- info
 
 
-def test_info_text_and_json(capsys, volume):
+def test_info_text_and_json(capsys, volume, working):
     rc, out, err = _run(capsys, "info", CASE)
     assert rc == 0, err
-    working = [n - 2 for n in volume.shape]
     assert " x ".join(map(str, working)) in out
     assert "C-ref image" in out and "octree" in out and "opacity" in out
     rc, out, err = _run(capsys, "info", CASE, "--json")
     assert rc == 0, err
     d = json.loads(out)
     assert d["volume"]["shape"] == list(volume.shape) and d["working_shape"] == working
-    assert d["c_reference_side"] == reference_side(working)
+    assert d["c_reference_side"] == reference_side(tuple(n - 2 for n in volume.shape))
     assert 0 < d["opacity"]["nonzero_fraction"] <= 1 and 0 < d["opacity"]["max"] <= 1
     oc = d["octree"]
     assert len(oc["occupied"]) == oc["levels"] == oc["top"] + 1

@@ -153,6 +153,9 @@ Exit status 0 on success, 2 on any bad input (one line 'volren: error: ...' on s
 
 def _add_input_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("input")
+    g.add_argument("--spacing", nargs=3, type=_float("a voxel spacing", positive=True), metavar=("SX", "SY", "SZ"),
+                   help="voxel size per axis, overriding what the file says (the default mode renders in "
+                        "physical units, resampling to cubic voxels; --c-reference ignores spacing)")
     g.add_argument("--order", choices=("xyz", "zyx"), default=None,
                    help="axis order of a .npy, .raw or .zarr input: xyz (indexed [x, y, z]; the default for "
                         ".npy and .raw, where x varies fastest in the file) or zyx (indexed [z, y, x], as "
@@ -265,7 +268,12 @@ def _load(args) -> Any:
             raise CLIError(f"--order applies to .npy, .raw and .zarr inputs only, not {args.input!r}")
         kw["order"] = args.order
     with _user_errors():
-        return load(args.input, **kw)
+        volume = load(args.input, **kw)
+        if args.spacing is not None:
+            from .volume import Volume
+
+            volume = Volume(volume.data, spacing=tuple(args.spacing), name=volume.name, kind=volume.kind)
+        return volume
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
@@ -388,6 +396,8 @@ def _render_report(args, job: _RenderJob, volume, scene, frames_stats: list[dict
         "volume": {"name": volume.name, "kind": volume.kind, "shape": list(volume.shape),
                    "dtype": str(volume.data.dtype)},
         "working_shape": list(scene.shape),
+        "spacing": list(volume.spacing),
+        "voxel": list(scene.voxel),
         "image": {"width": int(width), "height": int(height)},
         "options": {"size": args.size, "angles": [ax, ay], "frames": args.frames,
                     "c_reference": bool(args.c_reference),
@@ -502,7 +512,8 @@ def info_dict(volume) -> dict[str, Any]:
             "occupied": list(scene.octree.occupied_counts()),
             "cells": [int(lv.size) for lv in levels],
         },
-        "c_reference_side": reference_side(scene.shape),
+        "voxel": list(scene.voxel),
+        "c_reference_side": reference_side(tuple(n - 2 for n in volume.shape)),
         "prep_seconds": float(scene.prep_seconds),
     }
 
@@ -516,7 +527,9 @@ def _format_info(d: dict[str, Any]) -> str:
         f"shape           {x(map(str, v['shape']))} voxels, {v['dtype']}, {v['nbytes']} bytes",
         f"values          min {v['min']:g}, max {v['max']:g}, mean {v['mean']:.4g}",
         f"spacing         {x(f'{s:g}' for s in v['spacing'])}",
-        f"working shape   {x(map(str, d['working_shape']))} (input minus 1 voxel on every side)",
+        f"working shape   {x(map(str, d['working_shape']))} ("
+        + ("input" if len(set(v['spacing'])) == 1 else f"resampled to cubic voxels of {d['voxel'][0]:.4g}")
+        + " minus 1 voxel on every side)",
         f"opacity         {100 * op['nonzero_fraction']:.2f}% of voxels non-zero "
         f"({op['nonzero_voxels']} of {op['voxels']}), max {op['max']:.4f} ({op['max_uint8']}/255)",
         f"octree          {oc['levels']} levels (0 ... {oc['top']}), occupied / cells per level:",

@@ -22,7 +22,7 @@ import numpy as np
 
 from .classify import IsoContours, RegionBoundary, classify, default_ct_tf, default_density_tf
 from .octree import Octree, build_octree
-from .volume import Volume
+from .volume import Volume, isotropic
 
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
 BLOCK_LEVEL = 3
@@ -55,6 +55,7 @@ class Scene:
     coloured: bool
     device: dict = field(repr=False)  # packed, empty_level, colour_lut, blocks (jax arrays)
     prep_seconds: float = 0.0
+    voxel: tuple[float, float, float] = (1.0, 1.0, 1.0)  # physical size of a working voxel
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -68,7 +69,7 @@ _CACHE_SIZE = 4
 
 def _volume_key(volume: Volume) -> str:
     h = hashlib.blake2b(digest_size=16)
-    h.update(str((volume.shape, volume.data.dtype.str)).encode())
+    h.update(str((volume.shape, volume.data.dtype.str, volume.spacing)).encode())
     h.update(np.ascontiguousarray(volume.data).tobytes())
     return h.hexdigest()
 
@@ -79,7 +80,16 @@ def default_tf(volume: Volume):
 
 
 def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
-    """Classify, shade-code and octree a volume; cached per (voxels, tf, mode)."""
+    """Classify, shade-code and octree a volume; cached per (voxels, spacing, tf, mode).
+
+    Physical spacing.  The default mode renders in physical units: a volume whose voxels
+    are not cubic is first resampled trilinearly to cubic voxels of its smallest spacing
+    (:func:`volren.volume.isotropic`, at most twice the voxel count), and everything after
+    (classification, octree, cameras made from ``scene.shape``) works on that grid;
+    ``scene.voxel`` is the physical size of one of its voxels.  ``c_reference=True``
+    keeps the C reference's voxel index space exactly (it is the test oracle): the
+    spacing is ignored and ``scene.voxel`` is ``(1, 1, 1)``.
+    """
     tf = default_tf(volume) if tf is None else tf
     if c_reference and not isinstance(tf, RegionBoundary):
         raise ValueError("c_reference mode reproduces the C reference's CT classification: "
@@ -89,9 +99,11 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
         _CACHE.move_to_end(key)
         return _CACHE[key]
     t0 = time.perf_counter()
-    cl = classify(volume.data, tf, c_reference=c_reference)
+    grid = volume if c_reference else isotropic(volume)
+    cl = classify(grid.data, tf, c_reference=c_reference)
     scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference)
-    scene = replace(scene, prep_seconds=time.perf_counter() - t0)
+    voxel = (1.0, 1.0, 1.0) if c_reference else tuple(float(s) for s in grid.spacing)
+    scene = replace(scene, prep_seconds=time.perf_counter() - t0, voxel=voxel)
     _CACHE[key] = scene
     while len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)

@@ -14,10 +14,13 @@ Contract
   be finite.  Every side is at least 3 voxels (central differences need both
   neighbours).
 * ``Volume.spacing`` is the voxel size per axis, ``(sx, sy, sz)``, in arbitrary units.
-  Files without spacing information (``.den``, ``.npy``, raw) and the paper's datasets
-  use ``(1, 1, 1)``: the paper and its C reference render in voxel index space.
-  Density maps from PDB files (:func:`volren.density.density_from_pdb`) carry their
-  anisotropic grid step relative to the smallest one (min spacing 1).
+  Files without spacing information (``.den``, ``.npy``, raw) give ``(1, 1, 1)``;
+  header formats give their own.  The data sets carry their real spacing:
+  head-scaleddown2 and -4 ``(1, 1, 2)`` (:data:`HEAD_SPACING`), head and headsmall cubic
+  voxels, 1ubi its grid step relative to the smallest (1 x 1.055 x 3.94).  The default
+  rendering mode resamples to cubic voxels (:func:`isotropic`, in
+  :func:`volren.scene.prepare`); the C-reference mode renders in voxel index space, as
+  the C reference does, whatever the spacing.
 * ``Volume.kind`` selects the classification: ``"ct"`` (region boundaries) or
   ``"density"`` (isovalue contours).
 
@@ -40,6 +43,8 @@ __all__ = [
     "Volume",
     "VolumeFormatError",
     "resample",
+    "isotropic",
+    "HEAD_SPACING",
     "FILE_FORMATS",
     "file_suffix",
     "data_dir",
@@ -178,6 +183,50 @@ BUILTINS: dict[str, str] = {
     "orientation": "orientation phantom: 1 cube on +x, 2 on +y, 3 on +z, 64^3",
 }
 _RESAMPLED = {"head": (256, 256, 226), "headsmall": (128, 128, 113)}
+HEAD_SPACING = (1.0, 1.0, 2.0)
+"""Voxel size of head-scaleddown2 and head-scaleddown4 in units of their x side: the
+scan's slices (z) are twice as far apart as its pixels (x, y); DESIGN.md 3.1."""
+
+
+def isotropic(volume: Volume, voxel: float | None = None, *, max_growth: float = 2.0) -> Volume:
+    """``volume`` resampled trilinearly to cubic voxels, spanning the same physical box.
+
+    The voxel side is ``voxel`` (default: the smallest spacing, so no axis loses
+    resolution), made larger where that would give more than ``max_growth`` times the
+    input's voxel count (so memory stays bounded: 1UBI's 1 x 1.055 x 3.94 map would
+    otherwise grow 4x).  Output voxel ``i`` along an axis lies at physical ``i * h``
+    from the first input voxel (``scipy.ndimage.affine_transform``, order 1), for
+    ``i * h`` up to the input's extent ``(n - 1) s``.  Integer volumes are rounded and
+    clipped to their dtype (uint8 stays uint8), float ones are float32.  A volume
+    whose voxels are already cubic is returned as it is.
+    """
+    sp = np.asarray(volume.spacing, np.float64)
+    n = np.asarray(volume.shape, np.int64)
+    if voxel is None and np.all(sp == sp[0]):
+        return volume
+    extent = (n - 1) * sp
+    h = float(sp.min()) if voxel is None else float(voxel)
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"isotropic: voxel size must be positive, got {voxel!r}")
+
+    def shape_for(h: float) -> np.ndarray:
+        return np.floor(extent / h + 1e-6).astype(np.int64) + 1
+
+    if voxel is None:
+        limit = max_growth * float(np.prod(n))
+        while float(np.prod(shape_for(h))) > limit:
+            h *= 1.01
+    shape = shape_for(h)
+    if np.any(shape < 3):
+        raise ValueError(f"isotropic: voxel size {h:g} leaves fewer than 3 voxels on an axis of {volume!r}")
+    out = scipy.ndimage.affine_transform(volume.data.astype(np.float32), h / sp, output_shape=tuple(shape),
+                                         order=1, mode="nearest")
+    dt = volume.data.dtype
+    if dt.kind in "iub":
+        info = np.iinfo(dt) if dt.kind != "b" else None
+        lo, hi = (info.min, info.max) if info else (0, 1)
+        out = np.clip(np.rint(out), lo, hi).astype(dt)
+    return Volume(out, spacing=(h, h, h), name=volume.name, kind=volume.kind)
 
 
 def data_dir() -> Path:
@@ -206,11 +255,17 @@ def _dataset_cached(name: str, directory: str) -> Volume:
     from .formats import read_den
 
     if name in ("head-scaleddown2", "head-scaleddown4"):
-        return read_den(_data_file(f"{name}.den"), name=name)
+        v = read_den(_data_file(f"{name}.den"), name=name)
+        return Volume(v.data, spacing=HEAD_SPACING, name=name, kind="ct")
     if name in _RESAMPLED:
         src = dataset("head-scaleddown2")
-        # The paper renders these in voxel units, so they keep unit spacing.
-        return Volume(resample(src, _RESAMPLED[name]).data, name=name, kind="ct")
+        # The paper's head and headsmall have cubic voxels: 226 = 2 x 113 slices of the
+        # original scan, whose slices are twice as far apart as its pixels.  (Corner to
+        # corner, 256 x 256 x 226 from head-scaleddown2 gives 0.498 x 0.498 x 0.489: the
+        # 2% is the paper's choice of 226 slices, within what head-scaleddown2's own
+        # slice spacing is known to.)  Cubic, so the default mode renders them as they are.
+        side = src.spacing[0] * (src.shape[0] - 1) / (_RESAMPLED[name][0] - 1)
+        return Volume(resample(src, _RESAMPLED[name]).data, spacing=(side,) * 3, name=name, kind="ct")
     if name == "1ubi":
         v = density_from_pdb(_data_file("1ubi.pdb"), shape=(300, 300, 91))
         return Volume(v.data, spacing=v.spacing, name=name, kind="density")
