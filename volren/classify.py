@@ -47,7 +47,8 @@ from . import shading
 
 __all__ = [
     "RegionBoundary", "IsoContour", "IsoContours", "Classified",
-    "gradients", "classify", "default_ct_tf", "default_density_tf",
+    "gradients", "classify", "default_ct_tf", "default_density_tf", "data_range", "ct_ramp_tf",
+    "ct_tf_for", "density_tf_for", "iso_tf", "colormap_colours",
 ]
 
 _SLAB = 16  # x-slabs of the working volume per chunk: bounds temporaries on 256^3 volumes
@@ -146,6 +147,111 @@ def default_density_tf() -> IsoContours:
         IsoContour(value=100.0, opacity=0.4, thickness=1.5, colour=(0.35, 0.9, 0.45)),
         IsoContour(value=170.0, opacity=0.85, thickness=1.5, colour=(1.0, 0.6, 0.2)),
     ))
+
+
+def data_range(data, low_pct: float = 0.5, high_pct: float = 99.5) -> tuple[float, float]:
+    """A robust value range of ``data``: its ``low_pct`` and ``high_pct`` percentiles (of
+    every 2nd voxel per axis on large volumes), widened to min / max where they meet."""
+    a = np.asarray(data)
+    sample = a[::2, ::2, ::2] if a.size > 1 << 20 else a
+    lo, hi = (float(v) for v in np.percentile(sample, [low_pct, high_pct]))
+    if not hi > lo:
+        lo, hi = float(a.min()), float(a.max())
+    if not hi > lo:
+        hi = lo + 1.0
+    return lo, hi
+
+
+def ct_ramp_tf(low: float, high: float, grad_scale: float | None = None,
+               colour=(1.0, 1.0, 1.0)) -> RegionBoundary:
+    """Region boundaries with the density ramp ``low`` ... ``high`` (data units) and the
+    paper's other parameters scaled with it: opacity only above ``low + (high - low) / 40``
+    and where the squared un-halved gradient exceeds ``((high - low) / 40)^2``, ``a_g``
+    reaching 1 at ``grad_scale`` (default ``1.75 (high - low)``).  ``ct_ramp_tf(95, 135)``
+    is the paper's :func:`default_ct_tf`."""
+    low, high = float(low), float(high)
+    if not high > low:
+        raise ValueError(f"CT ramp: need HIGH > LOW, got {low:g} {high:g}")
+    unit = (high - low) / 40.0
+    return RegionBoundary(low=low, high=high, grad_scale=1.75 * (high - low) if grad_scale is None else grad_scale,
+                          min_density=low + unit, min_grad_sq=unit * unit, colour=tuple(colour))
+
+
+def ct_tf_for(data) -> RegionBoundary:
+    """The CT transfer function that fits ``data``: the paper's (:func:`default_ct_tf`) for
+    uint8; otherwise the paper's 0-255 parameters mapped onto the data's robust range
+    (:func:`data_range`), so a float volume in [0, 1] or CT in Hounsfield units shows its
+    boundaries the way an 8-bit scan does."""
+    a = np.asarray(data)
+    if a.dtype == np.uint8:
+        return default_ct_tf()
+    lo, hi = data_range(a)
+    k = (hi - lo) / 255.0
+    return RegionBoundary(low=lo + 95 * k, high=lo + 135 * k, grad_scale=70 * k, min_density=lo + 96 * k,
+                          min_grad_sq=k * k)
+
+
+def density_tf_for(data) -> IsoContours:
+    """The density-map transfer function that fits ``data``: :func:`default_density_tf`
+    for uint8, otherwise its three isovalues placed at the same fractions of the data's
+    robust range, which also sets the colour range."""
+    a = np.asarray(data)
+    base = default_density_tf()
+    if a.dtype == np.uint8:
+        return base
+    lo, hi = data_range(a)
+    k = (hi - lo) / 255.0
+    return IsoContours(surfaces=tuple(IsoContour(value=lo + s.value * k, opacity=s.opacity, thickness=s.thickness,
+                                                 colour=s.colour) for s in base.surfaces),
+                       value_range=(lo, hi))
+
+
+def colormap_colours(name: str, fractions) -> list[tuple[float, float, float]]:
+    """RGB in [0, 1] of matplotlib colormap ``name`` at ``fractions`` (each in [0, 1]).
+    matplotlib is optional (the ``display`` extra); a missing one or an unknown name is a
+    ValueError that says so."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise ValueError("colormaps need matplotlib: pip install 'volren[display]'") from None
+    try:
+        cmap = matplotlib.colormaps[name]
+    except KeyError:
+        raise ValueError(f"unknown colormap {name!r} (matplotlib's names: viridis, magma, coolwarm, ...)") from None
+    return [tuple(float(c) for c in cmap(float(np.clip(f, 0, 1)))[:3]) for f in fractions]
+
+
+def iso_tf(values, opacities=None, thickness: float = 1.5, *, value_range=None, colormap: str | None = None,
+           data=None) -> IsoContours:
+    """Isovalue surfaces at ``values`` (data units), each of opacity ``opacities[i]``
+    (default: rising from 0.2 for the lowest to 0.85 for the highest, so the outer ones
+    show the inner) and ``thickness`` voxels.  Colours: from matplotlib ``colormap`` at
+    each value's place in ``value_range`` (default: the data's robust range, or 0-255),
+    else the default palette of :func:`default_density_tf` (blue, green, orange)."""
+    values = [float(v) for v in values]
+    if not values:
+        raise ValueError("isovalue surfaces: need at least one value")
+    n = len(values)
+    if opacities is None:
+        order = np.argsort(values)
+        ramp = np.linspace(0.2, 0.85, n) if n > 1 else np.array([0.85])
+        opacities = [0.0] * n
+        for rank, i in enumerate(order):
+            opacities[i] = float(ramp[rank])
+    if value_range is None:
+        value_range = (0.0, 255.0) if data is None or np.asarray(data).dtype == np.uint8 else data_range(data)
+    lo, hi = (float(v) for v in value_range)
+    fr = [(v - lo) / (hi - lo) for v in values]
+    if colormap is not None:
+        colours = colormap_colours(colormap, fr)
+    else:
+        pal = default_density_tf().surfaces
+        xs = np.linspace(0, 1, len(pal))
+        colours = [tuple(float(np.interp(np.clip(f, 0, 1), xs, [p.colour[c] for p in pal])) for c in range(3))
+                   for f in fr]
+    return IsoContours(surfaces=tuple(IsoContour(value=v, opacity=float(o), thickness=float(thickness), colour=c)
+                                      for v, o, c in zip(values, opacities, colours)),
+                       value_range=(lo, hi))
 
 
 # --------------------------------------------------------------------------------------

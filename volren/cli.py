@@ -29,6 +29,7 @@ import math
 import os
 import statistics
 import sys
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,6 +61,10 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # noqa: D401 - argparse API
         _print_error(f"{message} (see '{self.prog} --help')")
         raise SystemExit(2)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"{PROG}: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
 def _print_error(message: str) -> None:
@@ -166,6 +171,36 @@ def _add_input_options(p: argparse.ArgumentParser) -> None:
                    help="voxel type of a .raw file, e.g. uint8 (default), uint16, '<i2', '>f4'")
 
 
+def _iso(s: str) -> tuple[float, float | None]:
+    parts = s.split(":")
+    try:
+        if len(parts) > 2:
+            raise ValueError
+        value = float(parts[0])
+        opacity = float(parts[1]) if len(parts) == 2 else None
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"an isovalue is VALUE or VALUE:OPACITY, got {s!r}") from None
+    if not math.isfinite(value) or (opacity is not None and not 0.0 <= opacity <= 1.0):
+        raise argparse.ArgumentTypeError(f"an isovalue needs a finite VALUE and an OPACITY in [0, 1], got {s!r}")
+    return value, opacity
+
+
+def _add_tf_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("transfer function (default: the paper's for 8-bit data, else fitted to the "
+                             "data's 0.5-99.5 percentile range)")
+    g.add_argument("--ct-ramp", nargs=2, type=_float("a CT ramp end (data units)"), metavar=("LOW", "HIGH"),
+                   help="region-boundary opacity rising from 0 at LOW to 1 at HIGH (data units; the paper's is "
+                        "95 135 on 0-255), the gradient scale and thresholds scaled with it")
+    g.add_argument("--iso", action="append", type=_iso, metavar="VALUE[:OPACITY]",
+                   help="an isovalue surface (repeat for several, combined as nested shells; opacity by "
+                        "default rising from 0.2 for the lowest to 0.85 for the highest)")
+    g.add_argument("--thickness", type=_float("the surface thickness (voxels)", positive=True), default=1.5,
+                   metavar="R", help="thickness of --iso surfaces in voxels (default 1.5)")
+    g.add_argument("--colormap", metavar="NAME",
+                   help="matplotlib colormap for the --iso surfaces' colours over the data range "
+                        "(e.g. viridis; needs volren[display]); default: blue, green, orange")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog=PROG, description="volren: a JAX volume ray tracer after Nieh & Levoy (1992).")
     sub = ap.add_subparsers(dest="command", metavar="{render,info}", parser_class=_Parser)
@@ -204,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-early-stop", action="store_true", help="no early ray termination")
     r.add_argument("--stats", metavar="STATS.json",
                    help="write the frame's summed TileWork counters, timings and settings as JSON")
+    _add_tf_options(r)
     _add_input_options(r)
 
     i = sub.add_parser("info", help="describe a volume: shape, values, opacity and octree statistics",
@@ -211,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "of a volume, and the C reference's image side.")
     i.add_argument("input", metavar="INPUT", help="volume file or built-in name")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    _add_tf_options(i)
     _add_input_options(i)
     return ap
 
@@ -274,6 +311,27 @@ def _load(args) -> Any:
 
             volume = Volume(volume.data, spacing=tuple(args.spacing), name=volume.name, kind=volume.kind)
         return volume
+
+
+def _transfer_function(args, volume):
+    """The transfer function the options ask for, or None for the default."""
+    from .classify import ct_ramp_tf, iso_tf
+
+    if args.ct_ramp is not None and args.iso:
+        raise CLIError("--ct-ramp and --iso are two transfer functions: give one")
+    if args.colormap is not None and not args.iso:
+        raise CLIError("--colormap colours --iso surfaces: it needs --iso")
+    if getattr(args, "c_reference", False) and args.iso:
+        raise CLIError("--c-reference reproduces the C reference's CT classification: it takes --ct-ramp, not --iso")
+    with _user_errors():
+        if args.ct_ramp is not None:
+            return ct_ramp_tf(*args.ct_ramp)
+        if args.iso:
+            values = [v for v, _ in args.iso]
+            given = [o for _, o in args.iso]
+            opacities = None if all(o is None for o in given) else [0.5 if o is None else o for o in given]
+            return iso_tf(values, opacities, args.thickness, colormap=args.colormap, data=volume.data)
+    return None
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
@@ -396,6 +454,7 @@ def _render_report(args, job: _RenderJob, volume, scene, frames_stats: list[dict
         "volume": {"name": volume.name, "kind": volume.kind, "shape": list(volume.shape),
                    "dtype": str(volume.data.dtype)},
         "working_shape": list(scene.shape),
+        "transfer_function": {"type": type(scene.tf).__name__, **_tf_settings(scene.tf)},
         "spacing": list(volume.spacing),
         "voxel": list(scene.voxel),
         "image": {"width": int(width), "height": int(height)},
@@ -458,8 +517,9 @@ def _render(args) -> int:
     if args.c_reference and volume.kind != "ct":
         raise CLIError(f"--c-reference reproduces the C reference's CT classification; "
                        f"{volume.name or args.input!r} is a {volume.kind} volume")
+    tf = _transfer_function(args, volume)
     with _user_errors(f"cannot prepare {volume.name or args.input!r}"):
-        scene = prepare(volume, c_reference=args.c_reference)
+        scene = prepare(volume, tf, c_reference=args.c_reference)
     ax, ay = args.angles
     with _user_errors("impossible camera"):
         if args.frames is None:
@@ -470,7 +530,7 @@ def _render(args) -> int:
     paths = frame_paths(job.output, len(cameras)) if sequence else [job.output]
     angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
 
-    frames_stats = _render_frames(job, scene, cameras, paths, grey=volume.kind == "ct",
+    frames_stats = _render_frames(job, scene, cameras, paths, grey=not scene.coloured,
                                   progress=sequence)
     report = _render_report(args, job, volume, scene, frames_stats, paths, angles, sequence)
     if job.stats_path is not None:
@@ -483,14 +543,14 @@ def _render(args) -> int:
 # --------------------------------------------------------------------------- info
 
 
-def info_dict(volume) -> dict[str, Any]:
+def info_dict(volume, tf=None) -> dict[str, Any]:
     """What ``volren info`` reports, JSON-ready."""
     from .camera import reference_side
     from .scene import prepare
     from .volume import describe
 
     with _user_errors(f"cannot classify {volume.name!r}"):
-        scene = prepare(volume)
+        scene = prepare(volume, tf)
     opacity = np.asarray(scene.classified.opacity)
     nonzero = int(np.count_nonzero(opacity))
     levels = scene.octree.levels
@@ -498,6 +558,7 @@ def info_dict(volume) -> dict[str, Any]:
         "volume": describe(volume),
         "working_shape": list(scene.shape),
         "transfer_function": type(scene.tf).__name__,
+        "transfer_function_settings": _tf_settings(scene.tf),
         "opacity": {
             "voxels": int(opacity.size),
             "nonzero_voxels": nonzero,
@@ -516,6 +577,12 @@ def info_dict(volume) -> dict[str, Any]:
         "c_reference_side": reference_side(tuple(n - 2 for n in volume.shape)),
         "prep_seconds": float(scene.prep_seconds),
     }
+
+
+def _tf_settings(tf) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    return asdict(tf)
 
 
 def _format_info(d: dict[str, Any]) -> str:
@@ -543,7 +610,7 @@ def _format_info(d: dict[str, Any]) -> str:
 
 def _info(args) -> int:
     volume = _load(args)
-    d = info_dict(volume)
+    d = info_dict(volume, _transfer_function(args, volume))
     if args.json:
         print(json.dumps(d, indent=2, default=_json_default))
     else:
@@ -569,7 +636,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             use_cpu_devices()  # before anything starts JAX: one XLA CPU device per core
         except ValueError as exc:
             raise CLIError(str(exc)) from None
-        return _render(args) if args.command == "render" else _info(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning  # one line 'volren: warning: ...'
+            return _render(args) if args.command == "render" else _info(args)
     except CLIError as exc:
         _print_error(str(exc))
         return 2

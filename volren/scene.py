@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
@@ -20,12 +21,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .classify import IsoContours, RegionBoundary, classify, default_ct_tf, default_density_tf
+from .classify import IsoContours, RegionBoundary, classify, ct_tf_for, density_tf_for
 from .octree import Octree, build_octree
 from .volume import Volume, isotropic
 
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
 BLOCK_LEVEL = 3
+# Corner of a padding block: far outside any volume (see scene_from_classified).
+DUMMY_BLOCK = -(1 << 20)
 
 
 def pack_voxels(opacity, normal_code, colour_index) -> np.ndarray:
@@ -52,7 +55,7 @@ class Scene:
     c_reference: bool
     classified: object  # volren.classify.Classified
     octree: Octree
-    coloured: bool
+    coloured: bool  # static in the kernel: a grey and a colour transfer function compile apart
     device: dict = field(repr=False)  # packed, empty_level, colour_lut, blocks (jax arrays)
     prep_seconds: float = 0.0
     voxel: tuple[float, float, float] = (1.0, 1.0, 1.0)  # physical size of a working voxel
@@ -61,6 +64,10 @@ class Scene:
     def shape(self) -> tuple[int, int, int]:
         """Working-volume shape (the input minus one voxel on every side)."""
         return self.classified.shape
+
+
+class TransparentVolumeWarning(UserWarning):
+    """A volume that classifies to nothing visible under its transfer function."""
 
 
 _CACHE: OrderedDict = OrderedDict()
@@ -75,8 +82,10 @@ def _volume_key(volume: Volume) -> str:
 
 
 def default_tf(volume: Volume):
-    """The transfer function for a volume's kind: region boundaries for CT, contours otherwise."""
-    return default_density_tf() if volume.kind == "density" else default_ct_tf()
+    """The transfer function for a volume's kind that fits its data: region boundaries for
+    CT, contours otherwise; the paper's for uint8 volumes, mapped onto the data's robust
+    range for any other dtype (:func:`volren.classify.ct_tf_for`, ``density_tf_for``)."""
+    return density_tf_for(volume.data) if volume.kind == "density" else ct_tf_for(volume.data)
 
 
 def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
@@ -101,6 +110,11 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
     t0 = time.perf_counter()
     grid = volume if c_reference else isotropic(volume)
     cl = classify(grid.data, tf, c_reference=c_reference)
+    if not np.any(cl.opacity):
+        lo, hi = float(grid.data.min()), float(grid.data.max())
+        warnings.warn(f"{volume.name or 'volume'}: the transfer function ({type(tf).__name__}) makes every voxel "
+                      f"transparent (data {lo:g} ... {hi:g}): the image will be empty; choose a CT ramp or "
+                      f"isovalues inside the data's range", TransparentVolumeWarning, stacklevel=2)
     scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference)
     voxel = (1.0, 1.0, 1.0) if c_reference else tuple(float(s) for s in grid.spacing)
     scene = replace(scene, prep_seconds=time.perf_counter() - t0, voxel=voxel)
@@ -121,9 +135,16 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_refere
     # white everywhere (CT): composite one grey channel instead of three
     coloured = not bool(np.all(np.asarray(cl.colour_lut) == 1.0))
     level = min(BLOCK_LEVEL, tree.top)
-    blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
-    if len(blocks) == 0:  # an empty volume: one far-away dummy block keeps shapes non-empty
-        blocks = np.full((1, 3), -(1 << 20), np.int32)
+    occupied = np.argwhere(tree.levels[level]).astype(np.int32) << level
+    # Padded with far-away dummy blocks (they project outside every image and touch no
+    # tile) to a power of two (at least 64, at most one per cell of the level), so that a
+    # new transfer function changes the scene's arrays and not the kernel's shapes, and
+    # recompiles nothing unless its occupied-block count crosses a power of two.  (Padding
+    # to one row per cell would make it never recompile, but the per-view projection of
+    # the blocks then costs 45% more frame time on the head: 28,672 rows against 5,084.)
+    rows = min(max(64, 1 << int(max(len(occupied), 1) - 1).bit_length()), int(tree.levels[level].size))
+    blocks = np.full((max(rows, len(occupied), 1), 3), DUMMY_BLOCK, np.int32)
+    blocks[:len(occupied)] = occupied
     device = dict(
         packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
         empty_level=jnp.asarray(flat_xyz(tree.empty_level)),
