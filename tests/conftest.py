@@ -4,6 +4,7 @@ kernel compiles only a handful of times for the whole suite."""
 
 from __future__ import annotations
 
+import os
 import types
 
 import numpy as np
@@ -12,6 +13,10 @@ import pytest
 import volren
 from volren import shading
 from volren.volume import data_dir
+
+# No persistent compilation cache for the in-process command-line tests (the user's cache
+# stays untouched; test_devices.py checks the cache in a subprocess of its own).
+os.environ["VOLREN_CACHE_DIR"] = "off"
 
 # The suite runs as the command line does: one XLA CPU device per core (at least 2, so the
 # multi-device path is always exercised).

@@ -52,3 +52,29 @@ def test_bad_environment_count_is_a_clear_error(value, monkeypatch):
 def test_bad_count_argument(n):
     with pytest.raises(ValueError, match="positive integer"):
         devices.use_cpu_devices(n)
+
+
+def test_compilation_cache_dir(monkeypatch, tmp_path):
+    from volren.devices import compilation_cache_dir
+
+    for off in ("off", "0", "", "no"):
+        monkeypatch.setenv("VOLREN_CACHE_DIR", off)
+        assert compilation_cache_dir() is None
+    monkeypatch.setenv("VOLREN_CACHE_DIR", str(tmp_path / "c"))
+    assert compilation_cache_dir() == tmp_path / "c"
+    monkeypatch.delenv("VOLREN_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert compilation_cache_dir() == tmp_path / "xdg" / "volren" / "jax"
+
+
+def test_compilation_cache_fills_in_a_fresh_process(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import volren, jax, jax.numpy as jnp\n"
+            "print(volren.use_compilation_cache())\n"
+            "jax.jit(lambda x: jnp.sin(x) * 2 + 1)(jnp.arange(5.0)).block_until_ready()\n")
+    env = dict(os.environ, VOLREN_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str(tmp_path / "cache")
+    assert any((tmp_path / "cache").iterdir())

@@ -18,7 +18,7 @@ from . import images
 from .adaptive import AdaptiveOptions, AdaptiveTrace, render_adaptive
 from .camera import Camera, look_at, orthographic, reference_sequence, rotation_sequence
 from .classify import IsoContour, IsoContours, RegionBoundary
-from .devices import use_cpu_devices
+from .devices import use_compilation_cache, use_cpu_devices
 from .frame import Frame, RenderOptions, render, render_sequence
 from .images import read_image, write_image
 from .scene import Scene, prepare, scene_from_classified
@@ -29,4 +29,4 @@ __all__ = ["AdaptiveOptions", "AdaptiveTrace", "Camera", "Frame", "IsoContour", 
            "RegionBoundary", "RenderOptions", "Scene", "TileWork", "Volume", "dataset", "images",
            "load", "look_at", "orthographic", "prepare", "read_image", "reference_sequence",
            "render", "render_adaptive", "render_sequence", "rotation_sequence",
-           "scene_from_classified", "use_cpu_devices", "write_image"]
+           "scene_from_classified", "use_compilation_cache", "use_cpu_devices", "write_image"]

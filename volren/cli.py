@@ -38,7 +38,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from .atomic import write_bytes
-from .devices import use_cpu_devices
+from .devices import use_compilation_cache, use_cpu_devices
 
 __all__ = ["main", "build_parser", "default_input", "frame_paths"]
 
@@ -636,6 +636,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             use_cpu_devices()  # before anything starts JAX: one XLA CPU device per core
         except ValueError as exc:
             raise CLIError(str(exc)) from None
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            use_compilation_cache()  # $VOLREN_CACHE_DIR (off: none), else ~/.cache/volren/jax
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning  # one line 'volren: warning: ...'
             return _render(args) if args.command == "render" else _info(args)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import re
 import warnings
+from pathlib import Path
 
 ENV = "VOLREN_CPU_DEVICES"
 MAX_DEFAULT = 8
@@ -59,3 +60,46 @@ def use_cpu_devices(n: int | None = None) -> int:
     flags = re.sub(rf"{_FLAG}=\S*", "", os.environ.get("XLA_FLAGS", "")).strip()
     os.environ["XLA_FLAGS"] = f"{flags} {_FLAG}={n}".strip()
     return n
+
+
+CACHE_ENV = "VOLREN_CACHE_DIR"
+_OFF = ("", "0", "off", "no", "none", "false")
+
+
+def compilation_cache_dir() -> Path | None:
+    """Where :func:`use_compilation_cache` keeps compiled kernels: ``$VOLREN_CACHE_DIR`` if
+    set (``off``, ``0``, ``no`` or empty: no cache), else ``$XDG_CACHE_HOME/volren/jax``
+    (``~/.cache/volren/jax``)."""
+    env = os.environ.get(CACHE_ENV)
+    if env is not None:
+        return None if env.strip().lower() in _OFF else Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or "~/.cache"
+    return Path(base).expanduser() / "volren" / "jax"
+
+
+def use_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
+    """Turn on JAX's persistent compilation cache in ``path`` (default
+    :func:`compilation_cache_dir`; None there means off); returns the folder used or None.
+
+    A process that renders a shape it has compiled before (any earlier process of this
+    user) then loads the kernel instead of compiling it: the command line's first frame
+    takes well under a second instead of several (bench/README.md).  Entries are keyed by
+    JAX on the program, its shapes, the JAX version and the devices, so a stale entry is
+    never used.  The command line calls this; a library user may.
+    """
+    folder = compilation_cache_dir() if path is None else Path(path).expanduser()
+    if folder is None:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        warnings.warn(f"compilation cache {folder}: {exc}; compiling without it", RuntimeWarning, stacklevel=2)
+        return None
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    # the renderer's kernels compile in seconds, its small helpers in well under one:
+    # keep every entry, so no kernel call in a new process waits on the compiler
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return folder
