@@ -47,8 +47,8 @@ DEFAULT_DATASET = "head-scaleddown2"
 DEFAULT_BUILTIN = "phantom"
 
 # Image extensions per mode (volren.images.FORMATS / GRAY8_FORMATS); checked before any work.
-IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr")
-C_REFERENCE_EXTS = (".png", ".tif", ".tiff", ".pgm", ".exr")
+IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr", ".gif")
+C_REFERENCE_EXTS = (".png", ".tif", ".tiff", ".pgm", ".exr", ".gif")
 
 
 class CLIError(Exception):
@@ -144,7 +144,8 @@ Without INPUT: {DEFAULT_DATASET} if the shared data holds it, else the built-in
 --frames K renders the C reference's default run: 3 sequences of K frames (3*K frames
 in all; the first sequence turns about x by 3 degrees a frame, the second about y, the
 third repeats the first view) and writes numbered files OUT_000.png, OUT_001.png, ...
-(OUT.png itself is not written).  The stats JSON then holds a list of per-frame stats,
+(OUT.png itself is not written); with -o OUT.gif the frames go to one animated GIF
+instead (imageio, volren[display]; --fps F, default 15).  The stats JSON then holds a list of per-frame stats,
 the per-frame seconds, and compile_seconds = first frame minus the median of the rest.
 
 Output: PNG (8-bit sRGB; CT grey, density maps in colour), TIFF (16-bit sRGB) or EXR
@@ -210,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=_RENDER_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("input", nargs="?", metavar="INPUT", help="volume file or built-in name (see below)")
     r.add_argument("-o", "--output", required=True, metavar="OUT.png",
-                   help="output image (.png, .tif, .tiff, .exr; .pgm with --c-reference)")
+                   help="output image (.png, .tif, .tiff, .exr, .gif; .pgm with --c-reference)")
     view = r.add_argument_group("view")
     view.add_argument("--size", type=_int_at_least(2, "impossible camera: the image side (pixels)"), metavar="N",
                       help="image side in pixels (default: the C reference's side, round(|n-1|)+1 "
@@ -219,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
                       metavar=("AX", "AY"), help="view angles in degrees (default: 90 -36, the paper's first frame)")
     view.add_argument("--frames", type=_int_at_least(1, "the number of frames per sequence"), metavar="K",
                       help="render the C reference's default run of 3*K frames to OUT_000.png ... (see below)")
+    view.add_argument("--fps", type=_float("the frame rate", positive=True), metavar="F",
+                      help="frames a second of an animated .gif output (default 15)")
     view.add_argument("--c-reference", action="store_true",
                       help="the C reference's exact classification, lighting and 8-bit pixels (DESIGN.md 3.1; CT only)")
     ad = r.add_argument_group("adaptive sampling (the paper's section 2)")
@@ -386,6 +389,7 @@ class _RenderJob:
     stats_path: Path | None
     options: Any  # volren.frame.RenderOptions
     adaptive: Any  # volren.adaptive.AdaptiveOptions or None
+    fps: float = 15.0  # frames a second of an animated GIF output
 
 
 def _render_options(args) -> _RenderJob:
@@ -413,7 +417,10 @@ def _render_options(args) -> _RenderJob:
                                        compare=">=" if args.c_reference else ">")
             if options.tile % adaptive.wmax:
                 raise ValueError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
-    return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive)
+    if args.fps is not None and out.suffix.lower() != ".gif":
+        raise CLIError("--fps sets the frame rate of an animated .gif output: it needs -o OUT.gif")
+    return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive,
+                      fps=15.0 if args.fps is None else args.fps)
 
 
 def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], *, grey: bool,
@@ -422,6 +429,8 @@ def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], *, grey: 
     from .adaptive import render_adaptive
     from .frame import render
 
+    gif = job.output.suffix.lower() == ".gif"
+    shown: list[np.ndarray] = []
     it = zip(cameras, paths)
     if progress:
         from tqdm import tqdm
@@ -432,8 +441,16 @@ def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], *, grey: 
         with _user_errors("render failed"):
             frame = render(scene, cam, job.options) if job.adaptive is None else \
                 render_adaptive(scene, cam, job.options, job.adaptive)
-        _write_frame(path, frame, grey=grey)
+        if gif:
+            shown.append(frame.srgb8())
+        else:
+            _write_frame(path, frame, grey=grey)
         frames_stats.append(dict(frame.stats))
+    if gif:
+        from .images import write_gif
+
+        with _user_errors():
+            write_gif(job.output, shown, fps=job.fps)
     return frames_stats
 
 
@@ -474,7 +491,7 @@ def _render_report(args, job: _RenderJob, volume, scene, frames_stats: list[dict
             s["angles"] = a
             s["file"] = str(p)
         report.update(
-            outputs=[str(p) for p in paths],
+            outputs=sorted({str(p) for p in paths}, key=[str(p) for p in paths].index),
             frames=frames_stats,
             frame_seconds=seconds,
             median_frame_seconds=median_rest,
@@ -494,7 +511,8 @@ def _print_summary(report: dict[str, Any], paths: list[Path], sequence: bool) ->
         ms = 1e3 * (report["median_frame_seconds"] or seconds[0])
         rays = report["totals"]["rays_traced"] / len(seconds)
         samples = report["totals"]["samples"] / len(seconds)
-        print(f"wrote {len(paths)} frames {paths[0]} ... {paths[-1]}: {width} x {height}, "
+        where = f"{paths[0]} ... {paths[-1]}" if paths[0] != paths[-1] else f"to {paths[0]}"
+        print(f"wrote {len(paths)} frames {where}: {width} x {height}, "
               f"{rays:.0f} rays, {samples:.0f} samples per frame, {ms:.1f} ms per frame "
               f"(median after the first; first {1e3 * seconds[0]:.1f} ms includes compilation)")
     else:
@@ -527,7 +545,8 @@ def _render(args) -> int:
         else:
             cameras = reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
     sequence = args.frames is not None
-    paths = frame_paths(job.output, len(cameras)) if sequence else [job.output]
+    gif = job.output.suffix.lower() == ".gif"
+    paths = frame_paths(job.output, len(cameras)) if sequence and not gif else [job.output] * len(cameras)
     angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
 
     frames_stats = _render_frames(job, scene, cameras, paths, grey=not scene.coloured,

@@ -97,6 +97,16 @@ class Frame:
         """uint8 (height, width): the C reference's output, round(c_ray) of the grey channel."""
         return np.clip(np.floor(self.rgba[..., 0].astype(np.float64) * 255.0 + 0.5), 0, 255).astype(np.uint8)
 
+    def srgb8(self) -> np.ndarray:
+        """uint8 (height, width, 3): the image as shown (:func:`volren.images.display8`)."""
+        from .images import display8
+        return display8(self.rgba, c_reference=self.c_reference)
+
+    def _repr_png_(self) -> bytes:
+        """Jupyter shows a Frame as its :meth:`srgb8` image."""
+        from .images import png_bytes
+        return png_bytes(self.srgb8())
+
 
 def view_table(scene: Scene, camera: Camera) -> np.ndarray:
     """The view's shading table, float32 (8192,), 0-255 scale."""

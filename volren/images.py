@@ -54,6 +54,9 @@ __all__ = [
     "ciede2000",
     "error_stats",
     "to_display",
+    "display8",
+    "png_bytes",
+    "write_gif",
 ]
 
 FORMATS: dict[str, str] = {
@@ -307,6 +310,55 @@ def error_stats(test: np.ndarray, ref: np.ndarray) -> dict[str, float]:
         "max_abs": float(np.abs(d).max()),
         "pixels": float(a.shape[0] * a.shape[1]),
     }
+
+
+def display8(rgba: np.ndarray, *, c_reference: bool = False) -> np.ndarray:
+    """uint8 ``(h, w, 3)``: a frame as it is shown.  The linear colour (premultiplied over
+    black) clipped to [0, 1] and sRGB-encoded, the codes a ``.png`` written by
+    :func:`write_image` holds; with ``c_reference`` the C reference's 8-bit values of the
+    grey channel as they are (``round(255 v)``, no encoding), replicated to RGB."""
+    rgb = _rgb(rgba, "display8")
+    if c_reference:
+        g = np.clip(np.floor(rgb[..., 0].astype(np.float64) * 255.0 + 0.5), 0, 255).astype(np.uint8)
+        return np.repeat(g[..., None], 3, axis=2)
+    return linear_to_srgb8(rgb)
+
+
+def png_bytes(img8: np.ndarray) -> bytes:
+    """An 8-bit ``(h, w, 3)`` (or grey ``(h, w)``) image as PNG file bytes (OpenImageIO,
+    through a temporary file): for ``_repr_png_`` in Jupyter."""
+    import tempfile
+
+    a = np.asarray(img8, np.uint8)
+    if a.ndim == 2:
+        a = a[:, :, None]
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "frame.png"
+        names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[a.shape[2]]
+        _oiio_write(path, path, a, names=names, alpha=a.shape[2] == 4)
+        return path.read_bytes()
+
+
+def write_gif(path: str | os.PathLike, frames, *, fps: float = 15.0, loop: int = 0) -> None:
+    """An animated GIF of 8-bit ``(h, w, 3)`` frames (:func:`display8`), ``fps`` frames a
+    second, looping forever (``loop=0``), through imageio (the ``display`` extra).
+    Atomic (temp file + ``os.replace``)."""
+    try:
+        import imageio.v3 as iio
+    except ImportError:
+        raise ValueError("animated GIFs need imageio: pip install 'volren[display]'") from None
+    path = Path(path)
+    _extension(path, (".gif",))
+    stack = np.stack([np.asarray(f, np.uint8) for f in frames])
+    if stack.ndim != 4 or stack.shape[-1] != 3:
+        raise ValueError(f"write_gif({path}): frames must be (h, w, 3) uint8 of one size, got {stack.shape}")
+    if not fps > 0:
+        raise ValueError(f"write_gif({path}): fps must be positive, got {fps}")
+    with atomic_target(path) as tmp:
+        try:
+            iio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=loop)
+        except OSError as exc:
+            raise ImageWriteError(f"cannot write {path}: {exc}") from exc
 
 
 def to_display(rgba: np.ndarray, mode: str = "colour") -> np.ndarray:
