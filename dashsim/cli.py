@@ -60,22 +60,27 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     sw = sub.add_parser("sweep", help="simulate every scheme and P; print Table 1/2-like summaries")
-    sw.add_argument("work", nargs="+")
-    sw.add_argument("--schemes", default=",".join(SCHEME_ORDER))
-    sw.add_argument("--P", default=",".join(map(str, PAPER_P)))
-    sw.add_argument("--json", type=Path)
+    sw.add_argument("work", nargs="+", metavar="WORK",
+                    help="a TileWork or AdaptiveTrace .npz, or synthetic[:SIZE] (a head-like frame)")
+    sw.add_argument("--schemes", default=",".join(SCHEME_ORDER),
+                    help="comma-separated partitioning schemes, NAME or NAME:TILE (TILE: tile side in pixels; default: all four)")
+    sw.add_argument("--P", default=",".join(map(str, PAPER_P)),
+                    help="comma-separated processor counts (default: the paper's)")
+    sw.add_argument("--json", type=Path, help="write every result as JSON")
     sw.add_argument("--plots", type=Path, help="directory for speedup / owner / timeline pictures")
-    sw.add_argument("--no-progress", action="store_true")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     _rule_args(sw)
 
     rn = sub.add_parser("run", help="simulate one frame")
-    rn.add_argument("work")
-    rn.add_argument("--P", type=int, default=48)
-    rn.add_argument("--scheme", default="task-queue")
-    rn.add_argument("--tile", type=int)
-    rn.add_argument("--timeline", type=Path)
-    rn.add_argument("--owners", type=Path)
-    rn.add_argument("--json", type=Path)
+    rn.add_argument("work", metavar="WORK",
+                    help="a TileWork or AdaptiveTrace .npz, or synthetic[:SIZE] (a head-like frame)")
+    rn.add_argument("--P", type=int, default=48, help="simulated processors (default 48)")
+    rn.add_argument("--scheme", default="task-queue",
+                    help=f"partitioning, NAME or NAME:TILE; NAME one of {', '.join(SCHEME_ORDER)}")
+    rn.add_argument("--tile", type=int, help="scheduling tile side in pixels, a multiple of the record's (overrides NAME:TILE)")
+    rn.add_argument("--timeline", type=Path, help="write a per-processor timeline picture (PNG)")
+    rn.add_argument("--owners", type=Path, help="write a picture of which processor rendered each tile (PNG)")
+    rn.add_argument("--json", type=Path, help="write the result as JSON")
     rn.add_argument("--log", action="store_true", help="print the event log")
     _rule_args(rn)
 

@@ -333,3 +333,17 @@ def test_failed_write_leaves_no_file(tmp_path, capsys, monkeypatch):
     rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "a.png", "--stats", tmp_path / "s.json")
     _assert_clean_error(rc, out, err, "disk full")
     assert _files(tmp_path) == []
+
+
+def test_info_into_a_closed_pipe():
+    """``volren info ... | head``: the reader is gone before volren writes; exit 0, no traceback."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, VOLREN_CACHE_DIR="off")
+    p = subprocess.Popen([sys.executable, "-m", "volren", "info", "orientation", "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    p.stdout.close()  # the reader exits at once
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 0, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err

@@ -630,10 +630,9 @@ def _format_info(d: dict[str, Any]) -> str:
 def _info(args) -> int:
     volume = _load(args)
     d = info_dict(volume, _transfer_function(args, volume))
-    if args.json:
-        print(json.dumps(d, indent=2, default=_json_default))
-    else:
-        print(_format_info(d))
+    text = json.dumps(d, indent=2, default=_json_default) if args.json else _format_info(d)
+    print(text)
+    sys.stdout.flush()  # a closed pipe shows here, inside main, not at interpreter exit
     return 0
 
 
@@ -664,6 +663,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CLIError as exc:
         _print_error(str(exc))
         return 2
+    except BrokenPipeError:
+        # the reader went away (``volren info ... | head``): not an error.  Point stdout
+        # at devnull so the interpreter's final flush does not complain either.
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover
