@@ -40,12 +40,15 @@ def _render(tmp, name, volume, c_reference=False, **opts):
 
 @pytest.fixture(scope="session")
 def cases(tmp_path_factory):
-    from volren.volume import data_dir, dataset, load
+    from volren.volume import Volume, data_dir, dataset, load
 
     tmp = tmp_path_factory.mktemp("adaptive_traces")
     out = {}
     if (data_dir() / "head-scaleddown4.den").exists():
-        out["head4"] = _render(tmp, "head4", dataset("head-scaleddown4"))
+        # in voxel geometry (unit spacing): the protocol does not depend on it, and the
+        # smaller working volume keeps the suite fast
+        head4 = dataset("head-scaleddown4")
+        out["head4"] = _render(tmp, "head4", Volume(head4.data, name=head4.name))
     phantom = load("phantom", shape=(40, 40, 36))
     out["phantom-cref"] = _render(tmp, "phantom-cref", phantom, c_reference=True, compare=">=")
     out["phantom-t8"] = _render(tmp, "phantom-t8", phantom, threshold=8.0)

@@ -3,22 +3,29 @@
 ::
 
     volren render [INPUT] -o OUT.png
-        [--size N] [--angles AX AY] [--frames K] [--c-reference]
+        [--size N] [--angles AX AY] [--frames K [--fps F]] [--c-reference]
         [--adaptive] [--threshold T] [--wmax W] [--tile 8]
         [--step S] [--cutoff 0.95] [--no-octree] [--no-early-stop]
-        [--stats STATS.json] [--raw-shape X Y Z] [--raw-dtype DTYPE]
-    volren info INPUT [--json] [--raw-shape X Y Z] [--raw-dtype DTYPE]
+        [--stats STATS.json]
+        [--ct-ramp LOW HIGH | --iso VALUE[:OPACITY] ... [--thickness R] [--colormap NAME]]
+        [--spacing SX SY SZ] [--order xyz|zyx] [--raw-shape X Y Z] [--raw-dtype DTYPE]
+    volren info INPUT [--json] [the transfer-function and input options]
 
-INPUT is a ``.den``, ``.npy``, ``.pdb`` or ``.raw`` file or a built-in name (see
-:func:`volren.volume.load`).  This command line is the one proposed in DESIGN.md section 2;
-scripts rely on it, so keep it stable (say so in the README when it changes).
+INPUT is a volume file (``.den``, ``.npy``, ``.pdb``, ``.raw``; with volren[io] NIfTI,
+NRRD, TIFF, zarr, CCP4/MRC, mmCIF, DICOM) or a built-in name (see
+:func:`volren.volume.load`).  ``-o OUT.gif`` writes an animated GIF.  This command line
+is the one proposed in DESIGN.md section 2, extended; scripts rely on it, so keep it
+stable (say so in the README when it changes).
 
 Exit status: 0 on success; 2 on any bad input (bad arguments, a missing or malformed
 volume file, an impossible camera, an unknown image extension, a failed write), with a
 one-line message ``volren: error: ...`` on stderr and no traceback.  Output files are
 written atomically (temp file + ``os.replace``): a failed run leaves no partial file.
 Library errors that are not about the input (anything but ValueError / OSError) are bugs
-and raise normally.
+and raise normally.  Warnings (a volume that classifies to nothing visible) are one line
+``volren: warning: ...`` on stderr.  A closed stdout (``volren info ... | head``) ends the
+command quietly with status 0.  JAX's persistent compilation cache is on
+(:func:`volren.devices.use_compilation_cache`; ``VOLREN_CACHE_DIR=off`` turns it off).
 """
 
 from __future__ import annotations
