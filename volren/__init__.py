@@ -23,10 +23,11 @@ from .frame import Frame, RenderOptions, render, render_sequence
 from .images import read_image, write_image
 from .scene import Scene, prepare, scene_from_classified
 from .tilework import TileWork
+from .viewer import view
 from .volume import Volume, dataset, load
 
 __all__ = ["AdaptiveOptions", "AdaptiveTrace", "Camera", "Frame", "IsoContour", "IsoContours",
            "RegionBoundary", "RenderOptions", "Scene", "TileWork", "Volume", "dataset", "images",
            "load", "look_at", "orthographic", "prepare", "read_image", "reference_sequence",
            "render", "render_adaptive", "render_sequence", "rotation_sequence",
-           "scene_from_classified", "use_compilation_cache", "use_cpu_devices", "write_image"]
+           "scene_from_classified", "use_compilation_cache", "use_cpu_devices", "view", "write_image"]

@@ -149,7 +149,7 @@ def read_structure_atoms(path: str | os.PathLike, *, include_water: bool = False
     location of each atom, waters skipped unless ``include_water``."""
     from .formats import require
 
-    gemmi = require("gemmi", "mmCIF structures")
+    gemmi = require("gemmi", "reading mmCIF structures")
     path = Path(path)
     try:
         st = gemmi.read_structure(str(path))

@@ -34,14 +34,15 @@ class MissingDependencyError(ImportError, ValueError):
 
 
 def require(module: str, what: str, *, package: str | None = None, extra: str = EXTRA):
-    """Import ``module`` or raise :class:`MissingDependencyError` naming the extra."""
+    """Import ``module`` or raise :class:`MissingDependencyError` naming the extra
+    (``what``: what needs it, e.g. "reading NIfTI files")."""
     import importlib
 
     try:
         return importlib.import_module(module)
     except ImportError:
         raise MissingDependencyError(
-            f"reading {what} needs the {package or module!r} package: pip install 'volren[{extra}]'"
+            f"{what} needs the {package or module!r} package: pip install 'volren[{extra}]'"
         ) from None
 
 # --------------------------------------------------------------------------- .den
@@ -273,7 +274,7 @@ def read_nifti(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name:
     anterior, superior; spacing is the header's voxel size (``get_zooms``).  Scaled
     data (``scl_slope``) is read as float.
     """
-    nib = require("nibabel", "NIfTI files")
+    nib = require("nibabel", "reading NIfTI files")
     path = Path(path)
     try:
         img = nib.as_closest_canonical(nib.load(str(path)))
@@ -291,7 +292,7 @@ def read_nrrd(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: 
     The file's fastest axis is x (NRRD's own index order); spacing is the header's
     ``spacings`` or the lengths of its ``space directions``.
     """
-    nrrd = require("nrrd", "NRRD files", package="pynrrd")
+    nrrd = require("nrrd", "reading NRRD files", package="pynrrd")
     path = Path(path)
     try:
         data, header = nrrd.read(str(path), index_order="F")
@@ -316,7 +317,7 @@ def read_tiff(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: 
     Spacing: x and y from the resolution tags (1 / pixels per unit), z from ImageJ's
     ``spacing`` metadata; 1 where the file says nothing.
     """
-    tifffile = require("tifffile", "TIFF stacks")
+    tifffile = require("tifffile", "reading TIFF stacks")
     path = Path(path)
     try:
         with tifffile.TiffFile(str(path)) as tf:
@@ -350,7 +351,7 @@ def read_zarr(path: str | os.PathLike, *, kind: str = "ct", spacing=None, order:
     ``"xyz"``; spacing from the array's ``spacing`` attribute (in the same axis order
     as the array), else 1.
     """
-    zarr = require("zarr", "zarr arrays")
+    zarr = require("zarr", "reading zarr arrays")
     path = Path(path)
     _check_order(order, "read_zarr")
     try:
@@ -372,7 +373,7 @@ def read_zarr(path: str | os.PathLike, *, kind: str = "ct", spacing=None, order:
 def read_mrc(path: str | os.PathLike, *, kind: str = "density", spacing=None, name: str | None = None) -> Volume:
     """A CCP4/MRC map (``.mrc``, ``.map``, ``.ccp4``) through gemmi: the grid in the
     cell's x, y, z order (``setup``), spacing the grid step in angstroms; float32."""
-    gemmi = require("gemmi", "CCP4/MRC maps")
+    gemmi = require("gemmi", "reading CCP4/MRC maps")
     path = Path(path)
     try:
         m = gemmi.read_ccp4_map(str(path), setup=True)
@@ -392,7 +393,7 @@ def read_dicom(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name:
     as CT's Hounsfield units are, else float32); ``data[x, y, z]`` is (column, row,
     slice); spacing is (column spacing, row spacing, slice distance).
     """
-    pydicom = require("pydicom", "DICOM series")
+    pydicom = require("pydicom", "reading DICOM series")
     path = Path(path)
     folder = path if path.is_dir() else path.parent
     files = sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
