@@ -4,6 +4,7 @@ kernel compiles only a handful of times for the whole suite."""
 
 from __future__ import annotations
 
+import os
 import types
 
 import numpy as np
@@ -12,6 +13,10 @@ import pytest
 import volren
 from volren import shading
 from volren.volume import data_dir
+
+# No persistent compilation cache for the in-process command-line tests (the user's cache
+# stays untouched; test_devices.py checks the cache in a subprocess of its own).
+os.environ["VOLREN_CACHE_DIR"] = "off"
 
 # The suite runs as the command line does: one XLA CPU device per core (at least 2, so the
 # multi-device path is always exercised).
@@ -51,5 +56,8 @@ def head2_cref(head2_volume):
 
 @pytest.fixture(scope="session")
 def head2(head2_volume):
-    from volren import prepare
-    return prepare(head2_volume)
+    """head-scaleddown2 in the default mode, in its voxel geometry (unit spacing, so the
+    scene has the C-reference scene's shape and the two share compiled kernels); the
+    tests of physical spacing (test_spacing.py) render it with its real spacing."""
+    from volren import Volume, prepare
+    return prepare(Volume(head2_volume.data, name=head2_volume.name, kind=head2_volume.kind))

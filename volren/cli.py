@@ -3,22 +3,29 @@
 ::
 
     volren render [INPUT] -o OUT.png
-        [--size N] [--angles AX AY] [--frames K] [--c-reference]
+        [--size N] [--angles AX AY] [--frames K [--fps F]] [--c-reference]
         [--adaptive] [--threshold T] [--wmax W] [--tile 8]
         [--step S] [--cutoff 0.95] [--no-octree] [--no-early-stop]
-        [--stats STATS.json] [--raw-shape X Y Z] [--raw-dtype DTYPE]
-    volren info INPUT [--json] [--raw-shape X Y Z] [--raw-dtype DTYPE]
+        [--stats STATS.json]
+        [--ct-ramp LOW HIGH | --iso VALUE[:OPACITY] ... [--thickness R] [--colormap NAME]]
+        [--spacing SX SY SZ] [--order xyz|zyx] [--raw-shape X Y Z] [--raw-dtype DTYPE]
+    volren info INPUT [--json] [the transfer-function and input options]
 
-INPUT is a ``.den``, ``.npy``, ``.pdb`` or ``.raw`` file or a built-in name (see
-:func:`volren.volume.load`).  This command line is the one proposed in DESIGN.md section 2;
-scripts rely on it, so keep it stable (say so in the README when it changes).
+INPUT is a volume file (``.den``, ``.npy``, ``.pdb``, ``.raw``; with volren[io] NIfTI,
+NRRD, TIFF, zarr, CCP4/MRC, mmCIF, DICOM) or a built-in name (see
+:func:`volren.volume.load`).  ``-o OUT.gif`` writes an animated GIF.  This command line
+is the one proposed in DESIGN.md section 2, extended; scripts rely on it, so keep it
+stable (say so in the README when it changes).
 
 Exit status: 0 on success; 2 on any bad input (bad arguments, a missing or malformed
 volume file, an impossible camera, an unknown image extension, a failed write), with a
 one-line message ``volren: error: ...`` on stderr and no traceback.  Output files are
 written atomically (temp file + ``os.replace``): a failed run leaves no partial file.
 Library errors that are not about the input (anything but ValueError / OSError) are bugs
-and raise normally.
+and raise normally.  Warnings (a volume that classifies to nothing visible) are one line
+``volren: warning: ...`` on stderr.  A closed stdout (``volren info ... | head``) ends the
+command quietly with status 0.  JAX's persistent compilation cache is on
+(:func:`volren.devices.use_compilation_cache`; ``VOLREN_CACHE_DIR=off`` turns it off).
 """
 
 from __future__ import annotations
@@ -29,14 +36,16 @@ import math
 import os
 import statistics
 import sys
+import warnings
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 import numpy as np
 
 from .atomic import write_bytes
-from .devices import use_cpu_devices
+from .devices import use_compilation_cache, use_cpu_devices
 
 __all__ = ["main", "build_parser", "default_input", "frame_paths"]
 
@@ -45,8 +54,8 @@ DEFAULT_DATASET = "head-scaleddown2"
 DEFAULT_BUILTIN = "phantom"
 
 # Image extensions per mode (volren.images.FORMATS / GRAY8_FORMATS); checked before any work.
-IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr")
-C_REFERENCE_EXTS = (".png", ".tif", ".tiff", ".pgm", ".exr")
+IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr", ".gif")
+C_REFERENCE_EXTS = (".png", ".tif", ".tiff", ".pgm", ".exr", ".gif")
 
 
 class CLIError(Exception):
@@ -59,6 +68,10 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # noqa: D401 - argparse API
         _print_error(f"{message} (see '{self.prog} --help')")
         raise SystemExit(2)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"{PROG}: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
 def _print_error(message: str) -> None:
@@ -127,7 +140,10 @@ def _dtype(s: str) -> np.dtype:
 
 _RENDER_EPILOG = f"""\
 INPUT: a .den, .npy, .pdb or .raw file (.raw needs --raw-shape; --raw-dtype defaults to
-uint8), or a built-in name: phantom, head-phantom, orientation, or a data set
+uint8); with the optional libraries of volren[io] also NIfTI (.nii, .nii.gz), NRRD
+(.nrrd, .nhdr), TIFF stacks (.tif), zarr arrays (.zarr folders), CCP4/MRC maps (.mrc,
+.map, .ccp4), mmCIF structures (.cif) and DICOM series (a folder or one .dcm of it),
+with spacing and axis order from their headers; or a built-in name: phantom, head-phantom, orientation, or a data set
 (head-scaleddown2, head-scaleddown4, head, headsmall, 1ubi) read from $VOLREN_DATA.
 Without INPUT: {DEFAULT_DATASET} if the shared data holds it, else the built-in
 '{DEFAULT_BUILTIN}' (the choice is printed on stderr).
@@ -135,7 +151,8 @@ Without INPUT: {DEFAULT_DATASET} if the shared data holds it, else the built-in
 --frames K renders the C reference's default run: 3 sequences of K frames (3*K frames
 in all; the first sequence turns about x by 3 degrees a frame, the second about y, the
 third repeats the first view) and writes numbered files OUT_000.png, OUT_001.png, ...
-(OUT.png itself is not written).  The stats JSON then holds a list of per-frame stats,
+(OUT.png itself is not written); with -o OUT.gif the frames go to one animated GIF
+instead (imageio, volren[display]; --fps F, default 15).  The stats JSON then holds a list of per-frame stats,
 the per-frame seconds, and compile_seconds = first frame minus the median of the rest.
 
 Output: PNG (8-bit sRGB; CT grey, density maps in colour), TIFF (16-bit sRGB) or EXR
@@ -148,11 +165,48 @@ Exit status 0 on success, 2 on any bad input (one line 'volren: error: ...' on s
 
 
 def _add_input_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("raw input")
+    g = p.add_argument_group("input")
+    g.add_argument("--spacing", nargs=3, type=_float("a voxel spacing", positive=True), metavar=("SX", "SY", "SZ"),
+                   help="voxel size per axis, overriding what the file says (the default mode renders in "
+                        "physical units, resampling to cubic voxels; --c-reference ignores spacing)")
+    g.add_argument("--order", choices=("xyz", "zyx"), default=None,
+                   help="axis order of a .npy, .raw or .zarr input: xyz (indexed [x, y, z]; the default for "
+                        ".npy and .raw, where x varies fastest in the file) or zyx (indexed [z, y, x], as "
+                        "image stacks usually are; the default for .zarr)")
     g.add_argument("--raw-shape", nargs=3, type=_int_at_least(3, "each side (voxels)"), metavar=("X", "Y", "Z"),
                    help="voxels per axis of a headerless .raw file (x varies fastest in the file)")
     g.add_argument("--raw-dtype", type=_dtype, default=None, metavar="DTYPE",
                    help="voxel type of a .raw file, e.g. uint8 (default), uint16, '<i2', '>f4'")
+
+
+def _iso(s: str) -> tuple[float, float | None]:
+    parts = s.split(":")
+    try:
+        if len(parts) > 2:
+            raise ValueError
+        value = float(parts[0])
+        opacity = float(parts[1]) if len(parts) == 2 else None
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"an isovalue is VALUE or VALUE:OPACITY, got {s!r}") from None
+    if not math.isfinite(value) or (opacity is not None and not 0.0 <= opacity <= 1.0):
+        raise argparse.ArgumentTypeError(f"an isovalue needs a finite VALUE and an OPACITY in [0, 1], got {s!r}")
+    return value, opacity
+
+
+def _add_tf_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("transfer function (default: the paper's for 8-bit data, else fitted to the "
+                             "data's 0.5-99.5 percentile range)")
+    g.add_argument("--ct-ramp", nargs=2, type=_float("a CT ramp end (data units)"), metavar=("LOW", "HIGH"),
+                   help="region-boundary opacity rising from 0 at LOW to 1 at HIGH (data units; the paper's is "
+                        "95 135 on 0-255), the gradient scale and thresholds scaled with it")
+    g.add_argument("--iso", action="append", type=_iso, metavar="VALUE[:OPACITY]",
+                   help="an isovalue surface (repeat for several, combined as nested shells; opacity by "
+                        "default rising from 0.2 for the lowest to 0.85 for the highest)")
+    g.add_argument("--thickness", type=_float("the surface thickness (voxels)", positive=True), default=1.5,
+                   metavar="R", help="thickness of --iso surfaces in voxels (default 1.5)")
+    g.add_argument("--colormap", metavar="NAME",
+                   help="matplotlib colormap for the --iso surfaces' colours over the data range "
+                        "(e.g. viridis; needs volren[display]); default: blue, green, orange")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -164,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=_RENDER_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("input", nargs="?", metavar="INPUT", help="volume file or built-in name (see below)")
     r.add_argument("-o", "--output", required=True, metavar="OUT.png",
-                   help="output image (.png, .tif, .tiff, .exr; .pgm with --c-reference)")
+                   help="output image (.png, .tif, .tiff, .exr, .gif; .pgm with --c-reference)")
     view = r.add_argument_group("view")
     view.add_argument("--size", type=_int_at_least(2, "impossible camera: the image side (pixels)"), metavar="N",
                       help="image side in pixels (default: the C reference's side, round(|n-1|)+1 "
@@ -173,6 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
                       metavar=("AX", "AY"), help="view angles in degrees (default: 90 -36, the paper's first frame)")
     view.add_argument("--frames", type=_int_at_least(1, "the number of frames per sequence"), metavar="K",
                       help="render the C reference's default run of 3*K frames to OUT_000.png ... (see below)")
+    view.add_argument("--fps", type=_float("the frame rate", positive=True), metavar="F",
+                      help="frames a second of an animated .gif output (default 15)")
     view.add_argument("--c-reference", action="store_true",
                       help="the C reference's exact classification, lighting and 8-bit pixels (DESIGN.md 3.1; CT only)")
     ad = r.add_argument_group("adaptive sampling (the paper's section 2)")
@@ -193,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-early-stop", action="store_true", help="no early ray termination")
     r.add_argument("--stats", metavar="STATS.json",
                    help="write the frame's summed TileWork counters, timings and settings as JSON")
+    _add_tf_options(r)
     _add_input_options(r)
 
     i = sub.add_parser("info", help="describe a volume: shape, values, opacity and octree statistics",
@@ -200,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "of a volume, and the C reference's image side.")
     i.add_argument("input", metavar="INPUT", help="volume file or built-in name")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    _add_tf_options(i)
     _add_input_options(i)
     return ap
 
@@ -241,7 +299,10 @@ def _load(args) -> Any:
     """The volume named by ``args.input`` (with the .raw options)."""
     from .volume import load
 
-    is_raw = Path(args.input).suffix.lower() == ".raw"
+    from .volume import file_suffix
+
+    ext = file_suffix(args.input)
+    is_raw = ext == ".raw"
     kw: dict[str, Any] = {}
     if is_raw:
         if args.raw_shape is None:
@@ -249,8 +310,38 @@ def _load(args) -> Any:
         kw = dict(shape=tuple(args.raw_shape), dtype=args.raw_dtype if args.raw_dtype is not None else np.uint8)
     elif args.raw_shape is not None or args.raw_dtype is not None:
         raise CLIError(f"--raw-shape and --raw-dtype apply to .raw files only, not {args.input!r}")
+    if args.order is not None:
+        if ext not in (".npy", ".raw", ".zarr"):
+            raise CLIError(f"--order applies to .npy, .raw and .zarr inputs only, not {args.input!r}")
+        kw["order"] = args.order
     with _user_errors():
-        return load(args.input, **kw)
+        volume = load(args.input, **kw)
+        if args.spacing is not None:
+            from .volume import Volume
+
+            volume = Volume(volume.data, spacing=tuple(args.spacing), name=volume.name, kind=volume.kind)
+        return volume
+
+
+def _transfer_function(args, volume):
+    """The transfer function the options ask for, or None for the default."""
+    from .classify import ct_ramp_tf, iso_tf
+
+    if args.ct_ramp is not None and args.iso:
+        raise CLIError("--ct-ramp and --iso are two transfer functions: give one")
+    if args.colormap is not None and not args.iso:
+        raise CLIError("--colormap colours --iso surfaces: it needs --iso")
+    if getattr(args, "c_reference", False) and args.iso:
+        raise CLIError("--c-reference reproduces the C reference's CT classification: it takes --ct-ramp, not --iso")
+    with _user_errors():
+        if args.ct_ramp is not None:
+            return ct_ramp_tf(*args.ct_ramp)
+        if args.iso:
+            values = [v for v, _ in args.iso]
+            given = [o for _, o in args.iso]
+            opacities = None if all(o is None for o in given) else [0.5 if o is None else o for o in given]
+            return iso_tf(values, opacities, args.thickness, colormap=args.colormap, data=volume.data)
+    return None
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
@@ -297,8 +388,20 @@ def _sequence_angles(frames: int, ax: float, ay: float, delta: float = 3.0) -> l
 # --------------------------------------------------------------------------- render
 
 
-def _render(args) -> int:
-    # Checks that need no work first, so a bad invocation fails at once.
+@dataclass
+class _RenderJob:
+    """What ``volren render`` was asked for, checked before any work (:func:`_render_options`)."""
+
+    output: Path
+    stats_path: Path | None
+    options: Any  # volren.frame.RenderOptions
+    adaptive: Any  # volren.adaptive.AdaptiveOptions or None
+    fps: float = 15.0  # frames a second of an animated GIF output
+
+
+def _render_options(args) -> _RenderJob:
+    """The render settings from the arguments; checks that need no work first, so a bad
+    invocation fails at once."""
     if not args.adaptive and (args.threshold is not None or args.wmax is not None):
         raise CLIError("--threshold and --wmax apply to adaptive sampling: they need --adaptive")
     out = Path(args.output)
@@ -307,11 +410,8 @@ def _render(args) -> int:
     if stats_path is not None:
         _check_parent(stats_path, "--stats")
 
-    from .camera import orthographic, reference_sequence
-    from .frame import RenderOptions, render
-    from .scene import prepare
-
-    from .adaptive import AdaptiveOptions, render_adaptive
+    from .adaptive import AdaptiveOptions
+    from .frame import RenderOptions
 
     with _user_errors():
         options = RenderOptions(tile=args.tile, step=args.step, cutoff=args.cutoff,
@@ -324,48 +424,63 @@ def _render(args) -> int:
                                        compare=">=" if args.c_reference else ">")
             if options.tile % adaptive.wmax:
                 raise ValueError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
+    if args.fps is not None and out.suffix.lower() != ".gif":
+        raise CLIError("--fps sets the frame rate of an animated .gif output: it needs -o OUT.gif")
+    return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive,
+                      fps=15.0 if args.fps is None else args.fps)
 
-    if args.input is None:
-        args.input = default_input()
-        print(f"{PROG}: no INPUT given, using {args.input!r}", file=sys.stderr)
-    volume = _load(args)
-    if args.c_reference and volume.kind != "ct":
-        raise CLIError(f"--c-reference reproduces the C reference's CT classification; "
-                       f"{volume.name or args.input!r} is a {volume.kind} volume")
-    with _user_errors(f"cannot prepare {volume.name or args.input!r}"):
-        scene = prepare(volume, c_reference=args.c_reference)
-    ax, ay = args.angles
-    with _user_errors("impossible camera"):
-        if args.frames is None:
-            cameras = [orthographic(scene.shape, ax, ay, size=args.size, step=args.step)]
-        else:
-            cameras = reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
-    sequence = args.frames is not None
-    paths = frame_paths(out, len(cameras)) if sequence else [out]
-    angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
-    grey = volume.kind == "ct"
 
+def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], *, grey: bool,
+                   progress: bool) -> list[dict]:
+    """Render and write every frame (a progress bar for sequences); their stats."""
+    from .adaptive import render_adaptive
+    from .frame import render
+
+    gif = job.output.suffix.lower() == ".gif"
+    shown: list[np.ndarray] = []
     it = zip(cameras, paths)
-    if sequence:
+    if progress:
         from tqdm import tqdm
 
         it = tqdm(it, total=len(cameras), desc="frames", unit="frame", file=sys.stderr, disable=None)
     frames_stats: list[dict] = []
     for cam, path in it:
         with _user_errors("render failed"):
-            frame = render(scene, cam, options) if adaptive is None else \
-                render_adaptive(scene, cam, options, adaptive)
-        _write_frame(path, frame, grey=grey)
+            frame = render(scene, cam, job.options) if job.adaptive is None else \
+                render_adaptive(scene, cam, job.options, job.adaptive)
+        if gif:
+            shown.append(frame.srgb8())
+        else:
+            _write_frame(path, frame, grey=grey)
         frames_stats.append(dict(frame.stats))
+    if gif:
+        from .images import write_gif
 
+        with _user_errors():
+            write_gif(job.output, shown, fps=job.fps)
+    return frames_stats
+
+
+_TOTALS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples",
+           "cells_visited", "cells_skipped", "rays_early")
+
+
+def _render_report(args, job: _RenderJob, volume, scene, frames_stats: list[dict],
+                   paths: list[Path], angles: list[list[float]], sequence: bool) -> dict[str, Any]:
+    """The ``--stats`` JSON of a render (one frame, or a sequence with per-frame stats)."""
+    options, adaptive = job.options, job.adaptive
     seconds = [float(s["seconds"]) for s in frames_stats]
     height, width = frames_stats[0]["image"]
+    ax, ay = args.angles
     report: dict[str, Any] = {
         "command": "render",
         "input": args.input,
         "volume": {"name": volume.name, "kind": volume.kind, "shape": list(volume.shape),
                    "dtype": str(volume.data.dtype)},
         "working_shape": list(scene.shape),
+        "transfer_function": {"type": type(scene.tf).__name__, **_tf_settings(scene.tf)},
+        "spacing": list(volume.spacing),
+        "voxel": list(scene.voxel),
         "image": {"width": int(width), "height": int(height)},
         "options": {"size": args.size, "angles": [ax, ay], "frames": args.frames,
                     "c_reference": bool(args.c_reference),
@@ -383,46 +498,85 @@ def _render(args) -> int:
             s["angles"] = a
             s["file"] = str(p)
         report.update(
-            outputs=[str(p) for p in paths],
+            outputs=sorted({str(p) for p in paths}, key=[str(p) for p in paths].index),
             frames=frames_stats,
             frame_seconds=seconds,
             median_frame_seconds=median_rest,
             compile_seconds=(seconds[0] - median_rest) if median_rest is not None else None,
-            totals={k: int(sum(s[k] for s in frames_stats))
-                    for k in ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples",
-                              "cells_visited", "cells_skipped", "rays_early")},
+            totals={k: int(sum(s[k] for s in frames_stats)) for k in _TOTALS},
         )
     else:
-        report.update(output=str(out), stats=frames_stats[0])
-    if stats_path is not None:
-        with _user_errors(f"cannot write {stats_path}"):
-            _write_json_atomic(stats_path, report)
+        report.update(output=str(job.output), stats=frames_stats[0])
+    return report
 
+
+def _print_summary(report: dict[str, Any], paths: list[Path], sequence: bool) -> None:
+    """One line on stdout: what was written, rays, samples and the frame time."""
+    width, height = report["image"]["width"], report["image"]["height"]
     if sequence:
+        seconds = report["frame_seconds"]
         ms = 1e3 * (report["median_frame_seconds"] or seconds[0])
         rays = report["totals"]["rays_traced"] / len(seconds)
         samples = report["totals"]["samples"] / len(seconds)
-        print(f"wrote {len(paths)} frames {paths[0]} ... {paths[-1]}: {width} x {height}, "
+        where = f"{paths[0]} ... {paths[-1]}" if paths[0] != paths[-1] else f"to {paths[0]}"
+        print(f"wrote {len(paths)} frames {where}: {width} x {height}, "
               f"{rays:.0f} rays, {samples:.0f} samples per frame, {ms:.1f} ms per frame "
               f"(median after the first; first {1e3 * seconds[0]:.1f} ms includes compilation)")
     else:
-        s = frames_stats[0]
-        print(f"wrote {out}: {width} x {height}, {s['rays_traced']} rays traced, {s['samples']} samples, "
-              f"{1e3 * seconds[0]:.1f} ms per frame (first frame: includes compilation)")
+        s = report["stats"]
+        print(f"wrote {report['output']}: {width} x {height}, {s['rays_traced']} rays traced, "
+              f"{s['samples']} samples, {1e3 * float(s['seconds']):.1f} ms per frame "
+              f"(first frame: includes compilation)")
+
+
+def _render(args) -> int:
+    job = _render_options(args)
+
+    from .camera import orthographic, reference_sequence
+    from .scene import prepare
+
+    if args.input is None:
+        args.input = default_input()
+        print(f"{PROG}: no INPUT given, using {args.input!r}", file=sys.stderr)
+    volume = _load(args)
+    if args.c_reference and volume.kind != "ct":
+        raise CLIError(f"--c-reference reproduces the C reference's CT classification; "
+                       f"{volume.name or args.input!r} is a {volume.kind} volume")
+    tf = _transfer_function(args, volume)
+    with _user_errors(f"cannot prepare {volume.name or args.input!r}"):
+        scene = prepare(volume, tf, c_reference=args.c_reference)
+    ax, ay = args.angles
+    with _user_errors("impossible camera"):
+        if args.frames is None:
+            cameras = [orthographic(scene.shape, ax, ay, size=args.size, step=args.step)]
+        else:
+            cameras = reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
+    sequence = args.frames is not None
+    gif = job.output.suffix.lower() == ".gif"
+    paths = frame_paths(job.output, len(cameras)) if sequence and not gif else [job.output] * len(cameras)
+    angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
+
+    frames_stats = _render_frames(job, scene, cameras, paths, grey=not scene.coloured,
+                                  progress=sequence)
+    report = _render_report(args, job, volume, scene, frames_stats, paths, angles, sequence)
+    if job.stats_path is not None:
+        with _user_errors(f"cannot write {job.stats_path}"):
+            _write_json_atomic(job.stats_path, report)
+    _print_summary(report, paths, sequence)
     return 0
 
 
 # --------------------------------------------------------------------------- info
 
 
-def info_dict(volume) -> dict[str, Any]:
+def info_dict(volume, tf=None) -> dict[str, Any]:
     """What ``volren info`` reports, JSON-ready."""
     from .camera import reference_side
     from .scene import prepare
     from .volume import describe
 
     with _user_errors(f"cannot classify {volume.name!r}"):
-        scene = prepare(volume)
+        scene = prepare(volume, tf)
     opacity = np.asarray(scene.classified.opacity)
     nonzero = int(np.count_nonzero(opacity))
     levels = scene.octree.levels
@@ -430,6 +584,7 @@ def info_dict(volume) -> dict[str, Any]:
         "volume": describe(volume),
         "working_shape": list(scene.shape),
         "transfer_function": type(scene.tf).__name__,
+        "transfer_function_settings": _tf_settings(scene.tf),
         "opacity": {
             "voxels": int(opacity.size),
             "nonzero_voxels": nonzero,
@@ -444,9 +599,16 @@ def info_dict(volume) -> dict[str, Any]:
             "occupied": list(scene.octree.occupied_counts()),
             "cells": [int(lv.size) for lv in levels],
         },
-        "c_reference_side": reference_side(scene.shape),
+        "voxel": list(scene.voxel),
+        "c_reference_side": reference_side(tuple(n - 2 for n in volume.shape)),
         "prep_seconds": float(scene.prep_seconds),
     }
+
+
+def _tf_settings(tf) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    return asdict(tf)
 
 
 def _format_info(d: dict[str, Any]) -> str:
@@ -458,7 +620,9 @@ def _format_info(d: dict[str, Any]) -> str:
         f"shape           {x(map(str, v['shape']))} voxels, {v['dtype']}, {v['nbytes']} bytes",
         f"values          min {v['min']:g}, max {v['max']:g}, mean {v['mean']:.4g}",
         f"spacing         {x(f'{s:g}' for s in v['spacing'])}",
-        f"working shape   {x(map(str, d['working_shape']))} (input minus 1 voxel on every side)",
+        f"working shape   {x(map(str, d['working_shape']))} ("
+        + ("input" if len(set(v['spacing'])) == 1 else f"resampled to cubic voxels of {d['voxel'][0]:.4g}")
+        + " minus 1 voxel on every side)",
         f"opacity         {100 * op['nonzero_fraction']:.2f}% of voxels non-zero "
         f"({op['nonzero_voxels']} of {op['voxels']}), max {op['max']:.4f} ({op['max_uint8']}/255)",
         f"octree          {oc['levels']} levels (0 ... {oc['top']}), occupied / cells per level:",
@@ -472,11 +636,10 @@ def _format_info(d: dict[str, Any]) -> str:
 
 def _info(args) -> int:
     volume = _load(args)
-    d = info_dict(volume)
-    if args.json:
-        print(json.dumps(d, indent=2, default=_json_default))
-    else:
-        print(_format_info(d))
+    d = info_dict(volume, _transfer_function(args, volume))
+    text = json.dumps(d, indent=2, default=_json_default) if args.json else _format_info(d)
+    print(text)
+    sys.stdout.flush()  # a closed pipe shows here, inside main, not at interpreter exit
     return 0
 
 
@@ -498,10 +661,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             use_cpu_devices()  # before anything starts JAX: one XLA CPU device per core
         except ValueError as exc:
             raise CLIError(str(exc)) from None
-        return _render(args) if args.command == "render" else _info(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            use_compilation_cache()  # $VOLREN_CACHE_DIR (off: none), else ~/.cache/volren/jax
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning  # one line 'volren: warning: ...'
+            return _render(args) if args.command == "render" else _info(args)
     except CLIError as exc:
         _print_error(str(exc))
         return 2
+    except BrokenPipeError:
+        # the reader went away (``volren info ... | head``): not an error.  Point stdout
+        # at devnull so the interpreter's final flush does not complain either.
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
@@ -20,13 +21,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .classify import IsoContours, RegionBoundary, classify, ct_tf_for, density_tf_for
 from .kernels import SceneArrays
-from .classify import IsoContours, RegionBoundary, classify, default_ct_tf, default_density_tf
 from .octree import Octree, build_octree
-from .volume import Volume
+from .volume import Volume, isotropic
 
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
 BLOCK_LEVEL = 3
+# Corner of a padding block: far outside any volume (see scene_from_classified).
+DUMMY_BLOCK = -(1 << 20)
 
 
 def pack_voxels(opacity, normal_code, colour_index) -> np.ndarray:
@@ -53,10 +56,11 @@ class Scene:
     c_reference: bool
     classified: object  # volren.classify.Classified
     octree: Octree
-    coloured: bool
+    coloured: bool  # static in the kernel: a grey and a colour transfer function compile apart
     arrays: SceneArrays = field(repr=False)  # what the kernel reads, on the default device
     block_size: int = 8  # side of the occupied blocks in ``arrays.blocks`` (voxels)
     prep_seconds: float = 0.0
+    voxel: tuple[float, float, float] = (1.0, 1.0, 1.0)  # physical size of a working voxel
     replicas: dict = field(default_factory=dict, repr=False)  # device ids -> replicated arrays
 
     @property
@@ -65,24 +69,39 @@ class Scene:
         return self.classified.shape
 
 
+class TransparentVolumeWarning(UserWarning):
+    """A volume that classifies to nothing visible under its transfer function."""
+
+
 _CACHE: OrderedDict = OrderedDict()
 _CACHE_SIZE = 4
 
 
 def _volume_key(volume: Volume) -> str:
     h = hashlib.blake2b(digest_size=16)
-    h.update(str((volume.shape, volume.data.dtype.str)).encode())
+    h.update(str((volume.shape, volume.data.dtype.str, volume.spacing)).encode())
     h.update(np.ascontiguousarray(volume.data).tobytes())
     return h.hexdigest()
 
 
 def default_tf(volume: Volume):
-    """The transfer function for a volume's kind: region boundaries for CT, contours otherwise."""
-    return default_density_tf() if volume.kind == "density" else default_ct_tf()
+    """The transfer function for a volume's kind that fits its data: region boundaries for
+    CT, contours otherwise; the paper's for uint8 volumes, mapped onto the data's robust
+    range for any other dtype (:func:`volren.classify.ct_tf_for`, ``density_tf_for``)."""
+    return density_tf_for(volume.data) if volume.kind == "density" else ct_tf_for(volume.data)
 
 
 def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
-    """Classify, shade-code and octree a volume; cached per (voxels, tf, mode)."""
+    """Classify, shade-code and octree a volume; cached per (voxels, spacing, tf, mode).
+
+    Physical spacing.  The default mode renders in physical units: a volume whose voxels
+    are not cubic is first resampled trilinearly to cubic voxels of its smallest spacing
+    (:func:`volren.volume.isotropic`, at most twice the voxel count), and everything after
+    (classification, octree, cameras made from ``scene.shape``) works on that grid;
+    ``scene.voxel`` is the physical size of one of its voxels.  ``c_reference=True``
+    keeps the C reference's voxel index space exactly (it is the test oracle): the
+    spacing is ignored and ``scene.voxel`` is ``(1, 1, 1)``.
+    """
     tf = default_tf(volume) if tf is None else tf
     if c_reference and not isinstance(tf, RegionBoundary):
         raise ValueError("c_reference mode reproduces the C reference's CT classification: "
@@ -92,9 +111,16 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
         _CACHE.move_to_end(key)
         return _CACHE[key]
     t0 = time.perf_counter()
-    cl = classify(volume.data, tf, c_reference=c_reference)
+    grid = volume if c_reference else isotropic(volume)
+    cl = classify(grid.data, tf, c_reference=c_reference)
+    if not np.any(cl.opacity):
+        lo, hi = float(grid.data.min()), float(grid.data.max())
+        warnings.warn(f"{volume.name or 'volume'}: the transfer function ({type(tf).__name__}) makes every voxel "
+                      f"transparent (data {lo:g} ... {hi:g}): the image will be empty; choose a CT ramp or "
+                      f"isovalues inside the data's range", TransparentVolumeWarning, stacklevel=2)
     scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference)
-    scene = replace(scene, prep_seconds=time.perf_counter() - t0)
+    voxel = (1.0, 1.0, 1.0) if c_reference else tuple(float(s) for s in grid.spacing)
+    scene = replace(scene, prep_seconds=time.perf_counter() - t0, voxel=voxel)
     _CACHE[key] = scene
     while len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
@@ -112,11 +138,16 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_refere
     # white everywhere (CT): composite one grey channel instead of three
     coloured = not bool(np.all(np.asarray(cl.colour_lut) == 1.0))
     level = min(BLOCK_LEVEL, tree.top)
-    blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
-    # Far-away dummy blocks pad the list to a power of two (at least one: an empty volume
-    # keeps shapes non-empty): a new transfer function seldom changes the kernel's shapes.
-    pad = (1 << max(0, int(len(blocks) - 1).bit_length())) - len(blocks)
-    blocks = np.concatenate([blocks, np.full((pad, 3), -(1 << 20), np.int32)])
+    occupied = np.argwhere(tree.levels[level]).astype(np.int32) << level
+    # Padded with far-away dummy blocks (they project outside every image and touch no
+    # tile) to a power of two (at least 64, at most one per cell of the level), so that a
+    # new transfer function changes the scene's arrays and not the kernel's shapes, and
+    # recompiles nothing unless its occupied-block count crosses a power of two.  (Padding
+    # to one row per cell would make it never recompile, but the per-view projection of
+    # the blocks then costs 45% more frame time on the head: 28,672 rows against 5,084.)
+    rows = min(max(64, 1 << int(max(len(occupied), 1) - 1).bit_length()), int(tree.levels[level].size))
+    blocks = np.full((max(rows, len(occupied), 1), 3), DUMMY_BLOCK, np.int32)
+    blocks[:len(occupied)] = occupied
     arrays = SceneArrays(packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
                          empty_level=jnp.asarray(flat_xyz(tree.empty_level)),
                          colour_lut=jnp.asarray(cl.colour_lut, jnp.float32), blocks=jnp.asarray(blocks))
