@@ -108,12 +108,17 @@ class AdaptiveTrace:
                "region_parent", "traced", "traced_level", "samples", "cells_visited",
                "cells_skipped", "colour")
 
-    def save(self, path: str | Path) -> None:
-        """Write an ``.npz`` (atomically: temporary file, then rename)."""
+    def arrays(self) -> dict:
+        """The ``.npz`` record (dashsim's ``dashsim.schema`` reads it)."""
+        return dict(wmax=self.wmax, tile=self.tile, width=self.width, height=self.height,
+                    threshold=self.threshold, compare=self.compare, metric=self.metric,
+                    c_reference=self.c_reference, **{k: getattr(self, k) for k in self._ARRAYS})
+
+    def save(self, path: str | Path, extra: dict | None = None) -> None:
+        """Write an ``.npz`` (atomically: temporary file, then rename); ``extra``: more
+        arrays for the same file (e.g. the access trace, :mod:`volren.accesses`)."""
         with atomic_target(path) as tmp, open(tmp, "xb") as fh:
-            np.savez(fh, wmax=self.wmax, tile=self.tile, width=self.width, height=self.height,
-                     threshold=self.threshold, compare=self.compare, metric=self.metric,
-                     c_reference=self.c_reference, **{k: getattr(self, k) for k in self._ARRAYS})
+            np.savez(fh, **self.arrays(), **(extra or {}))
 
     @classmethod
     def load(cls, path: str | Path) -> "AdaptiveTrace":
@@ -258,7 +263,7 @@ def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level
                  kernel_iterations=int(kernel_iters), slots=options.slots,
                  seconds=time.perf_counter() - t0, image=[h, w])
     return Frame(rgba=image.astype(np.float32), work=work, stats=stats, c_reference=scene.c_reference,
-                 trace=trace)
+                 trace=trace, counters=np.asarray(counters).reshape(h, w, -1))
 
 
 def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,

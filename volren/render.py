@@ -113,6 +113,9 @@ class Frame:
     a black background, row 0 at the top.  ``work``: the frame's :class:`TileWork`.
     ``stats``: counters summed, timings and kernel figures (JSON-ready).  ``trace``: the
     :class:`volren.adaptive.AdaptiveTrace` of an adaptive frame (None otherwise).
+    ``counters``: int32 (height, width, 4) the kernel's per-pixel counters of the traced
+    rays (samples, cells visited, cells skipped, stopped early; 0 where not traced), what
+    :mod:`volren.accesses` checks its replay against.
     """
 
     rgba: np.ndarray
@@ -120,6 +123,7 @@ class Frame:
     stats: dict
     c_reference: bool = False
     trace: object = None  # adaptive frames: the volren.adaptive.AdaptiveTrace record
+    counters: np.ndarray | None = None
 
     def pixels8(self) -> np.ndarray:
         """uint8 (height, width): the C reference's output, round(c_ray) of the grey channel."""
@@ -335,7 +339,8 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     stats.update(rays_traced_in_kernel=out["traced_in_kernel"], tiles_seen=out["tiles_seen"],
                  block_overflow=out["block_overflow"], kernel_iterations=out["iterations"],
                  slots=options.slots, devices=out["devices"], seconds=seconds, image=list(shape))
-    return Frame(rgba=out["rgba"], work=work, stats=stats, c_reference=scene.c_reference)
+    return Frame(rgba=out["rgba"], work=work, stats=stats, c_reference=scene.c_reference,
+                 counters=out["counters"])
 
 
 def render_sequence(scene: Scene, cameras, options: RenderOptions | None = None, progress: bool = False):

@@ -84,15 +84,20 @@ class TileWork:
         out["tiles"] = int(np.prod(self.grid))
         return out
 
-    def save(self, path: str | Path) -> None:
-        """Write the record as an ``.npz`` (atomic: temporary file, then rename)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        arrays = {name: np.asarray(getattr(self, name)) for name in COUNTERS}
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The ``.npz`` record: ``tile``, ``image_shape``, ``shading_entries``, the counters,
+        and each ``extra`` array as ``extra_<name>`` (dashsim's ``dashsim.schema`` reads it)."""
+        arrays = dict(tile=np.int64(self.tile), image_shape=np.asarray(self.image_shape),
+                      shading_entries=np.int64(self.shading_entries))
+        arrays.update({name: np.asarray(getattr(self, name)) for name in COUNTERS})
         arrays.update({"extra_" + k: np.asarray(v) for k, v in self.extra.items()})
-        np.savez(tmp, tile=self.tile, image_shape=np.asarray(self.image_shape),
-                 shading_entries=self.shading_entries, **arrays)
-        tmp.replace(path)
+        return arrays
+
+    def save(self, path: str | Path, extra: dict | None = None) -> None:
+        """Write the record as an ``.npz`` (atomic, :mod:`volren.atomic`); ``extra``: more
+        arrays for the same file (e.g. the access trace, :mod:`volren.accesses`)."""
+        with _atomic_target()(path) as tmp, open(tmp, "xb") as fh:
+            np.savez(fh, **self.arrays(), **(extra or {}))
 
     @classmethod
     def load(cls, path: str | Path) -> "TileWork":
@@ -101,6 +106,21 @@ class TileWork:
             return cls(tile=int(z["tile"]), image_shape=tuple(int(v) for v in z["image_shape"]),
                        shading_entries=int(z["shading_entries"]), extra=extra,
                        **{name: z[name].astype(np.int64) for name in COUNTERS})
+
+
+def _atomic_target():
+    """volren.atomic's ``atomic_target``, also when this file is loaded on its own (it is
+    pure NumPy so that readers without jax, such as dashsim's tests, can load it)."""
+    try:
+        from .atomic import atomic_target
+    except ImportError:
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("_volren_atomic", Path(__file__).with_name("atomic.py"))
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        atomic_target = mod.atomic_target
+    return atomic_target
 
 
 def tile_grid(image_shape: tuple[int, int], tile: int) -> tuple[int, int]:
