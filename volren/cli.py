@@ -6,7 +6,7 @@
         [--size N] [--angles AX AY] [--frames K] [--c-reference]
         [--adaptive] [--threshold T] [--wmax W] [--tile 8]
         [--step S] [--cutoff 0.95] [--no-octree] [--no-early-stop]
-        [--stats STATS.json] [--raw-shape X Y Z] [--raw-dtype DTYPE]
+        [--stats STATS.json] [--work FRAME.npz [--accesses]] [--raw-shape X Y Z] [--raw-dtype DTYPE]
     volren info INPUT [--json] [--raw-shape X Y Z] [--raw-dtype DTYPE]
 
 INPUT is a ``.den``, ``.npy``, ``.pdb`` or ``.raw`` file or a built-in name (see
@@ -154,6 +154,29 @@ def _add_input_options(p: argparse.ArgumentParser) -> None:
                    help="voxel type of a .raw file, e.g. uint8 (default), uint16, '<i2', '>f4'")
 
 
+def _add_work_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("simulator input (dashsim run)")
+    g.add_argument("--work", metavar="FRAME.npz",
+                   help="write the frame's work record for dashsim: its TileWork, or with --adaptive its "
+                        "AdaptiveTrace (with --frames: FRAME_000.npz, ...)")
+    g.add_argument("--accesses", action="store_true",
+                   help="add each ray's memory reads to the --work record (volren.accesses: the paper's "
+                        "array layout, for dashsim's memory model; replayed on the host, slower)")
+
+
+def _work_paths(args, n: int) -> list:
+    """The --work record paths (None when not asked); checks --accesses needs --work."""
+    if args.accesses and not args.work:
+        raise CLIError("--accesses adds memory traces to the --work record: it needs --work FRAME.npz")
+    if not args.work:
+        return [None] * n
+    work = Path(args.work)
+    if work.suffix.lower() != ".npz":
+        raise CLIError(f"--work {str(work)!r}: the record is an .npz file")
+    _check_parent(work, "--work")
+    return frame_paths(work, n) if args.frames is not None else [work]
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog=PROG, description="volren: a JAX volume ray tracer after Nieh & Levoy (1992).")
     sub = ap.add_subparsers(dest="command", metavar="{render,info}", parser_class=_Parser)
@@ -192,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-early-stop", action="store_true", help="no early ray termination")
     r.add_argument("--stats", metavar="STATS.json",
                    help="write the frame's summed TileWork counters, timings and settings as JSON")
+    _add_work_options(r)
     _add_input_options(r)
 
     i = sub.add_parser("info", help="describe a volume: shape, values, opacity and octree statistics",
@@ -305,6 +329,7 @@ def _render(args) -> int:
     stats_path = Path(args.stats) if args.stats else None
     if stats_path is not None:
         _check_parent(stats_path, "--stats")
+    _work_paths(args, 1)  # checked before any work
 
     from .camera import orthographic, reference_sequence
     from .render import RenderOptions, prepare, render
@@ -343,17 +368,22 @@ def _render(args) -> int:
     angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
     grey = volume.kind == "ct"
 
-    it = zip(cameras, paths)
+    it = zip(cameras, paths, _work_paths(args, len(cameras)))
     if sequence:
         from tqdm import tqdm
 
         it = tqdm(it, total=len(cameras), desc="frames", unit="frame", file=sys.stderr, disable=None)
     frames_stats: list[dict] = []
-    for cam, path in it:
+    for cam, path, work_path in it:
         with _user_errors("render failed"):
             frame = render(scene, cam, options) if adaptive is None else \
                 render_adaptive(scene, cam, options, adaptive)
         _write_frame(path, frame, grey=grey)
+        if work_path is not None:
+            from .accesses import save_work
+
+            with _user_errors(f"cannot write {work_path}"):
+                save_work(work_path, frame, scene, cam, options, accesses=args.accesses)
         frames_stats.append(dict(frame.stats))
 
     seconds = [float(s["seconds"]) for s in frames_stats]

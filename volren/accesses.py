@@ -1,0 +1,470 @@
+"""Memory access traces: every traced ray's reads, as byte addresses in the paper's layout.
+
+On request only (nothing here runs during a normal render), :func:`trace_frame` replays on
+the host, in NumPy, the march of the kernel for the rays of a frame, and lists for each
+ray, in the order it makes them, the reads the paper's C program makes for the same
+samples.  The simulator (dashsim) charges memory stalls from these traces; it needs
+nothing from volren but the record, which carries the layout table.
+
+Layout (:class:`Layout`): the paper's linearized arrays (section 3; DESIGN.md 4: about 4
+bytes per voxel), in this order, each starting on an ``align``-byte (page) boundary:
+
+========== ====================================================== ============
+name        contents                                                written
+========== ====================================================== ============
+data        the input volume, 1 byte per voxel (never read by the   no
+            march; it occupies memory pages all the same)
+opacity     1 byte per working-volume voxel, index ``(z my + y) mx   no
+            + x`` (x fastest)
+normal      the 13-bit normal code, 2 bytes per voxel, same index    no
+octree      the binary opacity octree, 1 bit per node; level 0       no
+            first, each level ``(z ly + y) lx + x``, 8 nodes a byte,
+            each level starting on a byte (``octree_levels`` gives
+            their byte offsets)
+shading     the shading table, 1 byte per entry, ``TABLE_SIZE``      every frame
+            (2^13) entries, indexed by the normal code
+image       the output image, 1 byte per pixel (3 for coloured       per ray
+            scenes), flat ``y w + x``
+pixel_state the adaptive protocol's per-pixel states, 1 byte each    adaptive
+queues      65 task-queue words (one per processor and a count),     per access
+            each on its own 64-byte line, with their locks
+========== ====================================================== ============
+
+Per ray (the trace): at each sample position the march reaches, the octree descent's
+node reads from the root down (``top - L + 1`` reads when it stops at an empty node of
+level L, ``top + 1`` when it reaches an occupied level-0 cell: exactly the kernel's
+``cells_visited``); then, if the position is interpolated, per trilinear corner (in the
+kernel's corner order) its opacity byte, its normal code (2 bytes: one read at the
+code's first byte) and the shading-table entry that code indexes: 24 reads.  When the
+ray ends, its pixel write.  Rays that the kernel does not trace (they miss the box or
+their tile sees no occupied block) have no reads, only their pixel write: the C program
+calls its ray tracer for every pixel and writes every pixel.
+
+The replay (:func:`replay`) uses the kernel's float32 arithmetic as XLA compiles it on
+the CPU (``a * b + c`` contracted into one fused multiply-add: the ray starts, the sample
+positions and the block projection's dot products), the same clamp, corner cell,
+empty-cube leaps with ``LEAP_EPS``, and the per-tile sample range of the projected
+occupied blocks.  Opacity is not replayed: a ray the kernel stopped early (its per-pixel
+``stopped early`` counter) stops after its counted number of samples; any other ray
+marches to the end of its range.  The replay's own per-ray sample, visit and leap counts
+are returned with the trace so they can be compared with the kernel's counters
+(:meth:`AccessTrace.mismatches`).
+
+Record (:meth:`AccessTrace.arrays`, keys prefixed ``acc_``, stored in the same ``.npz`` as
+the frame's TileWork or AdaptiveTrace): ``acc_addresses`` uint32 (N,) all reads, ray after
+ray; ``acc_offsets`` int64 (R + 1,) ray r's reads are ``addresses[offsets[r]:offsets[r+1]]``;
+``acc_pixel`` int32 (R,) the ray's pixel ``y * width + x``; ``acc_write`` uint32 (R,) the
+byte its pixel write goes to; ``acc_samples``, ``acc_cells_visited``, ``acc_cells_skipped``
+int32 (R,) the replay's counts; the layout as ``acc_layout_name`` (str), ``acc_layout_base``,
+``acc_layout_bytes`` int64, ``acc_layout_writable`` bool, ``acc_align``, ``acc_octree_levels``
+int64 (levels,) byte offsets of the octree levels, ``acc_width``, ``acc_height``.  Rays are
+in tile order: tiles in scan-line order, a tile's pixels row by row (the order of a
+processor tracing one tile); a reader must not rely on more than ``acc_pixel``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import shading
+from .kernels import LEAP_EPS
+
+__all__ = ["Layout", "AccessTrace", "layout", "replay", "trace_frame", "KEYS"]
+
+PAGE = 4096
+QUEUE_WORDS = 65  # 64 processors' queues and the count of queues still in use
+QUEUE_PAD = 64  # bytes per queue word: one line each, also with the SGI's 64-byte lines
+CORNERS = tuple((dz, dy, dx) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1))  # the kernel's order
+READS_PER_SAMPLE = 24
+KEYS = ("acc_addresses", "acc_offsets", "acc_pixel", "acc_write", "acc_samples", "acc_cells_visited",
+        "acc_cells_skipped", "acc_layout_name", "acc_layout_base", "acc_layout_bytes",
+        "acc_layout_writable", "acc_align", "acc_octree_levels", "acc_width", "acc_height")
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Where each array lies: ``base`` and ``nbytes`` int64 (A,), ``writable`` bool (A,)."""
+
+    names: tuple
+    base: np.ndarray
+    nbytes: np.ndarray
+    writable: np.ndarray
+    align: int
+    octree_levels: np.ndarray  # int64 (levels,) byte offset of each octree level in "octree"
+    width: int
+    height: int
+
+    def base_of(self, name: str) -> int:
+        return int(self.base[self.names.index(name)])
+
+    @property
+    def total_bytes(self) -> int:
+        return int(self.base[-1] + self.nbytes[-1])
+
+
+def layout(scene, width: int, height: int, align: int = PAGE) -> Layout:
+    """The paper's arrays for ``scene`` and a ``width x height`` image (see module docstring)."""
+    mx, my, mz = scene.shape
+    nvox = mx * my * mz
+    data_shape = scene.volume.shape if scene.volume is not None else (mx + 2, my + 2, mz + 2)
+    levels = scene.octree.levels
+    level_bytes = [(int(lv.size) + 7) // 8 for lv in levels]
+    level_off = np.concatenate([[0], np.cumsum(level_bytes)[:-1]]).astype(np.int64)
+    pix_bytes = 3 if scene.coloured else 1
+    sizes = [("data", int(np.prod(data_shape)), False), ("opacity", nvox, False), ("normal", 2 * nvox, False),
+             ("octree", int(sum(level_bytes)), False), ("shading", shading.TABLE_SIZE, True),
+             ("image", pix_bytes * width * height, True), ("pixel_state", width * height, True),
+             ("queues", QUEUE_WORDS * QUEUE_PAD, True)]
+    base, at = [], 0
+    for _, n, _ in sizes:
+        base.append(at)
+        at += -(-n // align) * align
+    if at >= 2**32:
+        raise ValueError(f"the layout needs {at} bytes: addresses are stored as uint32")
+    return Layout(tuple(s[0] for s in sizes), np.array(base, np.int64), np.array([s[1] for s in sizes], np.int64),
+                  np.array([s[2] for s in sizes], bool), int(align), level_off, int(width), int(height))
+
+
+@dataclass(frozen=True, eq=False)
+class AccessTrace:
+    """The reads of a frame's rays (CSR) and its layout; see the module docstring."""
+
+    layout: Layout
+    addresses: np.ndarray  # uint32 (N,)
+    offsets: np.ndarray  # int64 (R + 1,)
+    pixel: np.ndarray  # int32 (R,)
+    write: np.ndarray  # uint32 (R,)
+    samples: np.ndarray  # int32 (R,) the replay's counts
+    cells_visited: np.ndarray
+    cells_skipped: np.ndarray
+
+    @property
+    def rays(self) -> int:
+        return len(self.pixel)
+
+    def reads(self, r: int) -> np.ndarray:
+        return self.addresses[self.offsets[r]:self.offsets[r + 1]]
+
+    def arrays(self) -> dict:
+        """The record's ``acc_*`` arrays (see the module docstring)."""
+        L = self.layout
+        return dict(acc_addresses=self.addresses, acc_offsets=self.offsets, acc_pixel=self.pixel,
+                    acc_write=self.write, acc_samples=self.samples, acc_cells_visited=self.cells_visited,
+                    acc_cells_skipped=self.cells_skipped, acc_layout_name=np.array(L.names),
+                    acc_layout_base=L.base, acc_layout_bytes=L.nbytes, acc_layout_writable=L.writable,
+                    acc_align=np.int64(L.align), acc_octree_levels=L.octree_levels,
+                    acc_width=np.int64(L.width), acc_height=np.int64(L.height))
+
+    def mismatches(self, counters: np.ndarray) -> dict:
+        """Rays whose replayed counts differ from the kernel's per-pixel ``counters``
+        (h, w, 4) int (samples, cells visited, cells skipped, stopped early)."""
+        c = np.asarray(counters).reshape(-1, counters.shape[-1])[self.pixel]
+        out = {k: int((getattr(self, k) != c[:, i]).sum())
+               for i, k in enumerate(("samples", "cells_visited", "cells_skipped"))}
+        out["rays"] = self.rays
+        out["any"] = int(((self.samples != c[:, 0]) | (self.cells_visited != c[:, 1])
+                          | (self.cells_skipped != c[:, 2])).sum())
+        return out
+
+
+# -- float32 arithmetic as XLA's CPU backend compiles it -----------------------------------
+def _fma(a, b, c):
+    """float32 ``a * b + c`` with one rounding (XLA contracts it into a fused multiply-add).
+
+    The product of two float32 is exact in float64, so only the sum rounds twice (to
+    float64, then float32); that differs from one rounding only on exact float32 ties
+    of the float64 sum, which a test of the kernel's counters would show.
+    """
+    return (np.asarray(a, np.float64) * np.asarray(b, np.float64) + np.asarray(c, np.float64)).astype(np.float32)
+
+
+def _dot3(rel, u):
+    """``rel @ u`` over the last axis (3) as XLA computes it: a chain of fused multiply-adds."""
+    return _fma(rel[..., 2], u[2], _fma(rel[..., 1], u[1], rel[..., 0] * u[0]))
+
+
+def _ray_setup(scene, cam, options, tile: int):
+    """Per pixel (scan-line order): start (P, 3), direction (P, 3) float32, the traced
+    sample range k0, k1 int32 after block clipping, and ``candidate`` (rays the kernel
+    traces).  The kernel's ``pixel_rays`` and ``_project_blocks`` in NumPy float32."""
+    from .camera import clip_to_box
+    from .render import BLOCK_LEVEL
+
+    f32 = np.float32
+    p = {k: np.asarray(v, f32) for k, v in cam.params().items() if k != "kmax"}
+    kmax = np.int32(cam.kmax)
+    w, h = cam.width, cam.height
+    npix = w * h
+    j, i = np.divmod(np.arange(npix, dtype=np.int32), w)
+    fi, fj = i.astype(f32), j.astype(f32)
+    start = np.stack([_fma(fj, p["v"][a], _fma(fi, p["u"][a], p["origin"][a])) for a in range(3)], axis=1)
+    if cam.perspective:
+        toward = start - p["eye"]
+        norm = np.sqrt(_fma(toward[:, 2], toward[:, 2], _fma(toward[:, 1], toward[:, 1],
+                                                             toward[:, 0] * toward[:, 0])))[:, None]
+        d = (toward / np.where(norm > 0, norm, f32(1))).astype(f32)
+    else:
+        d = np.broadcast_to(p["w"], start.shape).astype(f32)
+    step = p["step"]
+    k0, k1 = clip_to_box(start, d, step, kmax, scene.shape, np)
+    hit = k0 <= k1
+    tiles_x, tiles_y = -(-w // tile), -(-h // tile)
+    pix_tile = (j // tile) * tiles_x + i // tile
+    use_blocks = bool(options.skip_tiles) and not cam.perspective
+    if use_blocks:
+        kmin_t, kmax_t, overflow = _project_blocks(scene, p, tile, tiles_x, tiles_y, BLOCK_LEVEL, cam)
+        use_blocks = not overflow
+    if use_blocks:
+        sees = kmin_t <= kmax_t
+        lo = np.where(sees, kmin_t, 0)[pix_tile]
+        hi = np.where(sees, kmax_t, 0)[pix_tile]
+        k0 = np.maximum(k0, np.ceil(lo - f32(LEAP_EPS)).astype(np.int32))
+        k1 = np.minimum(k1, np.floor(hi + f32(LEAP_EPS)).astype(np.int32))
+        candidate = hit & sees[pix_tile] & (k0 <= k1)
+    else:
+        candidate = hit & (k0 <= k1)
+    return start, d, k0.astype(np.int32), k1.astype(np.int32), candidate
+
+
+def _project_blocks(scene, p, tile, tiles_x, tiles_y, block_level, cam):
+    """Per tile the sample range that can meet an occupied block (the kernel's projection)."""
+    f32 = np.float32
+    tree = scene.octree
+    level = min(block_level, tree.top)
+    bs = 1 << level
+    blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
+    if len(blocks) == 0:
+        return np.full(tiles_x * tiles_y, np.inf, f32), np.full(tiles_x * tiles_y, -np.inf, f32), False
+    spacing = float(np.linalg.norm(cam.u))
+    footprint = int(np.ceil(bs * np.sqrt(3.0) / max(spacing, 1e-6) / tile)) + 1
+    hi = np.asarray([s - 1 for s in scene.shape], f32)
+    cs = np.asarray(CORNERS, f32)[:, ::-1] * f32(bs)
+    corners = np.minimum(blocks.astype(f32)[:, None, :] + cs[None], hi)
+    rel = (corners - p["origin"]).astype(f32)
+    u, v, w = p["u"], p["v"], p["w"]
+    ci = _dot3(rel, u) / _dot3(u[None], u)[0]
+    cj = _dot3(rel, v) / _dot3(v[None], v)[0]
+    ck = _dot3(rel, w) / p["step"]
+    t = f32(tile)
+    tx0 = np.floor(np.ceil(ci.min(1) - f32(1e-3)) / t).astype(np.int32)
+    tx1 = np.floor(np.floor(ci.max(1) + f32(1e-3)) / t).astype(np.int32)
+    ty0 = np.floor(np.ceil(cj.min(1) - f32(1e-3)) / t).astype(np.int32)
+    ty1 = np.floor(np.floor(cj.max(1) + f32(1e-3)) / t).astype(np.int32)
+    kmin, kmax = ck.min(1), ck.max(1)
+    overflow = bool(np.any((ty1 - ty0 >= footprint) | (tx1 - tx0 >= footprint)))
+    a = np.arange(footprint, dtype=np.int32)
+    yy = ty0[:, None, None] + a[None, :, None]
+    xx = tx0[:, None, None] + a[None, None, :]
+    ok = (yy <= ty1[:, None, None]) & (xx <= tx1[:, None, None]) & (yy >= 0) & (xx >= 0) \
+        & (yy < tiles_y) & (xx < tiles_x)
+    idx = np.broadcast_to(yy * tiles_x + xx, ok.shape)[ok]
+    nb = np.broadcast_to(np.arange(len(blocks))[:, None, None], ok.shape)[ok]
+    lo = np.full(tiles_x * tiles_y, np.inf, f32)
+    hik = np.full(tiles_x * tiles_y, -np.inf, f32)
+    np.minimum.at(lo, idx, kmin[nb])
+    np.maximum.at(hik, idx, kmax[nb])
+    return lo, hik, overflow
+
+
+def tile_order(width: int, height: int, tile: int) -> np.ndarray:
+    """All pixels ``y * width + x`` in tile order (tiles in scan-line order, rows within)."""
+    j, i = np.divmod(np.arange(width * height), width)
+    tiles_x = -(-width // tile)
+    key = ((j // tile) * tiles_x + i // tile) * (tile * tile) + (j % tile) * tile + (i % tile)
+    return np.argsort(key, kind="stable").astype(np.int32)
+
+
+# -- the march -------------------------------------------------------------------------------
+def replay(scene, camera, options=None, pixels=None, early=None):
+    """March the rays of ``pixels`` as the kernel does; returns the events of each ray.
+
+    ``pixels`` int (R,) flat pixel indices (default: all, in tile order); ``early`` bool
+    (R,) the kernel's ``stopped early`` counter per ray (a ray with it stops after the
+    sample count given in ``early_samples``; pass ``(flags, samples)``).  Returns a dict:
+    per event (one per position a ray reached, in march order within each ray) ``ray``
+    int32, ``cell`` int32 (E, 3) the corner cell (x, y, z), ``level`` int8 (the empty
+    cube's level, -1 occupied: a sample), and per ray ``samples``, ``cells_visited``,
+    ``cells_skipped`` int32 (R,).
+    """
+    from .render import C_CLAMP, RenderOptions
+
+    options = options or RenderOptions()
+    cam = camera if np.isclose(camera.step, options.step) else camera.with_step(options.step)
+    tile = int(options.tile)
+    if pixels is None:
+        pixels = tile_order(cam.width, cam.height, tile)
+    pixels = np.asarray(pixels, np.int64)
+    R = len(pixels)
+    start, d, k0, k1, cand = _ray_setup(scene, cam, options, tile)
+    if early is None:
+        flag, limit = np.zeros(R, bool), np.zeros(R, np.int64)
+    else:
+        flag, limit = np.asarray(early[0], bool), np.asarray(early[1], np.int64)
+    f32 = np.float32
+    mx, my, mz = scene.shape
+    n = np.array([mx, my, mz])
+    cx, cy = mx - 1, my - 1
+    hi = np.asarray(scene.shape, f32) - 1
+    clamp = (hi - f32(C_CLAMP) if scene.c_reference else hi).astype(f32)
+    top = scene.octree.top
+    use_octree = bool(options.octree)
+    empty = np.ascontiguousarray(np.asarray(scene.octree.empty_level).transpose(2, 1, 0)).reshape(-1)
+    step = f32(cam.step)
+
+    live = np.flatnonzero(cand[pixels])  # rays (indices into pixels) the kernel traces
+    pix = pixels[live]
+    o = start[pix]
+    dd = d[pix]
+    k = k0[pix].astype(np.int64)
+    kend = k1[pix].astype(np.int64)
+    fl, lim = flag[live], limit[live]
+    ns = np.zeros(len(live), np.int64)
+    nv = np.zeros(len(live), np.int64)
+    nk = np.zeros(len(live), np.int64)
+    ev_ray, ev_cell, ev_lvl = [], [], []
+    idx = np.arange(len(live))
+    while len(idx):
+        kf = k.astype(f32)
+        ks = kf * step
+        pos = [_fma(ks, dd[:, ax], o[:, ax]) for ax in range(3)]
+        i0 = [np.minimum(np.floor(np.clip(pos[ax], f32(0), clamp[ax])).astype(np.int64), n[ax] - 2)
+              for ax in range(3)]
+        if use_octree:
+            lvl = empty[(i0[2] * cy + i0[1]) * cx + i0[0]].astype(np.int64)
+        else:
+            lvl = np.full(len(idx), -1, np.int64)
+        ev_ray.append(live[idx].astype(np.int32))
+        ev_cell.append(np.stack(i0, axis=1).astype(np.int32))
+        ev_lvl.append(lvl.astype(np.int8))
+        if use_octree:
+            nv[idx] += np.where(lvl >= 0, top - lvl + 1, top + 1)
+        leap = lvl >= 0
+        nk[idx] += leap
+        ns[idx] += ~leap
+        # the leap: first sample index past the empty cube of level lvl holding the cell
+        lv = np.maximum(lvl, 0)
+        size = (1 << lv).astype(f32)
+        t_exit = np.full(len(idx), np.inf, f32)
+        for ax in range(3):
+            dax = dd[:, ax]
+            lo = ((i0[ax] >> lv) << lv).astype(f32)
+            bound = np.where(dax > 0, lo + size, lo)
+            tiny = np.abs(dax) < f32(1e-12)
+            t = np.where(tiny, f32(np.inf), (bound - pos[ax]) / np.where(tiny, f32(1), dax))
+            t_exit = np.minimum(t_exit, t)
+        k_exit = kf + t_exit / step
+        with np.errstate(invalid="ignore"):
+            jump = np.ceil(k_exit - f32(LEAP_EPS))
+        jump = np.where(np.isfinite(jump), jump, 2.0**31 - 1).astype(np.int64)
+        knew = np.where(leap, np.maximum(k + 1, jump), k + 1)
+        done = (knew > kend) | (~leap & fl & (ns[idx] >= lim))
+        keep = ~done
+        idx, o, dd, k, kend, fl, lim = idx[keep], o[keep], dd[keep], knew[keep], kend[keep], fl[keep], lim[keep]
+    out_ns = np.zeros(R, np.int32)
+    out_nv = np.zeros(R, np.int32)
+    out_nk = np.zeros(R, np.int32)
+    out_ns[live], out_nv[live], out_nk[live] = ns, nv, nk
+    ray = np.concatenate(ev_ray) if ev_ray else np.zeros(0, np.int32)
+    order = np.argsort(ray, kind="stable")  # per ray, in march (iteration) order
+    cat = lambda a, shape: np.concatenate(a)[order] if a else np.zeros(shape, np.int32)  # noqa: E731
+    return dict(pixels=pixels, ray=ray[order], cell=cat(ev_cell, (0, 3)), level=cat(ev_lvl, (0,)).astype(np.int8),
+                samples=out_ns, cells_visited=out_nv, cells_skipped=out_nk, top=top, octree=use_octree)
+
+
+def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.ndarray, np.ndarray]:
+    """Expand events into byte addresses (uint32) and per-ray offsets (see module docstring)."""
+    mx, my, mz = scene.shape
+    top = ev["top"]
+    octree = ev["octree"]
+    R = len(ev["pixels"])
+    lvl = ev["level"].astype(np.int64)
+    sample = lvl < 0
+    n_oct = np.where(sample, top + 1, top - lvl + 1) if octree else np.zeros(len(lvl), np.int64)
+    n_ev = n_oct + READS_PER_SAMPLE * sample
+    per_ray = np.bincount(ev["ray"], weights=n_ev, minlength=R).astype(np.int64)
+    offsets = np.concatenate([[0], np.cumsum(per_ray)]).astype(np.int64)
+    out = np.empty(int(offsets[-1]), np.uint32)
+    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
+    codes = codes.astype(np.int64) & 8191
+    shapes = [np.array(lv.shape, np.int64) for lv in scene.octree.levels]
+    oct_base = lay.base_of("octree") + lay.octree_levels
+    opc, nrm, shd = lay.base_of("opacity"), lay.base_of("normal"), lay.base_of("shading")
+    coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
+    ev_start = np.concatenate([[0], np.cumsum(n_ev)]).astype(np.int64)
+    cell = ev["cell"].astype(np.int64)
+    for e0 in range(0, len(lvl), chunk):
+        e1 = min(len(lvl), e0 + chunk)
+        ne = n_ev[e0:e1]
+        e = np.repeat(np.arange(e0, e1), ne)  # event of each address slot
+        r = np.arange(len(e)) - np.repeat(ev_start[e0:e1] - ev_start[e0], ne)  # slot within the event
+        a = np.empty(len(e), np.int64)
+        no = n_oct[e]
+        is_oct = r < no
+        if octree and is_oct.any():
+            eo = e[is_oct]
+            L = top - r[is_oct]
+            sh = np.stack(shapes)[L]  # (n, 3) level shapes (lx, ly, lz)
+            x, y, z = (cell[eo, ax] >> L for ax in range(3))
+            lin = (z * sh[:, 1] + y) * sh[:, 0] + x
+            a[is_oct] = oct_base[L] + (lin >> 3)
+        vs = ~is_oct
+        if vs.any():
+            ev_s = e[vs]
+            q = r[vs] - no[vs]
+            corner, which = q // 3, q % 3
+            vox = (cell[ev_s, 2] * my + cell[ev_s, 1]) * mx + cell[ev_s, 0] + coff[corner]
+            a[vs] = np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox]))
+        out[ev_start[e0]:ev_start[e1]] = a
+    return out, offsets
+
+
+def trace_frame(scene, camera, options=None, pixel_mask=None, counters=None, check: bool = True) -> AccessTrace:
+    """The access trace of one frame's rays (see the module docstring).
+
+    ``pixel_mask`` bool (h, w): the pixels the frame traced (an adaptive frame's
+    ``trace.traced``; default: all).  ``counters`` (h, w, 4) int: the kernel's per-pixel
+    counters for those rays; when not given they are measured with one kernel call
+    (:func:`volren.render.trace_pixels`).  ``check``: raise ``RuntimeError`` unless the
+    replay's sample, visit and leap counts equal the counters on every ray.
+    """
+    from .render import RenderOptions, trace_pixels
+
+    options = options or RenderOptions()
+    w, h = camera.width, camera.height
+    if counters is None:
+        counters = trace_pixels(scene, camera, options, pixel_mask)["counters"]
+    counters = np.asarray(counters).reshape(h * w, -1)
+    pixels = tile_order(w, h, int(options.tile))
+    if pixel_mask is not None:
+        pixels = pixels[np.asarray(pixel_mask, bool).reshape(-1)[pixels]]
+    c = counters[pixels]
+    ev = replay(scene, camera, options, pixels, early=(c[:, 3] > 0, c[:, 0]))
+    lay = layout(scene, w, h)
+    addr, offsets = _addresses(scene, lay, ev)
+    bpp = 3 if scene.coloured else 1
+    tr = AccessTrace(lay, addr, offsets, pixels.astype(np.int32),
+                     (lay.base_of("image") + bpp * pixels).astype(np.uint32),
+                     ev["samples"], ev["cells_visited"], ev["cells_skipped"])
+    if check:
+        bad = tr.mismatches(counters.reshape(h, w, -1))
+        if bad["any"]:
+            raise RuntimeError(f"the access replay differs from the kernel's counters on {bad['any']} of "
+                               f"{bad['rays']} rays ({bad})")
+    return tr
+
+
+def save_work(path, frame, scene, camera, options=None, accesses: bool = False) -> AccessTrace | None:
+    """Write ``frame``'s work record for dashsim: its AdaptiveTrace (adaptive frames) or its
+    TileWork, with the access trace's ``acc_*`` arrays when ``accesses`` (atomic).
+
+    Returns the access trace (None without ``accesses``).
+    """
+    record = frame.trace if frame.trace is not None else frame.work
+    tr = None
+    if accesses:
+        mask = frame.trace.traced if frame.trace is not None else None
+        tr = trace_frame(scene, camera, options, pixel_mask=mask, counters=frame.counters)
+    record.save(path, extra=tr.arrays() if tr is not None else None)
+    return tr
