@@ -20,13 +20,14 @@ the renderer's ``AdaptiveTrace`` record and the rule it was rendered with:
     >>> r.adaptive.wait_entries.sum(), r.adaptive.shared_corners, r.adaptive.pixel_owner
 """
 
-from .adaptive import AdaptiveResult, AdaptiveRule, AdaptiveWork, load_work
+from .adaptive_work import AdaptiveRule, AdaptiveWork, load_work
 from .costs import Costs, default_costs, fit, fit_tilework, paper_cases, paper_target_cycles
 from .engine import Barrier, Environment, Event, Lock
 from .experiment import PAPER_P, Sweep, sweep
 from .frame import sequential_cycles, simulate
 from .machine import Machine, check_processors
 from .memory import NoStall
+from .protocol import AdaptiveResult
 from .partition import SCHEMES, block_grid, blocks, get_scheme, interleaved, split
 from .results import FrameResult, shared_corners
 from .work import FrameWork, synthetic_head

@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 
 from . import costs as _costs
-from .adaptive import COMPARES, load_work
+from .adaptive_work import COMPARES, load_work
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
 from .frame import simulate
 from .work import FrameWork, synthetic_head

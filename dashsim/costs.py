@@ -15,7 +15,7 @@ Contract
 
 A tile costs ``ray * rays + sample * samples + cell * cells_visited`` rounded to an
 integer, plus the tile's directly charged ``FrameWork.cycles``.  In the adaptive protocol
-(:mod:`dashsim.adaptive`) the same formula is applied to each ray on its own and rounded
+(:mod:`dashsim.protocol`) the same formula is applied to each ray on its own and rounded
 per ray (:meth:`Costs.ray_cycles`), so a pixel becomes traced when its own ray is done.  These are *compute* cycles
 only (CPU busy time at an assumed CPI folded into the coefficients); memory stall is
 the memory model's (:mod:`dashsim.memory`), never part of this fit.
@@ -41,27 +41,15 @@ traversal is folded into ``ray``.  :func:`fit` re-runs with any coefficients fre
 
 Counts: the default fit uses the C reference's counts for the head at 423 x 423
 (DESIGN.md 3.1), the geometry this project renders, so the cost model is consistent with
-the TileWork the renderer produces; the fit on the paper's own Table 1 counts is reported
-next to it (:func:`report`).  Results (cycles; residual = predicted / target - 1):
+the TileWork the renderer produces; :func:`report` (``dashsim fit``) prints it next to the
+fit on the paper's own Table 1 counts, with each case's residual (predicted / target - 1:
+zero on the head by construction, two equations and two unknowns; headsmall predicted),
+and the check below.  The figures are in ``bench/README.md``.
 
-=========================  ======  =======  ==============  ==============
-counts                      ray     sample   headsmall non   headsmall ad
-=========================  ======  =======  ==============  ==============
-C reference (default)       1402     666      +3.5%           (no counts)
-paper Table 1               473      1059     -8.5%           +9.8%
-=========================  ======  =======  ==============  ==============
-
-Head residuals are zero by construction (two equations, two unknowns).  Sensitivity to the
-``pixel`` prior (C-reference counts): 0 -> (1253, 703), 200 -> (1750, 581).
-
-Per-sample check: the paper counts ~320 instructions per interpolated sample.  At the
-assumed CPI of 1 (the R3000 issues one instruction per cycle) that would be 320 cycles;
-the fit gives 666 (2.1 cycles per instruction; 3.3 with the paper's counts).  A CPI near 2
-is plausible for this FP-heavy loop on the R3000/R3010 (FP multiply 4-5 cycles, add 2,
-load and branch delay slots), and the sample coefficient also absorbs per-step octree
-work.  Forcing ``sample`` = 320 and fitting ``ray`` and ``pixel`` instead fits the head
-exactly but mispredicts headsmall by +25% (C reference) / +31% (paper): the data favour
-the higher CPI.
+Per-sample check: the paper counts ~320 instructions per interpolated sample; at the
+assumed CPI of 1 (the R3000 issues one instruction per cycle) that is 320 cycles.  The
+report prints the fitted ``sample`` against it, and a fit with ``sample`` forced to 320
+(``ray`` and ``pixel`` free) to show how well the data allow that.
 """
 
 from __future__ import annotations

@@ -16,9 +16,9 @@ a :class:`Barrier`
     arrive and wait; when the last of ``parties`` arrives, all continue together at
     ``now + release_delay``.
 an :class:`Event`
-    wait until :meth:`Event.succeed` is called (at once if it already was).  This is the
-    primitive that busy waiting on a pixel state will use: a spinning processor is an
-    Event waiter whose waiting time the caller charges as synchronization.
+    wait until :meth:`Event.succeed` is called (at once if it already was).  The
+    corner-pixel protocol's busy waiting on a pixel state uses it: a spinning processor is
+    an Event waiter whose waiting time the protocol charges as synchronization.
 
 Ordering: the queue of pending resumptions is a heap of ``(time, priority, seq, process)``.
 Hand-overs (a lock grant, a barrier or event release) are ``URGENT`` (0), timeouts are

@@ -6,7 +6,7 @@ Contract
 combination (with a tqdm progress bar) and always includes P = 1 for each (frame,
 scheme), so every result has its speedup over one DASH processor as well as over the
 SGI baseline.  ``works`` is one frame or a ``{name: frame}`` dict (anything
-``FrameWork.load`` takes, or an :class:`dashsim.adaptive.AdaptiveWork`: adaptive frames
+``FrameWork.load`` takes, or an :class:`dashsim.adaptive_work.AdaptiveWork`: adaptive frames
 replay the corner-pixel protocol).  A scheme may carry a tile size as ``"name:tile"`` (e.g.
 ``"static-interleaved:4"``, Table 2's 4 x 4), which must be a multiple of the record's.
 
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .adaptive import AdaptiveWork, load_work
+from .adaptive_work import AdaptiveWork, load_work
 from .frame import simulate
 from .partition import ALIASES, SCHEMES
 from .work import FrameWork

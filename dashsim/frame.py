@@ -24,11 +24,12 @@ Each barrier costs the arrival latency to cluster 0 plus the release latency
 (``Machine.barrier_arrive``/``barrier_release``).  Per processor the four categories sum
 to the frame time exactly: every cycle from 0 to the frame's end is charged to one.
 
-Tracers: a tracer turns one tile into engine commands (``run_tile``) and has a hook that
+Tracers: a tracer turns one tile into engine commands (``run_tile``, ending with the
+frame's common end-of-tile bookkeeping, :meth:`Frame.tile_done`) and has a hook that
 runs once the scheme finds all task queues empty (``after_queues``).
 :class:`NonadaptiveTracer` charges each tile its cost-model cycles.  When ``work`` is a
-:class:`dashsim.adaptive.AdaptiveWork` (an adaptive frame's ``AdaptiveTrace``), the tracer
-is :class:`dashsim.adaptive.CornerProtocol`: the paper's six steps with per-pixel states
+:class:`dashsim.adaptive_work.AdaptiveWork` (an adaptive frame's ``AdaptiveTrace``), the tracer
+is :class:`dashsim.protocol.CornerProtocol`: the paper's six steps with per-pixel states
 in logical time, local wait queues drained in ``after_queues`` with busy waiting (charged
 as synchronization), each ray charged on its own; the result has
 ``adaptive_protocol = True`` and ``FrameResult.adaptive`` (wait-queue entries, busy
@@ -37,8 +38,9 @@ with ``pixels_interpolated`` but no regions (e.g. ``synthetic_head(adaptive_rays
 still runs phases 1-5 with each tile's summed cost and no corner dependencies
 (``adaptive_protocol`` False).
 
-``sequential_cycles`` is the paper's baseline: the same work in one sequential program on
-the SGI 4D/320 (no locks, no barriers, memory model queried with that machine).
+``sequential_cycles`` is the paper's baseline, for either kind of frame: the same work in
+one sequential program on the SGI 4D/320 (no locks, no barriers, memory model queried with
+that machine).
 """
 
 from __future__ import annotations
@@ -47,13 +49,14 @@ import time as _time
 
 import numpy as np
 
-from . import adaptive as _adaptive
+from .adaptive_work import AdaptiveWork
 from .costs import Costs, default_costs
 from .engine import Barrier, Environment
 from .machine import Machine, check_processors
 from .memory import NoStall
-from .partition import BUSY, IDLE, STALL, SYNC, get_scheme, initial_owner, split
-from .results import FrameResult
+from .partition import get_scheme, initial_owner, split
+from .protocol import CornerProtocol
+from .results import BUSY, IDLE, STALL, SYNC, FrameResult
 from .work import FrameWork
 
 
@@ -79,23 +82,13 @@ class NonadaptiveTracer:
 
     def run_tile(self, proc, t):
         f = self.frame
-        env = f.env
         c = f.tile_cost[t]
         s = f.tile_stall(proc.id, t)
-        t0 = env.now
-        log = f.log
-        if log is not None:
-            log.append((t0, proc.id, "start", t))
+        t0 = f.tile_start(proc, t)
         yield c + s
-        if log is not None:
-            log.append((env.now, proc.id, "end", t))
         proc.busy += c
         proc.stall += s
-        proc.tiles += 1
-        f.owner[t] = proc.id
-        f.visits[t] += 1
-        f.start[t] = t0
-        f.end[t] = env.now
+        f.tile_done(proc, t, t0)
         if proc.segs is not None:
             proc.segs.append((t0, t0 + c, BUSY, t))
             if s:
@@ -142,6 +135,25 @@ class Frame:
         self.interpolate = npix > 0 or getattr(self.tracer, "adaptive", False)
         self.run_tile = self.tracer.run_tile
         scheme.setup(self, grid)
+
+    # -- the bookkeeping of every tile, whatever the tracer ----------------------------
+    def tile_start(self, proc, t) -> int:
+        """Log the start of tile t; returns the start time."""
+        t0 = self.env.now
+        if self.log is not None:
+            self.log.append((t0, proc.id, "start", t))
+        return t0
+
+    def tile_done(self, proc, t, t0) -> None:
+        """Log the end of tile t (started at t0) and record its owner, visits, start and end."""
+        now = self.env.now
+        if self.log is not None:
+            self.log.append((now, proc.id, "end", t))
+        proc.tiles += 1
+        self.owner[t] = proc.id
+        self.visits[t] += 1
+        self.start[t] = t0
+        self.end[t] = now
 
     # -- pieces of the processor process -------------------------------------------
     def _compute(self, proc, share, phase):
@@ -213,7 +225,7 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
     """Simulate one frame of ``work`` on P DASH processors under ``scheme``.
 
     ``work``: a FrameWork, a TileWork-like object or a TileWork ``.npz`` path (nonadaptive
-    scheduling of per-tile costs), or a :class:`dashsim.adaptive.AdaptiveWork` (the
+    scheduling of per-tile costs), or a :class:`dashsim.adaptive_work.AdaptiveWork` (the
     corner-pixel protocol; make one with ``AdaptiveWork.load(trace, threshold, compare)``).
     ``tile`` reschedules with larger tiles (a multiple of the record's; for an adaptive
     frame, any multiple of ``wmax``).  ``costs`` defaults to the fitted
@@ -229,11 +241,11 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
     elif machine.P != P:
         raise ValueError(f"machine has P={machine.P}, simulate was asked for P={P}")
     sch = get_scheme(scheme)
-    if isinstance(work, _adaptive.AdaptiveWork):
+    if isinstance(work, AdaptiveWork):
         aw = work.at_tile(tile)
         fw = aw.framework()
-        tracer = lambda frame: _adaptive.CornerProtocol(frame, aw)  # noqa: E731
-        baseline = lambda: _adaptive.sequential_cycles(aw, costs, memory, Machine.sgi_4d320())  # noqa: E731
+        tracer = lambda frame: CornerProtocol(frame, aw)  # noqa: E731
+        baseline = lambda: sequential_cycles(aw, costs, memory)  # noqa: E731
     else:
         fw = FrameWork.load(work).at_tile(tile)
         tracer = NonadaptiveTracer
@@ -243,7 +255,7 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
     frame_cycles = f.run()
     wall = _time.perf_counter() - wall
     grid = fw.grid
-    adaptive = f.tracer.result() if isinstance(f.tracer, _adaptive.CornerProtocol) else None
+    adaptive = f.tracer.result() if isinstance(f.tracer, CornerProtocol) else None
 
     def per_proc(attr):
         return np.array([getattr(pr, attr) for pr in f.procs], np.int64)
@@ -269,21 +281,27 @@ def sequential_cycles(work, costs: Costs | None = None, memory=None,
                       machine: Machine | None = None) -> int:
     """The paper's baseline: one SGI 4D/320 processor, sequential (no locks, no barriers).
 
-    Shading table, every tile in scan-line order, then interpolation, each with the
-    memory model's stall for that machine (zero with :class:`NoStall`).
+    ``work``: anything :func:`simulate` takes.  Shading table, every tile in scan-line
+    order (an adaptive frame: every traced ray once, each charged on its own), then
+    interpolation, each with the memory model's stall for that machine (zero with
+    :class:`NoStall`).
     """
-    work = FrameWork.load(work)
     costs = default_costs() if costs is None else costs
     memory = NoStall() if memory is None else memory
     machine = Machine.sgi_4d320() if machine is None else machine
-    memory.start_frame(machine, work)
-    total = int(round(work.shading_entries * costs.entry))
-    total += memory.phase_stall(0, "shade", work.shading_entries)
-    cost = costs.tile_cycles(work).ravel()
-    total += int(cost.sum())
+    if isinstance(work, AdaptiveWork):
+        fw = work.framework()
+        compute = int(work.ray_cycles(costs).sum())
+    else:
+        fw = FrameWork.load(work)
+        compute = int(costs.tile_cycles(fw).sum())
+    memory.start_frame(machine, fw)
+    total = int(round(fw.shading_entries * costs.entry))
+    total += memory.phase_stall(0, "shade", fw.shading_entries)
+    total += compute
     stall = memory.tile_stall
-    total += sum(stall(0, t) for t in range(work.ntiles))
-    npix = int(work.count("pixels_interpolated").sum())
+    total += sum(stall(0, t) for t in range(fw.ntiles))
+    npix = int(fw.count("pixels_interpolated").sum())
     if npix:
         total += int(round(npix * costs.pixel)) + memory.phase_stall(0, "interp", npix)
     return total

@@ -54,10 +54,7 @@ from collections import deque
 import numpy as np
 
 from .machine import check_processors
-
-# Time categories (indices into per-processor accounting and timeline segments).
-BUSY, STALL, SYNC, IDLE = 0, 1, 2, 3
-CATEGORY_NAMES = ("busy", "stall", "sync", "idle")
+from .results import SYNC
 
 
 # -- layouts --------------------------------------------------------------------------------
@@ -177,9 +174,6 @@ class _Queued(Scheme):
 
     def assignment(self):
         return self._lists
-
-    def all_empty(self) -> bool:
-        return not any(self.queues)
 
     def _take(self, ctx, proc, q):
         """One locked access to queue q; returns its front tile, or -1 if it is empty."""

@@ -4,8 +4,8 @@ Contract
 --------
 :class:`FrameResult` holds plain NumPy arrays (no references to the live simulation):
 
-* per processor, shape (P,) int64 cycles: ``busy`` (compute, the cost model), ``stall``
-  (memory model; zero until it exists), ``sync`` (lock access and waiting, mid-frame
+* per processor, shape (P,) int64 cycles, the time categories (:data:`CATEGORY_NAMES`):
+  ``busy`` (compute, the cost model), ``stall`` (the memory model), ``sync`` (lock access and waiting, mid-frame
   barriers, busy waits) and ``idle`` (waiting at the frame-end barrier: the load
   imbalance).  For every processor ``busy + stall + sync + idle == frame_cycles``.  The
   paper's Table 3 "idle synchronization" is ``sync + idle``.  ``lock_wait`` is the part
@@ -15,7 +15,7 @@ Contract
   Figure 1), ``initial_owner`` (the scheme's assignment; -1 for the central queue),
   ``visits`` (times traced: 1 everywhere), ``tile_start``/``tile_end`` cycles.
 * adaptive frames replayed with the corner-pixel protocol (``adaptive_protocol`` True):
-  ``adaptive`` is a :class:`dashsim.adaptive.AdaptiveResult` -- per processor the
+  ``adaptive`` is a :class:`dashsim.protocol.AdaptiveResult` -- per processor the
   wait-queue entries, busy waits and busy-wait cycles (part of ``sync``), early splits,
   rays; per pixel the processor that traced it and the traced pixels' colours; and
   ``shared_corners``, the corner pixels one processor traced and another used.
@@ -35,8 +35,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .partition import BUSY, CATEGORY_NAMES, IDLE, STALL, SYNC
-
+# Time categories: indices into per-processor accounting and timeline segments, and their
+# names (FrameResult's per-processor arrays).  Every cycle of a processor's frame is in
+# exactly one: busy (compute, the cost model), stall (the memory model), sync (locks,
+# mid-frame barriers, busy waits), idle (waiting at the frame-end barrier).
+BUSY, STALL, SYNC, IDLE = 0, 1, 2, 3
+CATEGORY_NAMES = ("busy", "stall", "sync", "idle")
 CATEGORY_COLORS = {BUSY: "tab:green", STALL: "tab:red", SYNC: "tab:orange", IDLE: "lightgrey"}
 
 
@@ -67,8 +71,8 @@ class FrameResult:
     baseline_cycles: int
     events: int
     wall_s: float
-    adaptive_protocol: bool = False  # True when the corner-pixel protocol ran (dashsim.adaptive)
-    adaptive: object = None  # dashsim.adaptive.AdaptiveResult of an adaptive frame
+    adaptive_protocol: bool = False  # True when the corner-pixel protocol ran (dashsim.protocol)
+    adaptive: object = None  # dashsim.protocol.AdaptiveResult of an adaptive frame
     segments: list | None = None
     log: list | None = None
     extra: dict = field(default_factory=dict)

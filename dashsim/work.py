@@ -5,8 +5,8 @@ renderer's ``volren/tilework.py`` defines the counters).  It is built from
 
 * any object with TileWork's attributes (duck typing: ``tile``, ``image_shape``, the six
   counters, ``shading_entries``, optional ``extra`` dict) -- :meth:`FrameWork.from_tilework`;
-* the ``.npz`` that ``TileWork.save`` writes (keys ``tile``, ``image_shape``,
-  ``shading_entries``, the counters, ``extra_*``) -- :meth:`FrameWork.load`;
+* the ``.npz`` that ``TileWork.save`` writes (its keys: :mod:`dashsim.schema`) --
+  :meth:`FrameWork.load`;
 * synthetic data: per-tile cycles (:meth:`FrameWork.from_cycles`), per-pixel counts
   (:meth:`FrameWork.from_pixels`), or a head-like frame (:func:`synthetic_head`).
 
@@ -27,9 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-COUNTERS = ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")
-# Further counters the adaptive renderer will add (as attributes or in ``extra``).
-OPTIONAL = ("rays_traced", "pixels_interpolated")
+from .schema import COUNTERS, OPTIONAL  # the record's keys (dashsim.schema)
 
 
 def tile_grid(image_shape, tile) -> tuple[int, int]:
@@ -87,8 +85,9 @@ class FrameWork:
     def rays(self) -> np.ndarray:
         """Rays traced per tile: ``rays_traced`` where the record has it, else ``rays_cast``.
 
-        (TileWork's ``rays_cast`` is every traced ray; an adaptive record may add
-        ``rays_traced`` -- issue 3 -- and then that is what a ray costs.)
+        (volren's TileWork has both: ``rays_cast`` counts every pixel, ``rays_traced`` the
+        rays an adaptive frame actually traced, which is what a ray costs; synthetic frames
+        may have only ``rays_cast``.)
         """
         a = self.counts.get("rays_traced")
         return self.count("rays_cast") if a is None else a

@@ -1,0 +1,383 @@
+"""Adaptive image sampling across processors: the paper's corner-pixel protocol (section 2).
+
+Its input is an :class:`dashsim.adaptive_work.AdaptiveWork` (an adaptive frame's record and rule).
+
+The protocol (:class:`CornerProtocol`, the frame's tracer), per processor, in logical time
+------------------------------------------------------------------------------------------
+Pixel states ``UNTRACED -> IN_PROGRESS -> TRACED``: a pixel is in progress from the cycle a
+processor starts its ray until the ray's cycles have elapsed, then traced.  For each
+top-level region of a tile, in scan-line order, depth first (children in the order
+top-left, top-right, bottom-left, bottom-right):
+
+1. trace, one ray after the other, the corners that are neither traced nor in progress
+   (the state is checked when the ray would start, so a corner another processor claimed
+   meanwhile is skipped);
+2. measure the colour difference of the corners that are traced (those in progress on
+   other processors are left out; a region with fewer than 2 known corners measures 0);
+3. if the rule says split, recurse into the children (steps 1-4 for each);
+4. otherwise, if some corners are in progress elsewhere, append the region to this
+   processor's FIFO wait queue (``wait_entries``); else the region is done (no split).
+5. Once the scheme finds all task queues empty (``after_queues``; for static schemes:
+   the processor's own tiles are done), take regions from the wait queue in order and
+6. do steps 2-4 again, but instead of deferring, **busy wait** until every corner is
+   traced, then decide with all of them.  Children of a region split here go through
+   steps 1-4 and may enter the wait queue again, which is drained until empty.
+
+Why this gives the serial decisions: the difference over a subset of the corners never
+exceeds the difference over all of them, so a split decided early (``early_splits``) is
+a split serially too; a region that does not split early is decided either with all its
+corners (none in progress) or, deferred, after busy waiting for all of them.  Which
+regions are examined then follows by induction from the top level, and the traced set is
+the union of their corners, each traced once (the state check in step 1).  Side-1
+regions decide nothing, so they never wait.  The protocol cannot deadlock: a pixel in
+progress belongs to a ray that is running and needs nothing from anyone.
+
+Costs, charged per processor
+----------------------------
+* a ray: ``rint(ray + sample * samples + cell * cells_visited)`` cycles of its own work
+  (:meth:`dashsim.costs.Costs.ray_cycles`, the nonadaptive tile cost applied per ray),
+  **busy**; the region tests themselves cost nothing extra (the fit folds them into
+  ``ray``);
+* a tile's memory stall (``memory.tile_stall``) once, at the end of ``run_tile``;
+* busy waiting on a pixel: from the start of the wait until the pixel is traced, plus the
+  latency for the spinning processor to see the new value (``Machine.latency`` from its
+  cluster to the tracer's: 30 cycles within a cluster, 100 across), **synchronization**;
+* reading a corner another processor traced without waiting: a coherence miss, which is
+  the memory model's business (zero under :class:`dashsim.memory.NoStall`).
+
+The sequential baseline (:func:`dashsim.frame.sequential_cycles`) is the same work on one SGI 4D/320
+processor: shading table, every traced ray once, every tile's stall, interpolation.
+
+Results (:class:`AdaptiveResult`, ``FrameResult.adaptive``): per processor the wait-queue
+entries, busy waits and their cycles, early splits, rays and regions; per pixel which
+processor traced it (``pixel_owner``, -1 untraced) and how often (``trace_count``); the
+traced pixels' colours (``colour``: rebuild the image with ``volren.adaptive.fill``); the
+recomputed decisions in the record's region order; ``shared_corners``: pixels traced by
+one processor and used in a region decision (side > 1) of another -- the pixels the
+protocol communicates (few under task-queue blocks, many under interleaved and central
+schemes, the paper's argument).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .adaptive_work import AdaptiveRule, AdaptiveWork
+from .engine import Event
+from .results import BUSY, STALL, SYNC
+
+UNTRACED, IN_PROGRESS, TRACED = 0, 1, 2
+
+
+# -- the protocol -------------------------------------------------------------------------
+class CornerProtocol:
+    """The frame's tracer in adaptive mode: the six steps (see the module docstring)."""
+
+    adaptive = True  # the frame keeps its trace barrier even with nothing to interpolate
+
+    def __init__(self, frame, work: AdaptiveWork):
+        self.frame = frame
+        self.work = work
+        m = frame.machine
+        P = m.P
+        w, h = work.width, work.height
+        self.w, self.h, self.n = w, h, w * h
+        self.state = bytearray(self.n)
+        self.tracer_of = [-1] * self.n
+        self.count = [0] * self.n
+        self.values = work.pixel_values
+        self.cycles = work.ray_cycles(frame.costs).ravel().tolist()
+        self.tiles = work.tile_regions()
+        self.rule = work.rule
+        self.always = work.rule.threshold <= 0
+        self.gt = work.rule.compare == ">"
+        self.thr = work.rule.threshold
+        self.waitq = [deque() for _ in range(P)]
+        self.wait_entries = [0] * P
+        self.busy_waits = [0] * P
+        self.busy_wait_cycles = [0] * P
+        self.early_splits = [0] * P
+        self.rays = [0] * P
+        self.regions = [0] * P
+        self.decisions = {}  # region key -> (split, processor, deferred)
+        self.events = {}  # pixel -> Event, made when a processor first spins on it
+        self.lat = [[m.latency(p, c) for c in range(m.clusters)] for p in range(P)]
+        self.cluster = [m.cluster_of(p) for p in range(P)]
+        tx = work.grid[1]
+        T = work.tile
+        self.tile_of = lambda x, y: (y // T) * tx + x // T
+
+    # -- geometry ------------------------------------------------------------------------
+    def corners(self, b, x, y):
+        w, h = self.w, self.h
+        x1, y1 = x + b, y + b
+        c = [y * w + x]
+        if x1 < w:
+            c.append(y * w + x1)
+        if y1 < h:
+            c.append(y1 * w + x)
+            if x1 < w:
+                c.append(y1 * w + x1)
+        return c
+
+    def children(self, b, x, y):
+        """The 4 half-size regions that start inside the image, in stack (reversed) order."""
+        hb = b // 2
+        w, h = self.w, self.h
+        out = []
+        for cx, cy in ((x + hb, y + hb), (x, y + hb), (x + hb, y), (x, y)):
+            if cx < w and cy < h:
+                out.append((hb, cx, cy))
+        return out
+
+    def _decide(self, cs):
+        """(split, corners not yet traced) from the corners traced now."""
+        state, V = self.state, self.values
+        vals, pending = [], []
+        for c in cs:
+            if state[c] == TRACED:
+                vals.append(V[c])
+            else:
+                pending.append(c)
+        if self.always:
+            return True, pending
+        if len(vals) < 2:
+            d = 0.0
+        else:
+            r, g, b = zip(*vals)
+            d = max(max(r) - min(r), max(g) - min(g), max(b) - min(b))
+        return (d > self.thr if self.gt else d >= self.thr), pending
+
+    def _record(self, proc, reg, split, deferred, early):
+        b, x, y = reg
+        key = b * self.n + y * self.w + x
+        if key in self.decisions:
+            raise RuntimeError(f"region {reg} examined twice")
+        self.decisions[key] = (split, proc.id, deferred)
+        self.regions[proc.id] += 1
+        if early:
+            self.early_splits[proc.id] += 1
+        log = self.frame.log
+        if log is not None and b > 1:
+            log.append((self.frame.env.now, proc.id, "split" if split else "keep", reg))
+
+    # -- pieces of a processor's work -----------------------------------------------------
+    def _ray(self, proc, c, tile):
+        """Trace pixel c: in progress now, traced when its cycles have elapsed (busy)."""
+        p = proc.id
+        cyc = self.cycles[c]
+        if self.values[c] is None:
+            raise RuntimeError(f"pixel ({c % self.w}, {c // self.w}) must be traced but the record "
+                               "has no colour for it")
+        self.state[c] = IN_PROGRESS
+        self.tracer_of[c] = p
+        self.count[c] += 1
+        env = self.frame.env
+        t0 = env.now
+        log = self.frame.log
+        if log is not None:
+            log.append((t0, p, "ray", (c % self.w, c // self.w)))
+        yield cyc
+        self.state[c] = TRACED
+        ev = self.events.pop(c, None)
+        if ev is not None:
+            ev.succeed()
+        proc.busy += cyc
+        self.rays[p] += 1
+        if proc.segs is not None:
+            proc.segs.append((t0, t0 + cyc, BUSY, tile))
+        if log is not None:
+            log.append((env.now, p, "traced", (c % self.w, c // self.w)))
+
+    def _spin(self, proc, c, tile):
+        """Busy wait until pixel c is traced and its value visible here (synchronization)."""
+        p = proc.id
+        env = self.frame.env
+        t0 = env.now
+        ev = self.events.get(c)
+        if ev is None:
+            ev = self.events[c] = Event(env, f"pixel({c % self.w},{c // self.w})")
+        log = self.frame.log
+        if log is not None:
+            log.append((t0, p, "spin", (c % self.w, c // self.w)))
+        yield ev
+        yield self.lat[p][self.cluster[self.tracer_of[c]]]
+        dt = env.now - t0
+        proc.sync += dt
+        self.busy_waits[p] += 1
+        self.busy_wait_cycles[p] += dt
+        if proc.segs is not None:
+            proc.segs.append((t0, env.now, SYNC, tile))
+        if log is not None:
+            log.append((env.now, p, "seen", (c % self.w, c // self.w)))
+
+    def _work(self, proc, stack, tile):
+        """Steps 1-4 for the regions on ``stack`` (popped from the end), depth first."""
+        state = self.state
+        while stack:
+            reg = stack.pop()
+            b, x, y = reg
+            cs = self.corners(b, x, y)
+            for c in cs:  # step 1 (state checked when each ray would start)
+                if state[c] == UNTRACED:
+                    yield from self._ray(proc, c, tile)
+            if b == 1:
+                self._record(proc, reg, False, False, False)
+                continue
+            split, pending = self._decide(cs)  # step 2
+            if split:  # step 3
+                self._record(proc, reg, True, False, bool(pending))
+                stack.extend(self.children(b, x, y))
+            elif pending:  # step 4: defer
+                self.waitq[proc.id].append(reg)
+                self.wait_entries[proc.id] += 1
+                if self.frame.log is not None:
+                    self.frame.log.append((self.frame.env.now, proc.id, "defer", reg))
+            else:
+                self._record(proc, reg, False, False, False)
+
+    # -- the Tracer interface (dashsim.frame) -------------------------------------------------
+    def run_tile(self, proc, t):
+        f = self.frame
+        env = f.env
+        t0 = f.tile_start(proc, t)
+        yield from self._work(proc, self.tiles[t][::-1], t)
+        s = f.tile_stall(proc.id, t)
+        if s:
+            t1 = env.now
+            yield s
+            proc.stall += s
+            if proc.segs is not None:
+                proc.segs.append((t1, t1 + s, STALL, t))
+        f.tile_done(proc, t, t0)
+
+    def after_queues(self, proc):
+        """Steps 5-6: drain the local wait queue, busy waiting where a decision needs it."""
+        wq = self.waitq[proc.id]
+        log = self.frame.log
+        while wq:
+            reg = wq.popleft()
+            b, x, y = reg
+            tile = self.tile_of(x, y)
+            if log is not None:
+                log.append((self.frame.env.now, proc.id, "resume", reg))
+            cs = self.corners(b, x, y)
+            split, pending = self._decide(cs)
+            early = split and bool(pending)
+            if not split and pending:
+                for c in pending:
+                    if self.state[c] == UNTRACED:  # nobody would ever trace it: a bug
+                        raise RuntimeError(f"region {reg} waits for untraced pixel {c % self.w, c // self.w}")
+                    if self.state[c] != TRACED:
+                        yield from self._spin(proc, c, tile)
+                split, pending = self._decide(cs)
+            self._record(proc, reg, split, True, early)
+            if split:
+                yield from self._work(proc, self.children(b, x, y), tile)
+
+    # -- results -------------------------------------------------------------------------
+    def result(self) -> "AdaptiveResult":
+        work = self.work
+        h, w, n = self.h, self.w, self.n
+        owner = np.array(self.tracer_of, np.int64)
+        count = np.array(self.count, np.int64)
+        traced = owner >= 0
+        R = len(work.region_size)
+        split = np.zeros(R, bool)
+        decider = np.full(R, -1, np.int64)
+        deferred = np.zeros(R, bool)
+        index = work.record_index
+        extra = 0
+        shared = np.zeros(n, bool)
+        uses = 0
+        for key, (sp, p, de) in self.decisions.items():
+            row = index.get(key)
+            if row is None:
+                extra += 1
+            else:
+                split[row], decider[row], deferred[row] = sp, p, de
+            b, rest = divmod(key, n)
+            if b > 1:
+                y, x = divmod(rest, w)
+                for c in self.corners(b, x, y):
+                    if self.tracer_of[c] != p:
+                        shared[c] = True
+                        uses += 1
+        problems = []
+        if extra:
+            problems.append(f"{extra} regions examined that the serial run did not examine")
+        if (decider < 0).any():
+            problems.append(f"{int((decider < 0).sum())} of the serial run's regions never examined")
+        if not np.array_equal(split, work.region_split):
+            problems.append(f"{int((split != work.region_split).sum())} decisions differ from the serial run")
+        if not np.array_equal(traced.reshape(h, w), work.traced):
+            problems.append("traced set differs from the serial run's")
+        if count.max(initial=0) > 1:
+            problems.append(f"{int((count > 1).sum())} pixels traced more than once")
+        colour = np.where(traced.reshape(h, w, 1), work.colour, 0).astype(np.float32)
+        arr = lambda v: np.array(v, np.int64)  # noqa: E731
+        return AdaptiveResult(
+            rule=work.rule, wmax=work.wmax, wait_entries=arr(self.wait_entries),
+            busy_waits=arr(self.busy_waits), busy_wait_cycles=arr(self.busy_wait_cycles),
+            early_splits=arr(self.early_splits), rays=arr(self.rays), regions=arr(self.regions),
+            pixel_owner=owner.reshape(h, w), trace_count=count.reshape(h, w), colour=colour,
+            region_split=split, region_decider=decider, region_deferred=deferred,
+            shared_corners=int(shared.sum()), shared_uses=uses, problems=problems)
+
+
+@dataclass(eq=False)
+class AdaptiveResult:
+    """What the corner-pixel protocol did in one frame; see the module docstring."""
+
+    rule: AdaptiveRule
+    wmax: int
+    wait_entries: np.ndarray  # (P,) regions put into the wait queue
+    busy_waits: np.ndarray  # (P,) pixels busy-waited for
+    busy_wait_cycles: np.ndarray  # (P,) cycles spent busy waiting (part of sync)
+    early_splits: np.ndarray  # (P,) splits decided with some corner still in progress
+    rays: np.ndarray  # (P,) rays traced
+    regions: np.ndarray  # (P,) regions decided
+    pixel_owner: np.ndarray  # (h, w) processor that traced the pixel; -1 untraced
+    trace_count: np.ndarray  # (h, w) times traced (0 or 1)
+    colour: np.ndarray  # (h, w, 4) float32 traced pixels' colours, 0 elsewhere
+    region_split: np.ndarray  # (R,) recomputed decisions, in the record's region order
+    region_decider: np.ndarray  # (R,) processor that decided the region (-1: never examined)
+    region_deferred: np.ndarray  # (R,) decided from the wait queue
+    shared_corners: int  # pixels traced by one processor, used in a decision of another
+    shared_uses: int  # (region, corner) uses of such pixels
+    problems: list = field(default_factory=list)  # differences from the serial run (empty: equal)
+
+    @property
+    def traced(self) -> np.ndarray:
+        """(h, w) bool: pixels the simulated processors traced."""
+        return self.pixel_owner >= 0
+
+    @property
+    def matches_serial(self) -> bool:
+        return not self.problems
+
+    def summary(self) -> dict:
+        return {"rays_traced": int(self.rays.sum()), "wait_queue_entries": int(self.wait_entries.sum()),
+                "busy_waits": int(self.busy_waits.sum()), "busy_wait_cycles": int(self.busy_wait_cycles.sum()),
+                "early_splits": int(self.early_splits.sum()), "shared_corners": self.shared_corners,
+                "shared_corner_uses": self.shared_uses, "regions_deferred": int(self.region_deferred.sum()),
+                "matches_serial": self.matches_serial, "rule": str(self.rule)}
+
+    def plot_pixel_owners(self, ax=None):
+        """Which processor traced each pixel (untraced pixels white)."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(5, 5))
+        cmap = plt.get_cmap("tab20", 20)
+        rgb = np.ones(self.pixel_owner.shape + (4,))
+        t = self.traced
+        rgb[t] = cmap(self.pixel_owner[t] % 20)
+        ax.imshow(rgb, interpolation="nearest")
+        ax.set_title("traced pixels by processor")
+        return ax
+
+
