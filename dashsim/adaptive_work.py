@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .accesses import AccessTrace
 from .schema import DEFAULT_SHADING_ENTRIES, RULE_KEYS, TRACE_KEYS
 from .work import FrameWork, tile_grid
 
@@ -113,6 +114,7 @@ class AdaptiveWork:
     record_tile: int = 0
     shading_entries: int = DEFAULT_SHADING_ENTRIES
     name: str = ""
+    accesses: object = None  # dashsim.accesses.AccessTrace of the traced rays, if the record has one
 
     def __post_init__(self):
         wmax, tile = int(self.wmax), int(self.tile)
@@ -174,6 +176,7 @@ class AdaptiveWork:
                     raise ValueError(f"{path}: not an AdaptiveTrace .npz, missing keys {missing}")
                 d = {k: z[k] for k in TRACE_KEYS}
                 stored = {k: z[k] for k in RULE_KEYS if k in z.files}
+                acc = AccessTrace.from_arrays(z) if "acc_addresses" in z.files else None
             name = path.stem if name is None else name
         else:
             missing = [k for k in TRACE_KEYS if not hasattr(src, k)]
@@ -181,6 +184,7 @@ class AdaptiveWork:
                 raise TypeError(f"{type(src).__name__} is not an AdaptiveTrace-like record: no {missing}")
             d = {k: getattr(src, k) for k in TRACE_KEYS}
             stored = {k: getattr(src, k) for k in RULE_KEYS if hasattr(src, k)}
+            acc = AccessTrace.load(getattr(src, "accesses", None))
         if str(stored.get("metric", "maxdiff")) != "maxdiff":
             raise ValueError(f"the trace was decided by {stored['metric']}: only the max-difference "
                              "rule is replayed")
@@ -201,7 +205,7 @@ class AdaptiveWork:
                  region_size=d["region_size"], region_xy=d["region_xy"], region_split=d["region_split"],
                  region_parent=d["region_parent"], record_tile=int(d["tile"]),
                  shading_entries=DEFAULT_SHADING_ENTRIES if shading_entries is None else shading_entries,
-                 name=name or "")
+                 name=name or "", accesses=acc)
         if fw is not None:
             aw._check_tilework(fw)
         if verify:
@@ -279,8 +283,9 @@ class AdaptiveWork:
         counts = {"rays_cast": np.ones_like(t), "rays_traced": t, "pixels_interpolated": 1 - t,
                   "samples": self.samples, "cells_visited": self.cells_visited,
                   "cells_skipped": self.cells_skipped}
-        return FrameWork.from_pixels(counts, tile=self.tile, shading_entries=self.shading_entries,
-                                     name=self.name)
+        fw = FrameWork.from_pixels(counts, tile=self.tile, shading_entries=self.shading_entries,
+                                   name=self.name)
+        return replace(fw, accesses=self.accesses)
 
     def tile_regions(self) -> list:
         """Per tile (scan-line order), its top-level regions ``(wmax, x, y)`` in scan-line order."""

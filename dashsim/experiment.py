@@ -150,7 +150,8 @@ def sweep(works, P=PAPER_P, schemes=SCHEME_ORDER, *, costs=None, memory=None,
         elif isinstance(fw, AdaptiveWork):
             frames[name] = fw.renamed(name)
         else:
-            frames[name] = FrameWork(fw.tile, fw.image_shape, fw.counts, fw.shading_entries, fw.cycles, name)
+            frames[name] = FrameWork(fw.tile, fw.image_shape, fw.counts, fw.shading_entries, fw.cycles, name,
+                                     fw.accesses)
     specs = [parse_scheme(s) for s in schemes]
     asked = {int(p) for p in P}
     Ps = sorted(asked | {1})  # P = 1 always runs: it is every speedup_p1's reference

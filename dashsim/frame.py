@@ -240,20 +240,11 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
         machine = Machine(P)
     elif machine.P != P:
         raise ValueError(f"machine has P={machine.P}, simulate was asked for P={P}")
-    sch = get_scheme(scheme)
-    if isinstance(work, AdaptiveWork):
-        aw = work.at_tile(tile)
-        fw = aw.framework()
-        tracer = lambda frame: CornerProtocol(frame, aw)  # noqa: E731
-        baseline = lambda: sequential_cycles(aw, costs, memory)  # noqa: E731
-    else:
-        fw = FrameWork.load(work).at_tile(tile)
-        tracer = NonadaptiveTracer
-        baseline = lambda: sequential_cycles(fw, costs, memory)  # noqa: E731
     wall = _time.perf_counter()
-    f = Frame(fw, machine, sch, costs, memory, record, log, tracer)
-    frame_cycles = f.run()
+    f, sch, bw = _run(work, machine, scheme, costs, memory, tile, record, log)
+    frame_cycles = f.frame_cycles
     wall = _time.perf_counter() - wall
+    fw = f.work
     grid = fw.grid
     adaptive = f.tracer.result() if isinstance(f.tracer, CornerProtocol) else None
 
@@ -271,37 +262,59 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
         visits=np.array(f.visits, np.int64).reshape(grid),
         tile_start=np.array(f.start, np.int64).reshape(grid),
         tile_end=np.array(f.end, np.int64).reshape(grid),
-        baseline_cycles=baseline(),
+        baseline_cycles=0,
         events=f.env.events, wall_s=wall, adaptive_protocol=adaptive is not None, adaptive=adaptive,
-        segments=[pr.segs for pr in f.procs] if record else None, log=f.log)
+        segments=[pr.segs for pr in f.procs] if record else None, log=f.log, memory=memory.stats())
+    res.baseline_cycles = _baseline(bw, costs, memory.baseline(), tile)
     return res
+
+
+def _run(work, machine: Machine, scheme, costs: Costs, memory, tile, record: bool, log: bool):
+    """Run one frame; returns the finished :class:`Frame`, the scheme and the work as scheduled."""
+    sch = get_scheme(scheme)
+    if isinstance(work, AdaptiveWork):
+        aw = work.at_tile(tile)
+        fw = aw.framework()
+        tracer = lambda frame: CornerProtocol(frame, aw)  # noqa: E731
+        scheduled = aw
+    else:
+        fw = FrameWork.load(work).at_tile(tile)
+        tracer = NonadaptiveTracer
+        scheduled = fw
+    f = Frame(fw, machine, sch, costs, memory, record, log, tracer)
+    f.frame_cycles = f.run()
+    return f, sch, scheduled
+
+
+def _baseline(work, costs: Costs, memory, tile) -> int:
+    """:func:`sequential_cycles` of the frame, remembered by a stateful baseline model
+    (``memory.results``, keyed by the access trace, the costs and the tile) for sweeps."""
+    cache = getattr(memory, "results", None)
+    trace = getattr(work, "accesses", None)
+    if cache is None or trace is None:
+        return sequential_cycles(work, costs, memory)
+    key = (id(trace), costs, tile)
+    got = cache.get(key)
+    if got is None or got[0] is not trace:
+        got = cache[key] = (trace, sequential_cycles(work, costs, memory))
+    return got[1]
 
 
 def sequential_cycles(work, costs: Costs | None = None, memory=None,
                       machine: Machine | None = None) -> int:
     """The paper's baseline: one SGI 4D/320 processor, sequential (no locks, no barriers).
 
-    ``work``: anything :func:`simulate` takes.  Shading table, every tile in scan-line
-    order (an adaptive frame: every traced ray once, each charged on its own), then
-    interpolation, each with the memory model's stall for that machine (zero with
-    :class:`NoStall`).
+    ``work``: anything :func:`simulate` takes.  The frame on one processor of ``machine``
+    (default the SGI 4D/320) taking its tiles in scan-line order: shading table, every
+    tile (an adaptive frame: its corner-pixel regions, every traced ray once, each charged
+    on its own), then interpolation; the result is that processor's compute and memory
+    stall (``memory``'s, zero with :class:`NoStall`), its barrier waits left out.
     """
     costs = default_costs() if costs is None else costs
     memory = NoStall() if memory is None else memory
     machine = Machine.sgi_4d320() if machine is None else machine
-    if isinstance(work, AdaptiveWork):
-        fw = work.framework()
-        compute = int(work.ray_cycles(costs).sum())
-    else:
-        fw = FrameWork.load(work)
-        compute = int(costs.tile_cycles(fw).sum())
-    memory.start_frame(machine, fw)
-    total = int(round(fw.shading_entries * costs.entry))
-    total += memory.phase_stall(0, "shade", fw.shading_entries)
-    total += compute
-    stall = memory.tile_stall
-    total += sum(stall(0, t) for t in range(fw.ntiles))
-    npix = int(fw.count("pixels_interpolated").sum())
-    if npix:
-        total += int(round(npix * costs.pixel)) + memory.phase_stall(0, "interp", npix)
-    return total
+    if machine.P != 1:
+        raise ValueError("the sequential baseline runs on one processor")
+    f, _, _ = _run(work, machine, "static-contiguous", costs, memory, None, False, False)
+    p = f.procs[0]
+    return int(p.busy + p.stall)

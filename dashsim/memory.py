@@ -1,32 +1,82 @@
-"""Memory stall cycles: the hook the memory-model issue fills in.
+"""Memory stall cycles: the hook the frame simulation calls, and DASH's memory model behind it.
 
 Contract
 --------
 A memory model is any object with these methods; the frame simulation calls them in
-logical-time order, so a model may keep per-processor cache state between calls:
+logical-time order, so a model keeps per-processor cache state between calls, and the
+stall of a piece of work is computed when the processor starts it, from the caches as
+they are at that logical time (a tile's or ray's accesses take effect at its start):
 
 ``start_frame(machine, work) -> None``
     once per simulated frame, before any other call.
 ``tile_stall(p, tile) -> int``
     stall cycles of processor ``p`` tracing tile ``tile`` (flat scan-line index), charged
-    as the memory-stall category right after the tile's compute cycles.
+    as the memory-stall category right after the tile's compute cycles.  In adaptive
+    frames rays are charged one by one (``ray_stall``) and this is 0.
+``ray_stall(p, pixel) -> int``
+    adaptive frames: the stall of the ray of ``pixel`` (y * width + x), its reads, pixel
+    write and pixel-state write; charged right after the ray's compute cycles, before the
+    pixel counts as traced.
+``pixel_stall(p, pixels) -> int``
+    adaptive frames: reading the states and values of the corner ``pixels`` (a list) of a
+    region decision.
 ``phase_stall(p, phase, units) -> int``
     stall cycles of processor ``p`` in the shading (``"shade"``, units = table entries)
     or interpolation (``"interp"``, units = pixels) phase.
+``baseline() -> model``
+    a model for the SGI 4D/320 baseline of the same frame, independent of this one's state.
 
-:class:`NoStall` is the only model so far: **every access hits, stall = 0**.  It exists so
-that the frame accounting (busy + stall + synchronization + idle = frame time per
-processor) is already in place; the real model (caches, directory, page placement over
-the clusters, 64-byte lines on the SGI baseline) replaces it without touching the
-scheduler.  Until then the paper's 20-38% memory overhead is simply absent from frame
-times, and the compute fit (:mod:`dashsim.costs`) covers only the CPU share.
+:class:`NoStall` charges nothing (every access hits).  :class:`DashMemory` is DASH's
+hierarchy (:mod:`dashsim.caches`: direct-mapped 64 KB L1 and 256 KB L2 per processor,
+16-byte lines, snooping within a cluster, a directory per cluster memory, the latencies of
+:class:`dashsim.machine.Machine`) over the frame's access trace (:mod:`dashsim.accesses`)
+and page placement (:mod:`dashsim.placement`).  Its modes:
+
+``dash``         caches on, pages interleaved over the clusters in use (the paper's set-up);
+``no-cache``     every access goes to memory (the paper's 23x-speedup experiment; its
+                 baseline is the SGI without caching too);
+``one-cluster``  caches on, every page on cluster 0, with the queueing model below.
+
+What each piece of work accesses, in the layout of the trace's record: a tile, each of its
+rays in the record's order, each ray's reads then its pixel write; an adaptive ray, the
+same and its pixel-state write; a region decision, each corner's state and value; the
+shading phase, processor p writes its run of table entries (the same contiguous runs the
+frame gives it), which invalidates every other copy of those lines (so in the next frame
+every reader misses on them); interpolation, processor p reads the traced pixels in the
+span of its run of untraced pixels and writes those.  The task-queue words and locks are
+in the layout, but their cost stays the scheduler's synchronization charge
+(:mod:`dashsim.partition`); they are not replayed through the caches.
+
+``keep=True`` keeps the caches from one frame to the next (a rotation sequence, Fig. 7;
+the model's own state carries over as long as the machine and the layout stay the same);
+``keep=False`` starts every frame with empty caches (the paper's flushed caches).
+
+Queueing model (``one-cluster``, or ``contention=True``): every L2 miss moves a line
+over its cluster's bus (64 MB/s), and one served outside the cluster also over the home
+cluster's bus and its mesh port (120 MB/s).  A transfer waits as in an M/D/1 queue,
+``rho / (2 (1 - rho))`` service times, ``rho`` the resource's utilisation over the frame
+(capped at 0.95).  :func:`with_queueing` iterates frame simulations until the frame time
+settles.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import caches as C
+from .accesses import AccessTrace
+from .partition import split
+from .placement import page_homes
+
+MODES = ("dash", "no-cache", "one-cluster")
+DASH_CLUSTERS = 12  # clusters built (48 processors); a 64-processor machine has 16
+SMALL_BATCH = 24  # batches this short go through the one-at-a-time model (faster in Python)
+
 
 class NoStall:
-    """Placeholder memory model: zero stall cycles everywhere (see module docstring)."""
+    """Zero stall cycles everywhere (see module docstring)."""
 
     __slots__ = ()
 
@@ -36,8 +86,286 @@ class NoStall:
     def tile_stall(self, p: int, tile: int) -> int:
         return 0
 
+    def ray_stall(self, p: int, pixel: int) -> int:
+        return 0
+
+    def pixel_stall(self, p: int, pixels) -> int:
+        return 0
+
     def phase_stall(self, p: int, phase: str, units: int) -> int:
         return 0
 
+    def baseline(self) -> "NoStall":
+        return self
+
+    def stats(self):
+        return None
+
     def __repr__(self):
         return "NoStall()"
+
+
+@dataclass(eq=False)
+class MemoryStats:
+    """What the memory model counted in one frame.
+
+    ``counts`` name the columns of every count array: reads, where they were served
+    (``l1``, ``l2``, ``cluster`` another cache of the cluster, ``local`` the cluster's
+    memory, ``home`` a remote home cluster, ``remote`` a dirty copy three hops away) and
+    writes (:data:`dashsim.caches.COUNT_NAMES`).  ``per_tile`` int64 (tiles, 8) and
+    ``tile_stall`` (tiles,) the tracing work of each tile (adaptive: its rays and region
+    decisions); ``per_processor`` (P, 8) and ``processor_stall`` (P,) everything, phases
+    included.  ``bus_lines`` / ``mesh_lines`` (clusters,) line transfers over each
+    cluster's bus and mesh port; ``bus_wait`` / ``mesh_wait`` the queueing waits applied.
+    """
+
+    mode: str
+    line_bytes: int
+    page_bytes: int
+    counts: tuple
+    per_tile: np.ndarray
+    tile_stall: np.ndarray
+    per_processor: np.ndarray
+    processor_stall: np.ndarray
+    cluster_of: np.ndarray
+    bus_lines: np.ndarray
+    mesh_lines: np.ndarray
+    bus_wait: np.ndarray
+    mesh_wait: np.ndarray
+
+    def total(self, name: str) -> int:
+        return int(self.per_processor[:, self.counts.index(name)].sum())
+
+    def levels(self) -> dict:
+        """Reads and misses at each level, summed over processors (JSON-ready)."""
+        t = {k: self.total(k) for k in self.counts}
+        l1_miss = t["reads"] - t["l1"]
+        l2_miss = l1_miss - t["l2"]
+        return {"reads": t["reads"], "writes": t["writes"], "l1_misses": l1_miss, "l2_misses": l2_miss,
+                "served": {k: t[k] for k in C.SERVED},
+                "l2_misses_in_cluster": t["cluster"] + t["local"], "l2_misses_remote": t["home"] + t["remote"]}
+
+    def per_cluster(self, name: str) -> np.ndarray:
+        """Count ``name`` summed per cluster (clusters in use,)."""
+        col = self.per_processor[:, self.counts.index(name)]
+        return np.bincount(self.cluster_of, weights=col).astype(np.int64)
+
+
+class DashMemory:
+    """DASH's memory hierarchy over the frame's access trace; see the module docstring."""
+
+    def __init__(self, mode: str = "dash", keep: bool = False, page_bytes: int | None = None,
+                 contention: bool | None = None):
+        if mode not in MODES:
+            raise ValueError(f"memory mode {mode!r}: choose from {MODES}")
+        self.mode = mode
+        self.keep = bool(keep)
+        self.page_bytes = page_bytes
+        self.contention = (mode == "one-cluster") if contention is None else bool(contention)
+        self.caches = None
+        self._key = None
+        self.bus_wait = None  # per-transfer waits (cycles) set by with_queueing
+        self.mesh_wait = None
+        self._baseline_model = None
+
+    def __repr__(self):
+        return f"DashMemory({self.mode!r}, keep={self.keep})"
+
+    def baseline(self) -> "DashMemory":
+        """The SGI 4D/320 of the same mode, a separate model (caches, state, counts)."""
+        if self._baseline_model is None:
+            self._baseline_model = DashMemory(self.mode, keep=False, page_bytes=self.page_bytes, contention=False)
+            self._baseline_model.results = {}  # sequential frames already run (dashsim.frame._baseline)
+        return self._baseline_model
+
+    # -- frame set-up ----------------------------------------------------------------------
+    def start_frame(self, machine, work) -> None:
+        trace = getattr(work, "accesses", None)
+        if trace is None:
+            raise ValueError(f"the frame {getattr(work, 'name', '') or ''!s} has no access trace, which the "
+                             "memory model needs: write its record with 'volren render ... --work FRAME.npz "
+                             "--accesses'".replace("frame  has", "frame has"))
+        trace = AccessTrace.load(trace)
+        line = int(machine.line_bytes)
+        page = int(self.page_bytes or machine.page_bytes)
+        lay = trace.layout
+        key = (machine, id(lay), line, page, self.mode)
+        if self.caches is None or key != self._key or not self.keep:
+            total = lay.total_bytes
+            clusters = machine.clusters
+            built = max(DASH_CLUSTERS, clusters) if machine.P > 1 else clusters
+            homes = page_homes(total, page, clusters, built, machine.usable_memory_bytes,
+                               one_cluster=self.mode == "one-cluster")
+            nlines = -(-total // line)
+            line_home = homes[(np.arange(nlines, dtype=np.int64) * line) // page]
+            lat = dict(l1_hit=machine.l1_hit, l2_hit=machine.l2_hit, local=machine.local, home=machine.home,
+                       remote_dirty=machine.remote_dirty)
+            self.caches = C.Caches(machine.P, machine.cluster_size, machine.l1_bytes // line,
+                                   machine.l2_bytes // line, line_home, lat, enabled=self.mode != "no-cache")
+            self._key = key
+        cs = self.caches
+        cs.bus_lines[:] = 0
+        cs.mesh_lines[:] = 0
+        if self.contention and self.bus_wait is not None:
+            cs.bus_wait[:] = self.bus_wait[:len(cs.bus_wait)]
+            cs.mesh_wait[:] = self.mesh_wait[:len(cs.mesh_wait)]
+        else:
+            cs.bus_wait[:] = 0
+            cs.mesh_wait[:] = 0
+        self.machine, self.work, self.trace, self.line = machine, work, trace, line
+        self.lines, self.is_write, self.ray_off = trace.streams(line)
+        grid = work.grid
+        self.ntiles = grid[0] * grid[1]
+        self.grid = grid
+        self._tile_streams(work.tile)
+        npix = trace.width * trace.height
+        self.ray_of = np.full(npix, -1, np.int64)
+        self.ray_of[trace.pixel] = np.arange(trace.rays)
+        self.ray_of_list = self.ray_of.tolist()
+        self.state_base = lay.span("pixel_state")[0]
+        lo, hi = lay.span("image")
+        self.image_base, self.bpp = lo, max(1, (hi - lo) // max(1, npix))
+        self.shade_base = lay.span("shading")[0]
+        P = machine.P
+        self.per_tile = np.zeros((self.ntiles, C.NCOUNTS), np.int64)
+        self.tile_stall_ = np.zeros(self.ntiles, np.int64)
+        self.per_proc = np.zeros((P, C.NCOUNTS), np.int64)
+        self.proc_stall = np.zeros(P, np.int64)
+        self._entries = int(work.shading_entries)
+        self._traced = np.zeros(npix, bool)
+        self._traced[trace.pixel] = True
+
+    def _tile_streams(self, tile: int) -> None:
+        """The rays' streams grouped by scheduling tile (record order within a tile)."""
+        got = self.trace._cache.get(("tiles", self.line, tile))
+        if got is None:
+            tr = self.trace
+            px, py = tr.pixel % tr.width, tr.pixel // tr.width
+            tiles_x = -(-tr.width // tile)
+            t_of = (py // tile) * tiles_x + px // tile
+            order = np.argsort(t_of, kind="stable")
+            seg = np.diff(self.ray_off)[order]
+            starts = self.ray_off[:-1][order]
+            total = int(seg.sum())
+            idx = np.repeat(starts - np.concatenate([[0], np.cumsum(seg)[:-1]]), seg) + np.arange(total)
+            per_tile = np.bincount(t_of, weights=seg, minlength=self.ntiles).astype(np.int64)
+            off = np.concatenate([[0], np.cumsum(per_tile)]).astype(np.int64)
+            got = self.trace._cache[("tiles", self.line, tile)] = (self.lines[idx], self.is_write[idx], off.tolist())
+        self.t_lines, self.t_write, self.t_off = got
+
+    # -- serving accesses --------------------------------------------------------------------
+    def _serve(self, p, x, w, tile=-1) -> int:
+        cs = self.caches
+        if len(x) < SMALL_BATCH:
+            counts, stall = cs.access_slow(p, x, w)
+        else:
+            counts, stall = cs.access(p, x, w)
+        self.per_proc[p] += counts
+        self.proc_stall[p] += stall
+        if tile >= 0:
+            self.per_tile[tile] += counts
+            self.tile_stall_[tile] += stall
+        return int(stall)
+
+    def tile_stall(self, p: int, tile: int) -> int:
+        a, b = self.t_off[tile], self.t_off[tile + 1]
+        return self._serve(p, self.t_lines[a:b], self.t_write[a:b], tile)
+
+    def _tile_of_pixel(self, pixel: int) -> int:
+        w = self.trace.width
+        T = self.work.tile
+        return (pixel // w // T) * self.grid[1] + (pixel % w) // T
+
+    def ray_stall(self, p: int, pixel: int) -> int:
+        r = self.ray_of_list[pixel]
+        if r < 0:
+            raise ValueError(f"pixel {pixel} is traced but the access trace has no ray for it")
+        a, b = self.ray_off[r], self.ray_off[r + 1]
+        x = np.append(self.lines[a:b], (self.state_base + pixel) // self.line)
+        w = np.append(self.is_write[a:b], True)
+        return self._serve(p, x, w, self._tile_of_pixel(pixel))
+
+    def pixel_stall(self, p: int, pixels) -> int:
+        pix = np.asarray(pixels, np.int64)
+        x = np.empty(2 * len(pix), np.int64)
+        x[0::2] = (self.state_base + pix) // self.line
+        x[1::2] = (self.image_base + self.bpp * pix) // self.line
+        return self._serve(p, x, np.zeros(len(x), bool), self._tile_of_pixel(int(pix[0])) if len(pix) else -1)
+
+    def phase_stall(self, p: int, phase: str, units: int) -> int:
+        P = self.machine.P
+        if phase == "shade":
+            b = split(self._entries, P)
+            e = np.arange(b[p], b[p + 1], dtype=np.int64)
+            x = (self.shade_base + e) // self.line
+            return self._serve(p, x, np.ones(len(x), bool))
+        if phase == "interp":
+            todo = np.flatnonzero(~self._traced)
+            b = split(len(todo), P)
+            mine = todo[b[p]:b[p + 1]]
+            if not len(mine):
+                return 0
+            span = np.arange(mine[0], mine[-1] + 1)
+            known = span[self._traced[span]]
+            x = np.concatenate([(self.image_base + self.bpp * known) // self.line,
+                                (self.image_base + self.bpp * mine) // self.line])
+            w = np.concatenate([np.zeros(len(known), bool), np.ones(len(mine), bool)])
+            return self._serve(p, x, w)
+        raise ValueError(f"unknown phase {phase!r}")
+
+    def stats(self) -> MemoryStats:
+        cs = self.caches
+        return MemoryStats(self.mode, self.line, int(self.page_bytes or self.machine.page_bytes), C.COUNT_NAMES,
+                           self.per_tile.copy(), self.tile_stall_.copy(), self.per_proc.copy(),
+                           self.proc_stall.copy(), cs.cluster_of.copy(), cs.bus_lines.copy(),
+                           cs.mesh_lines.copy(), cs.bus_wait.copy(), cs.mesh_wait.copy())
+
+
+def memory_model(mode: str | None, keep: bool = False, page_bytes: int | None = None):
+    """``"none"`` (or None) -> :class:`NoStall`; ``dash``, ``no-cache``, ``one-cluster`` -> :class:`DashMemory`."""
+    if mode in (None, "none"):
+        return NoStall()
+    return DashMemory(mode, keep=keep, page_bytes=page_bytes)
+
+
+# -- the queueing model ------------------------------------------------------------------------
+BUS_BYTES_PER_S = 64e6
+MESH_BYTES_PER_S = 120e6
+RHO_CAP = 0.95
+
+
+def queue_waits(lines: np.ndarray, frame_cycles: int, line_bytes: int, bytes_per_s: float,
+                clock_hz: int) -> np.ndarray:
+    """M/D/1 waits (cycles per transfer) of resources that moved ``lines`` in ``frame_cycles``."""
+    service = line_bytes / (bytes_per_s / clock_hz)
+    rho = np.minimum(np.asarray(lines, np.float64) * service / max(1, frame_cycles), RHO_CAP)
+    return np.rint(rho / (2 * (1 - rho)) * service).astype(np.int64)
+
+
+def with_queueing(run, model: DashMemory, iterations: int = 8, tol: float = 0.01):
+    """Frame simulations ``run(model) -> FrameResult`` until the frame time settles.
+
+    Starts with no waits; after each frame sets the model's per-cluster bus and mesh waits
+    from that frame's utilisations (damped: the mean of the old and new waits) and runs
+    again, until the frame time changes by less than ``tol`` or ``iterations`` runs.
+    Returns the last result; ``result.extra["queueing"]`` lists the frame times.
+    """
+    model.contention = True
+    model.bus_wait = model.mesh_wait = None
+    times, r = [], None
+    for _ in range(iterations):
+        r = run(model)
+        times.append(r.frame_cycles)
+        st = r.memory
+        m = r.machine
+        bw = queue_waits(st.bus_lines, r.frame_cycles, st.line_bytes, BUS_BYTES_PER_S, m.clock_hz)
+        mw = queue_waits(st.mesh_lines, r.frame_cycles, st.line_bytes, MESH_BYTES_PER_S, m.clock_hz)
+        if model.bus_wait is not None:
+            bw = (bw + model.bus_wait[:len(bw)]) // 2
+            mw = (mw + model.mesh_wait[:len(mw)]) // 2
+        model.bus_wait, model.mesh_wait = bw, mw
+        if len(times) > 1 and abs(times[-1] - times[-2]) <= tol * times[-2]:
+            break
+    r.extra["queueing"] = {"frame_cycles": times, "bus_wait": model.bus_wait.tolist(),
+                           "mesh_wait": model.mesh_wait.tolist()}
+    return r

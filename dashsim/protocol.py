@@ -38,12 +38,17 @@ Costs, charged per processor
   (:meth:`dashsim.costs.Costs.ray_cycles`, the nonadaptive tile cost applied per ray),
   **busy**; the region tests themselves cost nothing extra (the fit folds them into
   ``ray``);
-* a tile's memory stall (``memory.tile_stall``) once, at the end of ``run_tile``;
+* a ray's memory stall (``memory.ray_stall``: its reads, pixel and pixel-state writes,
+  from the caches when the ray starts), right after its compute cycles: the pixel is
+  traced when both have elapsed; **stall**;
+* a region decision's reads of its corners' states and values (``memory.pixel_stall``),
+  before the decision (steps 2 and 6); **stall**;
 * busy waiting on a pixel: from the start of the wait until the pixel is traced, plus the
   latency for the spinning processor to see the new value (``Machine.latency`` from its
   cluster to the tracer's: 30 cycles within a cluster, 100 across), **synchronization**;
-* reading a corner another processor traced without waiting: a coherence miss, which is
-  the memory model's business (zero under :class:`dashsim.memory.NoStall`).
+* reading a corner another processor traced: a coherence miss, which is the memory
+  model's business in ``pixel_stall`` (all these stalls are zero under
+  :class:`dashsim.memory.NoStall`).
 
 The sequential baseline (:func:`dashsim.frame.sequential_cycles`) is the same work on one SGI 4D/320
 processor: shading table, every traced ray once, every tile's stall, interpolation.
@@ -105,6 +110,8 @@ class CornerProtocol:
         self.decisions = {}  # region key -> (split, processor, deferred)
         self.events = {}  # pixel -> Event, made when a processor first spins on it
         self.lat = [[m.latency(p, c) for c in range(m.clusters)] for p in range(P)]
+        self.ray_stall = frame.memory.ray_stall
+        self.pixel_stall = frame.memory.pixel_stall
         self.cluster = [m.cluster_of(p) for p in range(P)]
         tx = work.grid[1]
         T = work.tile
@@ -180,17 +187,31 @@ class CornerProtocol:
         log = self.frame.log
         if log is not None:
             log.append((t0, p, "ray", (c % self.w, c // self.w)))
-        yield cyc
+        s = self.ray_stall(p, c)  # from the caches as they are when the ray starts
+        yield cyc + s
         self.state[c] = TRACED
         ev = self.events.pop(c, None)
         if ev is not None:
             ev.succeed()
         proc.busy += cyc
+        proc.stall += s
         self.rays[p] += 1
         if proc.segs is not None:
             proc.segs.append((t0, t0 + cyc, BUSY, tile))
+            if s:
+                proc.segs.append((t0 + cyc, t0 + cyc + s, STALL, tile))
         if log is not None:
             log.append((env.now, p, "traced", (c % self.w, c // self.w)))
+
+    def _read_corners(self, proc, cs, tile):
+        """A region decision reads its corners' states and values: the memory model's stall."""
+        s = self.pixel_stall(proc.id, cs)
+        if s:
+            t0 = self.frame.env.now
+            yield s
+            proc.stall += s
+            if proc.segs is not None:
+                proc.segs.append((t0, t0 + s, STALL, tile))
 
     def _spin(self, proc, c, tile):
         """Busy wait until pixel c is traced and its value visible here (synchronization)."""
@@ -227,6 +248,7 @@ class CornerProtocol:
             if b == 1:
                 self._record(proc, reg, False, False, False)
                 continue
+            yield from self._read_corners(proc, cs, tile)
             split, pending = self._decide(cs)  # step 2
             if split:  # step 3
                 self._record(proc, reg, True, False, bool(pending))
@@ -245,13 +267,6 @@ class CornerProtocol:
         env = f.env
         t0 = f.tile_start(proc, t)
         yield from self._work(proc, self.tiles[t][::-1], t)
-        s = f.tile_stall(proc.id, t)
-        if s:
-            t1 = env.now
-            yield s
-            proc.stall += s
-            if proc.segs is not None:
-                proc.segs.append((t1, t1 + s, STALL, t))
         f.tile_done(proc, t, t0)
 
     def after_queues(self, proc):
@@ -265,6 +280,7 @@ class CornerProtocol:
             if log is not None:
                 log.append((self.frame.env.now, proc.id, "resume", reg))
             cs = self.corners(b, x, y)
+            yield from self._read_corners(proc, cs, tile)
             split, pending = self._decide(cs)
             early = split and bool(pending)
             if not split and pending:

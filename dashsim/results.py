@@ -75,6 +75,7 @@ class FrameResult:
     adaptive: object = None  # dashsim.protocol.AdaptiveResult of an adaptive frame
     segments: list | None = None
     log: list | None = None
+    memory: object = None  # dashsim.memory.MemoryStats of the frame (None without a memory model)
     extra: dict = field(default_factory=dict)
 
     # -- headline numbers --------------------------------------------------------------

@@ -17,7 +17,9 @@ Shapes: every per-tile array is int64 of shape ``grid = (tiles_y, tiles_x)`` wit
 scan-line order: flat index ``ty * tiles_x + tx``.  ``counts`` holds the counters the cost
 model charges (the six TileWork counters, plus any extras such as ``pixels_interpolated``);
 ``cycles`` holds per-tile cycles charged directly, on top of the cost model (zero for
-rendered frames; synthetic scenarios put their tile costs there).
+rendered frames; synthetic scenarios put their tile costs there).  ``accesses`` is the
+frame's access trace (:class:`dashsim.accesses.AccessTrace`) when its record has one
+(``volren render --work FRAME.npz --accesses``): the memory model's input.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .accesses import AccessTrace
 from .schema import COUNTERS, OPTIONAL  # the record's keys (dashsim.schema)
 
 
@@ -45,6 +48,7 @@ class FrameWork:
     shading_entries: int = 0
     cycles: np.ndarray | None = None  # (tiles_y, tiles_x) int64, charged directly
     name: str = ""
+    accesses: object = None  # dashsim.accesses.AccessTrace of the frame's rays, if the record has one
 
     def __post_init__(self):
         tile = int(self.tile)
@@ -115,7 +119,8 @@ class FrameWork:
         grid = tile_grid(self.image_shape, self.tile * factor)
         return FrameWork(self.tile * factor, self.image_shape,
                          {k: _block_sum(v, factor, grid) for k, v in self.counts.items()},
-                         self.shading_entries, _block_sum(self.cycles, factor, grid), self.name)
+                         self.shading_entries, _block_sum(self.cycles, factor, grid), self.name,
+                         self.accesses)
 
     def at_tile(self, tile: int | None) -> "FrameWork":
         """This frame scheduled with tiles of ``tile`` pixels (a multiple of ``self.tile``)."""
@@ -164,8 +169,9 @@ class FrameWork:
                     if k.startswith("extra_") and k != "extra_cycles_direct":
                         counts.setdefault(k[6:], z[k])
                 entries = int(z["shading_entries"]) if "shading_entries" in z.files else 0
+                acc = AccessTrace.from_arrays(z) if "acc_addresses" in z.files else None
                 return cls(int(z["tile"]), tuple(int(v) for v in z["image_shape"]), counts,
-                           entries, direct, name=path.stem if name is None else name)
+                           entries, direct, name=path.stem if name is None else name, accesses=acc)
         return cls.from_tilework(src, name or "")
 
     @classmethod

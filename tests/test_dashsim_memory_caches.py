@@ -1,0 +1,113 @@
+"""dashsim.caches: hand-worked hits, misses and latencies; the vectorised model equals the
+one-access-at-a-time one on random traces."""
+
+import numpy as np
+import pytest
+
+from dashsim.caches import CLUSTER, HOME, L1, L2, LOCAL, READS, REMOTE, WRITES, Caches
+
+LAT = dict(l1_hit=1, l2_hit=14, local=30, home=100, remote_dirty=135)
+
+
+def make(P=8, cluster_size=4, n1=4, n2=8, homes=None, lines=64, enabled=True):
+    home = np.zeros(lines, np.int16) if homes is None else np.asarray(homes, np.int16)
+    return Caches(P, cluster_size, n1, n2, home, LAT, enabled=enabled)
+
+
+def run(cs, p, lines, writes=None, slow=False):
+    x = np.asarray(lines, np.int64)
+    w = np.zeros(len(x), bool) if writes is None else np.asarray(writes, bool)
+    return (cs.access_slow if slow else cs.access)(p, x, w)
+
+
+@pytest.mark.parametrize("slow", [False, True])
+def test_hand_worked_single_processor(slow):
+    # 4 L1 sets, 8 L2 sets; home of every line: cluster 0 (the processor's own)
+    cs = make(P=1, cluster_size=1)
+    counts, stall = run(cs, 0, [3, 3, 7, 3, 11, 3], slow=slow)
+    # 3: miss both, local memory (29 stall);  3: L1 hit;  7: same L1 set (3 mod 4), other L2
+    # set (7 mod 8): misses both, local (29), evicts 3 from L1;  3: L1 miss, L2 hit (13);
+    # 11: L1 set 3, L2 set 3: evicts 3 from both (local, 29);  3: misses both (local, 29)
+    assert counts[READS] == 6 and counts[L1] == 1 and counts[L2] == 1 and counts[LOCAL] == 4
+    assert stall == 4 * 29 + 13
+    # a repeated trace hits in the warm cache: L1 now holds 3 (set 3) only
+    counts, stall = run(cs, 0, [3, 3, 3], slow=slow)
+    assert counts[L1] == 3 and stall == 0
+
+
+@pytest.mark.parametrize("slow", [False, True])
+def test_two_lines_of_one_set_evict_each_other(slow):
+    cs = make(P=1, cluster_size=1, n1=4, n2=4)
+    counts, stall = run(cs, 0, [5, 9, 5, 9, 5], slow=slow)  # 5 and 9: both set 1
+    assert counts[L1] == 0 and counts[L2] == 0 and counts[LOCAL] == 5 and stall == 5 * 29
+    cs = make(P=1, cluster_size=1, n1=4, n2=8)  # in L2 they no longer conflict
+    counts, stall = run(cs, 0, [5, 9, 5, 9, 5], slow=slow)
+    assert counts[L1] == 0 and counts[L2] == 3 and counts[LOCAL] == 2 and stall == 2 * 29 + 3 * 13
+
+
+@pytest.mark.parametrize("slow", [False, True])
+def test_cluster_home_and_remote_dirty_latencies(slow):
+    # 12 processors in 3 clusters; line 0 homed in cluster 0, line 1 in cluster 1, line 2 in 2
+    cs = make(P=12, homes=[0, 1, 2] + [0] * 61)
+    assert tuple(run(cs, 0, [0], slow=slow)[0][[LOCAL]]) == (1,)  # own cluster's memory: 30
+    assert run(cs, 1, [0], slow=slow)[1] == 29  # p1, same cluster: another cache has it: 30
+    assert run(cs, 1, [0], slow=slow)[0][L1] == 1
+    counts, stall = run(cs, 4, [0, 2], slow=slow)  # p4 (cluster 1): line 0 from home 0, line 2 from home 2
+    assert counts[HOME] == 2 and stall == 2 * 99
+    # p8 (cluster 2) writes line 1 (home cluster 1): no stall; every other copy invalidated
+    counts, stall = run(cs, 8, [1], [True], slow=slow)
+    assert counts[WRITES] == 1 and counts[READS] == 0 and stall == 0
+    counts, stall = run(cs, 0, [1], slow=slow)  # p0 (cluster 0): dirty in cluster 2, home 1: 3 hops
+    assert counts[REMOTE] == 1 and stall == 134
+    counts, stall = run(cs, 4, [1], slow=slow)  # now clean at home (sharing write-back): home is local
+    assert counts[LOCAL] == 1 and stall == 29
+    # a write invalidates: p0 held line 0; p5 writes it; p0 misses it again
+    run(cs, 5, [0], [True], slow=slow)
+    counts, stall = run(cs, 0, [0], slow=slow)  # dirty in cluster 1, home 0 = p0's: 2 hops
+    assert counts[HOME] == 1 and stall == 99
+    counts, stall = run(cs, 2, [0], slow=slow)  # p2, cluster 0: p0's cache has it now
+    assert counts[CLUSTER] == 1
+
+
+@pytest.mark.parametrize("slow", [False, True])
+def test_one_cluster_has_nothing_remote(slow):
+    rng = np.random.default_rng(3)
+    cs = make(P=4, lines=40)
+    for _ in range(30):
+        p = int(rng.integers(4))
+        n = int(rng.integers(1, 30))
+        counts, _ = run(cs, p, rng.integers(0, 40, n), rng.random(n) < 0.2, slow=slow)
+        assert counts[HOME] == counts[REMOTE] == 0
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+@pytest.mark.parametrize("seed", range(6))
+def test_fast_equals_slow_on_random_traces(seed, enabled):
+    rng = np.random.default_rng(seed)
+    P, lines = int(rng.choice([4, 8, 12, 16])), int(rng.choice([24, 64, 300]))
+    homes = rng.integers(0, -(-P // 4), lines)
+    n1 = int(rng.choice([2, 4, 8]))
+    n2 = n1 * int(rng.choice([1, 2, 4]))
+    a, b = (make(P, 4, n1, n2, homes, lines, enabled) for _ in range(2))
+    waits = rng.integers(0, 5, len(a.bus_wait))
+    for cs in (a, b):
+        cs.bus_wait[:] = waits
+        cs.mesh_wait[:] = 3
+    hot = rng.integers(0, lines, 6)  # lines written and read by many processors
+    for _ in range(200):
+        p = int(rng.integers(P))
+        n = int(rng.integers(0, 80))
+        x = np.where(rng.random(n) < 0.3, rng.choice(hot, n), rng.integers(0, lines, n))
+        w = rng.random(n) < rng.choice([0.0, 0.05, 0.3])
+        ca, sa = a.access(p, x, w)
+        cb, sb = b.access_slow(p, x, w)
+        assert np.array_equal(ca, cb) and sa == sb
+    for u, v in zip(a.state(), b.state()):
+        assert np.array_equal(u, v)
+    assert np.array_equal(a.bus_lines, b.bus_lines) and np.array_equal(a.mesh_lines, b.mesh_lines)
+
+
+def test_caching_off_goes_to_memory():
+    cs = make(P=8, homes=[0, 1] * 32, enabled=False)
+    counts, stall = run(cs, 4, [0, 1, 1, 0], [False, False, True, False])
+    assert counts[L1] == 0 and counts[LOCAL] == 1 and counts[HOME] == 2 and stall == 29 + 2 * 99
