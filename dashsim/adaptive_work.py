@@ -36,7 +36,7 @@ import numpy as np
 
 from .accesses import AccessTrace
 from .schema import DEFAULT_SHADING_ENTRIES, RULE_KEYS, TRACE_KEYS
-from .work import FrameWork, tile_grid
+from .work import FrameWork, check_npz, tile_grid
 
 COMPARES = (">", ">=")
 
@@ -396,6 +396,7 @@ def load_work(src, threshold: float | None = None, compare: str | None = None,
     if isinstance(src, (str, Path)):
         path = Path(src)
         if path.exists() and path.suffix == ".npz":
+            check_npz(path)
             with np.load(path) as z:
                 is_trace = "region_size" in z.files
             if is_trace:

@@ -8,7 +8,18 @@
     dashsim run WORK [--P 48] [--scheme task-queue] [--tile N]
                 [--timeline OUT.png] [--owners OUT.png] [--json OUT.json] [--log]
                 [--threshold T] [--compare '>'] [--c-reference]
+                [--memory none|dash|no-cache|one-cluster] [--page-bytes 4096] [--costs COSTS.json]
     dashsim fit                       # the cost-model fits and their residuals
+    dashsim fit --memory dash HEAD.npz HEAD_TRACE.npz [--json COSTS.json]
+                                      # compute fitted so that compute + modelled SGI stalls
+                                      # equal the paper's uniprocessor times
+
+``--memory`` needs records with access traces (``volren render ... --work FRAME.npz
+--accesses``); the JSON of ``run`` then has ``frame_ms``, ``speedup`` (against the SGI
+4D/320 modelled with the same memory mode), ``shares`` (compute, memory_stall, sync, idle:
+fractions of the summed processor time) and ``memory`` (reads and misses per level).
+``one-cluster`` iterates the frame with the bus and mesh queueing model until its time
+settles (:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
 
 WORK is a TileWork ``.npz`` (``TileWork.save``), an adaptive frame's ``AdaptiveTrace``
 ``.npz`` (``AdaptiveTrace.save``; recognised by its keys: the corner-pixel protocol is
@@ -17,7 +28,8 @@ simulated), or ``synthetic`` (a head-like 423 x 423 frame, :func:`dashsim.work.s
 with; ``--threshold``, ``--compare`` (``>`` the paper, ``>=`` the C reference) and
 ``--c-reference`` (corner values rounded to 8 bits) override it.  The trace is verified
 against the rule and rejected (exit 1) if the rule does not reproduce it.
-Exit status 2 on bad arguments (argparse), 1 on an input that cannot be simulated.
+Exit status 2 on bad arguments (argparse), 1 on an input that cannot be simulated (one line
+``dashsim: error: ...`` on stderr).
 """
 
 from __future__ import annotations
@@ -25,12 +37,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import zipfile
 from pathlib import Path
 
 from . import costs as _costs
 from .adaptive_work import COMPARES, load_work
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
 from .frame import simulate
+from .memory import MODES, DashMemory, memory_model, with_queueing
 from .work import FrameWork, synthetic_head
 
 
@@ -55,48 +69,115 @@ def _ints(s: str) -> list[int]:
     return [int(v) for v in s.split(",") if v]
 
 
+def _memory_args(p) -> None:
+    g = p.add_argument_group("memory model (needs a record with access traces: volren render ... --work "
+                             "FRAME.npz --accesses)")
+    g.add_argument("--memory", choices=("none",) + MODES, default="none",
+                   help="none: no stalls (default); dash: DASH's caches and directory, pages interleaved over "
+                        "the clusters in use; no-cache: every access to memory (baseline without caching too); "
+                        "one-cluster: every page on cluster 0, with bus and mesh queueing (the hot spot)")
+    g.add_argument("--page-bytes", type=int, default=None, metavar="BYTES",
+                   help="page size for the placement (default: the machine's, 4096)")
+    g.add_argument("--costs", type=Path, default=None, metavar="COSTS.json",
+                   help="compute costs (a 'dashsim fit --json' output; default: the fit of the paper's CPU "
+                        "share, dashsim fit)")
+
+
+def _costs_from(path):
+    if path is None:
+        return None
+    try:
+        d = json.loads(Path(path).read_text())
+        return _costs.Costs(**{k: float(d[k]) for k in ("ray", "sample", "cell", "pixel", "entry")})
+    except (OSError, KeyError, TypeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a costs JSON with ray, sample, cell, pixel, entry ({e})") from None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="dashsim", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     sw = sub.add_parser("sweep", help="simulate every scheme and P; print Table 1/2-like summaries")
-    sw.add_argument("work", nargs="+")
-    sw.add_argument("--schemes", default=",".join(SCHEME_ORDER))
-    sw.add_argument("--P", default=",".join(map(str, PAPER_P)))
-    sw.add_argument("--json", type=Path)
+    sw.add_argument("work", nargs="+", help="TileWork or AdaptiveTrace .npz records, or 'synthetic[:SIZE]'")
+    sw.add_argument("--schemes", default=",".join(SCHEME_ORDER),
+                    help="comma-separated schemes, each 'name' or 'name:tile' (default: all four)")
+    sw.add_argument("--P", default=",".join(map(str, PAPER_P)), help="comma-separated processor counts")
+    sw.add_argument("--json", type=Path, help="write every result's summary as JSON")
     sw.add_argument("--plots", type=Path, help="directory for speedup / owner / timeline pictures")
-    sw.add_argument("--no-progress", action="store_true")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     _rule_args(sw)
+    _memory_args(sw)
 
     rn = sub.add_parser("run", help="simulate one frame")
-    rn.add_argument("work")
-    rn.add_argument("--P", type=int, default=48)
-    rn.add_argument("--scheme", default="task-queue")
-    rn.add_argument("--tile", type=int)
-    rn.add_argument("--timeline", type=Path)
-    rn.add_argument("--owners", type=Path)
-    rn.add_argument("--json", type=Path)
+    rn.add_argument("work", help="a TileWork or AdaptiveTrace .npz record (volren render --work), or "
+                                 "'synthetic[:SIZE]'")
+    rn.add_argument("--P", type=int, default=48, help="processors, 1 to 64 (default 48)")
+    rn.add_argument("--scheme", default="task-queue",
+                    help="task-queue (default), static-contiguous, static-interleaved, central-queue; "
+                         "'name:tile' reschedules with larger tiles")
+    rn.add_argument("--tile", type=int, help="scheduling tile side (a multiple of the record's)")
+    rn.add_argument("--timeline", type=Path, help="write the per-processor timeline picture")
+    rn.add_argument("--owners", type=Path, help="write the tile-owner picture (the paper's Figure 1)")
+    rn.add_argument("--json", type=Path, help="write the result as JSON (frame_ms, speedup, shares, memory "
+                                              "counts, per-processor arrays)")
     rn.add_argument("--log", action="store_true", help="print the event log")
     _rule_args(rn)
+    _memory_args(rn)
 
-    sub.add_parser("fit", help="print the cost-model fits and residuals")
+    ft = sub.add_parser("fit", help="print the cost-model fits and residuals")
+    ft.add_argument("records", nargs="*", metavar="RECORD.npz",
+                    help="with --memory: the head's nonadaptive TileWork and adaptive AdaptiveTrace records "
+                         "with access traces (C-reference geometry), in that order")
+    ft.add_argument("--memory", choices=MODES, default=None,
+                    help="fit compute so that compute + the modelled SGI stalls equal the paper's "
+                         "uniprocessor times")
+    ft.add_argument("--json", type=Path, help="write the fitted costs as JSON (for run --costs)")
 
     args = ap.parse_args(argv)
     try:
         if args.cmd == "fit":
-            print(_costs.report())
-            return 0
+            return _fit(args)
         if args.cmd == "run":
             return _run(args)
         return _sweep(args)
-    except (ValueError, TypeError, FileNotFoundError) as e:
-        print(f"dashsim: error: {e}", file=sys.stderr)
+    except (ValueError, TypeError, OSError, KeyError, zipfile.BadZipFile) as e:
+        msg = " ".join(str(e).split()) or type(e).__name__
+        print(f"dashsim: error: {msg}", file=sys.stderr)
         return 1
+
+
+def _fit(args) -> int:
+    if args.memory is None:
+        if args.records:
+            raise ValueError("records are fitted with the memory model: give --memory dash (or no-cache, ...)")
+        print(_costs.report())
+        costs = _costs.default_costs()
+    else:
+        if len(args.records) != 2:
+            raise ValueError("fit --memory needs 2 records: the head nonadaptive and adaptive, with access traces")
+        works = [_work(r, args) for r in args.records]
+        f = _costs.fit_with_memory(works, mode=args.memory)
+        print(f.table())
+        costs = f.costs
+    if args.json:
+        args.json.write_text(json.dumps(costs.as_dict(), indent=1))
+    return 0
+
+
+def _simulate(args, work, P, scheme, tile):
+    costs = _costs_from(args.costs)
+    mode = args.memory
+    if mode == "one-cluster":
+        model = DashMemory(mode, page_bytes=args.page_bytes)
+        return with_queueing(lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m,
+                                                log=getattr(args, "log", False)), model)
+    model = memory_model(mode, page_bytes=args.page_bytes)
+    return simulate(work, P, scheme, tile=tile, costs=costs, memory=model, log=getattr(args, "log", False))
 
 
 def _run(args) -> int:
     name, tile = parse_scheme(args.scheme)
-    r = simulate(_work(args.work, args), args.P, name, tile=args.tile or tile, log=args.log)
+    r = _simulate(args, _work(args.work, args), args.P, name, args.tile or tile)
     r.check()
     if args.log:
         for ev in r.log:
@@ -123,7 +204,8 @@ def _sweep(args) -> int:
         works[fw.name or spec] = fw
     P = _ints(args.P)
     s = sweep(works, P, [v for v in args.schemes.split(",") if v], progress=not args.no_progress,
-              record=bool(args.plots))
+              record=bool(args.plots), costs=_costs_from(args.costs),
+              memory=memory_model(args.memory, page_bytes=args.page_bytes))
     print(s.table())
     print()
     print(s.load_table(48 if 48 in P else max(P)))

@@ -50,6 +50,11 @@ Per-sample check: the paper counts ~320 instructions per interpolated sample; at
 assumed CPI of 1 (the R3000 issues one instruction per cycle) that is 320 cycles.  The
 report prints the fitted ``sample`` against it, and a fit with ``sample`` forced to 320
 (``ray`` and ``pixel`` free) to show how well the data allow that.
+
+With the memory model (:func:`fit_with_memory`, ``dashsim fit --memory dash HEAD.npz
+HEAD_TRACE.npz``) the targets are instead the paper's *whole* uniprocessor times (Table 1
+time x speedup) less the modelled stall cycles of the same frames on the SGI baseline,
+so compute and memory are each counted once, and the CPU-share assumption goes.
 """
 
 from __future__ import annotations
@@ -163,6 +168,7 @@ class Fit:
     cases: tuple  # all cases, fitted and predicted
     predicted: dict  # name -> cycles
     residual: dict  # name -> predicted / target - 1
+    stall: dict = None  # fit_with_memory: name -> modelled SGI stall cycles (not part of the targets above)
 
     def table(self) -> str:
         lines = [f"costs: " + ", ".join(f"{k}={v:.1f}" for k, v in self.costs.as_dict().items())
@@ -172,6 +178,10 @@ class Fit:
             role = "fit" if c.name in self.fitted_on else "predict"
             lines.append(f"{c.name:26s} {c.target / 1e6:12.2f} {self.predicted[c.name] / 1e6:11.2f} "
                          f"{100 * self.residual[c.name]:+8.2f}%  {role}")
+        for name, st in (self.stall or {}).items():
+            whole = st + next(c.target for c in self.cases if c.name == name)
+            lines.append(f"{name}: modelled SGI stall {st / 1e6:.2f} Mcyc = {100 * st / whole:.1f}% of the "
+                         f"paper's uniprocessor time {whole / 1e6:.2f} Mcyc (the target is the rest)")
         s = self.costs.sample
         lines.append(f"per sample: {s:.0f} cycles = {s / INSTRUCTIONS_PER_SAMPLE:.2f} cycles per "
                      f"instruction at the paper's {INSTRUCTIONS_PER_SAMPLE} instructions "
@@ -225,6 +235,45 @@ def fit_tilework(records, free=("ray", "sample"), fixed: Costs = PRIORS, fit_on=
         t = fw.totals()
         cases.append(Case(name, {u: t.get(u, 0) for u in UNIT_OF.values()}, float(target)))
     return fit(cases, free, fixed, fit_on=fit_on if fit_on is not None else tuple(c.name for c in cases))
+
+
+def paper_uniprocessor_cycles(dataset: str, mode: str) -> float:
+    """The paper's whole uniprocessor (SGI) frame: Table 1 time x speedup, in cycles."""
+    row = PAPER_TABLE1[(dataset, mode)]
+    return row["ms"] * row["speedup"] * CYCLES_PER_MS
+
+
+def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-adaptive"),
+                    free=("ray", "sample"), fixed: Costs = PRIORS) -> Fit:
+    """Fit compute so that compute + the modelled SGI stalls equal the paper's uniprocessor times.
+
+    ``works``: the frames named by ``names`` (``"<dataset>-<mode>"`` of Table 1; default the
+    head's nonadaptive TileWork and adaptive AdaptiveTrace), with access traces.  Each
+    one's stall on the SGI 4D/320 baseline is modelled (``dashsim.memory.DashMemory(mode)``,
+    the sequential run; it does not depend on the compute costs), and the compute targets
+    are the whole uniprocessor times (:func:`paper_uniprocessor_cycles`) less those stalls:
+    memory time is counted once, by the model.  ``Fit.stall`` holds the stalls.
+    """
+    from .frame import sequential_cycles
+    from .memory import DashMemory
+
+    works, names = list(works), tuple(names)
+    if len(works) != len(names):
+        raise ValueError(f"{len(works)} frames for the {len(names)} cases {names}")
+    zero = Costs(0.0, 0.0, 0.0, 0.0, 0.0)
+    cases, stalls = [], {}
+    for name, w in zip(names, works):
+        ds, _, m = name.partition("-")
+        stall = sequential_cycles(w, zero, DashMemory(mode).baseline())
+        fw = w.framework() if hasattr(w, "framework") else w
+        t = fw.totals()
+        target = paper_uniprocessor_cycles(ds, m) - stall
+        if target <= 0:
+            raise ValueError(f"{name}: the modelled stall ({stall} cycles) exceeds the paper's whole time")
+        cases.append(Case(name, {u: t.get(u, 0) for u in UNIT_OF.values()}, float(target)))
+        stalls[name] = int(stall)
+    f = fit(cases, free, fixed, fit_on=names)
+    return replace(f, stall=stalls)
 
 
 @lru_cache(maxsize=None)

@@ -310,6 +310,12 @@ def sequential_cycles(work, costs: Costs | None = None, memory=None,
     on its own), then interpolation; the result is that processor's compute and memory
     stall (``memory``'s, zero with :class:`NoStall`), its barrier waits left out.
     """
+    return sum(sequential_parts(work, costs, memory, machine))
+
+
+def sequential_parts(work, costs: Costs | None = None, memory=None,
+                     machine: Machine | None = None) -> tuple[int, int]:
+    """:func:`sequential_cycles` as ``(compute, stall)`` cycles."""
     costs = default_costs() if costs is None else costs
     memory = NoStall() if memory is None else memory
     machine = Machine.sgi_4d320() if machine is None else machine
@@ -317,4 +323,4 @@ def sequential_cycles(work, costs: Costs | None = None, memory=None,
         raise ValueError("the sequential baseline runs on one processor")
     f, _, _ = _run(work, machine, "static-contiguous", costs, memory, None, False, False)
     p = f.procs[0]
-    return int(p.busy + p.stall)
+    return int(p.busy), int(p.stall)

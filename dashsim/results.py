@@ -162,7 +162,14 @@ class FrameResult:
                 "shared_corners": self.shared_corners() if self.tile % 4 == 0 else None,
                 "adaptive_protocol": self.adaptive_protocol,
                 **(self.adaptive.summary() if self.adaptive is not None else {}),
-                "events": int(self.events), "wall_s": self.wall_s}
+                "events": int(self.events), "wall_s": self.wall_s,
+                "shares": self.shares(), **({"memory": self.memory.levels()} if self.memory is not None else {})}
+
+    def shares(self) -> dict:
+        """The four time categories as fractions of the summed processor time (sum 1):
+        ``compute`` (busy), ``memory_stall``, ``sync``, ``idle``."""
+        b = self.breakdown()
+        return {"compute": b["busy"], "memory_stall": b["stall"], "sync": b["sync"], "idle": b["idle"]}
 
     def to_dict(self) -> dict:
         """JSON-ready: the summary plus per-processor arrays and the owner map."""
@@ -174,6 +181,12 @@ class FrameResult:
         if self.adaptive is not None:
             for k in ("wait_entries", "busy_waits", "busy_wait_cycles", "early_splits", "rays"):
                 d[k + "_per_processor"] = getattr(self.adaptive, k).tolist()
+        if self.memory is not None:
+            m = self.memory
+            d["memory_per_processor"] = {k: m.per_processor[:, i].tolist() for i, k in enumerate(m.counts)}
+            d["memory_per_cluster"] = {k: m.per_cluster(k).tolist() for k in m.counts}
+            d["memory_mode"], d["line_bytes"], d["page_bytes"] = m.mode, m.line_bytes, m.page_bytes
+        d.update({k: v for k, v in self.extra.items() if k == "queueing"})
         return d
 
     # -- pictures ----------------------------------------------------------------------

@@ -157,6 +157,7 @@ class FrameWork:
             path = Path(src)
             if not path.exists():
                 raise FileNotFoundError(f"no TileWork record at {path}")
+            check_npz(path)
             with np.load(path) as z:
                 missing = [k for k in ("tile", "image_shape", *COUNTERS) if k not in z.files]
                 if missing:
@@ -208,6 +209,15 @@ class FrameWork:
             arrays["extra_cycles_direct"] = self.cycles
         np.savez(path, tile=self.tile, image_shape=np.asarray(self.image_shape),
                  shading_entries=self.shading_entries, **arrays)
+
+
+def check_npz(path) -> None:
+    """Raise ValueError unless ``path`` is an ``.npz`` archive (what records are)."""
+    import zipfile
+
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by "
+                         "volren render --work)")
 
 
 def _per_tile(a, grid, what) -> np.ndarray:

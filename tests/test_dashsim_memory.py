@@ -1,0 +1,176 @@
+"""The memory model inside the schedule, on real records with access traces (head-scaleddown4),
+the record contract between volren's writer and dashsim's reader, placement and the fit."""
+
+import json
+
+import numpy as np
+import pytest
+
+import dashsim
+from dashsim import costs as C
+from dashsim import schema
+from dashsim.cli import main
+from dashsim.memory import DashMemory, NoStall
+from dashsim.placement import page_homes
+
+from conftest import have_data
+
+
+@pytest.fixture(scope="session")
+def records(tmp_path_factory):
+    if not have_data("head-scaleddown4.den"):
+        pytest.skip("shared data head-scaleddown4 is absent")
+    from volren import accesses, adaptive, render
+    from volren.camera import orthographic
+    from volren.volume import dataset
+
+    tmp = tmp_path_factory.mktemp("memory_records")
+    vol = dataset("head-scaleddown4")
+    out = {}
+    scene = render.prepare(vol, c_reference=True)
+    cam = orthographic(scene.shape, 90, -36)
+    f = render.render(scene, cam)
+    accesses.save_work(tmp / "head4.npz", f, scene, cam, accesses=True)
+    out["frame"] = tmp / "head4.npz"
+    scene = render.prepare(vol)
+    f = adaptive.render_adaptive(scene, cam, adaptive=adaptive.AdaptiveOptions())
+    accesses.save_work(tmp / "head4-trace.npz", f, scene, cam, accesses=True)
+    out["trace"] = tmp / "head4-trace.npz"
+    f.work.save(tmp / "head4-plain.npz")  # a record without accesses
+    out["plain"] = tmp / "head4-plain.npz"
+    return out
+
+
+def test_writer_and_reader_agree_on_the_record_schema(records):
+    from volren import accesses, shading, tilework
+
+    assert accesses.KEYS == schema.ACCESS_KEYS
+    assert set(tilework.COUNTERS) == set(schema.COUNTERS) | set(schema.OPTIONAL)
+    assert shading.N_CODES == schema.DEFAULT_SHADING_ENTRIES
+    with np.load(records["frame"]) as z:
+        assert set(z.files) == set(schema.TILEWORK_SCALARS) | set(tilework.COUNTERS) | set(schema.ACCESS_KEYS)
+        assert int(z["shading_entries"]) == schema.DEFAULT_SHADING_ENTRIES
+    with np.load(records["trace"]) as z:
+        assert set(schema.TRACE_KEYS) | set(schema.RULE_KEYS) | set(schema.ACCESS_KEYS) <= set(z.files)
+    fw = dashsim.FrameWork.load(records["frame"])
+    assert set(fw.counts) == set(tilework.COUNTERS) and fw.accesses.rays == 91 * 91
+    aw = dashsim.AdaptiveWork.load(records["trace"])
+    assert aw.accesses.rays == aw.rays_traced
+    assert dashsim.FrameWork.load(records["plain"]).accesses is None
+
+
+@pytest.fixture(scope="module")
+def frame(records):
+    return dashsim.FrameWork.load(records["frame"])
+
+
+def test_stalls_in_the_schedule(frame):
+    r = dashsim.simulate(frame, 8, memory=DashMemory("dash"))
+    r.check()
+    st = r.memory
+    # the schedule charged exactly what the model computed, processor by processor
+    assert np.array_equal(r.stall, st.processor_stall) and r.stall.sum() > 0
+    # every read of the trace went through the caches once (plus the shading phase's writes)
+    assert st.total("reads") == frame.accesses.reads
+    assert st.total("writes") == frame.accesses.rays + frame.shading_entries
+    assert st.per_tile[:, st.counts.index("reads")].sum() == frame.accesses.reads
+    served = sum(st.total(k) for k in ("l1", "l2", "cluster", "local", "home", "remote"))
+    assert served == st.total("reads")
+    # the same frame without stalls is faster, and runs repeat exactly
+    assert r.frame_cycles > dashsim.simulate(frame, 8).frame_cycles
+    again = dashsim.simulate(frame, 8, memory=DashMemory("dash"))
+    assert again.frame_cycles == r.frame_cycles and np.array_equal(again.memory.per_tile, st.per_tile)
+
+
+def test_one_cluster_has_nothing_remote_and_the_baseline_has_64_byte_lines(frame):
+    m = DashMemory("dash")
+    r = dashsim.simulate(frame, 4, memory=m)
+    assert r.memory.total("home") == r.memory.total("remote") == 0
+    assert m.baseline().stats().line_bytes == 64 and r.memory.line_bytes == 16
+    # at 48 processors most misses cross the network
+    r48 = dashsim.simulate(frame, 48, memory=DashMemory("dash"))
+    lv = r48.memory.levels()
+    assert lv["l2_misses_remote"] > lv["l2_misses_in_cluster"] > 0
+
+
+def test_kept_caches_miss_less_in_the_next_frame(frame):
+    kept, flushed = DashMemory("dash", keep=True), DashMemory("dash", keep=False)
+    first = dashsim.simulate(frame, 16, memory=kept).memory.levels()
+    second = dashsim.simulate(frame, 16, memory=kept).memory.levels()
+    again = dashsim.simulate(frame, 16, memory=flushed).memory.levels()
+    assert second["l2_misses"] < first["l2_misses"]
+    assert again == dashsim.simulate(frame, 16, memory=flushed).memory.levels()
+
+
+def test_caching_off_is_slower_and_serves_every_read_from_memory(frame):
+    on = dashsim.simulate(frame, 16, memory=DashMemory("dash"))
+    off = dashsim.simulate(frame, 16, memory=DashMemory("no-cache"))
+    lv = off.memory.levels()
+    assert lv["served"]["l1"] == lv["served"]["l2"] == 0 and lv["l2_misses"] == lv["reads"]
+    assert off.frame_cycles > 2 * on.frame_cycles and off.baseline_cycles > on.baseline_cycles
+
+
+def test_adaptive_protocol_with_the_memory_model(records):
+    aw = dashsim.AdaptiveWork.load(records["trace"])
+    r = dashsim.simulate(aw, 16, memory=DashMemory("dash"))
+    r.check()  # the protocol still reproduces the serial frame
+    st = r.memory
+    assert np.array_equal(r.stall, st.processor_stall) and r.stall.sum() > 0
+    # ray reads, plus each region decision's corner states and values
+    assert st.total("reads") > aw.accesses.reads
+    # pixel and pixel-state writes of every ray, the table, the interpolated pixels
+    assert st.total("writes") == 2 * aw.rays_traced + aw.shading_entries + aw.pixels_interpolated
+
+
+def test_queueing_model_on_one_cluster(frame):
+    from dashsim.memory import with_queueing
+
+    r = with_queueing(lambda m: dashsim.simulate(frame, 48, memory=m), DashMemory("one-cluster"))
+    q = r.extra["queueing"]
+    assert len(q["frame_cycles"]) >= 2
+    # cluster 0 holds every page: its bus carries the most lines
+    assert int(np.argmax(r.memory.bus_lines)) == 0 and r.memory.bus_wait[0] >= r.memory.bus_wait[1:].max()
+
+
+def test_page_placement():
+    h = page_homes(10 * 4096, 4096, 3, 12, 14 * 2**20)
+    assert h.tolist() == [0, 1, 2, 0, 1, 2, 0, 1, 2, 0]
+    h = page_homes(10 * 4096, 4096, 2, 4, 3 * 4096)  # 2 clusters of 3 pages in use, spill to 2 and 3
+    assert h.tolist() == [0, 1, 0, 1, 0, 1, 2, 3, 2, 3]
+    assert not page_homes(5 * 4096, 4096, 4, 12, 4096, one_cluster=True).any()
+    with pytest.raises(ValueError, match="do not fit"):
+        page_homes(10 * 4096, 4096, 2, 2, 3 * 4096)
+
+
+def test_fit_with_memory_counts_compute_and_stall_once(records, frame):
+    aw = dashsim.AdaptiveWork.load(records["trace"])
+    f = C.fit_with_memory([frame, aw])
+    for case in ("head-nonadaptive", "head-adaptive"):
+        whole = C.paper_uniprocessor_cycles(*case.split("-"))
+        assert f.predicted[case] + f.stall[case] == pytest.approx(whole, rel=1e-9)
+        assert 0 < f.stall[case] < whole
+    assert "modelled SGI stall" in f.table()
+
+
+def test_cli_run_with_memory(records, tmp_path, capsys):
+    out = tmp_path / "o.json"
+    assert main(["run", str(records["frame"]), "--P", "16", "--memory", "dash", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["frame_ms"] > 0 and d["speedup"] > 1
+    assert set(d["shares"]) == {"compute", "memory_stall", "sync", "idle"}
+    assert sum(d["shares"].values()) == pytest.approx(1.0) and d["shares"]["memory_stall"] > 0
+    assert d["memory"]["reads"] > 0 and "l2_misses_remote" in d["memory"]
+    capsys.readouterr()
+    assert main(["run", str(records["plain"]), "--memory", "dash"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no access trace" in err and "--accesses" in err
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not a record")
+    assert main(["run", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a work record" in err
+
+
+def test_nostall_is_the_default_and_charges_nothing(frame):
+    r = dashsim.simulate(frame, 8)
+    assert r.memory is None and r.stall.sum() == 0 and NoStall().baseline() is not None
