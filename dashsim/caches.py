@@ -114,7 +114,7 @@ class Caches:
         """Hits of the accesses ``x`` to a direct-mapped cache ``tags`` (updated in place)."""
         n = len(x)
         s = x % sets
-        if sets <= 32768:  # a 16-bit key: numpy's stable sort is a radix sort then
+        if n > 512 and sets <= 32768:  # a 16-bit key: numpy's stable sort is a radix sort then
             s = s.astype(np.int16)
         order = np.argsort(s, kind="stable")
         xs, ss = x[order], s[order]

@@ -217,7 +217,8 @@ class DashMemory:
         grid = work.grid
         self.ntiles = grid[0] * grid[1]
         self.grid = grid
-        self._tile_streams(work.tile)
+        self.t_off = None  # the tiles' streams, made on the first tile_stall (not used by adaptive frames)
+        self._tile = work.tile
         npix = trace.width * trace.height
         self.ray_of = np.full(npix, -1, np.int64)
         self.ray_of[trace.pixel] = np.arange(trace.rays)
@@ -268,6 +269,8 @@ class DashMemory:
         return int(stall)
 
     def tile_stall(self, p: int, tile: int) -> int:
+        if self.t_off is None:
+            self._tile_streams(self._tile)
         a, b = self.t_off[tile], self.t_off[tile + 1]
         return self._serve(p, self.t_lines[a:b], self.t_write[a:b], tile)
 
@@ -276,14 +279,31 @@ class DashMemory:
         T = self.work.tile
         return (pixel // w // T) * self.grid[1] + (pixel % w) // T
 
+    def _ray_streams(self):
+        """Per ray its stream and then its pixel-state write (the adaptive protocol's rays)."""
+        got = self.trace._cache.get(("rays", self.line))
+        if got is None:
+            R = self.trace.rays
+            off = self.ray_off + np.arange(R + 1)
+            n = int(off[-1])
+            spos = off[1:] - 1
+            keep = np.ones(n, bool)
+            keep[spos] = False
+            lines = np.empty(n, np.int64)
+            lines[keep] = self.lines
+            lines[spos] = (self.state_base + self.trace.pixel) // self.line
+            w = np.ones(n, bool)
+            w[keep] = self.is_write
+            got = self.trace._cache[("rays", self.line)] = (lines, w, off.tolist())
+        return got
+
     def ray_stall(self, p: int, pixel: int) -> int:
         r = self.ray_of_list[pixel]
         if r < 0:
             raise ValueError(f"pixel {pixel} is traced but the access trace has no ray for it")
-        a, b = self.ray_off[r], self.ray_off[r + 1]
-        x = np.append(self.lines[a:b], (self.state_base + pixel) // self.line)
-        w = np.append(self.is_write[a:b], True)
-        return self._serve(p, x, w, self._tile_of_pixel(pixel))
+        lines, w, off = self._ray_streams()
+        a, b = off[r], off[r + 1]
+        return self._serve(p, lines[a:b], w[a:b], self._tile_of_pixel(pixel))
 
     def pixel_stall(self, p: int, pixels) -> int:
         pix = np.asarray(pixels, np.int64)
