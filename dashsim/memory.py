@@ -189,7 +189,8 @@ class DashMemory:
         line = int(machine.line_bytes)
         page = int(self.page_bytes or machine.page_bytes)
         lay = trace.layout
-        key = (machine, id(lay), line, page, self.mode)
+        # the same arrays at the same places: a new frame of the same scene keeps its caches
+        key = (machine, lay.names, tuple(lay.base.tolist()), tuple(lay.nbytes.tolist()), line, page, self.mode)
         if self.caches is None or key != self._key or not self.keep:
             total = lay.total_bytes
             clusters = machine.clusters

@@ -93,10 +93,11 @@ def test_one_cluster_has_nothing_remote_and_the_baseline_has_64_byte_lines(frame
     assert lv["l2_misses_remote"] > lv["l2_misses_in_cluster"] > 0
 
 
-def test_kept_caches_miss_less_in_the_next_frame(frame):
+def test_kept_caches_miss_less_in_the_next_frame(frame, records):
     kept, flushed = DashMemory("dash", keep=True), DashMemory("dash", keep=False)
     first = dashsim.simulate(frame, 16, memory=kept).memory.levels()
-    second = dashsim.simulate(frame, 16, memory=kept).memory.levels()
+    next_frame = dashsim.FrameWork.load(records["frame"])  # another record of the same scene
+    second = dashsim.simulate(next_frame, 16, memory=kept).memory.levels()
     again = dashsim.simulate(frame, 16, memory=flushed).memory.levels()
     assert second["l2_misses"] < first["l2_misses"]
     assert again == dashsim.simulate(frame, 16, memory=flushed).memory.levels()
