@@ -5,12 +5,13 @@ the 33 MHz R3000.  Processors are numbered ``0 .. P-1`` and grouped in clusters 
 processor ``p`` sits in cluster ``p // 4``.  P must be an int in 1 .. 64 (48 were built, 64
 planned); anything else raises (TypeError for a non-integer, ValueError out of range).
 
-Latencies used by the scheduler (the memory model of a later issue uses the cache ones):
+Latencies used by the scheduler (the memory model, :mod:`dashsim.memory`, uses all of them
+and the cache, line and page sizes):
 
 * a queue lock or queue head whose home is the processor's own cluster: ``local`` = 30
   cycles (served within the cluster); in another cluster: ``home`` = 100 cycles.  The
-  three-hop ``remote_dirty`` (135) is not used for locks yet: which cache holds a lock line
-  dirty is the memory model's business.
+  three-hop ``remote_dirty`` (135) is not used for locks: the memory model does not replay
+  queue and lock words through the caches (it charges data accesses only).
 * barriers: the counter lives in cluster 0; arriving costs the latency from the
   processor's cluster to cluster 0, and the release is seen by every processor
   ``local`` cycles after the last arrival when all processors share cluster 0, else
