@@ -48,3 +48,34 @@ def head2_cref(head2_volume):
 def head2(head2_volume):
     from volren.render import prepare
     return prepare(head2_volume)
+
+
+@pytest.fixture(scope="session")
+def records(tmp_path_factory):
+    """Work records with access traces of head-scaleddown4 (volren.accesses): ``frame`` the
+    C-reference nonadaptive TileWork, ``trace`` the default-mode adaptive AdaptiveTrace,
+    ``plain`` that frame's TileWork without traces; paths.  Writing them checks the replay
+    against the kernel's counters on every ray."""
+    if not have_data("head-scaleddown4.den"):
+        pytest.skip("shared data head-scaleddown4 is absent")
+    from volren import accesses, adaptive, render
+    from volren.camera import orthographic
+    from volren.volume import dataset
+
+    tmp = tmp_path_factory.mktemp("memory_records")
+    vol = dataset("head-scaleddown4")
+    out = {}
+    scene = render.prepare(vol, c_reference=True)
+    cam = orthographic(scene.shape, 90, -36)
+    f = render.render(scene, cam)
+    accesses.save_work(tmp / "head4.npz", f, scene, cam, accesses=True)
+    out["frame"] = tmp / "head4.npz"
+    scene = render.prepare(vol)
+    f = adaptive.render_adaptive(scene, cam, adaptive=adaptive.AdaptiveOptions())
+    accesses.save_work(tmp / "head4-trace.npz", f, scene, cam, accesses=True)
+    out["trace"] = tmp / "head4-trace.npz"
+    f.work.save(tmp / "head4-plain.npz")  # a record without accesses
+    out["plain"] = tmp / "head4-plain.npz"
+    return out
+
+

@@ -9,9 +9,6 @@ import pytest
 
 from volren import accesses, render
 from volren.camera import orthographic
-from volren.volume import data_dir
-
-from conftest import need_data
 
 
 def _frame_and_trace(scene):
@@ -32,22 +29,16 @@ def test_replay_counts_equal_the_kernel_counters(mode, request):
     assert int(tr.cells_visited.sum()) == frame.work.totals()["cells_visited"]
 
 
-@need_data("head-scaleddown4.den")
-def test_replay_matches_an_adaptive_frame(tmp_path):
-    from volren.adaptive import AdaptiveOptions, render_adaptive
-    from volren.volume import dataset
-
-    scene = render.prepare(dataset("head-scaleddown4"))
-    cam = orthographic(scene.shape, 90, -36)
-    f = render_adaptive(scene, cam, adaptive=AdaptiveOptions())
-    tr = accesses.save_work(tmp_path / "a.npz", f, scene, cam, accesses=True)  # raises on a mismatch
-    traced = f.trace.traced.reshape(-1)
-    assert tr.rays == int(traced.sum()) < traced.size
-    assert np.array_equal(np.sort(tr.pixel), np.flatnonzero(traced))
-    assert np.array_equal(tr.samples, f.trace.samples.reshape(-1)[tr.pixel])
-    with np.load(tmp_path / "a.npz") as z:
-        assert "region_size" in z.files and "acc_addresses" in z.files
-        assert np.array_equal(z["acc_addresses"], tr.addresses)
+def test_replay_matches_an_adaptive_frame(records):
+    # the records fixture wrote the adaptive frame with save_work(accesses=True), which raises
+    # unless the replay equals the kernel's counters on every traced ray
+    with np.load(records["trace"]) as z:
+        traced = z["traced"].reshape(-1)
+        pixel, samples = z["acc_pixel"], z["acc_samples"]
+        assert "region_size" in z.files and len(pixel) == int(traced.sum()) < traced.size
+        assert np.array_equal(np.sort(pixel), np.flatnonzero(traced))
+        assert np.array_equal(samples, z["samples"].reshape(-1)[pixel])
+        assert np.array_equal(z["acc_cells_visited"], z["cells_visited"].reshape(-1)[pixel])
 
 
 def test_trace_structure(head2_cref):

@@ -13,32 +13,6 @@ from dashsim.cli import main
 from dashsim.memory import DashMemory, NoStall
 from dashsim.placement import page_homes
 
-from conftest import have_data
-
-
-@pytest.fixture(scope="session")
-def records(tmp_path_factory):
-    if not have_data("head-scaleddown4.den"):
-        pytest.skip("shared data head-scaleddown4 is absent")
-    from volren import accesses, adaptive, render
-    from volren.camera import orthographic
-    from volren.volume import dataset
-
-    tmp = tmp_path_factory.mktemp("memory_records")
-    vol = dataset("head-scaleddown4")
-    out = {}
-    scene = render.prepare(vol, c_reference=True)
-    cam = orthographic(scene.shape, 90, -36)
-    f = render.render(scene, cam)
-    accesses.save_work(tmp / "head4.npz", f, scene, cam, accesses=True)
-    out["frame"] = tmp / "head4.npz"
-    scene = render.prepare(vol)
-    f = adaptive.render_adaptive(scene, cam, adaptive=adaptive.AdaptiveOptions())
-    accesses.save_work(tmp / "head4-trace.npz", f, scene, cam, accesses=True)
-    out["trace"] = tmp / "head4-trace.npz"
-    f.work.save(tmp / "head4-plain.npz")  # a record without accesses
-    out["plain"] = tmp / "head4-plain.npz"
-    return out
 
 
 def test_writer_and_reader_agree_on_the_record_schema(records):
