@@ -11,8 +11,8 @@ they are at that logical time (a tile's or ray's accesses take effect at its sta
     once per simulated frame, before any other call.
 ``tile_stall(p, tile) -> int``
     stall cycles of processor ``p`` tracing tile ``tile`` (flat scan-line index), charged
-    as the memory-stall category right after the tile's compute cycles.  In adaptive
-    frames rays are charged one by one (``ray_stall``) and this is 0.
+    as the memory-stall category right after the tile's compute cycles.  The corner-pixel
+    protocol does not call it: it charges its rays one by one (``ray_stall``).
 ``ray_stall(p, pixel) -> int``
     adaptive frames: the stall of the ray of ``pixel`` (y * width + x), its reads, pixel
     write and pixel-state write; charged right after the ray's compute cycles, before the
