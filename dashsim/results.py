@@ -4,8 +4,8 @@ Contract
 --------
 :class:`FrameResult` holds plain NumPy arrays (no references to the live simulation):
 
-* per processor, shape (P,) int64 cycles: ``busy`` (compute, the cost model), ``stall``
-  (memory model; zero until it exists), ``sync`` (lock access and waiting, mid-frame
+* per processor, shape (P,) int64 cycles, the time categories (:data:`CATEGORY_NAMES`):
+  ``busy`` (compute, the cost model), ``stall`` (the memory model), ``sync`` (lock access and waiting, mid-frame
   barriers, busy waits) and ``idle`` (waiting at the frame-end barrier: the load
   imbalance).  For every processor ``busy + stall + sync + idle == frame_cycles``.  The
   paper's Table 3 "idle synchronization" is ``sync + idle``.  ``lock_wait`` is the part
@@ -15,7 +15,7 @@ Contract
   Figure 1), ``initial_owner`` (the scheme's assignment; -1 for the central queue),
   ``visits`` (times traced: 1 everywhere), ``tile_start``/``tile_end`` cycles.
 * adaptive frames replayed with the corner-pixel protocol (``adaptive_protocol`` True):
-  ``adaptive`` is a :class:`dashsim.adaptive.AdaptiveResult` -- per processor the
+  ``adaptive`` is a :class:`dashsim.protocol.AdaptiveResult` -- per processor the
   wait-queue entries, busy waits and busy-wait cycles (part of ``sync``), early splits,
   rays; per pixel the processor that traced it and the traced pixels' colours; and
   ``shared_corners``, the corner pixels one processor traced and another used.
@@ -35,8 +35,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .partition import BUSY, CATEGORY_NAMES, IDLE, STALL, SYNC
-
+# Time categories: indices into per-processor accounting and timeline segments, and their
+# names (FrameResult's per-processor arrays).  Every cycle of a processor's frame is in
+# exactly one: busy (compute, the cost model), stall (the memory model), sync (locks,
+# mid-frame barriers, busy waits), idle (waiting at the frame-end barrier).
+BUSY, STALL, SYNC, IDLE = 0, 1, 2, 3
+CATEGORY_NAMES = ("busy", "stall", "sync", "idle")
 CATEGORY_COLORS = {BUSY: "tab:green", STALL: "tab:red", SYNC: "tab:orange", IDLE: "lightgrey"}
 
 
@@ -67,10 +71,11 @@ class FrameResult:
     baseline_cycles: int
     events: int
     wall_s: float
-    adaptive_protocol: bool = False  # True when the corner-pixel protocol ran (dashsim.adaptive)
-    adaptive: object = None  # dashsim.adaptive.AdaptiveResult of an adaptive frame
+    adaptive_protocol: bool = False  # True when the corner-pixel protocol ran (dashsim.protocol)
+    adaptive: object = None  # dashsim.protocol.AdaptiveResult of an adaptive frame
     segments: list | None = None
     log: list | None = None
+    memory: object = None  # dashsim.memory.MemoryStats of the frame (None without a memory model)
     extra: dict = field(default_factory=dict)
 
     # -- headline numbers --------------------------------------------------------------
@@ -157,7 +162,14 @@ class FrameResult:
                 "shared_corners": self.shared_corners() if self.tile % 4 == 0 else None,
                 "adaptive_protocol": self.adaptive_protocol,
                 **(self.adaptive.summary() if self.adaptive is not None else {}),
-                "events": int(self.events), "wall_s": self.wall_s}
+                "events": int(self.events), "wall_s": self.wall_s,
+                "shares": self.shares(), **({"memory": self.memory.levels()} if self.memory is not None else {})}
+
+    def shares(self) -> dict:
+        """The four time categories as fractions of the summed processor time (sum 1):
+        ``compute`` (busy), ``memory_stall``, ``sync``, ``idle``."""
+        b = self.breakdown()
+        return {"compute": b["busy"], "memory_stall": b["stall"], "sync": b["sync"], "idle": b["idle"]}
 
     def to_dict(self) -> dict:
         """JSON-ready: the summary plus per-processor arrays and the owner map."""
@@ -169,6 +181,12 @@ class FrameResult:
         if self.adaptive is not None:
             for k in ("wait_entries", "busy_waits", "busy_wait_cycles", "early_splits", "rays"):
                 d[k + "_per_processor"] = getattr(self.adaptive, k).tolist()
+        if self.memory is not None:
+            m = self.memory
+            d["memory_per_processor"] = {k: m.per_processor[:, i].tolist() for i, k in enumerate(m.counts)}
+            d["memory_per_cluster"] = {k: m.per_cluster(k).tolist() for k in m.counts}
+            d["memory_mode"], d["line_bytes"], d["page_bytes"] = m.mode, m.line_bytes, m.page_bytes
+        d.update({k: v for k, v in self.extra.items() if k == "queueing"})
         return d
 
     # -- pictures ----------------------------------------------------------------------

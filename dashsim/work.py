@@ -5,8 +5,8 @@ renderer's ``volren/tilework.py`` defines the counters).  It is built from
 
 * any object with TileWork's attributes (duck typing: ``tile``, ``image_shape``, the six
   counters, ``shading_entries``, optional ``extra`` dict) -- :meth:`FrameWork.from_tilework`;
-* the ``.npz`` that ``TileWork.save`` writes (keys ``tile``, ``image_shape``,
-  ``shading_entries``, the counters, ``extra_*``) -- :meth:`FrameWork.load`;
+* the ``.npz`` that ``TileWork.save`` writes (its keys: :mod:`dashsim.schema`) --
+  :meth:`FrameWork.load`;
 * synthetic data: per-tile cycles (:meth:`FrameWork.from_cycles`), per-pixel counts
   (:meth:`FrameWork.from_pixels`), or a head-like frame (:func:`synthetic_head`).
 
@@ -17,7 +17,9 @@ Shapes: every per-tile array is int64 of shape ``grid = (tiles_y, tiles_x)`` wit
 scan-line order: flat index ``ty * tiles_x + tx``.  ``counts`` holds the counters the cost
 model charges (the six TileWork counters, plus any extras such as ``pixels_interpolated``);
 ``cycles`` holds per-tile cycles charged directly, on top of the cost model (zero for
-rendered frames; synthetic scenarios put their tile costs there).
+rendered frames; synthetic scenarios put their tile costs there).  ``accesses`` is the
+frame's access trace (:class:`dashsim.accesses.AccessTrace`) when its record has one
+(``volren render --work FRAME.npz --accesses``): the memory model's input.
 """
 
 from __future__ import annotations
@@ -27,9 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-COUNTERS = ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")
-# Further counters the adaptive renderer will add (as attributes or in ``extra``).
-OPTIONAL = ("rays_traced", "pixels_interpolated")
+from .accesses import AccessTrace
+from .schema import COUNTERS, OPTIONAL  # the record's keys (dashsim.schema)
 
 
 def tile_grid(image_shape, tile) -> tuple[int, int]:
@@ -47,6 +48,7 @@ class FrameWork:
     shading_entries: int = 0
     cycles: np.ndarray | None = None  # (tiles_y, tiles_x) int64, charged directly
     name: str = ""
+    accesses: object = None  # dashsim.accesses.AccessTrace of the frame's rays, if the record has one
 
     def __post_init__(self):
         tile = int(self.tile)
@@ -87,8 +89,9 @@ class FrameWork:
     def rays(self) -> np.ndarray:
         """Rays traced per tile: ``rays_traced`` where the record has it, else ``rays_cast``.
 
-        (TileWork's ``rays_cast`` is every traced ray; an adaptive record may add
-        ``rays_traced`` -- issue 3 -- and then that is what a ray costs.)
+        (volren's TileWork has both: ``rays_cast`` counts every pixel, ``rays_traced`` the
+        rays an adaptive frame actually traced, which is what a ray costs; synthetic frames
+        may have only ``rays_cast``.)
         """
         a = self.counts.get("rays_traced")
         return self.count("rays_cast") if a is None else a
@@ -116,7 +119,8 @@ class FrameWork:
         grid = tile_grid(self.image_shape, self.tile * factor)
         return FrameWork(self.tile * factor, self.image_shape,
                          {k: _block_sum(v, factor, grid) for k, v in self.counts.items()},
-                         self.shading_entries, _block_sum(self.cycles, factor, grid), self.name)
+                         self.shading_entries, _block_sum(self.cycles, factor, grid), self.name,
+                         self.accesses)
 
     def at_tile(self, tile: int | None) -> "FrameWork":
         """This frame scheduled with tiles of ``tile`` pixels (a multiple of ``self.tile``)."""
@@ -153,6 +157,7 @@ class FrameWork:
             path = Path(src)
             if not path.exists():
                 raise FileNotFoundError(f"no TileWork record at {path}")
+            check_npz(path)
             with np.load(path) as z:
                 missing = [k for k in ("tile", "image_shape", *COUNTERS) if k not in z.files]
                 if missing:
@@ -165,8 +170,9 @@ class FrameWork:
                     if k.startswith("extra_") and k != "extra_cycles_direct":
                         counts.setdefault(k[6:], z[k])
                 entries = int(z["shading_entries"]) if "shading_entries" in z.files else 0
+                acc = AccessTrace.from_arrays(z) if "acc_addresses" in z.files else None
                 return cls(int(z["tile"]), tuple(int(v) for v in z["image_shape"]), counts,
-                           entries, direct, name=path.stem if name is None else name)
+                           entries, direct, name=path.stem if name is None else name, accesses=acc)
         return cls.from_tilework(src, name or "")
 
     @classmethod
@@ -203,6 +209,15 @@ class FrameWork:
             arrays["extra_cycles_direct"] = self.cycles
         np.savez(path, tile=self.tile, image_shape=np.asarray(self.image_shape),
                  shading_entries=self.shading_entries, **arrays)
+
+
+def check_npz(path) -> None:
+    """Raise ValueError unless ``path`` is an ``.npz`` archive (what records are)."""
+    import zipfile
+
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by "
+                         "volren render --work)")
 
 
 def _per_tile(a, grid, what) -> np.ndarray:

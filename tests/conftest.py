@@ -61,3 +61,35 @@ def head2(head2_volume):
     tests of physical spacing (test_spacing.py) render it with its real spacing."""
     from volren import Volume, prepare
     return prepare(Volume(head2_volume.data, name=head2_volume.name, kind=head2_volume.kind))
+
+
+@pytest.fixture(scope="session")
+def records(tmp_path_factory):
+    """Work records with access traces of head-scaleddown4 (volren.accesses): ``frame`` the
+    C-reference nonadaptive TileWork, ``trace`` the default-mode adaptive AdaptiveTrace,
+    ``plain`` that frame's TileWork without traces; paths.  Writing them checks the replay
+    against the kernel's counters on every ray."""
+    if not have_data("head-scaleddown4.den"):
+        pytest.skip("shared data head-scaleddown4 is absent")
+    from volren import accesses, adaptive, prepare, render
+    from volren.camera import orthographic
+    from volren.volume import dataset
+
+    tmp = tmp_path_factory.mktemp("memory_records")
+    vol = dataset("head-scaleddown4")
+    out = {}
+    scene = prepare(vol, c_reference=True)
+    cam = orthographic(scene.shape, 90, -36)
+    f = render(scene, cam)
+    accesses.save_work(tmp / "head4.npz", f, scene, cam, accesses=True)
+    out["frame"] = tmp / "head4.npz"
+    scene = prepare(vol)
+    cam = orthographic(scene.shape, 90, -36)
+    f = adaptive.render_adaptive(scene, cam, adaptive=adaptive.AdaptiveOptions())
+    accesses.save_work(tmp / "head4-trace.npz", f, scene, cam, accesses=True)
+    out["trace"] = tmp / "head4-trace.npz"
+    f.work.save(tmp / "head4-plain.npz")  # a record without accesses
+    out["plain"] = tmp / "head4-plain.npz"
+    return out
+
+

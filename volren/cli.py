@@ -6,7 +6,7 @@
         [--size N] [--angles AX AY] [--frames K [--fps F]] [--c-reference]
         [--adaptive] [--threshold T] [--wmax W] [--tile 8]
         [--step S] [--cutoff 0.95] [--no-octree] [--no-early-stop]
-        [--stats STATS.json]
+        [--stats STATS.json] [--work FRAME.npz [--accesses]]
         [--ct-ramp LOW HIGH | --iso VALUE[:OPACITY] ... [--thickness R] [--colormap NAME]]
         [--spacing SX SY SZ] [--order xyz|zyx] [--raw-shape X Y Z] [--raw-dtype DTYPE]
     volren info INPUT [--json] [the transfer-function and input options]
@@ -209,6 +209,29 @@ def _add_tf_options(p: argparse.ArgumentParser) -> None:
                         "(e.g. viridis; needs volren[display]); default: blue, green, orange")
 
 
+def _add_work_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("simulator input (dashsim run)")
+    g.add_argument("--work", metavar="FRAME.npz",
+                   help="write the frame's work record for dashsim: its TileWork, or with --adaptive its "
+                        "AdaptiveTrace (with --frames: FRAME_000.npz, ...)")
+    g.add_argument("--accesses", action="store_true",
+                   help="add each ray's memory reads to the --work record (volren.accesses: the paper's "
+                        "array layout, for dashsim's memory model; replayed on the host, slower)")
+
+
+def _work_paths(args, n: int) -> list:
+    """The --work record paths (None when not asked); checks --accesses needs --work."""
+    if args.accesses and not args.work:
+        raise CLIError("--accesses adds memory traces to the --work record: it needs --work FRAME.npz")
+    if not args.work:
+        return [None] * n
+    work = Path(args.work)
+    if work.suffix.lower() != ".npz":
+        raise CLIError(f"--work {str(work)!r}: the record is an .npz file")
+    _check_parent(work, "--work")
+    return frame_paths(work, n) if args.frames is not None else [work]
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog=PROG, description="volren: a JAX volume ray tracer after Nieh & Levoy (1992).")
     sub = ap.add_subparsers(dest="command", metavar="{render,info}", parser_class=_Parser)
@@ -250,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--stats", metavar="STATS.json",
                    help="write the frame's summed TileWork counters, timings and settings as JSON")
     _add_tf_options(r)
+    _add_work_options(r)
     _add_input_options(r)
 
     i = sub.add_parser("info", help="describe a volume: shape, values, opacity and octree statistics",
@@ -397,6 +421,7 @@ class _RenderJob:
     options: Any  # volren.frame.RenderOptions
     adaptive: Any  # volren.adaptive.AdaptiveOptions or None
     fps: float = 15.0  # frames a second of an animated GIF output
+    accesses: bool = False  # --work records carry each ray's memory reads
 
 
 def _render_options(args) -> _RenderJob:
@@ -409,6 +434,7 @@ def _render_options(args) -> _RenderJob:
     stats_path = Path(args.stats) if args.stats else None
     if stats_path is not None:
         _check_parent(stats_path, "--stats")
+    _work_paths(args, 1)  # checked before any work
 
     from .adaptive import AdaptiveOptions
     from .frame import RenderOptions
@@ -427,24 +453,25 @@ def _render_options(args) -> _RenderJob:
     if args.fps is not None and out.suffix.lower() != ".gif":
         raise CLIError("--fps sets the frame rate of an animated .gif output: it needs -o OUT.gif")
     return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive,
-                      fps=15.0 if args.fps is None else args.fps)
+                      fps=15.0 if args.fps is None else args.fps, accesses=bool(args.accesses))
 
 
-def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], *, grey: bool,
+def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], work_paths: list, *, grey: bool,
                    progress: bool) -> list[dict]:
-    """Render and write every frame (a progress bar for sequences); their stats."""
+    """Render and write every frame and its --work record (a progress bar for sequences);
+    their stats."""
     from .adaptive import render_adaptive
     from .frame import render
 
     gif = job.output.suffix.lower() == ".gif"
     shown: list[np.ndarray] = []
-    it = zip(cameras, paths)
+    it = zip(cameras, paths, work_paths)
     if progress:
         from tqdm import tqdm
 
         it = tqdm(it, total=len(cameras), desc="frames", unit="frame", file=sys.stderr, disable=None)
     frames_stats: list[dict] = []
-    for cam, path in it:
+    for cam, path, work_path in it:
         with _user_errors("render failed"):
             frame = render(scene, cam, job.options) if job.adaptive is None else \
                 render_adaptive(scene, cam, job.options, job.adaptive)
@@ -452,6 +479,11 @@ def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], *, grey: 
             shown.append(frame.srgb8())
         else:
             _write_frame(path, frame, grey=grey)
+        if work_path is not None:
+            from .accesses import save_work
+
+            with _user_errors(f"cannot write {work_path}"):
+                save_work(work_path, frame, scene, cam, job.options, accesses=job.accesses)
         frames_stats.append(dict(frame.stats))
     if gif:
         from .images import write_gif
@@ -556,8 +588,8 @@ def _render(args) -> int:
     paths = frame_paths(job.output, len(cameras)) if sequence and not gif else [job.output] * len(cameras)
     angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
 
-    frames_stats = _render_frames(job, scene, cameras, paths, grey=not scene.coloured,
-                                  progress=sequence)
+    frames_stats = _render_frames(job, scene, cameras, paths, _work_paths(args, len(cameras)),
+                                  grey=not scene.coloured, progress=sequence)
     report = _render_report(args, job, volume, scene, frames_stats, paths, angles, sequence)
     if job.stats_path is not None:
         with _user_errors(f"cannot write {job.stats_path}"):
