@@ -207,8 +207,11 @@ def test_new_view_recompiles_nothing(head2):
 
 @need_data("1ubi.pdb")
 def test_density_map_against_reference():
-    from volren.volume import dataset
-    scene = prepare(dataset("1ubi"))
+    from volren.volume import Volume, dataset
+    ubi = dataset("1ubi")
+    # in voxel geometry (unit spacing; physical spacing has tests of its own): the
+    # 300 x 300 x 91 grid, not its 232 x 245 x 275 cubic resampling, keeps the test fast
+    scene = prepare(Volume(ubi.data, name=ubi.name, kind=ubi.kind))
     assert scene.coloured
     cam = camera.orthographic(scene.shape, 90, -36, size=96)
     opt = render(scene, cam)
