@@ -56,17 +56,17 @@ def machine_info() -> str:
 def render_records(out: Path, dataset: str = "head", views=((90.0, -36.0),), adaptive_too: bool = True,
                    stem: str | None = None) -> list:
     """Render ``dataset`` (C-reference mode) at ``views`` and save work records with traces."""
-    from volren import accesses, adaptive, render
+    from volren import accesses, adaptive, prepare, render
     from volren.camera import orthographic
     from volren.volume import dataset as load_dataset
 
-    scene = render.prepare(load_dataset(dataset), c_reference=True)
+    scene = prepare(load_dataset(dataset), c_reference=True)
     paths = []
     for i, (ax, ay) in enumerate(views):
         cam = orthographic(scene.shape, ax, ay)
         name = stem or dataset
         suffix = "" if len(views) == 1 else f"-{i:02d}"
-        f = render.render(scene, cam)
+        f = render(scene, cam)
         p = out / f"{name}{suffix}-acc.npz"
         accesses.save_work(p, f, scene, cam, accesses=True)
         paths.append(p)

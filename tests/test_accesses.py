@@ -7,13 +7,13 @@ visit and leap counts are compared with the kernel's per-pixel counters on every
 import numpy as np
 import pytest
 
-from volren import accesses, render
+from volren import RenderOptions, accesses, render
 from volren.camera import orthographic
 
 
 def _frame_and_trace(scene):
     cam = orthographic(scene.shape, 90, -36)
-    frame = render.render(scene, cam)
+    frame = render(scene, cam)
     tr = accesses.trace_frame(scene, cam, counters=frame.counters, check=False)
     return frame, tr
 
@@ -75,9 +75,9 @@ def test_trace_structure(head2_cref):
 
 
 def test_replay_without_octree_samples_every_position(head2_cref):
-    opts = render.RenderOptions(octree=False)
+    opts = RenderOptions(octree=False)
     cam = orthographic(head2_cref.shape, 90, -36)
-    frame = render.render(head2_cref, cam, opts)
+    frame = render(head2_cref, cam, opts)
     tr = accesses.trace_frame(head2_cref, cam, opts, counters=frame.counters)
     assert tr.cells_visited.sum() == 0 and tr.samples.sum() == frame.work.totals()["samples"]
 
