@@ -13,7 +13,9 @@ that differs (exit status 1 if any does).
 Cases (the C reference's first view, ``orthographic(shape, 90, -36)``): head-scaleddown2,
 headsmall and head in C-reference mode, head-scaleddown2 and 1UBI in the default mode;
 each nonadaptive and adaptive (wmax 4, threshold 16; ``>=`` in C-reference mode), plus
-head-scaleddown2 at tile 4 and a rotated view.  ``--quick`` keeps the small cases only.
+head-scaleddown2 at tile 4 and a rotated view, and the two default-mode cases again in voxel
+geometry (``NAME@voxels``: unit spacing, as every case rendered before volumes carried their
+spacing).  ``--quick`` keeps the small cases only.
 """
 
 from __future__ import annotations
@@ -41,6 +43,11 @@ CASES = (
     ("head-cref", "head", True, (90.0, -36.0), 8),
     ("1ubi", "1ubi", False, (90.0, -36.0), 8),
 )
+# Cases rendered in voxel geometry (unit spacing): the default mode renders in physical
+# units since volumes carry their spacing, so these compare with records of the default-mode
+# cases saved before that change (``--compare DIR`` reads ``head2.npz`` for ``head2@voxels``).
+VOXEL_CASES = (("head2@voxels", "head-scaleddown2", False, (90.0, -36.0), 8),
+               ("1ubi@voxels", "1ubi", False, (90.0, -36.0), 8))
 QUICK = ("head2-cref", "head2-cref-tile4", "head2-cref-rot", "head2")
 STATS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
          "cells_skipped", "rays_early", "shading_entries", "tiles")
@@ -69,7 +76,10 @@ def record(case) -> dict:
     """Every non-timing array of the case's nonadaptive and adaptive frames."""
     name, ds, cref, (ax, ay), tile = case
     render, render_adaptive, AdaptiveOptions = _api()
-    scene = volren.prepare(volren.dataset(ds), c_reference=cref)
+    vol = volren.dataset(ds)
+    if name.endswith("@voxels"):
+        vol = volren.Volume(vol.data, name=vol.name, kind=vol.kind)
+    scene = volren.prepare(vol, c_reference=cref)
     cam = volren.orthographic(scene.shape, ax, ay)
     opts = volren.RenderOptions(tile=tile)
     out = {}
@@ -109,7 +119,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="the head-scaleddown2 cases only")
     ap.add_argument("--cases", help="comma-separated case names (default: all)")
     args = ap.parse_args(argv)
-    cases = [c for c in CASES if (not args.quick or c[0] in QUICK)
+    cases = [c for c in CASES + VOXEL_CASES if (not args.quick or c[0] in QUICK)
              and (not args.cases or c[0] in args.cases.split(","))]
     failed = 0
     for case in cases:
@@ -121,6 +131,8 @@ def main(argv=None) -> int:
             print(f"{case[0]}: saved {len(now)} arrays")
             continue
         path = Path(args.compare) / f"{case[0]}.npz"
+        if not path.exists() and "@" in case[0]:
+            path = path.with_name(case[0].split("@")[0] + ".npz")
         if not path.exists():
             print(f"{case[0]}: no saved record at {path}")
             failed += 1

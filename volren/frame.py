@@ -25,7 +25,7 @@ from .scene import Scene
 from .tilework import TileWork, tile_grid
 
 # Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the packet.
-PRE_LEAPS = 1
+PRE_LEAPS = 2
 # Consecutive samples per ray slot per kernel iteration (volren.kernels: one packet).
 PACKET = 2
 # Pool size divisor for kernel calls that trace fewer rays than the pool holds.
