@@ -84,7 +84,7 @@ def test_replay_without_octree_samples_every_position(head2_cref):
 
 def test_a_wrong_counter_is_reported(head2_cref):
     frame, _ = _frame_and_trace(head2_cref)
-    c = frame.counters.copy()
+    c = np.array(frame.counters)
     y, x = np.argwhere(c[..., 0] > 3)[0]
     c[y, x, 3] = 1  # pretend the kernel stopped this ray early after 2 samples
     c[y, x, 0] = 2

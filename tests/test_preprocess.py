@@ -225,7 +225,7 @@ def test_normal_codes_range_and_decode_error():
     for mode, delta in ((True, 1 / 31), (False, 0.5 / 31)):
         codes = S.normal_codes(g * 50, c_reference=mode)
         assert codes.dtype == np.uint16 and codes.min() >= 0 and codes.max() <= 7937
-        normals, valid = S.code_normals(np, c_reference=mode)
+        normals, valid = S.code_normals(c_reference=mode)
         assert normals.shape == (8192, 3) and valid.shape == (8192,)
         assert np.all(valid[codes])
         z, y, xb = S.decode(codes)
@@ -293,52 +293,6 @@ def test_shading_table_c_reference_rounds_half_up():
     t = np.asarray(S.shading_table([0.6, 0.8, 0.0], [0.0, 1.0, 0.0], c_reference=True))
     assert np.all(t == np.floor(t))
     assert S._round_half_up(np.array([76.5, 77.5, 2.49999], np.float32)).tolist() == [77, 78, 2]
-
-
-def test_shading_table_numpy_equals_jax():
-    jax = pytest.importorskip("jax")
-    import jax.numpy as jnp
-
-    rng = np.random.default_rng(3)
-    for _ in range(4):
-        L = rng.normal(size=3)
-        L /= np.linalg.norm(L)
-        E = rng.normal(size=3)
-        E /= np.linalg.norm(E)
-        H = (L + E) / np.linalg.norm(L + E)
-        L32, H32 = L.astype(np.float32), H.astype(np.float32)
-        for mode in (True, False):
-            tn = S.shading_table(L32, H32, c_reference=mode, xp=np)
-            build = jax.jit(lambda l, h, m=mode: S.shading_table(l, h, c_reference=m, xp=jnp))
-            tj = np.asarray(build(jnp.asarray(L32), jnp.asarray(H32)))
-            assert tj.dtype == np.float32 and tj.shape == (8192,)
-            if mode:
-                np.testing.assert_array_equal(tj, tn)
-            else:
-                np.testing.assert_allclose(tj, tn, rtol=2e-6, atol=2e-5)
-    # light vectors under jit
-    R = np.linalg.qr(rng.normal(size=(3, 3)))[0].astype(np.float32)
-    Ln, Hn = S.light_vectors(R)
-    Lj, Hj = jax.jit(lambda r: S.light_vectors(r, xp=jnp))(jnp.asarray(R))
-    np.testing.assert_allclose(np.asarray(Lj), Ln, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(Hj), Hn, atol=1e-6)
-    M = np.eye(4, dtype=np.float32)
-    M[:3, :3] = R
-    M[3, :3] = [62.5, 62.5, 26.5]
-    # C mode: light vectors and table from a traced view matrix, bit for bit (the C-mode
-    # arithmetic runs in NumPy on the host; XLA's fused multiply-adds would change last bits)
-    frame = jax.jit(lambda m: S.shading_table(*S.light_vectors_c_reference(m, xp=jnp),
-                                              c_reference=True, xp=jnp))
-    for _ in range(20):
-        R = np.linalg.qr(rng.normal(size=(3, 3)))[0].astype(np.float32)
-        M[:3, :3] = R
-        M[3, :3] = rng.uniform(0, 200, 3)
-        Ln, Hn = S.light_vectors_c_reference(M)
-        Lj, Hj = jax.jit(lambda m: S.light_vectors_c_reference(m, xp=jnp))(jnp.asarray(M))
-        np.testing.assert_array_equal(np.asarray(Lj), Ln)
-        np.testing.assert_array_equal(np.asarray(Hj), Hn)
-        np.testing.assert_array_equal(np.asarray(frame(jnp.asarray(M))),
-                                      S.shading_table(Ln, Hn, c_reference=True))
 
 
 def test_light_vectors():

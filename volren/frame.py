@@ -95,7 +95,8 @@ class Frame:
     :class:`volren.adaptive.AdaptiveTrace` of an adaptive frame (None otherwise).
     ``counters``: int32 (height, width, 4) the kernel's per-pixel counters of the traced
     rays (samples, cells visited, cells skipped, stopped early; 0 where not traced), what
-    :mod:`volren.accesses` checks its replay against.
+    :mod:`volren.accesses` checks its replay against; for :func:`render` a device array,
+    copied to the host only when read (``np.asarray(frame.counters)``).
     """
 
     rgba: np.ndarray
@@ -103,7 +104,7 @@ class Frame:
     stats: dict
     c_reference: bool = False
     trace: object = None  # adaptive frames: the volren.adaptive.AdaptiveTrace record
-    counters: np.ndarray | None = None
+    counters: object = None  # numpy or jax array (see above)
 
     def pixels8(self) -> np.ndarray:
         """uint8 (height, width): the C reference's output, round(c_ray) of the grey channel."""
@@ -265,21 +266,26 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     """Render one frame of a prepared scene, every pixel traced.  See :class:`Frame`."""
     options = options or RenderOptions()
     t0 = time.perf_counter()
-    out = trace_pixels(scene, camera, options)
+    dev = launch(scene, camera, options)
+    # only what the frame needs now crosses to the host; the per-pixel counters stay a
+    # device array until someone reads them (a copy of 12 bytes per pixel saved)
+    out = jax.device_get({k: dev[k] for k in ("rgba", "tile_sums", "traced", "tiles_seen", "block_overflow",
+                                              "iterations")})
     seconds = time.perf_counter() - t0
-    shape = out["hit"].shape
-    sums = out["tile_sums"].astype(np.int64)
+    shape = out["rgba"].shape[:2]
+    sums = np.asarray(out["tile_sums"]).astype(np.int64)
     cast = _per_tile(np.ones(shape, np.int64), int(options.tile))
     work = TileWork(tile=int(options.tile), image_shape=shape, rays_cast=cast, rays_traced=cast,
                     pixels_interpolated=np.zeros_like(cast), rays_hit=sums[..., 4],
                     samples=sums[..., 0], cells_visited=sums[..., 1], cells_skipped=sums[..., 2],
                     rays_early=sums[..., 3], shading_entries=shading.N_CODES)
     stats = work.totals()
-    stats.update(rays_traced_in_kernel=out["traced_in_kernel"], tiles_seen=out["tiles_seen"],
-                 block_overflow=out["block_overflow"], kernel_iterations=out["iterations"],
-                 slots=options.slots, devices=out["devices"], seconds=seconds, image=list(shape))
-    return Frame(rgba=out["rgba"], work=work, stats=stats, c_reference=scene.c_reference,
-                 counters=out["counters"])
+    stats.update(rays_traced_in_kernel=int(np.count_nonzero(out["traced"])),
+                 tiles_seen=int(np.count_nonzero(out["tiles_seen"])), block_overflow=bool(out["block_overflow"]),
+                 kernel_iterations=int(out["iterations"]), slots=options.slots,
+                 devices=len(devices_for(options)), seconds=seconds, image=list(shape))
+    return Frame(rgba=np.asarray(out["rgba"]), work=work, stats=stats, c_reference=scene.c_reference,
+                 counters=dev["counters"])
 
 
 def render_sequence(scene: Scene, cameras, options: RenderOptions | None = None, progress: bool = False):

@@ -8,11 +8,12 @@ quantised y and z components, 1 bit for the sign of x), and a per-view table of
     NumPy, host side.  Codes 0 ... 7937 for non-zero gradients; the zero gradient gets
     :data:`C_ZERO_NORMAL_CODE` (7879) in the C reference mode and :data:`ZERO_NORMAL_CODE`
     (8191) otherwise.
-``code_normals(xp, c_reference) -> (normals float32 (8192, 3), valid bool (8192,))``
+``code_normals(c_reference) -> (normals float32 (8192, 3), valid bool (8192,))``
     The vector each code stands for, in volume (x, y, z) space.
-``shading_table(light, halfway, c_reference, xp, ...) -> float32 (8192,)``
-    Shade per code.  Written against an array module ``xp`` (``numpy`` or ``jax.numpy``) so
-    the renderer can build it inside ``jit`` from traced light vectors.
+``shading_table(light, halfway, c_reference, ...) -> float32 (8192,)``
+    Shade per code, in NumPy on the host: the renderer builds one table per view
+    (:func:`volren.frame.view_table`, 8,192 entries, microseconds) and passes it to the
+    kernel as a traced input.
 ``light_vectors(view_rotation, ...)`` / ``light_vectors_c_reference(M4)`` -> ``(L, H)``
     Unit light and halfway vectors in volume space, float32 (3,) each.
 
@@ -27,10 +28,10 @@ Two modes:
 * ``c_reference=True`` reproduces SPLASH volrend bit for bit: y and z are *truncated*
   towards zero, the decoded vector is not renormalised, shades are rounded half up
   (``(int)(x + 0.5)``) and computed with the same float32 operations in the same order
-  as the C code, its double-precision steps (``pow``, ``sqrt``) in float64.  That is done
-  in NumPy, also when ``xp=jax.numpy`` (through ``jax.pure_callback``): under XLA, fused
-  multiply-adds and the lack of float64 change last bits, and a last bit can move a
-  shade across a rounding boundary (about one entry in one table in a hundred views).
+  as the C code, its double-precision steps (``pow``, ``sqrt``) in float64.  (Under XLA,
+  fused multiply-adds and the lack of float64 would change last bits, and a last bit can
+  move a shade across a rounding boundary: about one entry in one table in a hundred views.
+  Hence NumPy.)
 * ``c_reference=False`` (default) rounds y and z to nearest, renormalises the decoded
   vector to unit length (rounding can give ``y^2 + z^2`` slightly above ``31^2``; those
   codes decode to ``n_x = 0`` and the (y, z) direction), keeps shades as floats and gives
@@ -156,7 +157,7 @@ def _code_components_np(c_reference: bool):
     return nx, ny, nz, sign, valid
 
 
-def code_normals(xp=np, c_reference: bool = False):
+def code_normals(c_reference: bool = False):
     """The normal each code stands for.
 
     Returns ``(normals, valid)``: ``normals`` float32 (8192, 3) in volume (x, y, z) order,
@@ -176,7 +177,7 @@ def code_normals(xp=np, c_reference: bool = False):
         length = np.sqrt(np.sum(n.astype(np.float64) ** 2, axis=1))
         n = (n / np.where(length > 0, length, 1.0)[:, None]).astype(np.float32)
     n[~valid] = 0
-    return xp.asarray(n), xp.asarray(valid)
+    return n, valid
 
 
 # --------------------------------------------------------------------------------------
@@ -187,26 +188,6 @@ def _round_half_up(x):
     """``(int)(x + 0.5)`` for x >= 0 without the float32 rounding of ``x + 0.5``."""
     f = np.floor(x)
     return f + (x - f >= 0.5).astype(x.dtype)
-
-
-def _on_host(fn, shapes, *args):
-    """Run the NumPy function ``fn`` on the host from inside a jax trace (or eagerly).
-
-    ``shapes``: one shape tuple (one float32 result) or a tuple of shape tuples.
-
-    The C reference mode must reproduce C's float32 operation order and its double
-    steps; XLA fuses element-wise operations and lets LLVM contract ``a * b + c`` into
-    fused multiply-adds (one rounding instead of two), and jax has no float64 by default,
-    so the C-mode tables are computed in NumPy even when called with ``xp=jax.numpy``.
-    The cost is one host round trip of a few kB per view.
-    """
-    import jax  # only reached with xp = jax.numpy
-
-    if all(isinstance(d, int) for d in shapes):
-        result_shapes = jax.ShapeDtypeStruct(shapes, np.float32)
-    else:
-        result_shapes = tuple(jax.ShapeDtypeStruct(sh, np.float32) for sh in shapes)
-    return jax.pure_callback(fn, result_shapes, *args, vmap_method="sequential")
 
 
 def _shading_table_c_np(L, H, ambient, diffuse, specular, exponent):
@@ -233,7 +214,7 @@ def _shading_table_c_np(L, H, ambient, diffuse, specular, exponent):
     return np.where(valid, colour, f32(int(ambient))).astype(f32)
 
 
-def shading_table(light, halfway, c_reference: bool = False, xp=np, ambient: float = 30.0,
+def shading_table(light, halfway, c_reference: bool = False, ambient: float = 30.0,
                   diffuse: float = 100.0, specular: float = 130.0, exponent=10):
     """Shade (0-255 scale) for every normal code, float32 (8192,).
 
@@ -246,41 +227,31 @@ def shading_table(light, halfway, c_reference: bool = False, xp=np, ambient: flo
     ``c_reference=True``: the dot products are formed as the C code does,
     ``(n_z L_z + n_y L_y) +/- n_x L_x`` in float32, the power as ``(float)pow(double)``,
     the sum in float32, and the clamped result rounded half up to an integer (still
-    returned as float32); with ``xp=jax.numpy`` this NumPy computation runs on the host
-    through ``jax.pure_callback`` (traced inputs allowed, bit-identical to ``xp=numpy``).
-    ``c_reference=False``: unit normals, float result, computed with ``xp`` (inside a
-    trace when ``light`` and ``halfway`` are traced jax values).
+    returned as float32).  ``c_reference=False``: unit normals, float result.
     """
     f32 = np.float32
     if c_reference:
-        if xp is np:
-            return _shading_table_c_np(light, halfway, ambient, diffuse, specular, exponent)
-        L = xp.asarray(light, dtype=xp.float32).reshape(3)
-        H = xp.asarray(halfway, dtype=xp.float32).reshape(3)
-        host = lambda l, h: _shading_table_c_np(l, h, ambient, diffuse, specular, exponent)  # noqa: E731
-        return _on_host(host, (TABLE_SIZE,), L, H)
-    L = xp.asarray(light, dtype=xp.float32).reshape(3)
-    H = xp.asarray(halfway, dtype=xp.float32).reshape(3)
-    normals, valid = code_normals(np, c_reference=False)
-    n = xp.asarray(normals)
+        return _shading_table_c_np(light, halfway, ambient, diffuse, specular, exponent)
+    L = np.asarray(light, dtype=np.float32).reshape(3)
+    H = np.asarray(halfway, dtype=np.float32).reshape(3)
+    n, valid = code_normals(c_reference=False)
     nl = n[:, 0] * L[0] + n[:, 1] * L[1] + n[:, 2] * L[2]
     nh = n[:, 0] * H[0] + n[:, 1] * H[1] + n[:, 2] * H[2]
-    spec_pow = xp.power(xp.maximum(nh, f32(0)), f32(exponent))
-    colour = (f32(ambient) + xp.maximum(nl, f32(0)) * f32(diffuse)) + spec_pow * f32(specular)
-    colour = xp.minimum(colour, f32(255))
-    table = xp.where(xp.asarray(valid), colour, f32(ambient))
-    return table.astype(xp.float32)
+    spec_pow = np.power(np.maximum(nh, f32(0)), f32(exponent))
+    colour = (f32(ambient) + np.maximum(nl, f32(0)) * f32(diffuse)) + spec_pow * f32(specular)
+    colour = np.minimum(colour, f32(255))
+    return np.where(valid, colour, f32(ambient)).astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------
 # light vectors
 # --------------------------------------------------------------------------------------
 
-def _normalize(v, xp):
-    return v / xp.sqrt(xp.sum(v * v))
+def _normalize(v):
+    return v / np.sqrt(np.sum(v * v))
 
 
-def light_vectors(view_rotation, light_view=(0.5, 0.7, -1.0), eye_view=(0.0, 0.0, -1.0), xp=np):
+def light_vectors(view_rotation, light_view=(0.5, 0.7, -1.0), eye_view=(0.0, 0.0, -1.0)):
     """Light and halfway vectors in volume space, rotation only (the correct renderer).
 
     ``view_rotation``: (3, 3) rotation, or a (4, 4) row-vector matrix whose upper-left
@@ -290,13 +261,13 @@ def light_vectors(view_rotation, light_view=(0.5, 0.7, -1.0), eye_view=(0.0, 0.0
     ``(L, H)``: ``L = normalize(normalize(light_view) @ R)``, ``E = normalize(eye_view @ R)``,
     ``H = normalize(L + E)``.
     """
-    R = xp.asarray(view_rotation, dtype=xp.float32)[:3, :3]
-    lv = _normalize(xp.asarray(light_view, dtype=xp.float32), xp)
-    ev = xp.asarray(eye_view, dtype=xp.float32)
-    L = _normalize(lv @ R, xp)
-    E = _normalize(ev @ R, xp)
-    H = _normalize(L + E, xp)
-    return L.astype(xp.float32), H.astype(xp.float32)
+    R = np.asarray(view_rotation, dtype=np.float32)[:3, :3]
+    lv = _normalize(np.asarray(light_view, dtype=np.float32))
+    ev = np.asarray(eye_view, dtype=np.float32)
+    L = _normalize(lv @ R)
+    E = _normalize(ev @ R)
+    H = _normalize(L + E)
+    return L.astype(np.float32), H.astype(np.float32)
 
 
 def _c_normalize(v):
@@ -323,7 +294,7 @@ def _light_vectors_c_np(M4):
     return L, H
 
 
-def light_vectors_c_reference(M4, xp=np):
+def light_vectors_c_reference(M4):
     """The C reference's light and halfway vectors (its quirk), float32 (3,) each.
 
     The C code treats the normalised light direction ``L0 = normalize(0.5, 0.7, -1)`` and
@@ -332,12 +303,8 @@ def light_vectors_c_reference(M4, xp=np):
     ``L = normalize((L0, 1) @ M4)[:3]``, ``E = normalize((E0, 1) @ M4)[:3]``,
     ``H = normalize(L + E)``.  Note that L0 is normalised *before* the transform, as the
     C code's Init_Lighting does, which matters because the translation does not scale.
-    Arithmetic follows the C code: float32 in its order, square roots in double.  With
-    ``xp=jax.numpy`` (traced ``M4`` allowed) the same NumPy code runs on the host through
-    ``jax.pure_callback``, so both give the same bits.
+    Arithmetic follows the C code: float32 in its order, square roots in double.
     """
     if tuple(np.shape(M4)) != (4, 4):
         raise ValueError(f"light_vectors_c_reference: M4 must be 4 x 4, got {np.shape(M4)}")
-    if xp is np:
-        return _light_vectors_c_np(M4)
-    return _on_host(_light_vectors_c_np, ((3,), (3,)), xp.asarray(M4, dtype=xp.float32))
+    return _light_vectors_c_np(M4)
