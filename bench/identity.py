@@ -48,7 +48,7 @@ CASES = (
 # cases saved before that change (``--compare DIR`` reads ``head2.npz`` for ``head2@voxels``).
 VOXEL_CASES = (("head2@voxels", "head-scaleddown2", False, (90.0, -36.0), 8),
                ("1ubi@voxels", "1ubi", False, (90.0, -36.0), 8))
-QUICK = ("head2-cref", "head2-cref-tile4", "head2-cref-rot", "head2")
+QUICK = ("head2-cref", "head2-cref-tile4", "head2-cref-rot", "head2@voxels")
 STATS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
          "cells_skipped", "rays_early", "shading_entries", "tiles")
 WORK = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",

@@ -158,17 +158,34 @@ def region_corners(xy: np.ndarray, b: int, width: int, height: int):
     return np.where(inside, cy * width + cx, -1)
 
 
+def _odd_neighbours(a: np.ndarray, axis: int):
+    """For the odd positions along ``axis``: the entries before and after them, the one
+    after the last replaced by the one before it when the axis ends there (the region's
+    own first row or column stands for a corner past the image edge)."""
+    n = a.shape[axis]
+    m = n // 2  # odd positions 1, 3, ..., 2m - 1
+    take = lambda sl: a[(slice(None),) * axis + (sl,)]  # noqa: E731
+    before = take(slice(0, 2 * m - 1, 2))
+    if 2 * m < n:
+        after = take(slice(2, 2 * m + 1, 2))
+    else:  # the last odd position is the axis's last entry
+        after = np.concatenate([take(slice(2, 2 * m - 1, 2)), take(slice(2 * m - 2, 2 * m - 1))], axis=axis)
+    return before, after
+
+
 def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = False) -> np.ndarray:
     """Recursive midpoint interpolation of untraced pixels (see the module docstring).
 
-    ``values`` (h, w, C) float, meaningful where ``traced`` (h, w); returns a filled copy.
+    ``values`` (h, w, C) float, meaningful where ``traced`` (h, w); returns a filled copy
+    (float64).
 
     Level by level (region side ``b = wmax ... 2``, half side ``s = b / 2``), the points
     of all regions at once form the grid of pixels at multiples of ``s``: corners at even
     grid indices (known from the level above), edge midpoints (one odd index) get the mean
     of their two corners, centres the mean of four; a corner past the image edge is the
     region's own first row or column.  These are the bilinear blends at (1/2, 0),
-    (0, 1/2) and (1/2, 1/2).  Only untraced points are written.
+    (0, 1/2) and (1/2, 1/2).  Only untraced points are written.  (Strided views of the
+    grid: every blend of a level is computed before any is written.)
     """
     out = np.array(values, np.float64)
     known = np.array(traced, bool)
@@ -178,21 +195,18 @@ def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = Fal
         g = out[::s, ::s]  # views: writes go to `out`
         kg = known[::s, ::s]
         gy, gx = kg.shape
-
-        def nb(idx, n):  # the corner after an odd index, or the region's own first one
-            return np.where(idx + 1 < n, idx + 1, idx - 1)
-
-        ox, oy = np.arange(1, gx, 2), np.arange(1, gy, 2)
-        ex, ey = np.arange(0, gx, 2), np.arange(0, gy, 2)
         blends = []
-        if len(ox):  # midpoints of horizontal edges: even row, odd column
-            blends.append((np.ix_(ey, ox), 0.5 * (g[np.ix_(ey, ox - 1)] + g[np.ix_(ey, nb(ox, gx))])))
-        if len(oy):  # midpoints of vertical edges: odd row, even column
-            blends.append((np.ix_(oy, ex), 0.5 * (g[np.ix_(oy - 1, ex)] + g[np.ix_(nb(oy, gy), ex)])))
-        if len(ox) and len(oy):  # centres
-            y0, y1, x0, x1 = oy - 1, nb(oy, gy), ox - 1, nb(ox, gx)
-            blends.append((np.ix_(oy, ox), 0.25 * (g[np.ix_(y0, x0)] + g[np.ix_(y0, x1)]
-                                                   + g[np.ix_(y1, x0)] + g[np.ix_(y1, x1)])))
+        if gx > 1:  # midpoints of horizontal edges: even row, odd column
+            x0, x1 = _odd_neighbours(g[0::2], 1)
+            blends.append(((slice(0, None, 2), slice(1, None, 2)), 0.5 * (x0 + x1)))
+        if gy > 1:  # midpoints of vertical edges: odd row, even column
+            y0, y1 = _odd_neighbours(g[:, 0::2], 0)
+            blends.append(((slice(1, None, 2), slice(0, None, 2)), 0.5 * (y0 + y1)))
+        if gx > 1 and gy > 1:  # centres
+            r0, r1 = _odd_neighbours(g, 0)
+            a00, a01 = _odd_neighbours(r0, 1)
+            a10, a11 = _odd_neighbours(r1, 1)
+            blends.append(((slice(1, None, 2), slice(1, None, 2)), 0.25 * (a00 + a01 + a10 + a11)))
         for idx, v in blends:
             if truncate:  # C's (int) of a non-negative blend of integer values
                 v = np.floor(v + 1e-9)
