@@ -18,8 +18,9 @@ and last sample that can meet one) form a queue in tile order.  A pool of
    gives the largest empty cube around the cell: the result of the paper's descent);
 3. :func:`locate_packet`: the next ``Config.packet`` (K) consecutive sample positions of
    every slot, their corner cells and the octree's verdict at each, in one gather;
-4. :func:`resample`: the 8 packed voxels of all K positions gathered at once, opacity and
-   shade (x colour) trilinearly interpolated and depth-cued, for every lane;
+4. :func:`resample`: the 8 packed voxels of all K positions (4 gathers of 2-voxel
+   slices), opacity and shade (x colour) trilinearly interpolated and depth-cued, for
+   every lane;
 5. :func:`advance`: the ray's own chain through the packet, lane by lane: a lane the
    chain reaches either leaps (empty cell: to the first sample past its empty cube, which
    may lie beyond the packet) or is composited front to back; the chain stops at the
@@ -27,9 +28,16 @@ and last sample that can meet one) form a queue in tile order.  A pool of
 6. :func:`retire`: finished rays write their colour and counters; their slots are free.
 
 Steps 3-5 do the work of up to K sequential steps with a fixed number of XLA operations,
-each K times wider: the cost of an iteration is mostly per-operation overhead, not
-arithmetic, so packets divide it.  Lanes the chain does not reach (past a leap, past the
-ray's end) are computed and discarded.  Every ray is computed by the same element-wise
+each K times wider; lanes the chain does not reach (past a leap, past the ray's end) are
+computed and discarded.  On XLA:CPU the per-lane work (gathers cost 3-5 ns an element)
+grows with K about as fast as the per-operation overhead shrinks, so K = 2 is best for
+the full pool and longer packets pay only in the small tail pool (bench/README.md).
+
+Fusion.  XLA:CPU fuses a producer into each of its consumers and recomputes it there,
+and ``lax.optimization_barrier`` does not stop it.  So the packet is loop-carried (step 3
+runs at the end of the previous iteration and the gathers read materialised arrays), and
+the chain's per-slot results pass through :func:`fence` before they feed both the loop
+state and :func:`retire`'s output rows.  Every ray is computed by the same element-wise
 operations, lane by lane in the order of its samples, whatever slot, packet boundary or
 iteration it lands in, so the image and the counters do not depend on tile order, tile
 size, pool size or packet size.  Once the queue is empty and at most ``1/TAIL_SHRINK`` of
@@ -38,7 +46,8 @@ times longer packets, for the longest rays' tail.
 
 Static (recompiles): everything in :class:`Config`.  Traced: everything in
 :class:`View` and :class:`SceneArrays` (a new transfer function of the same volume shape
-recompiles nothing either), the pixel mask and the adaptive rule.
+recompiles nothing unless its padded block list changes length: see
+:func:`volren.scene.scene_from_classified`), the pixel mask and the adaptive rule.
 
 Packed voxel layout (uint32, x fastest, index ``(z * my + y) * mx + x``): bits 0-7
 opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index
