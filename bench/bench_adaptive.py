@@ -30,6 +30,7 @@ from volren import camera
 from volren.images import error_stats
 from volren import RenderOptions, prepare, render
 from volren.volume import dataset
+from hostinfo import cpu_model  # bench/hostinfo.py (the script's folder is on sys.path)
 
 volren.use_cpu_devices()
 
@@ -39,14 +40,7 @@ C_ADAPTIVE_MS = {"head": (30.0, 18.0)}  # the C reference, 1 / 2 threads, this m
 
 
 def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return (f"{platform.platform()}; {cpu}; {os.cpu_count()} cores; jax {jax.__version__} "
             f"{[str(d) for d in jax.devices()]}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
 

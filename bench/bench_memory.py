@@ -38,17 +38,11 @@ import dashsim  # noqa: E402
 from dashsim import costs as C  # noqa: E402
 from dashsim import overhead  # noqa: E402
 from dashsim.memory import DashMemory, with_queueing  # noqa: E402
+from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
 
 
 def machine_info() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model(platform.processor() or platform.machine())
     return (f"{platform.platform()} | {cpu} | {os.cpu_count()} CPUs | Python {platform.python_version()} | "
             f"numpy {np.__version__}")
 

@@ -78,6 +78,7 @@ from volren.images import error_stats  # noqa: E402
 from volren.reference import render_reference  # noqa: E402
 from volren import RenderOptions, prepare, render  # noqa: E402
 from volren.frame import kernel_inputs, launch  # noqa: E402
+from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
 
 OUT_DIR = Path(__file__).resolve().parent / "out"
 CASES = ("head-scaleddown2", "headsmall", "head")
@@ -130,14 +131,7 @@ class CompileLog:
 # ------------------------------------------------------------------------------------- machine
 
 def machine_info() -> dict:
-    cpu = "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model("?")
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
