@@ -19,7 +19,7 @@ CFG = K.Config(width=5, height=2, tile=8, slots=3, vol_shape=(4, 4, 4), top=2, c
 
 def _march(cutoff=0.95, octree=True):
     z = jnp.zeros(1)
-    return K.March(packed=z, empty_level=z, colour_rows=(z, z, z), table=z, step=jnp.float32(1),
+    return K.March(packed=z, empty_level=z, values=z, colour_rows=(z, z, z), table=z, step=jnp.float32(1),
                    cutoff=jnp.float32(cutoff), use_octree=jnp.bool_(octree), clamp_hi=jnp.zeros(3),
                    cue_k=jnp.float32(0), unit_step=jnp.bool_(True))
 

@@ -238,3 +238,28 @@ def test_perspective_memory_is_bounded_by_the_image(head2_cref):
     mem = kernels.render_frame.lower(k.scene, k.view, k.pixel_mask, k.cfg).compile().memory_analysis()
     assert k.cfg.footprint == 1
     assert mem.temp_size_in_bytes <= 160 * cam.n_pixels + (4 << 20)
+
+
+@need_data("head-scaleddown4.den")
+def test_maximum_intensity_projection_against_reference():
+    """MIP takes every sample of the box (no octree, no early stop): the kernel's maximum
+    equals the float64 one up to float32 interpolation (8 weighted terms of <= 255)."""
+    from volren import Volume, dataset
+    from volren.reference import render_mip_reference
+
+    vol = dataset("head-scaleddown4")
+    scene = prepare(Volume(vol.data, name=vol.name, kind=vol.kind))  # voxel geometry: small and fast
+    cam = camera.orthographic(scene.shape, 70, -20)
+    mip = render(scene, cam, RenderOptions(mode="mip"))
+    ref = render_mip_reference(scene, cam)
+    assert np.array_equal(mip.rgba[..., 3] > 0, ref[..., 3] > 0)
+    # float32: 16 roundings of terms <= 255 in the trilinear sum, and sample positions off
+    # by ~2 ulp of the largest coordinate per axis, which moves a trilinear value by at
+    # most 255 per voxel along each of 3 axes; on the 0-1 scale
+    tol = (16 + 3 * 2 * max(scene.shape)) * 2.0 ** -24
+    assert np.max(np.abs(mip.rgba - ref)) <= tol
+    assert mip.rgba[..., 0].max() > 0.5  # bone is bright
+    # every sample inside the box is taken: more than the composite frame interpolates
+    assert mip.work.totals()["samples"] > render(scene, cam).work.totals()["samples"]
+    with pytest.raises(ValueError, match="mode"):
+        RenderOptions(mode="max")

@@ -270,6 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="early ray termination once accumulated opacity exceeds A (default: 0.95)")
     k.add_argument("--no-octree", action="store_true", help="do not skip empty space with the octree")
     k.add_argument("--no-early-stop", action="store_true", help="no early ray termination")
+    k.add_argument("--mip", action="store_true",
+                   help="maximum-intensity projection of the data instead of compositing the transfer "
+                        "function (grey; every sample in the volume; not with --c-reference or --adaptive)")
     r.add_argument("--stats", metavar="STATS.json",
                    help="write the frame's summed TileWork counters, timings and settings as JSON")
     _add_tf_options(r)
@@ -440,8 +443,11 @@ def _render_options(args) -> _RenderJob:
     from .frame import RenderOptions
 
     with _user_errors():
+        if args.mip and (args.c_reference or args.adaptive):
+            raise ValueError("--mip is a mode of its own: not with --c-reference or --adaptive")
         options = RenderOptions(tile=args.tile, step=args.step, cutoff=args.cutoff,
-                                octree=not args.no_octree, early_stop=not args.no_early_stop)
+                                octree=not args.no_octree, early_stop=not args.no_early_stop,
+                                mode="mip" if args.mip else "composite")
         adaptive = None
         if args.adaptive:
             # the C reference splits at >=, the paper at >

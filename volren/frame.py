@@ -26,6 +26,7 @@ from .tilework import TileWork, tile_grid
 
 # Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the packet.
 PRE_LEAPS = 2
+MODES = ("composite", "mip")
 # Consecutive samples per ray slot per kernel iteration (volren.kernels: one packet).
 PACKET = 2
 # Pool size divisor for kernel calls that trace fewer rays than the pool holds.
@@ -49,7 +50,12 @@ class RenderOptions:
     backend's; volren asks XLA for one CPU device per core, see :mod:`volren`); each
     traces every ``devices``-th tile with a pool of ``slots / devices`` rays, at once.
     ``packet``: consecutive samples each ray slot takes per kernel iteration (static; the
-    image and counters do not depend on it, only the speed).
+    image and counters do not depend on it, only the speed).  ``mode``: ``"composite"``
+    (front-to-back compositing of the classified, shaded volume) or ``"mip"``
+    (maximum-intensity projection: each pixel the largest trilinear data value along its
+    ray, grey, on the 0-1 scale of :func:`volren.scene.mip_values`; every sample inside the
+    volume is taken, so the octree, early termination and tile skipping do not apply;
+    static: it compiles its own kernel).
     """
 
     tile: int = 8
@@ -63,6 +69,7 @@ class RenderOptions:
     tile_order: tuple[int, ...] | None = None
     devices: int | None = None
     packet: int = PACKET
+    mode: str = "composite"
 
     def __post_init__(self):
         if int(self.tile) != self.tile or self.tile < 1:
@@ -77,6 +84,8 @@ class RenderOptions:
             raise ValueError(f"depth_cue must lie in [0, 1), got {self.depth_cue!r}")
         if self.devices is not None and (int(self.devices) != self.devices or self.devices < 1):
             raise ValueError(f"devices must be a positive integer, got {self.devices!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if int(self.packet) != self.packet or not 1 <= self.packet <= 64:
             raise ValueError(f"packet must be an integer from 1 to 64, got {self.packet!r}")
 
@@ -166,11 +175,16 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
                                   for k, v in camera.params().items()})
     hi = np.asarray(scene.shape, np.float32) - 1
     clamp = hi - C_CLAMP if scene.c_reference else hi
+    mip = options.mode == "mip"
+    if mip and scene.c_reference:
+        raise ValueError("maximum-intensity projection is not part of the C reference: render it "
+                         "without c_reference")
+    # MIP takes every sample in the box: opacity, the octree and the blocks do not bound it
     view = kernels.View(cam=cam, table=view_table(scene, camera),
-                        cutoff=np.float32(options.cutoff if options.early_stop else 2.0),
-                        octree=np.bool_(options.octree), clamp=clamp.astype(np.float32),
+                        cutoff=np.float32(options.cutoff if options.early_stop and not mip else 2.0),
+                        octree=np.bool_(options.octree and not mip), clamp=clamp.astype(np.float32),
                         cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
-                        skip_tiles=np.bool_(options.skip_tiles), round8=np.bool_(scene.c_reference),
+                        skip_tiles=np.bool_(options.skip_tiles and not mip), round8=np.bool_(scene.c_reference),
                         tile_order=order, tile_mask=np.ones(n_tiles, bool))
     mask = np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1)
     slots = options.slots
@@ -188,7 +202,7 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
                          # a footprint from their tiny pixel spacing would ask for GBs
                          footprint=1 if camera.perspective else
                          kernels.block_footprint(scene.block_size, max(spacing, 1e-6), int(options.tile)),
-                         pre_leaps=PRE_LEAPS, packet=int(options.packet), n_dev=len(devs))
+                         pre_leaps=PRE_LEAPS, packet=int(options.packet), n_dev=len(devs), mip=mip)
     return KernelInputs(_scene_arrays(scene, devs), view, mask, cfg, camera)
 
 

@@ -89,6 +89,7 @@ class SceneArrays(NamedTuple):
     empty_level: jax.Array  # int8 ((mx-1)*(my-1)*(mz-1),) largest empty octree level per cell, -1 occupied
     colour_lut: jax.Array  # float32 (256, 3) base colour per colour index
     blocks: jax.Array  # int32 (nb, 3) lower corners of the occupied blocks (Config.block_size voxels)
+    values: jax.Array  # uint8 (mx*my*mz,) data on 0-255, x fastest: what Config.mip projects
 
 
 class CameraParams(NamedTuple):
@@ -145,6 +146,7 @@ class Config:
     packet: int = 4  # consecutive samples per slot per iteration
     n_dev: int = 1  # devices sharing the frame (shard_map over tile parity)
     wmax: int = 0  # adaptive region side (render_adaptive_frame only)
+    mip: bool = False  # maximum-intensity projection of SceneArrays.values instead of compositing
 
     @property
     def npix(self) -> int:
@@ -317,6 +319,7 @@ class March(NamedTuple):
 
     packed: jax.Array
     empty_level: jax.Array
+    values: jax.Array
     colour_rows: tuple  # 3 x float32 (256,): per-channel rows gather faster than (256, 3) rows
     table: jax.Array
     step: jax.Array
@@ -330,7 +333,8 @@ class March(NamedTuple):
 def march_constants(scene: SceneArrays, view: View) -> March:
     step = jnp.asarray(view.cam.step, f32)
     lut = scene.colour_lut.T
-    return March(packed=scene.packed, empty_level=scene.empty_level, colour_rows=(lut[0], lut[1], lut[2]),
+    return March(packed=scene.packed, empty_level=scene.empty_level, values=scene.values,
+                 colour_rows=(lut[0], lut[1], lut[2]),
                  table=view.table, step=step, cutoff=jnp.asarray(view.cutoff, f32),
                  use_octree=jnp.asarray(view.octree, bool), clamp_hi=jnp.asarray(view.clamp, f32),
                  cue_k=jnp.asarray(view.cue, f32) * step / jnp.asarray(view.cue_depth, f32),
@@ -475,6 +479,13 @@ def resample(pk: Packet, m: March, cfg: Config):
     base = pk.base.reshape(-1)
     weights = corner_weights(pk.fr)
     offsets = _corner_offsets(mx, my)
+    if cfg.mip:  # the data value, trilinear, 0-255 scale (no shading, no opacity)
+        value = 0.0
+        for n in range(0, 8, 2):
+            pair = _gather_pairs(m.values, base + int(offsets[n]))
+            for x in range(2):
+                value = value + weights[n + x] * pair[:, x].reshape(shape).astype(f32)
+        return jnp.ones_like(value), [value] * cfg.channels
     for n in range(0, 8, 2):  # corners n and n + 1 differ only in x: one gather of 2 voxels
         pair = _gather_pairs(m.packed, base + int(offsets[n]))
         for x in range(2):
@@ -514,9 +525,13 @@ def advance(pool: Pool, pk: Packet, a_s, c_s, m: March, cfg: Config):
         at = going & (cur == pk.kk[j]) & (cur <= pool.k1)
         lvl = pk.lvl[j]
         samp = at & (lvl < 0)
-        trans = 1.0 - a
-        c = [jnp.where(samp, c[ch] + c_s[ch][j] * trans, c[ch]) for ch in range(cfg.channels)]
-        a = jnp.where(samp, a + a_s[j] * trans, a)
+        if cfg.mip:  # the largest value along the ray; opacity 1 once it has a sample
+            c = [jnp.where(samp, jnp.maximum(c[ch], c_s[ch][j]), c[ch]) for ch in range(cfg.channels)]
+            a = jnp.where(samp, 1.0, a)
+        else:
+            trans = 1.0 - a
+            c = [jnp.where(samp, c[ch] + c_s[ch][j] * trans, c[ch]) for ch in range(cfg.channels)]
+            a = jnp.where(samp, a + a_s[j] * trans, a)
         nv = nv + jnp.where(at & m.use_octree, descents(lvl, cfg), 0)
         nk = nk + (at & (lvl >= 0)).astype(jnp.int32)
         ns = ns + samp.astype(jnp.int32)

@@ -82,3 +82,34 @@ def render_reference(scene: Scene, camera: Camera, *, step: float | None = None,
         out[r, :3] = c / 255.0
         out[r, 3] = a
     return out.reshape(camera.height, camera.width, 4)
+
+
+def render_mip_reference(scene: Scene, camera: Camera) -> np.ndarray:
+    """Maximum-intensity projection in float64: per pixel, the largest trilinear value of
+    the scene's ``values`` (0-255) over every sample of the ray inside the box, on the
+    0-1 scale; returns grey RGBA (h, w, 4) float64, alpha 1 where the ray meets the box."""
+    mx, my, mz = scene.shape
+    vals = np.asarray(scene.arrays.values, np.float64).reshape(mz, my, mx).transpose(2, 1, 0)
+    n = np.asarray(scene.shape)
+    start, direc, k0, k1 = ray_setup(camera, np)
+    best = np.full(camera.n_pixels, -np.inf)
+    for k in range(int(k0.min(initial=0)), int(k1.max(initial=-1)) + 1):
+        m = (k0 <= k) & (k <= k1)
+        if not m.any():
+            continue
+        p = np.clip(start[m] + (k * camera.step) * direc[m], 0.0, n - 1.0)
+        i0 = np.minimum(np.floor(p).astype(np.int64), n - 2)
+        f = p - i0
+        v = np.zeros(m.sum())
+        for dz in (0, 1):
+            for dy in (0, 1):
+                for dx in (0, 1):
+                    w = (np.where(dx, f[:, 0], 1 - f[:, 0]) * np.where(dy, f[:, 1], 1 - f[:, 1])
+                         * np.where(dz, f[:, 2], 1 - f[:, 2]))
+                    v += w * vals[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
+        best[m] = np.maximum(best[m], v)
+    hit = np.isfinite(best)
+    out = np.zeros((camera.n_pixels, 4))
+    out[hit, :3] = best[hit, None] / 255.0
+    out[hit, 3] = 1.0
+    return out.reshape(camera.height, camera.width, 4)

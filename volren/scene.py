@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .classify import IsoContours, RegionBoundary, classify, ct_tf_for, density_tf_for
+from .classify import IsoContours, RegionBoundary, classify, ct_tf_for, data_range, density_tf_for
 from .kernels import SceneArrays
 from .octree import Octree, build_octree
 from .volume import Volume, isotropic
@@ -118,7 +118,8 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
         warnings.warn(f"{volume.name or 'volume'}: the transfer function ({type(tf).__name__}) makes every voxel "
                       f"transparent (data {lo:g} ... {hi:g}): the image will be empty; choose a CT ramp or "
                       f"isovalues inside the data's range", TransparentVolumeWarning, stacklevel=2)
-    scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference)
+    scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference,
+                                  values=mip_values(grid.data))
     voxel = (1.0, 1.0, 1.0) if c_reference else tuple(float(s) for s in grid.spacing)
     scene = replace(scene, prep_seconds=time.perf_counter() - t0, voxel=voxel)
     _CACHE[key] = scene
@@ -127,8 +128,26 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
     return scene
 
 
-def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_reference: bool = False) -> Scene:
+def mip_values(data) -> np.ndarray:
+    """The working volume's data (the input minus one voxel on every side, as classified)
+    on the 0-255 scale as uint8, for maximum-intensity projection: uint8 data as it is,
+    other types mapped linearly from their 0.5-99.5 percentile range
+    (:func:`volren.classify.data_range`) and clipped."""
+    a = np.asarray(data)[1:-1, 1:-1, 1:-1]
+    if a.dtype == np.uint8:
+        return np.ascontiguousarray(a)
+    if a.dtype == np.bool_:
+        return a.astype(np.uint8) * np.uint8(255)
+    lo, hi = data_range(a)
+    return np.rint(np.clip((a.astype(np.float64) - lo) / (hi - lo), 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_reference: bool = False,
+                          values=None) -> Scene:
     """Octree and device arrays for an already classified working volume.
+
+    ``values``: uint8 of the working volume's shape, what maximum-intensity projection
+    takes the maximum of (:func:`mip_values`; default the opacity).
 
     ``cl``: a :class:`volren.classify.Classified` (or any object with its four arrays);
     tests use this to render hand-made opacity fields.
@@ -150,7 +169,8 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_refere
     blocks[:len(occupied)] = occupied
     arrays = SceneArrays(packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
                          empty_level=jnp.asarray(flat_xyz(tree.empty_level)),
-                         colour_lut=jnp.asarray(cl.colour_lut, jnp.float32), blocks=jnp.asarray(blocks))
+                         colour_lut=jnp.asarray(cl.colour_lut, jnp.float32), blocks=jnp.asarray(blocks),
+                         values=jnp.asarray(flat_xyz(cl.opacity if values is None else values)))
     jax.block_until_ready(arrays)
     return Scene(volume=volume, tf=tf, c_reference=bool(c_reference), classified=cl, octree=tree,
                  coloured=coloured, arrays=arrays, block_size=1 << level,
