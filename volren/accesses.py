@@ -291,7 +291,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     from .frame import C_CLAMP, RenderOptions
 
     options = options or RenderOptions()
-    cam = camera if np.isclose(camera.step, options.step) else camera.with_step(options.step)
+    cam = options.camera_for(camera)
     tile = int(options.tile)
     if pixels is None:
         pixels = tile_order(cam.width, cam.height, tile)

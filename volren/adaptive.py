@@ -60,6 +60,9 @@ class AdaptiveOptions:
     metric: str = "maxdiff"
 
     def __post_init__(self):
+        from .frame import _check_types
+
+        _check_types(self, ints=("wmax",), numbers=("threshold",), strs=("compare", "metric"))
         if int(self.wmax) != self.wmax or self.wmax < 1 or (self.wmax & (self.wmax - 1)):
             raise ValueError(f"wmax must be a power of two >= 1, got {self.wmax!r}")
         if not (np.isfinite(self.threshold) and self.threshold >= 0):

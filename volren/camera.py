@@ -20,6 +20,7 @@ kernels; everything else here is a traced value, so a rotation sequence compiles
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -27,6 +28,54 @@ import numpy as np
 # Below this extent (voxels) along an axis over the whole ray, the C reference treats the
 # ray as parallel to that axis's slab (DESIGN.md 3.1).
 PARALLEL_EPS = 1e-5
+
+# Bounds on one frame's work, checked when a camera is made (before any kernel runs):
+# samples per ray (kmax + 1; the kernels index samples in int32) and pixels per image.
+# The environment variables lift them (up to the int32 range for samples).
+MAX_SAMPLES_PER_RAY = 1 << 20
+MAX_PIXELS = 1 << 26  # 8192 x 8192: about 1.6 GiB of image and counters
+_INT32_MAX = (1 << 31) - 1
+
+
+def _limit(env: str, default: int) -> int:
+    text = os.environ.get(env, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"${env} must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise ValueError(f"${env} must be a positive integer, got {text!r}")
+    return value
+
+
+def max_samples_per_ray() -> int:
+    """The bound on samples per ray: :data:`MAX_SAMPLES_PER_RAY` or $VOLREN_MAX_SAMPLES_PER_RAY."""
+    return min(_limit("VOLREN_MAX_SAMPLES_PER_RAY", MAX_SAMPLES_PER_RAY), _INT32_MAX)
+
+
+def max_pixels() -> int:
+    """The bound on pixels per image: :data:`MAX_PIXELS` or $VOLREN_MAX_PIXELS."""
+    return _limit("VOLREN_MAX_PIXELS", MAX_PIXELS)
+
+
+def _check_size(size, what: str = "image size") -> int:
+    """An image side: an integer of at least 2 pixels."""
+    if isinstance(size, (bool, np.bool_)) or not isinstance(size, (int, np.integer)):
+        raise TypeError(f"impossible camera: {what} must be an integer, got {size!r}")
+    if size < 2:
+        raise ValueError(f"impossible camera: {what} {size} (need at least 2 pixels a side)")
+    return int(size)
+
+
+def _check_number(x, what: str) -> float:
+    """A finite real number (not a bool or a string)."""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise TypeError(f"impossible camera: {what} must be a number, got {x!r}")
+    if not math.isfinite(x):
+        raise ValueError(f"impossible camera: {what} must be finite, got {x!r}")
+    return float(x)
 
 
 @dataclass(frozen=True)
@@ -48,12 +97,30 @@ class Camera:
     eye: np.ndarray | None = None  # (3,) centre of projection (perspective)
 
     def __post_init__(self):
+        for name in ("width", "height"):
+            n = getattr(self, name)
+            if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)):
+                raise TypeError(f"impossible camera: {name} must be an integer, got {n!r}")
         if self.width < 1 or self.height < 1:
             raise ValueError(f"impossible camera: image size {self.width} x {self.height}")
+        limit = max_pixels()
+        if self.width * self.height > limit:
+            raise ValueError(f"impossible camera: an image of {self.width} x {self.height} pixels exceeds the "
+                             f"limit of {limit} pixels (set VOLREN_MAX_PIXELS to lift it)")
+        for name in ("step", "depth"):
+            x = getattr(self, name)
+            if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
+                raise TypeError(f"impossible camera: {name} must be a number, got {x!r}")
         if not (np.isfinite(self.step) and self.step > 0):
             raise ValueError(f"impossible camera: sample step {self.step!r} must be a positive number")
         if not (np.isfinite(self.depth) and self.depth > 0):
             raise ValueError(f"impossible camera: ray depth {self.depth!r} must be positive")
+        samples = math.floor(self.depth / self.step + 1e-9) + 1  # a float quotient: never overflows
+        limit = max_samples_per_ray()
+        if samples > limit:
+            raise ValueError(f"impossible camera: step {self.step:g} takes {samples:.4g} samples per ray "
+                             f"(ray depth {self.depth:g} voxels), above the limit of {limit}; use a larger "
+                             f"step (or set VOLREN_MAX_SAMPLES_PER_RAY to lift the limit, at most {_INT32_MAX})")
         for name in ("origin", "u", "v", "w"):
             a = np.asarray(getattr(self, name), dtype=np.float64)
             if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -134,6 +201,10 @@ def orthographic(volume_shape, angle_x: float = 90.0, angle_y: float = -36.0, *,
     volume_shape = tuple(int(s) for s in volume_shape)
     if min(volume_shape) < 2:
         raise ValueError(f"impossible camera: volume shape {volume_shape} has a side below 2 voxels")
+    if rotation is None:
+        angle_x, angle_y = _check_number(angle_x, "angle_x"), _check_number(angle_y, "angle_y")
+    if size is not None:
+        size = _check_size(size)
     d = _diagonal(volume_shape)
     side = reference_side(volume_shape)
     rot = reference_rotation(angle_x, angle_y) if rotation is None else np.asarray(rotation, np.float64)
@@ -165,8 +236,13 @@ def look_at(volume_shape, eye, target=None, up=(0.0, 0.0, 1.0), *, fov: float = 
     centre = (n - 1) / 2
     eye = np.asarray(eye, np.float64)
     target = centre if target is None else np.asarray(target, np.float64)
+    for name, a in (("eye", eye), ("target", target), ("up", np.asarray(up, np.float64))):
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"impossible camera: {name} {a} is not a finite 3-vector")
+    size = _check_size(size)
+    fov = _check_number(fov, "field of view")
     fwd = target - eye
-    if not np.all(np.isfinite(eye)) or np.linalg.norm(fwd) < 1e-9:
+    if np.linalg.norm(fwd) < 1e-9:
         raise ValueError(f"impossible camera: eye {eye} coincides with the target {target}")
     fwd /= np.linalg.norm(fwd)
     up = np.asarray(up, np.float64)
@@ -203,17 +279,34 @@ def reference_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y
 
     Within a sequence the first frame keeps the angles and each later one adds ``delta``
     degrees, about x in the first sequence and about y in the second; the third changes
-    nothing (the reference's z rotation is disabled).
+    nothing (the reference's z rotation is disabled).  :func:`iter_reference_sequence`
+    makes the same cameras one at a time.
     """
-    if frames < 1:
-        raise ValueError(f"frames must be >= 1, got {frames}")
-    cams = []
+    return list(iter_reference_sequence(volume_shape, frames, angle_x, angle_y, delta, **kw))
+
+
+def reference_angles(frames: int, angle_x: float = 90.0, angle_y: float = -36.0, delta: float = 3.0):
+    """The ``(angle_x, angle_y)`` of each frame of :func:`reference_sequence`, lazily."""
+    if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
+        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     for seq in range(3):
         for f in range(frames):
-            ax = angle_x + (delta * f if seq == 0 else 0.0)
-            ay = angle_y + (delta * f if seq == 1 else 0.0)
-            cams.append(orthographic(volume_shape, ax, ay, **kw))
-    return cams
+            yield (angle_x + (delta * f if seq == 0 else 0.0), angle_y + (delta * f if seq == 1 else 0.0))
+
+
+def iter_reference_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y: float = -36.0,
+                            delta: float = 3.0, **kw):
+    """The cameras of :func:`reference_sequence`, made one at a time (a long sequence
+    starts at once and holds one camera).  The first camera is checked at the call."""
+    angles = reference_angles(frames, angle_x, angle_y, delta)
+    first = orthographic(volume_shape, *next(angles), **kw)
+
+    def cameras():
+        yield first
+        for ax, ay in angles:
+            yield orthographic(volume_shape, ax, ay, **kw)
+
+    return cameras()
 
 
 def rotation_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y: float = -36.0,

@@ -17,9 +17,14 @@ NRRD, TIFF, zarr, CCP4/MRC, mmCIF, DICOM) or a built-in name (see
 is the one proposed in DESIGN.md section 2, extended; scripts rely on it, so keep it
 stable (say so in the README when it changes).
 
-Exit status: 0 on success; 2 on any bad input (bad arguments, a missing or malformed
+Exit status: 0 on success; 130 after Ctrl-C (the frames finished are kept, with their
+--stats; one line on stderr); 2 on any bad input (bad arguments, a missing or malformed
 volume file, an impossible camera, an unknown image extension, a failed write), with a
-one-line message ``volren: error: ...`` on stderr and no traceback.  Output files are
+one-line message ``volren: error: ...`` on stderr and no traceback.  No two outputs of a run
+(image or numbered frames, --stats, --work records) may be the same file (resolved paths).
+Work is bounded before any kernel runs: samples per ray (``VOLREN_MAX_SAMPLES_PER_RAY``)
+and pixels per image (``VOLREN_MAX_PIXELS``, :mod:`volren.camera`); a sequence's cameras
+are made frame by frame.  Output files are
 written atomically (temp file + ``os.replace``): a failed run leaves no partial file.
 Library errors that are not about the input (anything but ValueError / OSError) are bugs
 and raise normally.  Warnings (a volume that classifies to nothing visible) are one line
@@ -87,7 +92,7 @@ def _user_errors(what: str = "") -> Iterator[None]:
         yield
     except (ValueError, OSError) as exc:
         text = str(exc) or type(exc).__name__
-        raise CLIError(f"{what}: {text}" if what else text) from exc
+        raise CLIError(f"{what}: {text}" if what and not text.startswith(what) else text) from exc
 
 
 # --------------------------------------------------------------------------- argument types
@@ -219,17 +224,18 @@ def _add_work_options(p: argparse.ArgumentParser) -> None:
                         "array layout, for dashsim's memory model; replayed on the host, slower)")
 
 
-def _work_paths(args, n: int) -> list:
-    """The --work record paths (None when not asked); checks --accesses needs --work."""
+def _work_path(args) -> Path | None:
+    """The --work record path (None when not asked; numbered per frame with --frames);
+    checks --accesses needs --work."""
     if args.accesses and not args.work:
         raise CLIError("--accesses adds memory traces to the --work record: it needs --work FRAME.npz")
     if not args.work:
-        return [None] * n
+        return None
     work = Path(args.work)
     if work.suffix.lower() != ".npz":
         raise CLIError(f"--work {str(work)!r}: the record is an .npz file")
     _check_parent(work, "--work")
-    return frame_paths(work, n) if args.frames is not None else [work]
+    return work
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -298,9 +304,58 @@ def default_input() -> str:
 
 def frame_paths(output: str | os.PathLike, n: int) -> list[Path]:
     """``OUT_000.ext`` ... for ``n`` frames (more digits past 1000 frames)."""
+    return [frame_path(output, i, n) for i in range(n)]
+
+
+def frame_path(output: str | os.PathLike, i: int, n: int) -> Path:
+    """Frame ``i``'s file of ``n`` (:func:`frame_paths`)."""
     out = Path(output)
     digits = max(3, len(str(n - 1)))
-    return [out.with_name(f"{out.stem}_{i:0{digits}d}{out.suffix}") for i in range(n)]
+    return out.with_name(f"{out.stem}_{i:0{digits}d}{out.suffix}")
+
+
+@dataclass(frozen=True)
+class _Output:
+    """One output of a run: a file, or (``n`` not None) the numbered files of ``n`` frames."""
+
+    what: str
+    path: Path
+    n: int | None = None
+
+
+def _same_file_key(path: Path) -> str:
+    return os.path.normcase(str(path.resolve()))
+
+
+def _collision(a: _Output, b: _Output) -> str | None:
+    """The file that ``a`` and ``b`` would both write, or None."""
+    if a.n is not None and b.n is not None:
+        # numbered files of the same pattern in the same folder (the extensions differ otherwise)
+        if _same_file_key(a.path) == _same_file_key(b.path):
+            return str(frame_path(a.path, 0, a.n))
+        return None
+    if a.n is not None:
+        a, b = b, a
+    if b.n is None:
+        return str(a.path) if _same_file_key(a.path) == _same_file_key(b.path) else None
+    # a single file against a numbered sequence: is it one of the sequence's names?
+    first = frame_path(b.path, 0, b.n)
+    prefix, suffix = b.path.stem + "_", b.path.suffix
+    name = a.path.name
+    index = name[len(prefix):len(name) - len(suffix)] if name.startswith(prefix) and name.endswith(suffix) else ""
+    if len(index) != len(first.stem) - len(b.path.stem) - 1 or not index.isdigit() or int(index) >= b.n:
+        return None
+    return str(a.path) if _same_file_key(a.path) == _same_file_key(frame_path(b.path, int(index), b.n)) else None
+
+
+def _check_distinct(outputs: Sequence[_Output]) -> None:
+    """No two outputs of one run may be the same file (resolved paths; numbered frames too)."""
+    for i, a in enumerate(outputs):
+        for b in outputs[i + 1:]:
+            clash = _collision(a, b)
+            if clash is not None:
+                raise CLIError(f"{a.what} and {b.what} would both write {clash!r}: every output of a run must "
+                               f"be a different file")
 
 
 def _check_output_path(path: Path, allowed: Sequence[str], what: str) -> None:
@@ -400,15 +455,6 @@ def _write_frame(path: Path, frame, *, grey: bool) -> None:
             write_image(path, rgb[..., :1] if grey else rgb)
 
 
-def _sequence_angles(frames: int, ax: float, ay: float, delta: float = 3.0) -> list[list[float]]:
-    """The (angle_x, angle_y) of each frame of camera.reference_sequence."""
-    out = []
-    for seq in range(3):
-        for f in range(frames):
-            out.append([ax + (delta * f if seq == 0 else 0.0), ay + (delta * f if seq == 1 else 0.0)])
-    return out
-
-
 # --------------------------------------------------------------------------- render
 
 
@@ -422,6 +468,23 @@ class _RenderJob:
     adaptive: Any  # volren.adaptive.AdaptiveOptions or None
     fps: float = 15.0  # frames a second of an animated GIF output
     accesses: bool = False  # --work records carry each ray's memory reads
+    n_frames: int = 1  # frames to render (3 * K with --frames K)
+    sequence: bool = False  # --frames given
+    work: Path | None = None  # --work (numbered per frame in a sequence)
+
+    @property
+    def gif(self) -> bool:
+        return self.output.suffix.lower() == ".gif"
+
+    def image_path(self, i: int) -> Path:
+        """Frame ``i``'s image file (the one animated GIF for a .gif output)."""
+        return frame_path(self.output, i, self.n_frames) if self.sequence and not self.gif else self.output
+
+    def work_path(self, i: int) -> Path | None:
+        """Frame ``i``'s --work record (None without --work)."""
+        if self.work is None:
+            return None
+        return frame_path(self.work, i, self.n_frames) if self.sequence else self.work
 
 
 def _render_options(args) -> _RenderJob:
@@ -434,7 +497,18 @@ def _render_options(args) -> _RenderJob:
     stats_path = Path(args.stats) if args.stats else None
     if stats_path is not None:
         _check_parent(stats_path, "--stats")
-    _work_paths(args, 1)  # checked before any work
+    work = _work_path(args)  # checked before any work
+    sequence = args.frames is not None
+    n_frames = 3 * args.frames if sequence else 1
+    numbered = n_frames if sequence else None
+    gif = out.suffix.lower() == ".gif"
+    outputs = [_Output("the output frames" if sequence and not gif else "the output image", out,
+                       None if gif else numbered)]
+    if stats_path is not None:
+        outputs.append(_Output("--stats", stats_path))
+    if work is not None:
+        outputs.append(_Output("--work", work, numbered))
+    _check_distinct(outputs)
 
     from .adaptive import AdaptiveOptions
     from .frame import RenderOptions
@@ -453,44 +527,52 @@ def _render_options(args) -> _RenderJob:
     if args.fps is not None and out.suffix.lower() != ".gif":
         raise CLIError("--fps sets the frame rate of an animated .gif output: it needs -o OUT.gif")
     return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive,
-                      fps=15.0 if args.fps is None else args.fps, accesses=bool(args.accesses))
+                      fps=15.0 if args.fps is None else args.fps, accesses=bool(args.accesses),
+                      n_frames=n_frames, sequence=sequence, work=work)
 
 
-def _render_frames(job: _RenderJob, scene, cameras, paths: list[Path], work_paths: list, *, grey: bool,
-                   progress: bool) -> list[dict]:
-    """Render and write every frame and its --work record (a progress bar for sequences);
-    their stats."""
+def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool, progress: bool) -> tuple[list[dict], bool]:
+    """Render and write every frame and its --work record, one camera at a time (a progress
+    bar for sequences); their stats, and whether Ctrl-C stopped the run (the frames
+    finished before it are kept, and an animated GIF gets those)."""
     from .adaptive import render_adaptive
     from .frame import render
 
-    gif = job.output.suffix.lower() == ".gif"
     shown: list[np.ndarray] = []
-    it = zip(cameras, paths, work_paths)
+    it = cameras
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, total=len(cameras), desc="frames", unit="frame", file=sys.stderr, disable=None)
+        it = tqdm(it, total=job.n_frames, desc="frames", unit="frame", file=sys.stderr, disable=None)
     frames_stats: list[dict] = []
-    for cam, path, work_path in it:
-        with _user_errors("render failed"):
-            frame = render(scene, cam, job.options) if job.adaptive is None else \
-                render_adaptive(scene, cam, job.options, job.adaptive)
-        if gif:
-            shown.append(frame.srgb8())
-        else:
-            _write_frame(path, frame, grey=grey)
-        if work_path is not None:
-            from .accesses import save_work
+    interrupted = False
+    try:
+        for i, cam in enumerate(it):
+            with _user_errors(f"render failed (frame {i})" if job.sequence else "render failed"):
+                frame = render(scene, cam, job.options) if job.adaptive is None else \
+                    render_adaptive(scene, cam, job.options, job.adaptive)
+            if job.gif:
+                shown.append(frame.srgb8())
+            else:
+                _write_frame(job.image_path(i), frame, grey=grey)
+            work_path = job.work_path(i)
+            if work_path is not None:
+                from .accesses import save_work
 
-            with _user_errors(f"cannot write {work_path}"):
-                save_work(work_path, frame, scene, cam, job.options, accesses=job.accesses)
-        frames_stats.append(dict(frame.stats))
-    if gif:
+                with _user_errors(f"cannot write {work_path}"):
+                    save_work(work_path, frame, scene, cam, job.options, accesses=job.accesses)
+            frames_stats.append(dict(frame.stats))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if progress:
+            it.close()
+    if job.gif and shown:
         from .images import write_gif
 
         with _user_errors():
             write_gif(job.output, shown, fps=job.fps)
-    return frames_stats
+    return frames_stats, interrupted
 
 
 _TOTALS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples",
@@ -564,7 +646,7 @@ def _print_summary(report: dict[str, Any], paths: list[Path], sequence: bool) ->
 def _render(args) -> int:
     job = _render_options(args)
 
-    from .camera import orthographic, reference_sequence
+    from .camera import iter_reference_sequence, orthographic, reference_angles
     from .scene import prepare
 
     if args.input is None:
@@ -578,22 +660,32 @@ def _render(args) -> int:
     with _user_errors(f"cannot prepare {volume.name or args.input!r}"):
         scene = prepare(volume, tf, c_reference=args.c_reference)
     ax, ay = args.angles
-    with _user_errors("impossible camera"):
+    with _user_errors("impossible camera"):  # the first camera is checked here, the rest as made
         if args.frames is None:
-            cameras = [orthographic(scene.shape, ax, ay, size=args.size, step=args.step)]
+            cameras = iter([orthographic(scene.shape, ax, ay, size=args.size, step=args.step)])
         else:
-            cameras = reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
-    sequence = args.frames is not None
-    gif = job.output.suffix.lower() == ".gif"
-    paths = frame_paths(job.output, len(cameras)) if sequence and not gif else [job.output] * len(cameras)
-    angles = _sequence_angles(args.frames, ax, ay) if sequence else [[ax, ay]]
+            cameras = iter_reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
+    sequence = job.sequence
 
-    frames_stats = _render_frames(job, scene, cameras, paths, _work_paths(args, len(cameras)),
-                                  grey=not scene.coloured, progress=sequence)
+    frames_stats, interrupted = _render_frames(job, scene, cameras, grey=not scene.coloured, progress=sequence)
+    done = len(frames_stats)
+    if not done:
+        _print_error("interrupted before the first frame was finished; nothing written")
+        return 130
+    paths = [job.image_path(i) for i in range(done)]
+    angles = [list(a) for a, _ in zip(reference_angles(args.frames, ax, ay), range(done))] if sequence \
+        else [[ax, ay]]
     report = _render_report(args, job, volume, scene, frames_stats, paths, angles, sequence)
+    if interrupted:
+        report.update(interrupted=True, frames_requested=job.n_frames)
     if job.stats_path is not None:
         with _user_errors(f"cannot write {job.stats_path}"):
             _write_json_atomic(job.stats_path, report)
+    if interrupted:
+        where = f"{paths[0]} ... {paths[-1]}" if paths[0] != paths[-1] else f"{paths[0]}"
+        stats = f", their stats in {job.stats_path}" if job.stats_path is not None else ""
+        print(f"{PROG}: interrupted after {done} of {job.n_frames} frames: kept {where}{stats}", file=sys.stderr)
+        return 130
     _print_summary(report, paths, sequence)
     return 0
 
@@ -702,6 +794,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CLIError as exc:
         _print_error(str(exc))
         return 2
+    except KeyboardInterrupt:
+        _print_error("interrupted")
+        return 130
     except BrokenPipeError:
         # the reader went away (``volren info ... | head``): not an error.  Point stdout
         # at devnull so the interpreter's final flush does not complain either.

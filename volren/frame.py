@@ -35,6 +35,29 @@ SMALL_POOL_RAYS = 4
 C_CLAMP = 1e-5 + 1.0 / 255.0
 
 
+def _is_int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
+def _check_types(obj, *, ints=(), optional_ints=(), numbers=(), optional_numbers=(), bools=(), strs=()) -> None:
+    """TypeError naming the field for options of the wrong type (checked at construction,
+    so a bad value never reaches a kernel)."""
+    cls = type(obj).__name__
+    checks = [(ints, _is_int, "an integer", False), (optional_ints, _is_int, "an integer or None", True),
+              (numbers, _is_number, "a number", False), (optional_numbers, _is_number, "a number or None", True),
+              (bools, lambda x: isinstance(x, (bool, np.bool_)), "True or False", False),
+              (strs, lambda x: isinstance(x, str), "a string", False)]
+    for names, ok, what, optional in checks:
+        for name in names:
+            x = getattr(obj, name)
+            if not (ok(x) or (optional and x is None)):
+                raise TypeError(f"{cls}.{name} must be {what}, got {x!r} ({type(x).__name__})")
+
+
 @dataclass(frozen=True)
 class RenderOptions:
     """Settings of one frame.  ``tile`` and ``batch_tiles`` are static (they recompile);
@@ -42,7 +65,9 @@ class RenderOptions:
 
     ``batch_tiles``: rays in flight in the kernel, in tiles (``batch_tiles * tile**2`` ray
     slots).  ``step``: sample spacing in voxels (opacity is corrected for spacings other
-    than 1).  ``cutoff``: early ray termination once accumulated opacity exceeds it.
+    than 1); None (the default) renders at the camera's own step (``Camera.step``, 1 for
+    the default cameras), a number overrides the camera's.  ``cutoff``: early ray
+    termination once accumulated opacity exceeds it.
     ``octree``, ``early_stop``, ``skip_tiles``: switch the optimizations off one by one.
     ``tile_order``: order of tiles in the ray queue (a permutation; default scan-line).
     ``devices``: how many JAX devices share a frame's tiles (default: all of the default
@@ -54,7 +79,7 @@ class RenderOptions:
 
     tile: int = 8
     batch_tiles: int = 64
-    step: float = 1.0
+    step: float | None = None
     cutoff: float = 0.95
     octree: bool = True
     early_stop: bool = True
@@ -65,11 +90,14 @@ class RenderOptions:
     packet: int = PACKET
 
     def __post_init__(self):
+        _check_types(self, ints=("tile", "batch_tiles", "packet"), optional_ints=("devices",),
+                     numbers=("cutoff", "depth_cue"), optional_numbers=("step",),
+                     bools=("octree", "early_stop", "skip_tiles"))
         if int(self.tile) != self.tile or self.tile < 1:
             raise ValueError(f"tile size must be a positive integer, got {self.tile!r}")
         if int(self.batch_tiles) != self.batch_tiles or self.batch_tiles < 1:
             raise ValueError(f"batch_tiles must be a positive integer, got {self.batch_tiles!r}")
-        if not (np.isfinite(self.step) and self.step > 0):
+        if self.step is not None and not (np.isfinite(self.step) and self.step > 0):
             raise ValueError(f"step must be a positive number of voxels, got {self.step!r}")
         if not (0.0 < self.cutoff <= 1.0):
             raise ValueError(f"cutoff must lie in (0, 1], got {self.cutoff!r}")
@@ -79,6 +107,13 @@ class RenderOptions:
             raise ValueError(f"devices must be a positive integer, got {self.devices!r}")
         if int(self.packet) != self.packet or not 1 <= self.packet <= 64:
             raise ValueError(f"packet must be an integer from 1 to 64, got {self.packet!r}")
+
+    def camera_for(self, camera: Camera) -> Camera:
+        """The camera a frame renders with: ``camera`` itself when ``step`` is None (the
+        default: the camera's own step), else ``camera`` at ``step``."""
+        if self.step is None or np.isclose(camera.step, self.step):
+            return camera
+        return camera.with_step(self.step)
 
     @property
     def slots(self) -> int:
@@ -153,8 +188,7 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
     :func:`devices_for` (with D > 1 devices: the scene's arrays replicated over them,
     ``cfg.n_dev = D`` and a pool of ``slots / D`` per device)."""
     _check_camera(scene, camera)
-    if not np.isclose(camera.step, options.step):
-        camera = camera.with_step(options.step)
+    camera = options.camera_for(camera)
     n_tiles = int(np.prod(tile_grid((camera.height, camera.width), options.tile)))
     if options.tile_order is None:
         order = np.arange(n_tiles, dtype=np.int32)

@@ -1,0 +1,212 @@
+"""Issue 11: the failures a hostile user found, each a regression test (one-line errors,
+no output lost, bounded work, validated options)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from volren import cli
+from volren import frame as F
+from volren.adaptive import AdaptiveOptions
+from volren.camera import (MAX_SAMPLES_PER_RAY, iter_reference_sequence, look_at, orthographic,
+                           reference_sequence)
+from volren.frame import RenderOptions
+from volren.volume import data_dir
+
+HEAD4 = data_dir() / "head-scaleddown4.den"
+CASE = "head-scaleddown4" if HEAD4.is_file() else "orientation"
+
+
+def _run(capsys, *argv):
+    rc = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _files(d: Path) -> list[str]:
+    return sorted(p.name for p in d.iterdir())
+
+
+def _one_line_error(rc, out, err, *needles, status=2):
+    assert rc == status, (rc, err)
+    assert "Traceback" not in err + out
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("volren: "), err
+    for n in needles:
+        assert n in lines[0], (n, err)
+
+
+# --------------------------------------------------------------------------- 1. no output overwrites another
+
+
+@pytest.mark.parametrize("argv, clash", [
+    (["-o", "a.png", "--stats", "a.png"], "a.png"),
+    (["-o", "a.png", "--stats", "./sub/../a.png"], "a.png"),
+    (["-o", "s.png", "--frames", "2", "--stats", "s_004.png"], "s_004.png"),
+    (["-o", "g.gif", "--frames", "1", "--stats", "g.gif"], "g.gif"),
+    (["-o", "a.png", "--work", "w.npz", "--stats", "w.npz"], "w.npz"),
+    (["-o", "s.png", "--frames", "1", "--work", "w.npz", "--stats", "w_002.npz"], "w_002.npz"),
+])
+def test_outputs_may_not_overwrite_each_other(tmp_path, capsys, monkeypatch, argv, clash):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sub").mkdir()
+    rc, out, err = _run(capsys, "render", CASE, *argv)
+    _one_line_error(rc, out, err, clash, "different file")
+    assert _files(tmp_path) == ["sub"]
+
+
+def test_outputs_that_differ_are_fine():
+    # numbered frames past the sequence's end, or of another number of digits, do not clash
+    a = cli._Output("frames", Path("s.png"), 6)
+    assert cli._collision(a, cli._Output("--stats", Path("s_006.png"))) is None
+    assert cli._collision(a, cli._Output("--stats", Path("s_0001.png"))) is None
+    assert cli._collision(a, cli._Output("--stats", Path("s_005.png"))) == "s_005.png"
+    assert cli._collision(a, cli._Output("--work", Path("s.npz"), 6)) is None
+
+
+def test_symlinked_output_clash(tmp_path, capsys):
+    (tmp_path / "real.json").write_text("{}")
+    (tmp_path / "link.png").symlink_to(tmp_path / "real.json")
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "link.png", "--stats", tmp_path / "real.json")
+    _one_line_error(rc, out, err, "different file")
+    assert (tmp_path / "real.json").read_text() == "{}"
+
+
+# --------------------------------------------------------------------------- 2. bounded work
+
+
+@pytest.mark.parametrize("step", ["1e-5", "1e-9"])
+def test_tiny_step_is_refused_before_any_kernel(tmp_path, capsys, monkeypatch, step):
+    monkeypatch.setattr(F, "launch", lambda *a, **k: pytest.fail("a kernel ran"))
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "a.png", "--step", step)
+    _one_line_error(rc, out, err, "samples per ray", str(MAX_SAMPLES_PER_RAY), "VOLREN_MAX_SAMPLES_PER_RAY")
+    assert _files(tmp_path) == []
+
+
+def test_samples_limit_in_the_library(monkeypatch):
+    with pytest.raises(ValueError, match="VOLREN_MAX_SAMPLES_PER_RAY"):
+        orthographic((20, 20, 20), step=1e-9)
+    cam = orthographic((20, 20, 20))
+    with pytest.raises(ValueError, match="samples per ray"):
+        cam.with_step(1e-5)
+    with pytest.raises(ValueError, match="samples per ray"):
+        RenderOptions(step=1e-7).camera_for(cam)
+    monkeypatch.setenv("VOLREN_MAX_SAMPLES_PER_RAY", "10")
+    with pytest.raises(ValueError, match="limit of 10"):
+        orthographic((20, 20, 20))
+    monkeypatch.setenv("VOLREN_MAX_SAMPLES_PER_RAY", "100")
+    assert orthographic((20, 20, 20)).kmax == 33
+    monkeypatch.setenv("VOLREN_MAX_SAMPLES_PER_RAY", "many")
+    with pytest.raises(ValueError, match="positive integer"):
+        orthographic((20, 20, 20))
+
+
+def test_huge_image_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(F, "launch", lambda *a, **k: pytest.fail("a kernel ran"))
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "a.png", "--size", "100000")
+    _one_line_error(rc, out, err, "100000 x 100000", "VOLREN_MAX_PIXELS")
+    assert _files(tmp_path) == []
+    with pytest.raises(ValueError, match="VOLREN_MAX_PIXELS"):
+        look_at((20, 20, 20), (60, 60, 60), size=20000)
+
+
+def test_cameras_are_made_lazily():
+    t0 = time.perf_counter()
+    cams = iter_reference_sequence((20, 20, 20), 10**9, 90.0, -36.0)
+    first = next(cams)
+    assert time.perf_counter() - t0 < 1.0
+    ref = reference_sequence((20, 20, 20), 2, 90.0, -36.0)
+    lazy = list(iter_reference_sequence((20, 20, 20), 2, 90.0, -36.0))
+    assert len(lazy) == 6
+    for a, b in zip(ref, lazy):
+        np.testing.assert_array_equal(a.rotation, b.rotation)
+    np.testing.assert_array_equal(first.rotation, ref[0].rotation)
+
+
+def _interrupt_after(monkeypatch, n):
+    """volren.frame.render raises KeyboardInterrupt on its call n + 1."""
+    real, calls = F.render, []
+
+    def render(*a, **k):
+        if len(calls) == n:
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(F, "render", render)
+
+
+def test_million_frames_start_at_once_and_ctrl_c_keeps_them(tmp_path, capsys, monkeypatch):
+    """--frames 1000000: the first frames are written at once (cameras are made frame by
+    frame); Ctrl-C keeps them, writes their stats, prints one line, exits 130."""
+    _interrupt_after(monkeypatch, 2)
+    t0 = time.perf_counter()
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "s.png", "--frames", "1000000",
+                        "--stats", tmp_path / "s.json", "--work", tmp_path / "w.npz")
+    assert time.perf_counter() - t0 < 60
+    _one_line_error(rc, out, err, "interrupted after 2 of 3000000 frames", "s.json", status=130)
+    assert _files(tmp_path) == ["s.json", "s_0000000.png", "s_0000001.png", "w_0000000.npz", "w_0000001.npz"]
+    d = json.loads((tmp_path / "s.json").read_text())
+    assert d["interrupted"] is True and d["frames_requested"] == 3000000
+    assert [f["file"] for f in d["frames"]] == [str(tmp_path / f"s_000000{i}.png") for i in range(2)]
+    assert d["frames"][1]["angles"] == [93.0, -36.0]
+
+
+def test_ctrl_c_before_the_first_frame(tmp_path, capsys, monkeypatch):
+    _interrupt_after(monkeypatch, 0)
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "a.png", "--stats", tmp_path / "s.json")
+    _one_line_error(rc, out, err, "interrupted", status=130)
+    assert _files(tmp_path) == []
+
+
+# --------------------------------------------------------------------------- 3. clear errors, not tracebacks
+
+
+def test_look_at_size_1_and_nan():
+    with pytest.raises(ValueError, match="at least 2 pixels"):
+        look_at((10, 10, 10), (30, 30, 30), size=1)
+    with pytest.raises(TypeError, match="integer"):
+        look_at((10, 10, 10), (30, 30, 30), size=2.5)
+    with pytest.raises(ValueError, match="eye .* not a finite 3-vector"):
+        look_at((10, 10, 10), (np.nan, 30, 30))
+    with pytest.raises(ValueError, match="angle_x must be finite"):
+        orthographic((10, 10, 10), np.nan, 3.0)
+    with pytest.raises(ValueError, match="angle_y must be finite"):
+        orthographic((10, 10, 10), 3.0, np.inf)
+
+
+@pytest.mark.parametrize("cls, kw, needle", [
+    (AdaptiveOptions, dict(wmax=2.0), "AdaptiveOptions.wmax must be an integer"),
+    (AdaptiveOptions, dict(threshold="16"), "AdaptiveOptions.threshold must be a number"),
+    (AdaptiveOptions, dict(compare=1), "AdaptiveOptions.compare must be a string"),
+    (RenderOptions, dict(step="1"), "RenderOptions.step must be a number or None"),
+    (RenderOptions, dict(tile=8.0), "RenderOptions.tile must be an integer"),
+    (RenderOptions, dict(cutoff=None), "RenderOptions.cutoff must be a number"),
+    (RenderOptions, dict(octree="no"), "RenderOptions.octree must be True or False"),
+    (RenderOptions, dict(devices=1.5), "RenderOptions.devices must be an integer or None"),
+])
+def test_options_types_checked_at_construction(cls, kw, needle):
+    with pytest.raises(TypeError, match=needle):
+        cls(**kw)
+
+
+def test_options_accept_numpy_scalars():
+    RenderOptions(tile=np.int64(8), step=np.float32(0.5), cutoff=np.float64(0.9), octree=np.bool_(True))
+    AdaptiveOptions(wmax=np.int32(4), threshold=np.int64(16))
+
+
+# --------------------------------------------------------------------------- 4. the camera's step is used
+
+
+def test_render_options_step_default_is_the_cameras():
+    cam = orthographic((20, 20, 20), step=0.25)
+    assert RenderOptions().step is None
+    assert RenderOptions().camera_for(cam) is cam
+    assert RenderOptions(step=0.5).camera_for(cam).step == 0.5
+    assert RenderOptions(step=0.25).camera_for(cam) is cam
