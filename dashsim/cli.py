@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import zipfile
 from pathlib import Path
@@ -66,7 +67,56 @@ def _rule_args(p) -> None:
 
 
 def _ints(s: str) -> list[int]:
-    return [int(v) for v in s.split(",") if v]
+    try:
+        out = [int(v) for v in s.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a comma-separated list of integers, got {s!r}") from None
+    if not out:
+        raise argparse.ArgumentTypeError(f"at least one processor count, got {s!r}")
+    return out
+
+
+def _schemes(s: str) -> list[str]:
+    out = [v.strip() for v in s.split(",") if v.strip()]
+    if not out:
+        raise argparse.ArgumentTypeError(f"at least one scheme, got {s!r}")
+    for v in out:
+        try:
+            parse_scheme(v)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return out
+
+
+def _positive_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"an integer, got {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"a positive integer, got {v}")
+    return v
+
+
+def _check_outputs(*paths) -> None:
+    """Output files are checked before any simulation: an existing, writable folder, not a
+    folder itself, and no two the same file."""
+    seen = {}
+    for what, path in paths:
+        if path is None:
+            continue
+        path = Path(path)
+        parent = path.parent
+        if not parent.is_dir():
+            raise ValueError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
+        if path.is_dir():
+            raise ValueError(f"{what} {str(path)!r} is a directory")
+        if not os.access(parent, os.W_OK):
+            raise ValueError(f"{what} {str(path)!r}: directory {str(parent)!r} is not writable")
+        key = os.path.normcase(str(path.resolve()))
+        if key in seen:
+            raise ValueError(f"{seen[key]} and {what} would both write {str(path)!r}")
+        seen[key] = what
 
 
 def _memory_args(p) -> None:
@@ -93,15 +143,24 @@ def _costs_from(path):
         raise ValueError(f"{path}: not a costs JSON with ray, sample, cell, pixel, entry ({e})") from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad argument is one line ``dashsim: error: ...`` (exit status 2)."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        one_line = " ".join(str(message).split())
+        print(f"dashsim: error: {one_line} (see '{self.prog} --help')", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="dashsim", description=__doc__.split("\n\n")[0])
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    ap = _Parser(prog="dashsim", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
 
     sw = sub.add_parser("sweep", help="simulate every scheme and P; print Table 1/2-like summaries")
     sw.add_argument("work", nargs="+", help="TileWork or AdaptiveTrace .npz records, or 'synthetic[:SIZE]'")
-    sw.add_argument("--schemes", default=",".join(SCHEME_ORDER),
+    sw.add_argument("--schemes", type=_schemes, default=list(SCHEME_ORDER),
                     help="comma-separated schemes, each 'name' or 'name:tile' (default: all four)")
-    sw.add_argument("--P", default=",".join(map(str, PAPER_P)), help="comma-separated processor counts")
+    sw.add_argument("--P", type=_ints, default=list(PAPER_P), help="comma-separated processor counts")
     sw.add_argument("--json", type=Path, help="write every result's summary as JSON")
     sw.add_argument("--plots", type=Path, help="directory for speedup / owner / timeline pictures")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -115,7 +174,7 @@ def main(argv=None) -> int:
     rn.add_argument("--scheme", default="task-queue",
                     help="task-queue (default), static-contiguous, static-interleaved, central-queue; "
                          "'name:tile' reschedules with larger tiles")
-    rn.add_argument("--tile", type=int, help="scheduling tile side (a multiple of the record's)")
+    rn.add_argument("--tile", type=_positive_int, help="scheduling tile side (a multiple of the record's)")
     rn.add_argument("--timeline", type=Path, help="write the per-processor timeline picture")
     rn.add_argument("--owners", type=Path, help="write the tile-owner picture (the paper's Figure 1)")
     rn.add_argument("--json", type=Path, help="write the result as JSON (frame_ms, speedup, shares, memory "
@@ -146,7 +205,20 @@ def main(argv=None) -> int:
         return 1
 
 
+def _write_text(path: Path, text: str) -> None:
+    """``text`` to ``path`` atomically: a temporary file beside it, then os.replace."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def _fit(args) -> int:
+    _check_outputs(("--json", args.json))
     if args.memory is None:
         if args.records:
             raise ValueError("records are fitted with the memory model: give --memory dash (or no-cache, ...)")
@@ -160,7 +232,7 @@ def _fit(args) -> int:
         print(f.table())
         costs = f.costs
     if args.json:
-        args.json.write_text(json.dumps(costs.as_dict(), indent=1))
+        _write_text(args.json, json.dumps(costs.as_dict(), indent=1))
     return 0
 
 
@@ -176,6 +248,7 @@ def _simulate(args, work, P, scheme, tile):
 
 
 def _run(args) -> int:
+    _check_outputs(("--json", args.json), ("--timeline", args.timeline), ("--owners", args.owners))
     name, tile = parse_scheme(args.scheme)
     r = _simulate(args, _work(args.work, args), args.P, name, args.tile or tile)
     r.check()
@@ -185,7 +258,7 @@ def _run(args) -> int:
     for k, v in r.summary().items():
         print(f"{k:18s} {v}")
     if args.json:
-        args.json.write_text(json.dumps(r.to_dict(), indent=1))
+        _write_text(args.json, json.dumps(r.to_dict(), indent=1))
     if args.timeline or args.owners:
         import matplotlib
 
@@ -198,12 +271,15 @@ def _run(args) -> int:
 
 
 def _sweep(args) -> int:
+    _check_outputs(("--json", args.json))
+    if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
+        raise ValueError(f"--plots {str(args.plots)!r} is a file, not a directory")
     works = {}
     for spec in args.work:
         fw = _work(spec, args)
         works[fw.name or spec] = fw
-    P = _ints(args.P)
-    s = sweep(works, P, [v for v in args.schemes.split(",") if v], progress=not args.no_progress,
+    P = args.P
+    s = sweep(works, P, args.schemes, progress=not args.no_progress,
               record=bool(args.plots), costs=_costs_from(args.costs),
               memory=memory_model(args.memory, page_bytes=args.page_bytes))
     print(s.table())
@@ -213,7 +289,7 @@ def _sweep(args) -> int:
         print()
         print(s.adaptive_table(48 if 48 in P else max(P)))
     if args.json:
-        args.json.write_text(json.dumps(s.rows(), indent=1))
+        _write_text(args.json, json.dumps(s.rows(), indent=1))
     if args.plots:
         import matplotlib
 

@@ -54,7 +54,10 @@ class FrameWork:
         tile = int(self.tile)
         if tile < 1:
             raise ValueError(f"tile must be positive, got {self.tile}")
-        h, w = (int(v) for v in self.image_shape)
+        shape = tuple(np.asarray(self.image_shape).reshape(-1))
+        if len(shape) != 2:
+            raise ValueError(f"image_shape must be (height, width), got {tuple(self.image_shape)!r}")
+        h, w = (int(v) for v in shape)
         if h < 1 or w < 1:
             raise ValueError(f"image_shape must be positive, got {self.image_shape}")
         grid = tile_grid((h, w), tile)

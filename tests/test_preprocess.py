@@ -68,7 +68,9 @@ def test_input_validation():
     with pytest.raises(ValueError, match="NaN"):
         C.classify(bad)
     with pytest.raises(TypeError):
-        C.classify(np.zeros((4, 4, 4), bool))
+        C.classify(np.zeros((4, 4, 4), np.complex64))
+    # a bool mask is accepted as uint8 0 / 255 (issue 11; tests/test_robust.py)
+    assert C.classify(np.zeros((4, 4, 4), bool)).opacity.max() == 0
     with pytest.raises(ValueError, match="c_reference"):
         C.classify(np.zeros((4, 4, 4), np.uint8), C.default_density_tf(), c_reference=True)
     with pytest.raises(ValueError, match="8-bit"):

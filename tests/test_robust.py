@@ -210,3 +210,128 @@ def test_render_options_step_default_is_the_cameras():
     assert RenderOptions().camera_for(cam) is cam
     assert RenderOptions(step=0.5).camera_for(cam).step == 0.5
     assert RenderOptions(step=0.25).camera_for(cam) is cam
+
+
+# --------------------------------------------------------------------------- bool and wide-integer volumes
+
+
+def _cube(dtype, inside):
+    a = np.zeros((12, 12, 12), dtype)
+    a[3:9, 3:9, 3:9] = inside
+    return a
+
+
+def test_bool_volume_is_a_0_255_mask(tmp_path, capsys):
+    from volren import classify, prepare
+    from volren.volume import Volume
+
+    mask = _cube(bool, True)
+    v = Volume(mask)
+    assert v.data.dtype == np.uint8 and set(np.unique(v.data)) == {0, 255}
+    assert mask.dtype == bool  # the caller's array is not changed
+    np.testing.assert_array_equal(classify.classify(mask).opacity, classify.classify(_cube(np.uint8, 255)).opacity)
+    assert np.asarray(prepare(v).classified.opacity).max() > 0
+    np.save(tmp_path / "m.npy", mask)
+    mask.astype(np.uint8).tofile(tmp_path / "m.raw")
+    rc, out, err = _run(capsys, "info", tmp_path / "m.npy", "--json")
+    assert rc == 0, err
+    assert json.loads(out)["opacity"]["nonzero_voxels"] > 0
+    rc, out, err = _run(capsys, "info", tmp_path / "m.raw", "--raw-shape", 12, 12, 12, "--raw-dtype", "bool", "--json")
+    assert rc == 0, err
+    assert json.loads(out)["volume"]["dtype"] == "uint8"
+
+
+@pytest.mark.parametrize("dtype, top", [(np.uint32, 4_000_000_000), (np.int64, 2**62), (np.uint64, 2**63 + 2**62)])
+def test_wide_integer_volumes_classify_like_8_bit(dtype, top):
+    """Values near a wide type's limit: the squared gradient does not wrap around (it did in
+    int64: NaN opacity, an empty image); the classification matches the same cube in uint8."""
+    from volren import classify
+
+    with np.errstate(all="raise"):
+        wide = classify.classify(_cube(dtype, top), classify.ct_ramp_tf(0.3 * top, 0.7 * top))
+    small = classify.classify(_cube(np.uint8, 200), classify.ct_ramp_tf(60.0, 140.0))
+    assert wide.opacity.max() > 0
+    np.testing.assert_array_equal(wide.opacity > 0, small.opacity > 0)
+    np.testing.assert_array_equal(wide.normal_code, small.normal_code)
+
+
+# --------------------------------------------------------------------------- dashsim's command line
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory):
+    from dashsim.work import synthetic_head
+
+    d = tmp_path_factory.mktemp("dash")
+    synthetic_head(size=32, tile=4).save(d / "tw.npz")
+    return d / "tw.npz"
+
+
+def _dash(capsys, *argv):
+    from dashsim.cli import main
+
+    try:
+        rc = main([str(a) for a in argv])
+    except SystemExit as e:  # argparse
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _dash_error(rc, out, err, status, *needles):
+    assert rc == status, (rc, err)
+    assert "Traceback" not in err + out
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dashsim: error: "), err
+    for n in needles:
+        assert n in lines[0], (n, err)
+
+
+def test_dashsim_truncated_record(tmp_path, capsys, record):
+    for n in (10, 300, 3000):
+        bad = tmp_path / f"t{n}.npz"
+        bad.write_bytes(record.read_bytes()[:n])
+        _dash_error(*_dash(capsys, "run", bad), 1, "not a work record")
+
+
+def test_dashsim_image_shape_of_one_element(tmp_path, capsys, record):
+    with np.load(record) as z:
+        d = dict(z)
+    d["image_shape"] = np.array([32])
+    np.savez(tmp_path / "one.npz", **d)
+    _dash_error(*_dash(capsys, "run", tmp_path / "one.npz"), 1, "image_shape must be (height, width)")
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["run", "REC", "--tile", "0"], "--tile"),
+    (["run", "REC", "--tile", "x"], "--tile"),
+    (["sweep", "REC", "--schemes", ",", "--no-progress"], "at least one scheme"),
+    (["sweep", "REC", "--schemes", "", "--no-progress"], "at least one scheme"),
+    (["sweep", "REC", "--schemes", "bogus", "--no-progress"], "unknown scheme"),
+    (["sweep", "REC", "--P", "", "--no-progress"], "processor count"),
+    (["sweep", "REC", "--P", "1,a", "--no-progress"], "integers"),
+])
+def test_dashsim_bad_arguments_exit_2(capsys, record, argv, needle):
+    _dash_error(*_dash(capsys, *[record if a == "REC" else a for a in argv]), 2, needle)
+
+
+def test_dashsim_outputs_checked_before_simulating(tmp_path, capsys, record, monkeypatch):
+    import dashsim.cli as dcli
+
+    monkeypatch.setattr(dcli, "simulate", lambda *a, **k: pytest.fail("simulated"))
+    _dash_error(*_dash(capsys, "run", record, "--json", tmp_path / "no" / "a.json"), 1, "does not exist")
+    _dash_error(*_dash(capsys, "run", record, "--json", tmp_path), 1, "is a directory")
+    _dash_error(*_dash(capsys, "run", record, "--json", tmp_path / "a.json", "--owners", tmp_path / "a.json"),
+                1, "would both write")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    monkeypatch.setattr(dcli.os, "access", lambda p, mode: Path(p) != ro)  # root ignores chmod
+    _dash_error(*_dash(capsys, "run", record, "--json", ro / "a.json"), 1, "not writable")
+    assert _files(tmp_path) == ["ro"] and _files(ro) == []
+
+
+def test_dashsim_json_written_atomically(tmp_path, capsys, record):
+    rc, out, err = _dash(capsys, "run", record, "--P", "4", "--json", tmp_path / "r.json")
+    assert rc == 0, err
+    assert json.loads((tmp_path / "r.json").read_text())
+    assert _files(tmp_path) == ["r.json"]

@@ -38,6 +38,7 @@ Rounding of the stored opacity ``round(a * 255)``:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -291,8 +292,9 @@ def _validate(data) -> np.ndarray:
     if min(a.shape) < 3:
         raise ValueError(f"volume too small: need >= 3 voxels per axis (1 interior voxel "
                          f"after the 1-voxel inset), got shape {a.shape}")
-    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.integer)
-                                   or np.issubdtype(a.dtype, np.floating)):
+    if a.dtype == np.bool_:
+        return a.astype(np.uint8) * np.uint8(255)  # a mask: 0 outside, 255 inside (as volren.volume.Volume)
+    if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
         raise TypeError(f"volume must have an integer or float dtype, got {a.dtype}")
     if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
         raise ValueError("volume contains NaN or infinite values")
@@ -300,16 +302,26 @@ def _validate(data) -> np.ndarray:
 
 
 def _work_dtype(a: np.ndarray):
-    """Dtype of differences: int32 for integers of <= 16 bits, int64 wider, float32 floats."""
+    """Dtype of differences: int32 for integers of <= 16 bits, int64 wider, float32 floats.
+    (:func:`_slab_gradients` moves wide integers whose squared gradients could overflow
+    int64 to float64.)"""
     if np.issubdtype(a.dtype, np.integer):
         return np.int32 if a.dtype.itemsize <= 2 else np.int64
     return np.float32
 
 
+# Wider value ranges of integer data get float64 differences: the sum of three squared
+# differences of up to this range fits int64 (3 * 1.753e9^2 < 2^63), wider ones would wrap.
+_INT64_SAFE_RANGE = 1_753_000_000
+
+
 def _slab_gradients(a: np.ndarray, x0: int, x1: int):
     """Un-halved central differences of working x-slabs [x0, x1): three (x1-x0, my, mz) arrays."""
     wt = _work_dtype(a)
-    c = a[x0:x1 + 2].astype(wt)  # input x in [x0, x1 + 2) covers neighbours of working x0..x1-1
+    c = a[x0:x1 + 2]  # input x in [x0, x1 + 2) covers neighbours of working x0..x1-1
+    if wt is np.int64 and c.size and int(c.max()) - int(c.min()) > _INT64_SAFE_RANGE:
+        wt = np.float64  # uint32 / int64 data near their limits: exact to 2^53, no wrap-around
+    c = c.astype(wt)
     gx = c[2:, 1:-1, 1:-1] - c[:-2, 1:-1, 1:-1]
     gy = c[1:-1, 2:, 1:-1] - c[1:-1, :-2, 1:-1]
     gz = c[1:-1, 1:-1, 2:] - c[1:-1, 1:-1, :-2]
@@ -402,9 +414,30 @@ def _colour_lut(tf) -> np.ndarray:
     return lut.astype(np.float32)
 
 
+def _float32_safe(g: np.ndarray) -> np.ndarray:
+    """Gradients of wide integer data (float64) scaled by a power of two (exact: the
+    directions, so the normal codes, do not change) so that their squared lengths fit
+    float32, which :func:`volren.shading.normal_codes` computes in."""
+    if g.dtype != np.float64 or not g.size:
+        return g
+    big = float(np.abs(g).max())
+    if big <= 2.0 ** 60:
+        return g
+    return g * 2.0 ** (60 - math.ceil(math.log2(big)))
+
+
+def _root(g2) -> np.ndarray:
+    """float32 |gradient| from its square: float32 arithmetic as always, except for the
+    float64 squares of wide integer data (:func:`_slab_gradients`), whose root is taken
+    before the cast (their squares can exceed float32's range)."""
+    if g2.dtype == np.float64:
+        return np.sqrt(g2).astype(np.float32)
+    return np.sqrt(g2.astype(np.float32))
+
+
 def _opacity_region_default(f, g2, tf: RegionBoundary) -> np.ndarray:
     f = f.astype(np.float32)
-    gmag = np.float32(0.5) * np.sqrt(g2.astype(np.float32))
+    gmag = np.float32(0.5) * _root(g2)
     a_d = np.clip((f - np.float32(tf.low)) * np.float32(1.0 / (tf.high - tf.low)), 0, 1)
     a_g = np.minimum(gmag * np.float32(1.0 / tf.grad_scale), np.float32(1))
     a = a_d * a_g
@@ -414,7 +447,7 @@ def _opacity_region_default(f, g2, tf: RegionBoundary) -> np.ndarray:
 
 def _opacity_iso(f, g2, tf: IsoContours) -> np.ndarray:
     f = f.astype(np.float32)
-    gmag = np.float32(0.5) * np.sqrt(g2.astype(np.float32))  # halved: a derivative estimate
+    gmag = np.float32(0.5) * _root(g2)  # halved: a derivative estimate
     flat = gmag == 0
     transparency = np.ones(f.shape, np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -474,7 +507,8 @@ def classify(data, tf=None, c_reference: bool = False) -> Classified:
             opacity[x0:x1] = _opacity_region_default(f, g2, tf)
         else:
             opacity[x0:x1] = _opacity_iso(f, g2, tf)
-        codes[x0:x1] = shading.normal_codes(np.stack([gx, gy, gz], axis=-1), c_reference=c_reference)
+        codes[x0:x1] = shading.normal_codes(_float32_safe(np.stack([gx, gy, gz], axis=-1)),
+                                            c_reference=c_reference)
         cindex[x0:x1] = _colour_tables(a, tf, f)
     return Classified(opacity=opacity, normal_code=codes, colour_index=cindex,
                       colour_lut=_colour_lut(tf), c_reference=bool(c_reference))

@@ -71,7 +71,8 @@ class Volume:
 
     Attributes:
         data: ``(nx, ny, nz)`` array, indexed ``data[x, y, z]``; stored as a read-only,
-            C-contiguous view.  ``uint8`` for CT and density maps.
+            C-contiguous view.  ``uint8`` for CT and density maps.  A bool mask becomes
+            ``uint8`` 0 (False) / 255 (True).
         spacing: voxel size per axis ``(sx, sy, sz)``, positive.
         name: a label (file stem or data set name).
         kind: ``"ct"`` (region-boundary classification) or ``"density"``
@@ -98,6 +99,9 @@ class Volume:
             )
         if data.dtype.kind not in "biuf":
             raise ValueError(f"{label}: data must be numeric (bool/int/float), got dtype {data.dtype}")
+        if data.dtype.kind == "b":
+            # a mask: 0 outside, 255 inside, so the 8-bit transfer functions see its boundary
+            data = data.astype(np.uint8) * np.uint8(255)
         if data.dtype.kind == "f":
             finite = np.isfinite(data)
             if not finite.all():
