@@ -335,3 +335,18 @@ def test_dashsim_json_written_atomically(tmp_path, capsys, record):
     assert rc == 0, err
     assert json.loads((tmp_path / "r.json").read_text())
     assert _files(tmp_path) == ["r.json"]
+
+
+def test_camera_step_reaches_the_kernel():
+    """orthographic(..., step=0.25) renders at 0.25 with the default options (it rendered at
+    1: RenderOptions.step overrode it); an explicit RenderOptions.step still overrides."""
+    from volren import prepare
+    from volren.phantoms import phantom_orientation
+
+    scene = prepare(phantom_orientation((24, 24, 24)))
+    cam = orthographic(scene.shape, step=0.25)
+    k = F.kernel_inputs(scene, cam, RenderOptions())
+    assert k.camera.step == 0.25 and int(k.view.cam.kmax) == cam.kmax == 4 * orthographic(scene.shape).kmax
+    assert float(k.view.cam.step) == 0.25
+    k = F.kernel_inputs(scene, cam, RenderOptions(step=1.0))
+    assert k.camera.step == 1.0 and float(k.view.cam.step) == 1.0
