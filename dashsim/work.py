@@ -64,6 +64,11 @@ class FrameWork:
         counts = {}
         for k, a in self.counts.items():
             counts[k] = _per_tile(a, grid, k)
+            total = float(counts[k].sum(dtype=np.float64)) if counts[k].size else 0.0
+            if total > MAX_FRAME_COUNT:
+                raise ValueError(f"{k}: {total:.3g} in the frame exceeds the "
+                                 f"simulator's limit of {MAX_FRAME_COUNT} (2^44) per counter: the cycle "
+                                 f"counts would overflow int64")
         cycles = np.zeros(grid, np.int64) if self.cycles is None else _per_tile(self.cycles, grid, "cycles")
         if int(self.shading_entries) < 0:
             raise ValueError("shading_entries must be >= 0")
@@ -223,6 +228,11 @@ def check_npz(path) -> None:
                          "volren render --work)")
 
 
+# A frame's counter (summed over its tiles) at most this: times its cost in cycles, summed
+# over the counters, the frame's cycles stay far inside int64.
+MAX_FRAME_COUNT = 1 << 44
+
+
 def _per_tile(a, grid, what) -> np.ndarray:
     a = np.asarray(a)
     if a.shape != tuple(grid):
@@ -230,6 +240,8 @@ def _per_tile(a, grid, what) -> np.ndarray:
     if a.size and not np.issubdtype(a.dtype, np.integer):
         if not np.all(np.equal(np.mod(a, 1), 0)):
             raise ValueError(f"{what}: counts must be integers")
+    if a.size and np.issubdtype(a.dtype, np.floating) and not np.all(np.abs(a) <= MAX_FRAME_COUNT):
+        raise ValueError(f"{what}: counts above the simulator's limit of {MAX_FRAME_COUNT} (2^44) per frame")
     a = a.astype(np.int64)
     if a.size and a.min() < 0:
         raise ValueError(f"{what}: counts must be >= 0")

@@ -350,3 +350,12 @@ def test_camera_step_reaches_the_kernel():
     assert float(k.view.cam.step) == 0.25
     k = F.kernel_inputs(scene, cam, RenderOptions(step=1.0))
     assert k.camera.step == 1.0 and float(k.view.cam.step) == 1.0
+
+
+@pytest.mark.parametrize("value", [10**16, 1e30])
+def test_dashsim_huge_counts_are_refused(tmp_path, capsys, record, value):
+    with np.load(record) as z:
+        d = dict(z)
+    d["samples"] = np.full(d["samples"].shape, value)
+    np.savez(tmp_path / "big.npz", **d)
+    _dash_error(*_dash(capsys, "run", tmp_path / "big.npz"), 1, "samples", "limit of 17592186044416 (2^44)")
