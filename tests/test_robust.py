@@ -359,3 +359,23 @@ def test_dashsim_huge_counts_are_refused(tmp_path, capsys, record, value):
     d["samples"] = np.full(d["samples"].shape, value)
     np.savez(tmp_path / "big.npz", **d)
     _dash_error(*_dash(capsys, "run", tmp_path / "big.npz"), 1, "samples", "limit of 17592186044416 (2^44)")
+
+
+def test_failing_frame_in_a_sequence_keeps_the_others(tmp_path, capsys, monkeypatch):
+    """A frame that fails: which frame, one line, exit 2; the frames before it and their
+    stats are kept."""
+    real, calls = F.render, []
+
+    def render(*a, **k):
+        if len(calls) == 2:
+            raise ValueError("simulated failure")
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(F, "render", render)
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "s.png", "--frames", "2",
+                        "--stats", tmp_path / "s.json")
+    _one_line_error(rc, out, err, "frame 2", "simulated failure", "kept the 2 frames", "s.json")
+    assert _files(tmp_path) == ["s.json", "s_000.png", "s_001.png"]
+    d = json.loads((tmp_path / "s.json").read_text())
+    assert len(d["frames"]) == 2 and "simulated failure" in d["error"] and d["frames_requested"] == 6

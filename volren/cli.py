@@ -531,10 +531,11 @@ def _render_options(args) -> _RenderJob:
                       n_frames=n_frames, sequence=sequence, work=work)
 
 
-def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool, progress: bool) -> tuple[list[dict], bool]:
+def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool,
+                   progress: bool) -> tuple[list[dict], bool, CLIError | None]:
     """Render and write every frame and its --work record, one camera at a time (a progress
-    bar for sequences); their stats, and whether Ctrl-C stopped the run (the frames
-    finished before it are kept, and an animated GIF gets those)."""
+    bar for sequences); their stats, whether Ctrl-C stopped the run, and the error that
+    stopped it (the frames finished before either are kept; an animated GIF gets those)."""
     from .adaptive import render_adaptive
     from .frame import render
 
@@ -543,11 +544,16 @@ def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool, progress: boo
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, total=job.n_frames, desc="frames", unit="frame", file=sys.stderr, disable=None)
+        it = bar = tqdm(it, total=job.n_frames, desc="frames", unit="frame", file=sys.stderr, disable=None)
     frames_stats: list[dict] = []
-    interrupted = False
+    interrupted, error = False, None
     try:
-        for i, cam in enumerate(it):
+        it = iter(it)
+        for i in range(job.n_frames):
+            with _user_errors(f"impossible camera (frame {i})"):  # cameras are made as needed
+                cam = next(it, None)
+            if cam is None:
+                break
             with _user_errors(f"render failed (frame {i})" if job.sequence else "render failed"):
                 frame = render(scene, cam, job.options) if job.adaptive is None else \
                     render_adaptive(scene, cam, job.options, job.adaptive)
@@ -564,15 +570,19 @@ def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool, progress: boo
             frames_stats.append(dict(frame.stats))
     except KeyboardInterrupt:
         interrupted = True
+    except CLIError as exc:
+        if not frames_stats:
+            raise
+        error = exc
     finally:
         if progress:
-            it.close()
+            bar.close()
     if job.gif and shown:
         from .images import write_gif
 
         with _user_errors():
             write_gif(job.output, shown, fps=job.fps)
-    return frames_stats, interrupted
+    return frames_stats, interrupted, error
 
 
 _TOTALS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples",
@@ -667,7 +677,8 @@ def _render(args) -> int:
             cameras = iter_reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
     sequence = job.sequence
 
-    frames_stats, interrupted = _render_frames(job, scene, cameras, grey=not scene.coloured, progress=sequence)
+    frames_stats, interrupted, error = _render_frames(job, scene, cameras, grey=not scene.coloured,
+                                                      progress=sequence)
     done = len(frames_stats)
     if not done:
         _print_error("interrupted before the first frame was finished; nothing written")
@@ -678,9 +689,14 @@ def _render(args) -> int:
     report = _render_report(args, job, volume, scene, frames_stats, paths, angles, sequence)
     if interrupted:
         report.update(interrupted=True, frames_requested=job.n_frames)
+    if error is not None:
+        report.update(error=str(error), frames_requested=job.n_frames)
     if job.stats_path is not None:
         with _user_errors(f"cannot write {job.stats_path}"):
             _write_json_atomic(job.stats_path, report)
+    if error is not None:
+        stats = f" and their stats in {job.stats_path}" if job.stats_path is not None else ""
+        raise CLIError(f"{error} (kept the {done} frames before it{stats})")
     if interrupted:
         where = f"{paths[0]} ... {paths[-1]}" if paths[0] != paths[-1] else f"{paths[0]}"
         stats = f", their stats in {job.stats_path}" if job.stats_path is not None else ""
