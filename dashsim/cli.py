@@ -29,7 +29,7 @@ with; ``--threshold``, ``--compare`` (``>`` the paper, ``>=`` the C reference) a
 ``--c-reference`` (corner values rounded to 8 bits) override it.  The trace is verified
 against the rule and rejected (exit 1) if the rule does not reproduce it.
 Exit status 2 on bad arguments (argparse), 1 on an input that cannot be simulated (one line
-``dashsim: error: ...`` on stderr).
+``dashsim: error: ...`` on stderr), 130 after Ctrl-C.
 """
 
 from __future__ import annotations
@@ -203,6 +203,9 @@ def main(argv=None) -> int:
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"dashsim: error: {msg}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("dashsim: error: interrupted (nothing written after the interrupt)", file=sys.stderr)
+        return 130
 
 
 def _write_text(path: Path, text: str) -> None:

@@ -379,3 +379,26 @@ def test_failing_frame_in_a_sequence_keeps_the_others(tmp_path, capsys, monkeypa
     assert _files(tmp_path) == ["s.json", "s_000.png", "s_001.png"]
     d = json.loads((tmp_path / "s.json").read_text())
     assert len(d["frames"]) == 2 and "simulated failure" in d["error"] and d["frames_requested"] == 6
+
+
+def test_internal_error_is_one_line_unless_debug(tmp_path, capsys, monkeypatch):
+    def bug(*a, **k):
+        raise RuntimeError("simulated bug")
+
+    monkeypatch.setattr(F, "render", bug)
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "a.png")
+    _one_line_error(rc, out, err, "internal error: RuntimeError: simulated bug", "--debug", status=1)
+    with pytest.raises(RuntimeError, match="simulated bug"):
+        cli.main(["render", CASE, "-o", str(tmp_path / "a.png"), "--debug"])
+    capsys.readouterr()
+    assert _files(tmp_path) == []
+
+
+def test_dashsim_ctrl_c(capsys, record, monkeypatch):
+    import dashsim.cli as dcli
+
+    def interrupt(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(dcli, "simulate", interrupt)
+    _dash_error(*_dash(capsys, "run", record), 130, "interrupted")

@@ -26,8 +26,9 @@ Work is bounded before any kernel runs: samples per ray (``VOLREN_MAX_SAMPLES_PE
 and pixels per image (``VOLREN_MAX_PIXELS``, :mod:`volren.camera`); a sequence's cameras
 are made frame by frame.  Output files are
 written atomically (temp file + ``os.replace``): a failed run leaves no partial file.
-Library errors that are not about the input (anything but ValueError / OSError) are bugs
-and raise normally.  Warnings (a volume that classifies to nothing visible) are one line
+Library errors that are not about the input (anything but ValueError / OSError) are bugs:
+one line ``volren: error: internal error: ...`` and exit status 1 (``--debug`` shows the
+traceback).  Warnings (a volume that classifies to nothing visible) are one line
 ``volren: warning: ...`` on stderr.  A closed stdout (``volren info ... | head``) ends the
 command quietly with status 0.  JAX's persistent compilation cache is on
 (:func:`volren.devices.use_compilation_cache`; ``VOLREN_CACHE_DIR=off`` turns it off).
@@ -276,6 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="early ray termination once accumulated opacity exceeds A (default: 0.95)")
     k.add_argument("--no-octree", action="store_true", help="do not skip empty space with the octree")
     k.add_argument("--no-early-stop", action="store_true", help="no early ray termination")
+    r.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
     r.add_argument("--stats", metavar="STATS.json",
                    help="write the frame's summed TileWork counters, timings and settings as JSON")
     _add_tf_options(r)
@@ -287,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "of a volume, and the C reference's image side.")
     i.add_argument("input", metavar="INPUT", help="volume file or built-in name")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    i.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
     _add_tf_options(i)
     _add_input_options(i)
     return ap
@@ -822,6 +825,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (OSError, ValueError):
             pass
         return 0
+    except Exception as exc:  # a bug, not a bad input: one line, unless --debug asks for the traceback
+        if getattr(args, "debug", False):
+            raise
+        _print_error(f"internal error: {type(exc).__name__}: {exc} (a bug in volren; rerun with --debug "
+                     f"for the traceback)")
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover
