@@ -263,3 +263,20 @@ def test_maximum_intensity_projection_against_reference():
     assert mip.work.totals()["samples"] > render(scene, cam).work.totals()["samples"]
     with pytest.raises(ValueError, match="mode"):
         RenderOptions(mode="max")
+
+
+@need_data("head-scaleddown4.den")
+def test_tiny_and_odd_pools_give_the_same_bits():
+    """Pools are rounded up to multiples of kernels.POOL_QUANTUM: a pool of 1 slot (which
+    XLA:CPU compiled with other fused multiply-adds, an ulp off) or 9 renders the same bits."""
+    from volren import Volume, dataset
+
+    vol = dataset("head-scaleddown4")
+    scene = prepare(Volume(vol.data, name=vol.name, kind=vol.kind))
+    cam = camera.orthographic(scene.shape, 75, -20)
+    base = render(scene, cam, RenderOptions(devices=1))
+    for tile, batch in [(1, 1), (3, 1)]:  # 1 and 9 slots asked for
+        other = render(scene, cam, RenderOptions(tile=tile, batch_tiles=batch, devices=1))
+        assert other.rgba.tobytes() == base.rgba.tobytes()
+        assert other.work.totals()["samples"] == base.work.totals()["samples"]
+    assert kernels.pool_size(1) == kernels.pool_size(8) == 8 and kernels.pool_size(9) == 16

@@ -229,7 +229,7 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
     devs = devices_for(options)
     spacing = float(np.linalg.norm(camera.u))
     cfg = kernels.Config(width=camera.width, height=camera.height, tile=int(options.tile),
-                         slots=max(64, slots // len(devs)) if len(devs) > 1 else slots,
+                         slots=kernels.pool_size(max(64, slots // len(devs)) if len(devs) > 1 else slots),
                          vol_shape=tuple(scene.shape), top=scene.octree.top, coloured=scene.coloured,
                          block_size=scene.block_size,
                          # perspective views do not project blocks (the kernel ignores them):

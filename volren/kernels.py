@@ -78,6 +78,15 @@ LEAP_EPS = 2e-3
 TAIL_SHRINK = 8
 # ... and take packets this many times longer.
 TAIL_PACKET = 4
+# Pools hold a multiple of this many slots: XLA:CPU compiles a pool of one slot (arrays of
+# shape (1,)) with other contractions into fused multiply-adds than a vectorised one, which
+# changed pixels by an ulp; at multiples of 8 every pool size gives the same bits (tested).
+POOL_QUANTUM = 8
+
+
+def pool_size(slots: int) -> int:
+    """``slots`` rounded up to a positive multiple of :data:`POOL_QUANTUM`."""
+    return max(POOL_QUANTUM, -(-int(slots) // POOL_QUANTUM) * POOL_QUANTUM)
 f32 = jnp.float32
 
 
@@ -599,7 +608,7 @@ def run_pool(rays: Rays, queue: Queue, m: March, cfg: Config, out, slots: int):
     proportion to the pool, not to the rays still live)."""
     npix = cfg.npix
     body = lambda st: iteration(st, rays, queue, m, cfg)  # noqa: E731
-    small = max(1, slots // TAIL_SHRINK)
+    small = pool_size(slots // TAIL_SHRINK) if slots > POOL_QUANTUM else slots
     live = lambda p: jnp.sum(p.rid < npix, dtype=jnp.int32)  # noqa: E731
     state = lax.while_loop(lambda st: (st[0].qptr < queue.n) | (live(st[0]) > small), body,
                            prepare(empty_pool(slots, cfg.channels, out), rays, queue, m, cfg))
