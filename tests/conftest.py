@@ -93,3 +93,17 @@ def records(tmp_path_factory):
     return out
 
 
+
+
+def run_cli(capsys, *argv):
+    """``volren`` command line in process: (exit status, stdout, stderr)."""
+    from volren import cli
+
+    rc = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def files(d) -> list[str]:
+    """Names of the files in folder ``d``, sorted."""
+    return sorted(p.name for p in d.iterdir())

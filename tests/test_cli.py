@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from volren import cli
+from conftest import files as _files, run_cli as _run
 from volren import images as I
 from volren.camera import reference_side
 from volren.formats import write_den
@@ -46,14 +47,6 @@ def side(working):
     return reference_side(tuple(working))
 
 
-def _run(capsys, *argv):
-    rc = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def _files(d: Path) -> list[str]:
-    return sorted(p.name for p in d.iterdir())
 
 
 def _assert_clean_error(rc, out, err, *needles):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from volren import cli
+from conftest import files as _files, run_cli as _run
 from volren import frame as F
 from volren.adaptive import AdaptiveOptions
 from volren.camera import (MAX_SAMPLES_PER_RAY, iter_reference_sequence, look_at, orthographic,
@@ -22,14 +23,6 @@ HEAD4 = data_dir() / "head-scaleddown4.den"
 CASE = "head-scaleddown4" if HEAD4.is_file() else "orientation"
 
 
-def _run(capsys, *argv):
-    rc = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def _files(d: Path) -> list[str]:
-    return sorted(p.name for p in d.iterdir())
 
 
 def _one_line_error(rc, out, err, *needles, status=2):
