@@ -255,6 +255,7 @@ def _data_file(name: str) -> Path:
 @functools.lru_cache(maxsize=16)
 def _dataset_cached(name: str, directory: str) -> Volume:
     del directory  # part of the cache key only: a changed VOLREN_DATA is a new entry
+    from .datacache import cached_array
     from .density import density_from_pdb
     from .formats import read_den
 
@@ -269,10 +270,23 @@ def _dataset_cached(name: str, directory: str) -> Volume:
         # 2% is the paper's choice of 226 slices, within what head-scaleddown2's own
         # slice spacing is known to.)  Cubic, so the default mode renders them as they are.
         side = src.spacing[0] * (src.shape[0] - 1) / (_RESAMPLED[name][0] - 1)
-        return Volume(resample(src, _RESAMPLED[name]).data, spacing=(side,) * 3, name=name, kind="ct")
+        # built once per machine (seconds), then read from the disk cache (volren.datacache)
+        data = cached_array(name, "resample-v1", [_data_file("head-scaleddown2.den")],
+                            lambda: resample(src, _RESAMPLED[name]).data)
+        return Volume(data, spacing=(side,) * 3, name=name, kind="ct")
     if name == "1ubi":
-        v = density_from_pdb(_data_file("1ubi.pdb"), shape=(300, 300, 91))
-        return Volume(v.data, spacing=v.spacing, name=name, kind="density")
+        pdb = _data_file("1ubi.pdb")
+        built: dict = {}
+
+        def build(part):
+            if "v" not in built:
+                built["v"] = density_from_pdb(pdb, shape=(300, 300, 91))
+            v = built["v"]
+            return v.data if part == "data" else np.asarray(v.spacing, np.float64)
+
+        data = cached_array(name, "density-v1", [pdb], lambda: build("data"))
+        spacing = cached_array(f"{name}-spacing", "density-v1", [pdb], lambda: build("spacing"))
+        return Volume(data, spacing=tuple(float(s) for s in spacing), name=name, kind="density")
     raise ValueError(f"unknown dataset {name!r}; datasets: {', '.join(DATASETS)}")
 
 
