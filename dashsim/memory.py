@@ -194,7 +194,9 @@ class DashMemory:
         if self.caches is None or key != self._key or not self.keep:
             total = lay.total_bytes
             clusters = machine.clusters
-            built = max(DASH_CLUSTERS, clusters) if machine.P > 1 else clusters
+            # a DASH run of any P may spill pages to the machine's idle clusters (the head's
+            # 58 MB does not fit in one); the SGI baseline has its one memory only
+            built = max(DASH_CLUSTERS, clusters) if machine.parallel else clusters
             homes = page_homes(total, page, clusters, built, machine.usable_memory_bytes,
                                one_cluster=self.mode == "one-cluster")
             nlines = -(-total // line)
@@ -238,14 +240,16 @@ class DashMemory:
         self._traced[trace.pixel] = True
 
     def _tile_streams(self, tile: int) -> None:
-        """The rays' streams grouped by scheduling tile (record order within a tile)."""
+        """The rays' streams grouped by scheduling tile, in scan-line order within a tile as
+        the program traces them (volren's records are already so for their own tile; a
+        record of smaller tiles scheduled at a larger one is reordered to match)."""
         got = self.trace._cache.get(("tiles", self.line, tile))
         if got is None:
             tr = self.trace
             px, py = tr.pixel % tr.width, tr.pixel // tr.width
             tiles_x = -(-tr.width // tile)
             t_of = (py // tile) * tiles_x + px // tile
-            order = np.argsort(t_of, kind="stable")
+            order = np.lexsort((px, py, t_of))
             seg = np.diff(self.ray_off)[order]
             starts = self.ray_off[:-1][order]
             total = int(seg.sum())
