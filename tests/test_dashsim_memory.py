@@ -149,3 +149,16 @@ def test_cli_run_with_memory(records, tmp_path, capsys):
 def test_nostall_is_the_default_and_charges_nothing(frame):
     r = dashsim.simulate(frame, 8)
     assert r.memory is None and r.stall.sum() == 0 and NoStall().baseline() is not None
+
+
+def test_one_dash_processor_spills_pages_to_idle_clusters(frame):
+    """P = 1 on DASH uses one cluster, but a frame larger than its memory spills to the
+    machine's idle clusters (the head's 58 MB on 14 MB clusters), not an error."""
+    from dashsim.machine import Machine
+
+    small = Machine(1, usable_memory_bytes=64 * 4096)  # a quarter of the record's layout
+    r = dashsim.simulate(frame, 1, memory=DashMemory("dash"), machine=small)
+    r.check()
+    assert r.memory.total("home") > 0  # pages homed on other clusters: remote reads
+    with pytest.raises(ValueError, match="do not fit"):
+        page_homes(10 * 4096, 4096, 1, 1, 3 * 4096)  # the SGI baseline: its one memory only
