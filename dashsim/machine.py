@@ -76,9 +76,12 @@ class Machine:
 
     @classmethod
     def sgi_4d320(cls) -> "Machine":
-        """The uniprocessor baseline: one processor, 64-byte lines, 64 MB local memory."""
-        return cls(P=1, line_bytes=64, cluster_memory_bytes=64 * 2**20,
-                   usable_memory_bytes=64 * 2**20, parallel=False, name="SGI 4D/320")
+        """The uniprocessor baseline: one processor, 64-byte lines, all memory local.
+
+        Its memory is sized to hold any frame here (256 MB: a 256^3 volume's arrays are
+        69 MB): with one memory, placement does not change a latency."""
+        return cls(P=1, line_bytes=64, cluster_memory_bytes=256 * 2**20,
+                   usable_memory_bytes=256 * 2**20, parallel=False, name="SGI 4D/320")
 
     @property
     def clusters(self) -> int:
