@@ -1,0 +1,167 @@
+"""volren.repro and bench/report.py: the paper's tables as rows, on the quick setting.
+
+The quick setting's records (small stand-in frames with access traces) are rendered once
+per session into ``$VOLREN_RECORDS`` when set (``.ci/run`` points it at a folder the
+notebooks then reuse), else into a temporary folder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import need_data
+from volren.repro import rows as R
+from volren.repro.records import RECORD_TILE, Records
+from volren.repro.setting import QUICK_ENV, Case, setting
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = need_data("head-scaleddown2.den")
+
+
+@pytest.fixture(scope="session")
+def quick_records(tmp_path_factory):
+    folder = os.environ.get("VOLREN_RECORDS") or tmp_path_factory.mktemp("records")
+    return Records(setting(quick=True), folder, progress=False)
+
+
+# ----------------------------------------------------------------------------- rows
+
+
+def test_row_ratio_and_schema():
+    r = R.row("1", "head", "adaptive", "task-queue:8", "speedup", 48, 36.0, 33)
+    assert tuple(r) == R.ROW_KEYS
+    assert r["ratio"] == pytest.approx(36 / 33) and r["paper"] == 33.0
+    assert R.row("fig6", "head", "adaptive", "task-queue:8", "speedup", 8, 7.0)["ratio"] is None
+    assert R.row("3", "head", "adaptive", "sgi-4d320", "sync_idle", 1, 0.0, 0.0)["ratio"] is None  # 0 / 0
+    with pytest.raises(ValueError, match="unknown quantity"):
+        R.row("1", "head", "adaptive", "task-queue:8", "speed", 48, 1.0)
+
+
+def test_markdown_shows_paper_ours_and_ratio():
+    rows = [R.row("3", "head", "nonadaptive", "task-queue:8", "memory_overhead", 48, 0.057, 0.30),
+            R.row("3", "head", "adaptive", "task-queue:8", "memory_overhead", 48, 0.08, 0.38)]
+    md = R.markdown(rows)
+    assert "| head | nonadaptive | memory_overhead | 30.0% | 5.7% | 0.19 |" in md
+    assert md.count("\n") == 4
+
+
+def test_setting_from_environment(monkeypatch):
+    monkeypatch.setenv(QUICK_ENV, "1")
+    assert setting().quick and setting().case("head").source == "head-scaleddown2"
+    monkeypatch.setenv(QUICK_ENV, "0")
+    full = setting()
+    assert not full.quick and full.case("head").source == "head" and 48 in full.P and 64 in full.P
+    with pytest.raises(KeyError, match="no case"):
+        full.case("ribosome")
+
+
+def test_record_paths_tell_frames_apart(tmp_path):
+    rec = Records(setting(quick=True), tmp_path)
+    paths = {rec.path("head", m, v, o) for m in ("nonadaptive", "adaptive") for v in (0, 1) for o in (True, False)}
+    assert len(paths) == 8
+    with pytest.raises(ValueError, match="mode"):
+        rec.path("head", "both")
+
+
+# ----------------------------------------------------------------------------- records
+
+
+def test_records_trace_tiles_in_scan_order(quick_records):
+    """The memory model serves a tile's rays in scan-line order within the scheduled tile
+    (dashsim.memory); volren's records are already in that order for their own tile, so
+    the model sees the rays exactly as the kernel traced them."""
+    from dashsim.accesses import AccessTrace
+
+    assert RECORD_TILE == 8
+    for tile in (8, 4):
+        w = quick_records.work("headsmall", "nonadaptive", tile=tile)
+        tr = AccessTrace.load(w.accesses)
+        px, py = tr.pixel % tr.width, tr.pixel // tr.width
+        t_of = (py // tile) * (-(-tr.width // tile)) + px // tile
+        assert w.tile == tile
+        assert np.array_equal(np.lexsort((px, py, t_of)), np.arange(tr.rays))
+
+
+# ----------------------------------------------------------------------------- the report
+
+
+@pytest.fixture(scope="session")
+def quick_report(quick_records, tmp_path_factory):
+    sys.path.insert(0, str(ROOT / "bench"))
+    import report
+
+    out = tmp_path_factory.mktemp("report")
+    assert report.main(["--out", str(out), "--quick", "--records", str(quick_records.folder),
+                        "--skip", "pareto"]) == 0
+    return out
+
+
+def test_report_rows_follow_the_schema(quick_report):
+    rows = json.loads((quick_report / "report.json").read_text())
+    assert {r["table"] for r in rows} == {"1", "2", "3", "fig6", "fig7", "projection"}
+    for r in rows:
+        assert tuple(r) == R.ROW_KEYS
+        assert r["quantity"] in R.QUANTITIES and r["mode"] in ("nonadaptive", "adaptive")
+        assert math.isfinite(r["ours"])
+        if r["paper"]:
+            assert r["ratio"] == pytest.approx(r["ours"] / r["paper"])
+        else:
+            assert r["ratio"] is None
+        if r["quantity"] in R.SHARES - {"memory_increase"}:
+            assert -1e-9 <= r["ours"] <= 1 + 1e-9, r
+    # Table 1 carries the paper's figures for every data set and mode
+    t1 = [r for r in rows if r["table"] == "1"]
+    assert len(t1) == 3 * 2 * 4 and all(r["paper"] is not None for r in t1)
+
+
+def test_report_markdown_has_every_row(quick_report):
+    md = (quick_report / "report.md").read_text()
+    rows = json.loads((quick_report / "report.json").read_text())
+    for r in rows:
+        if r["table"] == "fig6" and r["P"] not in (16, 32, 48, 64) and r["paper"] is None:
+            continue  # Fig. 6 is a plot; its table shows the large P
+        assert R.fmt(r["quantity"], r["ours"]) in md, r
+    for png in ("fig6_speedups.png", "fig1_owners.png", "fig7_interframe.png", "timeline_task_queue.png"):
+        assert (quick_report / png).stat().st_size > 1000
+
+
+def test_table3_shares_sum_to_one(quick_report):
+    rows = json.loads((quick_report / "report.json").read_text())
+    for mode in ("nonadaptive", "adaptive"):
+        for P in (1, 48):
+            got = {r["quantity"]: r["ours"] for r in rows
+                   if r["table"] == "3" and r["mode"] == mode and r["P"] == P and r["variant"] is None}
+            assert got["utilization"] + got["memory_overhead"] + got["sync_idle"] == pytest.approx(1.0)
+
+
+def test_pareto_front():
+    from volren.repro.pareto import Point, pareto_front
+
+    def pt(label, ms, err):
+        return Point("k", label, {}, ms, 0.0, 0.0, 0, 0, {"ciede2000_mean": err})
+
+    pts = [pt("a", 10, 1.0), pt("b", 5, 2.0), pt("c", 12, 1.5), pt("d", 5, 2.0), pt("e", 20, 0.5)]
+    assert [p.label for p in pareto_front(pts)] == ["a", "b", "d", "e"]  # c is beaten by a; ties kept
+
+
+def test_pareto_sweep_points(quick_records):
+    """Each knob's point: the octree changes samples but not the image; a coarser step
+    takes fewer samples; threshold 0 traces every ray."""
+    from volren.repro import pareto
+
+    st = quick_records.setting
+    pts = {p.label: p for p in pareto.sweep(quick_records, progress=False)}
+    d = pts["default"]
+    assert pts["octree off"].samples > d.samples
+    assert pts["octree off"].error["ciede2000_mean"] == pytest.approx(d.error["ciede2000_mean"], abs=1e-6)
+    assert pts["step 2"].samples < d.samples
+    assert pts["adaptive 0 / w 4"].rays == d.rays
+    assert pts["adaptive 16 / w 4"].rays < d.rays
+    assert any(p.front for p in pts.values()) and len(pts) == len(pareto.configurations(st))

@@ -1,0 +1,199 @@
+"""The report's prose: how each table was made and why ours differs, with the measured numbers.
+
+Each function takes the section's rows and returns Markdown; the numbers in it are read
+from the rows, so the text never states a figure the run did not produce.
+"""
+
+from __future__ import annotations
+
+from .rows import select
+
+INTRO = """\
+Every frame is rendered by volren (the work records: per-tile counts and every traced
+ray's memory reads) and simulated by dashsim on a model of the 48-processor Stanford DASH
+(clusters of 4 MIPS R3000 at 33 MHz, direct-mapped 64 KB / 256 KB caches, 16-byte lines,
+pages interleaved over the clusters in use, latencies 1 / 14 / 30 / 100 / 135 cycles).
+Speedups are against the modelled SGI 4D/320 uniprocessor (64-byte lines, local memory),
+as the paper's.  The head and headsmall are resampled from the real CT scan
+`head-scaleddown2` (128 x 128 x 56, 1 x 1 x 2) to the paper's 256 x 256 x 226 and
+128 x 128 x 113, and rendered in the C reference's geometry (423 x 423 and 209 x 209:
+178,929 and 43,681 rays against the paper's 173,056 and 43,681).  The paper's
+ribonuclease map is not available: "ribonuclease" is the electron density of ubiquitin
+(1UBI) on a 300 x 300 x 91 grid, rendered as concentric semi-transparent isovalue
+surfaces at 432 x 432, so its row compares the shape of a workload, not the same data.
+"""
+
+PARETO = """\
+Each point changes one knob from the default (step 1, cutoff 0.95, octree on,
+nonadaptive, 8 x 8 tiles).  The error is against the float64 reference at step 1/4
+compositing every sample (the truth); time here is the steady-state frame on this
+machine (compilation apart), DASH time the simulated 48-processor frame (task queues,
+compute costs only).  "front": no other point is both faster here and closer to the
+truth.
+"""
+
+
+def _get(rows, **m):
+    got = select(rows, **m)
+    return got[0] if got else None
+
+
+def _pct(x):
+    return "n/a" if x is None else f"{100 * x:.1f}%"
+
+
+def costs(c, st) -> str:
+    if st.quick:
+        return ("Compute costs: the simulator's default fit (quick setting), "
+                f"{c.ray:.0f} cycles per ray and {c.sample:.0f} per sample.\n")
+    return (f"Compute costs, fitted once: {c.ray:.0f} cycles per ray and {c.sample:.0f} per sample "
+            f"(the paper: about 320 instructions per sample), chosen so that the head's two modelled "
+            f"uniprocessor frames (compute plus modelled memory stall) take the paper's uniprocessor "
+            f"times (Table 1 time x speedup).  The head's uniprocessor times are therefore calibrated; "
+            f"everything else below (48-processor times, speedups, the other data sets, Tables 2 and 3, "
+            f"Fig. 7, the projection) is predicted by the model.\n")
+
+
+def table1(rows, st) -> str:
+    lines = []
+    for r in select(rows, quantity="speedup"):
+        if not r["paper"]:
+            continue
+        t = _get(rows, dataset=r["dataset"], mode=r["mode"], quantity="time_ms")
+        off = r["ratio"] - 1
+        lines.append(f"- {r['dataset']} {r['mode']}: {t['ours']:.0f} ms (paper {t['paper']:.0f}), speedup "
+                     f"{r['ours']:.1f} against {r['paper']:.0f}: {100 * off:+.0f}%, "
+                     f"{'within' if abs(off) <= 0.10 else 'outside'} 10%")
+    text = "\n".join(lines) + "\n\n"
+    hr = _get(rows, dataset="head", mode="nonadaptive", quantity="rays")
+    hs = _get(rows, dataset="head", mode="nonadaptive", quantity="samples")
+    ha = _get(rows, dataset="head", mode="adaptive", quantity="samples")
+    if hr and hs and ha and not st.quick:
+        text += (f"Why the counts differ: our head image is 423 x 423, the C reference's view geometry (the "
+                 f"paper does not give its own), so {100 * (hr['ratio'] - 1):+.0f}% rays; samples "
+                 f"({100 * (hs['ratio'] - 1):+.0f}% nonadaptive, {100 * (ha['ratio'] - 1):+.0f}% adaptive) "
+                 f"follow the classification and view, and are the C reference's own counts for the same "
+                 f"algorithm within 0.02% (DESIGN.md 3.1).  ")
+    rb = _get(rows, dataset="ribonuclease", mode="nonadaptive", quantity="samples")
+    if rb and rb["paper"]:
+        text += (f"The 1UBI map takes {rb['ours']:,.0f} samples against the ribonuclease map's "
+                 f"{rb['paper']:,.0f} ({rb['ratio']:.2f}x): different data, so its times compare the "
+                 f"kind of workload, not the figure.  ")
+    if not st.quick:
+        text += ("Times: the costs are fitted so that the head's uniprocessor frames take the paper's; its "
+                 "48-processor times then differ from the paper's by exactly the speedup's difference.  "
+                 "Where our speedup is above the paper's, the modelled memory overhead is the reason: it "
+                 "is smaller than DASH's (Table 3 below), so the stall that grows with P costs less.")
+    return text + "\n"
+
+
+def fig6(rows, st) -> str:
+    on = [r for r in rows if r["variant"] is None and r["P"] == max(x["P"] for x in rows)]
+    off = [r for r in rows if r["variant"] == "octree off"]
+    text = ("Speedup at the largest P: " + ", ".join(f"{r['dataset']} {r['mode']} {r['ours']:.1f}" for r in on)
+            + ".  ")
+    if off:
+        top = max(r["P"] for r in off)
+        text += ("With the octree off (more samples per ray, the same rays): " + ", ".join(
+            f"{r['dataset']} {r['mode']} {r['ours']:.1f} at {top}" for r in off if r["P"] == top) +
+            "; the paper reports nearly linear speedups without the octree too.\n")
+    return text + "\n"
+
+
+def table2(rows, st) -> str:
+    lines = []
+    for mode in ("nonadaptive", "adaptive"):
+        tq = _get(rows, mode=mode, scheme="task-queue:8", quantity="variation")
+        best = _get(rows, mode=mode, quantity="variation", variant="best tile")
+        si8 = _get(rows, mode=mode, scheme="static-interleaved:8", quantity="variation")
+        if tq and si8:
+            ok = "below" if tq["ours"] < 0.04 else "above"
+            lines.append(f"{mode}: task-queue variation {_pct(tq['ours'])} ({ok} the paper's 4%); static "
+                         f"interleaved 8 x 8 {_pct(si8['ours'])} ({si8['ours'] / tq['ours']:.1f}x), best "
+                         f"interleaved tile {best['scheme'].split(':')[1]} x {best['scheme'].split(':')[1]} "
+                         f"{_pct(best['ours'])}")
+    text = "; ".join(lines) + ".\n\n"
+    text += ("Variation is (max - min) / max of the per-processor rendering time (everything but "
+             "the final barrier wait).  ")
+    for mode in ("nonadaptive", "adaptive"):
+        lt = _get(rows, mode=mode, scheme="task-queue:8", variant="longest tile")
+        ft = _get(rows, mode=mode, scheme="task-queue:8", quantity="time_ms", variant=None)
+        tq = _get(rows, mode=mode, scheme="task-queue:8", quantity="variation")
+        if lt and ft and tq and tq["ours"] >= 0.04:
+            text += (f"Why task queues vary more than 4% here ({mode}): the longest 8 x 8 tile takes "
+                     f"{lt['ours']:.0f} ms, {lt['ours'] / ft['ours']:.0%} of the {ft['ours']:.0f} ms frame, and "
+                     f"a processor that starts one near the end finishes that much after the others; "
+                     f"the spread of tile costs comes from the data and the cost model (rays through "
+                     f"the head's semi-transparent tissue take tens of samples before they terminate), "
+                     f"not from the scheme.  ")
+    text += ("The ordering of the schemes is the paper's: task queues vary least, static "
+             "interleaving several times more, contiguous blocks most.  The paper's absolute times "
+             "are its own; ours come from the fitted cost model, so the ratio column of the time rows "
+             "mostly carries the Table 1 difference.\n")
+    return text + "\n"
+
+
+def table3(rows, st) -> str:
+    parts = []
+    for mode in ("nonadaptive", "adaptive"):
+        m1 = _get(rows, mode=mode, P=1, quantity="memory_overhead")
+        m48 = _get(rows, mode=mode, scheme="task-queue:8", quantity="memory_overhead", variant=None)
+        inc = _get(rows, mode=mode, quantity="memory_increase")
+        if m1 and m48 and inc:
+            parts.append(f"{mode}: memory overhead {_pct(m1['ours'])} / {_pct(m48['ours'])} (paper "
+                         f"{_pct(m1['paper'])} / {_pct(m48['paper'])}), increase {_pct(inc['ours'])} "
+                         f"(paper {_pct(inc['paper'])})")
+    nc = _get(rows, variant="no cache", quantity="speedup")
+    nct = _get(rows, variant="no cache", quantity="time_ms")
+    text = "; ".join(parts) + ".\n\n"
+    if nc and nct:
+        text += (f"Caches off: {nct['ours']:.0f} ms, speedup {nc['ours']:.1f} against a cacheless "
+                 f"uniprocessor (paper {nct['paper']:.0f} ms, {nc['paper']:.0f}).\n\n")
+    text += ("Why the memory shares are smaller than the paper's: the model charges only the reads "
+             "the renderer's data structures need (voxels, normals, octree, shading table, image, "
+             "queues: the access trace), each at its level's latency, with writes buffered; the "
+             "real program also misses on its stack, code and the other non-voxel data the paper "
+             "found dominate the instruction count (320 instructions a sample, 16 voxel reads), "
+             "and DASH had TLB misses and bus contention the model leaves out.  The increase over "
+             "one processor (more misses with 48 small caches, remote homes) is of the paper's "
+             "size; the shares are smaller because the base they start from is.\n")
+    return text + "\n"
+
+
+def fig7(rows, st) -> str:
+    parts = []
+    for r in select(rows, quantity="remote_miss_reduction"):
+        d = _get(rows, dataset=r["dataset"], mode=r["mode"], quantity="time_ms")
+        parts.append(f"{r['dataset']} {r['mode']}: kept caches cut remote misses by {_pct(r['ours'])}, "
+                     f"flushed frames at most {d['ours']:.1f} ms slower")
+    return ("; ".join(parts) + ".  The paper: up to 50% fewer remote misses (headsmall, adaptive), "
+            "within-cluster misses nearly unchanged, and at most 20 ms (head) / under 10 ms "
+            "(headsmall) slower without interframe effects.  Frames after the first are "
+            "averaged: frame 0 starts cold either way.\n\n")
+
+
+def projection(rows, st) -> str:
+    parts = []
+    for r in select(rows, quantity="fps", mode="adaptive"):
+        parts.append(f"{r['dataset']} {r['ours']:.1f} frames/s" +
+                     (f" (paper {r['paper']:.0f})" if r["paper"] else ""))
+    return ("Adaptive frames at 64 processors: " + ", ".join(parts) + ".  The paper's projection "
+            "is its 48-processor adaptive time scaled by 48/64, i.e. perfect scaling from 48 to "
+            "64; the simulation runs 64 processors (16 clusters) and so includes the load "
+            "imbalance, synchronization and remote-memory cost of the larger machine.  cube256 / "
+            "cube128 are head-scaleddown2 resampled to 256^3 / 128^3 voxels.\n\n")
+
+
+def pareto(points) -> str:
+    front = [p.label for p in points if p.front]
+    d = next((p for p in points if p.label == "default"), None)
+    text = f"On the front (time here): {', '.join(front)}.  "
+    if d:
+        text += (f"The default takes {d.ms:.1f} ms here at ΔE00 {d.error['ciede2000_mean']:.3f} "
+                 f"(mean) against the truth.  ")
+    ad = [p for p in points if p.knob == "adaptive" and p.ms < (d.ms if d else 0)]
+    if d and not ad:
+        text += ("No adaptive point is faster than the nonadaptive default on this machine (volren's "
+                 "adaptive frames cost more than full ones here, issue 8), though each traces fewer "
+                 "rays and is faster on the simulated DASH.  ")
+    return text + "\n"

@@ -1,0 +1,147 @@
+"""Work records of the reproduction's frames, rendered by volren once and kept on disk.
+
+``Records(setting).work(case, mode, view=0, octree=True)`` is the dashsim input of one
+frame: a :class:`dashsim.FrameWork` (nonadaptive) or :class:`dashsim.AdaptiveWork`
+(adaptive: w_max 4, threshold 16 under the case's rule), with every traced ray's memory
+reads (:mod:`volren.accesses`) so the DASH memory model can charge stalls.  Frames are
+rendered with the paper's 8 x 8 tiles (``tile=4`` for Table 2's 4 x 4 row: the octree
+traversal's cell counts depend on the tile, so a 4 x 4 record coarsened to 8 x 8 is not
+quite the 8 x 8 frame); larger tiles are the 8 x 8 record coarsened.  View ``k`` is the
+paper's first view rotated ``3 k`` degrees about y (Fig. 7's sequence).
+
+Records are files ``<folder>/<case>-<source>-<mode>-v<k>[-nooct][-t<tile>]-<key>.npz``; the key hashes the
+case, the options and volren's source, so a changed renderer re-renders instead of
+reusing stale counts.  The folder is ``$VOLREN_RECORDS``, else
+``~/.cache/volren/records``.  Writes are atomic (``record.save``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import astuple, replace
+from functools import lru_cache
+from pathlib import Path
+
+from .setting import Case, Setting, setting as default_setting
+
+RECORDS_ENV = "VOLREN_RECORDS"
+MODES = ("nonadaptive", "adaptive")
+RECORD_TILE = 8
+BASE_VIEW = (90.0, -36.0)  # the C reference's view (DESIGN.md 3.1)
+
+
+def records_dir() -> Path:
+    env = os.environ.get(RECORDS_ENV)
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or "~/.cache"
+    return Path(base).expanduser() / "volren" / "records"
+
+
+@lru_cache(maxsize=1)
+def source_hash() -> str:
+    """A hash of volren's and dashsim's record-making source: any change re-renders."""
+    h = hashlib.sha256()
+    pkg = Path(__file__).resolve().parents[1]
+    for p in sorted(pkg.glob("*.py")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def view_angles(k: int) -> tuple[float, float]:
+    """View ``k`` of the rotation: the base view turned ``3 k`` degrees about y."""
+    return BASE_VIEW[0], BASE_VIEW[1] + 3.0 * k
+
+
+@lru_cache(maxsize=8)
+def scene_of(case: Case):
+    """The prepared :class:`volren.scene.Scene` of a case (cached)."""
+    from volren import prepare
+    from volren.volume import Volume, dataset, resample
+
+    vol = dataset(case.source)
+    if case.shape is not None:
+        vol = Volume(resample(vol, case.shape).data, spacing=(1.0, 1.0, 1.0), name=case.name, kind=vol.kind)
+    if case.unit_spacing:
+        vol = Volume(vol.data, spacing=(1.0, 1.0, 1.0), name=vol.name, kind=vol.kind)
+    return prepare(vol, c_reference=case.c_reference)
+
+
+def camera_of(case: Case, view: int = 0):
+    from volren.camera import orthographic
+
+    return orthographic(scene_of(case).shape, *view_angles(view), size=case.size)
+
+
+def adaptive_options(case: Case, threshold: float = 16.0, wmax: int = 4):
+    """The paper's adaptive rule (difference > 16), the C reference's (>= 16) in its mode."""
+    from volren.adaptive import AdaptiveOptions
+
+    return AdaptiveOptions(wmax=wmax, threshold=threshold, compare=">=" if case.c_reference else ">")
+
+
+class Records:
+    """The work records of one :class:`Setting`, rendered on first use (see the module doc)."""
+
+    def __init__(self, setting: Setting | None = None, folder: str | os.PathLike | None = None,
+                 progress: bool = True):
+        self.setting = default_setting() if setting is None else setting
+        self.folder = Path(folder) if folder is not None else records_dir()
+        self.progress = progress
+        self._loaded: dict = {}
+
+    def case(self, name: str | Case) -> Case:
+        return name if isinstance(name, Case) else self.setting.case(name)
+
+    def path(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE) -> Path:
+        case = self.case(case)
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        key = hashlib.sha256(repr((astuple(case), mode, view, octree, tile, source_hash())).encode())
+        oct_ = "" if octree else "-nooct"
+        t = "" if tile == RECORD_TILE else f"-t{tile}"
+        return self.folder / f"{case.name}-{case.source}-{mode}-v{view}{oct_}{t}-{key.hexdigest()[:10]}.npz"
+
+    def render(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE) -> Path:
+        """Render the frame and write its record (with access traces); returns the path."""
+        from volren import RenderOptions, accesses, render, render_adaptive
+
+        case = self.case(case)
+        path = self.path(case, mode, view, octree, tile)
+        scene, cam = scene_of(case), camera_of(case, view)
+        opts = RenderOptions(tile=tile, octree=octree)
+        if mode == "adaptive":
+            frame = render_adaptive(scene, cam, opts, adaptive_options(case))
+        else:
+            frame = render(scene, cam, opts)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        accesses.save_work(path, frame, scene, cam, opts, accesses=True)
+        return path
+
+    def work(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE):
+        """The dashsim work object of a frame (loaded once per Records)."""
+        import dashsim
+
+        case = self.case(case)
+        key = (case, mode, view, octree, tile)
+        if key not in self._loaded:
+            path = self.path(case, mode, view, octree, tile)
+            if not path.is_file():
+                if self.progress:
+                    print(f"rendering {case.label} {mode} view {view}{'' if octree else ' (octree off)'} "
+                          f"tile {tile} with access traces -> {path}", flush=True)
+                self.render(case, mode, view, octree, tile)
+            name = (f"{case.name}-{mode}" + ("" if view == 0 else f"-v{view}") + ("" if octree else "-nooct")
+                    + ("" if tile == RECORD_TILE else f"-t{tile}"))
+            w = (dashsim.AdaptiveWork.load(path, name=name) if mode == "adaptive"
+                 else dashsim.FrameWork.load(path))
+            if mode == "nonadaptive":
+                w = replace(w, name=name)
+            self._loaded[key] = w
+        return self._loaded[key]
+
+    def forget(self) -> None:
+        """Drop loaded records (they hold the access traces: hundreds of MB for the head)."""
+        self._loaded.clear()

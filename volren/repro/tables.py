@@ -1,0 +1,267 @@
+"""The paper's tables and figures from simulated DASH frames (dashsim) of volren's records.
+
+Each function takes a :class:`volren.repro.records.Records` and the compute costs
+(:func:`fitted_costs`) and returns ``(rows, detail)``: the report's rows
+(:mod:`volren.repro.rows`) and what a plot needs (per-P curves, per-frame series, the
+48-processor results).  Every frame runs with the DASH memory model
+(``dashsim.DashMemory("dash")``: caches, page placement, latencies), a fresh model per
+frame unless a sequence keeps its caches (Fig. 7), and task queues of 8 x 8 tiles unless
+a scheme says otherwise.  Speedups are against the modelled SGI 4D/320 uniprocessor, as
+the paper's.
+
+The compute costs are fitted once (:func:`fitted_costs`): cycles per ray and per sample
+such that the head's modelled uniprocessor frames (compute + modelled stall) take the
+paper's Table 1 uniprocessor times (time x speedup).  So the head's uniprocessor times
+are calibrated; its 48-processor times, the speedups, every other data set, Tables 2 and
+3 and Fig. 7 are predictions of the model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import dashsim
+from dashsim import overhead, paper
+from dashsim.costs import default_costs, fit_with_memory
+from dashsim.memory import DashMemory
+
+from .records import MODES, Records
+from .rows import row
+
+TASK_QUEUE = "task-queue:8"
+
+
+def fitted_costs(rec: Records):
+    """The compute costs fitted on the head's two frames (see the module docstring).
+
+    The quick setting's stand-in head is not the paper's head, so there the simulator's
+    default costs (:func:`dashsim.costs.default_costs`, fitted on the C reference's counts
+    without a memory model) are used instead."""
+    if rec.setting.quick:
+        return default_costs()
+    fit = fit_with_memory([rec.work("head", "nonadaptive"), rec.work("head", "adaptive")])
+    return fit.costs
+
+
+def simulate(work, P: int, scheme: str = TASK_QUEUE, costs=None, memory: str | None = "dash", **kw):
+    """One frame on P processors with a fresh memory model (``memory=None``: no stalls)."""
+    name, _, tile = scheme.partition(":")
+    model = DashMemory(memory) if memory else None
+    return dashsim.simulate(work, P, name, costs=costs, memory=model, tile=int(tile) if tile else None, **kw)
+
+
+def totals(work) -> dict:
+    fw = work.framework() if hasattr(work, "framework") else work
+    return fw.totals()
+
+
+def paper_row(name: str, mode: str) -> dict:
+    return paper.TABLE1.get((name, mode), {})
+
+
+# ----------------------------------------------------------------------------- Table 1
+
+
+def table1(rec: Records, costs, P: int = 48):
+    """Rays, samples, P-processor time and speedup per data set and mode."""
+    rows, results = [], {}
+    for case in rec.setting.cases:
+        for mode in MODES:
+            w = rec.work(case, mode)
+            t = totals(w)
+            r = simulate(w, P, costs=costs)
+            results[(case.name, mode)] = r
+            p = paper_row(case.name, mode)
+            rows += [row("1", case.name, mode, TASK_QUEUE, "rays", P, t["rays_traced"], p.get("rays")),
+                     row("1", case.name, mode, TASK_QUEUE, "samples", P, t["samples"], p.get("samples")),
+                     row("1", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, p.get("ms")),
+                     row("1", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup, p.get("speedup"))]
+    return rows, results
+
+
+# ----------------------------------------------------------------------------- Fig. 6
+
+
+def fig6(rec: Records, costs, cases=None):
+    """Speedup against P for every case and mode, and with the octree off for
+    ``setting.octree_off_cases`` (the paper: still nearly linear).  The paper's figure is
+    given at P = 48 only (Table 1's speedups)."""
+    cases = [c.name for c in rec.setting.cases] if cases is None else list(cases)
+    runs = [(c, m, True) for c in cases for m in MODES] + \
+           [(c, m, False) for c in rec.setting.octree_off_cases for m in MODES]
+    rows, curves = [], {}
+    for name, mode, octree in runs:
+        w = rec.work(name, mode, octree=octree)
+        variant = None if octree else "octree off"
+        pts = []
+        for P in rec.setting.P:
+            r = simulate(w, P, costs=costs)
+            pts.append((P, r.speedup, r.frame_ms))
+            pap = paper_row(name, mode).get("speedup") if (P == 48 and octree) else None
+            rows.append(row("fig6", name, mode, TASK_QUEUE, "speedup", P, r.speedup, pap, variant))
+        curves[(name, mode, variant)] = np.array(pts)
+    return rows, curves
+
+
+def plot_fig6(curves, ax=None):
+    """Figure 6: speedup over the SGI uniprocessor against P."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5.5, 4.5))
+    top = 1
+    for (name, mode, variant), pts in curves.items():
+        style = "--" if mode == "adaptive" else "-"
+        lab = f"{name} {mode}" + (f" ({variant})" if variant else "")
+        ax.plot(pts[:, 0], pts[:, 1], style, marker="o" if variant is None else "x", ms=3, label=lab)
+        top = max(top, pts[:, 0].max())
+    ax.plot([0, top], [0, top], "k:", lw=0.8, label="linear")
+    for mode, mk in (("nonadaptive", "s"), ("adaptive", "^")):
+        ax.plot([48], [paper.TABLE1[("head", mode)]["speedup"]], mk, color="k", mfc="none", ms=8,
+                label=f"paper, head {mode}")
+    ax.set_xlabel("processors")
+    ax.set_ylabel("speedup over the SGI 4D/320")
+    ax.legend(fontsize="x-small")
+    ax.grid(alpha=0.3)
+    return ax
+
+
+# ----------------------------------------------------------------------------- Table 2
+
+
+def table2(rec: Records, costs, P: int = 48, case: str = "head"):
+    """Load distribution at P: per-processor time range and variation ((max - min) / max)
+    under task queues, static contiguous, static interleaved (every tile size of the
+    setting; the best frame time is marked "best tile", as the paper reported) and a
+    central queue, both modes.  The 4 x 4 rows simulate a 4 x 4 render, the rest the 8 x 8
+    record (coarsened for larger tiles).  Results keep timelines (``record=True``)."""
+    tiles = rec.setting.interleaved_tiles
+    schemes = ([TASK_QUEUE, "static-contiguous:8"] + [f"static-interleaved:{t}" for t in tiles]
+               + ["central-queue:8"])
+    rows, results = [], {}
+    for mode in MODES:
+        w8, w4 = rec.work(case, mode), rec.work(case, mode, tile=4)
+        res = {s: simulate(w4 if s.endswith(":4") else w8, P, s, costs=costs, record=True) for s in schemes}
+        inter = [s for s in schemes if s.startswith("static-interleaved")]
+        best = min(inter, key=lambda s: res[s].frame_cycles)
+        for s in schemes:
+            r, ld = res[s], res[s].load()
+            pap = paper.TABLE2.get(s) if mode == "nonadaptive" and case == "head" else None
+            var_paper = pap["variation_ms"] / pap["max_ms"] if pap else None
+            if s == TASK_QUEUE and pap is None and case == "head":
+                var_paper = None  # the paper: "below 4%" for adaptive too; a bound, shown in the text
+            tag = "best tile" if s == best else None
+            rows += [row("2", case, mode, s, "time_ms", P, r.frame_ms, None, tag),
+                     row("2", case, mode, s, "time_ms", P, ld["min_ms"], pap and pap["min_ms"],
+                         "min over processors"),
+                     row("2", case, mode, s, "time_ms", P, ld["max_ms"], pap and pap["max_ms"],
+                         "max over processors"),
+                     row("2", case, mode, s, "variation", P, ld["variation"], var_paper, tag)]
+            if s == TASK_QUEUE:  # the granularity that bounds the end-of-frame imbalance
+                longest = r.machine.ms(int((r.tile_end - r.tile_start).max()))
+                rows.append(row("2", case, mode, s, "time_ms", P, longest, None, "longest tile"))
+        results[mode] = res
+    return rows, results
+
+
+# ----------------------------------------------------------------------------- Table 3
+
+
+def table3(rec: Records, costs, P: int = 48, case: str = "head"):
+    """Table 3's shares on the SGI uniprocessor and on P DASH processors, both modes, and
+    the nonadaptive frame without caches (against a cacheless uniprocessor)."""
+    rows, detail = [], {}
+    keys = (("cpu", "utilization"), ("memory", "memory_overhead"), ("increase", "memory_increase"),
+            ("sync_idle", "sync_idle"))
+    for mode in MODES:
+        w = rec.work(case, mode)
+        t3 = overhead.table3(w, costs, P=P)
+        detail[mode] = t3
+        pap = paper.TABLE3[mode] if case == "head" else None
+        for plat, scheme, p_ in (("1 proc SGI", "sgi-4d320", 1), (f"{P} proc DASH", TASK_QUEUE, P)):
+            ppl = pap[plat if plat == "1 proc SGI" else "48 proc DASH"] if pap and (p_ == 1 or P == 48) else None
+            for k, q in keys:
+                if p_ == 1 and k == "increase":
+                    continue  # zero by definition
+                rows.append(row("3", case, mode, scheme, q, p_, t3[plat][k], ppl and ppl[k]))
+            rows.append(row("3", case, mode, scheme, "time_ms", p_, t3[plat]["frame_ms"],
+                            None if p_ == 1 else paper_row(case, mode).get("ms")))
+    off = simulate(rec.work(case, "nonadaptive"), P, costs=costs, memory="no-cache")
+    detail["no-cache"] = off
+    nc = paper.NO_CACHE if case == "head" and P == 48 else {}
+    rows += [row("3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, off.frame_ms, nc.get("time_ms"), "no cache"),
+             row("3", case, "nonadaptive", TASK_QUEUE, "speedup", P, off.speedup, nc.get("speedup"), "no cache")]
+    return rows, detail
+
+
+# ----------------------------------------------------------------------------- Fig. 7
+
+
+def fig7(rec: Records, costs, P: int = 48):
+    """Fig. 7: a rotation of ``setting.fig7_frames`` views 3 degrees apart at P, caches
+    kept between frames and flushed before each.  Rows (frames after the first, where
+    kept caches can matter): remote L2 read misses per cluster with each, their cut, and
+    the largest frame-time difference (flushed - kept)."""
+    rows, series = [], {}
+    F = rec.setting.fig7_frames
+    for name in rec.setting.fig7_cases:
+        for mode in MODES:
+            frames = [rec.work(name, mode, view=k) for k in range(F)]
+            g = overhead.fig7(frames, costs, P=P)
+            series[(name, mode)] = g
+            later = slice(1, None)
+            kept, fl = g["kept"]["remote"][later].mean(), g["flushed"]["remote"][later].mean()
+            cut = 1 - kept / fl if fl else 0.0
+            pcut = paper.FIG7["remote_reduction_max"] if (name, mode) == ("headsmall", "adaptive") else None
+            slow = paper.FIG7["slower_ms_max"].get(name)
+            rows += [row("fig7", name, mode, TASK_QUEUE, "remote_misses", P, kept, None, "caches kept"),
+                     row("fig7", name, mode, TASK_QUEUE, "remote_misses", P, fl, None, "caches flushed"),
+                     row("fig7", name, mode, TASK_QUEUE, "remote_miss_reduction", P, cut, pcut),
+                     row("fig7", name, mode, TASK_QUEUE, "time_ms", P, float(g["frame_ms_difference"][later].max()),
+                         slow, "flushed - kept, max")]
+            for k in range(F):
+                frames[k] = None
+            rec.forget()  # a head sequence holds gigabytes of traces
+    return rows, series
+
+
+def plot_fig7(series, axes=None):
+    """Remote and within-cluster L2 read misses per cluster per frame, kept against flushed."""
+    import matplotlib.pyplot as plt
+
+    if axes is None:
+        _, axes = plt.subplots(1, len(series), figsize=(3.2 * len(series), 3.2), squeeze=False)
+        axes = axes[0]
+    for ax, ((name, mode), g) in zip(axes, series.items()):
+        f = np.arange(len(g["kept"]["remote"]))
+        ax.plot(f, g["kept"]["remote"], "o-", ms=3, label="remote, kept")
+        ax.plot(f, g["flushed"]["remote"], "o--", ms=3, label="remote, flushed")
+        ax.plot(f, g["kept"]["within"], "s-", ms=3, label="within cluster, kept")
+        ax.plot(f, g["flushed"]["within"], "s--", ms=3, label="within, flushed")
+        ax.set_title(f"{name} {mode}", fontsize="small")
+        ax.set_xlabel("frame")
+    axes[0].set_ylabel("L2 read misses per cluster")
+    axes[0].legend(fontsize="xx-small")
+    return axes
+
+
+# ----------------------------------------------------------------------------- projection
+
+
+def projection(rec: Records, costs, P: int = 64):
+    """The paper's 64-processor projection (4 frames/s at 256^3, 15 at 128^3: its
+    adaptive 48-processor times scaled by 48/64), against the simulated 64-processor DASH
+    for the head and headsmall as made here and for the setting's cubic volumes."""
+    rows, results = [], {}
+    cases = [rec.case("head"), rec.case("headsmall")] + list(rec.setting.projection_cases)
+    for case in cases:
+        for mode in MODES:
+            r = simulate(rec.work(case, mode), P, costs=costs)
+            results[(case.name, mode)] = r
+            key = {"head": "head", "headsmall": "headsmall", "cube256": "head", "cube128": "headsmall"}.get(case.name)
+            pt = paper.PROJECTION["time_ms"].get(key) if mode == "adaptive" and key else None
+            pf = paper.PROJECTION["fps"].get(key) if mode == "adaptive" and key else None
+            rows += [row("projection", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, pt),
+                     row("projection", case.name, mode, TASK_QUEUE, "fps", P, 1000.0 / r.frame_ms, pf),
+                     row("projection", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup)]
+    return rows, results
