@@ -13,8 +13,13 @@ import numpy as np
 
 from .volume import Volume, VolumeFormatError
 
-__all__ = ["DEFAULT_SIGMA", "read_pdb_atoms", "read_structure_atoms", "pdb_grid", "density_from_atoms",
-           "density_from_pdb", "density_from_structure"]
+__all__ = ["DEFAULT_SIGMA", "METHODS", "read_pdb_atoms", "read_structure_atoms", "pdb_grid", "density_from_atoms",
+           "density_from_pdb", "density_from_structure", "gemmi_density"]
+
+METHODS = ("gaussian", "gemmi")
+"""How a map is computed from atoms: ``"gaussian"`` (the default, :func:`density_from_atoms`:
+one Gaussian of peak Z and width sigma per atom) or ``"gemmi"`` (:func:`gemmi_density`:
+gemmi's X-ray electron density from the atoms' scattering factors and B-factors)."""
 
 # Atomic numbers of the elements that occur in macromolecular models (and a few more).
 _Z = {
@@ -125,6 +130,7 @@ def density_from_pdb(
     margin: float = 3.0,
     *,
     include_water: bool = False,
+    method: str = "gaussian",
 ) -> Volume:
     """An electron-density map of a PDB model, as a uint8 :class:`Volume` of kind "density".
 
@@ -137,20 +143,29 @@ def density_from_pdb(
     so its step differs per axis; ``spacing`` holds that step *relative* to the
     smallest one (min spacing = 1).  The map is scaled so its maximum is 255 and
     rounded to uint8.
+
+    ``method="gemmi"`` computes gemmi's density on the same grid instead
+    (:func:`density_from_structure`, :func:`gemmi_density`).
     """
     path = Path(path)
+    if _method(method) == "gemmi":
+        return density_from_structure(path, shape, sigma, margin, include_water=include_water, method=method)
     xyz, zs = read_pdb_atoms(path, include_water=include_water)
     return density_from_atoms(xyz, zs, shape, sigma, margin, name=path.stem)
 
 
-def read_structure_atoms(path: str | os.PathLike, *, include_water: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Atoms of a PDB or mmCIF model through gemmi (the ``io`` extra): ``(xyz, Z)`` as
-    :func:`read_pdb_atoms` returns them, first model only, the first alternate
-    location of each atom, waters skipped unless ``include_water``."""
+def _method(method: str) -> str:
+    if method not in METHODS:
+        raise ValueError(f"density method must be one of {', '.join(METHODS)}, got {method!r}")
+    return method
+
+
+def _read_structure(path: Path, include_water: bool):
+    """A gemmi Structure of ``path`` with waters (unless ``include_water``) and all but
+    the first alternate location removed."""
     from .formats import require
 
     gemmi = require("gemmi", "reading mmCIF structures")
-    path = Path(path)
     try:
         st = gemmi.read_structure(str(path))
     except (RuntimeError, ValueError) as exc:
@@ -160,6 +175,18 @@ def read_structure_atoms(path: str | os.PathLike, *, include_water: bool = False
     st.remove_alternative_conformations()
     if len(st) == 0:
         raise VolumeFormatError(f"{path}: no models")
+    return st
+
+
+def read_structure_atoms(path: str | os.PathLike, *, include_water: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Atoms of a PDB or mmCIF model through gemmi (the ``io`` extra): ``(xyz, Z)`` as
+    :func:`read_pdb_atoms` returns them, first model only, the first alternate
+    location of each atom, waters skipped unless ``include_water``."""
+    path = Path(path)
+    return _structure_atoms(_read_structure(path, include_water), path, include_water)
+
+
+def _structure_atoms(st, path: Path, include_water: bool) -> tuple[np.ndarray, np.ndarray]:
     xyz, zs = [], []
     for chain in st[0]:
         for res in chain:
@@ -178,12 +205,95 @@ def density_from_structure(
     margin: float = 3.0,
     *,
     include_water: bool = False,
+    method: str = "gaussian",
 ) -> Volume:
     """:func:`density_from_pdb` for any structure file gemmi reads (mmCIF, PDB): the same
-    Gaussian sum on the same grid."""
+    Gaussian sum on the same grid (``method="gaussian"``, the default), or
+    (``method="gemmi"``) gemmi's electron density (:func:`gemmi_density`) on that grid,
+    ``sigma`` then being the width of an extra Gaussian blur (default
+    :data:`DEFAULT_SIGMA`; 0 for none), scaled to uint8 the same way (maximum -> 255)."""
     path = Path(path)
-    xyz, zs = read_structure_atoms(path, include_water=include_water)
-    return density_from_atoms(xyz, zs, shape, sigma, margin, name=path.stem.split(".")[0])
+    name = path.stem.split(".")[0]
+    _method(method)
+    st = _read_structure(path, include_water)
+    xyz, zs = _structure_atoms(st, path, include_water)
+    if _method(method) == "gaussian":
+        return density_from_atoms(xyz, zs, shape, sigma, margin, name=name)
+    shape = tuple(int(n) for n in shape)
+    origin, step = pdb_grid(xyz, shape, margin)
+    rho = gemmi_density(st, origin, step, shape, DEFAULT_SIGMA if sigma is None else sigma)
+    return _to_volume(rho, step, name)
+
+
+def gemmi_density(st, origin, step, shape, sigma: float = DEFAULT_SIGMA, *, cutoff: float = 1e-5,
+                  check: bool = True) -> np.ndarray:
+    """gemmi's X-ray electron density (``gemmi.DensityCalculatorX``, electrons per cubic
+    angstrom) of the first model of gemmi Structure ``st``, at the points ``origin + i *
+    step`` (angstroms, per axis), ``i`` in ``shape``: a float32 array of that shape.
+
+    Each atom is its IT92 X-ray form factor (four Gaussians + constant) smeared by its
+    isotropic B-factor (or anisotropic ADPs) plus ``blur`` = 8 pi^2 ``sigma``^2 (an extra
+    Gaussian of width ``sigma`` angstroms, 0 for none), times its occupancy, summed out
+    to where it falls below ``cutoff``.  The model is moved alone into a P1 box
+    (symmetry mates and the file's cell are dropped) whose grid points are exactly
+    ours: the atoms are shifted by ``-origin``, the cell is ``N * step`` with ``N`` =
+    ``shape`` plus enough points that no periodic image reaches ``shape``'s points, and
+    the first ``shape`` points are returned (no interpolation).  ``st`` is not changed.
+
+    With ``sigma = 0``, atoms whose B-factor is 0 (1ubi has some) are near-delta
+    functions: gemmi then gives a huge peak at whichever grid point falls nearest and
+    can give NaN at some points; non-finite values raise ValueError unless ``check`` is
+    False.
+    """
+    from .formats import require
+
+    gemmi = require("gemmi", "gemmi's density calculator")
+    sigma = float(sigma)
+    if not sigma >= 0:
+        raise ValueError(f"gemmi density: sigma must be >= 0, got {sigma}")
+    origin = np.asarray(origin, np.float64)
+    step = np.asarray(step, np.float64)
+    shape = np.array([int(n) for n in shape])
+    st = st.clone()
+    del st[1:]  # the first model only
+    shift = gemmi.Position(*(-origin))
+    atoms = [a for ch in st[0] for res in ch for a in res]
+    for a in atoms:
+        a.pos = a.pos + shift
+    dc = gemmi.DensityCalculatorX()
+    dc.blur = 8.0 * np.pi ** 2 * sigma ** 2
+    dc.cutoff = cutoff
+    # How far any atom's density reaches; the box must be at least (atoms' extent +
+    # reach) wide on each axis for periodic images to stay clear of our points.
+    reach = max((dc.estimate_radius(a) for a in atoms), default=0.0)
+    xyz = np.array([(a.pos.x, a.pos.y, a.pos.z) for a in atoms]).reshape(-1, 3)
+    top = xyz.max(axis=0) if len(xyz) else np.zeros(3)
+    bottom = xyz.min(axis=0) if len(xyz) else np.zeros(3)
+    need = np.maximum(top + reach, (shape - 1) * step) - np.minimum(bottom - reach, 0.0)
+    n = np.maximum(shape, np.ceil(need / step).astype(np.int64) + 2)
+    st.cell = gemmi.UnitCell(*(n * step), 90.0, 90.0, 90.0)
+    st.spacegroup_hm = "P 1"
+    st.setup_cell_images()
+    dc.grid.set_unit_cell(st.cell)
+    dc.grid.spacegroup = gemmi.SpaceGroup("P 1")
+    dc.grid.set_size(*(int(k) for k in n))
+    dc.put_model_density_on_grid(st[0])
+    rho = np.array(dc.grid, copy=True)[: shape[0], : shape[1], : shape[2]]
+    if check and not np.all(np.isfinite(rho)):
+        raise ValueError(f"gemmi density: {np.count_nonzero(~np.isfinite(rho))} non-finite values "
+                         f"(atoms with B = 0 and sigma = 0?); use sigma > 0")
+    return np.ascontiguousarray(rho)
+
+
+def _to_volume(rho: np.ndarray, step: np.ndarray, name: str) -> Volume:
+    """``rho`` scaled so its maximum is 255, rounded to uint8; spacing = ``step`` relative
+    to its smallest."""
+    peak = float(rho.max())
+    if not peak > 0:
+        raise ValueError("density map: no positive density on the grid")
+    data = np.clip(np.rint(rho * (255.0 / peak)), 0, 255).astype(np.uint8)
+    spacing = tuple(float(s) for s in step / step.min())
+    return Volume(data, spacing=spacing, name=name, kind="density")
 
 
 def density_from_atoms(xyz, zs, shape=(300, 300, 91), sigma: float | None = None, margin: float = 3.0,
