@@ -343,7 +343,8 @@ def load(spec: str | os.PathLike, **kw: Any) -> Volume:
     * A file by its suffix (:data:`FILE_FORMATS`): ``*.den`` -> :func:`~volren.formats.read_den`;
       ``*.npy`` -> :func:`~volren.formats.read_npy` (``order=``); ``*.raw`` ->
       :func:`~volren.formats.read_raw` (needs ``shape=`` and ``dtype=``); ``*.pdb`` ->
-      :func:`~volren.density.density_from_pdb` (``shape=``, ``sigma=``, ``margin=``); and
+      :func:`~volren.density.density_from_pdb` (``shape=``, ``sigma=``, ``margin=``,
+      ``method="gaussian"|"gemmi"``); and
       through the optional libraries of ``volren[io]``: NIfTI, NRRD, TIFF stacks, zarr
       folders, CCP4/MRC maps, mmCIF structures, DICOM series (a folder, or one of its
       ``.dcm`` files).
