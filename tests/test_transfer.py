@@ -107,3 +107,25 @@ def test_cli_transfer_function_options(tmp_path, capsys):
                 ["--ct-ramp", "5", "1"]):
         assert main(["render", str(tmp_path / "v.npy"), *bad, "-o", str(tmp_path / "c.png")]) == 2
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_block_count_far_apart_does_not_recompile():
+    """Transfer functions whose occupied-block counts differ many times over (a small
+    cube, or specks everywhere) share the kernel: the block list has one row
+    per block cell whatever the transfer function (kernels.block_rows)."""
+    rng = np.random.default_rng(3)
+    n = 72  # 9^3 = 729 block cells: more than the 64-row minimum of a power-of-two padding
+    data = np.where(rng.random((n, n, n)) < 0.02, 70, 0).astype(np.uint8)  # sparse specks everywhere
+    data[30:34, 30:34, 30:34] = 250  # and one small dense cube
+    vol = Volume(data, name="blocks")
+    core = volren.prepare(vol, C.ct_ramp_tf(150, 190))  # the cube only
+    every = volren.prepare(vol, C.ct_ramp_tf(40, 60))   # shell and specks too
+    k = [int(np.sum(s.arrays.blocks[:, 0] >= 0)) for s in (core, every)]
+    assert k[1] > 2 * k[0] > 0 and k[1] > 64  # more than a power of two apart
+    cells = core.octree.levels[min(3, core.octree.top)].size
+    assert core.arrays.blocks.shape == every.arrays.blocks.shape == (kernels.block_rows(cells), 3)
+    cam = volren.orthographic(core.shape, 90, -36, size=SIZE)
+    volren.render(core, cam)
+    compiled = kernels.render_frame._cache_size()
+    f = volren.render(every, cam)
+    assert kernels.render_frame._cache_size() == compiled and f.stats["samples"] > 0

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .classify import IsoContours, RegionBoundary, classify, ct_tf_for, data_range, density_tf_for
-from .kernels import SceneArrays
+from .kernels import SceneArrays, block_rows
 from .octree import Octree, build_octree
 from .volume import Volume, isotropic
 
@@ -159,12 +159,11 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_refere
     level = min(BLOCK_LEVEL, tree.top)
     occupied = np.argwhere(tree.levels[level]).astype(np.int32) << level
     # Padded with far-away dummy blocks (they project outside every image and touch no
-    # tile) to a power of two (at least 64, at most one per cell of the level), so that a
-    # new transfer function changes the scene's arrays and not the kernel's shapes, and
-    # recompiles nothing unless its occupied-block count crosses a power of two.  (Padding
-    # to one row per cell would make it never recompile, but the per-view projection of
-    # the blocks then costs 45% more frame time on the head: 28,672 rows against 5,084.)
-    rows = min(max(64, 1 << int(max(len(occupied), 1) - 1).bit_length()), int(tree.levels[level].size))
+    # tile) to one row per cell of the level (kernels.block_rows), so that a new transfer
+    # function changes the scene's arrays and never the kernel's shapes: it recompiles
+    # nothing.  The kernel projects only the chunks that hold occupied blocks, so the
+    # padding costs no frame time (kernels._project_blocks).
+    rows = block_rows(tree.levels[level].size)
     blocks = np.full((max(rows, len(occupied), 1), 3), DUMMY_BLOCK, np.int32)
     blocks[:len(occupied)] = occupied
     arrays = SceneArrays(packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
