@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .schema import ACCESS_KEYS
+from .errors import RecordError, reading_record
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,11 +68,11 @@ class AccessTrace:
     def __post_init__(self):
         R = len(self.pixel)
         if self.offsets.shape != (R + 1,) or self.offsets[0] != 0 or self.offsets[-1] != len(self.addresses):
-            raise ValueError("access trace: offsets must be (rays + 1,), from 0 to the number of reads")
+            raise RecordError("access trace: offsets must be (rays + 1,), from 0 to the number of reads")
         if np.any(np.diff(self.offsets) < 0):
-            raise ValueError("access trace: offsets must not decrease")
+            raise RecordError("access trace: offsets must not decrease")
         if self.write.shape != (R,):
-            raise ValueError("access trace: one pixel write per ray")
+            raise RecordError("access trace: one pixel write per ray")
 
     @property
     def rays(self) -> int:
@@ -86,7 +87,7 @@ class AccessTrace:
         """From a mapping with the ``acc_*`` keys (an open ``.npz`` or ``volren``'s ``arrays()``)."""
         missing = [k for k in ACCESS_KEYS if k not in d]
         if missing:
-            raise ValueError(f"not an access trace: missing keys {missing}")
+            raise RecordError(f"not an access trace: missing keys {missing}")
         lay = Layout(tuple(str(n) for n in np.asarray(d["acc_layout_name"])),
                      np.asarray(d["acc_layout_base"], np.int64), np.asarray(d["acc_layout_bytes"], np.int64),
                      np.asarray(d["acc_layout_writable"], bool), int(d["acc_align"]))
@@ -101,7 +102,7 @@ class AccessTrace:
         if src is None or isinstance(src, AccessTrace):
             return src
         if isinstance(src, (str, Path)):
-            with np.load(src) as z:
+            with reading_record(src, "access trace"), np.load(src) as z:
                 if "acc_addresses" not in z.files:
                     return None
                 return cls.from_arrays({k: z[k] for k in ACCESS_KEYS})

@@ -37,6 +37,7 @@ import numpy as np
 from .accesses import AccessTrace
 from .schema import DEFAULT_SHADING_ENTRIES, RULE_KEYS, TRACE_KEYS
 from .work import FrameWork, check_npz, tile_grid
+from .errors import RecordError, RecordTypeError, reading_record
 
 COMPARES = (">", ">=")
 
@@ -53,9 +54,9 @@ class AdaptiveRule:
     def __post_init__(self):
         t = float(self.threshold)
         if not (np.isfinite(t) and t >= 0):
-            raise ValueError(f"threshold must be a non-negative number, got {self.threshold!r}")
+            raise RecordError(f"threshold must be a non-negative number, got {self.threshold!r}")
         if self.compare not in COMPARES:
-            raise ValueError(f"compare must be one of {COMPARES}, got {self.compare!r}")
+            raise RecordError(f"compare must be one of {COMPARES}, got {self.compare!r}")
         object.__setattr__(self, "threshold", t)
         object.__setattr__(self, "c_reference", bool(self.c_reference))
 
@@ -119,15 +120,15 @@ class AdaptiveWork:
     def __post_init__(self):
         wmax, tile = int(self.wmax), int(self.tile)
         if wmax < 1 or wmax & (wmax - 1):
-            raise ValueError(f"wmax must be a power of two >= 1, got {self.wmax}")
+            raise RecordError(f"wmax must be a power of two >= 1, got {self.wmax}")
         if tile < 1 or tile % wmax:
-            raise ValueError(f"tile {tile} is not a multiple of wmax {wmax}: regions must lie in one tile")
+            raise RecordError(f"tile {tile} is not a multiple of wmax {wmax}: regions must lie in one tile")
         w, h = int(self.width), int(self.height)
         for k in ("traced", "samples", "cells_visited", "cells_skipped"):
             if np.shape(getattr(self, k)) != (h, w):
-                raise ValueError(f"{k}: shape {np.shape(getattr(self, k))}, expected (height, width) = {(h, w)}")
+                raise RecordError(f"{k}: shape {np.shape(getattr(self, k))}, expected (height, width) = {(h, w)}")
         if np.shape(self.colour) != (h, w, 4):
-            raise ValueError(f"colour: shape {np.shape(self.colour)}, expected {(h, w, 4)}")
+            raise RecordError(f"colour: shape {np.shape(self.colour)}, expected {(h, w, 4)}")
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
         set_("wmax", wmax), set_("tile", tile), set_("width", w), set_("height", h)
         set_("record_tile", int(self.record_tile or tile))
@@ -136,7 +137,7 @@ class AdaptiveWork:
         for k in ("samples", "cells_visited", "cells_skipped"):
             a = np.asarray(getattr(self, k)).astype(np.int64)
             if a.size and a.min() < 0:
-                raise ValueError(f"{k}: counts must be >= 0")
+                raise RecordError(f"{k}: counts must be >= 0")
             set_(k, a)
         set_("region_size", np.asarray(self.region_size, np.int64).ravel())
         set_("region_xy", np.asarray(self.region_xy, np.int64).reshape(-1, 2))
@@ -170,10 +171,10 @@ class AdaptiveWork:
             path = Path(src)
             if not path.exists():
                 raise FileNotFoundError(f"no adaptive trace at {path}")
-            with np.load(path) as z:
+            with reading_record(path, "AdaptiveTrace"), np.load(path) as z:
                 missing = [k for k in TRACE_KEYS if k not in z.files]
                 if missing:
-                    raise ValueError(f"{path}: not an AdaptiveTrace .npz, missing keys {missing}")
+                    raise RecordError(f"{path}: not an AdaptiveTrace .npz, missing keys {missing}")
                 d = {k: z[k] for k in TRACE_KEYS}
                 stored = {k: z[k] for k in RULE_KEYS if k in z.files}
                 acc = AccessTrace.from_arrays(z) if "acc_addresses" in z.files else None
@@ -181,12 +182,12 @@ class AdaptiveWork:
         else:
             missing = [k for k in TRACE_KEYS if not hasattr(src, k)]
             if missing:
-                raise TypeError(f"{type(src).__name__} is not an AdaptiveTrace-like record: no {missing}")
+                raise RecordTypeError(f"{type(src).__name__} is not an AdaptiveTrace-like record: no {missing}")
             d = {k: getattr(src, k) for k in TRACE_KEYS}
             stored = {k: getattr(src, k) for k in RULE_KEYS if hasattr(src, k)}
             acc = AccessTrace.load(getattr(src, "accesses", None))
         if str(stored.get("metric", "maxdiff")) != "maxdiff":
-            raise ValueError(f"the trace was decided by {stored['metric']}: only the max-difference "
+            raise RecordError(f"the trace was decided by {stored['metric']}: only the max-difference "
                              "rule is replayed")
         rule = rule or AdaptiveRule(pick(threshold, "threshold", 16.0, float, stored),
                                     pick(compare, "compare", ">", str, stored),
@@ -214,13 +215,13 @@ class AdaptiveWork:
 
     def _check_tilework(self, fw: FrameWork) -> None:
         if fw.image_shape != self.image_shape:
-            raise ValueError(f"tilework image {fw.image_shape} != trace image {self.image_shape}")
+            raise RecordError(f"tilework image {fw.image_shape} != trace image {self.image_shape}")
         mine = self.framework().at_tile(fw.tile) if fw.tile % self.tile == 0 else None
         if mine is None:
             return
         for k in ("rays_traced", "samples"):
             if k in fw.counts and not np.array_equal(fw.count(k), mine.count(k)):
-                raise ValueError(f"tilework's {k} per tile differ from the trace's: not the same frame")
+                raise RecordError(f"tilework's {k} per tile differ from the trace's: not the same frame")
 
     def renamed(self, name: str) -> "AdaptiveWork":
         other = replace(self, name=name)
@@ -359,19 +360,19 @@ class AdaptiveWork:
         hint = (f"the rule ({self.rule}) does not reproduce this record: give the threshold, "
                 "compare ('>' paper, '>=' C reference) and c_reference it was rendered with")
         if s.split_with_unknown:
-            raise ValueError(f"{hint} ({s.split_with_unknown} regions need pixels the record did not trace)")
+            raise RecordError(f"{hint} ({s.split_with_unknown} regions need pixels the record did not trace)")
         mine = self.region_key(s.size, s.xy[:, 0], s.xy[:, 1])
         rec = self.region_key(self.region_size, self.region_xy[:, 0], self.region_xy[:, 1])
         if len(np.unique(rec)) != len(rec):
-            raise ValueError("the record lists a region twice")
+            raise RecordError("the record lists a region twice")
         if len(mine) != len(rec) or not np.array_equal(np.sort(mine), np.sort(rec)):
-            raise ValueError(f"{hint} (regions examined: {len(mine)} recomputed, {len(rec)} recorded)")
+            raise RecordError(f"{hint} (regions examined: {len(mine)} recomputed, {len(rec)} recorded)")
         order = np.argsort(mine)[np.argsort(np.argsort(rec))]  # recomputed row of each record row
         bad = int((s.split[order] != self.region_split).sum())
         if bad:
-            raise ValueError(f"{hint} ({bad} of {len(rec)} split decisions differ)")
+            raise RecordError(f"{hint} ({bad} of {len(rec)} split decisions differ)")
         if not np.array_equal(s.traced, self.traced):
-            raise ValueError("the record's traced set is not the union of its regions' corners")
+            raise RecordError("the record's traced set is not the union of its regions' corners")
         return s
 
     @property
@@ -397,7 +398,7 @@ def load_work(src, threshold: float | None = None, compare: str | None = None,
         path = Path(src)
         if path.exists() and path.suffix == ".npz":
             check_npz(path)
-            with np.load(path) as z:
+            with reading_record(path, "work record"), np.load(path) as z:
                 is_trace = "region_size" in z.files
             if is_trace:
                 return AdaptiveWork.load(path, threshold, compare, c_reference, **kw)

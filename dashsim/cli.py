@@ -27,9 +27,11 @@ simulated), or ``synthetic`` (a head-like 423 x 423 frame, :func:`dashsim.work.s
 ``synthetic:SIZE`` picks another size.  An adaptive trace stores the rule it was rendered
 with; ``--threshold``, ``--compare`` (``>`` the paper, ``>=`` the C reference) and
 ``--c-reference`` (corner values rounded to 8 bits) override it.  The trace is verified
-against the rule and rejected (exit 1) if the rule does not reproduce it.
-Exit status 2 on bad arguments (argparse), 1 on an input that cannot be simulated (one line
-``dashsim: error: ...`` on stderr), 130 after Ctrl-C.
+against the rule and rejected if the rule does not reproduce it.
+Exit status 2 on bad arguments (argparse) and on any input that cannot be simulated
+(a :class:`dashsim.errors.DashsimError` or an ``OSError``: one line ``dashsim: error: ...``
+on stderr), 130 after Ctrl-C, 1 on anything else (a bug: one line ``internal error``;
+``--debug`` shows the traceback).
 """
 
 from __future__ import annotations
@@ -38,11 +40,11 @@ import argparse
 import json
 import os
 import sys
-import zipfile
 from pathlib import Path
 
 from . import costs as _costs
 from .adaptive_work import COMPARES, load_work
+from .errors import DashsimError, OptionsError, RecordError
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
 from .frame import simulate
 from .memory import MODES, DashMemory, memory_model, with_queueing
@@ -51,7 +53,10 @@ from .work import FrameWork, synthetic_head
 
 def _work(spec: str, args=None):
     if spec == "synthetic" or spec.startswith("synthetic:"):
-        size = int(spec.partition(":")[2] or 423)
+        try:
+            size = int(spec.partition(":")[2] or 423)
+        except ValueError:
+            raise OptionsError(f"synthetic:SIZE needs an integer SIZE, got {spec!r}") from None
         return synthetic_head(size=size, tile=4)
     if args is None:
         return FrameWork.load(spec)
@@ -108,14 +113,14 @@ def _check_outputs(*paths) -> None:
         path = Path(path)
         parent = path.parent
         if not parent.is_dir():
-            raise ValueError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
+            raise OptionsError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
         if path.is_dir():
-            raise ValueError(f"{what} {str(path)!r} is a directory")
+            raise OptionsError(f"{what} {str(path)!r} is a directory")
         if not os.access(parent, os.W_OK):
-            raise ValueError(f"{what} {str(path)!r}: directory {str(parent)!r} is not writable")
+            raise OptionsError(f"{what} {str(path)!r}: directory {str(parent)!r} is not writable")
         key = os.path.normcase(str(path.resolve()))
         if key in seen:
-            raise ValueError(f"{seen[key]} and {what} would both write {str(path)!r}")
+            raise OptionsError(f"{seen[key]} and {what} would both write {str(path)!r}")
         seen[key] = what
 
 
@@ -140,7 +145,7 @@ def _costs_from(path):
         d = json.loads(Path(path).read_text())
         return _costs.Costs(**{k: float(d[k]) for k in ("ray", "sample", "cell", "pixel", "entry")})
     except (OSError, KeyError, TypeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a costs JSON with ray, sample, cell, pixel, entry ({e})") from None
+        raise RecordError(f"{path}: not a costs JSON with ray, sample, cell, pixel, entry ({e})") from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -154,6 +159,7 @@ class _Parser(argparse.ArgumentParser):
 
 def main(argv=None) -> int:
     ap = _Parser(prog="dashsim", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
     sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
 
     sw = sub.add_parser("sweep", help="simulate every scheme and P; print Table 1/2-like summaries")
@@ -199,13 +205,20 @@ def main(argv=None) -> int:
         if args.cmd == "run":
             return _run(args)
         return _sweep(args)
-    except (ValueError, TypeError, OSError, KeyError, zipfile.BadZipFile) as e:
+    except (DashsimError, OSError) as e:  # a bad input: records and options are checked where they enter
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"dashsim: error: {msg}", file=sys.stderr)
-        return 1
+        return 2
     except KeyboardInterrupt:
         print("dashsim: error: interrupted (nothing written after the interrupt)", file=sys.stderr)
         return 130
+    except Exception as e:  # a bug, not a bad input
+        if args.debug:
+            raise
+        msg = " ".join(str(e).split())
+        print(f"dashsim: error: internal error: {type(e).__name__}: {msg} (a bug in dashsim; rerun with "
+              f"--debug for the traceback)", file=sys.stderr)
+        return 1
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -224,12 +237,12 @@ def _fit(args) -> int:
     _check_outputs(("--json", args.json))
     if args.memory is None:
         if args.records:
-            raise ValueError("records are fitted with the memory model: give --memory dash (or no-cache, ...)")
+            raise OptionsError("records are fitted with the memory model: give --memory dash (or no-cache, ...)")
         print(_costs.report())
         costs = _costs.default_costs()
     else:
         if len(args.records) != 2:
-            raise ValueError("fit --memory needs 2 records: the head nonadaptive and adaptive, with access traces")
+            raise OptionsError("fit --memory needs 2 records: the head nonadaptive and adaptive, with access traces")
         works = [_work(r, args) for r in args.records]
         f = _costs.fit_with_memory(works, mode=args.memory)
         print(f.table())
@@ -276,7 +289,7 @@ def _run(args) -> int:
 def _sweep(args) -> int:
     _check_outputs(("--json", args.json))
     if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
-        raise ValueError(f"--plots {str(args.plots)!r} is a file, not a directory")
+        raise OptionsError(f"--plots {str(args.plots)!r} is a file, not a directory")
     works = {}
     for spec in args.work:
         fw = _work(spec, args)

@@ -65,6 +65,7 @@ from functools import lru_cache
 import numpy as np
 
 from .machine import CLOCK_HZ
+from .errors import OptionsError
 
 CYCLES_PER_MS = CLOCK_HZ / 1000
 INSTRUCTIONS_PER_SAMPLE = 320  # the paper's disassembly count
@@ -201,18 +202,18 @@ def fit(cases, free=("ray", "sample"), fixed: Costs = PRIORS, fit_on=None) -> Fi
     free = tuple(free)
     for k in free:
         if k not in UNIT_OF:
-            raise ValueError(f"unknown coefficient {k!r}; choose from {list(UNIT_OF)}")
+            raise OptionsError(f"unknown coefficient {k!r}; choose from {list(UNIT_OF)}")
     if fit_on is None:
         fit_on = tuple(c.name for c in cases if c.name.startswith("head-"))
     used = [c for c in cases if c.name in fit_on]
     if len(used) < len(free):
-        raise ValueError(f"{len(used)} cases cannot determine {len(free)} coefficients {free}")
+        raise OptionsError(f"{len(used)} cases cannot determine {len(free)} coefficients {free}")
     fixed_part = replace(fixed, **{k: 0.0 for k in free})
     A = np.array([[float(c.totals.get(UNIT_OF[k], 0)) / c.target for k in free] for c in used])
     b = np.array([1.0 - fixed_part.cycles(c.totals) / c.target for c in used])
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
     if np.any(x < 0):
-        raise ValueError(f"fit gives negative costs {dict(zip(free, x))}: the fixed priors "
+        raise OptionsError(f"fit gives negative costs {dict(zip(free, x))}: the fixed priors "
                          "leave no room, or the cases are inconsistent")
     costs = replace(fixed, **{k: float(v) for k, v in zip(free, x)})
     pred = {c.name: costs.cycles(c.totals) for c in cases}
@@ -259,7 +260,7 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
 
     works, names = list(works), tuple(names)
     if len(works) != len(names):
-        raise ValueError(f"{len(works)} frames for the {len(names)} cases {names}")
+        raise OptionsError(f"{len(works)} frames for the {len(names)} cases {names}")
     zero = Costs(0.0, 0.0, 0.0, 0.0, 0.0)
     cases, stalls = [], {}
     for name, w in zip(names, works):
@@ -269,7 +270,7 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
         t = fw.totals()
         target = paper_uniprocessor_cycles(ds, m) - stall
         if target <= 0:
-            raise ValueError(f"{name}: the modelled stall ({stall} cycles) exceeds the paper's whole time")
+            raise OptionsError(f"{name}: the modelled stall ({stall} cycles) exceeds the paper's whole time")
         cases.append(Case(name, {u: t.get(u, 0) for u in UNIT_OF.values()}, float(target)))
         stalls[name] = int(stall)
     f = fit(cases, free, fixed, fit_on=names)

@@ -24,6 +24,7 @@ from .adaptive_work import AdaptiveWork, load_work
 from .frame import simulate
 from .partition import ALIASES, SCHEMES
 from .work import FrameWork
+from .errors import OptionsError
 
 PAPER_P = (1, 2, 4, 8, 16, 32, 48, 64)
 SCHEME_ORDER = ("task-queue", "static-contiguous", "static-interleaved", "central-queue")
@@ -34,7 +35,7 @@ def parse_scheme(spec: str) -> tuple[str, int | None]:
     name, _, tile = str(spec).partition(":")
     name = ALIASES.get(name, name)
     if name not in SCHEMES:
-        raise ValueError(f"unknown scheme {spec!r}; choose from {sorted(SCHEMES)}")
+        raise OptionsError(f"unknown scheme {spec!r}; choose from {sorted(SCHEMES)}")
     return name, (int(tile) if tile else None)
 
 

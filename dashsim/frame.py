@@ -58,6 +58,7 @@ from .partition import get_scheme, initial_owner, split
 from .protocol import CornerProtocol
 from .results import BUSY, IDLE, STALL, SYNC, FrameResult
 from .work import FrameWork
+from .errors import OptionsError
 
 
 class Proc:
@@ -239,7 +240,7 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
     if machine is None:
         machine = Machine(P)
     elif machine.P != P:
-        raise ValueError(f"machine has P={machine.P}, simulate was asked for P={P}")
+        raise OptionsError(f"machine has P={machine.P}, simulate was asked for P={P}")
     wall = _time.perf_counter()
     f, sch, bw = _run(work, machine, scheme, costs, memory, tile, record, log)
     frame_cycles = f.frame_cycles
@@ -320,7 +321,7 @@ def sequential_parts(work, costs: Costs | None = None, memory=None,
     memory = NoStall() if memory is None else memory
     machine = Machine.sgi_4d320() if machine is None else machine
     if machine.P != 1:
-        raise ValueError("the sequential baseline runs on one processor")
+        raise OptionsError("the sequential baseline runs on one processor")
     f, _, _ = _run(work, machine, "static-contiguous", costs, memory, None, False, False)
     p = f.procs[0]
     return int(p.busy), int(p.stall)

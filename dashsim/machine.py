@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass
+from .errors import OptionsError, OptionsTypeError
 
 CLOCK_HZ = 33_000_000
 MAX_PROCESSORS = 64
@@ -35,10 +36,10 @@ CLUSTER_SIZE = 4
 def check_processors(P) -> int:
     """Return P as an int, or raise a clear error (DASH has 1 to 64 processors)."""
     if isinstance(P, bool) or not isinstance(P, numbers.Integral):
-        raise TypeError(f"P must be an integer number of processors, got {P!r}")
+        raise OptionsTypeError(f"P must be an integer number of processors, got {P!r}")
     P = int(P)
     if not 1 <= P <= MAX_PROCESSORS:
-        raise ValueError(f"P = {P}: DASH has 1 to {MAX_PROCESSORS} processors "
+        raise OptionsError(f"P = {P}: DASH has 1 to {MAX_PROCESSORS} processors "
                          f"({MAX_PROCESSORS // CLUSTER_SIZE} clusters of {CLUSTER_SIZE})")
     return P
 
@@ -72,7 +73,7 @@ class Machine:
     def __post_init__(self):
         object.__setattr__(self, "P", check_processors(self.P))
         if self.cluster_size < 1:
-            raise ValueError("cluster_size must be positive")
+            raise OptionsError("cluster_size must be positive")
 
     @classmethod
     def sgi_4d320(cls) -> "Machine":

@@ -67,6 +67,7 @@ import numpy as np
 
 from . import caches as C
 from .accesses import AccessTrace
+from .errors import OptionsError, RecordError
 from .partition import split
 from .placement import page_homes
 
@@ -157,7 +158,7 @@ class DashMemory:
     def __init__(self, mode: str = "dash", keep: bool = False, page_bytes: int | None = None,
                  contention: bool | None = None):
         if mode not in MODES:
-            raise ValueError(f"memory mode {mode!r}: choose from {MODES}")
+            raise OptionsError(f"memory mode {mode!r}: choose from {MODES}")
         self.mode = mode
         self.keep = bool(keep)
         self.page_bytes = page_bytes
@@ -182,7 +183,7 @@ class DashMemory:
     def start_frame(self, machine, work) -> None:
         trace = getattr(work, "accesses", None)
         if trace is None:
-            raise ValueError(f"the frame {getattr(work, 'name', '') or ''!s} has no access trace, which the "
+            raise RecordError(f"the frame {getattr(work, 'name', '') or ''!s} has no access trace, which the "
                              "memory model needs: write its record with 'volren render ... --work FRAME.npz "
                              "--accesses'".replace("frame  has", "frame has"))
         trace = AccessTrace.load(trace)
@@ -301,7 +302,7 @@ class DashMemory:
     def ray_stall(self, p: int, pixel: int) -> int:
         r = self.ray_of_list[pixel]
         if r < 0:
-            raise ValueError(f"pixel {pixel} is traced but the access trace has no ray for it")
+            raise RecordError(f"pixel {pixel} is traced but the access trace has no ray for it")
         lines, w, off = self._ray_streams()
         a, b = off[r], off[r + 1]
         return self._serve(p, lines[a:b], w[a:b], self._tile_of_pixel(pixel))

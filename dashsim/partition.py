@@ -55,6 +55,7 @@ import numpy as np
 
 from .machine import check_processors
 from .results import SYNC
+from .errors import OptionsError
 
 
 # -- layouts --------------------------------------------------------------------------------
@@ -256,6 +257,6 @@ def get_scheme(name) -> Scheme:
         return name
     key = ALIASES.get(name, name)
     if key not in SCHEMES:
-        raise ValueError(f"unknown scheme {name!r}; choose from {sorted(SCHEMES)} "
+        raise OptionsError(f"unknown scheme {name!r}; choose from {sorted(SCHEMES)} "
                          f"or aliases {sorted(ALIASES)}")
     return SCHEMES[key]()

@@ -11,6 +11,7 @@ on cluster 0, whatever its size: the hot spot that interleaving avoids.
 from __future__ import annotations
 
 import numpy as np
+from .errors import OptionsError
 
 
 def page_homes(total_bytes: int, page_bytes: int, clusters_in_use: int, machine_clusters: int,
@@ -20,7 +21,7 @@ def page_homes(total_bytes: int, page_bytes: int, clusters_in_use: int, machine_
     Raises ValueError when the data do not fit in the machine's memory.
     """
     if page_bytes < 1 or clusters_in_use < 1 or machine_clusters < clusters_in_use:
-        raise ValueError("page placement: need page_bytes >= 1 and 1 <= clusters in use <= clusters")
+        raise OptionsError("page placement: need page_bytes >= 1 and 1 <= clusters in use <= clusters")
     pages = -(-int(total_bytes) // int(page_bytes))
     if one_cluster:
         return np.zeros(pages, np.int16)
@@ -33,7 +34,7 @@ def page_homes(total_bytes: int, page_bytes: int, clusters_in_use: int, machine_
     others = int(machine_clusters) - C
     if rest:
         if others < 1 or rest > others * cap:
-            raise ValueError(f"{total_bytes} bytes do not fit in the memory of {machine_clusters} clusters "
+            raise OptionsError(f"{total_bytes} bytes do not fit in the memory of {machine_clusters} clusters "
                              f"of {usable_bytes} usable bytes")
         homes[first:] = C + np.arange(rest) % others
     return homes

@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from .errors import OptionsError
 
 # Time categories: indices into per-processor accounting and timeline segments, and their
 # names (FrameResult's per-processor arrays).  Every cycle of a processor's frame is in
@@ -226,7 +227,7 @@ class FrameResult:
         from matplotlib.patches import Patch
 
         if self.segments is None:
-            raise ValueError("no segments: simulate with record=True")
+            raise OptionsError("no segments: simulate with record=True")
         if ax is None:
             _, ax = plt.subplots(figsize=(9, max(2.5, 0.12 * self.P + 1)))
         ms = self.machine.ms
@@ -266,7 +267,7 @@ def _merge(segs) -> dict:
 def shared_corners(owner: np.ndarray, tile: int, image_shape, wmax: int = 4) -> int:
     """See :meth:`FrameResult.shared_corners`."""
     if tile % wmax:
-        raise ValueError(f"tile {tile} is not a multiple of wmax {wmax}")
+        raise OptionsError(f"tile {tile} is not a multiple of wmax {wmax}")
     h, w = image_shape
     gy, gx = owner.shape
     Y, X = np.meshgrid(np.arange(0, h, wmax), np.arange(0, w, wmax), indexing="ij")

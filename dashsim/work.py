@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .accesses import AccessTrace
+from .errors import RecordError, RecordTypeError, reading_record
 from .schema import COUNTERS, OPTIONAL  # the record's keys (dashsim.schema)
 
 
@@ -53,25 +54,25 @@ class FrameWork:
     def __post_init__(self):
         tile = int(self.tile)
         if tile < 1:
-            raise ValueError(f"tile must be positive, got {self.tile}")
+            raise RecordError(f"tile must be positive, got {self.tile}")
         shape = tuple(np.asarray(self.image_shape).reshape(-1))
         if len(shape) != 2:
-            raise ValueError(f"image_shape must be (height, width), got {tuple(self.image_shape)!r}")
+            raise RecordError(f"image_shape must be (height, width), got {tuple(self.image_shape)!r}")
         h, w = (int(v) for v in shape)
         if h < 1 or w < 1:
-            raise ValueError(f"image_shape must be positive, got {self.image_shape}")
+            raise RecordError(f"image_shape must be positive, got {self.image_shape}")
         grid = tile_grid((h, w), tile)
         counts = {}
         for k, a in self.counts.items():
             counts[k] = _per_tile(a, grid, k)
             total = float(counts[k].sum(dtype=np.float64)) if counts[k].size else 0.0
             if total > MAX_FRAME_COUNT:
-                raise ValueError(f"{k}: {total:.3g} in the frame exceeds the "
+                raise RecordError(f"{k}: {total:.3g} in the frame exceeds the "
                                  f"simulator's limit of {MAX_FRAME_COUNT} (2^44) per counter: the cycle "
                                  f"counts would overflow int64")
         cycles = np.zeros(grid, np.int64) if self.cycles is None else _per_tile(self.cycles, grid, "cycles")
         if int(self.shading_entries) < 0:
-            raise ValueError("shading_entries must be >= 0")
+            raise RecordError("shading_entries must be >= 0")
         object.__setattr__(self, "tile", tile)
         object.__setattr__(self, "image_shape", (h, w))
         object.__setattr__(self, "counts", counts)
@@ -121,7 +122,7 @@ class FrameWork:
         """Merge ``factor x factor`` tiles into one (tile size ``tile * factor``); counts add."""
         factor = int(factor)
         if factor < 1:
-            raise ValueError("factor must be >= 1")
+            raise RecordError("factor must be >= 1")
         if factor == 1:
             return self
         grid = tile_grid(self.image_shape, self.tile * factor)
@@ -135,7 +136,7 @@ class FrameWork:
         if tile is None or tile == self.tile:
             return self
         if tile % self.tile:
-            raise ValueError(f"tile {tile} is not a multiple of the record's tile {self.tile}: "
+            raise RecordError(f"tile {tile} is not a multiple of the record's tile {self.tile}: "
                              "render (or synthesize) the frame with a smaller tile")
         return self.coarsen(tile // self.tile)
 
@@ -146,7 +147,7 @@ class FrameWork:
         counts = {}
         for k in COUNTERS:
             if not hasattr(tw, k):
-                raise TypeError(f"{type(tw).__name__} has no counter {k!r}: not a TileWork-like record")
+                raise RecordTypeError(f"{type(tw).__name__} has no counter {k!r}: not a TileWork-like record")
             counts[k] = np.asarray(getattr(tw, k))
         for k in OPTIONAL:
             if getattr(tw, k, None) is not None:
@@ -166,10 +167,10 @@ class FrameWork:
             if not path.exists():
                 raise FileNotFoundError(f"no TileWork record at {path}")
             check_npz(path)
-            with np.load(path) as z:
+            with reading_record(path, "TileWork"), np.load(path) as z:
                 missing = [k for k in ("tile", "image_shape", *COUNTERS) if k not in z.files]
                 if missing:
-                    raise ValueError(f"{path}: not a TileWork .npz, missing keys {missing}")
+                    raise RecordError(f"{path}: not a TileWork .npz, missing keys {missing}")
                 counts = {k: z[k] for k in COUNTERS}
                 counts.update({k: z[k] for k in OPTIONAL if k in z.files})
                 direct = z["extra_cycles_direct"] if "extra_cycles_direct" in z.files else None
@@ -192,7 +193,7 @@ class FrameWork:
         """
         cycles = np.asarray(cycles)
         if cycles.ndim != 2:
-            raise ValueError(f"cycles must be 2-D (tiles_y, tiles_x), got shape {cycles.shape}")
+            raise RecordError(f"cycles must be 2-D (tiles_y, tiles_x), got shape {cycles.shape}")
         if image_shape is None:
             image_shape = (cycles.shape[0] * tile, cycles.shape[1] * tile)
         return cls(tile, image_shape, {}, shading_entries, cycles, name)
@@ -203,7 +204,7 @@ class FrameWork:
         """From per-pixel counts (each ``(h, w)``), summed over ``tile x tile`` squares."""
         shapes = {np.shape(v) for v in pixel_counts.values()}
         if len(shapes) != 1:
-            raise ValueError(f"per-pixel arrays differ in shape: {shapes}")
+            raise RecordError(f"per-pixel arrays differ in shape: {shapes}")
         (shape,) = shapes
         grid = tile_grid(shape, tile)
         return cls(tile, shape, {k: _block_sum(np.asarray(v), tile, grid) for k, v in pixel_counts.items()},
@@ -220,11 +221,11 @@ class FrameWork:
 
 
 def check_npz(path) -> None:
-    """Raise ValueError unless ``path`` is an ``.npz`` archive (what records are)."""
+    """Raise RecordError unless ``path`` is an ``.npz`` archive (what records are)."""
     import zipfile
 
     if not zipfile.is_zipfile(path):
-        raise ValueError(f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by "
+        raise RecordError(f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by "
                          "volren render --work)")
 
 
@@ -236,15 +237,15 @@ MAX_FRAME_COUNT = 1 << 44
 def _per_tile(a, grid, what) -> np.ndarray:
     a = np.asarray(a)
     if a.shape != tuple(grid):
-        raise ValueError(f"{what}: shape {a.shape} does not match the tile grid {tuple(grid)}")
+        raise RecordError(f"{what}: shape {a.shape} does not match the tile grid {tuple(grid)}")
     if a.size and not np.issubdtype(a.dtype, np.integer):
         if not np.all(np.equal(np.mod(a, 1), 0)):
-            raise ValueError(f"{what}: counts must be integers")
+            raise RecordError(f"{what}: counts must be integers")
     if a.size and np.issubdtype(a.dtype, np.floating) and not np.all(np.abs(a) <= MAX_FRAME_COUNT):
-        raise ValueError(f"{what}: counts above the simulator's limit of {MAX_FRAME_COUNT} (2^44) per frame")
+        raise RecordError(f"{what}: counts above the simulator's limit of {MAX_FRAME_COUNT} (2^44) per frame")
     a = a.astype(np.int64)
     if a.size and a.min() < 0:
-        raise ValueError(f"{what}: counts must be >= 0")
+        raise RecordError(f"{what}: counts must be >= 0")
     return a
 
 

@@ -176,7 +176,7 @@ def test_cli_and_sweep_accept_adaptive_traces(cases, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "corner-pixel protocol" in out and "static-interleaved" in out
     bad = ["--threshold", str(case.rule["threshold"] + 9)]
-    assert main(["run", str(case.trace_path), *bad]) == 1
+    assert main(["run", str(case.trace_path), *bad]) == 2
     assert "does not reproduce" in capsys.readouterr().err
     s = dashsim.sweep({"f": case.work}, [1, 4], ["task-queue"], progress=False)
     assert s.get("f", "task-queue", 4).adaptive.matches_serial and "f" in s.adaptive_table(4)

@@ -136,12 +136,12 @@ def test_cli_run_with_memory(records, tmp_path, capsys):
     assert sum(d["shares"].values()) == pytest.approx(1.0) and d["shares"]["memory_stall"] > 0
     assert d["memory"]["reads"] > 0 and "l2_misses_remote" in d["memory"]
     capsys.readouterr()
-    assert main(["run", str(records["plain"]), "--memory", "dash"]) == 1
+    assert main(["run", str(records["plain"]), "--memory", "dash"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no access trace" in err and "--accesses" in err
     bad = tmp_path / "bad.npz"
     bad.write_text("not a record")
-    assert main(["run", str(bad)]) == 1
+    assert main(["run", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not a work record" in err
 

@@ -93,6 +93,6 @@ def test_cli(tmp_path, capsys, small_head):
     assert len(json.loads((tmp_path / "s.json").read_text())) == 4
     assert main(["fit"]) == 0
     assert "per sample" in capsys.readouterr().out
-    assert main(["run", str(path), "--P", "65"]) == 1
+    assert main(["run", str(path), "--P", "65"]) == 2
     assert "1 to 64" in capsys.readouterr().err
-    assert main(["run", str(tmp_path / "nope.npz")]) == 1
+    assert main(["run", str(tmp_path / "nope.npz")]) == 2

@@ -16,6 +16,7 @@ from volren import frame as F
 from volren.adaptive import AdaptiveOptions
 from volren.camera import (MAX_SAMPLES_PER_RAY, iter_reference_sequence, look_at, orthographic,
                            reference_sequence)
+from volren.errors import OptionsError
 from volren.frame import RenderOptions
 from volren.volume import data_dir
 
@@ -284,7 +285,7 @@ def test_dashsim_truncated_record(tmp_path, capsys, record):
     for n in (10, 300, 3000):
         bad = tmp_path / f"t{n}.npz"
         bad.write_bytes(record.read_bytes()[:n])
-        _dash_error(*_dash(capsys, "run", bad), 1, "not a work record")
+        _dash_error(*_dash(capsys, "run", bad), 2, "not a work record")
 
 
 def test_dashsim_image_shape_of_one_element(tmp_path, capsys, record):
@@ -292,7 +293,7 @@ def test_dashsim_image_shape_of_one_element(tmp_path, capsys, record):
         d = dict(z)
     d["image_shape"] = np.array([32])
     np.savez(tmp_path / "one.npz", **d)
-    _dash_error(*_dash(capsys, "run", tmp_path / "one.npz"), 1, "image_shape must be (height, width)")
+    _dash_error(*_dash(capsys, "run", tmp_path / "one.npz"), 2, "image_shape must be (height, width)")
 
 
 @pytest.mark.parametrize("argv, needle", [
@@ -312,14 +313,14 @@ def test_dashsim_outputs_checked_before_simulating(tmp_path, capsys, record, mon
     import dashsim.cli as dcli
 
     monkeypatch.setattr(dcli, "simulate", lambda *a, **k: pytest.fail("simulated"))
-    _dash_error(*_dash(capsys, "run", record, "--json", tmp_path / "no" / "a.json"), 1, "does not exist")
-    _dash_error(*_dash(capsys, "run", record, "--json", tmp_path), 1, "is a directory")
+    _dash_error(*_dash(capsys, "run", record, "--json", tmp_path / "no" / "a.json"), 2, "does not exist")
+    _dash_error(*_dash(capsys, "run", record, "--json", tmp_path), 2, "is a directory")
     _dash_error(*_dash(capsys, "run", record, "--json", tmp_path / "a.json", "--owners", tmp_path / "a.json"),
-                1, "would both write")
+                2, "would both write")
     ro = tmp_path / "ro"
     ro.mkdir()
     monkeypatch.setattr(dcli.os, "access", lambda p, mode: Path(p) != ro)  # root ignores chmod
-    _dash_error(*_dash(capsys, "run", record, "--json", ro / "a.json"), 1, "not writable")
+    _dash_error(*_dash(capsys, "run", record, "--json", ro / "a.json"), 2, "not writable")
     assert _files(tmp_path) == ["ro"] and _files(ro) == []
 
 
@@ -351,7 +352,7 @@ def test_dashsim_huge_counts_are_refused(tmp_path, capsys, record, value):
         d = dict(z)
     d["samples"] = np.full(d["samples"].shape, value)
     np.savez(tmp_path / "big.npz", **d)
-    _dash_error(*_dash(capsys, "run", tmp_path / "big.npz"), 1, "samples", "limit of 17592186044416 (2^44)")
+    _dash_error(*_dash(capsys, "run", tmp_path / "big.npz"), 2, "samples", "limit of 17592186044416 (2^44)")
 
 
 def test_failing_frame_in_a_sequence_keeps_the_others(tmp_path, capsys, monkeypatch):
@@ -361,7 +362,7 @@ def test_failing_frame_in_a_sequence_keeps_the_others(tmp_path, capsys, monkeypa
 
     def render(*a, **k):
         if len(calls) == 2:
-            raise ValueError("simulated failure")
+            raise OptionsError("simulated failure")
         calls.append(1)
         return real(*a, **k)
 
@@ -372,6 +373,46 @@ def test_failing_frame_in_a_sequence_keeps_the_others(tmp_path, capsys, monkeypa
     assert _files(tmp_path) == ["s.json", "s_000.png", "s_001.png"]
     d = json.loads((tmp_path / "s.json").read_text())
     assert len(d["frames"]) == 2 and "simulated failure" in d["error"] and d["frames_requested"] == 6
+
+
+def test_bug_in_a_later_frame_keeps_the_others(tmp_path, capsys, monkeypatch):
+    """A bug (not a bad input) in frame 2 of a sequence: exit 1, one line naming the frame
+    and the internal error; frames 0 and 1 and their stats are kept; --debug re-raises it."""
+    real, calls = F.render, []
+
+    def render(*a, **k):
+        if len(calls) == 2:
+            raise RuntimeError("simulated bug")
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(F, "render", render)
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "s.png", "--frames", "2",
+                        "--stats", tmp_path / "s.json")
+    _one_line_error(rc, out, err, "frame 2: internal error: RuntimeError: simulated bug", "kept the 2 frames",
+                    "s.json", "--debug", status=1)
+    assert _files(tmp_path) == ["s.json", "s_000.png", "s_001.png"]
+    d = json.loads((tmp_path / "s.json").read_text())
+    assert len(d["frames"]) == 2 and d["failed_frame"] == 2 and "RuntimeError" in d["error"]
+    calls.clear()
+    with pytest.raises(RuntimeError, match="simulated bug"):
+        cli.main(["render", CASE, "-o", str(tmp_path / "t.png"), "--frames", "2", "--debug"])
+    capsys.readouterr()
+
+
+def test_ctrl_c_in_a_gif_sequence_writes_the_finished_frames(tmp_path, capsys, monkeypatch):
+    """-o OUT.gif and Ctrl-C after 2 frames: OUT.gif holds those 2 frames (written
+    atomically, no temporary file left), exit 130."""
+    pytest.importorskip("imageio")
+    import imageio.v3 as iio
+
+    _interrupt_after(monkeypatch, 2)
+    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "s.gif", "--frames", "2",
+                        "--stats", tmp_path / "s.json")
+    _one_line_error(rc, out, err, "interrupted after 2 of 6 frames", status=130)
+    assert _files(tmp_path) == ["s.gif", "s.json"]
+    assert iio.imread(tmp_path / "s.gif", index=None).shape[0] == 2
+    assert len(json.loads((tmp_path / "s.json").read_text())["frames"]) == 2
 
 
 def test_internal_error_is_one_line_unless_debug(tmp_path, capsys, monkeypatch):

@@ -14,11 +14,12 @@ frame (:mod:`volren.frame`, :mod:`volren.adaptive`) -> TileWork / AdaptiveTrace 
 which ``dashsim`` replays.
 """
 
-from . import images
+from . import errors, images
 from .adaptive import AdaptiveOptions, AdaptiveTrace, render_adaptive
 from .camera import Camera, look_at, orthographic, reference_sequence, rotation_sequence
 from .classify import IsoContour, IsoContours, RegionBoundary
 from .devices import use_compilation_cache, use_cpu_devices
+from .errors import CameraError, OptionsError, RecordError, VolrenError, VolumeError
 from .frame import Frame, RenderOptions, render, render_sequence
 from .images import read_image, write_image
 from .scene import Scene, prepare, scene_from_classified
@@ -26,8 +27,9 @@ from .tilework import TileWork
 from .viewer import view
 from .volume import Volume, dataset, load
 
-__all__ = ["AdaptiveOptions", "AdaptiveTrace", "Camera", "Frame", "IsoContour", "IsoContours",
-           "RegionBoundary", "RenderOptions", "Scene", "TileWork", "Volume", "dataset", "images",
+__all__ = ["AdaptiveOptions", "AdaptiveTrace", "Camera", "CameraError", "Frame", "IsoContour", "IsoContours",
+           "OptionsError", "RecordError", "RegionBoundary", "RenderOptions", "Scene", "TileWork", "Volume",
+           "VolrenError", "VolumeError", "dataset", "errors", "images",
            "load", "look_at", "orthographic", "prepare", "read_image", "reference_sequence",
            "render", "render_adaptive", "render_sequence", "rotation_sequence",
            "scene_from_classified", "use_compilation_cache", "use_cpu_devices", "view", "write_image"]

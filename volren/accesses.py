@@ -70,6 +70,7 @@ import numpy as np
 
 from . import shading
 from .kernels import LEAP_EPS
+from .errors import RecordError
 
 __all__ = ["Layout", "AccessTrace", "layout", "replay", "trace_frame", "KEYS"]
 
@@ -122,7 +123,7 @@ def layout(scene, width: int, height: int, align: int = PAGE) -> Layout:
         base.append(at)
         at += -(-n // align) * align
     if at >= 2**32:
-        raise ValueError(f"the layout needs {at} bytes: addresses are stored as uint32")
+        raise RecordError(f"the layout needs {at} bytes: addresses are stored as uint32")
     return Layout(tuple(s[0] for s in sizes), np.array(base, np.int64), np.array([s[1] for s in sizes], np.int64),
                   np.array([s[2] for s in sizes], bool), int(align), level_off, int(width), int(height))
 

@@ -43,6 +43,7 @@ from . import kernels
 from .atomic import atomic_target
 from .frame import Frame, RenderOptions, kernel_inputs, make_tilework, trace_pixels
 from .scene import Scene
+from .errors import OptionsError, reading_record
 
 METRICS = ("maxdiff", "ciede2000")
 # The fused adaptive kernel's pool is the frame's divided by this.
@@ -64,13 +65,13 @@ class AdaptiveOptions:
 
         _check_types(self, ints=("wmax",), numbers=("threshold",), strs=("compare", "metric"))
         if int(self.wmax) != self.wmax or self.wmax < 1 or (self.wmax & (self.wmax - 1)):
-            raise ValueError(f"wmax must be a power of two >= 1, got {self.wmax!r}")
+            raise OptionsError(f"wmax must be a power of two >= 1, got {self.wmax!r}")
         if not (np.isfinite(self.threshold) and self.threshold >= 0):
-            raise ValueError(f"threshold must be a non-negative number, got {self.threshold!r}")
+            raise OptionsError(f"threshold must be a non-negative number, got {self.threshold!r}")
         if self.compare not in (">", ">="):
-            raise ValueError(f"compare must be '>' or '>=', got {self.compare!r}")
+            raise OptionsError(f"compare must be '>' or '>=', got {self.compare!r}")
         if self.metric not in METRICS:
-            raise ValueError(f"metric must be one of {METRICS}, got {self.metric!r}")
+            raise OptionsError(f"metric must be one of {METRICS}, got {self.metric!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,7 +130,7 @@ class AdaptiveTrace:
 
     @classmethod
     def load(cls, path: str | Path) -> "AdaptiveTrace":
-        with np.load(path) as z:
+        with reading_record(path, "AdaptiveTrace"), np.load(path) as z:
             return cls(wmax=int(z["wmax"]), tile=int(z["tile"]), width=int(z["width"]),
                        height=int(z["height"]), threshold=float(z["threshold"]), compare=str(z["compare"]),
                        metric=str(z["metric"]), c_reference=bool(z["c_reference"]),
@@ -224,7 +225,7 @@ def _check(options, adaptive):
     options = options or RenderOptions()
     adaptive = adaptive or AdaptiveOptions()
     if int(options.tile) % int(adaptive.wmax):
-        raise ValueError(f"wmax = {adaptive.wmax} must divide the tile size {options.tile} "
+        raise OptionsError(f"wmax = {adaptive.wmax} must divide the tile size {options.tile} "
                          "(regions are aligned to tiles)")
     return options, adaptive
 

@@ -24,6 +24,7 @@ import os
 from dataclasses import dataclass, replace
 
 import numpy as np
+from .errors import CameraError, CameraTypeError
 
 # Below this extent (voxels) along an axis over the whole ray, the C reference treats the
 # ray as parallel to that axis's slab (DESIGN.md 3.1).
@@ -44,9 +45,9 @@ def _limit(env: str, default: int) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise ValueError(f"${env} must be a positive integer, got {text!r}") from None
+        raise CameraError(f"${env} must be a positive integer, got {text!r}") from None
     if value < 1:
-        raise ValueError(f"${env} must be a positive integer, got {text!r}")
+        raise CameraError(f"${env} must be a positive integer, got {text!r}")
     return value
 
 
@@ -63,18 +64,18 @@ def max_pixels() -> int:
 def _check_size(size, what: str = "image size") -> int:
     """An image side: an integer of at least 2 pixels."""
     if isinstance(size, (bool, np.bool_)) or not isinstance(size, (int, np.integer)):
-        raise TypeError(f"impossible camera: {what} must be an integer, got {size!r}")
+        raise CameraTypeError(f"impossible camera: {what} must be an integer, got {size!r}")
     if size < 2:
-        raise ValueError(f"impossible camera: {what} {size} (need at least 2 pixels a side)")
+        raise CameraError(f"impossible camera: {what} {size} (need at least 2 pixels a side)")
     return int(size)
 
 
 def _check_number(x, what: str) -> float:
     """A finite real number (not a bool or a string)."""
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
-        raise TypeError(f"impossible camera: {what} must be a number, got {x!r}")
+        raise CameraTypeError(f"impossible camera: {what} must be a number, got {x!r}")
     if not math.isfinite(x):
-        raise ValueError(f"impossible camera: {what} must be finite, got {x!r}")
+        raise CameraError(f"impossible camera: {what} must be finite, got {x!r}")
     return float(x)
 
 
@@ -100,35 +101,35 @@ class Camera:
         for name in ("width", "height"):
             n = getattr(self, name)
             if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)):
-                raise TypeError(f"impossible camera: {name} must be an integer, got {n!r}")
+                raise CameraTypeError(f"impossible camera: {name} must be an integer, got {n!r}")
         if self.width < 1 or self.height < 1:
-            raise ValueError(f"impossible camera: image size {self.width} x {self.height}")
+            raise CameraError(f"impossible camera: image size {self.width} x {self.height}")
         limit = max_pixels()
         if self.width * self.height > limit:
-            raise ValueError(f"impossible camera: an image of {self.width} x {self.height} pixels exceeds the "
+            raise CameraError(f"impossible camera: an image of {self.width} x {self.height} pixels exceeds the "
                              f"limit of {limit} pixels (set VOLREN_MAX_PIXELS to lift it)")
         for name in ("step", "depth"):
             x = getattr(self, name)
             if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
-                raise TypeError(f"impossible camera: {name} must be a number, got {x!r}")
+                raise CameraTypeError(f"impossible camera: {name} must be a number, got {x!r}")
         if not (np.isfinite(self.step) and self.step > 0):
-            raise ValueError(f"impossible camera: sample step {self.step!r} must be a positive number")
+            raise CameraError(f"impossible camera: sample step {self.step!r} must be a positive number")
         if not (np.isfinite(self.depth) and self.depth > 0):
-            raise ValueError(f"impossible camera: ray depth {self.depth!r} must be positive")
+            raise CameraError(f"impossible camera: ray depth {self.depth!r} must be positive")
         samples = math.floor(self.depth / self.step + 1e-9) + 1  # a float quotient: never overflows
         limit = max_samples_per_ray()
         if samples > limit:
-            raise ValueError(f"impossible camera: step {self.step:g} takes {samples:.4g} samples per ray "
+            raise CameraError(f"impossible camera: step {self.step:g} takes {samples:.4g} samples per ray "
                              f"(ray depth {self.depth:g} voxels), above the limit of {limit}; use a larger "
                              f"step (or set VOLREN_MAX_SAMPLES_PER_RAY to lift the limit, at most {_INT32_MAX})")
         for name in ("origin", "u", "v", "w"):
             a = np.asarray(getattr(self, name), dtype=np.float64)
             if a.shape != (3,) or not np.all(np.isfinite(a)):
-                raise ValueError(f"impossible camera: {name} = {a!r} is not a finite 3-vector")
+                raise CameraError(f"impossible camera: {name} = {a!r} is not a finite 3-vector")
         if abs(np.linalg.norm(self.w) - 1) > 1e-9:
-            raise ValueError("impossible camera: view direction w must have unit length")
+            raise CameraError("impossible camera: view direction w must have unit length")
         if self.perspective and (self.eye is None or not np.all(np.isfinite(self.eye))):
-            raise ValueError("impossible camera: a perspective camera needs a finite eye point")
+            raise CameraError("impossible camera: a perspective camera needs a finite eye point")
 
     @property
     def kmax(self) -> int:
@@ -200,7 +201,7 @@ def orthographic(volume_shape, angle_x: float = 90.0, angle_y: float = -36.0, *,
     """
     volume_shape = tuple(int(s) for s in volume_shape)
     if min(volume_shape) < 2:
-        raise ValueError(f"impossible camera: volume shape {volume_shape} has a side below 2 voxels")
+        raise CameraError(f"impossible camera: volume shape {volume_shape} has a side below 2 voxels")
     if rotation is None:
         angle_x, angle_y = _check_number(angle_x, "angle_x"), _check_number(angle_y, "angle_y")
     if size is not None:
@@ -209,12 +210,12 @@ def orthographic(volume_shape, angle_x: float = 90.0, angle_y: float = -36.0, *,
     side = reference_side(volume_shape)
     rot = reference_rotation(angle_x, angle_y) if rotation is None else np.asarray(rotation, np.float64)
     if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-9):
-        raise ValueError("impossible camera: rotation must be an orthonormal 3 x 3 matrix")
+        raise CameraError("impossible camera: rotation must be an orthonormal 3 x 3 matrix")
     half = np.asarray(volume_shape, np.float64) / 2 - 0.5  # (n - 1) / 2
     m = _affine(rot, np.full(3, -d / 2), half)
     n_pix = side if size is None else int(size)
     if n_pix < 2:
-        raise ValueError(f"impossible camera: image size {n_pix} (need at least 2 pixels a side)")
+        raise CameraError(f"impossible camera: image size {n_pix} (need at least 2 pixels a side)")
     spacing = (side - 1) / (n_pix - 1)
     origin = m[3, :3]
     return Camera(width=n_pix, height=n_pix, origin=origin, u=rot[0] * spacing, v=rot[1] * spacing,
@@ -238,22 +239,22 @@ def look_at(volume_shape, eye, target=None, up=(0.0, 0.0, 1.0), *, fov: float = 
     target = centre if target is None else np.asarray(target, np.float64)
     for name, a in (("eye", eye), ("target", target), ("up", np.asarray(up, np.float64))):
         if a.shape != (3,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"impossible camera: {name} {a} is not a finite 3-vector")
+            raise CameraError(f"impossible camera: {name} {a} is not a finite 3-vector")
     size = _check_size(size)
     fov = _check_number(fov, "field of view")
     fwd = target - eye
     if np.linalg.norm(fwd) < 1e-9:
-        raise ValueError(f"impossible camera: eye {eye} coincides with the target {target}")
+        raise CameraError(f"impossible camera: eye {eye} coincides with the target {target}")
     fwd /= np.linalg.norm(fwd)
     up = np.asarray(up, np.float64)
     right = np.cross(fwd, up)
     if np.linalg.norm(right) < 1e-9:
-        raise ValueError("impossible camera: the up vector is parallel to the view direction")
+        raise CameraError("impossible camera: the up vector is parallel to the view direction")
     right /= np.linalg.norm(right)
     down = np.cross(fwd, right)
     rot = np.stack([right, down, fwd])
     if not 0 < fov < 179:
-        raise ValueError(f"impossible camera: field of view {fov} degrees")
+        raise CameraError(f"impossible camera: field of view {fov} degrees")
     diag = _diagonal(volume_shape)
     if perspective:
         half = math.tan(math.radians(fov) / 2)  # plane at distance 1 from the eye
@@ -288,7 +289,7 @@ def reference_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y
 def reference_angles(frames: int, angle_x: float = 90.0, angle_y: float = -36.0, delta: float = 3.0):
     """The ``(angle_x, angle_y)`` of each frame of :func:`reference_sequence`, lazily."""
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
-        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+        raise CameraError(f"frames must be an integer >= 1, got {frames!r}")
     for seq in range(3):
         for f in range(frames):
             yield (angle_x + (delta * f if seq == 0 else 0.0), angle_y + (delta * f if seq == 1 else 0.0))
@@ -313,9 +314,9 @@ def rotation_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y:
                       delta: float = 3.0, axis: str = "y", **kw) -> list[Camera]:
     """``frames`` orthographic views turning by ``delta`` degrees a frame about x or y."""
     if frames < 1:
-        raise ValueError(f"frames must be >= 1, got {frames}")
+        raise CameraError(f"frames must be >= 1, got {frames}")
     if axis not in ("x", "y"):
-        raise ValueError(f"rotation axis must be 'x' or 'y', got {axis!r}")
+        raise CameraError(f"rotation axis must be 'x' or 'y', got {axis!r}")
     return [orthographic(volume_shape, angle_x + (delta * f if axis == "x" else 0.0),
                          angle_y + (delta * f if axis == "y" else 0.0), **kw) for f in range(frames)]
 

@@ -45,6 +45,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import shading
+from .errors import TransferFunctionError, TransferFunctionTypeError, VolumeError, VolumeTypeError
 
 __all__ = [
     "RegionBoundary", "IsoContour", "IsoContours", "Classified",
@@ -78,9 +79,9 @@ class RegionBoundary:
 
     def __post_init__(self):
         if not self.high > self.low:
-            raise ValueError(f"RegionBoundary: need high > low, got low={self.low}, high={self.high}")
+            raise TransferFunctionError(f"RegionBoundary: need high > low, got low={self.low}, high={self.high}")
         if not self.grad_scale > 0:
-            raise ValueError(f"RegionBoundary: grad_scale must be > 0, got {self.grad_scale}")
+            raise TransferFunctionError(f"RegionBoundary: grad_scale must be > 0, got {self.grad_scale}")
         _check_colour(self.colour, "RegionBoundary.colour")
 
 
@@ -96,11 +97,11 @@ class IsoContour:
 
     def __post_init__(self):
         if not 0.0 <= self.opacity <= 1.0:
-            raise ValueError(f"IsoContour: opacity must lie in [0, 1], got {self.opacity}")
+            raise TransferFunctionError(f"IsoContour: opacity must lie in [0, 1], got {self.opacity}")
         if not self.thickness > 0:
-            raise ValueError(f"IsoContour: thickness must be > 0, got {self.thickness}")
+            raise TransferFunctionError(f"IsoContour: thickness must be > 0, got {self.thickness}")
         if not np.isfinite(self.value):
-            raise ValueError(f"IsoContour: value must be finite, got {self.value}")
+            raise TransferFunctionError(f"IsoContour: value must be finite, got {self.value}")
         _check_colour(self.colour, "IsoContour.colour")
 
 
@@ -118,17 +119,17 @@ class IsoContours:
 
     def __post_init__(self):
         if len(self.surfaces) == 0:
-            raise ValueError("IsoContours: need at least one surface")
+            raise TransferFunctionError("IsoContours: need at least one surface")
         if not all(isinstance(s, IsoContour) for s in self.surfaces):
-            raise TypeError("IsoContours: surfaces must be IsoContour instances")
+            raise TransferFunctionTypeError("IsoContours: surfaces must be IsoContour instances")
         lo, hi = self.value_range
         if not hi > lo:
-            raise ValueError(f"IsoContours: value_range must have hi > lo, got {self.value_range}")
+            raise TransferFunctionError(f"IsoContours: value_range must have hi > lo, got {self.value_range}")
 
 
 def _check_colour(c, what):
     if len(c) != 3 or not all(0.0 <= float(v) <= 1.0 for v in c):
-        raise ValueError(f"{what}: need 3 components in [0, 1], got {c}")
+        raise TransferFunctionError(f"{what}: need 3 components in [0, 1], got {c}")
 
 
 def default_ct_tf() -> RegionBoundary:
@@ -172,7 +173,7 @@ def ct_ramp_tf(low: float, high: float, grad_scale: float | None = None,
     is the paper's :func:`default_ct_tf`."""
     low, high = float(low), float(high)
     if not high > low:
-        raise ValueError(f"CT ramp: need HIGH > LOW, got {low:g} {high:g}")
+        raise TransferFunctionError(f"CT ramp: need HIGH > LOW, got {low:g} {high:g}")
     unit = (high - low) / 40.0
     return RegionBoundary(low=low, high=high, grad_scale=1.75 * (high - low) if grad_scale is None else grad_scale,
                           min_density=low + unit, min_grad_sq=unit * unit, colour=tuple(colour))
@@ -214,11 +215,11 @@ def colormap_colours(name: str, fractions) -> list[tuple[float, float, float]]:
     try:
         import matplotlib
     except ImportError:
-        raise ValueError("colormaps need matplotlib: pip install 'volren[display]'") from None
+        raise TransferFunctionError("colormaps need matplotlib: pip install 'volren[display]'") from None
     try:
         cmap = matplotlib.colormaps[name]
     except KeyError:
-        raise ValueError(f"unknown colormap {name!r} (matplotlib's names: viridis, magma, coolwarm, ...)") from None
+        raise TransferFunctionError(f"unknown colormap {name!r} (matplotlib's names: viridis, magma, coolwarm, ...)") from None
     return [tuple(float(c) for c in cmap(float(np.clip(f, 0, 1)))[:3]) for f in fractions]
 
 
@@ -231,7 +232,7 @@ def iso_tf(values, opacities=None, thickness: float = 1.5, *, value_range=None, 
     else the default palette of :func:`default_density_tf` (blue, green, orange)."""
     values = [float(v) for v in values]
     if not values:
-        raise ValueError("isovalue surfaces: need at least one value")
+        raise TransferFunctionError("isovalue surfaces: need at least one value")
     n = len(values)
     if opacities is None:
         order = np.argsort(values)
@@ -288,16 +289,16 @@ class Classified:
 def _validate(data) -> np.ndarray:
     a = np.asarray(data)
     if a.ndim != 3:
-        raise ValueError(f"volume must be 3-D (nx, ny, nz), got shape {a.shape}")
+        raise VolumeError(f"volume must be 3-D (nx, ny, nz), got shape {a.shape}")
     if min(a.shape) < 3:
-        raise ValueError(f"volume too small: need >= 3 voxels per axis (1 interior voxel "
+        raise VolumeError(f"volume too small: need >= 3 voxels per axis (1 interior voxel "
                          f"after the 1-voxel inset), got shape {a.shape}")
     if a.dtype == np.bool_:
         return a.astype(np.uint8) * np.uint8(255)  # a mask: 0 outside, 255 inside (as volren.volume.Volume)
     if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
-        raise TypeError(f"volume must have an integer or float dtype, got {a.dtype}")
+        raise VolumeTypeError(f"volume must have an integer or float dtype, got {a.dtype}")
     if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
-        raise ValueError("volume contains NaN or infinite values")
+        raise VolumeError("volume contains NaN or infinite values")
     return np.ascontiguousarray(a)
 
 
@@ -340,7 +341,7 @@ def gradients(data) -> np.ndarray:
     if np.issubdtype(g.dtype, np.integer):
         if g.dtype != np.int32:
             if g.size and (g.max() > np.iinfo(np.int32).max or g.min() < np.iinfo(np.int32).min):
-                raise ValueError("gradients do not fit int32")
+                raise TransferFunctionError("gradients do not fit int32")
             g = g.astype(np.int32)
     return g
 
@@ -367,10 +368,10 @@ def _c_opacity_lut(tf: RegionBoundary):
     for name in ("low", "high", "grad_scale"):
         v = getattr(tf, name)
         if float(v) != int(v):
-            raise ValueError(f"c_reference needs an integer RegionBoundary.{name}, got {v}")
+            raise TransferFunctionError(f"c_reference needs an integer RegionBoundary.{name}, got {v}")
     low, high, gs = int(tf.low), int(tf.high), int(tf.grad_scale)
     if not (0 <= low < high <= 255):
-        raise ValueError(f"c_reference needs 0 <= low < high <= 255, got {low}, {high}")
+        raise TransferFunctionError(f"c_reference needs 0 <= low < high <= 255, got {low}, {high}")
     max_g2 = 3 * 255 * 255  # largest squared un-halved difference length of 8-bit data
     g2 = np.arange(max_g2 + 1, dtype=np.float64)
     # C: magnitude (float) = .5*sqrt((double)magnitude); index = (int)magnitude
@@ -481,13 +482,13 @@ def classify(data, tf=None, c_reference: bool = False) -> Classified:
     if tf is None:
         tf = default_ct_tf()
     if not isinstance(tf, (RegionBoundary, IsoContours)):
-        raise TypeError(f"tf must be a RegionBoundary or IsoContours, got {type(tf).__name__}")
+        raise TransferFunctionTypeError(f"tf must be a RegionBoundary or IsoContours, got {type(tf).__name__}")
     a = _validate(data)
     if c_reference:
         if not isinstance(tf, RegionBoundary):
-            raise ValueError("c_reference mode exists only for the CT RegionBoundary transfer function")
+            raise TransferFunctionError("c_reference mode exists only for the CT RegionBoundary transfer function")
         if not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() > 255:
-            raise ValueError("c_reference mode needs integer data in 0 ... 255 (8-bit)")
+            raise TransferFunctionError("c_reference mode needs integer data in 0 ... 255 (8-bit)")
         lut, mag_index = _c_opacity_lut(tf)
 
     mx, my, mz = (s - 2 for s in a.shape)

@@ -52,6 +52,7 @@ import numpy as np
 
 from .atomic import write_bytes
 from .devices import use_compilation_cache, use_cpu_devices
+from .errors import VolrenError
 
 __all__ = ["main", "build_parser", "default_input", "frame_paths"]
 
@@ -64,7 +65,7 @@ IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr", ".gif")
 C_REFERENCE_EXTS = (".png", ".tif", ".tiff", ".pgm", ".exr", ".gif")
 
 
-class CLIError(Exception):
+class CLIError(VolrenError):
     """A bad input: reported as one line on stderr, exit status 2."""
 
 
@@ -87,11 +88,12 @@ def _print_error(message: str) -> None:
 
 @contextmanager
 def _user_errors(what: str = "") -> Iterator[None]:
-    """Turn the library's input errors (ValueError, OSError and their subclasses:
-    FileNotFoundError, VolumeFormatError, ImageWriteError) into a CLIError."""
+    """Turn the library's input errors (:class:`~volren.errors.VolrenError` and OSError:
+    FileNotFoundError, VolumeFormatError, ImageWriteError, ...) into a CLIError; any other
+    exception is a bug and reaches main's "internal error"."""
     try:
         yield
-    except (ValueError, OSError) as exc:
+    except (VolrenError, OSError) as exc:
         text = str(exc) or type(exc).__name__
         raise CLIError(f"{what}: {text}" if what and not text.startswith(what) else text) from exc
 
@@ -521,7 +523,7 @@ def _render_options(args) -> _RenderJob:
 
     with _user_errors():
         if args.mip and (args.c_reference or args.adaptive):
-            raise ValueError("--mip is a mode of its own: not with --c-reference or --adaptive")
+            raise CLIError("--mip is a mode of its own: not with --c-reference or --adaptive")
         options = RenderOptions(tile=args.tile, step=args.step, cutoff=args.cutoff,
                                 octree=not args.no_octree, early_stop=not args.no_early_stop,
                                 mode="mip" if args.mip else "composite")
@@ -532,7 +534,7 @@ def _render_options(args) -> _RenderJob:
                                        threshold=16.0 if args.threshold is None else args.threshold,
                                        compare=">=" if args.c_reference else ">")
             if options.tile % adaptive.wmax:
-                raise ValueError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
+                raise CLIError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
     if args.fps is not None and out.suffix.lower() != ".gif":
         raise CLIError("--fps sets the frame rate of an animated .gif output: it needs -o OUT.gif")
     return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive,
@@ -541,7 +543,7 @@ def _render_options(args) -> _RenderJob:
 
 
 def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool,
-                   progress: bool) -> tuple[list[dict], bool, CLIError | None]:
+                   progress: bool) -> tuple[list[dict], bool, Exception | None]:
     """Render and write every frame and its --work record, one camera at a time (a progress
     bar for sequences); their stats, whether Ctrl-C stopped the run, and the error that
     stopped it (the frames finished before either are kept; an animated GIF gets those)."""
@@ -579,7 +581,7 @@ def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool,
             frames_stats.append(dict(frame.stats))
     except KeyboardInterrupt:
         interrupted = True
-    except CLIError as exc:
+    except Exception as exc:  # a bad input (CLIError) or a bug in frame len(frames_stats): keep the others
         if not frames_stats:
             raise
         error = exc
@@ -662,6 +664,10 @@ def _print_summary(report: dict[str, Any], paths: list[Path], sequence: bool) ->
               f"(first frame: includes compilation)")
 
 
+def _internal_error(exc: BaseException) -> str:
+    return f"internal error: {type(exc).__name__}: {exc}"
+
+
 def _render(args) -> int:
     job = _render_options(args)
 
@@ -698,14 +704,23 @@ def _render(args) -> int:
     report = _render_report(args, job, volume, scene, frames_stats, paths, angles, sequence)
     if interrupted:
         report.update(interrupted=True, frames_requested=job.n_frames)
+    bug = error is not None and not isinstance(error, CLIError)
     if error is not None:
-        report.update(error=str(error), frames_requested=job.n_frames)
+        report.update(error=_internal_error(error) if bug else str(error), failed_frame=done,
+                      frames_requested=job.n_frames)
     if job.stats_path is not None:
         with _user_errors(f"cannot write {job.stats_path}"):
             _write_json_atomic(job.stats_path, report)
     if error is not None:
         stats = f" and their stats in {job.stats_path}" if job.stats_path is not None else ""
-        raise CLIError(f"{error} (kept the {done} frames before it{stats})")
+        kept = f"(kept the {done} frames before it{stats})"
+        if not bug:
+            raise CLIError(f"{error} {kept}")
+        if args.debug:
+            raise error
+        _print_error(f"frame {done}: {_internal_error(error)} {kept} (a bug in volren; rerun with --debug "
+                     f"for the traceback)")
+        return 1
     if interrupted:
         where = f"{paths[0]} ... {paths[-1]}" if paths[0] != paths[-1] else f"{paths[0]}"
         stats = f", their stats in {job.stats_path}" if job.stats_path is not None else ""
@@ -808,7 +823,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         try:
             use_cpu_devices()  # before anything starts JAX: one XLA CPU device per core
-        except ValueError as exc:
+        except VolrenError as exc:
             raise CLIError(str(exc)) from None
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
@@ -834,8 +849,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a bug, not a bad input: one line, unless --debug asks for the traceback
         if getattr(args, "debug", False):
             raise
-        _print_error(f"internal error: {type(exc).__name__}: {exc} (a bug in volren; rerun with --debug "
-                     f"for the traceback)")
+        _print_error(f"{_internal_error(exc)} (a bug in volren; rerun with --debug for the traceback)")
         return 1
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .volume import Volume, VolumeFormatError
+from .errors import VolumeError
 
 __all__ = ["DEFAULT_SIGMA", "read_pdb_atoms", "read_structure_atoms", "pdb_grid", "density_from_atoms",
            "density_from_pdb", "density_from_structure"]
@@ -109,12 +110,12 @@ def pdb_grid(xyz: np.ndarray, shape: tuple[int, int, int], margin: float = 3.0) 
     xyz = np.asarray(xyz, dtype=np.float64)
     n = np.array(shape, dtype=np.float64)
     if n.shape != (3,) or np.any(n < 3):
-        raise ValueError(f"pdb_grid: shape must be 3 sides >= 3, got {shape}")
+        raise VolumeError(f"pdb_grid: shape must be 3 sides >= 3, got {shape}")
     lo = xyz.min(axis=0) - margin
     hi = xyz.max(axis=0) + margin
     step = (hi - lo) / (n - 1)
     if np.any(step <= 0):
-        raise ValueError(f"pdb_grid: zero extent along some axis (bounding box {lo}..{hi}); use margin > 0")
+        raise VolumeError(f"pdb_grid: zero extent along some axis (bounding box {lo}..{hi}); use margin > 0")
     return lo, step
 
 
@@ -192,7 +193,7 @@ def density_from_atoms(xyz, zs, shape=(300, 300, 91), sigma: float | None = None
     of atomic numbers ``zs`` (n,)."""
     sigma = DEFAULT_SIGMA if sigma is None else float(sigma)
     if not sigma > 0:
-        raise ValueError(f"density_from_pdb: sigma must be positive, got {sigma}")
+        raise VolumeError(f"density_from_pdb: sigma must be positive, got {sigma}")
     shape = tuple(int(n) for n in shape)
     xyz = np.asarray(xyz, np.float64)
     zs = np.asarray(zs)

@@ -14,6 +14,7 @@ import os
 import re
 import warnings
 from pathlib import Path
+from .errors import OptionsError
 
 ENV = "VOLREN_CPU_DEVICES"
 MAX_DEFAULT = 8
@@ -33,7 +34,7 @@ def default_count() -> int:
     env = os.environ.get(ENV, "").strip()
     if env:
         if not re.fullmatch(r"[0-9]+", env) or int(env) < 1:
-            raise ValueError(f"{ENV}={env!r}: expected a positive integer number of CPU devices")
+            raise OptionsError(f"{ENV}={env!r}: expected a positive integer number of CPU devices")
         return int(env)
     return max(1, min(os.cpu_count() or 1, MAX_DEFAULT))
 
@@ -48,7 +49,7 @@ def use_cpu_devices(n: int | None = None) -> int:
     if n is None:
         n = default_count()
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"use_cpu_devices: n must be a positive integer, got {n!r}")
+        raise OptionsError(f"use_cpu_devices: n must be a positive integer, got {n!r}")
     if _backends_started():
         import jax
         have = len(jax.devices("cpu"))

@@ -19,6 +19,7 @@ import numpy as np
 
 from .atomic import write_bytes
 from .volume import Volume, VolumeFormatError
+from .errors import MissingDependencyError, VolumeError
 
 __all__ = ["DenHeader", "DEN_HEADER_BYTES", "ORDERS", "MissingDependencyError", "require", "read_den_header",
            "read_den", "write_den", "read_npy", "read_raw", "read_nifti", "read_nrrd", "read_tiff", "read_zarr",
@@ -27,10 +28,6 @@ __all__ = ["DenHeader", "DEN_HEADER_BYTES", "ORDERS", "MissingDependencyError", 
 ORDERS = ("xyz", "zyx")
 EXTRA = "io"
 """The optional-dependency extra that holds the format libraries: ``pip install 'volren[io]'``."""
-
-
-class MissingDependencyError(ImportError, ValueError):
-    """An optional library that a file format needs is not installed (names the extra)."""
 
 
 def require(module: str, what: str, *, package: str | None = None, extra: str = EXTRA):
@@ -142,12 +139,12 @@ def write_den(path: str | os.PathLike, volume: Volume | np.ndarray) -> None:
     """
     data = volume.data if isinstance(volume, Volume) else np.asarray(volume)
     if data.dtype != np.uint8:
-        raise ValueError(f"write_den: .den stores uint8 voxels, got dtype {data.dtype}")
+        raise VolumeError(f"write_den: .den stores uint8 voxels, got dtype {data.dtype}")
     if data.ndim != 3:
-        raise ValueError(f"write_den: data must be 3-D (nx, ny, nz), got shape {data.shape}")
+        raise VolumeError(f"write_den: data must be 3-D (nx, ny, nz), got shape {data.shape}")
     shape = tuple(int(n) for n in data.shape)
     if any(n <= 0 or n > 32767 for n in shape):
-        raise ValueError(f"write_den: every side must be in 1..32767 (int16 header), got {shape}")
+        raise VolumeError(f"write_den: every side must be in 1..32767 (int16 header), got {shape}")
     mins = (0, 0, 0)
     maxs = tuple(n - 1 for n in shape)
     fields = [1, *mins, *maxs, *shape, *mins, *maxs, *shape, *mins, *maxs, *shape, 0, int(np.prod(shape))]
@@ -184,7 +181,7 @@ def read_npy(path: str | os.PathLike, *, kind: str = "ct", spacing=(1.0, 1.0, 1.
 
 def _check_order(order: str, what: str) -> None:
     if order not in ORDERS:
-        raise ValueError(f"{what}: order must be 'xyz' (indexed [x, y, z]) or 'zyx' (indexed [z, y, x]), "
+        raise VolumeError(f"{what}: order must be 'xyz' (indexed [x, y, z]) or 'zyx' (indexed [z, y, x]), "
                          f"got {order!r}")
 
 
@@ -209,9 +206,9 @@ def read_raw(
     dt = np.dtype(dtype)
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or any(n <= 0 for n in shape):
-        raise ValueError(f"read_raw: shape must be 3 positive ints (nx, ny, nz), got {shape}")
+        raise VolumeError(f"read_raw: shape must be 3 positive ints (nx, ny, nz), got {shape}")
     if order not in ("xyz", "zyx"):
-        raise ValueError(f"read_raw: order must be 'xyz' (x fastest) or 'zyx' (z fastest), got {order!r}")
+        raise VolumeError(f"read_raw: order must be 'xyz' (x fastest) or 'zyx' (z fastest), got {order!r}")
     expected = int(np.prod(shape)) * dt.itemsize
     size = path.stat().st_size
     if size != expected:

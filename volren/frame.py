@@ -23,6 +23,7 @@ from . import kernels, shading
 from .camera import Camera
 from .scene import Scene
 from .tilework import TileWork, tile_grid
+from .errors import CameraError, OptionsError, OptionsTypeError
 
 # Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the packet.
 PRE_LEAPS = 2
@@ -56,7 +57,7 @@ def _check_types(obj, *, ints=(), optional_ints=(), numbers=(), optional_numbers
         for name in names:
             x = getattr(obj, name)
             if not (ok(x) or (optional and x is None)):
-                raise TypeError(f"{cls}.{name} must be {what}, got {x!r} ({type(x).__name__})")
+                raise OptionsTypeError(f"{cls}.{name} must be {what}, got {x!r} ({type(x).__name__})")
 
 
 @dataclass(frozen=True)
@@ -101,21 +102,21 @@ class RenderOptions:
                      numbers=("cutoff", "depth_cue"), optional_numbers=("step",),
                      bools=("octree", "early_stop", "skip_tiles"))
         if int(self.tile) != self.tile or self.tile < 1:
-            raise ValueError(f"tile size must be a positive integer, got {self.tile!r}")
+            raise OptionsError(f"tile size must be a positive integer, got {self.tile!r}")
         if int(self.batch_tiles) != self.batch_tiles or self.batch_tiles < 1:
-            raise ValueError(f"batch_tiles must be a positive integer, got {self.batch_tiles!r}")
+            raise OptionsError(f"batch_tiles must be a positive integer, got {self.batch_tiles!r}")
         if self.step is not None and not (np.isfinite(self.step) and self.step > 0):
-            raise ValueError(f"step must be a positive number of voxels, got {self.step!r}")
+            raise OptionsError(f"step must be a positive number of voxels, got {self.step!r}")
         if not (0.0 < self.cutoff <= 1.0):
-            raise ValueError(f"cutoff must lie in (0, 1], got {self.cutoff!r}")
+            raise OptionsError(f"cutoff must lie in (0, 1], got {self.cutoff!r}")
         if not (0.0 <= self.depth_cue < 1.0):
-            raise ValueError(f"depth_cue must lie in [0, 1), got {self.depth_cue!r}")
+            raise OptionsError(f"depth_cue must lie in [0, 1), got {self.depth_cue!r}")
         if self.devices is not None and (int(self.devices) != self.devices or self.devices < 1):
-            raise ValueError(f"devices must be a positive integer, got {self.devices!r}")
+            raise OptionsError(f"devices must be a positive integer, got {self.devices!r}")
         if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+            raise OptionsError(f"mode must be one of {MODES}, got {self.mode!r}")
         if int(self.packet) != self.packet or not 1 <= self.packet <= 64:
-            raise ValueError(f"packet must be an integer from 1 to 64, got {self.packet!r}")
+            raise OptionsError(f"packet must be an integer from 1 to 64, got {self.packet!r}")
 
     def camera_for(self, camera: Camera) -> Camera:
         """The camera a frame renders with: ``camera`` itself when ``step`` is None (the
@@ -176,7 +177,7 @@ def view_table(scene: Scene, camera: Camera) -> np.ndarray:
 
 def _check_camera(scene: Scene, camera: Camera):
     if tuple(camera.volume_shape) != tuple(scene.shape):
-        raise ValueError(f"camera was made for a working volume of {camera.volume_shape}, "
+        raise CameraError(f"camera was made for a working volume of {camera.volume_shape}, "
                          f"the scene's is {scene.shape} (make cameras from scene.shape)")
 
 
@@ -204,14 +205,14 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
     else:
         order = np.asarray(options.tile_order, np.int32)
         if order.shape != (n_tiles,) or not np.array_equal(np.sort(order), np.arange(n_tiles)):
-            raise ValueError(f"tile_order must be a permutation of the {n_tiles} tiles")
+            raise OptionsError(f"tile_order must be a permutation of the {n_tiles} tiles")
     cam = kernels.CameraParams(**{k: (np.asarray(v, np.float32) if k != "kmax" else np.int32(v))
                                   for k, v in camera.params().items()})
     hi = np.asarray(scene.shape, np.float32) - 1
     clamp = hi - C_CLAMP if scene.c_reference else hi
     mip = options.mode == "mip"
     if mip and scene.c_reference:
-        raise ValueError("maximum-intensity projection is not part of the C reference: render it "
+        raise OptionsError("maximum-intensity projection is not part of the C reference: render it "
                          "without c_reference")
     # MIP takes every sample in the box: opacity, the octree and the blocks do not bound it
     view = kernels.View(cam=cam, table=view_table(scene, camera),

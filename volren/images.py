@@ -40,6 +40,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from .atomic import atomic_target
+from .errors import OutputError, VolrenError
 
 __all__ = [
     "FORMATS",
@@ -70,7 +71,7 @@ GRAY8_FORMATS = (".png", ".tif", ".tiff", ".pgm")
 _SRGB = colour.RGB_COLOURSPACES["sRGB"]
 
 
-class ImageWriteError(OSError):
+class ImageWriteError(OutputError):
     """OpenImageIO could not write an image (no partial file is left behind)."""
 
 
@@ -107,11 +108,11 @@ def _as_hwc(img: np.ndarray, what: str = "image") -> np.ndarray:
     """``(h, w)`` or ``(h, w, c)`` with c in 1, 3, 4 -> float32 ``(h, w, c)``."""
     a = np.asarray(img)
     if a.dtype.kind not in "biuf":
-        raise ValueError(f"{what}: pixels must be numeric, got dtype {a.dtype}")
+        raise VolrenError(f"{what}: pixels must be numeric, got dtype {a.dtype}")
     if a.ndim == 2:
         a = a[:, :, None]
     if a.ndim != 3 or a.shape[2] not in (1, 3, 4) or a.shape[0] < 1 or a.shape[1] < 1:
-        raise ValueError(
+        raise VolrenError(
             f"{what}: expected shape (h, w), (h, w, 1), (h, w, 3) or (h, w, 4), got {np.shape(img)}"
         )
     return a.astype(np.float32, copy=False)
@@ -129,7 +130,7 @@ def _rgb(img: np.ndarray, what: str) -> np.ndarray:
 def _extension(path: Path, allowed) -> str:
     ext = path.suffix.lower()
     if ext not in allowed:
-        raise ValueError(
+        raise VolrenError(
             f"{path}: unsupported image extension {path.suffix!r}; supported: {', '.join(allowed)}"
         )
     return ext
@@ -182,9 +183,9 @@ def write_image(path: str | os.PathLike, rgba: np.ndarray, *, alpha: bool = Fals
             _oiio_write(path, tmp, pixels, names=names, alpha=(c == 4), attrs=[("compression", "zip")])
         return
     if not np.isfinite(img).all():
-        raise ValueError(f"write_image({path}): {int((~np.isfinite(img)).sum())} non-finite pixel values")
+        raise VolrenError(f"write_image({path}): {int((~np.isfinite(img)).sum())} non-finite pixel values")
     if alpha and c != 4:
-        raise ValueError(f"write_image({path}): alpha=True needs (h, w, 4) RGBA, got {img.shape}")
+        raise VolrenError(f"write_image({path}): alpha=True needs (h, w, 4) RGBA, got {img.shape}")
     colour_ch = img[:, :, :1] if c == 1 else img[:, :, :3]
     if alpha:
         a = np.clip(img[:, :, 3:4], 0.0, 1.0)
@@ -213,14 +214,14 @@ def write_gray8(path: str | os.PathLike, values_uint8: np.ndarray) -> None:
     a = np.asarray(values_uint8)
     if a.dtype != np.uint8:
         if a.dtype.kind not in "iu" or (a.size and (a.min() < 0 or a.max() > 255)):
-            raise ValueError(f"write_gray8({path}): needs uint8 codes 0..255, got dtype {a.dtype}")
+            raise VolrenError(f"write_gray8({path}): needs uint8 codes 0..255, got dtype {a.dtype}")
         a = a.astype(np.uint8)
     if a.ndim == 2:
         a = a[:, :, None]
     if a.ndim != 3 or a.shape[2] not in (1, 3, 4):
-        raise ValueError(f"write_gray8({path}): expected shape (h, w) or (h, w, 1|3|4), got {np.shape(values_uint8)}")
+        raise VolrenError(f"write_gray8({path}): expected shape (h, w) or (h, w, 1|3|4), got {np.shape(values_uint8)}")
     if ext == ".pgm" and a.shape[2] != 1:
-        raise ValueError(f"write_gray8({path}): .pgm holds one grey channel, got {a.shape[2]}")
+        raise VolrenError(f"write_gray8({path}): .pgm holds one grey channel, got {a.shape[2]}")
     c = a.shape[2]
     names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[c]
     with atomic_target(path) as tmp:
@@ -283,7 +284,7 @@ def ciede2000(rgb_a: np.ndarray, rgb_b: np.ndarray) -> np.ndarray:
     a = _rgb(rgb_a, "ciede2000 first image")
     b = _rgb(rgb_b, "ciede2000 second image")
     if a.shape != b.shape:
-        raise ValueError(f"ciede2000: image shapes differ: {a.shape[:2]} vs {b.shape[:2]}")
+        raise VolrenError(f"ciede2000: image shapes differ: {a.shape[:2]} vs {b.shape[:2]}")
     la = _lab(np.clip(a, 0.0, 1.0))
     lb = _lab(np.clip(b, 0.0, 1.0))
     return np.asarray(colour.delta_E(la, lb, method="CIE 2000"), dtype=np.float64)
@@ -299,7 +300,7 @@ def error_stats(test: np.ndarray, ref: np.ndarray) -> dict[str, float]:
     a = _rgb(test, "error_stats test")
     b = _rgb(ref, "error_stats ref")
     if a.shape != b.shape:
-        raise ValueError(f"error_stats: image shapes differ: {a.shape[:2]} vs {b.shape[:2]}")
+        raise VolrenError(f"error_stats: image shapes differ: {a.shape[:2]} vs {b.shape[:2]}")
     de = ciede2000(a, b)
     d = a - b
     return {
@@ -346,14 +347,14 @@ def write_gif(path: str | os.PathLike, frames, *, fps: float = 15.0, loop: int =
     try:
         import imageio.v3 as iio
     except ImportError:
-        raise ValueError("animated GIFs need imageio: pip install 'volren[display]'") from None
+        raise VolrenError("animated GIFs need imageio: pip install 'volren[display]'") from None
     path = Path(path)
     _extension(path, (".gif",))
     stack = np.stack([np.asarray(f, np.uint8) for f in frames])
     if stack.ndim != 4 or stack.shape[-1] != 3:
-        raise ValueError(f"write_gif({path}): frames must be (h, w, 3) uint8 of one size, got {stack.shape}")
+        raise VolrenError(f"write_gif({path}): frames must be (h, w, 3) uint8 of one size, got {stack.shape}")
     if not fps > 0:
-        raise ValueError(f"write_gif({path}): fps must be positive, got {fps}")
+        raise VolrenError(f"write_gif({path}): fps must be positive, got {fps}")
     with atomic_target(path) as tmp:
         try:
             iio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=loop)
@@ -374,4 +375,4 @@ def to_display(rgba: np.ndarray, mode: str = "colour") -> np.ndarray:
         return np.repeat(rgb.mean(axis=2, keepdims=True), 3, axis=2)
     if m in ("colour", "color"):
         return rgb
-    raise ValueError(f"to_display: mode must be 'grey' or 'colour', got {mode!r}")
+    raise VolrenError(f"to_display: mode must be 'grey' or 'colour', got {mode!r}")

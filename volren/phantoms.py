@@ -10,6 +10,7 @@ import functools
 import numpy as np
 
 from .volume import Volume
+from .errors import VolumeError
 
 __all__ = ["phantom_head", "phantom_orientation"]
 
@@ -52,7 +53,7 @@ def phantom_head(shape: tuple[int, int, int] = (128, 128, 112)) -> Volume:
     """
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or min(shape) < 8:
-        raise ValueError(f"phantom_head: shape must be 3 sides >= 8, got {shape}")
+        raise VolumeError(f"phantom_head: shape must be 3 sides >= 8, got {shape}")
     ref = np.array([128.0, 128.0, 112.0])
     s = np.array(shape, dtype=np.float64) / ref
     # Coordinates in reference voxels, centred: X across, Y front(-) to back(+), Z crown(-) to neck(+).
@@ -146,7 +147,7 @@ def phantom_orientation(shape: tuple[int, int, int] = (64, 64, 64), value: int =
     """
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or min(shape) < 12:
-        raise ValueError(f"phantom_orientation: shape must be 3 sides >= 12, got {shape}")
+        raise VolumeError(f"phantom_orientation: shape must be 3 sides >= 12, got {shape}")
     a = max(1, min(shape) // 11)
     g = max(1, a // 2)
     c = [n // 2 for n in shape]
@@ -157,6 +158,6 @@ def phantom_orientation(shape: tuple[int, int, int] = (64, 64, 64), value: int =
             start = c[axis] + (a - a // 2) + g + k * (a + g)
             sl[axis] = slice(start, start + a)
             if start + a > shape[axis]:
-                raise ValueError(f"phantom_orientation: shape {shape} too small for 3 cubes on +z")
+                raise VolumeError(f"phantom_orientation: shape {shape} too small for 3 cubes on +z")
             data[tuple(sl)] = value
     return Volume(data, name="orientation", kind="ct")

@@ -25,6 +25,7 @@ from .classify import IsoContours, RegionBoundary, classify, ct_tf_for, data_ran
 from .kernels import SceneArrays
 from .octree import Octree, build_octree
 from .volume import Volume, isotropic
+from .errors import OptionsError
 
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
 BLOCK_LEVEL = 3
@@ -104,7 +105,7 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
     """
     tf = default_tf(volume) if tf is None else tf
     if c_reference and not isinstance(tf, RegionBoundary):
-        raise ValueError("c_reference mode reproduces the C reference's CT classification: "
+        raise OptionsError("c_reference mode reproduces the C reference's CT classification: "
                          "it needs a RegionBoundary transfer function")
     key = (_volume_key(volume), tf, bool(c_reference))
     if key in _CACHE:

@@ -101,7 +101,9 @@ class TileWork:
 
     @classmethod
     def load(cls, path: str | Path) -> "TileWork":
-        with np.load(path) as z:
+        from .errors import reading_record  # here: this module also loads on its own (dashsim's tests)
+
+        with reading_record(path, "TileWork"), np.load(path) as z:
             extra = {k[6:]: z[k] for k in z.files if k.startswith("extra_")}
             return cls(tile=int(z["tile"]), image_shape=tuple(int(v) for v in z["image_shape"]),
                        shading_entries=int(z["shading_entries"]), extra=extra,

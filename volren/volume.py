@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import scipy.ndimage
+from .errors import VolumeError, VolumeFormatError, VolumeTypeError
 
 __all__ = [
     "Volume",
@@ -56,10 +57,6 @@ __all__ = [
 ]
 
 KINDS = ("ct", "density")
-
-
-class VolumeFormatError(ValueError):
-    """A volume file whose contents do not match its format (header, size, records)."""
 
 
 # --------------------------------------------------------------------------- Volume
@@ -91,14 +88,14 @@ class Volume:
         data = np.asarray(self.data)
         label = f"volume {self.name!r}" if self.name else "volume"
         if data.ndim != 3:
-            raise ValueError(f"{label}: data must be 3-D (nx, ny, nz), got shape {data.shape}")
+            raise VolumeError(f"{label}: data must be 3-D (nx, ny, nz), got shape {data.shape}")
         if min(data.shape) < 3:
-            raise ValueError(
+            raise VolumeError(
                 f"{label}: every side must be >= 3 voxels (central differences need both "
                 f"neighbours), got shape {data.shape}"
             )
         if data.dtype.kind not in "biuf":
-            raise ValueError(f"{label}: data must be numeric (bool/int/float), got dtype {data.dtype}")
+            raise VolumeError(f"{label}: data must be numeric (bool/int/float), got dtype {data.dtype}")
         if data.dtype.kind == "b":
             # a mask: 0 outside, 255 inside, so the 8-bit transfer functions see its boundary
             data = data.astype(np.uint8) * np.uint8(255)
@@ -109,18 +106,18 @@ class Volume:
                 n_nan = int(np.isnan(data).sum())
                 n_inf = int(bad.sum()) - n_nan
                 first = tuple(int(i) for i in np.argwhere(bad)[0])
-                raise ValueError(
+                raise VolumeError(
                     f"{label}: {int(bad.sum())} non-finite voxels ({n_nan} NaN, {n_inf} inf); "
                     f"first at index (x, y, z) = {first}"
                 )
         try:
             spacing = tuple(float(s) for s in self.spacing)
         except TypeError as exc:
-            raise ValueError(f"{label}: spacing must be 3 numbers, got {self.spacing!r}") from exc
+            raise VolumeError(f"{label}: spacing must be 3 numbers, got {self.spacing!r}") from exc
         if len(spacing) != 3 or not all(np.isfinite(s) and s > 0 for s in spacing):
-            raise ValueError(f"{label}: spacing must be 3 positive finite numbers, got {self.spacing!r}")
+            raise VolumeError(f"{label}: spacing must be 3 positive finite numbers, got {self.spacing!r}")
         if self.kind not in KINDS:
-            raise ValueError(f"{label}: kind must be one of {KINDS}, got {self.kind!r}")
+            raise VolumeError(f"{label}: kind must be one of {KINDS}, got {self.kind!r}")
         # A read-only view: the caller's own array keeps its flags, and volumes that
         # are cached (dataset()) cannot be modified in place by accident.
         view = np.ascontiguousarray(data).view()
@@ -152,7 +149,7 @@ def resample(volume: Volume, shape: tuple[int, int, int], *, spacing=None) -> Vo
     """
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or min(shape) < 3:
-        raise ValueError(f"resample: shape must be 3 sides >= 3, got {shape}")
+        raise VolumeError(f"resample: shape must be 3 sides >= 3, got {shape}")
     src = volume.shape
     # zoom's output side is round(n_in * factor); with factor = n_out / n_in that
     # product is n_out to within one ulp, so the shape is exactly the one asked for.
@@ -211,7 +208,7 @@ def isotropic(volume: Volume, voxel: float | None = None, *, max_growth: float =
     extent = (n - 1) * sp
     h = float(sp.min()) if voxel is None else float(voxel)
     if not (np.isfinite(h) and h > 0):
-        raise ValueError(f"isotropic: voxel size must be positive, got {voxel!r}")
+        raise VolumeError(f"isotropic: voxel size must be positive, got {voxel!r}")
 
     def shape_for(h: float) -> np.ndarray:
         return np.floor(extent / h + 1e-6).astype(np.int64) + 1
@@ -222,7 +219,7 @@ def isotropic(volume: Volume, voxel: float | None = None, *, max_growth: float =
             h *= 1.01
     shape = shape_for(h)
     if np.any(shape < 3):
-        raise ValueError(f"isotropic: voxel size {h:g} leaves fewer than 3 voxels on an axis of {volume!r}")
+        raise VolumeError(f"isotropic: voxel size {h:g} leaves fewer than 3 voxels on an axis of {volume!r}")
     out = scipy.ndimage.affine_transform(volume.data.astype(np.float32), h / sp, output_shape=tuple(shape),
                                          order=1, mode="nearest")
     dt = volume.data.dtype
@@ -273,7 +270,7 @@ def _dataset_cached(name: str, directory: str) -> Volume:
     if name == "1ubi":
         v = density_from_pdb(_data_file("1ubi.pdb"), shape=(300, 300, 91))
         return Volume(v.data, spacing=v.spacing, name=name, kind="density")
-    raise ValueError(f"unknown dataset {name!r}; datasets: {', '.join(DATASETS)}")
+    raise VolumeError(f"unknown dataset {name!r}; datasets: {', '.join(DATASETS)}")
 
 
 def dataset(name: str) -> Volume:
@@ -282,7 +279,7 @@ def dataset(name: str) -> Volume:
     once and cached in memory.  A missing file raises FileNotFoundError naming the file
     and the VOLREN_DATA variable."""
     if name not in DATASETS:
-        raise ValueError(f"unknown dataset {name!r}; datasets: {', '.join(DATASETS)}")
+        raise VolumeError(f"unknown dataset {name!r}; datasets: {', '.join(DATASETS)}")
     return _dataset_cached(name, str(data_dir()))
 
 
@@ -353,10 +350,16 @@ def load(spec: str | os.PathLike, **kw: Any) -> Volume:
         elif ext in FILE_FORMATS and ext != ".zarr":
             module, reader = FILE_FORMATS[ext]
         else:
-            raise ValueError(f"{p}: unsupported file type {ext or '(no suffix)'!r}; {_valid_names()}")
+            raise VolumeError(f"{p}: unsupported file type {ext or '(no suffix)'!r}; {_valid_names()}")
         if reader == "read_raw" and ("shape" not in kw or "dtype" not in kw):
-            raise TypeError(f"{p}: a .raw file needs shape=(nx, ny, nz) and dtype= keywords")
-        return getattr(importlib.import_module(f"volren.{module}"), reader)(p, **kw)
+            raise VolumeTypeError(f"{p}: a .raw file needs shape=(nx, ny, nz) and dtype= keywords")
+        read = getattr(importlib.import_module(f"volren.{module}"), reader)
+        try:
+            return read(p, **kw)
+        except (VolumeError, OSError):
+            raise
+        except (ValueError, EOFError) as exc:  # a reader's library refusing the file's contents
+            raise VolumeFormatError(f"{p}: cannot read it as {ext or 'a volume'}: {exc}") from exc
     if s in ("phantom", "head-phantom"):
         from .phantoms import phantom_head
 
@@ -367,9 +370,9 @@ def load(spec: str | os.PathLike, **kw: Any) -> Volume:
         return phantom_orientation(**kw)
     if s in DATASETS:
         if kw:
-            raise TypeError(f"dataset {s!r} takes no keywords, got {sorted(kw)}")
+            raise VolumeTypeError(f"dataset {s!r} takes no keywords, got {sorted(kw)}")
         return dataset(s)
-    raise ValueError(f"unknown volume {s!r}; {_valid_names()}")
+    raise VolumeError(f"unknown volume {s!r}; {_valid_names()}")
 
 
 def describe(volume: Volume) -> dict[str, Any]:

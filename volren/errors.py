@@ -1,0 +1,87 @@
+"""volren's input errors: one small hierarchy, raised where an input enters.
+
+Every bad input (a volume, a camera, options, a transfer function, a record, an output
+path) raises a :class:`VolrenError`; the command line reports it as one line and exit
+status 2, and treats anything else as a bug ("internal error", exit 1).  The base is a
+``ValueError`` so that callers catching ``ValueError`` keep working; a wrong *type* raises
+the ``...TypeError`` variant, which is also a ``TypeError``.  The older names stay where
+they were: ``volume.VolumeFormatError``, ``formats.MissingDependencyError``,
+``images.ImageWriteError`` (an ``OSError`` too), ``cli.CLIError``.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from contextlib import contextmanager
+from typing import Iterator
+
+__all__ = ["VolrenError", "VolumeError", "VolumeFormatError", "MissingDependencyError",
+           "CameraError", "OptionsError", "TransferFunctionError", "RecordError", "OutputError",
+           "VolumeTypeError", "CameraTypeError", "OptionsTypeError", "TransferFunctionTypeError",
+           "reading_record"]
+
+
+class VolrenError(ValueError):
+    """A bad input to volren (the base of every error below)."""
+
+
+class VolumeError(VolrenError):
+    """A volume that cannot be loaded or prepared (shape, dtype, values, spacing, name)."""
+
+
+class VolumeFormatError(VolumeError):
+    """A volume file whose contents do not match its format (header, size, records)."""
+
+
+class MissingDependencyError(ImportError, VolumeError):
+    """An optional library that a file format needs is not installed (names the extra)."""
+
+
+class CameraError(VolrenError):
+    """An impossible camera: size, angles, eye, step, or a ray budget exceeded."""
+
+
+class OptionsError(VolrenError):
+    """Bad render or adaptive options (tile, step, cutoff, wmax, ...), or options that do
+    not fit the scene (a tile order, wmax not dividing the tile)."""
+
+
+class TransferFunctionError(VolrenError):
+    """A transfer function that cannot classify (ramp bounds, isovalues, colours, colormap)."""
+
+
+class RecordError(VolrenError):
+    """A work record or trace that cannot be written or read back."""
+
+
+class OutputError(VolrenError, OSError):
+    """An output that cannot be written (also an ``OSError``)."""
+
+
+class VolumeTypeError(VolumeError, TypeError):
+    """A volume input of the wrong type."""
+
+
+class CameraTypeError(CameraError, TypeError):
+    """A camera parameter of the wrong type."""
+
+
+class OptionsTypeError(OptionsError, TypeError):
+    """An option of the wrong type (``RenderOptions(step="1")``)."""
+
+
+class TransferFunctionTypeError(TransferFunctionError, TypeError):
+    """A transfer-function parameter of the wrong type."""
+
+
+@contextmanager
+def reading_record(path, what: str) -> Iterator[None]:
+    """Reading the record ``path``: a truncated, foreign or incomplete ``.npz`` (zip, key,
+    value or EOF errors) becomes one :class:`RecordError` naming the file; a missing file
+    stays ``FileNotFoundError``."""
+    try:
+        yield
+    except VolrenError:
+        raise
+    except (KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise RecordError(f"{path}: not a readable {what} .npz ({type(exc).__name__}: {exc})") from exc
