@@ -21,7 +21,7 @@ def _march(cutoff=0.95, octree=True):
     z = jnp.zeros(1)
     return K.March(packed=z, empty_level=z, values=z, colour_rows=(z, z, z), table=z, step=jnp.float32(1),
                    cutoff=jnp.float32(cutoff), use_octree=jnp.bool_(octree), clamp_hi=jnp.zeros(3),
-                   cue_k=jnp.float32(0), unit_step=jnp.bool_(True))
+                   cue_k=jnp.float32(0), unit_step=jnp.bool_(True), a_max=jnp.float32(1))
 
 
 def _pool(rid, k, k1):

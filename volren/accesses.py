@@ -190,7 +190,7 @@ def _ray_setup(scene, cam, options, tile: int):
     """Per pixel (scan-line order): start (P, 3), direction (P, 3) float32, the traced
     sample range k0, k1 int32 after block clipping, and ``candidate`` (rays the kernel
     traces).  The kernel's ``pixel_rays`` and ``_project_blocks`` in NumPy float32."""
-    from .camera import clip_to_box
+    from .camera import box_samples, clip_to_box
     from .scene import BLOCK_LEVEL
 
     f32 = np.float32
@@ -210,6 +210,8 @@ def _ray_setup(scene, cam, options, tile: int):
         d = np.broadcast_to(p["w"], start.shape).astype(f32)
     step = p["step"]
     k0, k1 = clip_to_box(start, d, step, kmax, scene.shape, np)
+    if not scene.c_reference:  # the kernel's default mode: the box decided in float64
+        k0, k1 = box_samples(cam)
     hit = k0 <= k1
     tiles_x, tiles_y = -(-w // tile), -(-h // tile)
     pix_tile = (j // tile) * tiles_x + i // tile

@@ -331,6 +331,16 @@ def ray_setup(cam: Camera, xp=np, dtype=None):
     return pixel_rays(cam.params(), i, j, cam.volume_shape, xp, dtype or xp.float64)
 
 
+def box_samples(cam: Camera) -> np.ndarray:
+    """int32 (2, P): the first and last sample index inside the box of every pixel's ray
+    (scan-line order), decided in float64 from the float64 camera, as the reference
+    (:func:`ray_setup`) decides it.  The kernel's own float32 clipping can be off by one
+    sample on rays nearly parallel to a face (direction (1e-4, 0, 1): a sample a hair
+    outside the box, clamped onto its face, added opacity); the default mode uses these."""
+    _, _, k0, k1 = ray_setup(cam, np)
+    return np.stack([k0, k1]).astype(np.int32)
+
+
 def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None):
     """Rays of pixels ``(i, j)`` (column, row arrays) for camera params ``p``.
 

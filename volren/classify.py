@@ -39,7 +39,8 @@ Rounding of the stored opacity ``round(a * 255)``:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import sys
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -161,6 +162,8 @@ def data_range(data, low_pct: float = 0.5, high_pct: float = 99.5) -> tuple[floa
         lo, hi = float(a.min()), float(a.max())
     if not hi > lo:
         hi = lo + 1.0
+        if not hi > lo:  # |lo| >= 2^53: 1 is below its ulp
+            hi = lo + abs(lo) * 2.0 ** -20
     return lo, hi
 
 
@@ -176,7 +179,13 @@ def ct_ramp_tf(low: float, high: float, grad_scale: float | None = None,
         raise TransferFunctionError(f"CT ramp: need HIGH > LOW, got {low:g} {high:g}")
     unit = (high - low) / 40.0
     return RegionBoundary(low=low, high=high, grad_scale=1.75 * (high - low) if grad_scale is None else grad_scale,
-                          min_density=low + unit, min_grad_sq=unit * unit, colour=tuple(colour))
+                          min_density=low + unit, min_grad_sq=_square(unit), colour=tuple(colour))
+
+
+def _square(x: float) -> float:
+    """x^2, saturated at float64's largest value: for data ranges above ~1e155 the squared-
+    gradient threshold cannot be represented (inf would make every voxel transparent)."""
+    return min(x * x, sys.float_info.max)
 
 
 def ct_tf_for(data) -> RegionBoundary:
@@ -188,9 +197,18 @@ def ct_tf_for(data) -> RegionBoundary:
     if a.dtype == np.uint8:
         return default_ct_tf()
     lo, hi = data_range(a)
+    k, at = _scale_of(lo, hi)
+    return RegionBoundary(low=at(95), high=at(135), grad_scale=70 * k, min_density=at(96), min_grad_sq=_square(k))
+
+
+def _scale_of(lo: float, hi: float):
+    """``k = (hi - lo) / 255`` and ``at(x) = lo + x k``: the data value at ``x`` on the
+    0-255 scale; for a range spanning most of float64's (where those overflow) the same
+    quantities from halves and weighted sums."""
     k = (hi - lo) / 255.0
-    return RegionBoundary(low=lo + 95 * k, high=lo + 135 * k, grad_scale=70 * k, min_density=lo + 96 * k,
-                          min_grad_sq=k * k)
+    if math.isfinite(k) and math.isfinite(lo + 255 * k):
+        return k, lambda x: lo + x * k
+    return hi / 255.0 - lo / 255.0, lambda x: lo * (1.0 - x / 255.0) + hi * (x / 255.0)
 
 
 def density_tf_for(data) -> IsoContours:
@@ -202,8 +220,8 @@ def density_tf_for(data) -> IsoContours:
     if a.dtype == np.uint8:
         return base
     lo, hi = data_range(a)
-    k = (hi - lo) / 255.0
-    return IsoContours(surfaces=tuple(IsoContour(value=lo + s.value * k, opacity=s.opacity, thickness=s.thickness,
+    _, at = _scale_of(lo, hi)
+    return IsoContours(surfaces=tuple(IsoContour(value=at(s.value), opacity=s.opacity, thickness=s.thickness,
                                                  colour=s.colour) for s in base.surfaces),
                        value_range=(lo, hi))
 
@@ -303,11 +321,12 @@ def _validate(data) -> np.ndarray:
 
 
 def _work_dtype(a: np.ndarray):
-    """Dtype of differences: int32 for integers of <= 16 bits, int64 wider, float32 floats.
+    """Dtype of differences: int32 for 8-bit integers, int64 wider, float32 floats.
     (:func:`_slab_gradients` moves wide integers whose squared gradients could overflow
     int64 to float64.)"""
     if np.issubdtype(a.dtype, np.integer):
-        return np.int32 if a.dtype.itemsize <= 2 else np.int64
+        # 16-bit data needs int64 too: 3 squared differences of up to 65535 overflow int32
+        return np.int32 if a.dtype.itemsize == 1 else np.int64
     return np.float32
 
 
@@ -407,12 +426,49 @@ def _colour_lut(tf) -> np.ndarray:
     if isinstance(tf, RegionBoundary):
         return np.tile(np.asarray(tf.colour, np.float32), (256, 1))
     lo, hi = tf.value_range
-    values = lo + np.arange(256, dtype=np.float64) * (hi - lo) / 255.0
+    i = np.arange(256, dtype=np.float64)
+    # (hi - lo) overflows only for ranges spanning float64's: then the (rounded) halves
+    values = lo + i * (hi - lo) / 255.0 if math.isfinite(hi - lo) else lo + 2.0 * (i * (hi / 2 - lo / 2) / 255.0)
     surf = sorted(tf.surfaces, key=lambda s: s.value)
     xs = np.array([s.value for s in surf], np.float64)
     cols = np.array([s.colour for s in surf], np.float64)
     lut = np.stack([np.interp(values, xs, cols[:, c]) for c in range(3)], axis=1)
     return lut.astype(np.float32)
+
+
+# Float data whose largest magnitude lies outside this range is classified scaled by a
+# power of two (:func:`_safe_range`): float32 squared gradients overflow above 2^62
+# (3 (2 * 2^62)^2 = 3 * 2^126 < 2^128, float32's limit), float64 data beyond float32's
+# range cannot even be cast, and below 2^-60 the squared differences underflow.  Inside
+# it nothing changes (a power-of-two scale is exact, so it would change no bit either).
+FLOAT_SAFE_RANGE = (2.0 ** -60, 2.0 ** 62)
+
+
+def _scaled_tf(tf, k: int):
+    """``tf`` for data multiplied by 2^k: values, ramps and gradient scales times 2^k,
+    squared-gradient thresholds times 4^k, thicknesses (voxels) and opacities as they are."""
+    def m(v):
+        return float(np.ldexp(float(v), k))
+
+    if isinstance(tf, RegionBoundary):
+        return replace(tf, low=m(tf.low), high=m(tf.high), grad_scale=m(tf.grad_scale),
+                       min_density=m(tf.min_density), min_grad_sq=float(np.ldexp(float(tf.min_grad_sq), 2 * k)))
+    return replace(tf, surfaces=tuple(replace(c, value=m(c.value)) for c in tf.surfaces),
+                   value_range=(m(tf.value_range[0]), m(tf.value_range[1])))
+
+
+def _safe_range(a: np.ndarray, tf):
+    """Float data and its transfer function scaled by the power of two 2^k that brings the
+    largest magnitude into (128, 256] when it lies outside :data:`FLOAT_SAFE_RANGE` (the
+    opacities, colour indices and normal codes are ratios and directions: the same as the
+    unscaled data's would be in exact arithmetic); anything else as it is."""
+    if not np.issubdtype(a.dtype, np.floating) or not a.size:
+        return a, tf
+    big = float(np.max(np.abs(a)))
+    if big == 0.0 or FLOAT_SAFE_RANGE[0] <= big <= FLOAT_SAFE_RANGE[1]:
+        return a, tf
+    k = 8 - int(np.frexp(big)[1])  # big = f 2^e, f in [0.5, 1): big 2^k in [128, 256)
+    return np.ldexp(a.astype(np.float64), k), _scaled_tf(tf, k)
 
 
 def _float32_safe(g: np.ndarray) -> np.ndarray:
@@ -490,6 +546,7 @@ def classify(data, tf=None, c_reference: bool = False) -> Classified:
         if not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() > 255:
             raise TransferFunctionError("c_reference mode needs integer data in 0 ... 255 (8-bit)")
         lut, mag_index = _c_opacity_lut(tf)
+    a, tf_scaled = _safe_range(a, tf)
 
     mx, my, mz = (s - 2 for s in a.shape)
     opacity = np.empty((mx, my, mz), np.uint8)
@@ -505,11 +562,11 @@ def classify(data, tf=None, c_reference: bool = False) -> Classified:
             op = lut[f.astype(np.intp), mag_index[g2]]
             opacity[x0:x1] = np.where(keep, op, 0)
         elif isinstance(tf, RegionBoundary):
-            opacity[x0:x1] = _opacity_region_default(f, g2, tf)
+            opacity[x0:x1] = _opacity_region_default(f, g2, tf_scaled)
         else:
-            opacity[x0:x1] = _opacity_iso(f, g2, tf)
+            opacity[x0:x1] = _opacity_iso(f, g2, tf_scaled)
         codes[x0:x1] = shading.normal_codes(_float32_safe(np.stack([gx, gy, gz], axis=-1)),
                                             c_reference=c_reference)
-        cindex[x0:x1] = _colour_tables(a, tf, f)
+        cindex[x0:x1] = _colour_tables(a, tf_scaled, f)
     return Classified(opacity=opacity, normal_code=codes, colour_index=cindex,
                       colour_lut=_colour_lut(tf), c_reference=bool(c_reference))

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from . import kernels, shading
-from .camera import Camera
+from .camera import Camera, box_samples
 from .scene import Scene
 from .tilework import TileWork, tile_grid
 from .errors import CameraError, OptionsError, OptionsTypeError
@@ -220,7 +220,10 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
                         octree=np.bool_(options.octree and not mip), clamp=clamp.astype(np.float32),
                         cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
                         skip_tiles=np.bool_(options.skip_tiles and not mip), round8=np.bool_(scene.c_reference),
-                        tile_order=order, tile_mask=np.ones(n_tiles, bool))
+                        tile_order=order, tile_mask=np.ones(n_tiles, bool),
+                        # default mode: the box decided in float64 (the C reference: its own float32)
+                        k_box=np.zeros((2, camera.n_pixels), np.int32) if scene.c_reference else box_samples(camera),
+                        host_clip=np.bool_(not scene.c_reference))
     mask = np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1)
     slots = options.slots
     if pixel_mask is not None and np.count_nonzero(pixel_mask) <= SMALL_POOL_RAYS * slots:

@@ -128,6 +128,12 @@ class View(NamedTuple):
     round8: jax.Array  # () bool: colour rounded to 8 bits (the C reference's pixels)
     tile_order: jax.Array  # int32 (tiles,) order in which tiles enter the queue
     tile_mask: jax.Array  # bool (tiles,) tiles to trace
+    # Each ray's first and last sample inside the box, decided on the host in float64
+    # (:func:`volren.camera.box_samples`, the reference's arithmetic): float32 clipping
+    # took one sample outside the box on near-axis rays.  Used where ``host_clip``; the
+    # C-reference mode keeps the C code's own float32 clipping (host_clip False).
+    k_box: jax.Array  # int32 (2, npix)
+    host_clip: jax.Array  # () bool
 
 
 class AdaptiveRule(NamedTuple):
@@ -290,6 +296,9 @@ def frame_rays(scene: SceneArrays, view: View, cfg: Config) -> Rays:
     width, height, tile = cfg.width, cfg.height, cfg.tile
     j, i = jnp.divmod(jnp.arange(cfg.npix, dtype=jnp.int32), width)
     start, direc, k0, k1 = pixel_rays(view.cam._asdict(), i, j, cfg.vol_shape, jnp, f32)
+    host = jnp.asarray(view.host_clip, bool)
+    k0 = jnp.where(host, view.k_box[0], k0)
+    k1 = jnp.where(host, view.k_box[1], k1)
     hit = k0 <= k1
     pix_tile = (j // tile) * (-(-width // tile)) + i // tile
     kmin_t, kmax_t, overflow = _project_blocks(scene.blocks, cfg.block_size, view.cam, cfg.vol_shape,
@@ -337,6 +346,10 @@ class March(NamedTuple):
     clamp_hi: jax.Array
     cue_k: jax.Array  # depth cue per sample index
     unit_step: jax.Array  # bool: step == 1 voxel (no opacity correction)
+    # largest sample opacity: 1 in the default mode (eight float32 trilinear weights can sum
+    # to 1 + an ulp, and alpha 1.0000001 made 1 - alpha negative); inf in the C reference's
+    # (its code does not clamp: its images stay bit-identical)
+    a_max: jax.Array
 
 
 def march_constants(scene: SceneArrays, view: View) -> March:
@@ -347,7 +360,8 @@ def march_constants(scene: SceneArrays, view: View) -> March:
                  table=view.table, step=step, cutoff=jnp.asarray(view.cutoff, f32),
                  use_octree=jnp.asarray(view.octree, bool), clamp_hi=jnp.asarray(view.clamp, f32),
                  cue_k=jnp.asarray(view.cue, f32) * step / jnp.asarray(view.cue_depth, f32),
-                 unit_step=step == 1)
+                 unit_step=step == 1,
+                 a_max=jnp.where(jnp.asarray(view.round8, bool), jnp.inf, 1.0).astype(f32))
 
 
 # -- the ray pool ----------------------------------------------------------------------------
@@ -508,12 +522,14 @@ def resample(pk: Packet, m: March, cfg: Config):
                     c_acc[ch] = c_acc[ch] + ws * m.colour_rows[ch][ci]
             else:
                 c_acc[0] = c_acc[0] + ws
-    a_s = a_s / 255.0
+    a_s = jnp.minimum(a_s / 255.0, m.a_max)
     cue_f = (1.0 - m.cue_k * pk.kf) / 255.0
     c_s = [c * cue_f for c in c_acc]
 
     def corrected(a):  # opacity for a step other than 1 voxel, and the colour factor
-        a_corr = 1.0 - jnp.power(jnp.clip(1.0 - a, 0.0, 1.0), m.step)
+        # -expm1(step log1p(-a)), not 1 - (1 - a)^step: that cancels to an absolute error of an
+        # ulp of 1 (2^-24), large against the tiny opacities of small steps
+        a_corr = -jnp.expm1(m.step * jnp.log1p(-jnp.clip(a, 0.0, 1.0)))
         return a_corr, jnp.where(a > 0, a_corr / jnp.where(a > 0, a, 1.0), 0.0)
 
     # a branch on the traced step, so the power is not paid at the default 1 voxel

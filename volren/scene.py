@@ -25,7 +25,7 @@ from .classify import IsoContours, RegionBoundary, classify, ct_tf_for, data_ran
 from .kernels import SceneArrays
 from .octree import Octree, build_octree
 from .volume import Volume, isotropic
-from .errors import OptionsError
+from .errors import OptionsError, VolumeError
 
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
 BLOCK_LEVEL = 3
@@ -92,6 +92,9 @@ def default_tf(volume: Volume):
     return density_tf_for(volume.data) if volume.kind == "density" else ct_tf_for(volume.data)
 
 
+MIN_SIDE = 4  # voxels per axis that prepare accepts (a working volume of 2 a side)
+
+
 def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
     """Classify, shade-code and octree a volume; cached per (voxels, spacing, tf, mode).
 
@@ -103,6 +106,11 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
     keeps the C reference's voxel index space exactly (it is the test oracle): the
     spacing is ignored and ``scene.voxel`` is ``(1, 1, 1)``.
     """
+    if min(volume.shape) < MIN_SIDE:
+        # classification drops a 1-voxel border and trilinear cells need 2 voxels a side
+        raise VolumeError(f"{volume.name or 'volume'}: shape {tuple(volume.shape)} is too thin to render: every "
+                          f"side needs at least {MIN_SIDE} voxels (the working volume loses 1 on every side, and "
+                          f"trilinear cells need 2); pad it")
     tf = default_tf(volume) if tf is None else tf
     if c_reference and not isinstance(tf, RegionBoundary):
         raise OptionsError("c_reference mode reproduces the C reference's CT classification: "
@@ -140,7 +148,10 @@ def mip_values(data) -> np.ndarray:
     if a.dtype == np.bool_:
         return a.astype(np.uint8) * np.uint8(255)
     lo, hi = data_range(a)
-    return np.rint(np.clip((a.astype(np.float64) - lo) / (hi - lo), 0.0, 1.0) * 255.0).astype(np.uint8)
+    f = a.astype(np.float64)
+    if not np.isfinite(hi - lo):  # a range spanning most of float64's: in halves, which do not overflow
+        f, lo, hi = f / 2, lo / 2, hi / 2
+    return np.rint(np.clip((f - lo) / (hi - lo), 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
 def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_reference: bool = False,
