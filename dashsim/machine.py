@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass
+
 from .errors import OptionsError, OptionsTypeError
 
 CLOCK_HZ = 33_000_000

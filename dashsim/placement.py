@@ -11,6 +11,7 @@ on cluster 0, whatever its size: the hot spot that interleaving avoids.
 from __future__ import annotations
 
 import numpy as np
+
 from .errors import OptionsError
 
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from .errors import OptionsError
 
 # Time categories: indices into per-processor accounting and timeline segments, and their

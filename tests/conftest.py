@@ -107,3 +107,20 @@ def run_cli(capsys, *argv):
 def files(d) -> list[str]:
     """Names of the files in folder ``d``, sorted."""
     return sorted(p.name for p in d.iterdir())
+
+
+# Property tests (tests/test_properties.py): hypothesis profiles.  "ci" (the default) is
+# fast and derandomized, so the suite repeats; "nightly" (HYPOTHESIS_PROFILE=nightly) runs
+# at least 1000 random cases per invariant.  JAX's compilations dominate: those tests keep
+# every compiled shape fixed across examples.
+try:
+    from hypothesis import HealthCheck, settings
+
+    _common = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                                         HealthCheck.function_scoped_fixture],
+                   print_blob=True)
+    settings.register_profile("ci", max_examples=12, derandomize=True, **_common)
+    settings.register_profile("nightly", max_examples=1000, **_common)
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+except ImportError:  # hypothesis is in the test extra; without it test_properties.py is skipped
+    pass

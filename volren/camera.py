@@ -24,6 +24,7 @@ import os
 from dataclasses import dataclass, replace
 
 import numpy as np
+
 from .errors import CameraError, CameraTypeError
 
 # Below this extent (voxels) along an axis over the whole ray, the C reference treats the

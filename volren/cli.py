@@ -26,9 +26,10 @@ Work is bounded before any kernel runs: samples per ray (``VOLREN_MAX_SAMPLES_PE
 and pixels per image (``VOLREN_MAX_PIXELS``, :mod:`volren.camera`); a sequence's cameras
 are made frame by frame.  Output files are
 written atomically (temp file + ``os.replace``): a failed run leaves no partial file.
-Library errors that are not about the input (anything but ValueError / OSError) are bugs:
-one line ``volren: error: internal error: ...`` and exit status 1 (``--debug`` shows the
-traceback).  Warnings (a volume that classifies to nothing visible) are one line
+Bad inputs are :class:`volren.errors.VolrenError` (or ``OSError``); anything else is a
+bug: one line ``volren: error: internal error: ...`` and exit status 1 (``--debug`` shows
+the traceback); a bug in a later frame of a sequence keeps the frames before it and their
+--stats, as a bad input there does.  Warnings (a volume that classifies to nothing visible) are one line
 ``volren: warning: ...`` on stderr.  A closed stdout (``volren info ... | head``) ends the
 command quietly with status 0.  JAX's persistent compilation cache is on
 (:func:`volren.devices.use_compilation_cache`; ``VOLREN_CACHE_DIR=off`` turns it off).

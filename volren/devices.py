@@ -14,6 +14,7 @@ import os
 import re
 import warnings
 from pathlib import Path
+
 from .errors import OptionsError
 
 ENV = "VOLREN_CPU_DEVICES"

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import VolumeError
+
 __all__ = ["Octree", "build_octree", "descend", "c_reference_base"]
 
 
@@ -88,9 +90,9 @@ def build_octree(opacity_uint8) -> Octree:
     """
     op = np.asarray(opacity_uint8)
     if op.ndim != 3:
-        raise ValueError(f"build_octree: opacity must be 3-D, got shape {op.shape}")
+        raise VolumeError(f"build_octree: opacity must be 3-D, got shape {op.shape}")
     if min(op.shape) < 2:
-        raise ValueError(f"build_octree: need >= 2 voxels per axis (one cell), got {op.shape}")
+        raise VolumeError(f"build_octree: need >= 2 voxels per axis (one cell), got {op.shape}")
     occ = op != 0
     # separable footprint: OR along x, then y, then z
     occ = occ[:-1] | occ[1:]

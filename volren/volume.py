@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import scipy.ndimage
+
 from .errors import VolumeError, VolumeFormatError, VolumeTypeError
 
 __all__ = [
