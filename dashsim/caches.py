@@ -164,7 +164,11 @@ class Caches:
         hit1 = self._direct(self.l1[p], x, self.n1)
         mi = np.flatnonzero(~hit1)
         counts[L1] = n - len(mi) - (np.count_nonzero(hit1[wpos]) if nw else 0)
-        if len(mi) == 0:
+        if len(mi) == 0:  # every access hit L1; writes still take ownership (found by a property test)
+            if nw:
+                uw = np.unique(x[wpos])
+                self._invalidate_others(p, uw)
+                self.owner[uw] = p
             return counts, 0
         x2 = x[mi]
         hit2 = self._direct(self.l2[p], x2, self.n2)

@@ -111,3 +111,16 @@ def test_caching_off_goes_to_memory():
     cs = make(P=8, homes=[0, 1] * 32, enabled=False)
     counts, stall = run(cs, 4, [0, 1, 1, 0], [False, False, True, False])
     assert counts[L1] == 0 and counts[LOCAL] == 1 and counts[HOME] == 2 and stall == 29 + 2 * 99
+
+
+@pytest.mark.parametrize("slow", [False, True])
+def test_write_hitting_l1_still_invalidates_the_others(slow):
+    """A batch whose every access hits L1 (here one write) still takes ownership: the fast
+    model returned early and left other processors' copies valid (found by the property
+    test in test_properties.py)."""
+    cs = make(P=8, homes=[0, 1] * 32)
+    run(cs, 0, [5])  # p0 reads line 5
+    run(cs, 6, [5])  # p6 (another cluster) too
+    counts, stall = run(cs, 0, [5], [True], slow=slow)  # p0 writes it: an L1 hit
+    assert counts[WRITES] == 1 and stall == 0
+    assert cs.owner[5] == 0 and cs.l1[6, 5 % 4] == -1 and cs.l2[6, 5 % 8] == -1
