@@ -31,10 +31,16 @@ SIZE = 16
 U = 2.0 ** -24
 
 
+# (dtype, power-of-two exponents) of the data: 8-bit as it is, 16-bit over its whole range,
+# floats scaled far beyond float32's range and down to tiny values (classify's safe range)
+DTYPES = [(np.uint8, (0, 0)), (np.uint16, (0, 0)), (np.int16, (0, 0)), (np.float32, (-100, 100)),
+          (np.float64, (-1000, 1000))]
+
+
 @st.composite
 def scenes(draw):
-    """A random 8-bit volume (a few blobs of random density and width over noise) and a
-    random CT ramp."""
+    """A random volume (a few blobs of random density and width over noise, on 0-255) of a
+    random dtype and scale, and a random CT ramp in the data's units."""
     seed = draw(st.integers(0, 2 ** 32 - 1))
     rng = np.random.default_rng(seed)
     x = np.indices(SHAPE).astype(np.float64)
@@ -45,10 +51,20 @@ def scenes(draw):
         data += rng.uniform(50, 255) * np.clip(1 - r / rng.uniform(1, 6), 0, 1)
     low = draw(st.integers(0, 250))
     high = draw(st.integers(low + 1, 255))
-    vol = Volume(np.clip(data, 0, 255).astype(np.uint8), name=f"random {seed}")
+    dtype, (k_lo, k_hi) = draw(st.sampled_from(DTYPES))
+    data = np.clip(data, 0, 255)
+    if dtype is np.uint8:
+        data, tf = data.astype(np.uint8), ct_ramp_tf(low, high)
+    elif dtype in (np.uint16, np.int16):
+        off = 0 if dtype is np.uint16 else -32768
+        data, tf = (np.rint(data * 257) + off).astype(dtype), ct_ramp_tf(low * 257 + off, high * 257 + off)
+    else:
+        k = draw(st.integers(k_lo, k_hi))
+        data, tf = np.ldexp(data, k).astype(dtype), ct_ramp_tf(np.ldexp(low, k), np.ldexp(high, k))
+    vol = Volume(data, name=f"random {seed}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TransparentVolumeWarning)
-        return prepare(vol, ct_ramp_tf(low, high))
+        return prepare(vol, tf)
 
 
 views = st.tuples(st.floats(-180, 180), st.floats(-180, 180), st.sampled_from([0.5, 1.0, 1.5, 2.0]))
@@ -72,6 +88,7 @@ def _in_range(rgba, cam) -> bool:
 
 @given(scenes(), views, options)
 def test_finite_in_range_output(scene, view, opts):
+    """Any volume (dtype, scale), CT ramp, angle, step and options: a finite image in range."""
     cam = _camera(scene, view)
     frame = render(scene, cam, RenderOptions(**opts))
     assert _in_range(frame.rgba, cam)

@@ -32,7 +32,7 @@ import pytest
 
 from conftest import hand_classified
 from volren import RenderOptions, Volume, prepare, render
-from volren.camera import Camera, box_samples, look_at, orthographic
+from volren.camera import Camera, box_samples, look_at, orthographic, ray_setup
 from volren.classify import classify, ct_tf_for
 from volren.errors import VolumeError
 from volren.frame import view_table
@@ -97,7 +97,23 @@ def _check(frame, ref, camera):
     assert in_range(frame.rgba, camera)
     assert np.max(np.abs(frame.rgba - ref)) <= tolerance(camera)
     k0, k1 = box_samples(camera)
+    assert np.array_equal(np.stack([k0, k1]), np.stack(ray_setup(camera)[2:]))  # the reference's samples
     assert frame.work.totals()["samples"] == int(np.sum(np.maximum(k1 - k0 + 1, 0)))
+
+
+def test_box_samples_are_the_references():
+    """The kernel's per-frame float64 box (camera.box_samples, a fast path) takes exactly the
+    samples of the reference's ray_setup, for random and axis-aligned cameras."""
+    rng = np.random.default_rng(4)
+    for k in range(60):
+        shape = tuple(int(x) for x in rng.integers(4, 60, 3))
+        if k % 2:
+            ax, ay = (float(rng.choice([0, 90, 180, -90, rng.uniform(-180, 180)])) for _ in range(2))
+            cam = orthographic(shape, ax, ay, size=int(rng.integers(2, 50)), step=float(rng.choice([0.3, 1, 2])))
+        else:
+            cam = look_at(shape, eye=rng.uniform(-50, 100, 3), size=int(rng.integers(2, 50)),
+                          fov=float(rng.uniform(10, 120)))
+        assert np.array_equal(box_samples(cam), np.stack(ray_setup(cam)[2:])), k
 
 
 AXES = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]

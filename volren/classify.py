@@ -459,12 +459,18 @@ def _scaled_tf(tf, k: int):
 
 def _safe_range(a: np.ndarray, tf):
     """Float data and its transfer function scaled by the power of two 2^k that brings the
-    largest magnitude into (128, 256] when it lies outside :data:`FLOAT_SAFE_RANGE` (the
+    largest magnitude (of the data and the transfer function's values) into [128, 256)
+    when it lies outside :data:`FLOAT_SAFE_RANGE` (the
     opacities, colour indices and normal codes are ratios and directions: the same as the
     unscaled data's would be in exact arithmetic); anything else as it is."""
     if not np.issubdtype(a.dtype, np.floating) or not a.size:
         return a, tf
-    big = float(np.max(np.abs(a)))
+    # the transfer function's values count too: a ramp far above all the data (or data all
+    # zero) must not overflow float32 either; the data then scales towards 0, and its
+    # opacity is 0 as it would be unscaled
+    values = ((tf.low, tf.high, tf.grad_scale) if isinstance(tf, RegionBoundary)
+              else (*tf.value_range, *(c.value for c in tf.surfaces)))
+    big = max(float(np.max(np.abs(a))), *(abs(float(v)) for v in values))
     if big == 0.0 or FLOAT_SAFE_RANGE[0] <= big <= FLOAT_SAFE_RANGE[1]:
         return a, tf
     k = 8 - int(np.frexp(big)[1])  # big = f 2^e, f in [0.5, 1): big 2^k in [128, 256)
