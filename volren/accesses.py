@@ -70,6 +70,7 @@ import numpy as np
 
 from . import shading
 from .kernels import LEAP_EPS
+from .errors import RecordError
 
 __all__ = ["Layout", "AccessTrace", "layout", "replay", "trace_frame", "KEYS"]
 
@@ -122,7 +123,7 @@ def layout(scene, width: int, height: int, align: int = PAGE) -> Layout:
         base.append(at)
         at += -(-n // align) * align
     if at >= 2**32:
-        raise ValueError(f"the layout needs {at} bytes: addresses are stored as uint32")
+        raise RecordError(f"the layout needs {at} bytes: addresses are stored as uint32")
     return Layout(tuple(s[0] for s in sizes), np.array(base, np.int64), np.array([s[1] for s in sizes], np.int64),
                   np.array([s[2] for s in sizes], bool), int(align), level_off, int(width), int(height))
 
@@ -189,7 +190,7 @@ def _ray_setup(scene, cam, options, tile: int):
     """Per pixel (scan-line order): start (P, 3), direction (P, 3) float32, the traced
     sample range k0, k1 int32 after block clipping, and ``candidate`` (rays the kernel
     traces).  The kernel's ``pixel_rays`` and ``_project_blocks`` in NumPy float32."""
-    from .camera import clip_to_box
+    from .camera import box_samples, clip_to_box
     from .scene import BLOCK_LEVEL
 
     f32 = np.float32
@@ -209,6 +210,8 @@ def _ray_setup(scene, cam, options, tile: int):
         d = np.broadcast_to(p["w"], start.shape).astype(f32)
     step = p["step"]
     k0, k1 = clip_to_box(start, d, step, kmax, scene.shape, np)
+    if not scene.c_reference:  # the kernel's default mode: the box decided in float64
+        k0, k1 = box_samples(cam)
     hit = k0 <= k1
     tiles_x, tiles_y = -(-w // tile), -(-h // tile)
     pix_tile = (j // tile) * tiles_x + i // tile

@@ -25,6 +25,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .errors import CameraError, CameraTypeError
+
 # Below this extent (voxels) along an axis over the whole ray, the C reference treats the
 # ray as parallel to that axis's slab (DESIGN.md 3.1).
 PARALLEL_EPS = 1e-5
@@ -44,9 +46,9 @@ def _limit(env: str, default: int) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise ValueError(f"${env} must be a positive integer, got {text!r}") from None
+        raise CameraError(f"${env} must be a positive integer, got {text!r}") from None
     if value < 1:
-        raise ValueError(f"${env} must be a positive integer, got {text!r}")
+        raise CameraError(f"${env} must be a positive integer, got {text!r}")
     return value
 
 
@@ -63,18 +65,18 @@ def max_pixels() -> int:
 def _check_size(size, what: str = "image size") -> int:
     """An image side: an integer of at least 2 pixels."""
     if isinstance(size, (bool, np.bool_)) or not isinstance(size, (int, np.integer)):
-        raise TypeError(f"impossible camera: {what} must be an integer, got {size!r}")
+        raise CameraTypeError(f"impossible camera: {what} must be an integer, got {size!r}")
     if size < 2:
-        raise ValueError(f"impossible camera: {what} {size} (need at least 2 pixels a side)")
+        raise CameraError(f"impossible camera: {what} {size} (need at least 2 pixels a side)")
     return int(size)
 
 
 def _check_number(x, what: str) -> float:
     """A finite real number (not a bool or a string)."""
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
-        raise TypeError(f"impossible camera: {what} must be a number, got {x!r}")
+        raise CameraTypeError(f"impossible camera: {what} must be a number, got {x!r}")
     if not math.isfinite(x):
-        raise ValueError(f"impossible camera: {what} must be finite, got {x!r}")
+        raise CameraError(f"impossible camera: {what} must be finite, got {x!r}")
     return float(x)
 
 
@@ -100,35 +102,35 @@ class Camera:
         for name in ("width", "height"):
             n = getattr(self, name)
             if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)):
-                raise TypeError(f"impossible camera: {name} must be an integer, got {n!r}")
+                raise CameraTypeError(f"impossible camera: {name} must be an integer, got {n!r}")
         if self.width < 1 or self.height < 1:
-            raise ValueError(f"impossible camera: image size {self.width} x {self.height}")
+            raise CameraError(f"impossible camera: image size {self.width} x {self.height}")
         limit = max_pixels()
         if self.width * self.height > limit:
-            raise ValueError(f"impossible camera: an image of {self.width} x {self.height} pixels exceeds the "
+            raise CameraError(f"impossible camera: an image of {self.width} x {self.height} pixels exceeds the "
                              f"limit of {limit} pixels (set VOLREN_MAX_PIXELS to lift it)")
         for name in ("step", "depth"):
             x = getattr(self, name)
             if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
-                raise TypeError(f"impossible camera: {name} must be a number, got {x!r}")
+                raise CameraTypeError(f"impossible camera: {name} must be a number, got {x!r}")
         if not (np.isfinite(self.step) and self.step > 0):
-            raise ValueError(f"impossible camera: sample step {self.step!r} must be a positive number")
+            raise CameraError(f"impossible camera: sample step {self.step!r} must be a positive number")
         if not (np.isfinite(self.depth) and self.depth > 0):
-            raise ValueError(f"impossible camera: ray depth {self.depth!r} must be positive")
+            raise CameraError(f"impossible camera: ray depth {self.depth!r} must be positive")
         samples = math.floor(self.depth / self.step + 1e-9) + 1  # a float quotient: never overflows
         limit = max_samples_per_ray()
         if samples > limit:
-            raise ValueError(f"impossible camera: step {self.step:g} takes {samples:.4g} samples per ray "
+            raise CameraError(f"impossible camera: step {self.step:g} takes {samples:.4g} samples per ray "
                              f"(ray depth {self.depth:g} voxels), above the limit of {limit}; use a larger "
                              f"step (or set VOLREN_MAX_SAMPLES_PER_RAY to lift the limit, at most {_INT32_MAX})")
         for name in ("origin", "u", "v", "w"):
             a = np.asarray(getattr(self, name), dtype=np.float64)
             if a.shape != (3,) or not np.all(np.isfinite(a)):
-                raise ValueError(f"impossible camera: {name} = {a!r} is not a finite 3-vector")
+                raise CameraError(f"impossible camera: {name} = {a!r} is not a finite 3-vector")
         if abs(np.linalg.norm(self.w) - 1) > 1e-9:
-            raise ValueError("impossible camera: view direction w must have unit length")
+            raise CameraError("impossible camera: view direction w must have unit length")
         if self.perspective and (self.eye is None or not np.all(np.isfinite(self.eye))):
-            raise ValueError("impossible camera: a perspective camera needs a finite eye point")
+            raise CameraError("impossible camera: a perspective camera needs a finite eye point")
 
     @property
     def kmax(self) -> int:
@@ -200,7 +202,7 @@ def orthographic(volume_shape, angle_x: float = 90.0, angle_y: float = -36.0, *,
     """
     volume_shape = tuple(int(s) for s in volume_shape)
     if min(volume_shape) < 2:
-        raise ValueError(f"impossible camera: volume shape {volume_shape} has a side below 2 voxels")
+        raise CameraError(f"impossible camera: volume shape {volume_shape} has a side below 2 voxels")
     if rotation is None:
         angle_x, angle_y = _check_number(angle_x, "angle_x"), _check_number(angle_y, "angle_y")
     if size is not None:
@@ -209,12 +211,12 @@ def orthographic(volume_shape, angle_x: float = 90.0, angle_y: float = -36.0, *,
     side = reference_side(volume_shape)
     rot = reference_rotation(angle_x, angle_y) if rotation is None else np.asarray(rotation, np.float64)
     if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-9):
-        raise ValueError("impossible camera: rotation must be an orthonormal 3 x 3 matrix")
+        raise CameraError("impossible camera: rotation must be an orthonormal 3 x 3 matrix")
     half = np.asarray(volume_shape, np.float64) / 2 - 0.5  # (n - 1) / 2
     m = _affine(rot, np.full(3, -d / 2), half)
     n_pix = side if size is None else int(size)
     if n_pix < 2:
-        raise ValueError(f"impossible camera: image size {n_pix} (need at least 2 pixels a side)")
+        raise CameraError(f"impossible camera: image size {n_pix} (need at least 2 pixels a side)")
     spacing = (side - 1) / (n_pix - 1)
     origin = m[3, :3]
     return Camera(width=n_pix, height=n_pix, origin=origin, u=rot[0] * spacing, v=rot[1] * spacing,
@@ -238,22 +240,22 @@ def look_at(volume_shape, eye, target=None, up=(0.0, 0.0, 1.0), *, fov: float = 
     target = centre if target is None else np.asarray(target, np.float64)
     for name, a in (("eye", eye), ("target", target), ("up", np.asarray(up, np.float64))):
         if a.shape != (3,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"impossible camera: {name} {a} is not a finite 3-vector")
+            raise CameraError(f"impossible camera: {name} {a} is not a finite 3-vector")
     size = _check_size(size)
     fov = _check_number(fov, "field of view")
     fwd = target - eye
     if np.linalg.norm(fwd) < 1e-9:
-        raise ValueError(f"impossible camera: eye {eye} coincides with the target {target}")
+        raise CameraError(f"impossible camera: eye {eye} coincides with the target {target}")
     fwd /= np.linalg.norm(fwd)
     up = np.asarray(up, np.float64)
     right = np.cross(fwd, up)
     if np.linalg.norm(right) < 1e-9:
-        raise ValueError("impossible camera: the up vector is parallel to the view direction")
+        raise CameraError("impossible camera: the up vector is parallel to the view direction")
     right /= np.linalg.norm(right)
     down = np.cross(fwd, right)
     rot = np.stack([right, down, fwd])
     if not 0 < fov < 179:
-        raise ValueError(f"impossible camera: field of view {fov} degrees")
+        raise CameraError(f"impossible camera: field of view {fov} degrees")
     diag = _diagonal(volume_shape)
     if perspective:
         half = math.tan(math.radians(fov) / 2)  # plane at distance 1 from the eye
@@ -288,7 +290,7 @@ def reference_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y
 def reference_angles(frames: int, angle_x: float = 90.0, angle_y: float = -36.0, delta: float = 3.0):
     """The ``(angle_x, angle_y)`` of each frame of :func:`reference_sequence`, lazily."""
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
-        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+        raise CameraError(f"frames must be an integer >= 1, got {frames!r}")
     for seq in range(3):
         for f in range(frames):
             yield (angle_x + (delta * f if seq == 0 else 0.0), angle_y + (delta * f if seq == 1 else 0.0))
@@ -313,9 +315,9 @@ def rotation_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y:
                       delta: float = 3.0, axis: str = "y", **kw) -> list[Camera]:
     """``frames`` orthographic views turning by ``delta`` degrees a frame about x or y."""
     if frames < 1:
-        raise ValueError(f"frames must be >= 1, got {frames}")
+        raise CameraError(f"frames must be >= 1, got {frames}")
     if axis not in ("x", "y"):
-        raise ValueError(f"rotation axis must be 'x' or 'y', got {axis!r}")
+        raise CameraError(f"rotation axis must be 'x' or 'y', got {axis!r}")
     return [orthographic(volume_shape, angle_x + (delta * f if axis == "x" else 0.0),
                          angle_y + (delta * f if axis == "y" else 0.0), **kw) for f in range(frames)]
 
@@ -328,6 +330,55 @@ def ray_setup(cam: Camera, xp=np, dtype=None):
     """
     j, i = np.divmod(np.arange(cam.n_pixels), cam.width)
     return pixel_rays(cam.params(), i, j, cam.volume_shape, xp, dtype or xp.float64)
+
+
+def box_samples(cam: Camera) -> np.ndarray:
+    """int32 (2, P): the first and last sample index inside the box of every pixel's ray
+    (scan-line order), decided in float64 from the float64 camera, as the reference
+    (:func:`ray_setup`) decides it.  The kernel's own float32 clipping can be off by one
+    sample on rays nearly parallel to a face (direction (1e-4, 0, 1): a sample a hair
+    outside the box, clamped onto its face, added opacity); the default mode uses these."""
+    # ray_setup's float64 arithmetic, operation for operation (so the same k0, k1: tested),
+    # but axis by axis and, for orthographic rays (one direction), on rows + columns with the
+    # slab's entry and exit chosen by the direction's sign: it runs every frame, and the
+    # (P, 3) temporaries of the general code took ~7x the time
+    p = cam.params()
+    h, w = cam.height, cam.width
+    fi, fj = np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)[:, None]
+    start = [(p["origin"][a] + fi * p["u"][a]) + fj * p["v"][a] for a in range(3)]  # (h, w) each
+    kmaxf = np.float64(p["kmax"])
+    scale = p["step"] * kmaxf
+    t0 = np.zeros((h, w))
+    t1 = np.ones((h, w))
+    drop = np.zeros((h, w), bool)
+    if cam.perspective:
+        toward = [start[a] - p["eye"][a] for a in range(3)]
+        norm = np.sqrt(toward[0] ** 2 + toward[1] ** 2 + toward[2] ** 2)
+        norm = np.where(norm > 0, norm, 1)
+        for a in range(3):
+            hi = np.float64(cam.volume_shape[a] - 1)
+            span = toward[a] / norm * scale
+            parallel = np.abs(span) < PARALLEL_EPS
+            safe = np.where(parallel, 1.0, span)
+            ta = (0 - start[a]) / safe
+            tb = (hi - start[a]) / safe
+            t0 = np.maximum(t0, np.where(parallel, -np.inf, np.minimum(ta, tb)))
+            t1 = np.minimum(t1, np.where(parallel, np.inf, np.maximum(ta, tb)))
+            drop |= parallel & ((start[a] < 0) | (start[a] > hi))
+    else:
+        for a in range(3):
+            hi = np.float64(cam.volume_shape[a] - 1)
+            span = p["w"][a] * scale
+            if abs(span) < PARALLEL_EPS:  # the slab bounds nothing; rays outside it miss
+                drop |= (start[a] < 0) | (start[a] > hi)
+                continue
+            enter, leave = (0.0, hi) if span > 0 else (hi, 0.0)
+            np.maximum(t0, (enter - start[a]) / span, out=t0)
+            np.minimum(t1, (leave - start[a]) / span, out=t1)
+    k0 = np.ceil(kmaxf * t0).astype(np.int32).reshape(-1)
+    k1 = np.floor(kmaxf * t1).astype(np.int32).reshape(-1)
+    drop = (drop | (t0 > t1)).reshape(-1)
+    return np.stack([np.where(drop, 0, k0), np.where(drop, -1, k1)]).astype(np.int32)
 
 
 def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None):
