@@ -41,11 +41,13 @@ def _key(name: str, version: str, sources) -> str:
     return f"{name}-{h.hexdigest()[:16]}.npy"
 
 
-def cached_array(name: str, version: str, sources, build: Callable[[], np.ndarray]) -> np.ndarray:
+def cached_array(name: str, version: str, sources, build: Callable[[], np.ndarray],
+                 folder: str | os.PathLike | None = None) -> np.ndarray:
     """``build()``'s array, read from the disk cache when an entry for (name, version,
     sources) exists, else built and stored there (best effort: an unwritable cache folder
-    only costs the rebuild next time).  A damaged entry is rebuilt."""
-    folder = dataset_cache_dir()
+    only costs the rebuild next time).  A damaged entry is rebuilt.  ``folder``: cache in
+    that folder instead of :func:`dataset_cache_dir`."""
+    folder = dataset_cache_dir() if folder is None else Path(folder)
     if folder is None:
         return build()
     path = folder / _key(name, version, sources)

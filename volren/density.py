@@ -215,10 +215,10 @@ def density_from_structure(
     :data:`DEFAULT_SIGMA`; 0 for none), scaled to uint8 the same way (maximum -> 255)."""
     path = Path(path)
     name = path.stem.split(".")[0]
-    _method(method)
+    method = _method(method)  # before reading: a bad method is an options error, not a file's
     st = _read_structure(path, include_water)
     xyz, zs = _structure_atoms(st, path, include_water)
-    if _method(method) == "gaussian":
+    if method == "gaussian":
         return density_from_atoms(xyz, zs, shape, sigma, margin, name=name)
     shape = tuple(int(n) for n in shape)
     origin, step = pdb_grid(xyz, shape, margin)
@@ -320,7 +320,4 @@ def density_from_atoms(xyz, zs, shape=(300, 300, 91), sigma: float | None = None
         gy = np.exp(-((coords[1][l[1] : h[1]] - p[1]) ** 2) * inv2s2)
         gz = np.exp(-((coords[2][l[2] : h[2]] - p[2]) ** 2) * inv2s2)
         rho[l[0] : h[0], l[1] : h[1], l[2] : h[2]] += gx[:, None, None] * gy[None, :, None] * gz[None, None, :]
-    peak = rho.max()
-    data = np.clip(np.rint(rho * (255.0 / peak)), 0, 255).astype(np.uint8)
-    spacing = tuple(float(s) for s in step / step.min())
-    return Volume(data, spacing=spacing, name=name, kind="density")
+    return _to_volume(rho, step, name)

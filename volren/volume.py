@@ -254,7 +254,7 @@ def _data_file(name: str) -> Path:
 def _dataset_cached(name: str, directory: str) -> Volume:
     del directory  # part of the cache key only: a changed VOLREN_DATA is a new entry
     from .datacache import cached_array
-    from .density import density_from_pdb
+    from .density import density_from_pdb, pdb_grid, read_pdb_atoms
     from .formats import read_den
 
     if name in ("head-scaleddown2", "head-scaleddown4"):
@@ -273,18 +273,11 @@ def _dataset_cached(name: str, directory: str) -> Volume:
                             lambda: resample(src, _RESAMPLED[name]).data)
         return Volume(data, spacing=(side,) * 3, name=name, kind="ct")
     if name == "1ubi":
-        pdb = _data_file("1ubi.pdb")
-        built: dict = {}
-
-        def build(part):
-            if "v" not in built:
-                built["v"] = density_from_pdb(pdb, shape=(300, 300, 91))
-            v = built["v"]
-            return v.data if part == "data" else np.asarray(v.spacing, np.float64)
-
-        data = cached_array(name, "density-v1", [pdb], lambda: build("data"))
-        spacing = cached_array(f"{name}-spacing", "density-v1", [pdb], lambda: build("spacing"))
-        return Volume(data, spacing=tuple(float(s) for s in spacing), name=name, kind="density")
+        pdb, shape = _data_file("1ubi.pdb"), (300, 300, 91)
+        data = cached_array(name, "density-v1", [pdb], lambda: density_from_pdb(pdb, shape=shape).data)
+        # the grid's spacing needs only the atoms' box, not the density sum
+        _, step = pdb_grid(read_pdb_atoms(pdb)[0], shape)
+        return Volume(data, spacing=tuple(float(s) for s in step / step.min()), name=name, kind="density")
     raise VolumeError(f"unknown dataset {name!r}; datasets: {', '.join(DATASETS)}")
 
 

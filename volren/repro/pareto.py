@@ -19,13 +19,12 @@ off, adaptive sampling over threshold x w_max, and the tile size.  Each point ge
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .records import Records, adaptive_options, camera_of, scene_of
+from .records import Records, adaptive_options, camera_of, scene_of, source_hash
 
 TRUTH_STEP = 0.25
 
@@ -53,21 +52,19 @@ def truth(rec: Records, case) -> np.ndarray:
     """The float64 reference at step 1/4 (cached beside the records: minutes to make)."""
     from volren.reference import render_reference
 
+    from volren.datacache import cached_array
+
     case = rec.case(case)
     scene, cam = scene_of(case), camera_of(case)
-    key = hashlib.sha256(repr((case, TRUTH_STEP, cam.width)).encode()).hexdigest()[:10]
-    path = rec.folder / f"truth-{case.name}-{case.source}-{key}.npy"
-    if path.is_file():
-        return np.load(path)
-    if rec.progress:
-        print(f"float64 reference of {case.label} at step {TRUTH_STEP} -> {path}", flush=True)
-    img = render_reference(scene, cam, step=TRUTH_STEP)
-    rec.folder.mkdir(parents=True, exist_ok=True)
-    from volren.atomic import atomic_target
 
-    with atomic_target(path) as tmp:
-        np.save(tmp, img)
-    return img
+    def build():
+        if rec.progress:
+            print(f"float64 reference of {case.label} at step {TRUTH_STEP} -> {rec.folder}", flush=True)
+        return render_reference(scene, cam, step=TRUTH_STEP)
+
+    # keyed like the records: the case, the camera and volren's source
+    version = repr((case, TRUTH_STEP, cam.width, source_hash()))
+    return cached_array(f"truth-{case.name}-{case.source}", version, [], build, folder=rec.folder)
 
 
 def configurations(setting) -> list[tuple[str, str, dict]]:
@@ -121,7 +118,7 @@ def sweep(rec: Records, case=None, progress: bool = True) -> list[Point]:
         sim = dashsim.simulate(dashsim.load_work(work), 48)
         tot = frame.work.totals()
         err = error_stats(np.asarray(frame.rgba, np.float64), ref)
-        points.append(Point(knob, label, {k: v for k, v in opts.items()}, 1000 * best,
+        points.append(Point(knob, label, dict(opts), 1000 * best,
                             max(0.0, first - best), sim.frame_ms, int(tot["rays_traced"]), int(tot["samples"]),
                             err))
     pareto_front(points)

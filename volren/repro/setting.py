@@ -16,7 +16,7 @@ comparisons with the paper.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 QUICK_ENV = "VOLREN_QUICK"
 
@@ -62,7 +62,6 @@ class Setting:
     pareto_tiles: tuple[int, ...] = (4, 8, 16)
     timing_rounds: int = 5
     projection_cases: tuple[Case, ...] = ()
-    extra: dict = field(default_factory=dict)
 
     def case(self, name: str) -> Case:
         for c in self.cases:

@@ -147,9 +147,8 @@ def table2(rec: Records, costs, P: int = 48, case: str = "head"):
         for s in schemes:
             r, ld = res[s], res[s].load()
             pap = paper.TABLE2.get(s) if mode == "nonadaptive" and case == "head" else None
+            # (the paper's adaptive figure is a bound, "below 4%": the notes compare with it)
             var_paper = pap["variation_ms"] / pap["max_ms"] if pap else None
-            if s == TASK_QUEUE and pap is None and case == "head":
-                var_paper = None  # the paper: "below 4%" for adaptive too; a bound, shown in the text
             tag = "best tile" if s == best else None
             rows += [row("2", case, mode, s, "time_ms", P, r.frame_ms, None, tag),
                      row("2", case, mode, s, "time_ms", P, ld["min_ms"], pap and pap["min_ms"],
@@ -219,8 +218,7 @@ def fig7(rec: Records, costs, P: int = 48):
                      row("fig7", name, mode, TASK_QUEUE, "remote_miss_reduction", P, cut, pcut),
                      row("fig7", name, mode, TASK_QUEUE, "time_ms", P, float(g["frame_ms_difference"][later].max()),
                          slow, "flushed - kept, max")]
-            for k in range(F):
-                frames[k] = None
+            del frames
             rec.forget()  # a head sequence holds gigabytes of traces
     return rows, series
 
