@@ -308,7 +308,7 @@ def time_variants(scene, camera, runs: list[dict], repeats: int, log: CompileLog
             m, opts = r["meter"], r["opts"]
             r["frame_ts"].append(m.time(lambda: render(scene, camera, opts)))
             # the frame's kernel calls, one per device, as volren.render dispatches them
-            r["kernel_ts"].append(m.time(lambda: jax.block_until_ready(launch(scene, camera, opts))))
+            r["kernel_ts"].append(m.time(lambda: jax.block_until_ready(launch(scene, camera, opts)[0])))
             r["inputs_ts"].append(m.time(lambda: kernel_inputs(scene, camera, opts)))
     steady_compiles = log.since(mark)["compiles"]
     out = []

@@ -309,6 +309,8 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     # queue with less idle work per iteration (measured on the head: ~10% faster)
     cfg = dataclasses.replace(k.cfg, wmax=int(adaptive.wmax), slots=max(64, k.cfg.slots // ADAPTIVE_POOL))
     out = jax.device_get(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
+    for key in kernels.ADAPTIVE_LOCAL:  # the devices' layouts -> image order, flat
+        out[key] = kernels.to_image(out[key], cfg).reshape((cfg.npix,) + out[key].shape[1:])
     w, h = camera.width, camera.height
     rows = np.asarray(out["out"])
     rgba = np.asarray(out["rgba"], np.float32)

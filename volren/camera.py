@@ -389,42 +389,65 @@ def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None):
     interval over samples ``0 ... kmax`` is cut to the box per axis, an axis whose extent
     along the whole ray is below 1e-5 is skipped (or the ray dropped when its start lies
     outside that slab), samples run from ceil of the entry to floor of the exit.
+    Returns ``start (P, 3)``, ``d (P, 3)``, ``k0 (P,)``, ``k1 (P,)``.
     """
-    start, d = pixel_ray_lines(p, i, j, xp, dtype)
-    k0, k1 = clip_to_box(start, d, xp.asarray(p["step"], start.dtype), p["kmax"], volume_shape, xp)
+    start, d, k0, k1 = pixel_ray_axes(p, i, j, volume_shape, xp, dtype)
+    return xp.stack(start, axis=1), xp.stack(d, axis=1), k0, k1
+
+
+def pixel_ray_axes(p: dict, i, j, volume_shape, xp=np, dtype=None):
+    """:func:`pixel_rays` axis by axis: ``start`` and ``d`` as 3-tuples of (P,) arrays.
+
+    (The kernel's form: per-axis arrays fuse into a few element-wise loops under XLA, where
+    (P, 3) arrays and reductions over their last axis cost several times more.)"""
+    start, d = _ray_line_axes(p, i, j, xp, dtype)
+    k0, k1 = _clip_axes(start, d, xp.asarray(p["step"], start[0].dtype), p["kmax"], volume_shape, xp)
     return start, d, k0, k1
 
 
 def pixel_ray_lines(p: dict, i, j, xp=np, dtype=None):
     """Start points (P, 3) and unit directions (P, 3) of the rays of pixels ``(i, j)``."""
+    start, d = _ray_line_axes(p, i, j, xp, dtype)
+    return xp.stack(start, axis=1), xp.stack(d, axis=1)
+
+
+def _ray_line_axes(p: dict, i, j, xp=np, dtype=None):
     dtype = dtype or xp.float64
     origin, u, v, w, eye = (xp.asarray(p[k], dtype) for k in ("origin", "u", "v", "w", "eye"))
-    start = origin + xp.asarray(i, dtype)[:, None] * u + xp.asarray(j, dtype)[:, None] * v
-    toward = start - eye
-    # an explicit sum of three squares: a reduction over the last axis is far slower in XLA
-    norm = xp.sqrt(toward[:, 0:1] ** 2 + toward[:, 1:2] ** 2 + toward[:, 2:3] ** 2)
+    fi, fj = xp.asarray(i, dtype), xp.asarray(j, dtype)
+    start = tuple(origin[a] + fi * u[a] + fj * v[a] for a in range(3))
+    toward = tuple(start[a] - eye[a] for a in range(3))
+    norm = xp.sqrt(toward[0] ** 2 + toward[1] ** 2 + toward[2] ** 2)
     persp = xp.asarray(p["persp"], dtype) > 0
-    d = xp.where(persp, toward / xp.where(norm > 0, norm, 1), w)
+    safe = xp.where(norm > 0, norm, 1)
+    d = tuple(xp.where(persp, toward[a] / safe, w[a]) for a in range(3))
     return start, d
 
 
 def clip_to_box(start, d, step, kmax, volume_shape, xp=np):
-    """First and last integer sample index of each ray inside ``[0, n-1]^3`` (see pixel_rays)."""
-    hi = xp.asarray([s - 1 for s in volume_shape], start.dtype)
-    kmaxf = xp.asarray(kmax, start.dtype)
-    span = d * (step * kmaxf)  # extent of the whole ray per axis
-    parallel = xp.abs(span) < PARALLEL_EPS
-    safe = xp.where(parallel, 1.0, span)
-    ta = (0 - start) / safe
-    tb = (hi - start) / safe
-    lo_t = xp.where(parallel, -xp.inf, xp.minimum(ta, tb))
-    hi_t = xp.where(parallel, xp.inf, xp.maximum(ta, tb))
-    outside = parallel & ((start < 0) | (start > hi))
-    t0 = xp.maximum(xp.max(lo_t, axis=1), 0.0)
-    t1 = xp.minimum(xp.min(hi_t, axis=1), 1.0)
+    """First and last integer sample index of each ray inside ``[0, n-1]^3`` (see pixel_rays).
+
+    ``start``, ``d``: (P, 3) arrays."""
+    return _clip_axes(tuple(start[:, a] for a in range(3)), tuple(d[:, a] for a in range(3)), step, kmax,
+                      volume_shape, xp)
+
+
+def _clip_axes(start, d, step, kmax, volume_shape, xp=np):
+    """:func:`clip_to_box` on per-axis arrays (3-tuples of (P,) arrays)."""
+    dt = start[0].dtype
+    kmaxf = xp.asarray(kmax, dt)
+    t0, t1, drop = xp.asarray(0.0, dt), xp.asarray(1.0, dt), False
+    for a in range(3):
+        hi = xp.asarray(volume_shape[a] - 1, dt)
+        span = d[a] * (step * kmaxf)  # extent of the whole ray along the axis
+        parallel = xp.abs(span) < PARALLEL_EPS
+        safe = xp.where(parallel, 1.0, span)
+        ta = (0 - start[a]) / safe
+        tb = (hi - start[a]) / safe
+        t0 = xp.maximum(t0, xp.where(parallel, -xp.inf, xp.minimum(ta, tb)))
+        t1 = xp.minimum(t1, xp.where(parallel, xp.inf, xp.maximum(ta, tb)))
+        drop = drop | (parallel & ((start[a] < 0) | (start[a] > hi)))
     k0 = xp.ceil(kmaxf * t0).astype(xp.int32)
     k1 = xp.floor(kmaxf * t1).astype(xp.int32)
-    drop = xp.any(outside, axis=1) | (t0 > t1)
-    k1 = xp.where(drop, -1, k1)
-    k0 = xp.where(drop, 0, k0)
-    return k0, k1
+    drop = drop | (t0 > t1)
+    return xp.where(drop, 0, k0), xp.where(drop, -1, k1)

@@ -273,15 +273,31 @@ def _scene_arrays(scene: Scene, devs) -> kernels.SceneArrays:
     return cache[key]
 
 
-def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
-    """Dispatch the frame's kernel call (asynchronous) and return its device outputs.
+def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None):
+    """Dispatch the frame's kernel call (asynchronous): ``(device outputs, cfg)``.
 
-    With D devices (:func:`devices_for`) one program runs on all of them: device ``d`` traces
-    the tiles ``t % D == d`` (interleaved, so the load balances) with a pool of ``slots / D``
-    rays, and the devices sum their disjoint rows at the end.
+    With D devices (:func:`devices_for`) one program runs on all of them: device ``d`` sets
+    up and traces the tiles ``t % D == d`` (interleaved, so the load balances) with a pool of
+    ``slots / D`` rays; its per-pixel outputs stay in its own layout
+    (:func:`volren.kernels.to_image` puts them in image order).
     """
     k = kernel_inputs(scene, camera, options, pixel_mask)
-    return kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg)
+    return kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg), k.cfg
+
+
+class ImageRows:
+    """Per-pixel kernel rows still on the device, put in image order when first read
+    (``np.asarray``): a frame's per-pixel counters, which most callers never read."""
+
+    def __init__(self, rows, cfg: kernels.Config):
+        self._rows, self._cfg, self._host = rows, cfg, None
+        self.shape = (cfg.height, cfg.width) + tuple(rows.shape[1:])
+        self.dtype = rows.dtype
+
+    def __array__(self, dtype=None, copy=None):
+        if self._host is None:
+            self._host = kernels.to_image(jax.device_get(self._rows), self._cfg)
+        return self._host if dtype is None else self._host.astype(dtype)
 
 
 def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
@@ -292,9 +308,11 @@ def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mas
     ``tile_sums`` (tiles_y, tiles_x, 5) the counters and hits summed per tile, and the
     kernel's figures.
     """
-    out = jax.device_get(launch(scene, camera, options, pixel_mask))
-    return dict(rgba=np.asarray(out["rgba"]), counters=np.asarray(out["counters"]),
-                hit=np.asarray(out["hit"]), tile_sums=np.asarray(out["tile_sums"]),
+    dev, cfg = launch(scene, camera, options, pixel_mask)
+    out = jax.device_get(dev)
+    img = lambda k: kernels.to_image(out[k], cfg)  # noqa: E731
+    return dict(rgba=img("rgba"), counters=img("counters"), hit=img("hit"),
+                tile_sums=kernels.tiles_to_grid(out["tile_sums"], cfg),
                 traced_in_kernel=int(np.asarray(out["traced"]).sum()),
                 tiles_seen=int(np.asarray(out["tiles_seen"]).sum()),
                 block_overflow=bool(out["block_overflow"]), iterations=int(out["iterations"]),
@@ -318,14 +336,15 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     """Render one frame of a prepared scene, every pixel traced.  See :class:`Frame`."""
     options = options or RenderOptions()
     t0 = time.perf_counter()
-    dev = launch(scene, camera, options)
+    dev, cfg = launch(scene, camera, options)
     # only what the frame needs now crosses to the host; the per-pixel counters stay a
     # device array until someone reads them (a copy of 12 bytes per pixel saved)
     out = jax.device_get({k: dev[k] for k in ("rgba", "tile_sums", "traced", "tiles_seen", "block_overflow",
                                               "iterations")})
     seconds = time.perf_counter() - t0
-    shape = out["rgba"].shape[:2]
-    sums = np.asarray(out["tile_sums"]).astype(np.int64)
+    rgba = kernels.to_image(out["rgba"], cfg)
+    shape = rgba.shape[:2]
+    sums = kernels.tiles_to_grid(out["tile_sums"], cfg).astype(np.int64)
     cast = _per_tile(np.ones(shape, np.int64), int(options.tile))
     work = TileWork(tile=int(options.tile), image_shape=shape, rays_cast=cast, rays_traced=cast,
                     pixels_interpolated=np.zeros_like(cast), rays_hit=sums[..., 4],
@@ -336,8 +355,8 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
                  tiles_seen=int(np.count_nonzero(out["tiles_seen"])), block_overflow=bool(out["block_overflow"]),
                  kernel_iterations=int(out["iterations"]), slots=options.slots,
                  devices=len(devices_for(options)), seconds=seconds, image=list(shape))
-    return Frame(rgba=np.asarray(out["rgba"]), work=work, stats=stats, c_reference=scene.c_reference,
-                 counters=dev["counters"])
+    return Frame(rgba=rgba, work=work, stats=stats, c_reference=scene.c_reference,
+                 counters=ImageRows(dev["counters"], cfg))
 
 
 def render_sequence(scene: Scene, cameras, options: RenderOptions | None = None, progress: bool = False):

@@ -57,7 +57,7 @@ opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from functools import partial
+from functools import lru_cache, partial
 from functools import reduce as functools_reduce
 from typing import NamedTuple
 
@@ -67,7 +67,7 @@ import numpy as np
 from jax import lax
 from jax.sharding import Mesh, PartitionSpec as P
 
-from .camera import pixel_rays
+from .camera import pixel_ray_axes
 
 # A leap lands on ceil(exit - LEAP_EPS): a sample this close before the cube's exit face
 # is visited once more rather than risk skipping one just past it (float32 positions of
@@ -171,6 +171,20 @@ class Config:
     def channels(self) -> int:
         return 3 if self.coloured else 1
 
+    @property
+    def n_tiles(self) -> int:
+        return -(-self.height // self.tile) * -(-self.width // self.tile)
+
+    @property
+    def local_tiles(self) -> int:
+        """Tiles per device: device ``d`` holds tiles ``d, d + n_dev, ...`` (padded)."""
+        return -(-self.n_tiles // self.n_dev)
+
+    @property
+    def n_local(self) -> int:
+        """Pixels per device in its tile-major layout (:func:`local_layout`)."""
+        return self.local_tiles * self.tile * self.tile
+
 
 # -- geometry helpers ------------------------------------------------------------------------
 def tile_pixels(width: int, height: int, tile: int) -> np.ndarray:
@@ -185,6 +199,80 @@ def tile_pixels(width: int, height: int, tile: int) -> np.ndarray:
     rows, cols = np.broadcast_arrays(rows, cols)
     pix = np.where((rows < height) & (cols < width), rows * width + cols, width * height)
     return pix.reshape(ty * tx, tile * tile).astype(np.int32)
+
+
+@lru_cache(maxsize=32)
+def local_layout(width: int, height: int, tile: int, n_dev: int) -> np.ndarray:
+    """int32 (n_dev, n_local): the pixel index of each of a device's pixels.
+
+    Device ``d`` holds the tiles ``t = j * n_dev + d`` (``j = 0 ... local_tiles - 1``); its
+    pixel ``j * tile**2 + q`` is pixel ``q`` (scan-line order) of its ``j``-th tile.  Every
+    per-pixel array of a frame lives on its device in this layout, so each device sets up,
+    traces and reduces only its own tiles, and no rows cross between devices.  Pixels past
+    the image edge (and of tiles past the last) hold ``width * height``.
+    """
+    pix = tile_pixels(width, height, tile)  # (tiles, tile**2)
+    nt = -(-pix.shape[0] // n_dev)
+    pad = np.full((nt * n_dev - pix.shape[0], tile * tile), width * height, np.int32)
+    pix = np.concatenate([pix, pad]).reshape(nt, n_dev, tile * tile)
+    return np.ascontiguousarray(pix.transpose(1, 0, 2).reshape(n_dev, nt * tile * tile))
+
+
+@lru_cache(maxsize=32)
+def image_index(width: int, height: int, tile: int, n_dev: int) -> np.ndarray:
+    """int64 (height * width,): where each pixel sits in the devices' layouts concatenated
+    (``n_dev * n_local`` rows, :func:`local_layout`), to put a frame's rows in image order."""
+    flat = local_layout(width, height, tile, n_dev).reshape(-1)
+    inv = np.empty(width * height, np.int64)
+    ok = flat < width * height
+    inv[flat[ok]] = np.flatnonzero(ok)
+    return inv
+
+
+def to_image(rows, cfg: "Config") -> np.ndarray:
+    """Rows of the devices' layouts concatenated (``(n_dev * n_local, ...)``, as the kernels
+    return them) -> host array ``(height, width, ...)`` in image order."""
+    a = np.asarray(rows)
+    idx = image_index(cfg.width, cfg.height, cfg.tile, cfg.n_dev)
+    return a[idx].reshape((cfg.height, cfg.width) + a.shape[1:])
+
+
+def tiles_to_grid(rows, cfg: "Config") -> np.ndarray:
+    """Per-tile rows of the devices (``(n_dev * local_tiles, ...)``) -> ``(tiles_y, tiles_x, ...)``."""
+    a = np.asarray(rows)
+    t = np.arange(cfg.n_tiles)
+    a = a[(t % cfg.n_dev) * cfg.local_tiles + t // cfg.n_dev]
+    return a.reshape((-(-cfg.height // cfg.tile), -(-cfg.width // cfg.tile)) + a.shape[1:])
+
+
+def prefix_count(mask):
+    """Inclusive running count of a bool vector (int32, same length), by two small matrix
+    products on blocks of 64 (exact in float32 below 2**24; XLA:CPU's cumsum is a
+    reduce-window several times slower)."""
+    n = mask.shape[0]
+    b = 64
+    rows = -(-n // b)
+    f = jnp.pad(mask.astype(f32), (0, rows * b - n)).reshape(rows, b)
+    within = f @ jnp.triu(jnp.ones((b, b), f32))
+    totals = within[:, -1]
+    if rows > 1:
+        before = prefix_count_values(totals) - totals
+        within = within + before[:, None]
+    return within.reshape(-1)[:n].astype(jnp.int32)
+
+
+def prefix_count_values(x):
+    """Inclusive running sum of a float32 vector of small non-negative integers (exact below 2**24)."""
+    n = x.shape[0]
+    if n <= 64:
+        return jnp.tril(jnp.ones((n, n), f32)) @ x
+    b = 64
+    rows = -(-n // b)
+    f = jnp.pad(x, (0, rows * b - n)).reshape(rows, b)
+    within = f @ jnp.triu(jnp.ones((b, b), f32))
+    totals = within[:, -1]
+    within = within + (prefix_count_values(totals) - totals)[:, None]
+    return within.reshape(-1)[:n]
 
 
 # Trilinear corners (dz, dy, dx), in the order of _corner_offsets and _weights.
@@ -305,58 +393,85 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
 
 # -- per-frame set-up -------------------------------------------------------------------------
 class Rays(NamedTuple):
-    """Every pixel's ray, set up once per frame (npix = width * height, scan-line order)."""
+    """This device's pixels' rays, set up once per frame (NL = Config.n_local pixels in the
+    device's tile-major layout, :func:`local_layout`)."""
 
-    start: tuple  # 3 x float32 (npix,) ray start per axis (structure of arrays)
-    direc: tuple  # 3 x float32 (npix,) unit direction
-    k0: jax.Array  # int32 (npix,) first sample worth taking (box and blocks)
-    k1: jax.Array  # int32 (npix,) last one
-    hit: jax.Array  # bool (npix,) the ray meets the volume box
-    candidate: jax.Array  # bool (npix,) worth tracing: meets the box and an occupied block
-    pix_tile: jax.Array  # int32 (npix,) the pixel's tile
-    tiles_seen: jax.Array  # bool (tiles,) tiles that see an occupied block
+    start: tuple  # 3 x float32 (NL,) ray start per axis (structure of arrays)
+    direc: tuple  # 3 x float32 (NL,) unit direction
+    k0: jax.Array  # int32 (NL,) first sample worth taking (box and blocks)
+    k1: jax.Array  # int32 (NL,) last one
+    hit: jax.Array  # bool (NL,) the ray meets the volume box (False past the image edge)
+    candidate: jax.Array  # bool (NL,) worth tracing: meets the box and an occupied block
+    pixel: jax.Array  # int32 (NL,) the pixel's index in the image (npix past its edge)
+    pix_tile: jax.Array  # int32 (NL,) the pixel's tile (clamped to the last one past the end)
+    tiles_seen: jax.Array  # bool (tiles,) tiles that see an occupied block (every device: all)
     overflow: jax.Array  # bool () a block's projection was wider than Config.footprint
 
 
-def frame_rays(scene: SceneArrays, view: View, cfg: Config) -> Rays:
-    """Rays of every pixel, clipped to the box and (orthographic views) to the blocks."""
+def _device(part):
+    """This device's index among those sharing the frame (0 on one device)."""
+    return 0 if part is None else lax.axis_index("d")
+
+
+def frame_rays(scene: SceneArrays, view: View, cfg: Config, part=None) -> Rays:
+    """Rays of this device's pixels, clipped to the box and (orthographic views) to the blocks."""
     width, height, tile = cfg.width, cfg.height, cfg.tile
-    j, i = jnp.divmod(jnp.arange(cfg.npix, dtype=jnp.int32), width)
-    start, direc, k0, k1 = pixel_rays(view.cam._asdict(), i, j, cfg.vol_shape, jnp, f32)
+    layout = local_layout(width, height, tile, cfg.n_dev)
+    pixel = jnp.asarray(layout)[_device(part)]
+    inside = pixel < cfg.npix
+    j, i = jnp.divmod(pixel, width)
+    # always true at run time, unknown to the compiler: what fence needs
+    known = jnp.asarray(view.cam.kmax, jnp.int32) > jnp.iinfo(jnp.int32).min
+    # materialised once: XLA would otherwise recompute the whole clip (~180 operations a
+    # pixel, divisions included) inside each of its consumers below
+    start, direc, k0, k1 = fence(pixel_ray_axes(view.cam._asdict(), i, j, cfg.vol_shape, jnp, f32), known)
     host = jnp.asarray(view.host_clip, bool)
-    k0 = jnp.where(host, view.k_box[0], k0)
-    k1 = jnp.where(host, view.k_box[1], k1)
-    hit = k0 <= k1
-    pix_tile = (j // tile) * (-(-width // tile)) + i // tile
+    pix = jnp.minimum(pixel, cfg.npix - 1)
+    k0 = jnp.where(host, view.k_box[0][pix], k0)
+    k1 = jnp.where(host, view.k_box[1][pix], k1)
+    hit = inside & (k0 <= k1)
+    tiles_x = -(-width // tile)
+    pix_tile = jnp.minimum((j // tile) * tiles_x + i // tile, cfg.n_tiles - 1)
     kmin_t, kmax_t, overflow = _project_blocks(scene.blocks, cfg.block_size, view.cam, cfg.vol_shape,
                                                width, height, tile, cfg.footprint)
     use_blocks = jnp.asarray(view.skip_tiles, bool) & (jnp.asarray(view.cam.persp) == 0) & ~overflow
     sees = jnp.where(use_blocks, kmin_t <= kmax_t, True)
     k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
     k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    return Rays(start=tuple(start[:, ax] for ax in range(3)), direc=tuple(direc[:, ax] for ax in range(3)),
-                k0=k0, k1=k1, hit=hit, candidate=hit & sees[pix_tile] & (k0 <= k1), pix_tile=pix_tile,
+    k0, k1, hit = fence((k0, k1, hit), known)
+    return Rays(start=start, direc=direc, k0=k0, k1=k1, hit=hit,
+                candidate=hit & sees[pix_tile] & (k0 <= k1), pixel=pixel, pix_tile=pix_tile,
                 tiles_seen=sees, overflow=overflow)
 
 
 class Queue(NamedTuple):
-    """The rays to trace, in tile order: pixel indices, the first ``n`` valid."""
+    """The rays to trace, in tile order: local pixel indices, the first ``n`` valid."""
 
-    rays: jax.Array  # int32 (tiles * tile**2,)
+    rays: jax.Array  # int32 (n_local,)
     n: jax.Array  # int32 ()
 
 
-def make_queue(rays: Rays, view: View, cfg: Config, tile_mask, pixel_mask) -> Queue:
-    """Queue the candidate rays of ``tile_mask`` and ``pixel_mask`` (bool (npix,)), in tile order."""
-    npix = cfg.npix
-    order = jnp.asarray(tile_pixels(cfg.width, cfg.height, cfg.tile))[view.tile_order].reshape(-1)
+def compact(valid, values, fill):
+    """``values[valid]`` first, in order, then ``fill``: (same length,) and the count."""
+    rank = prefix_count(valid) - 1
+    n = valid.shape[0]
+    out = jnp.full(n, fill, values.dtype).at[jnp.where(valid, rank, n)].set(values, mode="drop")
+    return out, rank[-1] + 1
+
+
+def make_queue(rays: Rays, view: View, cfg: Config, tile_mask, pixel_mask, part=None) -> Queue:
+    """Queue this device's candidate rays of ``tile_mask`` (bool (tiles,)) and
+    ``pixel_mask`` (bool (n_local,), the device's layout), in the order of ``view.tile_order``."""
+    nd, nt, t2 = cfg.n_dev, cfg.local_tiles, cfg.tile * cfg.tile
+    order = jnp.asarray(view.tile_order, jnp.int32)
+    # this device's tiles in the frame's tile order, as local tile indices (nt: none)
+    mine, _ = compact(order % nd == _device(part), order // nd, nt)
+    local = (mine[:, None] * t2 + jnp.arange(t2, dtype=jnp.int32)[None, :]).reshape(-1)
     want = rays.candidate & tile_mask[rays.pix_tile] & pixel_mask
-    valid = (order < npix) & want[jnp.minimum(order, npix - 1)]
-    # compact, keeping tile order: a prefix sum and a scatter (cheaper than nonzero on CPU)
-    rank = lax.associative_scan(jnp.add, valid.astype(jnp.int32)) - 1
-    queue = jnp.zeros(order.shape[0], jnp.int32).at[jnp.where(valid, rank, order.shape[0])].set(
-        order, mode="drop")
-    return Queue(queue, rank[-1] + 1)
+    n_local = cfg.n_local
+    valid = (local < n_local) & want[jnp.minimum(local, n_local - 1)]
+    queue, n = compact(valid, local, 0)
+    return Queue(queue, n)
 
 
 class March(NamedTuple):
@@ -395,7 +510,7 @@ def march_constants(scene: SceneArrays, view: View) -> March:
 class Pool(NamedTuple):
     """Loop state: the pool's slots (S of them) and the frame's output rows."""
 
-    rid: jax.Array  # int32 (S,) pixel of the slot's ray; npix: the slot is free
+    rid: jax.Array  # int32 (S,) the slot's ray (local pixel index); n_local: the slot is free
     k: jax.Array  # int32 (S,) next sample index to examine
     k1: jax.Array  # int32 (S,) the ray's last sample index
     o: tuple  # 3 x float32 (S,) ray start
@@ -407,7 +522,7 @@ class Pool(NamedTuple):
     nk: jax.Array  # int32 (S,) descents ending in an empty node (leaps)
     qptr: jax.Array  # int32 () next queue entry
     iters: jax.Array  # int32 () loop iterations
-    out: jax.Array  # float32 (npix, 8) rows of finished rays (see retire)
+    out: jax.Array  # float32 (n_local, 8) rows of finished rays (see retire)
 
 
 def empty_pool(slots: int, channels: int, out) -> Pool:
@@ -422,7 +537,7 @@ def refill(pool: Pool, rays: Rays, queue: Queue) -> Pool:
     """Free slots take the next rays of the queue (in slot order), their state reset."""
     npix = pool.out.shape[0]
     free = pool.rid >= npix
-    rank = jnp.cumsum(free, dtype=jnp.int32) - 1
+    rank = prefix_count(free) - 1
     qi = pool.qptr + rank
     take = free & (qi < queue.n)
     new = queue.rays[jnp.minimum(qi, queue.rays.shape[0] - 1)]
@@ -643,13 +758,13 @@ def iteration(state, rays: Rays, queue: Queue, m: March, cfg: Config):
 
 
 def run_pool(rays: Rays, queue: Queue, m: March, cfg: Config, out, slots: int):
-    """March every ray of ``queue`` to its end; their rows land in ``out`` (float32 (npix, 8)).
+    """March every ray of ``queue`` to its end; their rows land in ``out`` (float32 (n_local, 8)).
 
     Returns ``(out, iterations)``.  Stage 1 runs the full pool until the queue is empty and
     at most ``slots / TAIL_SHRINK`` slots are live; then the live slots move into a pool
     that much smaller, which runs the longest rays to their end (tail iterations cost in
     proportion to the pool, not to the rays still live)."""
-    npix = cfg.npix
+    npix = out.shape[0]  # a slot's rid == this: free
     body = lambda st: iteration(st, rays, queue, m, cfg)  # noqa: E731
     small = pool_size(slots // TAIL_SHRINK) if slots > POOL_QUANTUM else slots
     live = lambda p: jnp.sum(p.rid < npix, dtype=jnp.int32)  # noqa: E731
@@ -678,69 +793,69 @@ def render_frame(scene: SceneArrays, view: View, pixel_mask, cfg: Config) -> dic
 
     With ``cfg.n_dev > 1`` the frame runs on the first ``n_dev`` devices at once
     (``shard_map``; inputs replicated, e.g. committed with a replicated ``NamedSharding``):
-    device ``d`` traces the tiles ``t % n_dev == d`` with its own pool of ``cfg.slots``;
-    the rows are summed at the end.
+    device ``d`` sets up, traces and sums the tiles ``t % n_dev == d`` with its own pool of
+    ``cfg.slots``, in its own layout (:func:`local_layout`); no rows cross devices.
 
-    Returns dict: ``rgba`` float32 (height, width, 4) premultiplied linear colour and
-    opacity (colour on the 0-1 scale), ``counters`` int32 (height, width, 4) per pixel
-    (samples, cells visited, cells skipped, stopped early), ``hit`` bool (height, width)
-    traced rays that meet the volume box, ``traced`` bool (height, width), ``tile_sums``
-    int32 (tiles_y, tiles_x, 5) the counters and hits per tile, ``iterations`` int32,
-    ``tiles_seen`` bool (tiles,), ``block_overflow`` bool.
+    Returns dict of per-pixel arrays in the devices' layouts concatenated (``n_dev *
+    n_local`` rows; :func:`to_image` puts them in image order): ``rgba`` float32 (., 4)
+    premultiplied linear colour and opacity (colour on the 0-1 scale), ``counters`` int32
+    (., 4) per pixel (samples, cells visited, cells skipped, stopped early), ``hit`` bool
+    traced rays that meet the volume box, ``traced`` bool; ``tile_sums`` int32
+    (n_dev * local_tiles, 5) the counters and hits per tile (:func:`tiles_to_grid`); and
+    ``iterations`` int32, ``tiles_seen`` bool (tiles,), ``block_overflow`` bool.
     """
-    return _on_devices(_frame, (scene, view, pixel_mask), cfg)
+    return _on_devices(_frame, (scene, view, pixel_mask), cfg, FRAME_LOCAL)
 
 
-def _on_devices(body, args, cfg: Config):
+# outputs of the kernels that are per-pixel (or per-tile) rows of each device's layout
+FRAME_LOCAL = ("rgba", "counters", "hit", "traced", "tile_sums")
+ADAPTIVE_LOCAL = ("out", "rgba", "traced", "level", "hit")
+
+
+def _on_devices(body, args, cfg: Config, local):
     """``body(*args, cfg, part)`` on one device, or on the first ``cfg.n_dev`` at once.
 
-    With several devices the body runs under ``shard_map`` with every input and output
-    replicated; ``part = n_dev`` tells it to trace its share of the tiles and sum rows.
+    With several devices the body runs under ``shard_map`` with every input replicated;
+    ``part = n_dev`` tells it to set up and trace its share of the tiles.  The outputs named
+    in ``local`` are the device's rows (concatenated over devices), the others replicated.
     """
     if cfg.n_dev == 1:
         return body(*args, cfg=cfg, part=None)
     mesh = Mesh(np.array(jax.devices()[:cfg.n_dev]), ("d",))
-    return jax.shard_map(partial(body, cfg=cfg, part=cfg.n_dev), mesh=mesh, in_specs=P(), out_specs=P(),
-                         check_vma=False)(*args)
-
-
-def _share(tile_mask, part):
-    """This device's tiles (every ``part``-th one), or all of ``tile_mask`` (part None)."""
-    if part is None:
-        return tile_mask
-    return tile_mask & (jnp.arange(tile_mask.shape[0]) % part == lax.axis_index("d"))
+    fn = partial(body, cfg=cfg, part=cfg.n_dev)
+    shapes = jax.eval_shape(lambda *a: jax.shard_map(fn, mesh=mesh, in_specs=P(), out_specs=P(),
+                                                     check_vma=False)(*a), *args)
+    specs = {k: jax.tree.map(lambda _: P("d") if k in local else P(), v) for k, v in shapes.items()}
+    return jax.shard_map(fn, mesh=mesh, in_specs=P(), out_specs=specs, check_vma=False)(*args)
 
 
 def _trace(rays, view, m, cfg, part, pixel_mask, out):
-    """Trace the rays of ``pixel_mask`` in this device's tiles; their rows land in ``out``.
-
-    Returns this device's ``(out, iterations)``: with several devices each holds only the
-    rows it traced (the devices' rows are disjoint; :func:`_gather_rows` sums them)."""
-    queue = make_queue(rays, view, cfg, _share(view.tile_mask, part), pixel_mask)
+    """Trace the rays of ``pixel_mask`` (this device's layout) in this device's tiles of
+    ``view.tile_mask``; their rows land in ``out``.  Returns ``(out, iterations)``."""
+    queue = make_queue(rays, view, cfg, view.tile_mask, pixel_mask, part)
     return run_pool(rays, queue, m, cfg, out, cfg.slots)
 
 
-def _gather_rows(a, part):
-    """The sum over devices of an array of disjoint per-device rows (identity on one device)."""
-    return a if part is None else lax.psum(a, "d")
+def _local_mask(mask, rays: Rays, cfg: Config):
+    """A bool (npix,) image-order mask in this device's layout (False past the image edge)."""
+    return mask[jnp.minimum(rays.pixel, cfg.npix - 1)] & (rays.pixel < cfg.npix)
 
 
 def _frame(scene, view, pixel_mask, *, cfg, part):
     """The body of :func:`render_frame` (``part``: devices sharing it, or None)."""
-    rays = frame_rays(scene, view, cfg)
+    rays = frame_rays(scene, view, cfg, part)
     m = march_constants(scene, view)
-    out, iters = _trace(rays, view, m, cfg, part, pixel_mask, jnp.zeros((cfg.npix, 8), f32))
-    out = _gather_rows(out, part)
+    mask = _local_mask(jnp.asarray(pixel_mask, bool), rays, cfg)
+    out, iters = _trace(rays, view, m, cfg, part, mask, jnp.zeros((cfg.n_local, 8), f32))
     iters = iters if part is None else lax.pmax(iters, "d")
     in_tiles = view.tile_mask[rays.pix_tile]
-    traced = rays.candidate & in_tiles & pixel_mask  # every wanted ray was traced
-    hit = rays.hit & pixel_mask & in_tiles
+    traced = rays.candidate & in_tiles & mask  # every wanted ray was traced
+    hit = rays.hit & mask & in_tiles
     counters = out[:, 4:8].astype(jnp.int32)
     per_tile = jnp.concatenate([counters, hit[:, None].astype(jnp.int32)], axis=1)
-    h, w = cfg.height, cfg.width
-    return dict(rgba=_rgba(out, view).reshape(h, w, 4), counters=counters.reshape(h, w, 4),
-                hit=hit.reshape(h, w), traced=traced.reshape(h, w),
-                tile_sums=tile_sums(per_tile.reshape(h, w, 5), cfg.tile),
+    t2 = cfg.tile * cfg.tile
+    return dict(rgba=_rgba(out, view), counters=counters, hit=hit, traced=traced,
+                tile_sums=per_tile.reshape(cfg.local_tiles, t2, 5).sum(axis=1),
                 iterations=iters, tiles_seen=rays.tiles_seen, block_overflow=rays.overflow)
 
 
@@ -778,26 +893,28 @@ def render_adaptive_frame(scene: SceneArrays, view: View, rule: AdaptiveRule, cf
     the host one level at a time and is its reference.
 
     With ``cfg.n_dev > 1`` device ``d`` traces the wanted pixels of tiles
-    ``t % n_dev == d``; after each level the devices sum the level's corner values (each
-    pixel was traced by one of them), so every device takes the same split decisions, and
-    their disjoint rows are summed once, at the end.
+    ``t % n_dev == d`` in its own layout (:func:`local_layout`); after each level the
+    devices sum the level's corner values (each pixel was traced by one of them), so every
+    device takes the same split decisions.
 
-    Returns dict: ``out`` float32 (npix, 8) rows of traced pixels (see :func:`retire`),
-    ``rgba``, ``traced`` bool (npix,), ``level`` int8 (npix,) the level that traced each
-    pixel (-1 none), ``hit`` bool (npix,), ``regions`` and ``splits``: per level, bool grids
-    of the regions examined and of those that split, ``iterations`` per level.
+    Returns dict: per pixel, in the devices' layouts concatenated (:func:`to_image`):
+    ``out`` float32 (., 8) rows of traced pixels (see :func:`retire`), ``rgba``, ``traced``
+    bool, ``level`` int8 the level that traced each pixel (-1 none), ``hit`` bool; and
+    ``regions`` and ``splits``: per level, bool grids of the regions examined and of those
+    that split, ``iterations`` per level.
     """
-    return _on_devices(_adaptive_levels, (scene, view, rule), cfg)
+    return _on_devices(_adaptive_levels, (scene, view, rule), cfg, ADAPTIVE_LOCAL)
 
 
 def _adaptive_levels(scene, view, rule, *, cfg, part):
     """The body of :func:`render_adaptive_frame` (``part``: devices sharing it, or None)."""
-    width, height, npix = cfg.width, cfg.height, cfg.npix
-    rays = frame_rays(scene, view, cfg)
+    width, height, n_local = cfg.width, cfg.height, cfg.n_local
+    rays = frame_rays(scene, view, cfg, part)
     m = march_constants(scene, view)
-    out = jnp.zeros((npix, 8), f32)
-    traced = jnp.zeros(npix, bool)
-    level_of = jnp.full(npix, -1, jnp.int8)
+    out = jnp.zeros((n_local, 8), f32)
+    traced = jnp.zeros(n_local, bool)
+    level_of = jnp.full(n_local, -1, jnp.int8)
+    py, px = jnp.divmod(rays.pixel, width)
     thr = jnp.asarray(rule.threshold, f32)
     ge = jnp.asarray(rule.ge, bool)
     round8 = jnp.asarray(rule.round8, bool)
@@ -810,7 +927,7 @@ def _adaptive_levels(scene, view, rule, *, cfg, part):
         pad = jnp.pad(regions, 1)
         corner = pad[:-1, :-1] | pad[:-1, 1:] | pad[1:, :-1] | pad[1:, 1:]
         mask = jnp.zeros((height, width), bool).at[::b, ::b].set(corner[:ry, :rx]).reshape(-1)
-        mask = mask & ~traced
+        mask = _local_mask(mask, rays, cfg) & ~traced
         out, it = _trace(rays, view, m, cfg, part, mask, out)  # this device's rows only
         it = it if part is None else lax.pmax(it, "d")
         traced = traced | mask
@@ -821,7 +938,9 @@ def _adaptive_levels(scene, view, rule, *, cfg, part):
             split_list.append(jnp.zeros_like(regions))
             break
         # (ry, rx, 3): corner values, 0-255, of every device (each pixel was traced by one)
-        v = _gather_rows(out[:, :3].reshape(height, width, 3)[::b, ::b], part)
+        at = jnp.where((rays.pixel < cfg.npix) & (py % b == 0) & (px % b == 0), (py // b) * rx + px // b, ry * rx)
+        v = jnp.zeros((ry * rx, 3), f32).at[at].set(out[:, :3], mode="drop").reshape(ry, rx, 3)
+        v = v if part is None else lax.psum(v, "d")
         v = jnp.where(round8, jnp.floor(v + 0.5), v)
         # corners past the image edge are left out: pad with +-inf for the max and the min
         lo_pad = jnp.pad(v, ((0, 1), (0, 1), (0, 0)), constant_values=jnp.inf)
@@ -836,6 +955,5 @@ def _adaptive_levels(scene, view, rule, *, cfg, part):
         level += 1
         nry, nrx = _region_grid(height, width, b)
         regions = jnp.repeat(jnp.repeat(split, 2, axis=0), 2, axis=1)[:nry, :nrx]
-    out = _gather_rows(out, part)
     return dict(out=out, rgba=_rgba(out, view), traced=traced, level=level_of, hit=rays.hit,
                 regions=tuple(region_list), splits=tuple(split_list), iterations=jnp.stack(iters))
