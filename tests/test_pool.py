@@ -98,8 +98,8 @@ def test_refill_takes_the_queue_in_slot_order():
     ar = jnp.arange(NPIX)
     rays = K.Rays(start=(f(ar), f(ar + 100), f(ar + 200)), direc=(f(ar * 0 + 1), f(ar * 0), f(ar * 0)),
                   k0=jnp.asarray(ar, jnp.int32), k1=jnp.asarray(ar + 5, jnp.int32), hit=ar >= 0,
-                  candidate=ar >= 0, pix_tile=jnp.zeros(NPIX, jnp.int32), tiles_seen=jnp.ones(1, bool),
-                  overflow=jnp.bool_(False))
+                  candidate=ar >= 0, pixel=jnp.asarray(ar, jnp.int32), pix_tile=jnp.zeros(NPIX, jnp.int32),
+                  tiles_seen=jnp.ones(1, bool), overflow=jnp.bool_(False))
     queue = K.Queue(rays=jnp.asarray([6, 2, 9, 0, 0, 0, 0, 0, 0, 0], jnp.int32), n=jnp.int32(3))
     pool = _pool([NPIX, 5, NPIX], [0, 7, 0], [0, 9, 0])._replace(a=f([0.3, 0.4, 0.5]))
     out = K.refill(pool, rays, queue)

@@ -39,10 +39,11 @@ import numpy as np
 
 import jax
 
-from . import kernels
+from . import kernels, shading
 from .atomic import atomic_target
-from .frame import Frame, RenderOptions, kernel_inputs, make_tilework, trace_pixels
+from .frame import Frame, RenderOptions, _per_tile_count, kernel_inputs, make_tilework, trace_pixels
 from .scene import Scene
+from .tilework import TileWork
 from .errors import OptionsError, reading_record
 
 METRICS = ("maxdiff", "ciede2000")
@@ -177,7 +178,8 @@ def _odd_neighbours(a: np.ndarray, axis: int):
     return before, after
 
 
-def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = False) -> np.ndarray:
+def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = False,
+         inplace: bool = False) -> np.ndarray:
     """Recursive midpoint interpolation of untraced pixels (see the module docstring).
 
     ``values`` (h, w, C) float, meaningful where ``traced`` (h, w); returns a filled copy
@@ -191,7 +193,8 @@ def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = Fal
     (0, 1/2) and (1/2, 1/2).  Only untraced points are written.  (Strided views of the
     grid: every blend of a level is computed before any is written.)
     """
-    out = np.array(values, np.float64)
+    ok = inplace and isinstance(values, np.ndarray) and values.dtype == np.float64
+    out = values if ok else np.array(values, np.float64)
     known = np.array(traced, bool)
     b = wmax
     while b >= 2:
@@ -200,22 +203,32 @@ def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = Fal
         kg = known[::s, ::s]
         gy, gx = kg.shape
         blends = []
+        # (in-place arithmetic: the same operations, in the same order, as 0.5 * (x0 + x1)
+        # and 0.25 * (a00 + a01 + a10 + a11), without their temporaries)
         if gx > 1:  # midpoints of horizontal edges: even row, odd column
             x0, x1 = _odd_neighbours(g[0::2], 1)
-            blends.append(((slice(0, None, 2), slice(1, None, 2)), 0.5 * (x0 + x1)))
+            v = np.add(x0, x1)
+            v *= 0.5
+            blends.append(((slice(0, None, 2), slice(1, None, 2)), v))
         if gy > 1:  # midpoints of vertical edges: odd row, even column
             y0, y1 = _odd_neighbours(g[:, 0::2], 0)
-            blends.append(((slice(1, None, 2), slice(0, None, 2)), 0.5 * (y0 + y1)))
+            v = np.add(y0, y1)
+            v *= 0.5
+            blends.append(((slice(1, None, 2), slice(0, None, 2)), v))
         if gx > 1 and gy > 1:  # centres
             r0, r1 = _odd_neighbours(g, 0)
             a00, a01 = _odd_neighbours(r0, 1)
             a10, a11 = _odd_neighbours(r1, 1)
-            blends.append(((slice(1, None, 2), slice(1, None, 2)), 0.25 * (a00 + a01 + a10 + a11)))
+            v = np.add(a00, a01)
+            v += a10
+            v += a11
+            v *= 0.25
+            blends.append(((slice(1, None, 2), slice(1, None, 2)), v))
         for idx, v in blends:
             if truncate:  # C's (int) of a non-negative blend of integer values
-                v = np.floor(v + 1e-9)
-            todo = ~kg[idx]
-            g[idx] = np.where(todo[..., None], v, g[idx])
+                v += 1e-9
+                np.floor(v, out=v)
+            np.copyto(g[idx], v, where=~kg[idx][..., None])
             kg[idx] = True
         b = s
     return out
@@ -250,19 +263,29 @@ def _children(xy: np.ndarray, split: np.ndarray, first: int, b: int, w: int, h: 
 
 
 def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions,
-            level_seconds, kernel_iters, t0) -> Frame:
+            level_seconds, kernel_iters, t0, work=None) -> Frame:
     """Fill the untraced pixels, sum the work per tile and build the frame's record.
 
     ``rgba`` (npix, 4) float32 of traced pixels (0-1 colour), ``counters`` (npix, 4),
     ``hit``/``traced`` bool (npix,), ``level_of`` int8 (npix,), ``regions``: per level
-    ``(b, xy (R, 2), split (R,), parent (R,))``.
+    ``(b, xy (R, 2), split (R,), parent (R,))``; ``work``: the TileWork if the kernel
+    summed it already.
     """
     w, h, tile, wmax = camera.width, camera.height, int(options.tile), int(adaptive.wmax)
-    values = rgba.reshape(h, w, 4).astype(np.float64)
-    scale = 255.0 if scene.c_reference else 1.0
-    image = (fill(values * scale, traced.reshape(h, w), wmax, truncate=scene.c_reference) / scale)
-    work = make_tilework(tile, counters.reshape(h, w, 4), hit.reshape(h, w), traced.reshape(h, w),
-                         ~traced.reshape(h, w))
+    # a grey scene's three colour channels are equal: fill one of them and the opacity
+    chans = [0, 1, 2, 3] if scene.coloured else [0, 3]
+    values = rgba.reshape(h, w, 4)[..., chans].astype(np.float64)
+    if scene.c_reference:  # 8-bit values: the blends are truncated on the 0-255 scale
+        values *= 255.0
+        image = fill(values, traced.reshape(h, w), wmax, truncate=True, inplace=True)
+        image /= 255.0
+    else:
+        image = fill(values, traced.reshape(h, w), wmax, inplace=True)
+    if not scene.coloured:
+        image = image[..., [0, 0, 0, 1]]
+    if work is None:
+        work = make_tilework(tile, counters.reshape(h, w, 4), hit.reshape(h, w), traced.reshape(h, w),
+                             ~traced.reshape(h, w))
     region_xy = np.concatenate([r[1] for r in regions]).astype(np.int32)
     tiles_x = -(-w // tile)
     trace = AdaptiveTrace(
@@ -309,13 +332,19 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     # queue with less idle work per iteration (measured on the head: ~10% faster)
     cfg = dataclasses.replace(k.cfg, wmax=int(adaptive.wmax), slots=max(64, k.cfg.slots // ADAPTIVE_POOL))
     out = jax.device_get(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
-    for key in kernels.ADAPTIVE_LOCAL:  # the devices' layouts -> image order, flat
+    sums = kernels.tiles_to_grid(out.pop("tile_sums"), cfg).astype(np.int64)
+    for key in kernels.ADAPTIVE_LOCAL[:-1]:  # the devices' layouts -> image order, flat
         out[key] = kernels.to_image(out[key], cfg).reshape((cfg.npix,) + out[key].shape[1:])
     w, h = camera.width, camera.height
-    rows = np.asarray(out["out"])
     rgba = np.asarray(out["rgba"], np.float32)
     traced = np.asarray(out["traced"])
-    counters = rows[:, 4:8].astype(np.int32)
+    counters = out["counters"]
+    tile = int(options.tile)
+    cast = _per_tile_count(h, w, tile)
+    work = TileWork(tile=tile, image_shape=(h, w), rays_cast=cast, rays_traced=sums[..., 5],
+                    pixels_interpolated=cast - sums[..., 5], rays_hit=sums[..., 4], samples=sums[..., 0],
+                    cells_visited=sums[..., 1], cells_skipped=sums[..., 2], rays_early=sums[..., 3],
+                    shading_entries=shading.N_CODES)
     regions, first, b = [], 0, int(adaptive.wmax)
     parent_of = None
     for grid, split in zip(out["regions"], out["splits"]):
@@ -334,7 +363,7 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
         b //= 2
     iters = np.asarray(out["iterations"])
     return _finish(scene, camera, options, adaptive, rgba, counters, np.asarray(out["hit"]) & traced,
-                   traced, np.asarray(out["level"]), regions, [], iters.sum(), t0)
+                   traced, np.asarray(out["level"]), regions, [], iters.sum(), t0, work=work)
 
 
 def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None = None,

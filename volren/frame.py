@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import NamedTuple
 
 import jax
@@ -253,6 +254,16 @@ def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
     return p.reshape(ty, tile, tx, tile).sum(axis=(1, 3))
 
 
+@lru_cache(maxsize=16)
+def _tile_counts(h: int, w: int, tile: int) -> np.ndarray:
+    return _per_tile(np.ones((h, w), np.int64), tile)
+
+
+def _per_tile_count(h: int, w: int, tile: int) -> np.ndarray:
+    """(tiles_y, tiles_x) int64: pixels of each tile inside the image (a fresh copy)."""
+    return _tile_counts(h, w, tile).copy()
+
+
 def devices_for(options: RenderOptions) -> list:
     """The devices that share a frame (the default backend's, at most ``options.devices``)."""
     devs = jax.devices()
@@ -345,7 +356,7 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     rgba = kernels.to_image(out["rgba"], cfg)
     shape = rgba.shape[:2]
     sums = kernels.tiles_to_grid(out["tile_sums"], cfg).astype(np.int64)
-    cast = _per_tile(np.ones(shape, np.int64), int(options.tile))
+    cast = _per_tile_count(shape[0], shape[1], int(options.tile))
     work = TileWork(tile=int(options.tile), image_shape=shape, rays_cast=cast, rays_traced=cast,
                     pixels_interpolated=np.zeros_like(cast), rays_hit=sums[..., 4],
                     samples=sums[..., 0], cells_visited=sums[..., 1], cells_skipped=sums[..., 2],

@@ -234,14 +234,15 @@ def to_image(rows, cfg: "Config") -> np.ndarray:
     return them) -> host array ``(height, width, ...)`` in image order."""
     a = np.asarray(rows)
     idx = image_index(cfg.width, cfg.height, cfg.tile, cfg.n_dev)
-    return a[idx].reshape((cfg.height, cfg.width) + a.shape[1:])
+    # np.take: several times faster than fancy indexing on rows
+    return np.take(a, idx, axis=0).reshape((cfg.height, cfg.width) + a.shape[1:])
 
 
 def tiles_to_grid(rows, cfg: "Config") -> np.ndarray:
     """Per-tile rows of the devices (``(n_dev * local_tiles, ...)``) -> ``(tiles_y, tiles_x, ...)``."""
     a = np.asarray(rows)
     t = np.arange(cfg.n_tiles)
-    a = a[(t % cfg.n_dev) * cfg.local_tiles + t // cfg.n_dev]
+    a = np.take(a, (t % cfg.n_dev) * cfg.local_tiles + t // cfg.n_dev, axis=0)
     return a.reshape((-(-cfg.height // cfg.tile), -(-cfg.width // cfg.tile)) + a.shape[1:])
 
 
@@ -809,7 +810,7 @@ def render_frame(scene: SceneArrays, view: View, pixel_mask, cfg: Config) -> dic
 
 # outputs of the kernels that are per-pixel (or per-tile) rows of each device's layout
 FRAME_LOCAL = ("rgba", "counters", "hit", "traced", "tile_sums")
-ADAPTIVE_LOCAL = ("out", "rgba", "traced", "level", "hit")
+ADAPTIVE_LOCAL = ("counters", "rgba", "traced", "level", "hit", "tile_sums")
 
 
 def _on_devices(body, args, cfg: Config, local):
@@ -898,10 +899,12 @@ def render_adaptive_frame(scene: SceneArrays, view: View, rule: AdaptiveRule, cf
     device takes the same split decisions.
 
     Returns dict: per pixel, in the devices' layouts concatenated (:func:`to_image`):
-    ``out`` float32 (., 8) rows of traced pixels (see :func:`retire`), ``rgba``, ``traced``
-    bool, ``level`` int8 the level that traced each pixel (-1 none), ``hit`` bool; and
-    ``regions`` and ``splits``: per level, bool grids of the regions examined and of those
-    that split, ``iterations`` per level.
+    ``counters`` int32 (., 4) of traced pixels (as :func:`render_frame`'s), ``rgba``,
+    ``traced`` bool, ``level`` int8 the level that traced each pixel (-1 none), ``hit``
+    bool (the ray meets the box); per tile (:func:`tiles_to_grid`) ``tile_sums`` int32
+    (., 6): the counters, traced rays that hit, traced rays; and ``regions`` and
+    ``splits``: per level, bool grids of the regions examined and of those that split,
+    ``iterations`` per level.
     """
     return _on_devices(_adaptive_levels, (scene, view, rule), cfg, ADAPTIVE_LOCAL)
 
@@ -955,5 +958,10 @@ def _adaptive_levels(scene, view, rule, *, cfg, part):
         level += 1
         nry, nrx = _region_grid(height, width, b)
         regions = jnp.repeat(jnp.repeat(split, 2, axis=0), 2, axis=1)[:nry, :nrx]
-    return dict(out=out, rgba=_rgba(out, view), traced=traced, level=level_of, hit=rays.hit,
+    counters = out[:, 4:8].astype(jnp.int32)
+    per_tile = jnp.concatenate([counters, (rays.hit & traced)[:, None].astype(jnp.int32),
+                                traced[:, None].astype(jnp.int32)], axis=1)
+    t2 = cfg.tile * cfg.tile
+    return dict(counters=counters, rgba=_rgba(out, view), traced=traced, level=level_of, hit=rays.hit,
+                tile_sums=per_tile.reshape(cfg.local_tiles, t2, 6).sum(axis=1),
                 regions=tuple(region_list), splits=tuple(split_list), iterations=jnp.stack(iters))
