@@ -7,7 +7,15 @@ camera, shading table, thresholds, switches and tile choice of this frame: trace
 new view never recompiles) and :class:`Config` (frozen and hashable: image size, tile,
 pool, packet, volume shape ...: static, each new value compiles once).
 
-The loop.  The rays of the frame's tiles that can meet an occupied octree block (tiles
+Devices and layout.  With ``Config.n_dev`` devices (``shard_map``) device ``d`` owns the
+tiles ``d, d + n_dev, ...`` and every per-pixel array of the frame lives on it in a
+tile-major layout of its own (:func:`local_layout`: its ``j``-th tile's pixels in scan-line
+order at ``j * tile**2 ...``): each device sets up the rays of its own pixels only, traces
+them with its own pool and sums its own tiles' work, and no per-pixel rows cross devices
+(adaptive frames exchange only each level's corner values).  The host puts the rows in
+image order (:func:`to_image`, :func:`tiles_to_grid`).
+
+The loop.  The rays of the device's tiles that can meet an occupied octree block (tiles
 that see none are dropped before the kernel, and each ray starts and ends at the first
 and last sample that can meet one) form a queue in tile order.  A pool of
 ``Config.slots`` ray slots marches them in one ``lax.while_loop``; one iteration is
