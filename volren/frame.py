@@ -223,7 +223,8 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
                         skip_tiles=np.bool_(options.skip_tiles and not mip), round8=np.bool_(scene.c_reference),
                         tile_order=order, tile_mask=np.ones(n_tiles, bool),
                         # default mode: the box decided in float64 (the C reference: its own float32)
-                        k_box=np.zeros((2, camera.n_pixels), np.int32) if scene.c_reference else box_samples(camera),
+                        k_box=_unused_box(camera.n_pixels, tuple(devices_for(options))) if scene.c_reference
+                        else box_samples(camera),
                         host_clip=np.bool_(not scene.c_reference))
     mask = np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1)
     slots = options.slots
@@ -252,6 +253,17 @@ def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
     p = np.zeros((ty * tile, tx * tile), np.int64)
     p[:h, :w] = a
     return p.reshape(ty, tile, tx, tile).sum(axis=(1, 3))
+
+
+@lru_cache(maxsize=8)
+def _unused_box(n_pixels: int, devs: tuple):
+    """The C-reference mode's ``View.k_box`` (unused there: it clips in float32 as the C
+    code does): zeros kept on the devices, so a frame does not send 2 x n_pixels int32."""
+    zeros = np.zeros((2, n_pixels), np.int32)
+    if len(devs) == 1:
+        return jax.device_put(zeros, devs[0])
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    return jax.device_put(zeros, NamedSharding(Mesh(np.array(devs), ("d",)), PartitionSpec()))
 
 
 @lru_cache(maxsize=16)
