@@ -141,8 +141,9 @@ class Frame:
     :class:`volren.adaptive.AdaptiveTrace` of an adaptive frame (None otherwise).
     ``counters``: int32 (height, width, 4) the kernel's per-pixel counters of the traced
     rays (samples, cells visited, cells skipped, stopped early; 0 where not traced), what
-    :mod:`volren.accesses` checks its replay against; for :func:`render` a device array,
-    copied to the host only when read (``np.asarray(frame.counters)``).
+    :mod:`volren.accesses` checks its replay against; for :func:`render` an
+    :class:`ImageRows` (still on the devices, in their layouts: put in image order when
+    first read, ``np.asarray(frame.counters)``).
     """
 
     rgba: np.ndarray
@@ -150,7 +151,7 @@ class Frame:
     stats: dict
     c_reference: bool = False
     trace: object = None  # adaptive frames: the volren.adaptive.AdaptiveTrace record
-    counters: object = None  # numpy or jax array (see above)
+    counters: object = None  # numpy array or ImageRows (see above)
 
     def pixels8(self) -> np.ndarray:
         """uint8 (height, width): the C reference's output, round(c_ray) of the grey channel."""
