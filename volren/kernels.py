@@ -255,32 +255,21 @@ def tiles_to_grid(rows, cfg: "Config") -> np.ndarray:
 
 
 def prefix_count(mask):
-    """Inclusive running count of a bool vector (int32, same length), by two small matrix
+    """Inclusive running count of a bool vector (int32, same length), by small matrix
     products on blocks of 64 (exact in float32 below 2**24; XLA:CPU's cumsum is a
-    reduce-window several times slower)."""
-    n = mask.shape[0]
-    b = 64
-    rows = -(-n // b)
-    f = jnp.pad(mask.astype(f32), (0, rows * b - n)).reshape(rows, b)
-    within = f @ jnp.triu(jnp.ones((b, b), f32))
-    totals = within[:, -1]
-    if rows > 1:
-        before = prefix_count_values(totals) - totals
-        within = within + before[:, None]
-    return within.reshape(-1)[:n].astype(jnp.int32)
+    reduce-window, 3-4x slower on a pool's 2,048 slots)."""
+    return _running_sum(mask.astype(f32)).astype(jnp.int32)
 
 
-def prefix_count_values(x):
-    """Inclusive running sum of a float32 vector of small non-negative integers (exact below 2**24)."""
-    n = x.shape[0]
-    if n <= 64:
+def _running_sum(x):
+    """Inclusive running sum of a float32 vector of small non-negative integers."""
+    n, b = x.shape[0], 64
+    if n <= b:
         return jnp.tril(jnp.ones((n, n), f32)) @ x
-    b = 64
     rows = -(-n // b)
-    f = jnp.pad(x, (0, rows * b - n)).reshape(rows, b)
-    within = f @ jnp.triu(jnp.ones((b, b), f32))
+    within = jnp.pad(x, (0, rows * b - n)).reshape(rows, b) @ jnp.triu(jnp.ones((b, b), f32))
     totals = within[:, -1]
-    within = within + (prefix_count_values(totals) - totals)[:, None]
+    within = within + (_running_sum(totals) - totals)[:, None]
     return within.reshape(-1)[:n]
 
 
