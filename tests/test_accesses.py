@@ -51,7 +51,8 @@ def test_trace_structure(head2_cref):
     assert [nm for nm, w in zip(L.names, L.writable) if w] == ["shading", "image", "pixel_state", "queues"]
     top = head2_cref.octree.top
     n = np.diff(tr.offsets)
-    assert np.array_equal(n, tr.cells_visited + accesses.READS_PER_SAMPLE * tr.samples)
+    composited = tr.samples > 0
+    assert np.array_equal(n, tr.cells_visited + accesses.READS_PER_SAMPLE * tr.samples + composited)
     # every pixel once, its write into the image
     assert np.array_equal(np.sort(tr.pixel), np.arange(tr.rays))
     assert np.array_equal(tr.write, L.base_of("image") + tr.pixel)
@@ -62,6 +63,9 @@ def test_trace_structure(head2_cref):
     octree = reads[: top + 1]
     assert np.all((octree >= L.base_of("octree")) & (octree < L.base_of("shading")))
     s = reads[top + 1: top + 1 + 24].reshape(8, 3)
+    cue = reads[top + 1 + 24]  # then the depth-cueing factor of the sample's index
+    lo, hi = L.base_of("depth_cue"), L.base_of("depth_cue") + L.nbytes[L.names.index("depth_cue")]
+    assert lo <= cue < hi and (cue - lo) % accesses.DEPTH_CUE_BYTES == 0
     vox = s[:, 0] - L.base_of("opacity")
     offs = np.array([dz * mx * my + dy * mx + dx for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)])
     assert np.array_equal(vox - vox[0], offs)
@@ -91,3 +95,25 @@ def test_a_wrong_counter_is_reported(head2_cref):
     cam = orthographic(head2_cref.shape, 90, -36)
     with pytest.raises(RuntimeError, match="differs from the kernel's counters on 1 of"):
         accesses.trace_frame(head2_cref, cam, counters=c)
+
+
+def test_pixel_read_and_depth_cue_reads(head2_cref):
+    # Trace_Ray (the C program) multiplies each sample by depth_cueing[outz] and, when the
+    # ray has any opacity, composites over the pixel's old value before storing it
+    frame, tr = _frame_and_trace(head2_cref)
+    L = tr.layout
+    img = L.base_of("image")
+    cam = orthographic(head2_cref.shape, 90, -36)
+    assert L.nbytes[L.names.index("depth_cue")] == accesses.DEPTH_CUE_BYTES * (cam.kmax + 1)
+    lo = L.base_of("depth_cue")
+    hi = lo + L.nbytes[L.names.index("depth_cue")]
+    for r in np.flatnonzero(tr.samples > 0)[:50]:
+        reads = tr.reads(int(r)).astype(np.int64)
+        assert reads[-1] == img + tr.pixel[r]  # the last read: the ray's own pixel
+        assert np.count_nonzero((reads >= img) & (reads < img + L.nbytes[L.names.index("image")])) == 1
+        cues = reads[(reads >= lo) & (reads < hi)]
+        assert len(cues) == tr.samples[r]  # one per interpolated sample, in march order
+        assert np.all(np.diff(cues) > 0)
+    for r in np.flatnonzero(tr.samples == 0)[:50]:  # nothing composited: the pixel is not read
+        reads = tr.reads(int(r)).astype(np.int64)
+        assert not np.any((reads >= img) & (reads < img + L.nbytes[L.names.index("image")]))

@@ -23,6 +23,9 @@ octree      the binary opacity octree, 1 bit per node; level 0       no
             their byte offsets)
 shading     the shading table, 1 byte per entry, ``TABLE_SIZE``      every frame
             (2^13) entries, indexed by the normal code
+depth_cue   the depth-cueing factors, a 4-byte float per sample     no
+            index ``k`` (0 ... kmax): the C program's
+            ``depth_cueing`` table (view.c)
 image       the output image, 1 byte per pixel (3 for coloured       per ray
             scenes), flat ``y w + x``
 pixel_state the adaptive protocol's per-pixel states, 1 byte each    adaptive
@@ -35,10 +38,16 @@ node reads from the root down (``top - L + 1`` reads when it stops at an empty n
 level L, ``top + 1`` when it reaches an occupied level-0 cell: exactly the kernel's
 ``cells_visited``); then, if the position is interpolated, per trilinear corner (in the
 kernel's corner order) its opacity byte, its normal code (2 bytes: one read at the
-code's first byte) and the shading-table entry that code indexes: 24 reads.  When the
-ray ends, its pixel write.  Rays that the kernel does not trace (they miss the box or
-their tile sees no occupied block) have no reads, only their pixel write: the C program
-calls its ray tracer for every pixel and writes every pixel.
+code's first byte) and the shading-table entry that code indexes: 24 reads; then the
+depth-cueing factor of the sample's index ``k`` (the C program's ``Trace_Ray`` multiplies
+the sample's colour by ``depth_cueing[outz]``): 25 reads per interpolated sample
+(``READS_PER_SAMPLE``).  When the ray ends, if it interpolated any sample, a read of its
+pixel (``Trace_Ray`` composites the ray over the pixel's old value, ``*pixel_address``,
+before it stores the result), and then its pixel write (dashsim adds the write from
+``acc_write``).  Rays that the kernel does not trace (they miss the box or their tile sees
+no occupied block) and rays that interpolated nothing have no pixel read (the C program
+returns before compositing when the ray's opacity is 0); dashsim still charges every ray
+its pixel write (buffered: it never stalls).
 
 The replay (:func:`replay`) uses the kernel's float32 arithmetic as XLA compiles it on
 the CPU (``a * b + c`` contracted into one fused multiply-add: the ray starts, the sample
@@ -78,7 +87,9 @@ PAGE = 4096
 QUEUE_WORDS = 65  # 64 processors' queues and the count of queues still in use
 QUEUE_PAD = 64  # bytes per queue word: one line each, also with the SGI's 64-byte lines
 CORNERS = tuple((dz, dy, dx) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1))  # the kernel's order
-READS_PER_SAMPLE = 24
+READS_PER_SAMPLE = 25  # 8 corners x (opacity, normal code, shade) + the depth-cueing factor
+CORNER_READS = 24
+DEPTH_CUE_BYTES = 4  # a C float per entry
 KEYS = ("acc_addresses", "acc_offsets", "acc_pixel", "acc_write", "acc_samples", "acc_cells_visited",
         "acc_cells_skipped", "acc_layout_name", "acc_layout_base", "acc_layout_bytes",
         "acc_layout_writable", "acc_align", "acc_octree_levels", "acc_width", "acc_height")
@@ -105,8 +116,9 @@ class Layout:
         return int(self.base[-1] + self.nbytes[-1])
 
 
-def layout(scene, width: int, height: int, align: int = PAGE) -> Layout:
-    """The paper's arrays for ``scene`` and a ``width x height`` image (see module docstring)."""
+def layout(scene, width: int, height: int, align: int = PAGE, depth: int = 1) -> Layout:
+    """The paper's arrays for ``scene``, a ``width x height`` image and ``depth`` sample
+    indices per ray (kmax + 1: the depth-cueing table's entries); see the module docstring."""
     mx, my, mz = scene.shape
     nvox = mx * my * mz
     data_shape = scene.volume.shape if scene.volume is not None else (mx + 2, my + 2, mz + 2)
@@ -116,6 +128,7 @@ def layout(scene, width: int, height: int, align: int = PAGE) -> Layout:
     pix_bytes = 3 if scene.coloured else 1
     sizes = [("data", int(np.prod(data_shape)), False), ("opacity", nvox, False), ("normal", 2 * nvox, False),
              ("octree", int(sum(level_bytes)), False), ("shading", shading.TABLE_SIZE, True),
+             ("depth_cue", DEPTH_CUE_BYTES * max(1, int(depth)), False),
              ("image", pix_bytes * width * height, True), ("pixel_state", width * height, True),
              ("queues", QUEUE_WORDS * QUEUE_PAD, True)]
     base, at = [], 0
@@ -288,8 +301,8 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     sample count given in ``early_samples``; pass ``(flags, samples)``).  Returns a dict:
     per event (one per position a ray reached, in march order within each ray) ``ray``
     int32, ``cell`` int32 (E, 3) the corner cell (x, y, z), ``level`` int8 (the empty
-    cube's level, -1 occupied: a sample), and per ray ``samples``, ``cells_visited``,
-    ``cells_skipped`` int32 (R,).
+    cube's level, -1 occupied: a sample), ``k`` int32 (the sample index of the position),
+    and per ray ``samples``, ``cells_visited``, ``cells_skipped`` int32 (R,).
     """
     from .frame import C_CLAMP, RenderOptions
 
@@ -326,7 +339,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     ns = np.zeros(len(live), np.int64)
     nv = np.zeros(len(live), np.int64)
     nk = np.zeros(len(live), np.int64)
-    ev_ray, ev_cell, ev_lvl = [], [], []
+    ev_ray, ev_cell, ev_lvl, ev_k = [], [], [], []
     idx = np.arange(len(live))
     while len(idx):
         kf = k.astype(f32)
@@ -341,6 +354,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
         ev_ray.append(live[idx].astype(np.int32))
         ev_cell.append(np.stack(i0, axis=1).astype(np.int32))
         ev_lvl.append(lvl.astype(np.int8))
+        ev_k.append(k.astype(np.int32))
         if use_octree:
             nv[idx] += np.where(lvl >= 0, top - lvl + 1, top + 1)
         leap = lvl >= 0
@@ -373,6 +387,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     order = np.argsort(ray, kind="stable")  # per ray, in march (iteration) order
     cat = lambda a, shape: np.concatenate(a)[order] if a else np.zeros(shape, np.int32)  # noqa: E731
     return dict(pixels=pixels, ray=ray[order], cell=cat(ev_cell, (0, 3)), level=cat(ev_lvl, (0,)).astype(np.int8),
+                k=cat(ev_k, (0,)),
                 samples=out_ns, cells_visited=out_nv, cells_skipped=out_nk, top=top, octree=use_octree)
 
 
@@ -394,6 +409,8 @@ def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.n
     shapes = [np.array(lv.shape, np.int64) for lv in scene.octree.levels]
     oct_base = lay.base_of("octree") + lay.octree_levels
     opc, nrm, shd = lay.base_of("opacity"), lay.base_of("normal"), lay.base_of("shading")
+    dcue = lay.base_of("depth_cue")
+    kk = ev["k"].astype(np.int64)
     coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
     ev_start = np.concatenate([[0], np.cumsum(n_ev)]).astype(np.int64)
     cell = ev["cell"].astype(np.int64)
@@ -416,10 +433,20 @@ def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.n
         if vs.any():
             ev_s = e[vs]
             q = r[vs] - no[vs]
-            corner, which = q // 3, q % 3
+            cue = q == CORNER_READS  # the last read of a sample: its depth-cueing factor
+            corner, which = np.minimum(q, CORNER_READS - 1) // 3, q % 3
             vox = (cell[ev_s, 2] * my + cell[ev_s, 1]) * mx + cell[ev_s, 0] + coff[corner]
-            a[vs] = np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox]))
+            a[vs] = np.where(cue, dcue + DEPTH_CUE_BYTES * kk[ev_s],
+                             np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox])))
         out[ev_start[e0]:ev_start[e1]] = a
+    # Trace_Ray's compositing over the old pixel: a ray that interpolated a sample reads its
+    # pixel last (rays with none return before it)
+    comp = np.asarray(ev["samples"]) > 0
+    if comp.any():
+        bpp = 3 if scene.coloured else 1
+        pix = np.asarray(ev["pixels"], np.int64)[comp]
+        out = np.insert(out, offsets[1:][comp], (lay.base_of("image") + bpp * pix).astype(np.uint32))
+        offsets = offsets + np.concatenate([[0], np.cumsum(comp)]).astype(np.int64)
     return out, offsets
 
 
@@ -444,7 +471,7 @@ def trace_frame(scene, camera, options=None, pixel_mask=None, counters=None, che
         pixels = pixels[np.asarray(pixel_mask, bool).reshape(-1)[pixels]]
     c = counters[pixels]
     ev = replay(scene, camera, options, pixels, early=(c[:, 3] > 0, c[:, 0]))
-    lay = layout(scene, w, h)
+    lay = layout(scene, w, h, depth=options.camera_for(camera).kmax + 1)
     addr, offsets = _addresses(scene, lay, ev)
     bpp = 3 if scene.coloured else 1
     tr = AccessTrace(lay, addr, offsets, pixels.astype(np.int32),
