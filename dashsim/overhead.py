@@ -73,13 +73,14 @@ def fig7(frames, costs=None, P: int = 48, mode: str = "dash", scheme: str = "tas
 
     Returns ``{"kept": {...}, "flushed": {...}}``, each with per frame (F,) arrays:
     ``remote`` and ``within`` (L2 read misses per cluster, mean over the clusters in use),
-    ``remote_per_cluster`` (F, clusters), ``frame_ms``; and ``frame_ms_difference``
+    ``remote_per_cluster`` (F, clusters), ``frame_ms``, ``variation`` (Table 2's load
+    variation, :meth:`dashsim.results.FrameResult.load`); and ``frame_ms_difference``
     (flushed - kept) per frame.
     """
     out = {}
     for label, keep in (("kept", True), ("flushed", False)):
         model = DashMemory(mode, keep=keep)
-        rem, within, per, ms = [], [], [], []
+        rem, within, per, ms, var = [], [], [], [], []
         for w in frames:
             r = simulate(w, P, scheme, costs=costs, memory=model, record=False)
             st = r.memory
@@ -89,7 +90,8 @@ def fig7(frames, costs=None, P: int = 48, mode: str = "dash", scheme: str = "tas
             within.append(near.mean())
             per.append(far)
             ms.append(r.frame_ms)
+            var.append(r.load()["variation"])
         out[label] = dict(remote=np.array(rem), within=np.array(within), remote_per_cluster=np.array(per),
-                          frame_ms=np.array(ms))
+                          frame_ms=np.array(ms), variation=np.array(var))
     out["frame_ms_difference"] = out["flushed"]["frame_ms"] - out["kept"]["frame_ms"]
     return out

@@ -6,15 +6,20 @@ Layouts (pure functions of P and the tile grid; tiles are flat scan-line indices
     P blocks arranged as ``rows x cols`` with ``rows * cols == P``, the factor pair whose
     blocks are closest to square in tiles (48 -> 6 x 8 on a square grid; a prime P gives
     1 x P).  Ties go to fewer block rows.
+``block_grid_cref(P)``
+    The C reference's arrangement (SPLASH volrend, main.c): ``image_section[X]`` = the
+    largest factor f of P with 2 <= f < floor(sqrt(P)) (1 if none), ``image_section[Y]`` =
+    P / f; as ``(rows, cols) = (P / f, f)``: 48 -> 12 x 4, 4 -> 4 x 1 (strips), 64 -> 16 x 4.
 ``split(n, k)``
     Boundaries ``floor(i n / k)``, i = 0..k: k runs whose lengths differ by at most one,
     the longer ones spread evenly along the axis (e.g. 53 tiles in 8 block columns:
     6 7 6 7 7 6 7 7), never bunched at one end.  Block rows and block columns are
     split this way independently, so every block is a rectangle of tiles.  When there
     are more blocks than tiles along an axis some blocks are empty.
-``blocks(P, grid)``
+``blocks(P, grid, rule="square")``
     Per processor, its block's tiles in scan-line order; block ``b`` (blocks numbered in
-    scan-line order of blocks) belongs to processor ``b``.
+    scan-line order of blocks) belongs to processor ``b``.  ``rule="cref"``: the blocks of
+    ``block_grid_cref`` instead.
 ``interleaved(P, n)``
     Round robin: tile ``i`` (scan-line order) to processor ``i mod P``.
 
@@ -26,6 +31,9 @@ Schemes (selected by name, see ``SCHEMES``)
     taking one tile at a time from the front of the first queue that is not empty, until
     it has found every queue empty.  Queues only shrink, so a queue found empty is never
     visited again.
+``task-queue-cref``
+    The same with the C reference's block arrangement (``block_grid_cref``); the paper says
+    only "P contiguous rectangular blocks of comparable size".
 ``static-contiguous``
     The same blocks, no stealing.
 ``static-interleaved``
@@ -81,10 +89,24 @@ def block_grid(P: int, grid) -> tuple[int, int]:
     return best[1]
 
 
-def blocks(P: int, grid) -> list[list[int]]:
+def block_grid_cref(P: int) -> tuple[int, int]:
+    """(block rows, block cols) as the C reference divides the image (see the module doc)."""
+    P = check_processors(P)
+    sq = int(P ** 0.5)
+    while (sq + 1) * (sq + 1) <= P:  # floor(sqrt(P)) exactly
+        sq += 1
+    while sq * sq > P:
+        sq -= 1
+    f = max([1] + [i for i in range(2, sq) if P % i == 0])
+    return P // f, f
+
+
+def blocks(P: int, grid, rule: str = "square") -> list[list[int]]:
     """Per processor, its contiguous block's flat tile indices in scan-line order."""
     ty, tx = grid
-    rows, cols = block_grid(P, grid)
+    if rule not in ("square", "cref"):
+        raise OptionsError(f"block rule {rule!r}: choose 'square' or 'cref'")
+    rows, cols = block_grid(P, grid) if rule == "square" else block_grid_cref(P)
     ry, rx = split(ty, rows), split(tx, cols)
     out = []
     for br in range(rows):
@@ -206,10 +228,11 @@ class _Queued(Scheme):
 
 class TaskQueue(_Queued):
     name = "task-queue"
+    rule = "square"
 
     def setup(self, ctx, grid):
         m = ctx.machine
-        self._make_queues(ctx, blocks(m.P, grid), [m.cluster_of(q) for q in range(m.P)])
+        self._make_queues(ctx, blocks(m.P, grid, self.rule), [m.cluster_of(q) for q in range(m.P)])
 
     def trace(self, ctx, proc):
         p = proc.id
@@ -225,6 +248,13 @@ class TaskQueue(_Queued):
             victim = (victim + 1) % P
             if victim == p:
                 return
+
+
+class TaskQueueCref(TaskQueue):
+    """Task queues over the C reference's blocks (``block_grid_cref``)."""
+
+    name = "task-queue-cref"
+    rule = "cref"
 
 
 class CentralQueue(_Queued):
@@ -245,7 +275,7 @@ class CentralQueue(_Queued):
             yield from ctx.run_tile(proc, t)
 
 
-SCHEMES = {s.name: s for s in (TaskQueue, StaticContiguous, StaticInterleaved, CentralQueue)}
+SCHEMES = {s.name: s for s in (TaskQueue, TaskQueueCref, StaticContiguous, StaticInterleaved, CentralQueue)}
 ALIASES = {"task": "task-queue", "tq": "task-queue", "contiguous": "static-contiguous",
            "interleaved": "static-interleaved", "central": "central-queue",
            "dynamic": "central-queue"}

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dashsim import block_grid, blocks, get_scheme, interleaved, split
-from dashsim.partition import SCHEMES
+from dashsim.partition import SCHEMES, block_grid_cref
 
 
 @pytest.mark.parametrize("P, expect", [(1, (1, 1)), (2, (1, 2)), (4, (2, 2)), (6, (2, 3)),
@@ -71,8 +71,33 @@ def test_interleaved_round_robin():
 
 
 def test_scheme_names_and_aliases():
-    assert set(SCHEMES) == {"task-queue", "static-contiguous", "static-interleaved", "central-queue"}
+    assert set(SCHEMES) == {"task-queue", "task-queue-cref", "static-contiguous", "static-interleaved",
+                            "central-queue"}
     assert get_scheme("task").name == "task-queue"
     assert get_scheme("dynamic").name == "central-queue"
     with pytest.raises(ValueError, match="unknown scheme"):
         get_scheme("round-robin-ish")
+
+
+@pytest.mark.parametrize("P, expect", [(1, (1, 1)), (2, (2, 1)), (4, (4, 1)), (7, (7, 1)), (12, (6, 2)),
+                                       (16, (8, 2)), (32, (8, 4)), (48, (12, 4)), (64, (16, 4))])
+def test_block_grid_of_the_c_reference(P, expect):
+    # main.c: image_section[X] = the largest factor of P in 2 .. floor(sqrt(P)) - 1, else 1
+    assert block_grid_cref(P) == expect
+
+
+def test_task_queue_cref_starts_from_the_c_reference_blocks():
+    import dashsim
+    from dashsim.work import synthetic_head
+
+    bl = blocks(48, (53, 53), rule="cref")
+    assert len(bl) == 48 and sorted(t for b in bl for t in b) == list(range(53 * 53))
+    ys, xs = np.divmod(np.array(bl[0]), 53)
+    assert (ys.max() + 1, xs.max() + 1) == (4, 13)  # 53 rows in 12 block rows, 53 columns in 4
+    with pytest.raises(ValueError, match="block rule"):
+        blocks(4, (5, 5), rule="diagonal")
+    w = synthetic_head()
+    r = dashsim.simulate(w, 48, "task-queue-cref")
+    r.check()
+    assert np.array_equal(r.initial_owner.ravel()[bl[5]], np.full(len(bl[5]), 5))
+    assert not np.array_equal(r.initial_owner, dashsim.simulate(w, 48, "task-queue").initial_owner)

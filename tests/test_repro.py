@@ -165,3 +165,45 @@ def test_pareto_sweep_points(quick_records):
     assert pts["adaptive 0 / w 4"].rays == d.rays
     assert pts["adaptive 16 / w 4"].rays < d.rays
     assert any(p.front for p in pts.values()) and len(pts) == len(pareto.configurations(st))
+
+
+def test_report_has_the_end_game_and_rotation_rows(quick_report):
+    rows = json.loads((quick_report / "report.json").read_text())
+    for mode in ("nonadaptive", "adaptive"):
+        cref = [r for r in rows if r["table"] == "2" and r["mode"] == mode and r["scheme"] == "task-queue-cref:8"
+                and r["quantity"] == "variation"]
+        last = [r for r in rows if r["table"] == "2" and r["mode"] == mode and r["variant"] == "last tile, mean"]
+        longest = [r for r in rows if r["table"] == "2" and r["mode"] == mode and r["variant"] == "longest tile"]
+        assert len(cref) == 1 and 0 <= cref[0]["ours"] < 1
+        assert len(last) == 1 and 0 < last[0]["ours"] <= longest[0]["ours"]
+        lo = [r for r in rows if r["table"] == "fig7" and r["mode"] == mode and r["variant"] == "min over the rotation"]
+        hi = [r for r in rows if r["table"] == "fig7" and r["mode"] == mode and r["variant"] == "max over the rotation"]
+        assert lo and hi and all(a["ours"] <= b["ours"] for a, b in zip(lo, hi))
+        n = [r for r in rows if r["table"] == "3" and r["mode"] == mode and r["quantity"] == "samples"]
+        assert len(n) == 1 and n[0]["P"] == 1 and n[0]["ours"] > 0
+
+
+def test_last_tile_is_each_processors_final_tile():
+    import dashsim
+    import numpy as np
+    from dashsim.work import synthetic_head
+    from volren.repro.tables import last_tile_ms
+
+    r = dashsim.simulate(synthetic_head(size=96), 4, "task-queue")
+    own, end, dur = r.owner.ravel(), r.tile_end.ravel(), (r.tile_end - r.tile_start).ravel()
+    expect = np.mean([dur[np.flatnonzero(own == p)[np.argmax(end[own == p])]] for p in range(4)])
+    assert last_tile_ms(r) == pytest.approx(r.machine.ms(expect))
+
+
+def test_memory_note_relates_the_stall_to_the_samples():
+    from volren.repro import notes
+    from volren.repro.rows import row
+    from volren.repro.setting import setting
+
+    rows = [row("3", "head", "nonadaptive", "sgi-4d320", "memory_overhead", 1, 0.05, 0.20),
+            row("3", "head", "nonadaptive", "sgi-4d320", "time_ms", 1, 28000.0),
+            row("3", "head", "nonadaptive", "sgi-4d320", "samples", 1, 700_000, 618_428)]
+    text = notes._memory_why(rows, setting(quick=False))
+    # 0.20 x 28 s x 33 MHz / 618,428 samples = 299 cycles; 0.05 x ... / 700,000 = 66
+    assert "is 299 stall cycles per interpolated sample" in text and "is 66 (700,000)" in text
+    assert "would need 10.3 of every sample's 25 data reads" in text

@@ -117,17 +117,27 @@ def table2(rows, st) -> str:
              "the final barrier wait).  ")
     for mode in ("nonadaptive", "adaptive"):
         lt = _get(rows, mode=mode, scheme="task-queue:8", variant="longest tile")
+        last = _get(rows, mode=mode, scheme="task-queue:8", variant="last tile, mean")
         ft = _get(rows, mode=mode, scheme="task-queue:8", quantity="time_ms", variant=None)
         tq = _get(rows, mode=mode, scheme="task-queue:8", quantity="variation")
-        if lt and ft and tq and tq["ours"] >= 0.04:
-            text += (f"Why task queues vary more than 4% here ({mode}): the longest 8 x 8 tile takes "
-                     f"{lt['ours']:.0f} ms, {lt['ours'] / ft['ours']:.0%} of the {ft['ours']:.0f} ms frame, and "
-                     f"a processor that starts one near the end finishes that much after the others; "
-                     f"the spread of tile costs comes from the data and the cost model (rays through "
-                     f"the head's semi-transparent tissue take tens of samples before they terminate), "
-                     f"not from the scheme.  ")
-    text += ("The ordering of the schemes is the paper's: task queues vary least, static "
-             "interleaving several times more, contiguous blocks most.  The paper's absolute times "
+        cq = _get(rows, mode=mode, scheme="central-queue:8", quantity="variation")
+        cr = _get(rows, mode=mode, scheme="task-queue-cref:8", quantity="variation")
+        if lt and last and ft and tq and tq["ours"] >= 0.04:
+            text += (f"Why task queues vary more than 4% here ({mode}): when the queues run dry the "
+                     f"processors are all stealing the remaining tiles of the last unfinished blocks, "
+                     f"and the last tile each processor takes lasts {last['ours']:.0f} ms "
+                     f"on average ({last['ours'] / ft['ours']:.0%} of the {ft['ours']:.0f} ms frame; the "
+                     f"longest 8 x 8 tile takes {lt['ours']:.0f} ms), so they finish about that far apart.  ")
+            if cq:
+                text += (f"With the same tile costs a central queue, which hands out the whole image in "
+                         f"scan-line order, varies {_pct(cq['ours'])}: the spread is the task queues' end "
+                         f"game on this data, whose costly tiles are clustered, not a defect of the tile "
+                         f"costs alone.  ")
+            if cr:
+                text += (f"With the C reference's arrangement of the blocks (SPLASH volrend's main.c: "
+                         f"12 x 4 at 48 processors, task-queue-cref) the variation is {_pct(cr['ours'])}.  ")
+    text += ("The ordering of the schemes the paper compares is the paper's: task queues vary less "
+             "than static interleaving, contiguous blocks most.  The paper's absolute times "
              "are its own; ours come from the fitted cost model, so the ratio column of the time rows "
              "mostly carries the Table 1 difference.\n")
     return text + "\n"
@@ -149,15 +159,50 @@ def table3(rows, st) -> str:
     if nc and nct:
         text += (f"Caches off: {nct['ours']:.0f} ms, speedup {nc['ours']:.1f} against a cacheless "
                  f"uniprocessor (paper {nct['paper']:.0f} ms, {nc['paper']:.0f}).\n\n")
-    text += ("Why the memory shares are smaller than the paper's: the model charges only the reads "
-             "the renderer's data structures need (voxels, normals, octree, shading table, image, "
-             "queues: the access trace), each at its level's latency, with writes buffered; the "
-             "real program also misses on its stack, code and the other non-voxel data the paper "
-             "found dominate the instruction count (320 instructions a sample, 16 voxel reads), "
-             "and DASH had TLB misses and bus contention the model leaves out.  The increase over "
-             "one processor (more misses with 48 small caches, remote homes) is of the paper's "
-             "size; the shares are smaller because the base they start from is.\n")
+    text += _memory_why(rows, st)
     return text + "\n"
+
+
+def _memory_why(rows, st) -> str:
+    """Why the memory shares are smaller than the paper's, from the uniprocessor rows."""
+    from dashsim.machine import Machine
+    from volren.accesses import READS_PER_SAMPLE
+
+    sgi = Machine.sgi_4d320()
+    mem_read = sgi.local - sgi.l1_hit  # a read served from the SGI's memory stalls this long
+    text = ("Why the memory shares are smaller than the paper's: the model charges the reads the C "
+            "program makes of its data (per interpolated sample 8 opacities, 8 normal codes, the 8 "
+            "shades they index and the depth-cueing factor; the octree nodes; per ray its pixel; the "
+            "image, pixel states and shading table), each at its level's latency, with writes "
+            "buffered.  ")
+    for mode in ("nonadaptive", "adaptive"):
+        m1 = _get(rows, mode=mode, P=1, quantity="memory_overhead")
+        t1 = _get(rows, mode=mode, P=1, quantity="time_ms")
+        n = _get(rows, mode=mode, P=1, quantity="samples")
+        if not (m1 and t1 and n and m1["paper"] and n["paper"]) or st.quick:
+            continue
+        cyc = 1e-3 * sgi.clock_hz
+        ours = m1["ours"] * t1["ours"] * cyc / n["ours"]
+        paper = m1["paper"] * t1["ours"] * cyc / n["paper"]  # the uniprocessor time is the paper's (fitted)
+        text += (f"{mode.capitalize()}, one processor: the paper's {_pct(m1['paper'])} of its "
+                 f"{t1['ours'] / 1000:.1f} s is {paper:.0f} stall cycles per interpolated sample "
+                 f"({n['paper']:,.0f} samples), the model's {_pct(m1['ours'])} is {ours:.0f} "
+                 f"({n['ours']:,.0f}); a read served from the SGI's memory stalls {mem_read} cycles, so "
+                 f"the paper's figure would need {paper / mem_read:.1f} of every sample's "
+                 f"{READS_PER_SAMPLE} data reads to miss both caches, while consecutive samples of a ray "
+                 f"share half their corners and neighbouring rays the rest.  ")
+    text += ("The paper measured with MTOOL [7], which counts as memory overhead the time beyond its "
+             "instruction-count estimate, so its shares include stalls outside the data reads (stack "
+             "and other non-voxel data, which the paper found dominate the 320 instructions of a "
+             "sample, TLB misses, the write buffer, bus contention) that neither the paper nor the C "
+             "source quantifies, and the model leaves out.  The octree is not the cause either: "
+             "the trace reads the kernel's descent from the top level at every position, more nodes "
+             "than the C reference (levels 5 down to 2 per box and level 0 per sample position: "
+             "option.c's pyr_highest_level and pyr_lowest_level), so a C-exact octree would lower the "
+             "share.  The increase over one processor (more misses with 48 small caches, remote "
+             "homes) is of the paper's size; the shares are smaller because the base they start from "
+             "is.\n")
+    return text
 
 
 def fig7(rows, st) -> str:
@@ -166,10 +211,18 @@ def fig7(rows, st) -> str:
         d = _get(rows, dataset=r["dataset"], mode=r["mode"], quantity="time_ms")
         parts.append(f"{r['dataset']} {r['mode']}: kept caches cut remote misses by {_pct(r['ours'])}, "
                      f"flushed frames at most {d['ours']:.1f} ms slower")
-    return ("; ".join(parts) + ".  The paper: up to 50% fewer remote misses (headsmall, adaptive), "
+    var = []
+    for r in select(rows, quantity="variation", variant="min over the rotation"):
+        hi = _get(rows, dataset=r["dataset"], mode=r["mode"], quantity="variation", variant="max over the rotation")
+        var.append(f"{r['dataset']} {r['mode']} {_pct(r['ours'])} to {_pct(hi['ours'])}")
+    text = ("; ".join(parts) + ".  The paper: up to 50% fewer remote misses (headsmall, adaptive), "
             "within-cluster misses nearly unchanged, and at most 20 ms (head) / under 10 ms "
             "(headsmall) slower without interframe effects.  Frames after the first are "
-            "averaged: frame 0 starts cold either way.\n\n")
+            "averaged: frame 0 starts cold either way.")
+    if var:
+        text += ("  Task-queue load variation over the views of the rotation (caches kept; Table 2 "
+                 "is its first view): " + ", ".join(var) + ".")
+    return text + "\n\n"
 
 
 def projection(rows, st) -> str:

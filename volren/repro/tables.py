@@ -136,8 +136,8 @@ def table2(rec: Records, costs, P: int = 48, case: str = "head"):
     central queue, both modes.  The 4 x 4 rows simulate a 4 x 4 render, the rest the 8 x 8
     record (coarsened for larger tiles).  Results keep timelines (``record=True``)."""
     tiles = rec.setting.interleaved_tiles
-    schemes = ([TASK_QUEUE, "static-contiguous:8"] + [f"static-interleaved:{t}" for t in tiles]
-               + ["central-queue:8"])
+    schemes = ([TASK_QUEUE, "task-queue-cref:8", "static-contiguous:8"]
+               + [f"static-interleaved:{t}" for t in tiles] + ["central-queue:8"])
     rows, results = [], {}
     for mode in MODES:
         w8, w4 = rec.work(case, mode), rec.work(case, mode, tile=4)
@@ -159,8 +159,18 @@ def table2(rec: Records, costs, P: int = 48, case: str = "head"):
             if s == TASK_QUEUE:  # the granularity that bounds the end-of-frame imbalance
                 longest = r.machine.ms(int((r.tile_end - r.tile_start).max()))
                 rows.append(row("2", case, mode, s, "time_ms", P, longest, None, "longest tile"))
+                rows.append(row("2", case, mode, s, "time_ms", P, last_tile_ms(r), None, "last tile, mean"))
         results[mode] = res
     return rows, results
+
+
+def last_tile_ms(r) -> float:
+    """Mean over processors of the duration of the last tile each one traced (ms): how far
+    apart the processors' finishing times can be when the queues run dry."""
+    owner, end = r.owner.ravel(), r.tile_end.ravel()
+    dur = end - r.tile_start.ravel()
+    last = [int(dur[owner == p][np.argmax(end[owner == p])]) for p in range(r.P) if np.any(owner == p)]
+    return r.machine.ms(float(np.mean(last))) if last else 0.0
 
 
 # ----------------------------------------------------------------------------- Table 3
@@ -185,6 +195,9 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head"):
                 rows.append(row("3", case, mode, scheme, q, p_, t3[plat][k], ppl and ppl[k]))
             rows.append(row("3", case, mode, scheme, "time_ms", p_, t3[plat]["frame_ms"],
                             None if p_ == 1 else paper_row(case, mode).get("ms")))
+            if p_ == 1:  # the work the shares are of (the notes relate the stall to it)
+                rows.append(row("3", case, mode, scheme, "samples", p_, totals(w)["samples"],
+                                paper_row(case, mode).get("samples")))
     off = simulate(rec.work(case, "nonadaptive"), P, costs=costs, memory="no-cache")
     detail["no-cache"] = off
     nc = paper.NO_CACHE if case == "head" and P == 48 else {}
@@ -217,7 +230,12 @@ def fig7(rec: Records, costs, P: int = 48):
                      row("fig7", name, mode, TASK_QUEUE, "remote_misses", P, fl, None, "caches flushed"),
                      row("fig7", name, mode, TASK_QUEUE, "remote_miss_reduction", P, cut, pcut),
                      row("fig7", name, mode, TASK_QUEUE, "time_ms", P, float(g["frame_ms_difference"][later].max()),
-                         slow, "flushed - kept, max")]
+                         slow, "flushed - kept, max"),
+                     # the task-queue load variation over the views of the rotation (Table 2's view is frame 0)
+                     row("fig7", name, mode, TASK_QUEUE, "variation", P, float(g["kept"]["variation"].min()),
+                         None, "min over the rotation"),
+                     row("fig7", name, mode, TASK_QUEUE, "variation", P, float(g["kept"]["variation"].max()),
+                         None, "max over the rotation")]
             del frames
             rec.forget()  # a head sequence holds gigabytes of traces
     return rows, series
