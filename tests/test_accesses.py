@@ -52,18 +52,23 @@ def test_trace_structure(head2_cref):
     top = head2_cref.octree.top
     n = np.diff(tr.offsets)
     composited = tr.samples > 0
-    assert np.array_equal(n, tr.cells_visited + accesses.READS_PER_SAMPLE * tr.samples + composited)
+    octree_reads = n - accesses.READS_PER_SAMPLE * tr.samples - composited
+    assert np.all(octree_reads >= 0) and np.all(octree_reads[tr.samples > 0] >= 2)
+    # the C program's walk reads fewer nodes than the kernel's descents from the top
+    assert 0 < octree_reads.sum() < tr.cells_visited.sum()
     # every pixel once, its write into the image
     assert np.array_equal(np.sort(tr.pixel), np.arange(tr.rays))
     assert np.array_equal(tr.write, L.base_of("image") + tr.pixel)
-    # the first sample of a ray: the octree descent to level 0, then per corner its
-    # opacity, its normal code and the shade that code indexes
-    r = int(np.flatnonzero((tr.samples > 0) & (tr.cells_skipped == 0))[0])
+    # the first sample of a ray: its level-0 bit, then per corner its opacity, its normal
+    # code and the shade that code indexes, then its depth-cueing factor
+    r = int(np.flatnonzero(tr.samples > 0)[0])
     reads = tr.reads(r).astype(np.int64)
-    octree = reads[: top + 1]
+    first = int(np.flatnonzero((reads >= L.base_of("opacity")) & (reads < L.base_of("normal")))[0])
+    octree = reads[:first]
+    assert len(octree) >= 2
     assert np.all((octree >= L.base_of("octree")) & (octree < L.base_of("shading")))
-    s = reads[top + 1: top + 1 + 24].reshape(8, 3)
-    cue = reads[top + 1 + 24]  # then the depth-cueing factor of the sample's index
+    s = reads[first: first + 24].reshape(8, 3)
+    cue = reads[first + 24]
     lo, hi = L.base_of("depth_cue"), L.base_of("depth_cue") + L.nbytes[L.names.index("depth_cue")]
     assert lo <= cue < hi and (cue - lo) % accesses.DEPTH_CUE_BYTES == 0
     vox = s[:, 0] - L.base_of("opacity")
@@ -117,3 +122,73 @@ def test_pixel_read_and_depth_cue_reads(head2_cref):
     for r in np.flatnonzero(tr.samples == 0)[:50]:  # nothing composited: the pixel is not read
         reads = tr.reads(int(r)).astype(np.int64)
         assert not np.any((reads >= img) & (reads < img + L.nbytes[L.names.index("image")]))
+
+
+def _c_walk(cells, stop_after, bits, l_top, l_low):
+    """Trace_Ray's pyramid walk for one ray, written as the C program is (a reference for
+    the vectorised one): ``cells`` (K, 3) the ray's cell at each integer sample position;
+    returns the (level, cell) of each pyramid read and the positions interpolated."""
+    def node(c, lv):
+        return tuple(int(v) >> lv for v in c)
+
+    reads, samples = [], []
+    level, k, K = l_top, 0, len(cells)
+    while k < K:
+        reads.append((level, node(cells[k], level)))
+        occ = bits[level][node(cells[k], level)]
+        if occ and level > l_low:
+            level -= 1
+            continue
+        j = k
+        while j < K and node(cells[j], level) == node(cells[k], level):
+            if occ:
+                reads.append((0, node(cells[j], 0)))
+                if bits[0][node(cells[j], 0)]:
+                    samples.append(j)
+                    if len(samples) == stop_after:
+                        return reads, samples
+            j += 1
+        if j == K:
+            break
+        while level < l_top and node(cells[j], level + 1) != node(cells[j - 1], level + 1):
+            level += 1
+        k = j
+    return reads, samples
+
+
+def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
+    # every read of 300 rays (some stopped early) against the walk written as the C loop
+    from dataclasses import replace
+
+    scene = head2_cref
+    frame, tr = _frame_and_trace(scene)
+    L = tr.layout
+    cam = orthographic(scene.shape, 90, -36)
+    opts = RenderOptions()
+    start, d, k0, k1, _ = accesses._ray_setup(scene, cam, replace(opts, skip_tiles=False), 8)
+    c = np.asarray(frame.counters).reshape(-1, 4)
+    tree = scene.octree
+    l_top = min(accesses.PYR_HIGHEST_LEVEL, tree.top)
+    hi = np.asarray(scene.shape, np.float32) - 1
+    from volren.frame import C_CLAMP
+    clamp = (hi - np.float32(C_CLAMP)).astype(np.float32)
+    rng = np.random.default_rng(0)
+    hit = np.flatnonzero(k0[tr.pixel] <= k1[tr.pixel])
+    stopped = np.flatnonzero((c[tr.pixel, 3] > 0))
+    rays = np.concatenate([rng.choice(hit, 250, replace=False), stopped[:50]])
+    for r in rays:
+        pix = int(tr.pixel[r])
+        ks = np.arange(k0[pix], k1[pix] + 1).astype(np.float32) * np.float32(cam.step)
+        pos = [accesses._fma(ks, d[pix, ax], np.float32(start[pix, ax])) for ax in range(3)]
+        cells = np.stack([np.minimum(np.floor(np.clip(pos[ax], 0, clamp[ax])).astype(np.int64),
+                                     scene.shape[ax] - 2) for ax in range(3)], axis=1)
+        stop_after = int(c[pix, 0]) if c[pix, 3] > 0 else -1
+        reads, samples = _c_walk(cells, stop_after, tree.levels, l_top, min(accesses.PYR_LOWEST_LEVEL, l_top))
+        assert len(samples) == tr.samples[r]
+        expect = []
+        for lv, (x, y, z) in reads:
+            lx, ly, _ = tree.levels[lv].shape
+            expect.append(L.base_of("octree") + L.octree_levels[lv] + ((z * ly + y) * lx + x) // 8)
+        got = tr.reads(int(r)).astype(np.int64)
+        oct_got = got[(got >= L.base_of("octree")) & (got < L.base_of("shading"))]
+        assert np.array_equal(oct_got, expect), r

@@ -38,9 +38,9 @@ def test_invariants(scheme, P):
         assert (r.owner == r.initial_owner).all() and r.accesses.sum() == 0
     else:
         # every tile taken costs one access; each processor also finds every queue empty once
-        n_queues = P if scheme == "task-queue" else 1
+        n_queues = P if scheme.startswith("task-queue") else 1
         assert r.accesses.sum() == w.ntiles + P * n_queues
-    if scheme == "task-queue":
+    if scheme.startswith("task-queue"):
         stolen = (r.owner != r.initial_owner).sum()
         assert stolen == r.steals.sum()
     # per-tile times are consistent with the owners' timelines

@@ -33,10 +33,12 @@ queues      65 task-queue words (one per processor and a count),     per access
             each on its own 64-byte line, with their locks
 ========== ====================================================== ============
 
-Per ray (the trace): at each sample position the march reaches, the octree descent's
-node reads from the root down (``top - L + 1`` reads when it stops at an empty node of
-level L, ``top + 1`` when it reaches an occupied level-0 cell: exactly the kernel's
-``cells_visited``); then, if the position is interpolated, per trilinear corner (in the
+Per ray (the trace), the reads of the C program's ``Trace_Ray`` (raytrace.c) in its order
+(:func:`_c_addresses`): the pyramid (octree) nodes of the boxes its walk visits, from level
+``PYR_HIGHEST_LEVEL`` (5) down to ``PYR_LOWEST_LEVEL`` (2), the C reference's defaults
+(option.c), popping up a level whenever the parent box changes; in an occupied level-2 box
+the level-0 bit of every sample position; then, if that bit is set (the position is
+interpolated: the same positions as the kernel's samples), per trilinear corner (in the
 kernel's corner order) its opacity byte, its normal code (2 bytes: one read at the
 code's first byte) and the shading-table entry that code indexes: 24 reads; then the
 depth-cueing factor of the sample's index ``k`` (the C program's ``Trace_Ray`` multiplies
@@ -44,10 +46,16 @@ the sample's colour by ``depth_cueing[outz]``): 25 reads per interpolated sample
 (``READS_PER_SAMPLE``).  When the ray ends, if it interpolated any sample, a read of its
 pixel (``Trace_Ray`` composites the ray over the pixel's old value, ``*pixel_address``,
 before it stores the result), and then its pixel write (dashsim adds the write from
-``acc_write``).  Rays that the kernel does not trace (they miss the box or their tile sees
-no occupied block) and rays that interpolated nothing have no pixel read (the C program
+``acc_write``).  Rays that miss the box have no reads; rays whose tile sees no occupied
+block (the kernel skips them) still walk the pyramid, as the C program has no block
+projection; rays that interpolated nothing have no pixel read (the C program
 returns before compositing when the ray's opacity is 0); dashsim still charges every ray
 its pixel write (buffered: it never stalls).
+
+With the octree off (``RenderOptions(octree=False)``) every position the kernel reaches is
+a sample and there are no octree reads.  The trace's octree reads are therefore not the
+kernel's ``cells_visited`` (its descents from the top at every leap), which the record
+keeps as counts.
 
 The replay (:func:`replay`) uses the kernel's float32 arithmetic as XLA compiles it on
 the CPU (``a * b + c`` contracted into one fused multiply-add: the ray starts, the sample
@@ -450,6 +458,149 @@ def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.n
     return out, offsets
 
 
+# -- the C program's pyramid traversal ---------------------------------------------------------
+PYR_HIGHEST_LEVEL = 5  # option.c: pyr_highest_level, the level a ray's descent starts at
+PYR_LOWEST_LEVEL = 2  # option.c: pyr_lowest_level, the box size whose positions are all examined
+
+
+def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reads of the C program's ``Trace_Ray`` for the rays of ``pixels``, in its order.
+
+    The octree is read as the C program walks its pyramid: starting at the box clip's first
+    sample, at level ``min(PYR_HIGHEST_LEVEL, top)``, it reads the node of the current box;
+    an occupied node above ``PYR_LOWEST_LEVEL`` is descended (one read per level), an empty
+    one is skipped whole; when the ray leaves a box it pops up one level for each level whose
+    parent changes (capped at the starting level) and reads the new box's node.  In an
+    occupied box of the lowest level every sample position reads its level-0 bit
+    (``PYR(0, ...)``) and, when set, interpolates (the 25 reads of the module docstring).
+    Boxes are entered at the ray's integer sample positions (a box the ray crosses between
+    two samples is not read: the C program reads it, at the box boundary it computes in
+    floats).  A ray stops after its last sample (the kernel's ``stopped early`` count) or
+    at the end of the box clip; one that interpolated a sample then reads its pixel.
+
+    Rays the kernel skips (their tile sees no occupied block) are walked too: the C program
+    has no block projection.  Returns ``(addresses uint32, offsets int64 (R + 1,),
+    samples int64 (R,))``; the samples are the positions with a set level-0 bit, the same as
+    the kernel's (the caller checks them).
+    """
+    from dataclasses import replace
+
+    from .frame import C_CLAMP
+
+    f32 = np.float32
+    cam = options.camera_for(camera)
+    pixels = np.asarray(pixels, np.int64)
+    R = len(pixels)
+    start, d, k0, k1, _ = _ray_setup(scene, cam, replace(options, skip_tiles=False), int(options.tile))
+    start, d, k0, k1 = start[pixels], d[pixels], k0[pixels].astype(np.int64), k1[pixels].astype(np.int64)
+    flag, lim = np.asarray(early[0], bool), np.asarray(early[1], np.int64)
+    step = f32(cam.step)
+    mx, my, mz = scene.shape
+    n = np.array([mx, my, mz])
+    hi = np.asarray(scene.shape, f32) - 1
+    clamp = (hi - f32(C_CLAMP) if scene.c_reference else hi).astype(f32)
+    tree = scene.octree
+    top = tree.top
+    l_top = min(PYR_HIGHEST_LEVEL, top)
+    l_low = min(PYR_LOWEST_LEVEL, l_top)
+    bits = [np.ascontiguousarray(np.asarray(lv).transpose(2, 1, 0)).reshape(-1) for lv in tree.levels]
+    shapes = [np.array(lv.shape, np.int64) for lv in tree.levels]
+    oct_base = lay.base_of("octree") + lay.octree_levels
+    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
+    codes = codes.astype(np.int64) & 8191
+    opc, nrm, shd, dcue = (lay.base_of(a) for a in ("opacity", "normal", "shading", "depth_cue"))
+    coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
+
+    def node(c, lev):  # linear index of the level-lev node holding cells c (n, 3)
+        sh = shapes[lev]
+        return ((c[:, 2] >> lev) * sh[1] + (c[:, 1] >> lev)) * sh[0] + (c[:, 0] >> lev)
+
+    def per_level(lev, fn, out):
+        for lv in np.unique(lev):
+            m = lev == lv
+            out[m] = fn(m, int(lv))
+        return out
+
+    ev_r, ev_a = [], []
+
+    def read(rays, c, lev):  # one pyramid read per ray; returns the bits
+        a = np.empty(len(rays), np.int64)
+        occ = np.empty(len(rays), bool)
+        for lv in np.unique(lev):
+            m = lev == lv
+            nd = node(c[m], int(lv))
+            a[m] = oct_base[lv] + (nd >> 3)
+            occ[m] = bits[lv][nd]
+        ev_r.append(rays)
+        ev_a.append(a)
+        return occ
+
+    level = np.full(R, l_top, np.int64)
+    box = np.full(R, -1, np.int64)  # the current box's node at the ray's level
+    in_span = np.zeros(R, bool)  # the current box is occupied at the lowest level
+    prev = np.zeros((R, 3), np.int64)
+    ns = np.zeros(R, np.int64)
+    k = k0.copy()
+    first = np.ones(R, bool)
+    idx = np.flatnonzero(k0 <= k1)
+    while len(idx):
+        ks = k[idx].astype(f32) * step
+        c = np.stack([np.minimum(np.floor(np.clip(_fma(ks, d[idx, ax], start[idx, ax]), f32(0), clamp[ax]))
+                                 .astype(np.int64), n[ax] - 2) for ax in range(3)], axis=1)
+        lev = level[idx]
+        new = first[idx] | per_level(lev, lambda m, lv: node(c[m], lv) != box[idx[m]], np.zeros(len(idx), bool))
+        pop = new & ~first[idx]
+        while True:  # pop up while the parent of the next box differs
+            m = pop & (lev < l_top)
+            if not m.any():
+                break
+            diff = np.zeros(len(idx), bool)
+            diff[m] = per_level(lev[m], lambda mm, lv: node(c[m][mm], lv + 1) != node(prev[idx[m]][mm], lv + 1),
+                                np.zeros(int(m.sum()), bool))
+            lev = lev + diff
+            pop = diff
+        span = in_span[idx].copy()
+        todo = new.copy()
+        while todo.any():  # read the new box's node; descend while occupied above the lowest level
+            t = np.flatnonzero(todo)
+            occ = read(idx[t], c[t], lev[t])
+            down = occ & (lev[t] > l_low)
+            lev[t[down]] -= 1
+            span[t[~down]] = occ[~down]
+            todo[t[~down]] = False
+        box[idx] = np.where(new, per_level(lev, lambda m, lv: node(c[m], lv), np.zeros(len(idx), np.int64)),
+                            box[idx])
+        level[idx], in_span[idx], first[idx], prev[idx] = lev, span, False, c
+        stop = np.zeros(len(idx), bool)
+        s = np.flatnonzero(span)
+        if len(s):
+            occ0 = read(idx[s], c[s], np.zeros(len(s), np.int64))
+            hit = s[occ0]
+            if len(hit):  # a sample: 8 x (opacity, normal code, shade), then its depth-cueing factor
+                rr = idx[hit]
+                v8 = ((c[hit, 2] * my + c[hit, 1]) * mx + c[hit, 0])[:, None] + coff[None]
+                a = np.empty((len(hit), READS_PER_SAMPLE), np.int64)
+                a[:, 0:CORNER_READS:3] = opc + v8
+                a[:, 1:CORNER_READS:3] = nrm + 2 * v8
+                a[:, 2:CORNER_READS:3] = shd + codes[v8]
+                a[:, CORNER_READS] = dcue + DEPTH_CUE_BYTES * k[rr]
+                ev_r.append(np.repeat(rr, READS_PER_SAMPLE))
+                ev_a.append(a.reshape(-1))
+                ns[rr] += 1
+                stop[hit] = flag[rr] & (ns[rr] >= lim[rr])
+        k[idx] += 1
+        idx = idx[~(stop | (k[idx] > k1[idx]))]
+    comp = np.flatnonzero(ns > 0)  # Trace_Ray composites over the old pixel, then stores it
+    bpp = 3 if scene.coloured else 1
+    ev_r.append(comp)
+    ev_a.append(lay.base_of("image") + bpp * pixels[comp])
+    r = np.concatenate(ev_r)
+    a = np.concatenate(ev_a)
+    order = np.argsort(r, kind="stable")  # per ray, in the order made
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=R))]).astype(np.int64)
+    return a[order].astype(np.uint32), offsets, ns
+
+
 def trace_frame(scene, camera, options=None, pixel_mask=None, counters=None, check: bool = True) -> AccessTrace:
     """The access trace of one frame's rays (see the module docstring).
 
@@ -472,7 +623,14 @@ def trace_frame(scene, camera, options=None, pixel_mask=None, counters=None, che
     c = counters[pixels]
     ev = replay(scene, camera, options, pixels, early=(c[:, 3] > 0, c[:, 0]))
     lay = layout(scene, w, h, depth=options.camera_for(camera).kmax + 1)
-    addr, offsets = _addresses(scene, lay, ev)
+    if options.octree:  # the C program's pyramid walk (its reads differ from the kernel's leaps)
+        addr, offsets, ns = _c_addresses(scene, camera, options, lay, pixels, early=(c[:, 3] > 0, c[:, 0]))
+        if check and not np.array_equal(ns, ev["samples"]):
+            bad = int((ns != ev["samples"]).sum())
+            raise RuntimeError(f"the C program's pyramid walk interpolates other samples than the kernel on "
+                               f"{bad} of {len(ns)} rays")
+    else:  # no octree: every position is a sample (the C program has no such mode)
+        addr, offsets = _addresses(scene, lay, ev)
     bpp = 3 if scene.coloured else 1
     tr = AccessTrace(lay, addr, offsets, pixels.astype(np.int32),
                      (lay.base_of("image") + bpp * pixels).astype(np.uint32),

@@ -172,9 +172,10 @@ def _memory_why(rows, st) -> str:
     mem_read = sgi.local - sgi.l1_hit  # a read served from the SGI's memory stalls this long
     text = ("Why the memory shares are smaller than the paper's: the model charges the reads the C "
             "program makes of its data (per interpolated sample 8 opacities, 8 normal codes, the 8 "
-            "shades they index and the depth-cueing factor; the octree nodes; per ray its pixel; the "
-            "image, pixel states and shading table), each at its level's latency, with writes "
-            "buffered.  ")
+            "shades they index and the depth-cueing factor; the pyramid nodes of its octree walk, "
+            "levels 5 down to 2 per box and level 0 at every position of an occupied level-2 box, "
+            "option.c's defaults; per composited ray its pixel; the pixel states and the shading "
+            "table), each at its level's latency, with writes buffered.  ")
     for mode in ("nonadaptive", "adaptive"):
         m1 = _get(rows, mode=mode, P=1, quantity="memory_overhead")
         t1 = _get(rows, mode=mode, P=1, quantity="time_ms")
@@ -195,11 +196,7 @@ def _memory_why(rows, st) -> str:
              "instruction-count estimate, so its shares include stalls outside the data reads (stack "
              "and other non-voxel data, which the paper found dominate the 320 instructions of a "
              "sample, TLB misses, the write buffer, bus contention) that neither the paper nor the C "
-             "source quantifies, and the model leaves out.  The octree is not the cause either: "
-             "the trace reads the kernel's descent from the top level at every position, more nodes "
-             "than the C reference (levels 5 down to 2 per box and level 0 per sample position: "
-             "option.c's pyr_highest_level and pyr_lowest_level), so a C-exact octree would lower the "
-             "share.  The increase over one processor (more misses with 48 small caches, remote "
+             "source quantifies, and the model leaves out.  The increase over one processor (more misses with 48 small caches, remote "
              "homes) is of the paper's size; the shares are smaller because the base they start from "
              "is.\n")
     return text
