@@ -207,3 +207,18 @@ def test_memory_note_relates_the_stall_to_the_samples():
     # 0.20 x 28 s x 33 MHz / 618,428 samples = 299 cycles; 0.05 x ... / 700,000 = 66
     assert "is 299 stall cycles per interpolated sample" in text and "is 66 (700,000)" in text
     assert "would need 10.3 of every sample's 25 data reads" in text
+
+
+def test_speedup_from_table3_shares():
+    from volren.repro import notes
+    from volren.repro.rows import row
+
+    # the paper's own Table 3 (adaptive) gives its Table 1 speedup, 33
+    assert notes.shares_speedup(48, 0.24, 1.42, 0.08) == pytest.approx(32.9, abs=0.05)
+    assert notes.shares_speedup(48, 0.20, 0.84, 0.03) == pytest.approx(39.9, abs=0.05)  # the paper: 40
+    rows = [row("3", "head", "adaptive", "sgi-4d320", "memory_overhead", 1, 0.08, 0.24),
+            row("3", "head", "adaptive", "task-queue:8", "memory_increase", 48, 1.60, 1.42),
+            row("3", "head", "adaptive", "task-queue:8", "sync_idle", 48, 0.134, 0.08)]
+    text = notes._speedup_from_shares(rows)
+    assert "speedup 36.9 (the simulated frame's)" in text and "it would be 30.0" in text
+    assert "the paper's three shares give 32.9" in text

@@ -160,7 +160,41 @@ def table3(rows, st) -> str:
         text += (f"Caches off: {nct['ours']:.0f} ms, speedup {nc['ours']:.1f} against a cacheless "
                  f"uniprocessor (paper {nct['paper']:.0f} ms, {nc['paper']:.0f}).\n\n")
     text += _memory_why(rows, st)
+    text += _speedup_from_shares(rows)
     return text + "\n"
+
+
+def shares_speedup(P: int, m1: float, increase: float, sync_idle: float) -> float:
+    """The P-processor speedup that Table 3's shares imply: compute is the same on 1 and P
+    processors, the summed stall is ``(1 + increase)`` times the uniprocessor's (share
+    ``m1`` of its time) and ``sync_idle`` is the share of the P processors' summed time
+    spent in synchronization and idle, so ``P T_P (1 - sync_idle) = T_1 (1 - m1) + T_1 m1
+    (1 + increase)``: speedup ``T_1 / T_P = P (1 - sync_idle) / (1 + m1 increase)``."""
+    return P * (1 - sync_idle) / (1 + m1 * increase)
+
+
+def _speedup_from_shares(rows) -> str:
+    """How much of the speedup difference the uniprocessor memory share explains."""
+    parts = []
+    for mode in ("nonadaptive", "adaptive"):
+        m1 = _get(rows, mode=mode, P=1, quantity="memory_overhead")
+        inc = _get(rows, mode=mode, quantity="memory_increase")
+        sy = _get(rows, mode=mode, scheme="task-queue:8", quantity="sync_idle")
+        if not (m1 and inc and sy) or m1["paper"] is None or inc["paper"] is None or sy["paper"] is None:
+            continue
+        P = sy["P"]
+        ours = shares_speedup(P, m1["ours"], inc["ours"], sy["ours"])
+        base = shares_speedup(P, m1["paper"], inc["ours"], sy["ours"])
+        paper = shares_speedup(P, m1["paper"], inc["paper"], sy["paper"])
+        parts.append(f"{mode}: the shares give speedup {ours:.1f} (the simulated frame's); with the "
+                     f"paper's uniprocessor share ({_pct(m1['paper'])}) and our increase and "
+                     f"synchronization it would be {base:.1f}; the paper's three shares give {paper:.1f}")
+    if not parts:
+        return ""
+    return ("\n\nWhat the shares do to the speedup (P (1 - sync idle) / (1 + share x increase), exact "
+            "since compute is the same on 1 and P processors): " + "; ".join(parts) + ".  So the "
+            "speedups above the paper's (Table 1) come from the smaller uniprocessor share, not from "
+            "the growth of memory time with P.\n")
 
 
 def _memory_why(rows, st) -> str:
