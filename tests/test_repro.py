@@ -222,3 +222,20 @@ def test_speedup_from_table3_shares():
     text = notes._speedup_from_shares(rows)
     assert "speedup 36.9 (the simulated frame's)" in text and "it would be 30.0" in text
     assert "the paper's three shares give 32.9" in text
+
+
+def test_variation_note_tells_the_end_game_from_the_tile_costs():
+    from volren.repro import notes
+    from volren.repro.rows import row
+    from volren.repro.setting import setting
+
+    def rows(central):
+        return [row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 650.0),
+                row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 109.0, None, "longest tile"),
+                row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 46.0, None, "last tile, mean"),
+                row("2", "head", "nonadaptive", "task-queue:8", "variation", 48, 0.086),
+                row("2", "head", "nonadaptive", "central-queue:8", "variation", 48, central)]
+    low = notes.table2(rows(0.004), setting(quick=False))
+    high = notes.table2(rows(0.12), setting(quick=False))
+    assert "the spread is the task queues' end game" in low and "0.4%" in low
+    assert "the tile costs themselves bound" in high and "end game on this data" not in high

@@ -128,11 +128,14 @@ def table2(rows, st) -> str:
                      f"and the last tile each processor takes lasts {last['ours']:.0f} ms "
                      f"on average ({last['ours'] / ft['ours']:.0%} of the {ft['ours']:.0f} ms frame; the "
                      f"longest 8 x 8 tile takes {lt['ours']:.0f} ms), so they finish about that far apart.  ")
-            if cq:
+            if cq and cq["ours"] < 0.04:
                 text += (f"With the same tile costs a central queue, which hands out the whole image in "
                          f"scan-line order, varies {_pct(cq['ours'])}: the spread is the task queues' end "
                          f"game on this data, whose costly tiles are clustered, not a defect of the tile "
                          f"costs alone.  ")
+            elif cq:
+                text += (f"A central queue with the same tile costs varies {_pct(cq['ours'])} too, so in "
+                         f"this mode the tile costs themselves bound how evenly a dynamic scheme ends.  ")
             if cr:
                 text += (f"With the C reference's arrangement of the blocks (SPLASH volrend's main.c: "
                          f"12 x 4 at 48 processors, task-queue-cref) the variation is {_pct(cr['ours'])}.  ")
