@@ -23,6 +23,9 @@ octree      the binary opacity octree, 1 bit per node; level 0       no
             their byte offsets)
 shading     the shading table, 1 byte per entry, ``TABLE_SIZE``      every frame
             (2^13) entries, indexed by the normal code
+depth_cue   the depth-cueing factors, a 4-byte float per sample     no
+            index ``k`` (0 ... kmax): the C program's
+            ``depth_cueing`` table (view.c)
 image       the output image, 1 byte per pixel (3 for coloured       per ray
             scenes), flat ``y w + x``
 pixel_state the adaptive protocol's per-pixel states, 1 byte each    adaptive
@@ -30,15 +33,29 @@ queues      65 task-queue words (one per processor and a count),     per access
             each on its own 64-byte line, with their locks
 ========== ====================================================== ============
 
-Per ray (the trace): at each sample position the march reaches, the octree descent's
-node reads from the root down (``top - L + 1`` reads when it stops at an empty node of
-level L, ``top + 1`` when it reaches an occupied level-0 cell: exactly the kernel's
-``cells_visited``); then, if the position is interpolated, per trilinear corner (in the
+Per ray (the trace), the reads of the C program's ``Trace_Ray`` (raytrace.c) in its order
+(:func:`_c_addresses`): the pyramid (octree) nodes of the boxes its walk visits, from level
+``PYR_HIGHEST_LEVEL`` (5) down to ``PYR_LOWEST_LEVEL`` (2), the C reference's defaults
+(option.c), popping up a level whenever the parent box changes; in an occupied level-2 box
+the level-0 bit of every sample position; then, if that bit is set (the position is
+interpolated: the same positions as the kernel's samples), per trilinear corner (in the
 kernel's corner order) its opacity byte, its normal code (2 bytes: one read at the
-code's first byte) and the shading-table entry that code indexes: 24 reads.  When the
-ray ends, its pixel write.  Rays that the kernel does not trace (they miss the box or
-their tile sees no occupied block) have no reads, only their pixel write: the C program
-calls its ray tracer for every pixel and writes every pixel.
+code's first byte) and the shading-table entry that code indexes: 24 reads; then the
+depth-cueing factor of the sample's index ``k`` (the C program's ``Trace_Ray`` multiplies
+the sample's colour by ``depth_cueing[outz]``): 25 reads per interpolated sample
+(``READS_PER_SAMPLE``).  When the ray ends, if it interpolated any sample, a read of its
+pixel (``Trace_Ray`` composites the ray over the pixel's old value, ``*pixel_address``,
+before it stores the result), and then its pixel write (dashsim adds the write from
+``acc_write``).  Rays that miss the box have no reads; rays whose tile sees no occupied
+block (the kernel skips them) still walk the pyramid, as the C program has no block
+projection; rays that interpolated nothing have no pixel read (the C program
+returns before compositing when the ray's opacity is 0); dashsim still charges every ray
+its pixel write (buffered: it never stalls).
+
+With the octree off (``RenderOptions(octree=False)``) every position the kernel reaches is
+a sample and there are no octree reads.  The trace's octree reads are therefore not the
+kernel's ``cells_visited`` (its descents from the top at every leap), which the record
+keeps as counts.
 
 The replay (:func:`replay`) uses the kernel's float32 arithmetic as XLA compiles it on
 the CPU (``a * b + c`` contracted into one fused multiply-add: the ray starts, the sample
@@ -78,7 +95,9 @@ PAGE = 4096
 QUEUE_WORDS = 65  # 64 processors' queues and the count of queues still in use
 QUEUE_PAD = 64  # bytes per queue word: one line each, also with the SGI's 64-byte lines
 CORNERS = tuple((dz, dy, dx) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1))  # the kernel's order
-READS_PER_SAMPLE = 24
+READS_PER_SAMPLE = 25  # 8 corners x (opacity, normal code, shade) + the depth-cueing factor
+CORNER_READS = 24
+DEPTH_CUE_BYTES = 4  # a C float per entry
 KEYS = ("acc_addresses", "acc_offsets", "acc_pixel", "acc_write", "acc_samples", "acc_cells_visited",
         "acc_cells_skipped", "acc_layout_name", "acc_layout_base", "acc_layout_bytes",
         "acc_layout_writable", "acc_align", "acc_octree_levels", "acc_width", "acc_height")
@@ -105,8 +124,9 @@ class Layout:
         return int(self.base[-1] + self.nbytes[-1])
 
 
-def layout(scene, width: int, height: int, align: int = PAGE) -> Layout:
-    """The paper's arrays for ``scene`` and a ``width x height`` image (see module docstring)."""
+def layout(scene, width: int, height: int, align: int = PAGE, depth: int = 1) -> Layout:
+    """The paper's arrays for ``scene``, a ``width x height`` image and ``depth`` sample
+    indices per ray (kmax + 1: the depth-cueing table's entries); see the module docstring."""
     mx, my, mz = scene.shape
     nvox = mx * my * mz
     data_shape = scene.volume.shape if scene.volume is not None else (mx + 2, my + 2, mz + 2)
@@ -116,6 +136,7 @@ def layout(scene, width: int, height: int, align: int = PAGE) -> Layout:
     pix_bytes = 3 if scene.coloured else 1
     sizes = [("data", int(np.prod(data_shape)), False), ("opacity", nvox, False), ("normal", 2 * nvox, False),
              ("octree", int(sum(level_bytes)), False), ("shading", shading.TABLE_SIZE, True),
+             ("depth_cue", DEPTH_CUE_BYTES * max(1, int(depth)), False),
              ("image", pix_bytes * width * height, True), ("pixel_state", width * height, True),
              ("queues", QUEUE_WORDS * QUEUE_PAD, True)]
     base, at = [], 0
@@ -288,8 +309,8 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     sample count given in ``early_samples``; pass ``(flags, samples)``).  Returns a dict:
     per event (one per position a ray reached, in march order within each ray) ``ray``
     int32, ``cell`` int32 (E, 3) the corner cell (x, y, z), ``level`` int8 (the empty
-    cube's level, -1 occupied: a sample), and per ray ``samples``, ``cells_visited``,
-    ``cells_skipped`` int32 (R,).
+    cube's level, -1 occupied: a sample), ``k`` int32 (the sample index of the position),
+    and per ray ``samples``, ``cells_visited``, ``cells_skipped`` int32 (R,).
     """
     from .frame import C_CLAMP, RenderOptions
 
@@ -326,7 +347,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     ns = np.zeros(len(live), np.int64)
     nv = np.zeros(len(live), np.int64)
     nk = np.zeros(len(live), np.int64)
-    ev_ray, ev_cell, ev_lvl = [], [], []
+    ev_ray, ev_cell, ev_lvl, ev_k = [], [], [], []
     idx = np.arange(len(live))
     while len(idx):
         kf = k.astype(f32)
@@ -341,6 +362,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
         ev_ray.append(live[idx].astype(np.int32))
         ev_cell.append(np.stack(i0, axis=1).astype(np.int32))
         ev_lvl.append(lvl.astype(np.int8))
+        ev_k.append(k.astype(np.int32))
         if use_octree:
             nv[idx] += np.where(lvl >= 0, top - lvl + 1, top + 1)
         leap = lvl >= 0
@@ -373,6 +395,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     order = np.argsort(ray, kind="stable")  # per ray, in march (iteration) order
     cat = lambda a, shape: np.concatenate(a)[order] if a else np.zeros(shape, np.int32)  # noqa: E731
     return dict(pixels=pixels, ray=ray[order], cell=cat(ev_cell, (0, 3)), level=cat(ev_lvl, (0,)).astype(np.int8),
+                k=cat(ev_k, (0,)),
                 samples=out_ns, cells_visited=out_nv, cells_skipped=out_nk, top=top, octree=use_octree)
 
 
@@ -394,6 +417,8 @@ def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.n
     shapes = [np.array(lv.shape, np.int64) for lv in scene.octree.levels]
     oct_base = lay.base_of("octree") + lay.octree_levels
     opc, nrm, shd = lay.base_of("opacity"), lay.base_of("normal"), lay.base_of("shading")
+    dcue = lay.base_of("depth_cue")
+    kk = ev["k"].astype(np.int64)
     coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
     ev_start = np.concatenate([[0], np.cumsum(n_ev)]).astype(np.int64)
     cell = ev["cell"].astype(np.int64)
@@ -416,11 +441,164 @@ def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.n
         if vs.any():
             ev_s = e[vs]
             q = r[vs] - no[vs]
-            corner, which = q // 3, q % 3
+            cue = q == CORNER_READS  # the last read of a sample: its depth-cueing factor
+            corner, which = np.minimum(q, CORNER_READS - 1) // 3, q % 3
             vox = (cell[ev_s, 2] * my + cell[ev_s, 1]) * mx + cell[ev_s, 0] + coff[corner]
-            a[vs] = np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox]))
+            a[vs] = np.where(cue, dcue + DEPTH_CUE_BYTES * kk[ev_s],
+                             np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox])))
         out[ev_start[e0]:ev_start[e1]] = a
+    # Trace_Ray's compositing over the old pixel: a ray that interpolated a sample reads its
+    # pixel last (rays with none return before it)
+    comp = np.asarray(ev["samples"]) > 0
+    if comp.any():
+        bpp = 3 if scene.coloured else 1
+        pix = np.asarray(ev["pixels"], np.int64)[comp]
+        out = np.insert(out, offsets[1:][comp], (lay.base_of("image") + bpp * pix).astype(np.uint32))
+        offsets = offsets + np.concatenate([[0], np.cumsum(comp)]).astype(np.int64)
     return out, offsets
+
+
+# -- the C program's pyramid traversal ---------------------------------------------------------
+PYR_HIGHEST_LEVEL = 5  # option.c: pyr_highest_level, the level a ray's descent starts at
+PYR_LOWEST_LEVEL = 2  # option.c: pyr_lowest_level, the box size whose positions are all examined
+
+
+def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reads of the C program's ``Trace_Ray`` for the rays of ``pixels``, in its order.
+
+    The octree is read as the C program walks its pyramid: starting at the box clip's first
+    sample, at level ``min(PYR_HIGHEST_LEVEL, top)``, it reads the node of the current box;
+    an occupied node above ``PYR_LOWEST_LEVEL`` is descended (one read per level), an empty
+    one is skipped whole; when the ray leaves a box it pops up one level for each level whose
+    parent changes (capped at the starting level) and reads the new box's node.  In an
+    occupied box of the lowest level every sample position reads its level-0 bit
+    (``PYR(0, ...)``) and, when set, interpolates (the 25 reads of the module docstring).
+    Boxes are entered at the ray's integer sample positions (a box the ray crosses between
+    two samples is not read: the C program reads it, at the box boundary it computes in
+    floats).  A ray stops after its last sample (the kernel's ``stopped early`` count) or
+    at the end of the box clip; one that interpolated a sample then reads its pixel.
+
+    Rays the kernel skips (their tile sees no occupied block) are walked too: the C program
+    has no block projection.  Returns ``(addresses uint32, offsets int64 (R + 1,),
+    samples int64 (R,))``; the samples are the positions with a set level-0 bit, the same as
+    the kernel's (the caller checks them).
+    """
+    from dataclasses import replace
+
+    from .frame import C_CLAMP
+
+    f32 = np.float32
+    cam = options.camera_for(camera)
+    pixels = np.asarray(pixels, np.int64)
+    R = len(pixels)
+    start, d, k0, k1, _ = _ray_setup(scene, cam, replace(options, skip_tiles=False), int(options.tile))
+    start, d, k0, k1 = start[pixels], d[pixels], k0[pixels].astype(np.int64), k1[pixels].astype(np.int64)
+    flag, lim = np.asarray(early[0], bool), np.asarray(early[1], np.int64)
+    step = f32(cam.step)
+    mx, my, mz = scene.shape
+    n = np.array([mx, my, mz])
+    hi = np.asarray(scene.shape, f32) - 1
+    clamp = (hi - f32(C_CLAMP) if scene.c_reference else hi).astype(f32)
+    tree = scene.octree
+    top = tree.top
+    l_top = min(PYR_HIGHEST_LEVEL, top)
+    l_low = min(PYR_LOWEST_LEVEL, l_top)
+    bits = [np.ascontiguousarray(np.asarray(lv).transpose(2, 1, 0)).reshape(-1) for lv in tree.levels]
+    shapes = [np.array(lv.shape, np.int64) for lv in tree.levels]
+    oct_base = lay.base_of("octree") + lay.octree_levels
+    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
+    codes = codes.astype(np.int64) & 8191
+    opc, nrm, shd, dcue = (lay.base_of(a) for a in ("opacity", "normal", "shading", "depth_cue"))
+    coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
+
+    def node(c, lev):  # linear index of the level-lev node holding cells c (n, 3)
+        sh = shapes[lev]
+        return ((c[:, 2] >> lev) * sh[1] + (c[:, 1] >> lev)) * sh[0] + (c[:, 0] >> lev)
+
+    def per_level(lev, fn, out):
+        for lv in np.unique(lev):
+            m = lev == lv
+            out[m] = fn(m, int(lv))
+        return out
+
+    ev_r, ev_a = [], []
+
+    def read(rays, c, lev):  # one pyramid read per ray; returns the bits
+        a = np.empty(len(rays), np.int64)
+        occ = np.empty(len(rays), bool)
+        for lv in np.unique(lev):
+            m = lev == lv
+            nd = node(c[m], int(lv))
+            a[m] = oct_base[lv] + (nd >> 3)
+            occ[m] = bits[lv][nd]
+        ev_r.append(rays)
+        ev_a.append(a)
+        return occ
+
+    level = np.full(R, l_top, np.int64)
+    box = np.full(R, -1, np.int64)  # the current box's node at the ray's level
+    in_span = np.zeros(R, bool)  # the current box is occupied at the lowest level
+    prev = np.zeros((R, 3), np.int64)
+    ns = np.zeros(R, np.int64)
+    k = k0.copy()
+    first = np.ones(R, bool)
+    idx = np.flatnonzero(k0 <= k1)
+    while len(idx):
+        ks = k[idx].astype(f32) * step
+        c = np.stack([np.minimum(np.floor(np.clip(_fma(ks, d[idx, ax], start[idx, ax]), f32(0), clamp[ax]))
+                                 .astype(np.int64), n[ax] - 2) for ax in range(3)], axis=1)
+        lev = level[idx]
+        new = first[idx] | per_level(lev, lambda m, lv: node(c[m], lv) != box[idx[m]], np.zeros(len(idx), bool))
+        pop = new & ~first[idx]
+        while True:  # pop up while the parent of the next box differs
+            m = pop & (lev < l_top)
+            if not m.any():
+                break
+            diff = np.zeros(len(idx), bool)
+            diff[m] = per_level(lev[m], lambda mm, lv: node(c[m][mm], lv + 1) != node(prev[idx[m]][mm], lv + 1),
+                                np.zeros(int(m.sum()), bool))
+            lev = lev + diff
+            pop = diff
+        span = in_span[idx].copy()
+        todo = new.copy()
+        while todo.any():  # read the new box's node; descend while occupied above the lowest level
+            t = np.flatnonzero(todo)
+            occ = read(idx[t], c[t], lev[t])
+            down = occ & (lev[t] > l_low)
+            lev[t[down]] -= 1
+            span[t[~down]] = occ[~down]
+            todo[t[~down]] = False
+        box[idx] = np.where(new, per_level(lev, lambda m, lv: node(c[m], lv), np.zeros(len(idx), np.int64)),
+                            box[idx])
+        level[idx], in_span[idx], first[idx], prev[idx] = lev, span, False, c
+        stop = np.zeros(len(idx), bool)
+        s = np.flatnonzero(span)
+        if len(s):
+            occ0 = read(idx[s], c[s], np.zeros(len(s), np.int64))
+            hit = s[occ0]
+            if len(hit):  # a sample: 8 x (opacity, normal code, shade), then its depth-cueing factor
+                rr = idx[hit]
+                v8 = ((c[hit, 2] * my + c[hit, 1]) * mx + c[hit, 0])[:, None] + coff[None]
+                a = np.empty((len(hit), READS_PER_SAMPLE), np.int64)
+                a[:, 0:CORNER_READS:3] = opc + v8
+                a[:, 1:CORNER_READS:3] = nrm + 2 * v8
+                a[:, 2:CORNER_READS:3] = shd + codes[v8]
+                a[:, CORNER_READS] = dcue + DEPTH_CUE_BYTES * k[rr]
+                ev_r.append(np.repeat(rr, READS_PER_SAMPLE))
+                ev_a.append(a.reshape(-1))
+                ns[rr] += 1
+                stop[hit] = flag[rr] & (ns[rr] >= lim[rr])
+        k[idx] += 1
+        idx = idx[~(stop | (k[idx] > k1[idx]))]
+    comp = np.flatnonzero(ns > 0)  # Trace_Ray composites over the old pixel, then stores it
+    bpp = 3 if scene.coloured else 1
+    ev_r.append(comp)
+    ev_a.append(lay.base_of("image") + bpp * pixels[comp])
+    r = np.concatenate(ev_r)
+    a = np.concatenate(ev_a)
+    order = np.argsort(r, kind="stable")  # per ray, in the order made
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=R))]).astype(np.int64)
+    return a[order].astype(np.uint32), offsets, ns
 
 
 def trace_frame(scene, camera, options=None, pixel_mask=None, counters=None, check: bool = True) -> AccessTrace:
@@ -444,8 +622,15 @@ def trace_frame(scene, camera, options=None, pixel_mask=None, counters=None, che
         pixels = pixels[np.asarray(pixel_mask, bool).reshape(-1)[pixels]]
     c = counters[pixels]
     ev = replay(scene, camera, options, pixels, early=(c[:, 3] > 0, c[:, 0]))
-    lay = layout(scene, w, h)
-    addr, offsets = _addresses(scene, lay, ev)
+    lay = layout(scene, w, h, depth=options.camera_for(camera).kmax + 1)
+    if options.octree:  # the C program's pyramid walk (its reads differ from the kernel's leaps)
+        addr, offsets, ns = _c_addresses(scene, camera, options, lay, pixels, early=(c[:, 3] > 0, c[:, 0]))
+        if check and not np.array_equal(ns, ev["samples"]):
+            bad = int((ns != ev["samples"]).sum())
+            raise RuntimeError(f"the C program's pyramid walk interpolates other samples than the kernel on "
+                               f"{bad} of {len(ns)} rays")
+    else:  # no octree: every position is a sample (the C program has no such mode)
+        addr, offsets = _addresses(scene, lay, ev)
     bpp = 3 if scene.coloured else 1
     tr = AccessTrace(lay, addr, offsets, pixels.astype(np.int32),
                      (lay.base_of("image") + bpp * pixels).astype(np.uint32),
