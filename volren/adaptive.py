@@ -39,11 +39,10 @@ import numpy as np
 
 import jax
 
-from . import kernels, shading
+from . import kernels
 from .atomic import atomic_target
-from .frame import Frame, RenderOptions, _per_tile_count, kernel_inputs, make_tilework, trace_pixels
+from .frame import Frame, RenderOptions, kernel_inputs, make_tilework, tilework_from_sums, trace_pixels
 from .scene import Scene
-from .tilework import TileWork
 from .errors import OptionsError, reading_record
 
 METRICS = ("maxdiff", "ciede2000")
@@ -339,12 +338,7 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     rgba = np.asarray(out["rgba"], np.float32)
     traced = np.asarray(out["traced"])
     counters = out["counters"]
-    tile = int(options.tile)
-    cast = _per_tile_count(h, w, tile)
-    work = TileWork(tile=tile, image_shape=(h, w), rays_cast=cast, rays_traced=sums[..., 5],
-                    pixels_interpolated=cast - sums[..., 5], rays_hit=sums[..., 4], samples=sums[..., 0],
-                    cells_visited=sums[..., 1], cells_skipped=sums[..., 2], rays_early=sums[..., 3],
-                    shading_entries=shading.N_CODES)
+    work = tilework_from_sums(int(options.tile), (h, w), sums, traced=sums[..., 5])
     regions, first, b = [], 0, int(adaptive.wmax)
     parent_of = None
     for grid, split in zip(out["regions"], out["splits"]):

@@ -339,42 +339,31 @@ def box_samples(cam: Camera) -> np.ndarray:
     sample on rays nearly parallel to a face (direction (1e-4, 0, 1): a sample a hair
     outside the box, clamped onto its face, added opacity); the default mode uses these."""
     # ray_setup's float64 arithmetic, operation for operation (so the same k0, k1: tested),
-    # but axis by axis and, for orthographic rays (one direction), on rows + columns with the
-    # slab's entry and exit chosen by the direction's sign: it runs every frame, and the
+    # on rows + columns broadcast to (h, w); for orthographic rays (one direction) the slab's
+    # entry and exit are chosen by the direction's sign: it runs every frame, and the
     # (P, 3) temporaries of the general code took ~7x the time
     p = cam.params()
     h, w = cam.height, cam.width
     fi, fj = np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)[:, None]
+    if cam.perspective:
+        start, d = _ray_line_axes(p, fi, fj, np, np.float64)
+        k0, k1 = _clip_axes(start, d, np.float64(p["step"]), p["kmax"], cam.volume_shape, np)
+        return np.stack([k0.reshape(-1), k1.reshape(-1)]).astype(np.int32)
     start = [(p["origin"][a] + fi * p["u"][a]) + fj * p["v"][a] for a in range(3)]  # (h, w) each
     kmaxf = np.float64(p["kmax"])
     scale = p["step"] * kmaxf
     t0 = np.zeros((h, w))
     t1 = np.ones((h, w))
     drop = np.zeros((h, w), bool)
-    if cam.perspective:
-        toward = [start[a] - p["eye"][a] for a in range(3)]
-        norm = np.sqrt(toward[0] ** 2 + toward[1] ** 2 + toward[2] ** 2)
-        norm = np.where(norm > 0, norm, 1)
-        for a in range(3):
-            hi = np.float64(cam.volume_shape[a] - 1)
-            span = toward[a] / norm * scale
-            parallel = np.abs(span) < PARALLEL_EPS
-            safe = np.where(parallel, 1.0, span)
-            ta = (0 - start[a]) / safe
-            tb = (hi - start[a]) / safe
-            t0 = np.maximum(t0, np.where(parallel, -np.inf, np.minimum(ta, tb)))
-            t1 = np.minimum(t1, np.where(parallel, np.inf, np.maximum(ta, tb)))
-            drop |= parallel & ((start[a] < 0) | (start[a] > hi))
-    else:
-        for a in range(3):
-            hi = np.float64(cam.volume_shape[a] - 1)
-            span = p["w"][a] * scale
-            if abs(span) < PARALLEL_EPS:  # the slab bounds nothing; rays outside it miss
-                drop |= (start[a] < 0) | (start[a] > hi)
-                continue
-            enter, leave = (0.0, hi) if span > 0 else (hi, 0.0)
-            np.maximum(t0, (enter - start[a]) / span, out=t0)
-            np.minimum(t1, (leave - start[a]) / span, out=t1)
+    for a in range(3):
+        hi = np.float64(cam.volume_shape[a] - 1)
+        span = p["w"][a] * scale
+        if abs(span) < PARALLEL_EPS:  # the slab bounds nothing; rays outside it miss
+            drop |= (start[a] < 0) | (start[a] > hi)
+            continue
+        enter, leave = (0.0, hi) if span > 0 else (hi, 0.0)
+        np.maximum(t0, (enter - start[a]) / span, out=t0)
+        np.minimum(t1, (leave - start[a]) / span, out=t1)
     k0 = np.ceil(kmaxf * t0).astype(np.int32).reshape(-1)
     k1 = np.floor(kmaxf * t1).astype(np.int32).reshape(-1)
     drop = (drop | (t0 > t1)).reshape(-1)

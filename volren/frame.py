@@ -267,6 +267,18 @@ def _unused_box(n_pixels: int, devs: tuple):
     return jax.device_put(zeros, NamedSharding(Mesh(np.array(devs), ("d",)), PartitionSpec()))
 
 
+def tilework_from_sums(tile: int, shape, sums: np.ndarray, traced=None) -> TileWork:
+    """A frame's TileWork from the kernel's per-tile sums ``(tiles_y, tiles_x, >= 5)`` int64:
+    samples, cells visited, cells skipped, stopped early, rays that hit; ``traced``: rays
+    traced per tile (default: every pixel, a nonadaptive frame)."""
+    cast = _per_tile_count(shape[0], shape[1], tile)
+    traced = cast if traced is None else traced
+    return TileWork(tile=tile, image_shape=tuple(shape), rays_cast=cast, rays_traced=traced,
+                    pixels_interpolated=cast - traced, rays_hit=sums[..., 4], samples=sums[..., 0],
+                    cells_visited=sums[..., 1], cells_skipped=sums[..., 2], rays_early=sums[..., 3],
+                    shading_entries=shading.N_CODES)
+
+
 @lru_cache(maxsize=16)
 def _tile_counts(h: int, w: int, tile: int) -> np.ndarray:
     return _per_tile(np.ones((h, w), np.int64), tile)
@@ -348,7 +360,7 @@ def make_tilework(tile: int, counters: np.ndarray, hit: np.ndarray, traced: np.n
     """Per-tile sums of per-pixel work (all (h, w) arrays; counters (h, w, 4))."""
     h, w = hit.shape
     return TileWork(tile=tile, image_shape=(h, w),
-                    rays_cast=_per_tile(np.ones((h, w), np.int64), tile),
+                    rays_cast=_per_tile_count(h, w, tile),
                     rays_traced=_per_tile(traced, tile), pixels_interpolated=_per_tile(interpolated, tile),
                     rays_hit=_per_tile(hit, tile), samples=_per_tile(counters[..., 0], tile),
                     cells_visited=_per_tile(counters[..., 1], tile),
@@ -369,11 +381,7 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     rgba = kernels.to_image(out["rgba"], cfg)
     shape = rgba.shape[:2]
     sums = kernels.tiles_to_grid(out["tile_sums"], cfg).astype(np.int64)
-    cast = _per_tile_count(shape[0], shape[1], int(options.tile))
-    work = TileWork(tile=int(options.tile), image_shape=shape, rays_cast=cast, rays_traced=cast,
-                    pixels_interpolated=np.zeros_like(cast), rays_hit=sums[..., 4],
-                    samples=sums[..., 0], cells_visited=sums[..., 1], cells_skipped=sums[..., 2],
-                    rays_early=sums[..., 3], shading_entries=shading.N_CODES)
+    work = tilework_from_sums(int(options.tile), shape, sums)
     stats = work.totals()
     stats.update(rays_traced_in_kernel=int(np.count_nonzero(out["traced"])),
                  tiles_seen=int(np.count_nonzero(out["tiles_seen"])), block_overflow=bool(out["block_overflow"]),

@@ -820,11 +820,13 @@ def _on_devices(body, args, cfg: Config, local):
     if cfg.n_dev == 1:
         return body(*args, cfg=cfg, part=None)
     mesh = Mesh(np.array(jax.devices()[:cfg.n_dev]), ("d",))
-    fn = partial(body, cfg=cfg, part=cfg.n_dev)
-    shapes = jax.eval_shape(lambda *a: jax.shard_map(fn, mesh=mesh, in_specs=P(), out_specs=P(),
-                                                     check_vma=False)(*a), *args)
-    specs = {k: jax.tree.map(lambda _: P("d") if k in local else P(), v) for k, v in shapes.items()}
-    return jax.shard_map(fn, mesh=mesh, in_specs=P(), out_specs=specs, check_vma=False)(*args)
+
+    def split(*a):  # (the device's rows, the replicated rest): one spec covers each part
+        out = body(*a, cfg=cfg, part=cfg.n_dev)
+        return {k: v for k, v in out.items() if k in local}, {k: v for k, v in out.items() if k not in local}
+
+    rows, rest = jax.shard_map(split, mesh=mesh, in_specs=P(), out_specs=(P("d"), P()), check_vma=False)(*args)
+    return {**rows, **rest}
 
 
 def _trace(rays, view, m, cfg, part, pixel_mask, out):
