@@ -265,7 +265,8 @@ def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level
             level_seconds, kernel_iters, t0, work=None) -> Frame:
     """Fill the untraced pixels, sum the work per tile and build the frame's record.
 
-    ``rgba`` (npix, 4) float32 of traced pixels (0-1 colour), ``counters`` (npix, 4),
+    ``rgba`` (npix, 4) float32 of traced pixels (0-1 colour; zero elsewhere: it is the
+    trace's ``colour`` as it is), ``counters`` (npix, 4),
     ``hit``/``traced`` bool (npix,), ``level_of`` int8 (npix,), ``regions``: per level
     ``(b, xy (R, 2), split (R,), parent (R,))``; ``work``: the TileWork if the kernel
     summed it already.
@@ -280,8 +281,9 @@ def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level
         image /= 255.0
     else:
         image = fill(values, traced.reshape(h, w), wmax, inplace=True)
-    if not scene.coloured:
-        image = image[..., [0, 0, 0, 1]]
+    rgba8 = image.astype(np.float32)
+    if not scene.coloured:  # (converted first: copying float32 channels is the cheaper half)
+        rgba8 = rgba8[..., [0, 0, 0, 1]]
     if work is None:
         work = make_tilework(tile, counters.reshape(h, w, 4), hit.reshape(h, w), traced.reshape(h, w),
                              ~traced.reshape(h, w))
@@ -298,7 +300,7 @@ def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level
         traced=traced.reshape(h, w), traced_level=level_of.reshape(h, w),
         samples=counters[:, 0].reshape(h, w), cells_visited=counters[:, 1].reshape(h, w),
         cells_skipped=counters[:, 2].reshape(h, w),
-        colour=np.where(traced[:, None], rgba, 0).reshape(h, w, 4).astype(np.float32),
+        colour=np.asarray(rgba, np.float32).reshape(h, w, 4),
         threshold=float(adaptive.threshold), compare=adaptive.compare, metric=adaptive.metric,
         c_reference=bool(scene.c_reference), level_seconds=level_seconds)
     stats = work.totals()
@@ -306,7 +308,7 @@ def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level
                                metric=adaptive.metric, levels=len(regions)),
                  kernel_iterations=int(kernel_iters), slots=options.slots,
                  seconds=time.perf_counter() - t0, image=[h, w])
-    return Frame(rgba=image.astype(np.float32), work=work, stats=stats, c_reference=scene.c_reference,
+    return Frame(rgba=rgba8, work=work, stats=stats, c_reference=scene.c_reference,
                  trace=trace, counters=np.asarray(counters).reshape(h, w, -1))
 
 
