@@ -457,14 +457,23 @@ def compact(valid, values, fill):
     return out, rank[-1] + 1
 
 
-def make_queue(rays: Rays, view: View, cfg: Config, tile_mask, pixel_mask, part=None) -> Queue:
-    """Queue this device's candidate rays of ``tile_mask`` (bool (tiles,)) and
-    ``pixel_mask`` (bool (n_local,), the device's layout), in the order of ``view.tile_order``."""
+def tile_order_pixels(view: View, cfg: Config, pattern, part=None):
+    """This device's pixels at the within-tile offsets ``pattern`` (static int array, scan-line
+    offsets in a tile), tile by tile in the order of ``view.tile_order``: local indices
+    (local_tiles * len(pattern),), ``>= n_local`` where the device has no such tile."""
     nd, nt, t2 = cfg.n_dev, cfg.local_tiles, cfg.tile * cfg.tile
     order = jnp.asarray(view.tile_order, jnp.int32)
     # this device's tiles in the frame's tile order, as local tile indices (nt: none)
     mine, _ = compact(order % nd == _device(part), order // nd, nt)
-    local = (mine[:, None] * t2 + jnp.arange(t2, dtype=jnp.int32)[None, :]).reshape(-1)
+    mine = mine[:nt]  # (the device holds at most nt tiles: the rest is fill)
+    return (mine[:, None] * t2 + jnp.asarray(pattern, jnp.int32)[None, :]).reshape(-1)
+
+
+def make_queue(rays: Rays, view: View, cfg: Config, tile_mask, pixel_mask, part=None) -> Queue:
+    """Queue this device's candidate rays of ``tile_mask`` (bool (tiles,)) and
+    ``pixel_mask`` (bool (n_local,), the device's layout), in the order of ``view.tile_order``."""
+    t2 = cfg.tile * cfg.tile
+    local = tile_order_pixels(view, cfg, np.arange(t2), part)
     want = rays.candidate & tile_mask[rays.pix_tile] & pixel_mask
     n_local = cfg.n_local
     valid = (local < n_local) & want[jnp.minimum(local, n_local - 1)]
@@ -852,11 +861,18 @@ def _frame(scene, view, pixel_mask, *, cfg, part):
     traced = rays.candidate & in_tiles & mask  # every wanted ray was traced
     hit = rays.hit & mask & in_tiles
     counters = out[:, 4:8].astype(jnp.int32)
-    per_tile = jnp.concatenate([counters, hit[:, None].astype(jnp.int32)], axis=1)
-    t2 = cfg.tile * cfg.tile
     return dict(rgba=_rgba(out, view), counters=counters, hit=hit, traced=traced,
-                tile_sums=per_tile.reshape(cfg.local_tiles, t2, 5).sum(axis=1),
+                tile_sums=_tile_sums(cfg, counters, hit),
                 iterations=iters, tiles_seen=rays.tiles_seen, block_overflow=rays.overflow)
+
+
+def _tile_sums(cfg: Config, counters, *flags):
+    """int32 (local_tiles, 4 + len(flags)): the device's counters (n_local, 4) and bool
+    flags (n_local,) summed per tile (column by column: an (n_local, C) concatenation
+    first costs more than the sums)."""
+    t2 = cfg.tile * cfg.tile
+    per = lambda a: a.reshape(cfg.local_tiles, t2).sum(axis=1, dtype=jnp.int32)  # noqa: E731
+    return jnp.stack([per(counters[:, c]) for c in range(4)] + [per(f.astype(jnp.int32)) for f in flags], axis=1)
 
 
 def _rgba(out, view: View):
@@ -878,6 +894,38 @@ def tile_sums(a, tile: int):
 def _region_grid(height: int, width: int, b: int) -> tuple[int, int]:
     """Regions of side ``b`` that start inside the image: (rows, columns)."""
     return -(-height // b), -(-width // b)
+
+
+@lru_cache(maxsize=64)
+def level_pattern(tile: int, b: int, first: bool) -> np.ndarray:
+    """int32 scan-line offsets within a tile of the pixels an adaptive level of region side
+    ``b`` can trace: those on the ``b``-grid, less (unless ``first``) those on the
+    ``2b``-grid, which are corners of the parent regions and were traced before.  (``b``
+    divides the tile, so every tile has the same ones.)"""
+    y, x = np.divmod(np.arange(tile * tile), tile)
+    on = (x % b == 0) & (y % b == 0)
+    if not first:
+        on &= (x % (2 * b) != 0) | (y % (2 * b) != 0)
+    return np.flatnonzero(on).astype(np.int32)
+
+
+@lru_cache(maxsize=64)
+def grid_rows(width: int, height: int, tile: int, n_dev: int, b: int) -> np.ndarray:
+    """int32 (2, n_dev, G): per device, the local index of each of its pixels on the
+    ``b``-grid and that pixel's index in the (rows, columns) grid of regions of side ``b``
+    (padding: ``n_local`` and the grid's size)."""
+    layout = local_layout(width, height, tile, n_dev)
+    nt, t2 = layout.shape[1] // (tile * tile), tile * tile
+    local = (np.arange(nt)[:, None] * t2 + level_pattern(tile, b, True)[None, :]).reshape(-1)
+    ry, rx = _region_grid(height, width, b)
+    out = np.empty((2, n_dev, local.size), np.int32)
+    for d in range(n_dev):
+        pix = layout[d][local]
+        py, px = np.divmod(pix, width)
+        ok = pix < width * height
+        out[0, d] = np.where(ok, local, layout.shape[1])
+        out[1, d] = np.where(ok, (py // b) * rx + px // b, ry * rx)
+    return out
 
 
 @partial(jax.jit, static_argnames=("cfg",))
@@ -916,7 +964,6 @@ def _adaptive_levels(scene, view, rule, *, cfg, part):
     out = jnp.zeros((n_local, 8), f32)
     traced = jnp.zeros(n_local, bool)
     level_of = jnp.full(n_local, -1, jnp.int8)
-    py, px = jnp.divmod(rays.pixel, width)
     thr = jnp.asarray(rule.threshold, f32)
     ge = jnp.asarray(rule.ge, bool)
     round8 = jnp.asarray(rule.round8, bool)
@@ -927,21 +974,32 @@ def _adaptive_levels(scene, view, rule, *, cfg, part):
         ry, rx = regions.shape
         # corners (ry + 1, rx + 1): those of any examined region around them
         pad = jnp.pad(regions, 1)
-        corner = pad[:-1, :-1] | pad[:-1, 1:] | pad[1:, :-1] | pad[1:, 1:]
-        mask = jnp.zeros((height, width), bool).at[::b, ::b].set(corner[:ry, :rx]).reshape(-1)
-        mask = _local_mask(mask, rays, cfg) & ~traced
-        out, it = _trace(rays, view, m, cfg, part, mask, out)  # this device's rows only
+        corner = (pad[:-1, :-1] | pad[:-1, 1:] | pad[1:, :-1] | pad[1:, 1:]).reshape(-1)
+        # the level's pixels: the corners not traced yet, looked at only where a level of
+        # this side can have any (level_pattern), tile by tile in the frame's order
+        local = tile_order_pixels(view, cfg, level_pattern(cfg.tile, b, level == 0), part)
+        at = jnp.minimum(local, n_local - 1)
+        pix = rays.pixel[at]
+        py, px = jnp.divmod(pix, width)
+        inside = (local < n_local) & (pix < cfg.npix)
+        new = inside & corner[jnp.where(inside, (py // b) * (rx + 1) + px // b, 0)] & ~traced[at]
+        queue = Queue(*compact(new & rays.candidate[at] & view.tile_mask[rays.pix_tile[at]], local, 0))
+        out, it = run_pool(rays, queue, m, cfg, out, cfg.slots)  # this device's rows only
         it = it if part is None else lax.pmax(it, "d")
-        traced = traced | mask
-        level_of = jnp.where(mask, jnp.int8(level), level_of)
+        put = jnp.where(new, local, n_local)
+        traced = traced.at[put].set(True, mode="drop")
+        level_of = level_of.at[put].set(jnp.int8(level), mode="drop")
         iters.append(it)
         region_list.append(regions)
         if b == 1:
             split_list.append(jnp.zeros_like(regions))
             break
-        # (ry, rx, 3): corner values, 0-255, of every device (each pixel was traced by one)
-        at = jnp.where((rays.pixel < cfg.npix) & (py % b == 0) & (px % b == 0), (py // b) * rx + px // b, ry * rx)
-        v = jnp.zeros((ry * rx, 3), f32).at[at].set(out[:, :3], mode="drop").reshape(ry, rx, 3)
+        # (ry, rx, channels): corner values, 0-255, of every device (each pixel was traced by
+        # one; a grey scene's three channels are equal: one is compared)
+        src, dst = jnp.asarray(grid_rows(width, height, cfg.tile, cfg.n_dev, b))[:, _device(part)]
+        nc = cfg.channels
+        v = jnp.zeros((ry * rx, nc), f32).at[dst].set(out[jnp.minimum(src, n_local - 1), :nc], mode="drop")
+        v = v.reshape(ry, rx, nc)
         v = v if part is None else lax.psum(v, "d")
         v = jnp.where(round8, jnp.floor(v + 0.5), v)
         # corners past the image edge are left out: pad with +-inf for the max and the min
@@ -950,7 +1008,8 @@ def _adaptive_levels(scene, view, rule, *, cfg, part):
         quad = lambda a: (a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:])  # noqa: E731
         hi = functools_reduce(jnp.maximum, quad(hi_pad))
         lo = functools_reduce(jnp.minimum, quad(lo_pad))
-        diff = jnp.max(hi - lo, axis=-1)
+        # (element-wise over the channels: a reduction over a last axis of 3 costs far more on XLA:CPU)
+        diff = functools_reduce(jnp.maximum, [hi[..., c] - lo[..., c] for c in range(nc)])
         split = regions & ((thr <= 0) | jnp.where(ge, diff >= thr, diff > thr))
         split_list.append(split)
         b //= 2
@@ -958,9 +1017,6 @@ def _adaptive_levels(scene, view, rule, *, cfg, part):
         nry, nrx = _region_grid(height, width, b)
         regions = jnp.repeat(jnp.repeat(split, 2, axis=0), 2, axis=1)[:nry, :nrx]
     counters = out[:, 4:8].astype(jnp.int32)
-    per_tile = jnp.concatenate([counters, (rays.hit & traced)[:, None].astype(jnp.int32),
-                                traced[:, None].astype(jnp.int32)], axis=1)
-    t2 = cfg.tile * cfg.tile
     return dict(counters=counters, rgba=_rgba(out, view), traced=traced, level=level_of, hit=rays.hit,
-                tile_sums=per_tile.reshape(cfg.local_tiles, t2, 6).sum(axis=1),
+                tile_sums=_tile_sums(cfg, counters, rays.hit & traced, traced),
                 regions=tuple(region_list), splits=tuple(split_list), iterations=jnp.stack(iters))
