@@ -81,11 +81,12 @@ def test_each_pixel_traced_at_most_once(head2, head2_view, monkeypatch):
 
 
 @need_data("head-scaleddown2.den")
-@pytest.mark.parametrize("cref", [False, True])
-def test_fused_levels_equal_host_driven_levels(head2, head2_cref, head2_view, cref):
-    """The one-call adaptive kernel against the host-driven reference, one call per level."""
+@pytest.mark.parametrize("cref,wmax", [(False, 4), (True, 4), (False, 8)])
+def test_fused_levels_equal_host_driven_levels(head2, head2_cref, head2_view, cref, wmax):
+    """The one-call adaptive kernel against the host-driven reference, one call per level
+    (wmax 8: four levels, so the kernel's per-level pixel patterns skip pixels two levels up)."""
     scene = head2_cref if cref else head2
-    a = ad.AdaptiveOptions(compare=">=" if cref else ">")
+    a = ad.AdaptiveOptions(compare=">=" if cref else ">", wmax=wmax)
     assert scene.shape == head2_view.volume_shape
     fused = ad.render_adaptive(scene, head2_view, adaptive=a)
     host = ad.render_adaptive_levels(scene, head2_view, adaptive=a)

@@ -51,3 +51,32 @@ def test_compact_keeps_order_and_fills():
     valid = jnp.asarray([False, True, True, False, True])
     out, n = K.compact(valid, jnp.asarray([10, 11, 12, 13, 14], jnp.int32), -1)
     assert out.tolist() == [11, 12, 14, -1, -1] and int(n) == 3
+
+
+@pytest.mark.parametrize("tile,wmax", [(8, 4), (8, 8), (16, 4), (4, 1)])
+def test_level_patterns_split_the_tile(tile, wmax):
+    """The adaptive levels' within-tile pixels: level b holds the b-grid less the 2b-grid
+    (the first level the whole wmax-grid); down to b = 1 they cover the tile once."""
+    y, x = np.divmod(np.arange(tile * tile), tile)
+    seen = np.zeros(tile * tile, int)
+    b, first = wmax, True
+    while b >= 1:
+        pat = K.level_pattern(tile, b, first)
+        assert np.all((x[pat] % b == 0) & (y[pat] % b == 0))
+        seen[pat] += 1
+        b, first = b // 2, False
+    assert np.all(seen == 1)
+
+
+@pytest.mark.parametrize("w,h,tile,n_dev,b", [(23, 17, 8, 2, 4), (23, 17, 8, 2, 2), (9, 30, 4, 3, 4), (16, 16, 8, 1, 8)])
+def test_grid_rows_are_the_grid_pixels_of_each_device(w, h, tile, n_dev, b):
+    lay = K.local_layout(w, h, tile, n_dev)
+    src, dst = K.grid_rows(w, h, tile, n_dev, b)
+    ry, rx = -(-h // b), -(-w // b)
+    for d in range(n_dev):
+        ok = src[d] < lay.shape[1]
+        py, px = np.divmod(lay[d][src[d][ok]], w)
+        assert np.all((py % b == 0) & (px % b == 0))
+        assert np.array_equal(dst[d][ok], (py // b) * rx + px // b) and np.all(dst[d][~ok] == ry * rx)
+        want = np.flatnonzero((lay[d] < w * h) & (lay[d] // w % b == 0) & (lay[d] % w % b == 0))
+        assert np.array_equal(np.sort(src[d][ok]), want)  # every grid pixel of the device, once

@@ -933,7 +933,8 @@ def render_adaptive_frame(scene: SceneArrays, view: View, rule: AdaptiveRule, cf
     """Adaptive image sampling in one call: every refinement level on the device.
 
     Level by level (region side ``b = cfg.wmax ... 1``) it traces, in one pass of the ray
-    pool, the corners of the level's regions not traced yet, then decides on the device
+    pool, the corners of the level's regions not traced yet (looking only at the pixels a
+    level of side ``b`` can trace, :func:`level_pattern`), then decides on the device
     which regions split (colour difference of their in-image corners, max over channels
     of max - min on the 0-255 scale, against ``rule.threshold``; ``rule.ge`` for ``>=``;
     ``rule.round8`` compares 8-bit values; threshold <= 0 splits all).  The same rules as
