@@ -868,11 +868,12 @@ def _frame(scene, view, pixel_mask, *, cfg, part):
 
 def _tile_sums(cfg: Config, counters, *flags):
     """int32 (local_tiles, 4 + len(flags)): the device's counters (n_local, 4) and bool
-    flags (n_local,) summed per tile (column by column: an (n_local, C) concatenation
-    first costs more than the sums)."""
-    t2 = cfg.tile * cfg.tile
-    per = lambda a: a.reshape(cfg.local_tiles, t2).sum(axis=1, dtype=jnp.int32)  # noqa: E731
-    return jnp.stack([per(counters[:, c]) for c in range(4)] + [per(f.astype(jnp.int32)) for f in flags], axis=1)
+    flags (n_local,) summed per tile (the sums concatenated, not the (n_local, .) rows:
+    that copy costs more than the sums on XLA:CPU)."""
+    nt, t2 = cfg.local_tiles, cfg.tile * cfg.tile
+    sums = [counters.reshape(nt, t2, 4).sum(axis=1)]
+    sums += [f.astype(jnp.int32).reshape(nt, t2).sum(axis=1)[:, None] for f in flags]
+    return jnp.concatenate(sums, axis=1)
 
 
 def _rgba(out, view: View):
