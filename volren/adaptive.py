@@ -46,7 +46,8 @@ from .scene import Scene
 from .errors import OptionsError, reading_record
 
 METRICS = ("maxdiff", "ciede2000")
-# The fused adaptive kernel's pool is the frame's divided by this.
+# The fused adaptive kernel's pool is the frame's divided by this, and at most one slot per
+# tile of a device (see render_adaptive).
 ADAPTIVE_POOL = 2
 
 
@@ -330,8 +331,12 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     rule = kernels.AdaptiveRule(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
                                 round8=np.bool_(scene.c_reference))
     # a level traces a fraction of the pixels: a pool half the frame's drains each level's
-    # queue with less idle work per iteration (measured on the head: ~10% faster)
-    cfg = dataclasses.replace(k.cfg, wmax=int(adaptive.wmax), slots=max(64, k.cfg.slots // ADAPTIVE_POOL))
+    # queue with less idle work per iteration (measured on the head: ~10% faster), and on
+    # small images one slot per tile of a device (an iteration costs in proportion to its
+    # slots; head-scaleddown2 and headsmall: 9.3 and 9.9 ms at 256 slots against 12.5 and
+    # 12.3 at 1,024, bench/README.md)
+    slots = min(k.cfg.slots // ADAPTIVE_POOL, kernels.pool_size(k.cfg.local_tiles))
+    cfg = dataclasses.replace(k.cfg, wmax=int(adaptive.wmax), slots=max(64, slots))
     out = jax.device_get(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
     sums = kernels.tiles_to_grid(out.pop("tile_sums"), cfg).astype(np.int64)
     for key in kernels.ADAPTIVE_LOCAL[:-1]:  # the devices' layouts -> image order, flat
