@@ -210,7 +210,8 @@ def _dot3(rel, u):
 def _ray_setup(scene, cam, options, tile: int):
     """Per pixel (scan-line order): start (P, 3), direction (P, 3) float32, the traced
     sample range k0, k1 int32 after block clipping, and ``candidate`` (rays the kernel
-    traces).  The kernel's ``pixel_rays`` and ``_project_blocks`` in NumPy float32."""
+    traces).  The kernel's ray set-up (:func:`volren.camera.pixel_rays`) and
+    ``_project_blocks`` in NumPy float32."""
     from .camera import box_samples, clip_to_box
     from .scene import BLOCK_LEVEL
 

@@ -339,8 +339,9 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     cfg = dataclasses.replace(k.cfg, wmax=int(adaptive.wmax), slots=max(64, slots))
     out = jax.device_get(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
     sums = kernels.tiles_to_grid(out.pop("tile_sums"), cfg).astype(np.int64)
-    for key in kernels.ADAPTIVE_LOCAL[:-1]:  # the devices' layouts -> image order, flat
-        out[key] = kernels.to_image(out[key], cfg).reshape((cfg.npix,) + out[key].shape[1:])
+    for key in kernels.ADAPTIVE_LOCAL:  # the devices' per-pixel rows -> image order, flat
+        if key in out:  # (the per-tile sums, popped above, are the other local output)
+            out[key] = kernels.to_image(out[key], cfg).reshape((cfg.npix,) + out[key].shape[1:])
     w, h = camera.width, camera.height
     rgba = np.asarray(out["rgba"], np.float32)
     traced = np.asarray(out["traced"])

@@ -394,12 +394,6 @@ def pixel_ray_axes(p: dict, i, j, volume_shape, xp=np, dtype=None):
     return start, d, k0, k1
 
 
-def pixel_ray_lines(p: dict, i, j, xp=np, dtype=None):
-    """Start points (P, 3) and unit directions (P, 3) of the rays of pixels ``(i, j)``."""
-    start, d = _ray_line_axes(p, i, j, xp, dtype)
-    return xp.stack(start, axis=1), xp.stack(d, axis=1)
-
-
 def _ray_line_axes(p: dict, i, j, xp=np, dtype=None):
     dtype = dtype or xp.float64
     origin, u, v, w, eye = (xp.asarray(p[k], dtype) for k in ("origin", "u", "v", "w", "eye"))

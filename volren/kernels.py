@@ -884,14 +884,6 @@ def _rgba(out, view: View):
     return jnp.concatenate([c / 255.0, out[:, 3:4]], axis=1)
 
 
-def tile_sums(a, tile: int):
-    """Sum an (h, w, C) array over tile x tile squares -> (tiles_y, tiles_x, C)."""
-    h, w, c = a.shape
-    ty, tx = -(-h // tile), -(-w // tile)
-    a = jnp.pad(a, ((0, ty * tile - h), (0, tx * tile - w), (0, 0)))
-    return a.reshape(ty, tile, tx, tile, c).sum(axis=(1, 3))
-
-
 def _region_grid(height: int, width: int, b: int) -> tuple[int, int]:
     """Regions of side ``b`` that start inside the image: (rows, columns)."""
     return -(-height // b), -(-width // b)
