@@ -1,0 +1,128 @@
+"""The kernels' inputs: the prepared scene on the device, the traced view, the adaptive
+rule, and the static :class:`Config` (each new value compiles once)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+# A leap lands on ceil(exit - LEAP_EPS): a sample this close before the cube's exit face
+# is visited once more rather than risk skipping one just past it (float32 positions of
+# a few hundred voxels carry ~1e-4 of error).
+LEAP_EPS = 2e-3
+# Once the queue is empty and at most 1/TAIL_SHRINK of the pool is live, the live rays
+# move to a pool that much smaller.
+TAIL_SHRINK = 8
+# ... and take packets this many times longer.
+TAIL_PACKET = 4
+# Pools hold a multiple of this many slots: XLA:CPU compiles a pool of one slot (arrays of
+# shape (1,)) with other contractions into fused multiply-adds than a vectorised one, which
+# changed pixels by an ulp; at multiples of 8 every pool size gives the same bits (tested).
+POOL_QUANTUM = 8
+
+
+def pool_size(slots: int) -> int:
+    """``slots`` rounded up to a positive multiple of :data:`POOL_QUANTUM`."""
+    return max(POOL_QUANTUM, -(-int(slots) // POOL_QUANTUM) * POOL_QUANTUM)
+f32 = jnp.float32
+
+
+
+# -- the kernel's inputs ---------------------------------------------------------------------
+class SceneArrays(NamedTuple):
+    """The prepared volume on the device (:attr:`volren.scene.Scene.arrays`)."""
+
+    packed: jax.Array  # uint32 (mx*my*mz,) packed voxels, x fastest
+    empty_level: jax.Array  # int8 ((mx-1)*(my-1)*(mz-1),) largest empty octree level per cell, -1 occupied
+    colour_lut: jax.Array  # float32 (256, 3) base colour per colour index
+    blocks: jax.Array  # int32 (nb, 3) lower corners of the occupied blocks (Config.block_size voxels)
+    values: jax.Array  # uint8 (mx*my*mz,) data on 0-255, x fastest: what Config.mip projects
+
+
+class CameraParams(NamedTuple):
+    """A camera as traced values (:meth:`volren.camera.Camera.params`, float32)."""
+
+    origin: jax.Array  # (3,) plane point of pixel (0, 0)
+    u: jax.Array  # (3,) per column
+    v: jax.Array  # (3,) per row
+    w: jax.Array  # (3,) unit view direction
+    eye: jax.Array  # (3,) centre of projection (perspective)
+    persp: jax.Array  # () > 0 for perspective
+    step: jax.Array  # () sample spacing, voxels
+    kmax: jax.Array  # () int32 last sample index
+
+
+class View(NamedTuple):
+    """Everything about one frame that is traced (no recompilation when it changes)."""
+
+    cam: CameraParams
+    table: jax.Array  # float32 (8192,) shade per normal code, 0-255 scale
+    cutoff: jax.Array  # () stop once accumulated opacity exceeds it (> 1: never)
+    octree: jax.Array  # () bool: leap over empty octree cubes
+    clamp: jax.Array  # (3,) upper clamp of sample coordinates
+    cue: jax.Array  # () depth-cue strength
+    cue_depth: jax.Array  # () depth (voxels) at which the cue reaches 1 - cue
+    skip_tiles: jax.Array  # () bool: drop tiles that see no occupied block, clip rays to blocks
+    round8: jax.Array  # () bool: colour rounded to 8 bits (the C reference's pixels)
+    tile_order: jax.Array  # int32 (tiles,) order in which tiles enter the queue
+    tile_mask: jax.Array  # bool (tiles,) tiles to trace
+    # Each ray's first and last sample inside the box, decided on the host in float64
+    # (:func:`volren.camera.box_samples`, the reference's arithmetic): float32 clipping
+    # took one sample outside the box on near-axis rays.  Used where ``host_clip``; the
+    # C-reference mode keeps the C code's own float32 clipping (host_clip False).
+    k_box: jax.Array  # int32 (2, npix)
+    host_clip: jax.Array  # () bool
+
+
+class AdaptiveRule(NamedTuple):
+    """When an adaptive region splits (traced)."""
+
+    threshold: jax.Array  # () colour difference, 0-255 scale; <= 0 splits every region
+    ge: jax.Array  # () bool: split at >= (the C reference) instead of > (the paper)
+    round8: jax.Array  # () bool: compare 8-bit corner values
+
+
+@dataclass(frozen=True)
+class Config:
+    """The static configuration of a compiled kernel (hashable; each new value compiles)."""
+
+    width: int
+    height: int
+    tile: int
+    slots: int  # ray slots per device
+    vol_shape: tuple[int, int, int]  # working volume (mx, my, mz)
+    top: int  # octree root level
+    coloured: bool  # three colour channels (else one grey channel)
+    block_size: int  # side of the projected occupied blocks, voxels
+    footprint: int  # tiles a side that one block's projection can touch
+    pre_leaps: int = 1  # leap-only sub-steps per iteration
+    packet: int = 4  # consecutive samples per slot per iteration
+    n_dev: int = 1  # devices sharing the frame (shard_map over tile parity)
+    wmax: int = 0  # adaptive region side (render_adaptive_frame only)
+    mip: bool = False  # maximum-intensity projection of SceneArrays.values instead of compositing
+
+    @property
+    def npix(self) -> int:
+        return self.width * self.height
+
+    @property
+    def channels(self) -> int:
+        return 3 if self.coloured else 1
+
+    @property
+    def n_tiles(self) -> int:
+        return -(-self.height // self.tile) * -(-self.width // self.tile)
+
+    @property
+    def local_tiles(self) -> int:
+        """Tiles per device: device ``d`` holds tiles ``d, d + n_dev, ...`` (padded)."""
+        return -(-self.n_tiles // self.n_dev)
+
+    @property
+    def n_local(self) -> int:
+        """Pixels per device in its tile-major layout (:func:`local_layout`)."""
+        return self.local_tiles * self.tile * self.tile
+
