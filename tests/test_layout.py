@@ -53,30 +53,52 @@ def test_compact_keeps_order_and_fills():
     assert out.tolist() == [11, 12, 14, -1, -1] and int(n) == 3
 
 
-@pytest.mark.parametrize("tile,wmax", [(8, 4), (8, 8), (16, 4), (4, 1)])
-def test_level_patterns_split_the_tile(tile, wmax):
-    """The adaptive levels' within-tile pixels: level b holds the b-grid less the 2b-grid
-    (the first level the whole wmax-grid); down to b = 1 they cover the tile once."""
-    y, x = np.divmod(np.arange(tile * tile), tile)
-    seen = np.zeros(tile * tile, int)
-    b, first = wmax, True
-    while b >= 1:
-        pat = K.level_pattern(tile, b, first)
-        assert np.all((x[pat] % b == 0) & (y[pat] % b == 0))
-        seen[pat] += 1
-        b, first = b // 2, False
-    assert np.all(seen == 1)
+@pytest.mark.parametrize("w,h,tile,n_dev,bt,wmax", [(23, 17, 8, 2, 1, 4), (23, 17, 8, 2, 2, 8), (9, 30, 4, 3, 1, 2),
+                                                  (16, 16, 8, 1, 2, 8), (41, 35, 8, 2, 3, 4)])
+def test_bands_own_every_pixel_once_and_hold_the_next_row(w, h, tile, n_dev, bt, wmax):
+    """The adaptive band layout: each image pixel is one device's own pixel exactly once;
+    each band's halo row is the first row of the band below; every region's corners lie in
+    its own band (halo row included), at the local index of that pixel."""
+    from volren.kernels.bands import bands
+    bd = bands(w, h, tile, n_dev, bt, wmax)
+    flat = bd.pixel.reshape(-1)
+    owner = bd.owner_index()
+    assert np.array_equal(flat[owner], np.arange(w * h))
+    rows = np.arange(flat.size).reshape(n_dev, bd.nb, bd.band_h + 1, bd.row)
+    own = np.zeros(flat.size, bool)
+    own[rows[:, :, :bd.band_h].reshape(-1)] = True
+    assert np.bincount(flat[own][flat[own] < w * h], minlength=w * h).tolist() == [1] * (w * h)
+    h_rows, h_pix = bd.halo_index()
+    assert np.array_equal(flat[h_rows], h_pix) and np.all(h_pix // w % bd.band_h == 0) and np.all(h_pix >= w)
+    for lv in bd.levels:
+        ok = lv.corners < bd.n_local
+        for d in range(n_dev):
+            cy, cx = np.divmod(bd.pixel[d][lv.corners[d][ok[d]]], w)
+            assert np.all((cy % lv.b == 0) & (cx % lv.b == 0))
+        # every in-image grid point of a band is a corner, and nothing outside the image
+        npts = sum(int(np.count_nonzero((bd.pixel[d] < w * h)
+                                        & (np.arange(bd.n_local) // bd.row % (bd.band_h + 1) % lv.b == 0)
+                                        & (np.arange(bd.n_local) % bd.row % lv.b == 0))) for d in range(n_dev))
+        assert np.count_nonzero(ok) == npts
 
 
-@pytest.mark.parametrize("w,h,tile,n_dev,b", [(23, 17, 8, 2, 4), (23, 17, 8, 2, 2), (9, 30, 4, 3, 4), (16, 16, 8, 1, 8)])
-def test_grid_rows_are_the_grid_pixels_of_each_device(w, h, tile, n_dev, b):
-    lay = K.local_layout(w, h, tile, n_dev)
-    src, dst = K.grid_rows(w, h, tile, n_dev, b)
-    ry, rx = -(-h // b), -(-w // b)
-    for d in range(n_dev):
-        ok = src[d] < lay.shape[1]
-        py, px = np.divmod(lay[d][src[d][ok]], w)
-        assert np.all((py % b == 0) & (px % b == 0))
-        assert np.array_equal(dst[d][ok], (py // b) * rx + px // b) and np.all(dst[d][~ok] == ry * rx)
-        want = np.flatnonzero((lay[d] < w * h) & (lay[d] // w % b == 0) & (lay[d] % w % b == 0))
-        assert np.array_equal(np.sort(src[d][ok]), want)  # every grid pixel of the device, once
+def test_halo_rows_merge_each_ray_once():
+    """A pixel traced only as the halo of the band above takes that band's row; one traced
+    by its own band keeps its own (the values are equal: a ray's value does not depend on
+    who traced it)."""
+    from volren.kernels.adaptive import merge_halo
+    from volren.kernels.bands import bands
+    w, h = 16, 16
+    bd = bands(w, h, 8, 2, 1, 4)
+    n = bd.n_dev * bd.n_local
+    traced = np.zeros(n, bool)
+    vals = np.full(n, -1.0)
+    h_rows, h_pix = bd.halo_index()
+    traced[h_rows[:3]] = True  # three halo pixels of the top band ...
+    vals[h_rows[:3]] = 7.0
+    own = bd.owner_index()
+    traced[own[h_pix[1]]] = True  # ... one of them also traced by its own band
+    vals[own[h_pix[1]]] = 7.0
+    t, v, halo_only = merge_halo(bd, traced, vals)
+    assert sorted(halo_only.tolist()) == sorted([h_pix[0], h_pix[2]])
+    assert np.array_equal(np.flatnonzero(t), np.sort(h_pix[:3])) and np.all(v[h_pix[:3]] == 7.0)

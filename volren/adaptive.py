@@ -1,4 +1,4 @@
-"""Adaptive image sampling (the paper's section 2), batched per refinement level.
+"""Adaptive image sampling (the paper's section 2): regions, their split rule, the fill, the record.
 
 Regions are ``wmax`` pixels on a side, start at multiples of ``wmax`` (aligned to the
 tile grid: ``tile % wmax == 0``), and have their corners ``wmax`` apart, so a region of
@@ -6,8 +6,7 @@ side ``b`` spans ``b + 1`` pixels and shares its corner rows and columns with it
 neighbours.  Level by level, from ``b = wmax`` down to 1:
 
 1. trace the corners of this level's regions that lie inside the image and have not
-   been traced yet: **one kernel call per level**, all tiles' rays together in the
-   kernel's fixed-shape pool (each pixel is traced at most once per frame);
+   been traced yet (each pixel is traced at most once per frame);
 2. a region of side ``b > 1`` whose corners (those inside the image) differ by more than
    the threshold splits into its 4 half-size regions, the next level's.
 
@@ -24,7 +23,10 @@ corners.  In C-reference mode values are 8-bit and blends are truncated to integ
 (DESIGN.md 3.1).
 
 Which pixels get traced depends only on traced values, never on the order of regions,
-tiles or processors, so the image is deterministic.  :class:`AdaptiveTrace` records what
+tiles or processors, so the image is deterministic.  :func:`render_adaptive` runs it as one
+ray queue per device in one kernel call (:mod:`volren.kernels.adaptive`: a region's
+children are queued as soon as its corners are known); :func:`render_adaptive_levels`
+drives it level by level from the host, one kernel call per level, and is its reference.  :class:`AdaptiveTrace` records what
 the simulator needs to replay the paper's parallel protocol.
 """
 
@@ -40,31 +42,43 @@ import numpy as np
 import jax
 
 from . import kernels
+from .kernels.adaptive import layout_of as adaptive_layout, merge_halo
+from .kernels.bands import pixel_levels, region_grid, tile_rows_to_grid
 from .atomic import atomic_target
 from .frame import Frame, RenderOptions, kernel_inputs, make_tilework, tilework_from_sums, trace_pixels
 from .scene import Scene
 from .errors import OptionsError, reading_record
 
 METRICS = ("maxdiff", "ciede2000")
-# The fused adaptive kernel's pool is the frame's divided by this, and at most one slot per
-# tile of a device (see render_adaptive).
-ADAPTIVE_POOL = 2
+# The adaptive kernel's pool is the frame's divided by this (at most one slot per tile of a
+# device), with packets ADAPTIVE_PACKET times the frame's: fewer, longer-stepping slots
+# (head, 2 devices: 512 slots of 4 samples, 0.70-0.87 of the full frame in one run, against
+# 0.90-1.1 at 1,024 of 2; bench/README.md).
+ADAPTIVE_POOL = 4
+ADAPTIVE_PACKET = 2
 
 
 @dataclass(frozen=True)
 class AdaptiveOptions:
     """``wmax``: region side (a power of 2 dividing the tile size); ``threshold`` on the
-    0-255 scale (or in CIEDE2000 units); ``compare``: ``">"`` (paper) or ``">="`` (C)."""
+    0-255 scale (or in CIEDE2000 units); ``compare``: ``">"`` (paper) or ``">="`` (C).
+    ``band_tiles``: tile rows per band of a device in :func:`render_adaptive`'s kernel
+    (None: one contiguous band per device; static: each value compiles; the image does not
+    depend on it, only the speed)."""
 
     wmax: int = 4
     threshold: float = 16.0
     compare: str = ">"
     metric: str = "maxdiff"
+    band_tiles: int | None = None
 
     def __post_init__(self):
         from .frame import _check_types
 
-        _check_types(self, ints=("wmax",), numbers=("threshold",), strs=("compare", "metric"))
+        _check_types(self, ints=("wmax",), numbers=("threshold",), strs=("compare", "metric"),
+                     optional_ints=("band_tiles",))
+        if self.band_tiles is not None and self.band_tiles < 1:
+            raise OptionsError(f"band_tiles must be a positive integer or None, got {self.band_tiles!r}")
         if int(self.wmax) != self.wmax or self.wmax < 1 or (self.wmax & (self.wmax - 1)):
             raise OptionsError(f"wmax must be a power of two >= 1, got {self.wmax!r}")
         if not (np.isfinite(self.threshold) and self.threshold >= 0):
@@ -318,9 +332,10 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     """Render one frame with adaptive image sampling; ``frame.trace`` holds the record.
 
     All refinement levels run in one jitted call (:func:`volren.kernels.render_adaptive_frame`:
-    tracing and split decisions on the device, one pass of the ray pool per level); only
-    the fill and the record are built on the host.  The CIEDE2000 metric, which needs
-    colour-science, takes :func:`render_adaptive_levels`.
+    one ray queue per device, the split decisions and the children's rays added to it as
+    their corners finish); only the merge of the devices' halo rows, the fill and the
+    record are built on the host.  The CIEDE2000 metric, which needs colour-science, takes
+    :func:`render_adaptive_levels`.
     """
     options, adaptive = _check(options, adaptive)
     if adaptive.metric != "maxdiff":
@@ -330,42 +345,48 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     camera = k.camera
     rule = kernels.AdaptiveRule(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
                                 round8=np.bool_(scene.c_reference))
-    # a level traces a fraction of the pixels: a pool half the frame's drains each level's
-    # queue with less idle work per iteration (measured on the head: ~10% faster), and on
-    # small images one slot per tile of a device (an iteration costs in proportion to its
-    # slots; head-scaleddown2 and headsmall: 9.3 and 9.9 ms at 256 slots against 12.5 and
-    # 12.3 at 1,024, bench/README.md)
-    slots = min(k.cfg.slots // ADAPTIVE_POOL, kernels.pool_size(k.cfg.local_tiles))
-    cfg = dataclasses.replace(k.cfg, wmax=int(adaptive.wmax), slots=max(64, slots))
+    wmax = int(adaptive.wmax)
+    cfg = dataclasses.replace(k.cfg, wmax=wmax, slots=adaptive_slots(k.cfg), packet=k.cfg.packet * ADAPTIVE_PACKET,
+                              band_tiles=int(adaptive.band_tiles or 0))
     out = jax.device_get(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
-    sums = kernels.tiles_to_grid(out.pop("tile_sums"), cfg).astype(np.int64)
-    for key in kernels.ADAPTIVE_LOCAL:  # the devices' per-pixel rows -> image order, flat
-        if key in out:  # (the per-tile sums, popped above, are the other local output)
-            out[key] = kernels.to_image(out[key], cfg).reshape((cfg.npix,) + out[key].shape[1:])
-    w, h = camera.width, camera.height
-    rgba = np.asarray(out["rgba"], np.float32)
-    traced = np.asarray(out["traced"])
-    counters = out["counters"]
-    work = tilework_from_sums(int(options.tile), (h, w), sums, traced=sums[..., 5])
-    regions, first, b = [], 0, int(adaptive.wmax)
+    bd = adaptive_layout(cfg)
+    w, h, tile = camera.width, camera.height, int(options.tile)
+    traced, rgba, counters, hit, halo_only = merge_halo(bd, out["traced"], out["rgba"], out["counters"],
+                                                         out["hit"])
+    sums = tile_rows_to_grid(out["tile_sums"], bd).astype(np.int64)
+    if halo_only.size:  # rays traced only as another band's halo: counted in their own tile
+        py, px = np.divmod(halo_only, w)
+        add = np.concatenate([counters[halo_only], hit[halo_only, None], np.ones((halo_only.size, 1), np.int32)],
+                             axis=1)
+        np.add.at(sums, (py // tile, px // tile), add)
+    work = tilework_from_sums(tile, (h, w), sums, traced=sums[..., 5])
+    level_of = np.where(traced, pixel_levels(w, h, wmax), np.int8(-1))
+    regions, first, b = [], 0, wmax
     parent_of = None
-    for grid, split in zip(out["regions"], out["splits"]):
-        grid, split = np.asarray(grid), np.asarray(split)
+    for lv, (grid, split) in enumerate(zip(out["regions"], out["splits"])):
+        shape = (bd.n_dev, bd.nb) + grid.shape[1:]
+        grid = region_grid(np.asarray(grid).reshape(shape), bd, lv)
+        split = region_grid(np.asarray(split).reshape(shape), bd, lv)
         ys, xs = np.nonzero(grid)
         xy = np.stack([xs, ys], axis=1) * b
-        if parent_of is None:
-            parent = np.full(len(xy), -1)
-        else:
-            parent = parent_of[ys // 2, xs // 2]
+        parent = np.full(len(xy), -1) if parent_of is None else parent_of[ys // 2, xs // 2]
         index = np.full(grid.shape, -1)
         index[ys, xs] = first + np.arange(len(xy))
         parent_of = index
         regions.append((b, xy, split[ys, xs], parent))
         first += len(xy)
         b //= 2
-    iters = np.asarray(out["iterations"])
-    return _finish(scene, camera, options, adaptive, rgba, counters, np.asarray(out["hit"]) & traced,
-                   traced, np.asarray(out["level"]), regions, [], iters.sum(), t0, work=work)
+    iters = int(np.max(out["iterations"]))
+    return _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions, [], iters,
+                   t0, work=work)
+
+
+def adaptive_slots(cfg: kernels.Config) -> int:
+    """Ray slots per device of the one-queue adaptive kernel: the frame's pool divided by
+    :data:`ADAPTIVE_POOL`, and at most one per tile of a device (an iteration costs in
+    proportion to its slots, and an adaptive frame traces about a tenth of the rays)."""
+    local_tiles = -(-cfg.n_tiles // cfg.n_dev)
+    return max(64, min(cfg.slots // ADAPTIVE_POOL, kernels.pool_size(local_tiles)))
 
 
 def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None = None,

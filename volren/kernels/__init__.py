@@ -1,7 +1,16 @@
 """JIT-compiled ray marching: octree leaps, trilinear resampling, compositing, in packets.
 
 One call renders one frame (:func:`render_frame`; :func:`render_adaptive_frame` runs every
-refinement level of adaptive sampling in the same call).  Its inputs are three named
+refinement level of adaptive sampling in the same call, as one ray queue per device:
+:mod:`volren.kernels.adaptive`, in the band layout of :mod:`volren.kernels.bands`).
+
+Parts: :mod:`~volren.kernels.types` (the inputs and the static Config),
+:mod:`~volren.kernels.layout` (tiles, each device's layout, compaction),
+:mod:`~volren.kernels.blocks` (the occupied blocks projected per tile),
+:mod:`~volren.kernels.sampling` (trilinear resampling of a packet),
+:mod:`~volren.kernels.march` (ray set-up, the queue and the pool's loop),
+:mod:`~volren.kernels.nonadaptive` (:func:`render_frame`), :mod:`~volren.kernels.bands` and
+:mod:`~volren.kernels.adaptive` (:func:`render_adaptive_frame`).  Its inputs are three named
 structures: :class:`SceneArrays` (the prepared volume on the device), :class:`View` (the
 camera, shading table, thresholds, switches and tile choice of this frame: traced, so a
 new view never recompiles) and :class:`Config` (frozen and hashable: image size, tile,
@@ -12,7 +21,7 @@ tiles ``d, d + n_dev, ...`` and every per-pixel array of the frame lives on it i
 tile-major layout of its own (:func:`local_layout`: its ``j``-th tile's pixels in scan-line
 order at ``j * tile**2 ...``): each device sets up the rays of its own pixels only, traces
 them with its own pool and sums its own tiles' work, and no per-pixel rows cross devices
-(adaptive frames exchange only each level's corner values).  The host puts the rows in
+(adaptive frames own bands of tile rows instead). The host puts the rows in
 image order (:func:`to_image`, :func:`tiles_to_grid`).
 
 The loop.  The rays of the device's tiles that can meet an occupied octree block (tiles
@@ -64,7 +73,7 @@ opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index
 
 from .blocks import BLOCK_CHUNK, DUMMY_LIMIT, block_footprint, block_rows
 from .layout import compact, image_index, local_layout, prefix_count, tile_order_pixels, tile_pixels, tiles_to_grid, to_image
-from .levels import ADAPTIVE_LOCAL, grid_rows, level_pattern, render_adaptive_frame
+from .adaptive import ADAPTIVE_LOCAL, render_adaptive_frame
 from .march import (March, Pool, Queue, Rays, advance, empty_pool, fence, frame_rays, make_queue, march_constants,
                     refill, retire, run_pool)
 from .nonadaptive import FRAME_LOCAL, render_frame
@@ -91,10 +100,8 @@ __all__ = [
     "fence",
     "FRAME_LOCAL",
     "frame_rays",
-    "grid_rows",
     "image_index",
     "LEAP_EPS",
-    "level_pattern",
     "local_layout",
     "make_queue",
     "March",

@@ -102,6 +102,7 @@ class Config:
     packet: int = 4  # consecutive samples per slot per iteration
     n_dev: int = 1  # devices sharing the frame (shard_map over tile parity)
     wmax: int = 0  # adaptive region side (render_adaptive_frame only)
+    band_tiles: int = 0  # adaptive frames: tile rows per band of a device (0: one band each)
     mip: bool = False  # maximum-intensity projection of SceneArrays.values instead of compositing
 
     @property
