@@ -10,9 +10,11 @@ orthographic first frame ``orthographic(shape, 90, -36)``), kernel calls only
    to trace (its set-up and outputs alone), the loop iterations, and the loop's cost per
    iteration ``(frame - empty) / iterations``.  A cost per iteration that grows in proportion to
    the slots says the loop is bound by its per-slot work, not by a fixed cost per XLA operation.
-2. **Adaptive levels** (wmax 4, the C reference's rule, 1024 slots): the frame at threshold 16;
-   with no region split (the first level alone); with every region split (every pixel traced, in
-   levels); each against the nonadaptive frame in the same run, with rays traced and samples.
+2. **The adaptive queue** (wmax 4, the C reference's rule, render_adaptive's pool): the frame at
+   threshold 16; with no region split (the first level alone); with every region split (every
+   pixel traced); the same frame's rays traced in one pass with no dependencies (the floor of
+   this pool); ``render_adaptive`` as a whole (its host part apart); each against the
+   nonadaptive frame in the same run, with rays traced, samples, iterations and rounds.
 3. **Devices** (2 or more): each device's tiles alone (the others masked out) against all tiles.
 
 Variants are timed round-robin (one call each per round, the minimum over rounds), so load from
@@ -85,23 +87,37 @@ def main(argv=None) -> int:
               f"{1e6 * (full - empty) / it:6.1f} us an iteration ({1e9 * (full - empty) / it / s:5.1f} ns a slot); "
               f"first call {c0:.1f} s")
 
-    print(f"\n2. adaptive levels (wmax 4, 1024 slots) against the nonadaptive frame")
-    acfg = dataclasses.replace(k.cfg, wmax=4, slots=1024)
+    from volren import adaptive as ad
+    acfg = dataclasses.replace(k.cfg, wmax=4, slots=ad.adaptive_slots(k.cfg), packet=k.cfg.packet * ad.ADAPTIVE_PACKET)
+    print(f"\n2. the adaptive queue (wmax 4, {acfg.slots} slots a device at packets of {acfg.packet}) against the "
+          f"nonadaptive frame")
     rules = {"threshold 16": 16.0, "no split": 1e9, "all split": 0.0}
     fns = {"nonadaptive": frame(k.cfg, all_px)}
     for n, thr in rules.items():
         rule = kernels.AdaptiveRule(np.float32(thr), np.bool_(True), np.bool_(True))
         fns[n] = (lambda rule=rule: kernels.render_adaptive_frame(k.scene, k.view, rule, acfg))
+    # the floor of any design on this pool: the adaptive frame's own rays in one pass, no
+    # dependencies (render_frame with the traced pixels as its mask: every pixel set up)
+    traced = ad.render_adaptive(scene, cam, adaptive=ad.AdaptiveOptions(compare=">=")).trace.traced.reshape(-1)
+    fns["its rays, one pass"] = frame(k.cfg, traced)
+    opts = ad.AdaptiveOptions(compare=">=")
+    fns["render_adaptive"] = lambda: ad.render_adaptive(scene, cam, adaptive=opts)
     res = round_robin(fns, a.repeats)
     base = res["nonadaptive"][1]
     for n, (_, t, out) in res.items():
+        if n == "render_adaptive":
+            host = t - res["threshold 16"][1]
+            print(f"  {n:18s} {1e3 * t:6.1f} ms ({t / base:4.2f}): the kernel and {1e3 * host:4.1f} ms on the host "
+                  f"(merge, fill, record)")
+            continue
         ns = int(np.asarray(out["counters"])[:, 0].sum())
         # (render_frame's "traced" is the rays that can meet an occupied block; the frame
         # traces every pixel, as the C reference does)
         rays = k.cfg.npix if n == "nonadaptive" else int(np.asarray(out["traced"]).sum())
         its = np.asarray(out["iterations"]).reshape(-1).tolist()
-        print(f"  {n:12s} {1e3 * t:6.1f} ms ({t / base:4.2f} of nonadaptive), {rays:7d} pixels traced, "
-              f"{ns:7d} samples, iterations {its}")
+        rounds = np.asarray(out["rounds"]).reshape(-1).tolist() if "rounds" in out else "-"
+        print(f"  {n:18s} {1e3 * t:6.1f} ms ({t / base:4.2f} of nonadaptive), {rays:7d} pixels traced, "
+              f"{ns:7d} samples (halo rays twice), iterations {its}, rounds {rounds}")
 
     if k.cfg.n_dev > 1:
         print(f"\n3. devices: each one's tiles alone against all tiles")

@@ -362,18 +362,22 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     work = tilework_from_sums(tile, (h, w), sums, traced=sums[..., 5])
     level_of = np.where(traced, pixel_levels(w, h, wmax), np.int8(-1))
     regions, first, b = [], 0, wmax
-    parent_of = None
+    parent_of = None  # flat index of each region of the level above in the record, -1 none
+    levels = len(out["regions"])
     for lv, (grid, split) in enumerate(zip(out["regions"], out["splits"])):
         shape = (bd.n_dev, bd.nb) + grid.shape[1:]
         grid = region_grid(np.asarray(grid).reshape(shape), bd, lv)
-        split = region_grid(np.asarray(split).reshape(shape), bd, lv)
-        ys, xs = np.nonzero(grid)
+        rx = grid.shape[1]
+        at = np.flatnonzero(grid)  # (flat: several times faster than nonzero on 2-D grids)
+        ys, xs = np.divmod(at, rx)
         xy = np.stack([xs, ys], axis=1) * b
-        parent = np.full(len(xy), -1) if parent_of is None else parent_of[ys // 2, xs // 2]
-        index = np.full(grid.shape, -1)
-        index[ys, xs] = first + np.arange(len(xy))
-        parent_of = index
-        regions.append((b, xy, split[ys, xs], parent))
+        parent = np.full(len(xy), -1) if parent_of is None else parent_of[(ys // 2) * prx + xs // 2]
+        if lv + 1 < levels:  # (the last level has no children: no index of it)
+            parent_of = np.full(grid.size, -1)
+            parent_of[at] = first + np.arange(len(xy))
+            prx = rx
+        split = region_grid(np.asarray(split).reshape(shape), bd, lv).reshape(-1)[at]
+        regions.append((b, xy, split, parent))
         first += len(xy)
         b //= 2
     iters = int(np.max(out["iterations"]))
