@@ -372,22 +372,33 @@ def _run(out, work: Work, m, cfg: Config, ctx, slots: int):
         sml, spk, work, out = inner(sml, spk, work, out, ~use_big, tail, 0)
         if expands:
             work = expand(out, work, ctx, cfg)
-        big, sml = big._replace(out=out), sml._replace(out=out)
-        active_live = jnp.where(use_big, _live(big), _live(sml))
-        qptr = jnp.where(use_big, big.qptr, sml.qptr)
-        want_big = (work.qn - qptr) + active_live > small
-        # the pool for what is left, holding the live rays of the one that ran
-        nb = jax.tree.map(lambda keep, moved, empty: jnp.where(use_big, jnp.where(want_big, keep, empty),
-                                                                  jnp.where(want_big, moved, empty)),
-                          strip(big), strip(_moved(sml, big0._replace(out=out))), strip(big0._replace(qptr=qptr)))
-        ns = jax.tree.map(lambda keep, moved, empty: jnp.where(use_big, jnp.where(want_big, empty, moved),
-                                                                  jnp.where(want_big, empty, keep)),
-                          strip(sml), strip(_moved(big, small0._replace(out=out))), strip(small0._replace(qptr=qptr)))
-        nb, ns = nb._replace(out=out), ns._replace(out=out)
         iters = iters + big.iters + sml.iters
-        nb, bpk = _prepare(nb._replace(iters=jnp.int32(0)), work, m, cfg)
-        ns, spk = _prepare(ns._replace(iters=jnp.int32(0)), work, m, tail)
-        return out, strip(nb), bpk, strip(ns), spk, work, want_big, iters
+        big, sml = big._replace(out=out, iters=jnp.int32(0)), sml._replace(out=out, iters=jnp.int32(0))
+        live = jnp.where(use_big, _live(big), _live(sml))
+        qptr = jnp.where(use_big, big.qptr, sml.qptr)
+        want_big = (work.qn - qptr) + live > small
+        # the pool for what is left holds the live rays of the one that ran (the other one
+        # stays empty); only it is refilled.  (Under conditionals: a round's operations,
+        # not its array sizes, are its cost on XLA:CPU.)
+        withrows = lambda p: p._replace(out=out)  # noqa: E731
+
+        def switch(b, s):
+            b, s = withrows(b), withrows(s)
+            return lax.cond(use_big, lambda: (strip(big0._replace(qptr=b.qptr)), strip(_moved(b, s))),
+                            lambda: (strip(_moved(s, b)), strip(small0._replace(qptr=s.qptr))))
+
+        big, sml = lax.cond(want_big != use_big, switch, lambda b, s: (b, s), strip(big), strip(sml))
+
+        def refill_big(b, s):
+            b, pk = _prepare(withrows(b), work, m, cfg)
+            return strip(b), pk, s, spk
+
+        def refill_small(b, s):
+            s, pk = _prepare(withrows(s), work, m, tail)
+            return b, bpk, strip(s), pk
+
+        big, bpk, sml, spk = lax.cond(want_big, refill_big, refill_small, big, sml)
+        return out, big, bpk, sml, spk, work, want_big, iters
 
     big, bpk = _prepare(big0, work, m, cfg)
     sml, spk = small0, locate_packet(small0, m, tail)
