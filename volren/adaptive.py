@@ -362,7 +362,7 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     work = tilework_from_sums(tile, (h, w), sums, traced=sums[..., 5])
     level_of = np.where(traced, pixel_levels(w, h, wmax), np.int8(-1))
     regions, first, b = [], 0, wmax
-    parent_of = None  # flat index of each region of the level above in the record, -1 none
+    parent_of, prx = None, 0  # flat index of each region of the level above in the record (-1 none), its width
     levels = len(out["regions"])
     for lv, (grid, split) in enumerate(zip(out["regions"], out["splits"])):
         shape = (bd.n_dev, bd.nb) + grid.shape[1:]

@@ -45,14 +45,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ..camera import pixel_ray_axes
 from .bands import Bands, bands, default_band_tiles
-from .blocks import _project_blocks
 from .layout import _device, _on_devices, prefix_count
 from .nonadaptive import _rgba
-from .march import Pool, advance, empty_pool, fence, locate_packet, march_constants, pre_leap, retire
+from .march import (Frustum, Pool, advance, empty_pool, fence, frustum, locate_packet, march_constants, pre_leap,
+                    retire, setup_rays)
 from .sampling import resample
-from .types import LEAP_EPS, POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, Config, SceneArrays, View, f32, \
+from .types import POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, Config, SceneArrays, View, f32, \
     pool_size
 
 # Rays set up per step of the set-up loop (a multiple of POOL_QUANTUM: the same bits for any
@@ -74,15 +73,6 @@ def layout_of(cfg: Config) -> Bands:
     return bands(cfg.width, cfg.height, cfg.tile, cfg.n_dev, k, cfg.wmax)
 
 
-class Frustum(NamedTuple):
-    """The frame's per-tile block clip (:func:`volren.kernels.blocks._project_blocks`)."""
-
-    kmin: jax.Array  # float32 (tiles,)
-    kmax: jax.Array  # float32 (tiles,)
-    use_blocks: jax.Array  # bool ()
-    sees: jax.Array  # bool (tiles,) the tile sees an occupied block (or blocks are not used)
-
-
 class Work(NamedTuple):
     """The adaptive loop's own state beside the pool (Q = n_local + a set-up chunk queue
     entries: every wanted pixel enters the queue once)."""
@@ -98,35 +88,6 @@ class Work(NamedTuple):
     split: tuple  # per level but the last: bool (NB, RY, RX) regions that split
     since: jax.Array  # int32 () rays finished since the last round
     rounds: jax.Array  # int32 () rounds of split decisions
-
-
-def _frustum(scene: SceneArrays, view: View, cfg: Config) -> Frustum:
-    kmin, kmax, overflow = _project_blocks(scene.blocks, cfg.block_size, view.cam, cfg.vol_shape, cfg.width,
-                                           cfg.height, cfg.tile, cfg.footprint)
-    use_blocks = jnp.asarray(view.skip_tiles, bool) & (jnp.asarray(view.cam.persp) == 0) & ~overflow
-    return Frustum(kmin, kmax, use_blocks, jnp.where(use_blocks, kmin <= kmax, True))
-
-
-def setup_rays(pixel, view: View, fr: Frustum, cfg: Config):
-    """The rays of image pixels ``pixel`` (int32 (C,), ``npix``: none), as
-    :func:`volren.kernels.frame_rays` sets them up: ``(start, direc, k0, k1, hit,
-    candidate)``."""
-    width, tile = cfg.width, cfg.tile
-    inside = pixel < cfg.npix
-    j, i = jnp.divmod(pixel, width)
-    known = jnp.asarray(view.cam.kmax, jnp.int32) > jnp.iinfo(jnp.int32).min
-    start, direc, k0, k1 = fence(pixel_ray_axes(view.cam._asdict(), i, j, cfg.vol_shape, jnp, f32), known)
-    host = jnp.asarray(view.host_clip, bool)
-    pix = jnp.minimum(pixel, cfg.npix - 1)
-    k0 = jnp.where(host, view.k_box[0][pix], k0)
-    k1 = jnp.where(host, view.k_box[1][pix], k1)
-    hit = inside & (k0 <= k1)
-    tiles_x = -(-width // tile)
-    pix_tile = jnp.minimum((j // tile) * tiles_x + i // tile, cfg.n_tiles - 1)
-    k0 = jnp.where(fr.use_blocks, jnp.maximum(k0, jnp.ceil(fr.kmin[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
-    k1 = jnp.where(fr.use_blocks, jnp.minimum(k1, jnp.floor(fr.kmax[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    cand = hit & fr.sees[pix_tile] & (k0 <= k1) & view.tile_mask[pix_tile]
-    return start, direc, k0, k1, hit, cand
 
 
 def enqueue(work: Work, idx, n, pixel, view: View, fr: Frustum, cfg: Config) -> Work:
@@ -147,7 +108,8 @@ def enqueue(work: Work, idx, n, pixel, view: View, fr: Frustum, cfg: Config) -> 
         valid = c * ch + lane < n
         sl = jnp.sort(jnp.where(valid, lax.dynamic_slice_in_dim(idx, c * ch, ch), n_local))
         pix = jnp.where(valid, pixel[jnp.minimum(sl, n_local - 1)], cfg.npix)
-        start, direc, k0, k1, hit, cand = setup_rays(pix, view, fr, cfg)
+        start, direc, k0, k1, hit, pix_tile = setup_rays(pix, view, fr, cfg)
+        cand = hit & fr.sees[pix_tile] & (k0 <= k1) & view.tile_mask[pix_tile]
         put = lambda q, v: lax.dynamic_update_slice_in_dim(q, v, w.qn, 0)  # noqa: E731
         return w._replace(qpix=put(w.qpix, sl), qhit=put(w.qhit, hit & valid),
                           qo=tuple(put(q, v) for q, v in zip(w.qo, start)),
@@ -440,7 +402,7 @@ def _adaptive(scene, view, rule, *, cfg, part):
     dev = _device(part)
     n_local = bd.n_local
     pixel = jnp.asarray(bd.pixel)[dev]
-    fr = _frustum(scene, view, cfg)
+    fr = frustum(scene, view, cfg)
     m = march_constants(scene, view)
     levels = bd.levels
     # per level but the last: its regions, their corners and their children's new corners

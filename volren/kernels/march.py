@@ -38,18 +38,39 @@ class Rays(NamedTuple):
 
 
 
-def frame_rays(scene: SceneArrays, view: View, cfg: Config, part=None) -> Rays:
-    """Rays of this device's pixels, clipped to the box and (orthographic views) to the blocks."""
-    width, height, tile = cfg.width, cfg.height, cfg.tile
-    layout = local_layout(width, height, tile, cfg.n_dev)
-    pixel = jnp.asarray(layout)[_device(part)]
+class Frustum(NamedTuple):
+    """The frame's per-tile block clip (:func:`volren.kernels.blocks._project_blocks`)."""
+
+    kmin: jax.Array  # float32 (tiles,) first sample that can meet an occupied block
+    kmax: jax.Array  # float32 (tiles,) last one
+    use_blocks: jax.Array  # bool () the clip applies (orthographic, tiles skipped, no overflow)
+    sees: jax.Array  # bool (tiles,) the tile sees an occupied block (or blocks are not used)
+    overflow: jax.Array  # bool () a block's projection was wider than Config.footprint
+
+
+def frustum(scene: SceneArrays, view: View, cfg: Config) -> Frustum:
+    """The occupied blocks projected per tile, once per frame."""
+    kmin, kmax, overflow = _project_blocks(scene.blocks, cfg.block_size, view.cam, cfg.vol_shape, cfg.width,
+                                           cfg.height, cfg.tile, cfg.footprint)
+    use_blocks = jnp.asarray(view.skip_tiles, bool) & (jnp.asarray(view.cam.persp) == 0) & ~overflow
+    return Frustum(kmin, kmax, use_blocks, jnp.where(use_blocks, kmin <= kmax, True), overflow)
+
+
+def _known(view: View):
+    """Always true at run time, unknown to the compiler: what :func:`fence` needs."""
+    return jnp.asarray(view.cam.kmax, jnp.int32) > jnp.iinfo(jnp.int32).min
+
+
+def setup_rays(pixel, view: View, fr: Frustum, cfg: Config):
+    """The rays of image pixels ``pixel`` (int32 (P,), ``npix``: none), clipped to the box
+    and (orthographic views) to the blocks: ``(start, direc, k0, k1, hit, pix_tile)``
+    (``hit``: the ray meets the box).  The one ray set-up of both kernels."""
+    width, tile = cfg.width, cfg.tile
     inside = pixel < cfg.npix
     j, i = jnp.divmod(pixel, width)
-    # always true at run time, unknown to the compiler: what fence needs
-    known = jnp.asarray(view.cam.kmax, jnp.int32) > jnp.iinfo(jnp.int32).min
     # materialised once: XLA would otherwise recompute the whole clip (~180 operations a
     # pixel, divisions included) inside each of its consumers below
-    start, direc, k0, k1 = fence(pixel_ray_axes(view.cam._asdict(), i, j, cfg.vol_shape, jnp, f32), known)
+    start, direc, k0, k1 = fence(pixel_ray_axes(view.cam._asdict(), i, j, cfg.vol_shape, jnp, f32), _known(view))
     host = jnp.asarray(view.host_clip, bool)
     pix = jnp.minimum(pixel, cfg.npix - 1)
     k0 = jnp.where(host, view.k_box[0][pix], k0)
@@ -57,16 +78,20 @@ def frame_rays(scene: SceneArrays, view: View, cfg: Config, part=None) -> Rays:
     hit = inside & (k0 <= k1)
     tiles_x = -(-width // tile)
     pix_tile = jnp.minimum((j // tile) * tiles_x + i // tile, cfg.n_tiles - 1)
-    kmin_t, kmax_t, overflow = _project_blocks(scene.blocks, cfg.block_size, view.cam, cfg.vol_shape,
-                                               width, height, tile, cfg.footprint)
-    use_blocks = jnp.asarray(view.skip_tiles, bool) & (jnp.asarray(view.cam.persp) == 0) & ~overflow
-    sees = jnp.where(use_blocks, kmin_t <= kmax_t, True)
-    k0 = jnp.where(use_blocks, jnp.maximum(k0, jnp.ceil(kmin_t[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
-    k1 = jnp.where(use_blocks, jnp.minimum(k1, jnp.floor(kmax_t[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    k0, k1, hit = fence((k0, k1, hit), known)
+    k0 = jnp.where(fr.use_blocks, jnp.maximum(k0, jnp.ceil(fr.kmin[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
+    k1 = jnp.where(fr.use_blocks, jnp.minimum(k1, jnp.floor(fr.kmax[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
+    return start, direc, k0, k1, hit, pix_tile
+
+
+def frame_rays(scene: SceneArrays, view: View, cfg: Config, part=None) -> Rays:
+    """Rays of this device's pixels, clipped to the box and (orthographic views) to the blocks."""
+    pixel = jnp.asarray(local_layout(cfg.width, cfg.height, cfg.tile, cfg.n_dev))[_device(part)]
+    fr = frustum(scene, view, cfg)
+    start, direc, k0, k1, hit, pix_tile = setup_rays(pixel, view, fr, cfg)
+    k0, k1, hit = fence((k0, k1, hit), _known(view))
     return Rays(start=start, direc=direc, k0=k0, k1=k1, hit=hit,
-                candidate=hit & sees[pix_tile] & (k0 <= k1), pixel=pixel, pix_tile=pix_tile,
-                tiles_seen=sees, overflow=overflow)
+                candidate=hit & fr.sees[pix_tile] & (k0 <= k1), pixel=pixel, pix_tile=pix_tile,
+                tiles_seen=fr.sees, overflow=fr.overflow)
 
 
 class Queue(NamedTuple):
