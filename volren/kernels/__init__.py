@@ -77,7 +77,7 @@ from .adaptive import ADAPTIVE_LOCAL, render_adaptive_frame
 from .march import (March, Pool, Queue, Rays, advance, empty_pool, fence, frame_rays, make_queue, march_constants,
                     refill, retire, run_pool)
 from .nonadaptive import FRAME_LOCAL, render_frame
-from .march import Packet
+from .march import Packet, step
 from .sampling import CORNERS, corner_cell, corner_weights, resample, trilinear
 from .types import (LEAP_EPS, POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, CameraParams, Config,
                     SceneArrays, View, pool_size)
@@ -122,6 +122,7 @@ __all__ = [
     "SceneArrays",
     "TAIL_PACKET",
     "TAIL_SHRINK",
+    "step",
     "tile_order_pixels",
     "tile_pixels",
     "tiles_to_grid",

@@ -48,9 +48,8 @@ from jax import lax
 from .bands import Bands, bands, default_band_tiles
 from .layout import _device, _on_devices, prefix_count
 from .nonadaptive import _rgba
-from .march import (Frustum, Pool, advance, empty_pool, fence, frustum, locate_packet, march_constants, pre_leap,
-                    retire, setup_rays)
-from .sampling import resample
+from .march import (Frustum, Pool, empty_pool, fence, frustum, locate_packet, march_constants, pre_leap, setup_rays,
+                    step)
 from .types import POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, Config, SceneArrays, View, f32, \
     pool_size
 
@@ -261,14 +260,9 @@ def _live(pool: Pool):
 
 
 def _march(st, m, cfg: Config):
-    """One iteration of a pool: resample and advance the packet, retire finished rays,
-    refill from the queue and locate the next packet."""
+    """One iteration of a pool (:func:`volren.kernels.march.step`), refilled from the queue."""
     pool, pk, work = st
-    fenced = pool.iters >= 0
-    a_s, c_s = fence(resample(pk, m, cfg), fenced)
-    pool, done, early = advance(pool, pk, a_s, c_s, m, cfg)
-    k, c, a, ns, nv, nk, done, early = fence((pool.k, pool.c, pool.a, pool.ns, pool.nv, pool.nk, done, early), fenced)
-    pool = retire(pool._replace(k=k, c=c, a=a, ns=ns, nv=nv, nk=nk), done, early, cfg)
+    pool, done = step(pool, pk, m, cfg)
     work = work._replace(since=work.since + jnp.sum(done, dtype=jnp.int32))
     return (*_prepare(pool, work, m, cfg), work)
 

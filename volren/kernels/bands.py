@@ -62,7 +62,6 @@ class Bands:
     nb: int  # bands per device
     row: int  # pixels per band row (the tile columns' width, >= width)
     pixel: np.ndarray
-    tile_rank: np.ndarray  # int32 (n_dev, n_local + 1): tile-major rank of each local pixel
     levels: tuple
 
     @property
@@ -118,11 +117,6 @@ def bands(width: int, height: int, tile: int, n_dev: int, band_tiles: int, wmax:
         ok = (pg < n_bands) & (pg * bh + pr < height) & (pc < width)
         return np.where(ok, (pj * (bh + 1) + pr) * row + pc, n_local).astype(np.int32)
 
-    # tile-major rank of each local pixel (band, tile column, row, column in the tile); the
-    # sentinel n_local ranks last
-    tc, cin = np.divmod(c, tile)
-    key = ((j * tiles_x + tc) * (bh + 1) + r) * tile + cin
-    tile_rank = np.concatenate([key.reshape(n_dev, -1), np.full((n_dev, 1), n_local)], axis=1).astype(np.int32)
     levels, b = [], wmax
     while b >= 1:
         ry, rx = bh // b, -(-width // b)
@@ -142,7 +136,7 @@ def bands(width: int, height: int, tile: int, n_dev: int, band_tiles: int, wmax:
                                 mid_h=kids.get("mid_h"), centre=kids.get("centre")))
         b //= 2
     return Bands(width=width, height=height, tile=tile, n_dev=n_dev, band_tiles=band_tiles, n_bands=n_bands,
-                 nb=nb, row=row, pixel=pixel, tile_rank=tile_rank, levels=tuple(levels))
+                 nb=nb, row=row, pixel=pixel, levels=tuple(levels))
 
 
 @lru_cache(maxsize=32)

@@ -325,10 +325,9 @@ def fence(tree, pred):
     return lax.cond(pred, lambda t: t, lambda t: jax.tree.map(jnp.zeros_like, t), tree)
 
 
-def iteration(state, rays: Rays, queue: Queue, m: March, cfg: Config):
-    """One loop iteration on ``(pool, packet)``: resample and advance the packet, retire
-    finished rays, then :func:`prepare` the next packet."""
-    pool, pk = state
+def step(pool: Pool, pk: Packet, m: March, cfg: Config):
+    """Resample and advance the packet, retire finished rays: ``(pool, done)`` (done: bool
+    (S,), the slots whose ray finished).  The part of an iteration both kernels share."""
     fenced = pool.iters >= 0
     # the samples feed every lane step of the chain: materialise them once
     a_s, c_s = fence(resample(pk, m, cfg), fenced)
@@ -337,7 +336,14 @@ def iteration(state, rays: Rays, queue: Queue, m: March, cfg: Config):
     k, c, a, ns, nv, nk, done, early = fence((pool.k, pool.c, pool.a, pool.ns, pool.nv, pool.nk, done, early),
                                              fenced)
     pool = pool._replace(k=k, c=c, a=a, ns=ns, nv=nv, nk=nk)
-    return prepare(retire(pool, done, early, cfg), rays, queue, m, cfg)
+    return retire(pool, done, early, cfg), done
+
+
+def iteration(state, rays: Rays, queue: Queue, m: March, cfg: Config):
+    """One loop iteration on ``(pool, packet)``: :func:`step`, then :func:`prepare` the next
+    packet."""
+    pool, _ = step(*state, m, cfg)
+    return prepare(pool, rays, queue, m, cfg)
 
 
 def run_pool(rays: Rays, queue: Queue, m: March, cfg: Config, out, slots: int):
