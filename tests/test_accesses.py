@@ -77,10 +77,19 @@ def test_trace_structure(head2_cref):
     assert np.array_equal(s[:, 1], L.base_of("normal") + 2 * vox)
     codes = np.asarray(head2_cref.classified.normal_code).transpose(2, 1, 0).reshape(-1)[vox].astype(np.int64)
     assert np.array_equal(s[:, 2], L.base_of("shading") + codes)
-    # the level-0 bit of the sample's cell
+    # the level-0 bit of the sample's cell, in the C program's pyramid: level 0 has the
+    # working volume's shape (one bit per voxel, x fastest: octree.c's PYR_ADDRESS)
     x, y, z = vox[0] % mx, vox[0] // mx % my, vox[0] // (mx * my)
-    lx, ly, _ = head2_cref.octree.levels[0].shape
-    assert octree[-1] == L.base_of("octree") + ((z * ly + y) * lx + x) // 8
+    assert octree[-1] == L.base_of("octree") + ((z * my + y) * mx + x) // 8
+
+
+def test_pyramid_shapes_are_the_c_programs():
+    # octree.c: level 0 = the opacity map's shape; each level halves the axes longer than 1,
+    # rounding up; 2^(levels-1) >= the longest axis.  head-scaleddown2's inset map:
+    assert accesses.pyramid_shapes((126, 126, 54)) == [
+        (126, 126, 54), (63, 63, 27), (32, 32, 14), (16, 16, 7), (8, 8, 4), (4, 4, 2), (2, 2, 1), (1, 1, 1)]
+    assert accesses.pyramid_shapes((1, 3, 2)) == [(1, 3, 2), (1, 2, 1), (1, 1, 1)]
+    assert accesses.pyramid_shapes((4, 4, 4)) == [(4, 4, 4), (2, 2, 2), (1, 1, 1)]
 
 
 def test_replay_without_octree_samples_every_position(head2_cref):
@@ -186,8 +195,9 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
         reads, samples = _c_walk(cells, stop_after, tree.levels, l_top, min(accesses.PYR_LOWEST_LEVEL, l_top))
         assert len(samples) == tr.samples[r]
         expect = []
+        pyramid = accesses.pyramid_shapes(scene.shape)  # the C program's level shapes
         for lv, (x, y, z) in reads:
-            lx, ly, _ = tree.levels[lv].shape
+            lx, ly, _ = pyramid[lv]
             expect.append(L.base_of("octree") + L.octree_levels[lv] + ((z * ly + y) * lx + x) // 8)
         got = tr.reads(int(r)).astype(np.int64)
         oct_got = got[(got >= L.base_of("octree")) & (got < L.base_of("shading"))]

@@ -17,10 +17,12 @@ data        the input volume, 1 byte per voxel (never read by the   no
 opacity     1 byte per working-volume voxel, index ``(z my + y) mx   no
             + x`` (x fastest)
 normal      the 13-bit normal code, 2 bytes per voxel, same index    no
-octree      the binary opacity octree, 1 bit per node; level 0       no
+octree      the C program's binary pyramid, 1 bit per node; level 0  no
             first, each level ``(z ly + y) lx + x``, 8 nodes a byte,
             each level starting on a byte (``octree_levels`` gives
-            their byte offsets)
+            their byte offsets); level 0 has the working volume's
+            shape and level l+1 halves level l, rounding up
+            (:func:`pyramid_shapes`, octree.c)
 shading     the shading table, 1 byte per entry, ``TABLE_SIZE``      every frame
             (2^13) entries, indexed by the normal code
 depth_cue   the depth-cueing factors, a 4-byte float per sample     no
@@ -123,14 +125,31 @@ class Layout:
         return int(self.base[-1] + self.nbytes[-1])
 
 
+def pyramid_shapes(shape) -> list[tuple[int, int, int]]:
+    """The C program's pyramid levels for a working volume of ``shape`` (mx, my, mz).
+
+    SPLASH volrend's ``Compute_Octree`` (octree.c): level 0 has the opacity map's own shape
+    (one bit per voxel; volren's octree has one per cell, ``shape - 1``), level l+1 halves
+    each axis longer than 1, rounding up, and there are ``n`` levels for the smallest ``n``
+    with ``2^(n-1) >= max(shape)``.  A node's children are ``2 c .. 2 c + 1`` per axis, as in
+    volren's octree, so the level-L node of cell ``c`` is ``c >> L`` in both."""
+    dims = tuple(int(s) for s in shape)
+    n = 1
+    while (1 << (n - 1)) < max(dims):
+        n += 1
+    out = [dims]
+    for _ in range(1, n):
+        out.append(tuple((s + 1) >> 1 if s > 1 else s for s in out[-1]))
+    return out
+
+
 def layout(scene, width: int, height: int, align: int = PAGE, depth: int = 1) -> Layout:
     """The paper's arrays for ``scene``, a ``width x height`` image and ``depth`` sample
     indices per ray (kmax + 1: the depth-cueing table's entries); see the module docstring."""
     mx, my, mz = scene.shape
     nvox = mx * my * mz
     data_shape = scene.volume.shape if scene.volume is not None else (mx + 2, my + 2, mz + 2)
-    levels = scene.octree.levels
-    level_bytes = [(int(lv.size) + 7) // 8 for lv in levels]
+    level_bytes = [(int(np.prod(sh)) + 7) // 8 for sh in pyramid_shapes(scene.shape)]
     level_off = np.concatenate([[0], np.cumsum(level_bytes)[:-1]]).astype(np.int64)
     pix_bytes = 3 if scene.coloured else 1
     sizes = [("data", int(np.prod(data_shape)), False), ("opacity", nvox, False), ("normal", 2 * nvox, False),
@@ -191,53 +210,36 @@ class AccessTrace:
 
 
 def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.ndarray, np.ndarray]:
-    """Expand events into byte addresses (uint32) and per-ray offsets (see module docstring)."""
-    mx, my, mz = scene.shape
-    top = ev["top"]
-    octree = ev["octree"]
+    """Expand the events of a replay without the octree (every position a sample) into byte
+    addresses (uint32) and per-ray offsets (see module docstring)."""
+    if ev["octree"]:
+        raise ValueError("_addresses expands octree-free replays; the octree's reads are _c_addresses'")
+    mx, my, _ = scene.shape
     R = len(ev["pixels"])
-    lvl = ev["level"].astype(np.int64)
-    sample = lvl < 0
-    n_oct = np.where(sample, top + 1, top - lvl + 1) if octree else np.zeros(len(lvl), np.int64)
-    n_ev = n_oct + READS_PER_SAMPLE * sample
+    sample = ev["level"] < 0
+    n_ev = READS_PER_SAMPLE * sample.astype(np.int64)
     per_ray = np.bincount(ev["ray"], weights=n_ev, minlength=R).astype(np.int64)
     offsets = np.concatenate([[0], np.cumsum(per_ray)]).astype(np.int64)
     out = np.empty(int(offsets[-1]), np.uint32)
     codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
     codes = codes.astype(np.int64) & 8191
-    shapes = [np.array(lv.shape, np.int64) for lv in scene.octree.levels]
-    oct_base = lay.base_of("octree") + lay.octree_levels
     opc, nrm, shd = lay.base_of("opacity"), lay.base_of("normal"), lay.base_of("shading")
     dcue = lay.base_of("depth_cue")
     kk = ev["k"].astype(np.int64)
     coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
     ev_start = np.concatenate([[0], np.cumsum(n_ev)]).astype(np.int64)
     cell = ev["cell"].astype(np.int64)
-    for e0 in range(0, len(lvl), chunk):
-        e1 = min(len(lvl), e0 + chunk)
+    for e0 in range(0, len(n_ev), chunk):
+        e1 = min(len(n_ev), e0 + chunk)
         ne = n_ev[e0:e1]
         e = np.repeat(np.arange(e0, e1), ne)  # event of each address slot
         r = np.arange(len(e)) - np.repeat(ev_start[e0:e1] - ev_start[e0], ne)  # slot within the event
-        a = np.empty(len(e), np.int64)
-        no = n_oct[e]
-        is_oct = r < no
-        if octree and is_oct.any():
-            eo = e[is_oct]
-            L = top - r[is_oct]
-            sh = np.stack(shapes)[L]  # (n, 3) level shapes (lx, ly, lz)
-            x, y, z = (cell[eo, ax] >> L for ax in range(3))
-            lin = (z * sh[:, 1] + y) * sh[:, 0] + x
-            a[is_oct] = oct_base[L] + (lin >> 3)
-        vs = ~is_oct
-        if vs.any():
-            ev_s = e[vs]
-            q = r[vs] - no[vs]
-            cue = q == CORNER_READS  # the last read of a sample: its depth-cueing factor
-            corner, which = np.minimum(q, CORNER_READS - 1) // 3, q % 3
-            vox = (cell[ev_s, 2] * my + cell[ev_s, 1]) * mx + cell[ev_s, 0] + coff[corner]
-            a[vs] = np.where(cue, dcue + DEPTH_CUE_BYTES * kk[ev_s],
-                             np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox])))
-        out[ev_start[e0]:ev_start[e1]] = a
+        cue = r == CORNER_READS  # the last read of a sample: its depth-cueing factor
+        corner, which = np.minimum(r, CORNER_READS - 1) // 3, r % 3
+        vox = (cell[e, 2] * my + cell[e, 1]) * mx + cell[e, 0] + coff[corner]
+        out[ev_start[e0]:ev_start[e1]] = np.where(
+            cue, dcue + DEPTH_CUE_BYTES * kk[e],
+            np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox])))
     # Trace_Ray's compositing over the old pixel: a ray that interpolated a sample reads its
     # pixel last (rays with none return before it)
     comp = np.asarray(ev["samples"]) > 0
@@ -295,14 +297,15 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     l_top = min(PYR_HIGHEST_LEVEL, top)
     l_low = min(PYR_LOWEST_LEVEL, l_top)
     bits = [np.ascontiguousarray(np.asarray(lv).transpose(2, 1, 0)).reshape(-1) for lv in tree.levels]
-    shapes = [np.array(lv.shape, np.int64) for lv in tree.levels]
+    shapes = [np.array(lv.shape, np.int64) for lv in tree.levels]  # volren's octree: the walk's bits
+    c_shapes = [np.array(sh, np.int64) for sh in pyramid_shapes(scene.shape)]  # the C pyramid: its addresses
     oct_base = lay.base_of("octree") + lay.octree_levels
     codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
     codes = codes.astype(np.int64) & 8191
     opc, nrm, shd, dcue = (lay.base_of(a) for a in ("opacity", "normal", "shading", "depth_cue"))
     coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
 
-    def node(c, lev):  # linear index of the level-lev node holding cells c (n, 3)
+    def node(c, lev, shapes=shapes):  # linear index of the level-lev node holding cells c (n, 3)
         sh = shapes[lev]
         return ((c[:, 2] >> lev) * sh[1] + (c[:, 1] >> lev)) * sh[0] + (c[:, 0] >> lev)
 
@@ -319,9 +322,8 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
         occ = np.empty(len(rays), bool)
         for lv in np.unique(lev):
             m = lev == lv
-            nd = node(c[m], int(lv))
-            a[m] = oct_base[lv] + (nd >> 3)
-            occ[m] = bits[lv][nd]
+            a[m] = oct_base[lv] + (node(c[m], int(lv), c_shapes) >> 3)
+            occ[m] = bits[lv][node(c[m], int(lv))]
         ev_r.append(rays)
         ev_a.append(a)
         return occ
