@@ -25,13 +25,21 @@ from .errors import RecordError, reading_record
 
 @dataclass(frozen=True, eq=False)
 class Layout:
-    """Arrays of the program: ``names`` (A,), ``base``/``nbytes`` int64 (A,), ``writable`` bool (A,)."""
+    """Arrays of the program: ``names`` (A,), ``base``/``nbytes`` int64 (A,), ``writable`` bool (A,).
+
+    ``octree_levels`` int64 (levels,): each pyramid level's offset from the octree's base
+    (None: unknown).  ``private`` bool (A,): arrays of which every processor has its own
+    copy (:mod:`dashsim.layout`), processor p's ``p * private_stride`` bytes after the
+    address given here; None: all shared."""
 
     names: tuple
     base: np.ndarray
     nbytes: np.ndarray
     writable: np.ndarray
     align: int
+    octree_levels: np.ndarray | None = None
+    private: np.ndarray | None = None
+    private_stride: int = 0
 
     def span(self, name: str) -> tuple[int, int]:
         """Byte range ``[lo, hi)`` of array ``name``."""
@@ -40,10 +48,23 @@ class Layout:
         i = self.names.index(name)
         return int(self.base[i]), int(self.base[i] + self.nbytes[i])
 
+    def is_private(self, name: str) -> bool:
+        return self.private is not None and bool(self.private[self.names.index(name)])
+
     @property
     def total_bytes(self) -> int:
-        """Bytes from 0 to the end of the last array, each array padded to ``align``."""
-        return int(self.base[-1] + -(-int(self.nbytes[-1]) // self.align) * self.align)
+        """Bytes from 0 to the end of the last shared array, padded to ``align``."""
+        shared = ~self.private if self.private is not None else np.ones(len(self.names), bool)
+        end = int((self.base + self.nbytes)[shared].max(initial=0))
+        return -(-end // self.align) * self.align
+
+    @property
+    def private_span(self) -> tuple[int, int] | None:
+        """Byte range ``[lo, hi)`` of processor 0's private arrays (None: none)."""
+        if self.private is None or not self.private.any():
+            return None
+        m = self.private
+        return int(self.base[m].min()), int((self.base + self.nbytes)[m].max())
 
     @classmethod
     def single(cls, nbytes: int, align: int = 4096) -> "Layout":
@@ -53,7 +74,8 @@ class Layout:
 
 @dataclass(frozen=True, eq=False)
 class AccessTrace:
-    """Per ray (R,): its reads ``addresses[offsets[r]:offsets[r+1]]`` (uint32 byte addresses),
+    """Per ray (R,): its reads ``addresses[offsets[r]:offsets[r+1]]`` (uint32 byte addresses;
+    int64 once moved to another layout, :func:`dashsim.layout.relocate`),
     its ``pixel`` (y * width + x) and the byte of its pixel ``write``; the ``layout``."""
 
     layout: Layout
@@ -90,7 +112,8 @@ class AccessTrace:
             raise RecordError(f"not an access trace: missing keys {missing}")
         lay = Layout(tuple(str(n) for n in np.asarray(d["acc_layout_name"])),
                      np.asarray(d["acc_layout_base"], np.int64), np.asarray(d["acc_layout_bytes"], np.int64),
-                     np.asarray(d["acc_layout_writable"], bool), int(d["acc_align"]))
+                     np.asarray(d["acc_layout_writable"], bool), int(d["acc_align"]),
+                     octree_levels=np.asarray(d["acc_octree_levels"], np.int64))
         return cls(lay, np.asarray(d["acc_addresses"], np.uint32), np.asarray(d["acc_offsets"], np.int64),
                    np.asarray(d["acc_pixel"], np.int64), np.asarray(d["acc_write"], np.int64),
                    int(d["acc_width"]), int(d["acc_height"]))

@@ -9,6 +9,7 @@
                 [--timeline OUT.png] [--owners OUT.png] [--json OUT.json] [--log]
                 [--threshold T] [--compare '>'] [--c-reference]
                 [--memory none|dash|no-cache|one-cluster] [--page-bytes 4096] [--costs COSTS.json]
+                [--layout c-program|record]
     dashsim fit                       # the cost-model fits and their residuals
     dashsim fit --memory dash HEAD.npz HEAD_TRACE.npz [--json COSTS.json]
                                       # compute fitted so that compute + modelled SGI stalls
@@ -18,6 +19,8 @@
 --accesses``); the JSON of ``run`` then has ``frame_ms``, ``speedup`` (against the SGI
 4D/320 modelled with the same memory mode), ``shares`` (compute, memory_stall, sync, idle:
 fractions of the summed processor time) and ``memory`` (reads and misses per level).
+``--layout`` places the arrays as SPLASH volrend allocates them (``c-program``, the
+default) or as the record has them (``record``); see :mod:`dashsim.layout`.
 ``one-cluster`` iterates the frame with the bus and mesh queueing model until its time
 settles (:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
 
@@ -47,6 +50,7 @@ from .adaptive_work import COMPARES, load_work
 from .errors import DashsimError, OptionsError, RecordError
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
 from .frame import simulate
+from .layout import DEFAULT_LAYOUT, LAYOUTS
 from .memory import MODES, DashMemory, memory_model, with_queueing
 from .work import FrameWork, synthetic_head
 
@@ -133,6 +137,9 @@ def _memory_args(p) -> None:
                         "one-cluster: every page on cluster 0, with bus and mesh queueing (the hot spot)")
     g.add_argument("--page-bytes", type=int, default=None, metavar="BYTES",
                    help="page size for the placement (default: the machine's, 4096)")
+    g.add_argument("--layout", choices=LAYOUTS, default=DEFAULT_LAYOUT,
+                   help="where the arrays lie: c-program (default), SPLASH volrend's allocation order, "
+                        "sizes and private data; record, the record's own page-aligned arrays")
     g.add_argument("--costs", type=Path, default=None, metavar="COSTS.json",
                    help="compute costs (a 'dashsim fit --json' output; default: the fit of the paper's CPU "
                         "share, dashsim fit)")
@@ -196,6 +203,8 @@ def main(argv=None) -> int:
     ft.add_argument("--memory", choices=MODES, default=None,
                     help="fit compute so that compute + the modelled SGI stalls equal the paper's "
                          "uniprocessor times")
+    ft.add_argument("--layout", choices=LAYOUTS, default=DEFAULT_LAYOUT,
+                    help="where the arrays lie for the modelled stalls (see run --layout)")
     ft.add_argument("--json", type=Path, help="write the fitted costs as JSON (for run --costs)")
 
     args = ap.parse_args(argv)
@@ -244,7 +253,7 @@ def _fit(args) -> int:
         if len(args.records) != 2:
             raise OptionsError("fit --memory needs 2 records: the head nonadaptive and adaptive, with access traces")
         works = [_work(r, args) for r in args.records]
-        f = _costs.fit_with_memory(works, mode=args.memory)
+        f = _costs.fit_with_memory(works, mode=args.memory, layout=args.layout)
         print(f.table())
         costs = f.costs
     if args.json:
@@ -256,10 +265,10 @@ def _simulate(args, work, P, scheme, tile):
     costs = _costs_from(args.costs)
     mode = args.memory
     if mode == "one-cluster":
-        model = DashMemory(mode, page_bytes=args.page_bytes)
+        model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout)
         return with_queueing(lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m,
                                                 log=getattr(args, "log", False)), model)
-    model = memory_model(mode, page_bytes=args.page_bytes)
+    model = memory_model(mode, page_bytes=args.page_bytes, layout=args.layout)
     return simulate(work, P, scheme, tile=tile, costs=costs, memory=model, log=getattr(args, "log", False))
 
 
@@ -297,7 +306,7 @@ def _sweep(args) -> int:
     P = args.P
     s = sweep(works, P, args.schemes, progress=not args.no_progress,
               record=bool(args.plots), costs=_costs_from(args.costs),
-              memory=memory_model(args.memory, page_bytes=args.page_bytes))
+              memory=memory_model(args.memory, page_bytes=args.page_bytes, layout=args.layout))
     print(s.table())
     print()
     print(s.load_table(48 if 48 in P else max(P)))

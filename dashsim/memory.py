@@ -37,7 +37,11 @@ and page placement (:mod:`dashsim.placement`).  Its modes:
                  baseline is the SGI without caching too);
 ``one-cluster``  caches on, every page on cluster 0, with the queueing model below.
 
-What each piece of work accesses, in the layout of the trace's record: a tile, each of its
+The trace's reads are first moved to where the modelled program keeps its arrays
+(``layout``, :mod:`dashsim.layout`): SPLASH volrend's own allocation by default, in which
+each processor reads its own copy of the depth-cueing table, homed in its cluster.
+
+What each piece of work accesses: a tile, each of its
 rays in the record's order, each ray's reads then its pixel write; an adaptive ray, the
 same and its pixel-state write; a region decision, each corner's state and value; the
 shading phase, processor p writes its run of table entries (the same contiguous runs the
@@ -68,6 +72,7 @@ import numpy as np
 from . import caches as C
 from .accesses import AccessTrace
 from .errors import OptionsError, RecordError
+from .layout import DEFAULT_LAYOUT, LAYOUTS, relocate
 from .partition import split
 from .placement import page_homes
 
@@ -156,26 +161,31 @@ class DashMemory:
     """DASH's memory hierarchy over the frame's access trace; see the module docstring."""
 
     def __init__(self, mode: str = "dash", keep: bool = False, page_bytes: int | None = None,
-                 contention: bool | None = None):
+                 contention: bool | None = None, layout: str = DEFAULT_LAYOUT):
         if mode not in MODES:
             raise OptionsError(f"memory mode {mode!r}: choose from {MODES}")
+        if layout not in LAYOUTS:
+            raise OptionsError(f"layout {layout!r}: choose from {LAYOUTS}")
         self.mode = mode
+        self.layout = layout
         self.keep = bool(keep)
         self.page_bytes = page_bytes
         self.contention = (mode == "one-cluster") if contention is None else bool(contention)
         self.caches = None
         self._key = None
+        self._priv = None  # (first line, end line, stride in lines) of the private arrays
         self.bus_wait = None  # per-transfer waits (cycles) set by with_queueing
         self.mesh_wait = None
         self._baseline_model = None
 
     def __repr__(self):
-        return f"DashMemory({self.mode!r}, keep={self.keep})"
+        return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r})"
 
     def baseline(self) -> "DashMemory":
         """The SGI 4D/320 of the same mode, a separate model (caches, state, counts)."""
         if self._baseline_model is None:
-            self._baseline_model = DashMemory(self.mode, keep=False, page_bytes=self.page_bytes, contention=False)
+            self._baseline_model = DashMemory(self.mode, keep=False, page_bytes=self.page_bytes, contention=False,
+                                              layout=self.layout)
             self._baseline_model.results = {}  # sequential frames already run (dashsim.frame._baseline)
         return self._baseline_model
 
@@ -186,12 +196,14 @@ class DashMemory:
             raise RecordError(f"the frame {getattr(work, 'name', '') or ''!s} has no access trace, which the "
                              "memory model needs: write its record with 'volren render ... --work FRAME.npz "
                              "--accesses'".replace("frame  has", "frame has"))
-        trace = AccessTrace.load(trace)
+        trace = relocate(AccessTrace.load(trace), self.layout)
         line = int(machine.line_bytes)
         page = int(self.page_bytes or machine.page_bytes)
         lay = trace.layout
+        priv = lay.private_span
         # the same arrays at the same places: a new frame of the same scene keeps its caches
-        key = (machine, lay.names, tuple(lay.base.tolist()), tuple(lay.nbytes.tolist()), line, page, self.mode)
+        key = (machine, lay.names, tuple(lay.base.tolist()), tuple(lay.nbytes.tolist()), line, page, self.mode,
+               self.layout)
         if self.caches is None or key != self._key or not self.keep:
             total = lay.total_bytes
             clusters = machine.clusters
@@ -202,6 +214,20 @@ class DashMemory:
                                one_cluster=self.mode == "one-cluster")
             nlines = -(-total // line)
             line_home = homes[(np.arange(nlines, dtype=np.int64) * line) // page]
+            self._priv = None
+            if priv is not None:  # every processor's copy of the private arrays, in its own cluster
+                if priv[0] % line or lay.private_stride % line or priv[0] < total:
+                    raise RecordError("layout: private arrays must start on a line, after the shared ones")
+                lo, stride = priv[0] // line, lay.private_stride // line
+                hi = -(-priv[1] // line)
+                if hi - lo > stride:
+                    raise RecordError("layout: the private arrays exceed their stride")
+                full = np.zeros(lo + machine.P * stride, np.int16)
+                full[:nlines] = line_home
+                for q in range(machine.P):
+                    full[lo + q * stride: lo + (q + 1) * stride] = machine.cluster_of(q)
+                line_home = full
+                self._priv = (lo, hi, stride)
             lat = dict(l1_hit=machine.l1_hit, l2_hit=machine.l2_hit, local=machine.local, home=machine.home,
                        remote_dirty=machine.remote_dirty)
             self.caches = C.Caches(machine.P, machine.cluster_size, machine.l1_bytes // line,
@@ -263,6 +289,11 @@ class DashMemory:
     # -- serving accesses --------------------------------------------------------------------
     def _serve(self, p, x, w, tile=-1) -> int:
         cs = self.caches
+        if self._priv is not None and p:  # processor p reads its own copy of the private arrays
+            lo, hi, stride = self._priv
+            m = (x >= lo) & (x < hi)
+            if m.any():
+                x = x + m * (p * stride)
         if len(x) < SMALL_BATCH:
             counts, stall = cs.access_slow(p, x, w)
         else:
@@ -347,11 +378,13 @@ class DashMemory:
                            cs.mesh_lines.copy(), cs.bus_wait.copy(), cs.mesh_wait.copy())
 
 
-def memory_model(mode: str | None, keep: bool = False, page_bytes: int | None = None):
-    """``"none"`` (or None) -> :class:`NoStall`; ``dash``, ``no-cache``, ``one-cluster`` -> :class:`DashMemory`."""
+def memory_model(mode: str | None, keep: bool = False, page_bytes: int | None = None,
+                 layout: str = DEFAULT_LAYOUT):
+    """``"none"`` (or None) -> :class:`NoStall`; ``dash``, ``no-cache``, ``one-cluster`` -> :class:`DashMemory`
+    over the arrays placed as ``layout`` says (:mod:`dashsim.layout`)."""
     if mode in (None, "none"):
         return NoStall()
-    return DashMemory(mode, keep=keep, page_bytes=page_bytes)
+    return DashMemory(mode, keep=keep, page_bytes=page_bytes, layout=layout)
 
 
 # -- the queueing model ------------------------------------------------------------------------

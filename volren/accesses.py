@@ -24,7 +24,8 @@ octree      the C program's binary pyramid, 1 bit per node; level 0  no
             shape and level l+1 halves level l, rounding up
             (:func:`pyramid_shapes`, octree.c)
 shading     the shading table, 1 byte per entry, ``TABLE_SIZE``      every frame
-            (2^13) entries, indexed by the normal code
+            (2^13) entries, indexed by the normal code (the C
+            reference's mode: its ``LOOKUP_SIZE``, 7,938)
 depth_cue   the depth-cueing factors, a 4-byte float per sample     no
             index ``k`` (0 ... kmax): the C program's
             ``depth_cueing`` table (view.c)
@@ -153,7 +154,7 @@ def layout(scene, width: int, height: int, align: int = PAGE, depth: int = 1) ->
     level_off = np.concatenate([[0], np.cumsum(level_bytes)[:-1]]).astype(np.int64)
     pix_bytes = 3 if scene.coloured else 1
     sizes = [("data", int(np.prod(data_shape)), False), ("opacity", nvox, False), ("normal", 2 * nvox, False),
-             ("octree", int(sum(level_bytes)), False), ("shading", shading.TABLE_SIZE, True),
+             ("octree", int(sum(level_bytes)), False), ("shading", shading.N_CODES if scene.c_reference else shading.TABLE_SIZE, True),
              ("depth_cue", DEPTH_CUE_BYTES * max(1, int(depth)), False),
              ("image", pix_bytes * width * height, True), ("pixel_state", width * height, True),
              ("queues", QUEUE_WORDS * QUEUE_PAD, True)]
