@@ -279,9 +279,17 @@ class AdaptiveWork:
         """Derived inputs that do not depend on the scheduling tile are shared by at_tile copies."""
         return {}
 
+    @property
+    def marched(self) -> np.ndarray:
+        """(h, w) bool: traced rays the kernel marched (a sample, an octree visit or a leap);
+        the others missed the box or lie in a tile that sees no occupied block, and are
+        charged as rays that miss (:class:`dashsim.costs.Costs`)."""
+        return self.traced & ((self.samples + self.cells_visited + self.cells_skipped) > 0)
+
     def _make_framework(self) -> FrameWork:
         t = self.traced.astype(np.int64)
         counts = {"rays_cast": np.ones_like(t), "rays_traced": t, "pixels_interpolated": 1 - t,
+                  "rays_hit": self.marched.astype(np.int64),
                   "samples": self.samples, "cells_visited": self.cells_visited,
                   "cells_skipped": self.cells_skipped}
         fw = FrameWork.from_pixels(counts, tile=self.tile, shading_entries=self.shading_entries,
@@ -315,7 +323,7 @@ class AdaptiveWork:
         """(h, w) int64 compute cycles of each traced ray (0 where untraced)."""
         got = self._cache.get(("rays", costs))
         if got is None:
-            got = np.where(self.traced, costs.ray_cycles(self.samples, self.cells_visited), 0)
+            got = np.where(self.traced, costs.ray_cycles(self.samples, self.cells_visited, self.marched), 0)
             self._cache[("rays", costs)] = got
         return got
 

@@ -150,7 +150,8 @@ def _costs_from(path):
         return None
     try:
         d = json.loads(Path(path).read_text())
-        return _costs.Costs(**{k: float(d[k]) for k in ("ray", "sample", "cell", "pixel", "entry")})
+        return _costs.Costs(**{k: float(d[k]) for k in ("ray", "sample", "cell", "pixel", "entry")},
+                            miss=float(d["miss"]) if d.get("miss") is not None else None)
     except (OSError, KeyError, TypeError, json.JSONDecodeError) as e:
         raise RecordError(f"{path}: not a costs JSON with ray, sample, cell, pixel, entry ({e})") from None
 

@@ -2,23 +2,37 @@
 
 Contract
 --------
-``Costs(ray, sample, cell, pixel, entry)`` charges, in cycles of the 33 MHz R3000,
+``Costs(ray, sample, cell, pixel, entry, miss)`` charges, in cycles of the 33 MHz R3000,
 
-* ``ray``    per ray traced (``FrameWork.rays``: ``rays_traced`` if the record has it, else
-  ``rays_cast``; setup, box clipping, and -- while octree cells are not counted -- the
-  octree traversal of the ray's empty space),
+* ``ray``    per traced ray that meets the volume (``rays_hit``; set-up, box clipping,
+  compositing, the pixel, and -- while octree cells are not counted -- the octree
+  traversal of the ray's empty space),
+* ``miss``   per traced ray that misses the volume (``FrameWork.rays`` less ``rays_hit``):
+  the pixel's ray start and its box clip, after which ``Trace_Ray`` returns.  ``None``
+  (the class default) charges a miss what a ray costs, as the model did before it told
+  them apart; the fits below fix it at ``MISS_CYCLES``,
 * ``sample`` per sample trilinearly interpolated and composited,
 * ``cell``   per octree node examined (``cells_visited``),
 * ``pixel``  per untraced pixel filled by bilinear interpolation (adaptive mode; charged in
   the interpolation phase, not to the tile),
 * ``entry``  per shading-table entry (the shading phase).
 
-A tile costs ``ray * rays + sample * samples + cell * cells_visited`` rounded to an
-integer, plus the tile's directly charged ``FrameWork.cycles``.  In the adaptive protocol
-(:mod:`dashsim.protocol`) the same formula is applied to each ray on its own and rounded
-per ray (:meth:`Costs.ray_cycles`), so a pixel becomes traced when its own ray is done.  These are *compute* cycles
-only (CPU busy time at an assumed CPI folded into the coefficients); memory stall is
-the memory model's (:mod:`dashsim.memory`), never part of this fit.
+A tile costs ``ray * hits + miss * (rays - hits) + sample * samples + cell * cells_visited``
+rounded to an integer, plus the tile's directly charged ``FrameWork.cycles`` (a frame
+without ``rays_hit`` counts every ray as a hit).  A tile's fixed cost is its queue
+operation, which the scheduler charges (:mod:`dashsim.partition`).  In the adaptive
+protocol (:mod:`dashsim.protocol`) the same formula is applied to each ray on its own and
+rounded per ray (:meth:`Costs.ray_cycles`), so a pixel becomes traced when its own ray is
+done; an adaptive trace has no per-pixel box test, so there a ray the kernel did not march
+(no sample, no octree visit or leap: it missed the box, or its tile sees no occupied block)
+is charged as a miss.  These are *compute* cycles only (CPU busy time at an assumed CPI
+folded into the coefficients); memory stall is the memory model's (:mod:`dashsim.memory`),
+never part of this fit.
+
+``MISS_CYCLES`` = 150, from the instructions of the C program's path for a ray that misses:
+its start (a 4 x 3 matrix-vector product), the box clip of three axes (two divisions each,
+12 cycles apiece on the R3010) and the call: about 100 instructions and 70 cycles of
+division latency.
 
 The fit
 -------
@@ -71,9 +85,22 @@ CYCLES_PER_MS = CLOCK_HZ / 1000
 INSTRUCTIONS_PER_SAMPLE = 320  # the paper's disassembly count
 ASSUMED_CPI = 1.0  # R3000: single issue; what the per-sample check compares against
 
-# The work units each coefficient multiplies, named as in FrameWork.counts.
-UNIT_OF = {"ray": "rays", "sample": "samples", "cell": "cells_visited",
-           "pixel": "pixels_interpolated", "entry": "shading_entries"}
+MISS_CYCLES = 150.0  # a ray that misses the volume (see the module docstring)
+
+# The work units each coefficient multiplies, named as in FrameWork.totals (``rays_missed``
+# = rays - rays_hit: :func:`split_rays`).
+UNIT_OF = {"ray": "rays_hit", "sample": "samples", "cell": "cells_visited",
+           "pixel": "pixels_interpolated", "entry": "shading_entries", "miss": "rays_missed"}
+
+
+def split_rays(totals: dict) -> dict:
+    """``totals`` with ``rays_hit`` and ``rays_missed`` of its traced ``rays`` (every ray a hit
+    when ``rays_hit`` is absent)."""
+    out = dict(totals)
+    rays = int(out.get("rays", 0))
+    hit = min(int(out.get("rays_hit", rays)), rays)
+    out["rays_hit"], out["rays_missed"] = hit, rays - hit
+    return out
 
 
 @dataclass(frozen=True)
@@ -85,28 +112,42 @@ class Costs:
     cell: float = 0.0
     pixel: float = 60.0
     entry: float = 300.0
+    miss: float | None = None
+
+    @property
+    def miss_cost(self) -> float:
+        return self.ray if self.miss is None else self.miss
 
     def tile_cycles(self, work) -> np.ndarray:
         """Compute cycles per tile, (tiles_y, tiles_x) int64 (pixels excluded: see module doc)."""
-        c = (self.ray * work.rays + self.sample * work.count("samples")
+        rays = work.rays
+        hits = np.minimum(work.counts["rays_hit"], rays) if "rays_hit" in work.counts else rays
+        c = (self.ray * hits + self.miss_cost * (rays - hits) + self.sample * work.count("samples")
              + self.cell * work.count("cells_visited"))
         return np.rint(c).astype(np.int64) + work.cycles
 
-    def ray_cycles(self, samples, cells_visited) -> np.ndarray:
+    def ray_cycles(self, samples, cells_visited, hit=True) -> np.ndarray:
         """Compute cycles of single rays (the adaptive protocol charges each ray on its own):
-        ``rint(ray + sample * samples + cell * cells_visited)`` per element, int64."""
+        ``rint(ray + sample * samples + cell * cells_visited)`` per element where ``hit``,
+        ``rint(miss)`` elsewhere; int64."""
         c = self.ray + self.sample * np.asarray(samples) + self.cell * np.asarray(cells_visited)
+        c = np.where(hit, c, self.miss_cost)
         return np.rint(c).astype(np.int64)
 
     def cycles(self, totals: dict) -> float:
-        """Compute cycles of a whole frame from summed counts (keys as in ``UNIT_OF``)."""
-        return sum(getattr(self, k) * float(totals.get(u, 0)) for k, u in UNIT_OF.items())
+        """Compute cycles of a whole frame from summed counts (``FrameWork.totals``)."""
+        t = split_rays(totals)
+        return sum(getattr(self, k) * float(t.get(u, 0)) for k, u in UNIT_OF.items() if k != "miss") \
+            + self.miss_cost * float(t["rays_missed"])
 
     def as_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """The coefficients by name (``miss`` resolved: what a miss is charged)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["miss"] = self.miss_cost
+        return d
 
 
-PRIORS = Costs(ray=0.0, sample=0.0, cell=0.0, pixel=60.0, entry=300.0)
+PRIORS = Costs(ray=0.0, sample=0.0, cell=0.0, pixel=60.0, entry=300.0, miss=MISS_CYCLES)
 
 # Paper, Table 1 (48 processors): time in ms, speedup; Table 3: uniprocessor CPU share.
 PAPER_TABLE1 = {
@@ -121,10 +162,12 @@ PAPER_CPU_SHARE = {"nonadaptive": 0.80, "adaptive": 0.76}
 PAPER_PIXELS = {"head": 416 * 416, "headsmall": 209 * 209, "ribonuclease": 432 * 432}
 PAPER_TABLE_ENTRIES = 2**13
 # The C reference at the same datasets (DESIGN.md 3.1): 423^2 and 209^2 images.
+# rays_hit: volren's count in the same geometry (the box test is the C program's), the
+# adaptive frame's the rays it marches; the paper does not give one (all its rays count as hits).
 CREF_COUNTS = {
-    ("head", "nonadaptive"): dict(rays=178_929, samples=729_333),
-    ("head", "adaptive"): dict(rays=24_581, samples=353_144),
-    ("headsmall", "nonadaptive"): dict(rays=43_681, samples=101_436),
+    ("head", "nonadaptive"): dict(rays=178_929, rays_hit=100_023, samples=729_333),
+    ("head", "adaptive"): dict(rays=24_581, rays_hit=15_871, samples=353_144),
+    ("headsmall", "nonadaptive"): dict(rays=43_681, rays_hit=24_359, samples=101_436),
 }
 CREF_PIXELS = {"head": 423 * 423, "headsmall": 209 * 209}
 CREF_TABLE_ENTRIES = 7_938
@@ -155,7 +198,8 @@ def paper_cases(counts: str = "cref") -> list[Case]:
     out = []
     for (ds, mode), row in table.items():
         interp = pixels[ds] - row["rays"] if mode == "adaptive" else 0
-        out.append(Case(f"{ds}-{mode}", {"rays": row["rays"], "samples": row["samples"],
+        out.append(Case(f"{ds}-{mode}", {"rays": row["rays"], "rays_hit": row.get("rays_hit", row["rays"]),
+                                         "samples": row["samples"],
                                          "pixels_interpolated": interp, "shading_entries": entries},
                         paper_target_cycles(ds, mode)))
     return out
@@ -209,7 +253,16 @@ def fit(cases, free=("ray", "sample"), fixed: Costs = PRIORS, fit_on=None) -> Fi
     if len(used) < len(free):
         raise OptionsError(f"{len(used)} cases cannot determine {len(free)} coefficients {free}")
     fixed_part = replace(fixed, **{k: 0.0 for k in free})
-    A = np.array([[float(c.totals.get(UNIT_OF[k], 0)) / c.target for k in free] for c in used])
+
+    def units(c, k) -> float:  # what coefficient k multiplies (with miss=None a ray is a ray, hit or not)
+        t = split_rays(c.totals)
+        if k == "ray" and fixed.miss is None:
+            return float(t["rays_hit"] + t["rays_missed"])
+        return float(t.get(UNIT_OF[k], 0))
+
+    if fixed.miss is None:
+        fixed_part = replace(fixed_part, miss=0.0 if "ray" in free else None)
+    A = np.array([[units(c, k) / c.target for k in free] for c in used])
     b = np.array([1.0 - fixed_part.cycles(c.totals) / c.target for c in used])
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
     if np.any(x < 0):
@@ -234,7 +287,7 @@ def fit_tilework(records, free=("ray", "sample"), fixed: Costs = PRIORS, fit_on=
     for name, work, target in records:
         fw = FrameWork.load(work)
         t = fw.totals()
-        cases.append(Case(name, {u: t.get(u, 0) for u in UNIT_OF.values()}, float(target)))
+        cases.append(Case(name, split_rays(t), float(target)))
     return fit(cases, free, fixed, fit_on=fit_on if fit_on is not None else tuple(c.name for c in cases))
 
 
@@ -262,7 +315,7 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
     works, names = list(works), tuple(names)
     if len(works) != len(names):
         raise OptionsError(f"{len(works)} frames for the {len(names)} cases {names}")
-    zero = Costs(0.0, 0.0, 0.0, 0.0, 0.0)
+    zero = Costs(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     cases, stalls = [], {}
     for name, w in zip(names, works):
         ds, _, m = name.partition("-")
@@ -272,7 +325,7 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
         target = paper_uniprocessor_cycles(ds, m) - stall
         if target <= 0:
             raise OptionsError(f"{name}: the modelled stall ({stall} cycles) exceeds the paper's whole time")
-        cases.append(Case(name, {u: t.get(u, 0) for u in UNIT_OF.values()}, float(target)))
+        cases.append(Case(name, split_rays(t), float(target)))
         stalls[name] = int(stall)
     f = fit(cases, free, fixed, fit_on=names)
     return replace(f, stall=stalls)

@@ -27,12 +27,12 @@ def test_fit_on_head_predicts_headsmall(counts):
 
 def test_per_sample_cost_against_320_instructions():
     # The paper: ~320 instructions per interpolated sample; at CPI 1 that is 320 cycles.
-    # The fit lands at 1-4 cycles per instruction (2.1 with the C reference's counts),
+    # The fit lands at 1-4 cycles per instruction (2.0 with the C reference's counts),
     # which is plausible for FP-heavy R3000/R3010 code; the docstring discusses it.
     for counts in ("cref", "paper"):
         cpi = fit(paper_cases(counts)).costs.sample / C.INSTRUCTIONS_PER_SAMPLE
         assert 1.0 <= cpi <= 4.0
-    assert default_costs().sample / 320 == pytest.approx(2.08, abs=0.01)
+    assert default_costs().sample / 320 == pytest.approx(2.02, abs=0.01)
 
 
 def test_forcing_320_cycles_per_sample_mispredicts_headsmall():
@@ -44,7 +44,13 @@ def test_forcing_320_cycles_per_sample_mispredicts_headsmall():
 
 def test_default_costs_are_the_cref_fit():
     c = default_costs()
-    assert (round(c.ray), round(c.sample), c.cell, c.pixel, c.entry) == (1402, 666, 0.0, 60.0, 300.0)
+    assert (round(c.ray), round(c.sample), c.cell, c.pixel, c.entry, c.miss) == (2536, 646, 0.0, 60.0, 300.0, 150.0)
+    # the two head equations by hand: 7,938 entries at 300, the adaptive frame's 154,348
+    # interpolated pixels at 60, the rays that miss (78,906 and 8,710) at 150
+    for (mode, hit, miss, samples, pixels) in (("nonadaptive", 100_023, 78_906, 729_333, 0),
+                                               ("adaptive", 15_871, 8_710, 353_144, 423 * 423 - 24_581)):
+        total = c.ray * hit + 150 * miss + c.sample * samples + 60 * pixels + 300 * 7_938
+        assert total == pytest.approx(C.paper_target_cycles("head", mode))
     text = C.report()
     assert "headsmall-nonadaptive" in text and "predict" in text
 
@@ -59,6 +65,14 @@ def test_tile_cycles_and_totals():
     # an adaptive record's rays_traced, where present, is what a ray costs
     w2 = FrameWork(tile=8, image_shape=(8, 8), counts={"rays_cast": [[64]], "rays_traced": [[9]]})
     assert c.tile_cycles(w2).tolist() == [[round(9 * 2.5)]] and w2.totals()["rays"] == 9
+    # rays that miss the volume cost ``miss``; without it they cost what a ray does
+    w3 = FrameWork(tile=8, image_shape=(8, 16), counts={"rays_cast": [[64, 10]], "rays_hit": [[40, 0]],
+                                                         "samples": [[100, 0]]})
+    m = Costs(ray=20, sample=3, miss=2)
+    assert m.tile_cycles(w3).tolist() == [[40 * 20 + 24 * 2 + 300, 10 * 2]]
+    assert m.cycles(w3.totals()) == 40 * 20 + 34 * 2 + 300 + 300 * 0 + 60 * 0
+    assert Costs(ray=20, sample=3).tile_cycles(w3).tolist() == [[64 * 20 + 300, 10 * 20]]
+    assert m.ray_cycles([5, 0], [1, 0], hit=[True, False]).tolist() == [20 + 15, 2]
 
 
 def test_fit_tilework_recovers_known_costs():
