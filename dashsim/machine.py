@@ -19,7 +19,9 @@ and the cache, line and page sizes):
 
 The SGI 4D/320 (``Machine.sgi_4d320()``) is the paper's uniprocessor baseline: the same CPU
 and cache sizes, 64-byte lines, all memory local; it runs the frame sequentially with no
-locks and no barriers (see :func:`dashsim.frame.sequential_cycles`).
+locks and no barriers (see :func:`dashsim.frame.sequential_cycles`).  Its memory latency is
+DASH's local one plus the transfer of its longer line over the same 64 MB/s bus
+(:attr:`Machine.fill_cycles`: 30 + 25 cycles).
 """
 
 from __future__ import annotations
@@ -65,6 +67,10 @@ class Machine:
     cluster_memory_bytes: int = 16 * 2**20
     usable_memory_bytes: int = 14 * 2**20
     page_bytes: int = 4096
+    # the bus a line crosses when memory or another cluster supplies it (DASH's cluster bus,
+    # the SGI 4D/300's: 64 MB/s), and the line size the latencies above were measured with
+    bus_bytes_per_s: float = 64e6
+    latency_line_bytes: int = 16
     # instructions to read and advance a queue's head while its lock is held
     queue_op: int = 10
     # False on the SGI baseline: a sequential program takes no locks and no barriers
@@ -84,6 +90,15 @@ class Machine:
         69 MB): with one memory, placement does not change a latency."""
         return cls(P=1, line_bytes=64, cluster_memory_bytes=256 * 2**20,
                    usable_memory_bytes=256 * 2**20, parallel=False, name="SGI 4D/320")
+
+    @property
+    def fill_cycles(self) -> int:
+        """Cycles a line longer than ``latency_line_bytes`` adds to a miss served beyond the
+        second-level cache: its further bytes crossing the bus (the processor waits for the
+        whole line).  The SGI's 64-byte lines: 48 bytes at 64 MB/s = 0.75 us = 25 cycles, so
+        its memory latency is 55 cycles against DASH's 30 for 16 bytes."""
+        extra = max(0, int(self.line_bytes) - int(self.latency_line_bytes))
+        return int(round(extra * self.clock_hz / self.bus_bytes_per_s))
 
     @property
     def clusters(self) -> int:

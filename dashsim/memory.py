@@ -228,8 +228,9 @@ class DashMemory:
                     full[lo + q * stride: lo + (q + 1) * stride] = machine.cluster_of(q)
                 line_home = full
                 self._priv = (lo, hi, stride)
-            lat = dict(l1_hit=machine.l1_hit, l2_hit=machine.l2_hit, local=machine.local, home=machine.home,
-                       remote_dirty=machine.remote_dirty)
+            fill = machine.fill_cycles  # a line longer than the latencies' 16 bytes crosses the bus longer
+            lat = dict(l1_hit=machine.l1_hit, l2_hit=machine.l2_hit, local=machine.local + fill,
+                       home=machine.home + fill, remote_dirty=machine.remote_dirty + fill)
             self.caches = C.Caches(machine.P, machine.cluster_size, machine.l1_bytes // line,
                                    machine.l2_bytes // line, line_home, lat, enabled=self.mode != "no-cache")
             self._key = key

@@ -100,3 +100,15 @@ def test_each_processor_reads_its_own_depth_cue_copy_in_its_own_cluster():
         assert got == served, layout
         if layout == "c-program":  # processor 4 holds its own copy, one private stride further
             assert model.caches.l2[4, (line[0] + 4 * stride) % model.caches.n2] == line[0] + 4 * stride
+
+
+def test_the_sgis_64_byte_line_crosses_the_bus_longer():
+    # 48 bytes more than the 16 the latencies were measured with, at 64 MB/s and 33 MHz
+    sgi, dash = Machine.sgi_4d320(), Machine(P=4)
+    assert sgi.fill_cycles == round(48 * 33e6 / 64e6) == 25 and dash.fill_cycles == 0
+    work, _ = _frame([[int(record_layout().base[1]) + 100]], [0])  # an opacity byte
+    for m, stall in ((sgi, 30 + 25 - 1), (dash, 30 - 1)):  # a cold read from local memory
+        model = DashMemory("dash", layout="record")
+        model.start_frame(m, work)
+        line = model.trace.streams(m.line_bytes)[0][:1]
+        assert model._serve(0, line, np.zeros(1, bool)) == stall
