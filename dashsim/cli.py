@@ -5,7 +5,7 @@
     dashsim sweep WORK [WORK ...] [--schemes task-queue,static-interleaved:4,...]
                   [--P 1,2,4,8,16,32,48,64] [--json OUT.json] [--plots DIR] [--no-progress]
                   [--threshold T] [--compare '>'] [--c-reference]
-    dashsim run WORK [--P 48] [--scheme task-queue] [--tile N]
+    dashsim run WORK [--P 48] [--machine dash|sgi-4d320] [--scheme task-queue] [--tile N]
                 [--timeline OUT.png] [--owners OUT.png] [--json OUT.json] [--log]
                 [--threshold T] [--compare '>'] [--c-reference]
                 [--memory none|dash|no-cache|one-cluster] [--page-bytes 4096] [--costs COSTS.json]
@@ -51,6 +51,7 @@ from .errors import DashsimError, OptionsError, RecordError
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
 from .frame import simulate
 from .layout import DEFAULT_LAYOUT, LAYOUTS
+from .machine import Machine
 from .memory import MODES, DashMemory, memory_model, with_queueing
 from .work import FrameWork, synthetic_head
 
@@ -185,6 +186,10 @@ def main(argv=None) -> int:
     rn.add_argument("work", help="a TileWork or AdaptiveTrace .npz record (volren render --work), or "
                                  "'synthetic[:SIZE]'")
     rn.add_argument("--P", type=int, default=48, help="processors, 1 to 64 (default 48)")
+    rn.add_argument("--machine", choices=MACHINES, default="dash",
+                    help="dash (default); sgi-4d320: the paper's uniprocessor baseline (--P 1, 64-byte "
+                         "lines, all memory local, the tiles in scan-line order, no locks: Table 3's "
+                         "first column)")
     rn.add_argument("--scheme", default="task-queue",
                     help="task-queue (default), static-contiguous, static-interleaved, central-queue; "
                          "'name:tile' reschedules with larger tiles")
@@ -262,9 +267,19 @@ def _fit(args) -> int:
     return 0
 
 
+MACHINES = ("dash", "sgi-4d320")
+
+
 def _simulate(args, work, P, scheme, tile):
     costs = _costs_from(args.costs)
     mode = args.memory
+    if getattr(args, "machine", "dash") == "sgi-4d320":
+        if P != 1:
+            raise OptionsError(f"--machine sgi-4d320 is a uniprocessor: give --P 1, not --P {P}")
+        # the sequential program: its tiles in scan-line order, no locks, no barriers
+        model = memory_model(mode, page_bytes=args.page_bytes, layout=args.layout)
+        return simulate(work, 1, "static-contiguous", tile=tile, costs=costs, memory=model,
+                        machine=Machine.sgi_4d320(), log=getattr(args, "log", False))
     if mode == "one-cluster":
         model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout)
         return with_queueing(lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m,

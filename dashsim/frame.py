@@ -174,6 +174,9 @@ class Frame:
                 proc.segs.append((t0 + c, t0 + c + s, STALL, -1))
 
     def _barrier(self, proc, name, category):
+        if not self.machine.parallel:  # a sequential program (the SGI baseline) has no barriers
+            return
+            yield
         env = self.env
         t0 = env.now
         if self.log is not None:

@@ -151,6 +151,22 @@ def test_cli_run_with_memory(records, tmp_path, capsys):
     assert err.count("\n") == 1 and "not a work record" in err
 
 
+def test_cli_run_on_the_sgi_is_table_3s_first_column(records, frame, tmp_path, capsys):
+    from dashsim import overhead
+
+    out = tmp_path / "sgi.json"
+    assert main(["run", str(records["frame"]), "--P", "1", "--machine", "sgi-4d320", "--memory", "dash",
+                 "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    t3 = overhead.table3(frame, C.default_costs(), P=4)["1 proc SGI"]
+    assert d["frame_ms"] == pytest.approx(t3["frame_ms"])
+    assert d["shares"]["memory_stall"] == pytest.approx(t3["memory"], abs=1e-6)
+    assert d["speedup"] == pytest.approx(1.0, abs=1e-6) and d["steals"] == 0 and d["lock_wait_cycles"] == 0
+    capsys.readouterr()
+    assert main(["run", str(records["frame"]), "--P", "4", "--machine", "sgi-4d320"]) == 2
+    assert "uniprocessor" in capsys.readouterr().err
+
+
 def test_nostall_is_the_default_and_charges_nothing(frame):
     r = dashsim.simulate(frame, 8)
     assert r.memory is None and r.stall.sum() == 0 and NoStall().baseline() is not None
