@@ -1,0 +1,5 @@
+"""``python -m volren.cli ...``: the same command line as ``python -m volren``."""
+
+from . import main
+
+raise SystemExit(main())
