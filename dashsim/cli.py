@@ -9,7 +9,7 @@
                 [--timeline OUT.png] [--owners OUT.png] [--json OUT.json] [--log]
                 [--threshold T] [--compare '>'] [--c-reference]
                 [--memory none|dash|no-cache|one-cluster] [--page-bytes 4096] [--costs COSTS.json]
-                [--layout c-program|record]
+                [--layout c-program|record] [--tlb on|off]
     dashsim fit                       # the cost-model fits and their residuals
     dashsim fit --memory dash HEAD.npz HEAD_TRACE.npz [--json COSTS.json]
                                       # compute fitted so that compute + modelled SGI stalls
@@ -20,7 +20,8 @@
 4D/320 modelled with the same memory mode), ``shares`` (compute, memory_stall, sync, idle:
 fractions of the summed processor time) and ``memory`` (reads and misses per level).
 ``--layout`` places the arrays as SPLASH volrend allocates them (``c-program``, the
-default) or as the record has them (``record``); see :mod:`dashsim.layout`.
+default) or as the record has them (``record``); see :mod:`dashsim.layout`.  ``--tlb``
+(default on) charges the R3000's TLB refills as memory stall (:mod:`dashsim.tlb`).
 ``one-cluster`` iterates the frame with the bus and mesh queueing model until its time
 settles (:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
 
@@ -141,6 +142,9 @@ def _memory_args(p) -> None:
     g.add_argument("--layout", choices=LAYOUTS, default=DEFAULT_LAYOUT,
                    help="where the arrays lie: c-program (default), SPLASH volrend's allocation order, "
                         "sizes and private data; record, the record's own page-aligned arrays")
+    g.add_argument("--tlb", choices=("on", "off"), default="on",
+                   help="on (default): the R3000's 56 user TLB entries of 4 KB pages, 20 cycles a refill, "
+                        "charged as memory stall; off: every translation hits")
     g.add_argument("--costs", type=Path, default=None, metavar="COSTS.json",
                    help="compute costs (a 'dashsim fit --json' output; default: the fit of the paper's CPU "
                         "share, dashsim fit)")
@@ -211,6 +215,8 @@ def main(argv=None) -> int:
                          "uniprocessor times")
     ft.add_argument("--layout", choices=LAYOUTS, default=DEFAULT_LAYOUT,
                     help="where the arrays lie for the modelled stalls (see run --layout)")
+    ft.add_argument("--tlb", choices=("on", "off"), default="on", help="TLB refills in the modelled stalls "
+                                                                        "(see run --tlb)")
     ft.add_argument("--json", type=Path, help="write the fitted costs as JSON (for run --costs)")
 
     args = ap.parse_args(argv)
@@ -259,7 +265,8 @@ def _fit(args) -> int:
         if len(args.records) != 2:
             raise OptionsError("fit --memory needs 2 records: the head nonadaptive and adaptive, with access traces")
         works = [_work(r, args) for r in args.records]
-        f = _costs.fit_with_memory(works, mode=args.memory, layout=args.layout)
+        f = _costs.fit_with_memory(works, mode=args.memory, layout=args.layout,
+                                    tlb=args.tlb == "on")
         print(f.table())
         costs = f.costs
     if args.json:
@@ -270,6 +277,10 @@ def _fit(args) -> int:
 MACHINES = ("dash", "sgi-4d320")
 
 
+def _model(args, mode):
+    return memory_model(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on")
+
+
 def _simulate(args, work, P, scheme, tile):
     costs = _costs_from(args.costs)
     mode = args.memory
@@ -277,14 +288,14 @@ def _simulate(args, work, P, scheme, tile):
         if P != 1:
             raise OptionsError(f"--machine sgi-4d320 is a uniprocessor: give --P 1, not --P {P}")
         # the sequential program: its tiles in scan-line order, no locks, no barriers
-        model = memory_model(mode, page_bytes=args.page_bytes, layout=args.layout)
+        model = _model(args, mode)
         return simulate(work, 1, "static-contiguous", tile=tile, costs=costs, memory=model,
                         machine=Machine.sgi_4d320(), log=getattr(args, "log", False))
     if mode == "one-cluster":
-        model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout)
+        model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on")
         return with_queueing(lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m,
                                                 log=getattr(args, "log", False)), model)
-    model = memory_model(mode, page_bytes=args.page_bytes, layout=args.layout)
+    model = _model(args, mode)
     return simulate(work, P, scheme, tile=tile, costs=costs, memory=model, log=getattr(args, "log", False))
 
 
@@ -322,7 +333,7 @@ def _sweep(args) -> int:
     P = args.P
     s = sweep(works, P, args.schemes, progress=not args.no_progress,
               record=bool(args.plots), costs=_costs_from(args.costs),
-              memory=memory_model(args.memory, page_bytes=args.page_bytes, layout=args.layout))
+              memory=_model(args, args.memory))
     print(s.table())
     print()
     print(s.load_table(48 if 48 in P else max(P)))

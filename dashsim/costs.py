@@ -298,13 +298,14 @@ def paper_uniprocessor_cycles(dataset: str, mode: str) -> float:
 
 
 def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-adaptive"),
-                    free=("ray", "sample"), fixed: Costs = PRIORS, layout: str = "c-program") -> Fit:
+                    free=("ray", "sample"), fixed: Costs = PRIORS, layout: str = "c-program",
+                    tlb: bool = True) -> Fit:
     """Fit compute so that compute + the modelled SGI stalls equal the paper's uniprocessor times.
 
     ``works``: the frames named by ``names`` (``"<dataset>-<mode>"`` of Table 1; default the
     head's nonadaptive TileWork and adaptive AdaptiveTrace), with access traces.  Each
     one's stall on the SGI 4D/320 baseline is modelled (``dashsim.memory.DashMemory(mode)``
-    over the arrays placed as ``layout`` says,
+    over the arrays placed as ``layout`` says, with the TLB's refills unless ``tlb`` is False,
     the sequential run; it does not depend on the compute costs), and the compute targets
     are the whole uniprocessor times (:func:`paper_uniprocessor_cycles`) less those stalls:
     memory time is counted once, by the model.  ``Fit.stall`` holds the stalls.
@@ -319,7 +320,7 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
     cases, stalls = [], {}
     for name, w in zip(names, works):
         ds, _, m = name.partition("-")
-        stall = sequential_cycles(w, zero, DashMemory(mode, layout=layout).baseline())
+        stall = sequential_cycles(w, zero, DashMemory(mode, layout=layout, tlb=tlb).baseline())
         fw = w.framework() if hasattr(w, "framework") else w
         t = fw.totals()
         target = paper_uniprocessor_cycles(ds, m) - stall

@@ -75,6 +75,7 @@ from .errors import OptionsError, RecordError
 from .layout import DEFAULT_LAYOUT, LAYOUTS, relocate
 from .partition import split
 from .placement import page_homes
+from .tlb import R3000, TLB, misses_per_segment
 
 MODES = ("dash", "no-cache", "one-cluster")
 DASH_CLUSTERS = 12  # clusters built (48 processors); a 64-processor machine has 16
@@ -138,6 +139,8 @@ class MemoryStats:
     mesh_lines: np.ndarray
     bus_wait: np.ndarray
     mesh_wait: np.ndarray
+    tlb_per_tile: np.ndarray | None = None  # TLB refills (tiles,) and (P,); None: no TLB modelled
+    tlb_per_processor: np.ndarray | None = None
 
     def total(self, name: str) -> int:
         return int(self.per_processor[:, self.counts.index(name)].sum())
@@ -147,9 +150,12 @@ class MemoryStats:
         t = {k: self.total(k) for k in self.counts}
         l1_miss = t["reads"] - t["l1"]
         l2_miss = l1_miss - t["l2"]
-        return {"reads": t["reads"], "writes": t["writes"], "l1_misses": l1_miss, "l2_misses": l2_miss,
-                "served": {k: t[k] for k in C.SERVED},
-                "l2_misses_in_cluster": t["cluster"] + t["local"], "l2_misses_remote": t["home"] + t["remote"]}
+        out = {"reads": t["reads"], "writes": t["writes"], "l1_misses": l1_miss, "l2_misses": l2_miss,
+               "served": {k: t[k] for k in C.SERVED},
+               "l2_misses_in_cluster": t["cluster"] + t["local"], "l2_misses_remote": t["home"] + t["remote"]}
+        if self.tlb_per_processor is not None:
+            out["tlb_misses"] = int(self.tlb_per_processor.sum())
+        return out
 
     def per_cluster(self, name: str) -> np.ndarray:
         """Count ``name`` summed per cluster (clusters in use,)."""
@@ -161,13 +167,16 @@ class DashMemory:
     """DASH's memory hierarchy over the frame's access trace; see the module docstring."""
 
     def __init__(self, mode: str = "dash", keep: bool = False, page_bytes: int | None = None,
-                 contention: bool | None = None, layout: str = DEFAULT_LAYOUT):
+                 contention: bool | None = None, layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True):
         if mode not in MODES:
             raise OptionsError(f"memory mode {mode!r}: choose from {MODES}")
         if layout not in LAYOUTS:
             raise OptionsError(f"layout {layout!r}: choose from {LAYOUTS}")
         self.mode = mode
         self.layout = layout
+        self.tlb = R3000 if tlb is True else (tlb or None)
+        if self.tlb is not None and not isinstance(self.tlb, TLB):
+            raise OptionsError(f"tlb: True, False or a dashsim.tlb.TLB, not {tlb!r}")
         self.keep = bool(keep)
         self.page_bytes = page_bytes
         self.contention = (mode == "one-cluster") if contention is None else bool(contention)
@@ -179,13 +188,14 @@ class DashMemory:
         self._baseline_model = None
 
     def __repr__(self):
-        return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r})"
+        tlb = "" if self.tlb == R3000 else f", tlb={self.tlb!r}"
+        return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r}{tlb})"
 
     def baseline(self) -> "DashMemory":
         """The SGI 4D/320 of the same mode, a separate model (caches, state, counts)."""
         if self._baseline_model is None:
             self._baseline_model = DashMemory(self.mode, keep=False, page_bytes=self.page_bytes, contention=False,
-                                              layout=self.layout)
+                                              layout=self.layout, tlb=self.tlb or False)
             self._baseline_model.results = {}  # sequential frames already run (dashsim.frame._baseline)
         return self._baseline_model
 
@@ -263,6 +273,8 @@ class DashMemory:
         self.tile_stall_ = np.zeros(self.ntiles, np.int64)
         self.per_proc = np.zeros((P, C.NCOUNTS), np.int64)
         self.proc_stall = np.zeros(P, np.int64)
+        self.tile_tlb = np.zeros(self.ntiles, np.int64)
+        self.proc_tlb = np.zeros(P, np.int64)
         self._entries = int(work.shading_entries)
         self._traced = np.zeros(npix, bool)
         self._traced[trace.pixel] = True
@@ -306,11 +318,32 @@ class DashMemory:
             self.tile_stall_[tile] += stall
         return int(stall)
 
+    def _refills(self, p: int, tile: int, n: int) -> int:
+        """Charge ``n`` TLB refills to processor ``p`` (and ``tile``): their stall cycles."""
+        self.proc_tlb[p] += n
+        self.tile_tlb[tile] += n
+        stall = n * self.tlb.refill_cycles
+        self.proc_stall[p] += stall
+        self.tile_stall_[tile] += stall
+        return stall
+
+    def _tlb_counts(self, kind: str, lines, off) -> list:
+        """TLB misses per tile (``kind`` "tiles") or per ray ("rays") over the frame's
+        stream in that order (:mod:`dashsim.tlb`), cached with the trace."""
+        key = ("tlb", kind, self.line, self._tile if kind == "tiles" else 0, self.tlb)
+        got = self.trace._cache.get(key)
+        if got is None:
+            got = self.trace._cache[key] = misses_per_segment(lines, off, self.line, self.tlb).tolist()
+        return got
+
     def tile_stall(self, p: int, tile: int) -> int:
         if self.t_off is None:
             self._tile_streams(self._tile)
         a, b = self.t_off[tile], self.t_off[tile + 1]
-        return self._serve(p, self.t_lines[a:b], self.t_write[a:b], tile)
+        stall = self._serve(p, self.t_lines[a:b], self.t_write[a:b], tile)
+        if self.tlb is not None:
+            stall += self._refills(p, tile, self._tlb_counts("tiles", self.t_lines, self.t_off)[tile])
+        return stall
 
     def _tile_of_pixel(self, pixel: int) -> int:
         w = self.trace.width
@@ -341,7 +374,11 @@ class DashMemory:
             raise RecordError(f"pixel {pixel} is traced but the access trace has no ray for it")
         lines, w, off = self._ray_streams()
         a, b = off[r], off[r + 1]
-        return self._serve(p, lines[a:b], w[a:b], self._tile_of_pixel(pixel))
+        tile = self._tile_of_pixel(pixel)
+        stall = self._serve(p, lines[a:b], w[a:b], tile)
+        if self.tlb is not None:
+            stall += self._refills(p, tile, self._tlb_counts("rays", lines, off)[r])
+        return stall
 
     def pixel_stall(self, p: int, pixels) -> int:
         pix = np.asarray(pixels, np.int64)
@@ -376,16 +413,18 @@ class DashMemory:
         return MemoryStats(self.mode, self.line, int(self.page_bytes or self.machine.page_bytes), C.COUNT_NAMES,
                            self.per_tile.copy(), self.tile_stall_.copy(), self.per_proc.copy(),
                            self.proc_stall.copy(), cs.cluster_of.copy(), cs.bus_lines.copy(),
-                           cs.mesh_lines.copy(), cs.bus_wait.copy(), cs.mesh_wait.copy())
+                           cs.mesh_lines.copy(), cs.bus_wait.copy(), cs.mesh_wait.copy(),
+                           None if self.tlb is None else self.tile_tlb.copy(),
+                           None if self.tlb is None else self.proc_tlb.copy())
 
 
 def memory_model(mode: str | None, keep: bool = False, page_bytes: int | None = None,
-                 layout: str = DEFAULT_LAYOUT):
+                 layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True):
     """``"none"`` (or None) -> :class:`NoStall`; ``dash``, ``no-cache``, ``one-cluster`` -> :class:`DashMemory`
     over the arrays placed as ``layout`` says (:mod:`dashsim.layout`)."""
     if mode in (None, "none"):
         return NoStall()
-    return DashMemory(mode, keep=keep, page_bytes=page_bytes, layout=layout)
+    return DashMemory(mode, keep=keep, page_bytes=page_bytes, layout=layout, tlb=tlb)
 
 
 # -- the queueing model ------------------------------------------------------------------------
