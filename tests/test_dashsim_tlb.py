@@ -75,7 +75,6 @@ def test_refills_are_memory_stall(frame):
 def test_adaptive_rays_refill(records):
     aw = dashsim.AdaptiveWork.load(records["trace"])
     on = dashsim.simulate(aw, 4, memory=DashMemory("dash"))
-    off = dashsim.simulate(aw, 4, memory=DashMemory("dash", tlb=False))
     on.check()
     n = on.memory.tlb_per_processor.sum()
     assert n > 0 and on.memory.tlb_per_tile.sum() == n
