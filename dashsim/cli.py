@@ -9,7 +9,7 @@
                 [--timeline OUT.png] [--owners OUT.png] [--json OUT.json] [--log]
                 [--threshold T] [--compare '>'] [--c-reference]
                 [--memory none|dash|no-cache|one-cluster] [--page-bytes 4096] [--costs COSTS.json]
-                [--layout c-program|record] [--tlb on|off]
+                [--layout c-program|record] [--tlb on|off] [--contention on|off]
     dashsim fit                       # the cost-model fits and their residuals
     dashsim fit --memory dash HEAD.npz HEAD_TRACE.npz [--json COSTS.json]
                                       # compute fitted so that compute + modelled SGI stalls
@@ -22,8 +22,8 @@ fractions of the summed processor time) and ``memory`` (reads and misses per lev
 ``--layout`` places the arrays as SPLASH volrend allocates them (``c-program``, the
 default) or as the record has them (``record``); see :mod:`dashsim.layout`.  ``--tlb``
 (default on) charges the R3000's TLB refills as memory stall (:mod:`dashsim.tlb`).
-``one-cluster`` iterates the frame with the bus and mesh queueing model until its time
-settles (:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
+``--contention on`` (the default with ``one-cluster``, available in every mode) iterates
+the frame with the bus and mesh queueing model until its time settles (:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
 
 WORK is a TileWork ``.npz`` (``TileWork.save``), an adaptive frame's ``AdaptiveTrace``
 ``.npz`` (``AdaptiveTrace.save``; recognised by its keys: the corner-pixel protocol is
@@ -145,6 +145,9 @@ def _memory_args(p) -> None:
     g.add_argument("--tlb", choices=("on", "off"), default="on",
                    help="on (default): the R3000's 56 user TLB entries of 4 KB pages, 20 cycles a refill, "
                         "charged as memory stall; off: every translation hits")
+    g.add_argument("--contention", choices=("on", "off"), default=None,
+                   help="queueing on the cluster buses and mesh ports, the frame iterated until its time "
+                        "settles (run only; default: on with one-cluster, off otherwise)")
     g.add_argument("--costs", type=Path, default=None, metavar="COSTS.json",
                    help="compute costs (a 'dashsim fit --json' output; default: the fit of the paper's CPU "
                         "share, dashsim fit)")
@@ -291,7 +294,11 @@ def _simulate(args, work, P, scheme, tile):
         model = _model(args, mode)
         return simulate(work, 1, "static-contiguous", tile=tile, costs=costs, memory=model,
                         machine=Machine.sgi_4d320(), log=getattr(args, "log", False))
-    if mode == "one-cluster":
+    contention = getattr(args, "contention", None)
+    if contention == "on" and mode == "none":
+        raise OptionsError("--contention on queues the memory model's transfers: give --memory dash (or no-cache, "
+                           "one-cluster)")
+    if mode != "none" and (contention == "on" or (contention is None and mode == "one-cluster")):
         model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on")
         return with_queueing(lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m,
                                                 log=getattr(args, "log", False)), model)
@@ -324,6 +331,8 @@ def _run(args) -> int:
 
 def _sweep(args) -> int:
     _check_outputs(("--json", args.json))
+    if args.contention == "on":
+        raise OptionsError("sweep runs without queueing; --contention on is for run")
     if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
         raise OptionsError(f"--plots {str(args.plots)!r} is a file, not a directory")
     works = {}

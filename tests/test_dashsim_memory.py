@@ -183,3 +183,24 @@ def test_one_dash_processor_spills_pages_to_idle_clusters(frame):
     assert r.memory.total("home") > 0  # pages homed on other clusters: remote reads
     with pytest.raises(ValueError, match="do not fit"):
         page_homes(10 * 4096, 4096, 1, 1, 3 * 4096)  # the SGI baseline: its one memory only
+
+
+def test_cli_contention_in_every_mode(records, tmp_path, capsys):
+    """--contention on queues transfers in dash and no-cache too; it only slows a frame."""
+    got = {}
+    for mode in ("no-cache", "dash"):
+        for c in ("off", "on"):
+            out = tmp_path / f"{mode}-{c}.json"
+            assert main(["run", str(records["frame"]), "--P", "16", "--memory", mode, "--contention", c,
+                         "--json", str(out)]) == 0
+            got[mode, c] = json.loads(out.read_text())
+        assert got[mode, "on"]["frame_ms"] >= got[mode, "off"]["frame_ms"]
+        assert "queueing" in got[mode, "on"] and "queueing" not in got[mode, "off"]
+        assert got[mode, "on"]["queueing"]["frame_cycles"][0] == pytest.approx(got[mode, "off"]["frame_cycles"])
+    # with every read going to memory the buses are busy enough to queue
+    assert got["no-cache", "on"]["frame_ms"] > got["no-cache", "off"]["frame_ms"]
+    capsys.readouterr()
+    assert main(["run", str(records["frame"]), "--contention", "on"]) == 2
+    assert "--memory" in capsys.readouterr().err
+    assert main(["sweep", str(records["frame"]), "--P", "4", "--memory", "dash", "--contention", "on"]) == 2
+    assert "for run" in capsys.readouterr().err

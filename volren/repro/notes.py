@@ -161,7 +161,8 @@ def table3(rows, st) -> str:
     text = "; ".join(parts) + ".\n\n"
     if nc and nct:
         text += (f"Caches off: {nct['ours']:.0f} ms, speedup {nc['ours']:.1f} against a cacheless "
-                 f"uniprocessor (paper {nct['paper']:.0f} ms, {nc['paper']:.0f}).\n\n")
+                 f"uniprocessor (paper {nct['paper']:.0f} ms, {nc['paper']:.0f}), with the cluster buses' "
+                 "and mesh ports' queueing.\n\n")
     text += _memory_why(rows, st)
     text += _speedup_from_shares(rows)
     return text + "\n"

@@ -23,7 +23,7 @@ import numpy as np
 import dashsim
 from dashsim import overhead, paper
 from dashsim.costs import default_costs, fit_with_memory
-from dashsim.memory import DashMemory
+from dashsim.memory import DashMemory, with_queueing
 
 from .records import MODES, Records
 from .rows import row
@@ -198,7 +198,12 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head"):
             if p_ == 1:  # the work the shares are of (the notes relate the stall to it)
                 rows.append(row("3", case, mode, scheme, "samples", p_, totals(w)["samples"],
                                 paper_row(case, mode).get("samples")))
-    off = simulate(rec.work(case, "nonadaptive"), P, costs=costs, memory="no-cache")
+    # without caches every read crosses a cluster bus: the frame is iterated with the
+    # buses' and mesh ports' queueing until its time settles (dashsim.memory.with_queueing)
+    w = rec.work(case, "nonadaptive")
+    name, _, tile = TASK_QUEUE.partition(":")
+    off = with_queueing(lambda m: dashsim.simulate(w, P, name, costs=costs, memory=m, tile=int(tile)),
+                        DashMemory("no-cache"))
     detail["no-cache"] = off
     nc = paper.NO_CACHE if case == "head" and P == 48 else {}
     rows += [row("3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, off.frame_ms, nc.get("time_ms"), "no cache"),
