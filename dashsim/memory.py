@@ -51,6 +51,12 @@ span of its run of untraced pixels and writes those.  The task-queue words and l
 in the layout, but their cost stays the scheduler's synchronization charge
 (:mod:`dashsim.partition`); they are not replayed through the caches.
 
+TLB (``tlb``, on by default; :mod:`dashsim.tlb`): every tile's (adaptive: every ray's)
+accesses also refill the R3000's TLB where they miss in it, ``refill_cycles`` (20) each,
+added to the stall.  The misses are counted once per trace over its accesses in scan-line
+tile order (rays: the trace's order) and charged to whichever processor takes the work.
+Phases and region decisions (a few table entries and pixels) are left out of it.
+
 ``keep=True`` keeps the caches from one frame to the next (a rotation sequence, Fig. 7;
 the model's own state carries over as long as the machine and the layout stay the same);
 ``keep=False`` starts every frame with empty caches (the paper's flushed caches).
