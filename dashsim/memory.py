@@ -244,7 +244,9 @@ class DashMemory:
                     full[lo + q * stride: lo + (q + 1) * stride] = machine.cluster_of(q)
                 line_home = full
                 self._priv = (lo, hi, stride)
-            fill = machine.fill_cycles  # a line longer than the latencies' 16 bytes crosses the bus longer
+            # a line longer than the latencies' 16 bytes crosses the bus longer; without caches a
+            # read fetches its word, not a line
+            fill = machine.fill_cycles if self.mode != "no-cache" else 0
             lat = dict(l1_hit=machine.l1_hit, l2_hit=machine.l2_hit, local=machine.local + fill,
                        home=machine.home + fill, remote_dirty=machine.remote_dirty + fill)
             self.caches = C.Caches(machine.P, machine.cluster_size, machine.l1_bytes // line,

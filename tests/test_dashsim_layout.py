@@ -112,3 +112,8 @@ def test_the_sgis_64_byte_line_crosses_the_bus_longer():
         model.start_frame(m, work)
         line = model.trace.streams(m.line_bytes)[0][:1]
         assert model._serve(0, line, np.zeros(1, bool)) == stall
+    # without caches a read fetches its word: no line fill
+    model = DashMemory("no-cache", layout="record")
+    model.start_frame(sgi, work)
+    line = model.trace.streams(sgi.line_bytes)[0][:1]
+    assert model._serve(0, line, np.zeros(1, bool)) == 30 - 1
