@@ -21,16 +21,14 @@ import statistics
 import time
 
 import jax
-import numpy as np
 from tqdm import tqdm
 
 import volren
-from volren import adaptive as ad
-from volren import camera
-from volren.images import error_stats
-from volren import RenderOptions, prepare, render
-from volren.volume import dataset
 from hostinfo import cpu_model  # bench/hostinfo.py (the script's folder is on sys.path)
+from volren import RenderOptions, camera, prepare, render
+from volren import adaptive as ad
+from volren.images import error_stats
+from volren.volume import dataset
 
 volren.use_cpu_devices()
 

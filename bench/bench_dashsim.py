@@ -32,10 +32,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import dashsim  # noqa: E402
-from dashsim.experiment import PAPER_P  # noqa: E402
+import dashsim
+from dashsim.experiment import PAPER_P
 
 SCHEMES = ["task-queue:8", "static-contiguous:8", "static-interleaved:8", "static-interleaved:4",
            "central-queue:8"]

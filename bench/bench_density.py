@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
+from hostinfo import cpu_model  # bench/hostinfo.py
 
 ROOT = Path(__file__).resolve().parents[1]
 SHAPE = (300, 300, 91)

@@ -33,10 +33,10 @@ import jax
 import numpy as np
 
 import volren
+from hostinfo import cpu_model  # bench/hostinfo.py (the script's folder is on sys.path)
 from volren import camera, kernels
 from volren.frame import RenderOptions, kernel_inputs
 from volren.volume import dataset
-from hostinfo import cpu_model  # bench/hostinfo.py (the script's folder is on sys.path)
 
 volren.use_cpu_devices()
 
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
               f"{ns:7d} samples (halo rays twice), iterations {its}, rounds {rounds}")
 
     if k.cfg.n_dev > 1:
-        print(f"\n3. devices: each one's tiles alone against all tiles")
+        print("\n3. devices: each one's tiles alone against all tiles")
         yy, xx = np.divmod(np.arange(k.cfg.npix), cam.width)
         tile = (yy // k.cfg.tile) * -(-cam.width // k.cfg.tile) + xx // k.cfg.tile
         fns = {"all tiles": frame(k.cfg, all_px)}

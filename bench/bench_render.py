@@ -72,13 +72,17 @@ from tqdm import tqdm  # noqa: E402
 import volren  # noqa: E402
 
 volren.use_cpu_devices()
-from volren import kernels  # noqa: E402
+from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
+from volren import (  # noqa: E402
+    RenderOptions,
+    kernels,
+    prepare,
+    render,
+)
 from volren.camera import orthographic, rotation_sequence  # noqa: E402
+from volren.frame import kernel_inputs, launch  # noqa: E402
 from volren.images import error_stats  # noqa: E402
 from volren.reference import render_reference  # noqa: E402
-from volren import RenderOptions, prepare, render  # noqa: E402
-from volren.frame import kernel_inputs, launch  # noqa: E402
-from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
 
 OUT_DIR = Path(__file__).resolve().parent / "out"
 CASES = ("head-scaleddown2", "headsmall", "head")
@@ -168,7 +172,7 @@ def _jaxlib_version():
     try:
         import jaxlib
         return jaxlib.__version__
-    except Exception:  # noqa: BLE001
+    except Exception:
         return None
 
 

@@ -59,9 +59,9 @@ def _api():
     """The render entry points, wherever the current layout keeps them."""
     render = volren.render if callable(volren.render) else volren.render.render
     try:
-        from volren import render_adaptive, AdaptiveOptions
+        from volren import AdaptiveOptions, render_adaptive
     except ImportError:
-        from volren.adaptive import render_adaptive, AdaptiveOptions
+        from volren.adaptive import AdaptiveOptions, render_adaptive
     return render, render_adaptive, AdaptiveOptions
 
 

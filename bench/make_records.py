@@ -14,8 +14,7 @@ import argparse
 from pathlib import Path
 
 import volren
-from volren import adaptive, camera
-from volren import prepare, render
+from volren import adaptive, camera, prepare, render
 from volren.volume import dataset
 
 volren.use_cpu_devices()

@@ -34,7 +34,7 @@ import volren  # noqa: E402
 
 volren.use_cpu_devices()
 
-try:  # noqa: E402
+try:
     from volren.formats import write_den
 except ImportError:  # the layout before volume.py was split
     from volren.volume import write_den

@@ -27,17 +27,17 @@ the renderer's ``AdaptiveTrace`` record and the rule it was rendered with:
     >>> r.adaptive.wait_entries.sum(), r.adaptive.shared_corners, r.adaptive.pixel_owner
 """
 
+from . import overhead
+from .accesses import AccessTrace
 from .adaptive_work import AdaptiveRule, AdaptiveWork, load_work
 from .costs import Costs, default_costs, fit, fit_tilework, fit_with_memory, paper_cases, paper_target_cycles
 from .engine import Barrier, Environment, Event, Lock
 from .experiment import PAPER_P, Sweep, sweep
 from .frame import sequential_cycles, sequential_parts, simulate
 from .machine import Machine, check_processors
-from . import overhead
-from .accesses import AccessTrace
 from .memory import DashMemory, MemoryStats, NoStall, memory_model, with_queueing
-from .protocol import AdaptiveResult
 from .partition import SCHEMES, block_grid, blocks, get_scheme, interleaved, split
+from .protocol import AdaptiveResult
 from .results import FrameResult, shared_corners
 from .work import FrameWork, synthetic_head
 

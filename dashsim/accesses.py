@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .schema import ACCESS_KEYS
 from .errors import RecordError, reading_record
+from .schema import ACCESS_KEYS
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,7 +67,7 @@ class Layout:
         return int(self.base[m].min()), int((self.base + self.nbytes)[m].max())
 
     @classmethod
-    def single(cls, nbytes: int, align: int = 4096) -> "Layout":
+    def single(cls, nbytes: int, align: int = 4096) -> Layout:
         """A layout of one read-only array (for synthetic traces)."""
         return cls(("data",), np.array([0], np.int64), np.array([nbytes], np.int64), np.array([False]), align)
 
@@ -105,7 +105,7 @@ class AccessTrace:
         return len(self.addresses)
 
     @classmethod
-    def from_arrays(cls, d) -> "AccessTrace":
+    def from_arrays(cls, d) -> AccessTrace:
         """From a mapping with the ``acc_*`` keys (an open ``.npz`` or ``volren``'s ``arrays()``)."""
         missing = [k for k in ACCESS_KEYS if k not in d]
         if missing:
@@ -119,7 +119,7 @@ class AccessTrace:
                    int(d["acc_width"]), int(d["acc_height"]))
 
     @classmethod
-    def load(cls, src) -> "AccessTrace | None":
+    def load(cls, src) -> AccessTrace | None:
         """From an ``.npz`` path (None when the record has no trace), an object with
         ``arrays()`` (volren's AccessTrace), a mapping, or an AccessTrace (returned as is)."""
         if src is None or isinstance(src, AccessTrace):

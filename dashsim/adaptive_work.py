@@ -35,9 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from .accesses import AccessTrace
+from .errors import RecordError, RecordTypeError, reading_record
 from .schema import DEFAULT_SHADING_ENTRIES, RULE_KEYS, TRACE_KEYS
 from .work import FrameWork, check_npz, tile_grid
-from .errors import RecordError, RecordTypeError, reading_record
 
 COMPARES = (">", ">=")
 
@@ -150,7 +150,7 @@ class AdaptiveWork:
     def load(cls, src, threshold: float | None = None, compare: str | None = None,
              c_reference: bool | None = None, *,
              rule: AdaptiveRule | None = None, shading_entries: int | None = None, tilework=None,
-             name: str | None = None, verify: bool = True) -> "AdaptiveWork":
+             name: str | None = None, verify: bool = True) -> AdaptiveWork:
         """From an ``AdaptiveTrace``-like object or its ``.npz``; an AdaptiveWork is returned as is.
 
         The rule (``threshold``, ``compare``, ``c_reference``, or ``rule``) is the one the
@@ -223,13 +223,13 @@ class AdaptiveWork:
             if k in fw.counts and not np.array_equal(fw.count(k), mine.count(k)):
                 raise RecordError(f"tilework's {k} per tile differ from the trace's: not the same frame")
 
-    def renamed(self, name: str) -> "AdaptiveWork":
+    def renamed(self, name: str) -> AdaptiveWork:
         other = replace(self, name=name)
         other.__dict__["_cache"] = {k: v for k, v in self._cache.items()
                                     if not (isinstance(k, tuple) and k[0] == "framework")}
         return other
 
-    def at_tile(self, tile: int | None) -> "AdaptiveWork":
+    def at_tile(self, tile: int | None) -> AdaptiveWork:
         """The same frame scheduled with ``tile``-pixel tiles (a multiple of ``wmax``)."""
         if tile is None or int(tile) == self.tile:
             return self

@@ -167,7 +167,7 @@ def _costs_from(path):
 class _Parser(argparse.ArgumentParser):
     """argparse, but a bad argument is one line ``dashsim: error: ...`` (exit status 2)."""
 
-    def error(self, message: str):  # noqa: D401 - argparse API
+    def error(self, message: str):
         one_line = " ".join(str(message).split())
         print(f"dashsim: error: {one_line} (see '{self.prog} --help')", file=sys.stderr)
         raise SystemExit(2)
@@ -361,7 +361,7 @@ def _sweep(args) -> int:
         s.plot_speedups().figure.savefig(args.plots / "speedups.png", dpi=120, bbox_inches="tight")
         top = max(P)
         for r in s.results:
-            if r.P == top:
+            if r.P == top:  # noqa: SIM300 - r.P is the result's processor count, not a constant
                 stem = f"{r.work_name}_{r.scheme}_{r.tile}_P{r.P}"
                 r.plot_owners().figure.savefig(args.plots / f"owners_{stem}.png", dpi=120, bbox_inches="tight")
                 r.plot_timeline().figure.savefig(args.plots / f"timeline_{stem}.png", dpi=120,

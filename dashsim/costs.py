@@ -74,12 +74,12 @@ so compute and memory are each counted once, and the CPU-share assumption goes.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
-from .machine import CLOCK_HZ
 from .errors import OptionsError
+from .machine import CLOCK_HZ
 
 CYCLES_PER_MS = CLOCK_HZ / 1000
 INSTRUCTIONS_PER_SAMPLE = 320  # the paper's disassembly count
@@ -216,7 +216,7 @@ class Fit:
     stall: dict = None  # fit_with_memory: name -> modelled SGI stall cycles (not part of the targets above)
 
     def table(self) -> str:
-        lines = [f"costs: " + ", ".join(f"{k}={v:.1f}" for k, v in self.costs.as_dict().items())
+        lines = ["costs: " + ", ".join(f"{k}={v:.1f}" for k, v in self.costs.as_dict().items())
                  + f"  (free: {', '.join(self.free)})",
                  f"{'case':26s} {'target Mcyc':>12s} {'model Mcyc':>11s} {'residual':>9s}  role"]
         for c in self.cases:
@@ -332,7 +332,7 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
     return replace(f, stall=stalls)
 
 
-@lru_cache(maxsize=None)
+@cache
 def default_fit() -> Fit:
     return fit(paper_cases("cref"))
 

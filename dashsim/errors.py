@@ -9,8 +9,8 @@ catching ``ValueError`` keep working.
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 __all__ = ["DashsimError", "RecordError", "OptionsError", "OptionsTypeError", "RecordTypeError",
            "reading_record"]

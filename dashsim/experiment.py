@@ -21,10 +21,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .adaptive_work import AdaptiveWork, load_work
+from .errors import OptionsError
 from .frame import simulate
 from .partition import ALIASES, SCHEMES
 from .work import FrameWork
-from .errors import OptionsError
 
 PAPER_P = (1, 2, 4, 8, 16, 32, 48, 64)
 SCHEME_ORDER = ("task-queue", "static-contiguous", "static-interleaved", "central-queue")

@@ -52,13 +52,13 @@ import numpy as np
 from .adaptive_work import AdaptiveWork
 from .costs import Costs, default_costs
 from .engine import Barrier, Environment
+from .errors import OptionsError
 from .machine import Machine, check_processors
 from .memory import NoStall
 from .partition import get_scheme, initial_owner, split
 from .protocol import CornerProtocol
 from .results import BUSY, IDLE, STALL, SYNC, FrameResult
 from .work import FrameWork
-from .errors import OptionsError
 
 
 class Proc:

@@ -83,7 +83,7 @@ class Machine:
             raise OptionsError("cluster_size must be positive")
 
     @classmethod
-    def sgi_4d320(cls) -> "Machine":
+    def sgi_4d320(cls) -> Machine:
         """The uniprocessor baseline: one processor, 64-byte lines, all memory local.
 
         Its memory is sized to hold any frame here (256 MB: a 256^3 volume's arrays are

@@ -102,7 +102,7 @@ class NoStall:
     def phase_stall(self, p: int, phase: str, units: int) -> int:
         return 0
 
-    def baseline(self) -> "NoStall":
+    def baseline(self) -> NoStall:
         return self
 
     def stats(self):
@@ -191,7 +191,7 @@ class DashMemory:
         tlb = "" if self.tlb == R3000 else f", tlb={self.tlb!r}"
         return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r}{tlb})"
 
-    def baseline(self) -> "DashMemory":
+    def baseline(self) -> DashMemory:
         """The SGI 4D/320 of the same mode, a separate model (caches, state, counts)."""
         if self._baseline_model is None:
             self._baseline_model = DashMemory(self.mode, keep=False, page_bytes=self.page_bytes, contention=False,

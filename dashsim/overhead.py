@@ -21,8 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 from .frame import sequential_parts, simulate
-from .machine import Machine
 from .layout import DEFAULT_LAYOUT
+from .machine import Machine
 from .memory import DashMemory
 
 PAPER_TABLE3 = {

@@ -61,9 +61,9 @@ from collections import deque
 
 import numpy as np
 
+from .errors import OptionsError
 from .machine import check_processors
 from .results import SYNC
-from .errors import OptionsError
 
 
 # -- layouts --------------------------------------------------------------------------------

@@ -295,7 +295,7 @@ class CornerProtocol:
                 yield from self._work(proc, self.children(b, x, y), tile)
 
     # -- results -------------------------------------------------------------------------
-    def result(self) -> "AdaptiveResult":
+    def result(self) -> AdaptiveResult:
         work = self.work
         h, w, n = self.h, self.w, self.n
         owner = np.array(self.tracer_of, np.int64)

@@ -90,7 +90,7 @@ class FrameResult:
         """Against the paper's baseline: one SGI 4D/320 processor running sequentially."""
         return self.baseline_cycles / self.frame_cycles
 
-    def speedup_over(self, other: "FrameResult") -> float:
+    def speedup_over(self, other: FrameResult) -> float:
         return other.frame_cycles / self.frame_cycles
 
     @property

@@ -118,7 +118,7 @@ class FrameWork:
         """True when the frame has pixels to interpolate (an adaptive render)."""
         return int(self.count("pixels_interpolated").sum()) > 0
 
-    def coarsen(self, factor: int) -> "FrameWork":
+    def coarsen(self, factor: int) -> FrameWork:
         """Merge ``factor x factor`` tiles into one (tile size ``tile * factor``); counts add."""
         factor = int(factor)
         if factor < 1:
@@ -131,7 +131,7 @@ class FrameWork:
                          self.shading_entries, _block_sum(self.cycles, factor, grid), self.name,
                          self.accesses)
 
-    def at_tile(self, tile: int | None) -> "FrameWork":
+    def at_tile(self, tile: int | None) -> FrameWork:
         """This frame scheduled with tiles of ``tile`` pixels (a multiple of ``self.tile``)."""
         if tile is None or tile == self.tile:
             return self
@@ -142,7 +142,7 @@ class FrameWork:
 
     # -- constructors --------------------------------------------------------------------
     @classmethod
-    def from_tilework(cls, tw, name: str = "") -> "FrameWork":
+    def from_tilework(cls, tw, name: str = "") -> FrameWork:
         """From any object with TileWork's attributes (duck typing)."""
         counts = {}
         for k in COUNTERS:
@@ -158,7 +158,7 @@ class FrameWork:
                    int(getattr(tw, "shading_entries", 0)), name=name)
 
     @classmethod
-    def load(cls, src, name: str | None = None) -> "FrameWork":
+    def load(cls, src, name: str | None = None) -> FrameWork:
         """From a FrameWork (returned as is), a TileWork-like object, or an ``.npz`` path."""
         if isinstance(src, FrameWork):
             return src
@@ -186,7 +186,7 @@ class FrameWork:
 
     @classmethod
     def from_cycles(cls, cycles, tile: int = 8, image_shape=None, shading_entries: int = 0,
-                    name: str = "synthetic") -> "FrameWork":
+                    name: str = "synthetic") -> FrameWork:
         """Synthetic frame whose tile ``(ty, tx)`` costs ``cycles[ty, tx]`` compute cycles.
 
         ``image_shape`` defaults to full tiles: ``(tiles_y * tile, tiles_x * tile)``.
@@ -200,7 +200,7 @@ class FrameWork:
 
     @classmethod
     def from_pixels(cls, pixel_counts: dict, tile: int = 8, shading_entries: int = 0,
-                    name: str = "") -> "FrameWork":
+                    name: str = "") -> FrameWork:
         """From per-pixel counts (each ``(h, w)``), summed over ``tile x tile`` squares."""
         shapes = {np.shape(v) for v in pixel_counts.values()}
         if len(shapes) != 1:

@@ -183,7 +183,7 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
     clamp = (hi - np.float32(C_CLAMP)).astype(np.float32)
     rng = np.random.default_rng(0)
     hit = np.flatnonzero(k0[tr.pixel] <= k1[tr.pixel])
-    stopped = np.flatnonzero((c[tr.pixel, 3] > 0))
+    stopped = np.flatnonzero(c[tr.pixel, 3] > 0)
     rays = np.concatenate([rng.choice(hit, 250, replace=False), stopped[:50]])
     for r in rays:
         pix = int(tr.pixel[r])

@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 
 from conftest import need_data
+from volren import RenderOptions, camera, render
 from volren import adaptive as ad
-from volren import camera
 from volren.images import error_stats
-from volren import RenderOptions, render
 
 
 def _bilinear_image(h, w, rng):

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from conftest import need_data
-from volren import RenderOptions, adaptive as ad, camera
+from volren import RenderOptions, camera
+from volren import adaptive as ad
 
 WORK = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
         "cells_skipped", "rays_early")

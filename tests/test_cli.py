@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import files as _files
+from conftest import run_cli as _run
 from volren import cli
-from conftest import files as _files, run_cli as _run
 from volren import images as I
 from volren.camera import reference_side
 from volren.formats import write_den
@@ -93,7 +94,7 @@ def test_render_exr_matches_png(tmp_path, capsys, side):
     assert _run(capsys, "render", CASE, "-o", png)[0] == 0
     lin = I.read_image(exr)
     assert lin.shape == (side, side, 4) and lin.dtype == np.float32
-    assert 0.0 <= lin[..., 3].min() and lin[..., 3].max() <= 1.0
+    assert lin[..., 3].min() >= 0.0 and lin[..., 3].max() <= 1.0
     codes = np.rint(I.read_image(png, linear=False)[..., 0] * 255)
     np.testing.assert_array_equal(codes, I.linear_to_srgb8(lin[..., 0]))
 

@@ -23,8 +23,7 @@ PS = (1, 2, 3, 7, 48)
 
 
 def _render(tmp, name, volume, c_reference=False, **opts):
-    from volren import adaptive, camera
-    from volren import prepare
+    from volren import adaptive, camera, prepare
 
     scene = prepare(volume, c_reference=c_reference)
     options = adaptive.AdaptiveOptions(**opts)

@@ -14,7 +14,6 @@ from dashsim.memory import DashMemory, NoStall
 from dashsim.placement import page_homes
 
 
-
 def test_writer_and_reader_agree_on_the_record_schema(records):
     from volren import accesses, shading, tilework
 

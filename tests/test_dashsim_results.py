@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from dashsim import FrameWork, shared_corners, simulate, sweep, synthetic_head
+from dashsim import shared_corners, simulate, sweep, synthetic_head
 from dashsim.cli import main
 
 

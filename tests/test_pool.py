@@ -5,10 +5,8 @@ can be worked out by hand: the packet chain (samples, leaps, early termination, 
 sample), retiring finished rays into output rows, and refilling free slots from the queue.
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from volren import kernels as K
 

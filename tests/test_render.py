@@ -8,11 +8,10 @@ import pytest
 from scipy import ndimage
 
 from conftest import hand_classified, need_data
-from volren import camera, kernels, shading
+from volren import RenderOptions, camera, kernels, prepare, render, scene_from_classified, shading
 from volren.images import error_stats
-from volren.reference import render_reference
-from volren import RenderOptions, prepare, render, scene_from_classified
 from volren.phantoms import phantom_orientation
+from volren.reference import render_reference
 
 N = 5  # working volume of the hand-made scenes: 5 x 5 x 5 voxels
 

@@ -19,7 +19,7 @@ import pytest
 from conftest import need_data
 from volren.repro import rows as R
 from volren.repro.records import RECORD_TILE, Records
-from volren.repro.setting import QUICK_ENV, Case, setting
+from volren.repro.setting import QUICK_ENV, setting
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = need_data("head-scaleddown2.den")
@@ -184,8 +184,9 @@ def test_report_has_the_end_game_and_rotation_rows(quick_report):
 
 
 def test_last_tile_is_each_processors_final_tile():
-    import dashsim
     import numpy as np
+
+    import dashsim
     from dashsim.work import synthetic_head
     from volren.repro.tables import last_tile_ms
 

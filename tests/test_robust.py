@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import files as _files
+from conftest import run_cli as _run
 from volren import cli
-from conftest import files as _files, run_cli as _run
 from volren import frame as F
 from volren.adaptive import AdaptiveOptions
-from volren.camera import (MAX_SAMPLES_PER_RAY, iter_reference_sequence, look_at, orthographic,
-                           reference_sequence)
+from volren.camera import MAX_SAMPLES_PER_RAY, iter_reference_sequence, look_at, orthographic, reference_sequence
 from volren.errors import OptionsError
 from volren.frame import RenderOptions
 from volren.volume import data_dir

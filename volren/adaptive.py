@@ -37,17 +37,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import jax
 import numpy as np
 
-import jax
-
 from . import kernels
-from .kernels.adaptive import layout_of as adaptive_layout, merge_halo
-from .kernels.bands import pixel_levels, region_grid, tile_rows_to_grid
 from .atomic import atomic_target
-from .frame import Frame, RenderOptions, kernel_inputs, make_tilework, tilework_from_sums, trace_pixels
-from .scene import Scene
 from .errors import OptionsError, reading_record
+from .frame import Frame, RenderOptions, kernel_inputs, make_tilework, tilework_from_sums, trace_pixels
+from .kernels.adaptive import layout_of as adaptive_layout
+from .kernels.adaptive import merge_halo
+from .kernels.bands import pixel_levels, region_grid, tile_rows_to_grid
+from .scene import Scene
 
 METRICS = ("maxdiff", "ciede2000")
 # The adaptive kernel's pool is the frame's divided by this (at most one slot per tile of a
@@ -144,7 +144,7 @@ class AdaptiveTrace:
             np.savez(fh, **self.arrays(), **(extra or {}))
 
     @classmethod
-    def load(cls, path: str | Path) -> "AdaptiveTrace":
+    def load(cls, path: str | Path) -> AdaptiveTrace:
         with reading_record(path, "AdaptiveTrace"), np.load(path) as z:
             return cls(wmax=int(z["wmax"]), tile=int(z["tile"]), width=int(z["width"]),
                        height=int(z["height"]), threshold=float(z["threshold"]), compare=str(z["compare"]),

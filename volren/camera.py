@@ -141,7 +141,7 @@ class Camera:
     def n_pixels(self) -> int:
         return self.width * self.height
 
-    def with_step(self, step: float) -> "Camera":
+    def with_step(self, step: float) -> Camera:
         return replace(self, step=float(step))
 
     def params(self) -> dict:

@@ -46,8 +46,19 @@ import numpy as np
 
 from . import shading
 from .errors import TransferFunctionError, TransferFunctionTypeError, VolumeError, VolumeTypeError
-from .transfer import (IsoContour, IsoContours, RegionBoundary, colormap_colours, ct_ramp_tf, ct_tf_for,  # noqa: F401
-                       data_range, default_ct_tf, default_density_tf, density_tf_for, iso_tf)
+from .transfer import (
+    IsoContour,
+    IsoContours,
+    RegionBoundary,
+    colormap_colours,
+    ct_ramp_tf,
+    ct_tf_for,
+    data_range,
+    default_ct_tf,
+    default_density_tf,
+    density_tf_for,
+    iso_tf,
+)
 
 __all__ = [
     "RegionBoundary", "IsoContour", "IsoContours", "Classified",

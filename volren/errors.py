@@ -12,8 +12,8 @@ they were: ``volume.VolumeFormatError``, ``formats.MissingDependencyError``,
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 __all__ = ["VolrenError", "VolumeError", "VolumeFormatError", "MissingDependencyError",
            "CameraError", "OptionsError", "TransferFunctionError", "RecordError", "OutputError",

@@ -22,9 +22,9 @@ import numpy as np
 
 from . import kernels, shading
 from .camera import Camera, box_samples
+from .errors import CameraError, OptionsError, OptionsTypeError
 from .scene import Scene
 from .tilework import TileWork, tile_grid
-from .errors import CameraError, OptionsError, OptionsTypeError
 
 # Leap-only sub-steps per kernel iteration (cheap: one lookup each) before the packet.
 PRE_LEAPS = 2

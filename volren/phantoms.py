@@ -9,8 +9,8 @@ import functools
 
 import numpy as np
 
-from .volume import Volume
 from .errors import VolumeError
+from .volume import Volume
 
 __all__ = ["phantom_head", "phantom_orientation"]
 

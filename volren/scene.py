@@ -22,10 +22,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .classify import IsoContours, RegionBoundary, classify, ct_tf_for, data_range, density_tf_for
+from .errors import OptionsError, VolumeError
 from .kernels import SceneArrays, block_rows
 from .octree import Octree, build_octree
 from .volume import Volume, isotropic
-from .errors import OptionsError, VolumeError
 
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
 BLOCK_LEVEL = 3

@@ -45,7 +45,7 @@ Counter definitions (per tile, summed over the tile's pixels):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -100,7 +100,7 @@ class TileWork:
             np.savez(fh, **self.arrays(), **(extra or {}))
 
     @classmethod
-    def load(cls, path: str | Path) -> "TileWork":
+    def load(cls, path: str | Path) -> TileWork:
         from .errors import reading_record  # here: this module also loads on its own (dashsim's tests)
 
         with reading_record(path, "TileWork"), np.load(path) as z:

@@ -17,7 +17,6 @@ import numpy as np
 from .errors import TransferFunctionError, TransferFunctionTypeError
 
 
-
 @dataclass(frozen=True)
 class RegionBoundary:
     """Levoy's region-boundary opacity for CT (DESIGN.md 3); defaults are the paper's.

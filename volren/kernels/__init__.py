@@ -71,16 +71,49 @@ opacity (0-255), bits 8-20 the 13-bit normal code, bits 21-28 the colour index
 (:func:`volren.scene.pack_voxels`).
 """
 
-from .blocks import BLOCK_CHUNK, DUMMY_LIMIT, block_footprint, block_rows
-from .layout import compact, image_index, local_layout, prefix_count, tile_order_pixels, tile_pixels, tiles_to_grid, to_image
 from .adaptive import ADAPTIVE_LOCAL, render_adaptive_frame
-from .march import (March, Pool, Queue, Rays, advance, empty_pool, fence, frame_rays, make_queue, march_constants,
-                    refill, retire, run_pool)
+from .blocks import BLOCK_CHUNK, DUMMY_LIMIT, block_footprint, block_rows
+from .layout import (
+    compact,
+    image_index,
+    local_layout,
+    prefix_count,
+    tile_order_pixels,
+    tile_pixels,
+    tiles_to_grid,
+    to_image,
+)
+from .march import (
+    March,
+    Packet,
+    Pool,
+    Queue,
+    Rays,
+    advance,
+    empty_pool,
+    fence,
+    frame_rays,
+    make_queue,
+    march_constants,
+    refill,
+    retire,
+    run_pool,
+    step,
+)
 from .nonadaptive import FRAME_LOCAL, render_frame
-from .march import Packet, step
 from .sampling import CORNERS, corner_cell, corner_weights, resample, trilinear
-from .types import (LEAP_EPS, POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, CameraParams, Config,
-                    SceneArrays, View, pool_size)
+from .types import (
+    LEAP_EPS,
+    POOL_QUANTUM,
+    TAIL_PACKET,
+    TAIL_SHRINK,
+    AdaptiveRule,
+    CameraParams,
+    Config,
+    SceneArrays,
+    View,
+    pool_size,
+)
 
 __all__ = [
     "ADAPTIVE_LOCAL",

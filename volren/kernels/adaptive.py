@@ -47,11 +47,9 @@ from jax import lax
 
 from .bands import Bands, bands, default_band_tiles
 from .layout import _device, _on_devices, prefix_count
+from .march import Frustum, Pool, empty_pool, fence, frustum, locate_packet, march_constants, pre_leap, setup_rays, step
 from .nonadaptive import _rgba
-from .march import (Frustum, Pool, empty_pool, fence, frustum, locate_packet, march_constants, pre_leap, setup_rays,
-                    step)
-from .types import POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, Config, SceneArrays, View, f32, \
-    pool_size
+from .types import POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, Config, SceneArrays, View, f32, pool_size
 
 # Rays set up per step of the set-up loop (a multiple of POOL_QUANTUM: the same bits for any
 # count); a step costs about the same at 128 or 4,096 rays on XLA:CPU (its operations' overhead).

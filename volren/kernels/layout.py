@@ -9,7 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 from .types import Config, View, f32
 
@@ -57,7 +58,7 @@ def image_index(width: int, height: int, tile: int, n_dev: int) -> np.ndarray:
     return inv
 
 
-def to_image(rows, cfg: "Config") -> np.ndarray:
+def to_image(rows, cfg: Config) -> np.ndarray:
     """Rows of the devices' layouts concatenated (``(n_dev * n_local, ...)``, as the kernels
     return them) -> host array ``(height, width, ...)`` in image order."""
     a = np.asarray(rows)
@@ -66,7 +67,7 @@ def to_image(rows, cfg: "Config") -> np.ndarray:
     return np.take(a, idx, axis=0).reshape((cfg.height, cfg.width) + a.shape[1:])
 
 
-def tiles_to_grid(rows, cfg: "Config") -> np.ndarray:
+def tiles_to_grid(rows, cfg: Config) -> np.ndarray:
     """Per-tile rows of the devices (``(n_dev * local_tiles, ...)``) -> ``(tiles_y, tiles_x, ...)``."""
     a = np.asarray(rows)
     t = np.arange(cfg.n_tiles)

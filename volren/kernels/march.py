@@ -15,8 +15,7 @@ from ..camera import pixel_ray_axes
 from .blocks import _project_blocks
 from .layout import _device, compact, local_layout, prefix_count, tile_order_pixels
 from .sampling import corner_cell, resample
-from .types import (LEAP_EPS, POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, Config, SceneArrays, View, f32,
-                    pool_size)
+from .types import LEAP_EPS, POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, Config, SceneArrays, View, f32, pool_size
 
 
 # -- per-frame set-up -------------------------------------------------------------------------

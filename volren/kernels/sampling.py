@@ -3,11 +3,11 @@ gathers of a packet of samples, opacity and shade (x colour) per lane."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-
-from typing import TYPE_CHECKING
 
 from .types import Config, f32
 

@@ -50,9 +50,8 @@ class Point:
 
 def truth(rec: Records, case) -> np.ndarray:
     """The float64 reference at step 1/4 (cached beside the records: minutes to make)."""
-    from volren.reference import render_reference
-
     from volren.datacache import cached_array
+    from volren.reference import render_reference
 
     case = rec.case(case)
     scene, cam = scene_of(case), camera_of(case)
@@ -94,9 +93,9 @@ def _render(scene, cam, opts: dict, case):
 
 def sweep(rec: Records, case=None, progress: bool = True) -> list[Point]:
     """Every configuration's point (see the module docstring)."""
-    import dashsim
     from tqdm import tqdm
 
+    import dashsim
     from volren.images import error_stats
 
     case = rec.case(case or rec.setting.pareto_case)

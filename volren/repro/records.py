@@ -23,7 +23,8 @@ from dataclasses import astuple, replace
 from functools import lru_cache
 from pathlib import Path
 
-from .setting import Case, Setting, setting as default_setting
+from .setting import Case, Setting
+from .setting import setting as default_setting
 
 RECORDS_ENV = "VOLREN_RECORDS"
 MODES = ("nonadaptive", "adaptive")
