@@ -67,7 +67,7 @@ def run_case(name, repeats, progress):
     for wmax in WMAX:
         for thr in THRESHOLDS:
             a = ad.AdaptiveOptions(wmax=wmax, threshold=thr, compare=">=" if c_ref else ">")
-            f, first, med, best = timed(lambda: ad.render_adaptive(scene, cam, opts, a), repeats)
+            f, first, med, best = timed(lambda a=a: ad.render_adaptive(scene, cam, opts, a), repeats)
             e = error_stats(f.rgba[..., :3], full.rgba[..., :3])
             t = f.work.totals()
             rows.append(dict(case=name, mode="adaptive", wmax=wmax, threshold=thr, first_s=first,

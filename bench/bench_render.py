@@ -310,10 +310,10 @@ def time_variants(scene, camera, runs: list[dict], repeats: int, log: CompileLog
         wait_quiet()
         for r in runs:
             m, opts = r["meter"], r["opts"]
-            r["frame_ts"].append(m.time(lambda: render(scene, camera, opts)))
+            r["frame_ts"].append(m.time(lambda opts=opts: render(scene, camera, opts)))
             # the frame's kernel calls, one per device, as volren.render dispatches them
-            r["kernel_ts"].append(m.time(lambda: jax.block_until_ready(launch(scene, camera, opts)[0])))
-            r["inputs_ts"].append(m.time(lambda: kernel_inputs(scene, camera, opts)))
+            r["kernel_ts"].append(m.time(lambda opts=opts: jax.block_until_ready(launch(scene, camera, opts)[0])))
+            r["inputs_ts"].append(m.time(lambda opts=opts: kernel_inputs(scene, camera, opts)))
     steady_compiles = log.since(mark)["compiles"]
     out = []
     for r in runs:
@@ -399,11 +399,11 @@ def sweep_batch(scene, camera, batch_tiles: list[int], repeats: int, log: Compil
     for bt in batch_tiles:
         opts = RenderOptions(batch_tiles=bt)
         k = kernel_inputs(scene, camera, opts)
-        call = lambda: kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg)  # noqa: E731
+        call = lambda k=k: kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg)  # noqa: E731
         mark = log.mark()
         out = jax.device_get(call())
         comp = log.since(mark)
-        (ts,), _, others = _times([lambda: jax.block_until_ready(call())], repeats)
+        (ts,), _, others = _times([lambda call=call: jax.block_until_ready(call())], repeats)
         iters, slots = int(out["iterations"]), int(k.cfg.slots * k.cfg.n_dev)
         med = statistics.median(ts)
         rows.append(dict(batch_tiles=bt, slots=slots, iterations=iters, compiles=comp["compiles"],

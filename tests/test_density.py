@@ -53,7 +53,7 @@ def _expected(sigma: float, origin, step):
     for el, p, b in ATOMS:
         r2 = (x - p[0]) ** 2 + (y - p[1]) ** 2 + (z - p[2]) ** 2
         coef = gemmi.Element(el).it92
-        rho += np.vectorize(lambda v: coef.calculate_density_iso(v, b + blur))(r2)
+        rho += np.vectorize(lambda v, coef=coef, b=b: coef.calculate_density_iso(v, b + blur))(r2)
     return rho
 
 

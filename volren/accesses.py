@@ -342,14 +342,16 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
         c = np.stack([np.minimum(np.floor(np.clip(_fma(ks, d[idx, ax], start[idx, ax]), f32(0), clamp[ax]))
                                  .astype(np.int64), n[ax] - 2) for ax in range(3)], axis=1)
         lev = level[idx]
-        new = first[idx] | per_level(lev, lambda m, lv: node(c[m], lv) != box[idx[m]], np.zeros(len(idx), bool))
+        new = first[idx] | per_level(lev, lambda m, lv, c=c, idx=idx: node(c[m], lv) != box[idx[m]],
+                                     np.zeros(len(idx), bool))
         pop = new & ~first[idx]
         while True:  # pop up while the parent of the next box differs
             m = pop & (lev < l_top)
             if not m.any():
                 break
             diff = np.zeros(len(idx), bool)
-            diff[m] = per_level(lev[m], lambda mm, lv: node(c[m][mm], lv + 1) != node(prev[idx[m]][mm], lv + 1),
+            diff[m] = per_level(lev[m], lambda mm, lv, c=c, m=m, idx=idx:
+                                node(c[m][mm], lv + 1) != node(prev[idx[m]][mm], lv + 1),
                                 np.zeros(int(m.sum()), bool))
             lev = lev + diff
             pop = diff
@@ -362,7 +364,7 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
             lev[t[down]] -= 1
             span[t[~down]] = occ[~down]
             todo[t[~down]] = False
-        box[idx] = np.where(new, per_level(lev, lambda m, lv: node(c[m], lv), np.zeros(len(idx), np.int64)),
+        box[idx] = np.where(new, per_level(lev, lambda m, lv, c=c: node(c[m], lv), np.zeros(len(idx), np.int64)),
                             box[idx])
         level[idx], in_span[idx], first[idx], prev[idx] = lev, span, False, c
         stop = np.zeros(len(idx), bool)

@@ -182,7 +182,7 @@ def decide(out, work: Work, rule: AdaptiveRule, layout, cfg: Config):
     known = work.rounds >= 0
     for lv, (regions, corners, mid_v, mid_h, centre) in enumerate(levels):
         valid = corners < n_local
-        get = lambda a: a.at[corners].get(mode="fill", fill_value=0.0)  # noqa: E731
+        get = lambda a, corners=corners: a.at[corners].get(mode="fill", fill_value=0.0)  # noqa: E731
         vals = [get(col(c)) for c in range(cfg.channels)]
         finished, vals = fence((get(col(7)) >= 0, vals), known)  # (outside the image: finished)
         pending = regions if lv == 0 else examined(split[lv - 1], regions)
