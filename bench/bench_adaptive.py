@@ -99,7 +99,8 @@ def main(argv=None):
         if r["mode"] == "nonadaptive":
             full_ms[r["case"]] = r["median_s"]
         ratio = r["median_s"] / full_ms[r["case"]]
-        print(f"{r['case']:8s} {r['mode']:11s} {r['wmax'] or '':>4} {'' if r['threshold'] is None else r['threshold']:>4} "
+        print(f"{r['case']:8s} {r['mode']:11s} {r['wmax'] or '':>4} "
+              f"{'' if r['threshold'] is None else r['threshold']:>4} "
               f"{1e3 * r['median_s']:8.1f} {1e3 * r['first_s']:9.1f} {r['rays_traced']:7d} {r['samples']:8d} "
               f"{r['de_mean']:8.3f} {r['de_p99']:7.2f} {ratio:8.2f}")
     for name, (c1, c2) in C_ADAPTIVE_MS.items():

@@ -56,7 +56,10 @@ def _pin_cpus(argv):
     thread pools (XLA sizes them from the affinity mask), e.g. to compare with the C
     reference on 1 thread."""
     for n, a in enumerate(argv):
-        spec = a.split("=", 1)[1] if a.startswith("--cpus=") else (argv[n + 1] if a == "--cpus" and n + 1 < len(argv) else None)
+        if a.startswith("--cpus="):
+            spec = a.split("=", 1)[1]
+        else:
+            spec = argv[n + 1] if a == "--cpus" and n + 1 < len(argv) else None
         if spec:
             os.sched_setaffinity(0, {int(c) for c in spec.split(",")})
 
@@ -632,10 +635,11 @@ def print_profile(p: dict):
     print(f"  {p['iterations']} loop iterations; {p['op_runs_per_call']:.0f} operation runs per call "
           f"({p['op_runs_per_iteration']:.1f} per iteration), {p['mean_op_us']:.1f} us each on average; "
           f"thunk completion bookkeeping ('end: ...' events) {p['end_bookkeeping_ms_per_call']:.1f} ms per call")
-    print(f"  {'#':>2s} {'operation':30s} {'ms/call':>8s} {'share':>6s} {'runs/call':>9s}  what (shape, source op, fused ops)")
+    print(f"  {'#':>2s} {'operation':30s} {'ms/call':>8s} {'share':>6s} {'runs/call':>9s}"
+          "  what (shape, source op, fused ops)")
     for n, t in enumerate(p["top"], 1):
-        print(f"  {n:2d} {t['name'][:30]:30s} {t['ms_per_call']:8.2f} {t['share'] * 100:5.1f}% {t['count_per_call']:9.0f}"
-              f"  {t['what'][:110]}")
+        print(f"  {n:2d} {t['name'][:30]:30s} {t['ms_per_call']:8.2f} {t['share'] * 100:5.1f}%"
+              f" {t['count_per_call']:9.0f}  {t['what'][:110]}")
     print("  by kind (names without their .N suffix): " + "; ".join(
         f"{g['name']} {g['ms_per_call']:.1f} ms ({g['share'] * 100:.0f}%)" for g in p["groups"]))
 

@@ -42,8 +42,10 @@ from .results import FrameResult, shared_corners
 from .work import FrameWork, synthetic_head
 
 __all__ = [
-    "AdaptiveResult", "AdaptiveRule", "AdaptiveWork", "load_work", "Barrier", "Costs", "Environment", "Event", "FrameResult", "FrameWork", "Lock", "Machine",
-    "AccessTrace", "DashMemory", "MemoryStats", "NoStall", "PAPER_P", "SCHEMES", "Sweep", "block_grid", "blocks", "check_processors",
+    "AdaptiveResult", "AdaptiveRule", "AdaptiveWork", "load_work", "Barrier", "Costs", "Environment", "Event",
+    "FrameResult", "FrameWork", "Lock", "Machine",
+    "AccessTrace", "DashMemory", "MemoryStats", "NoStall", "PAPER_P", "SCHEMES", "Sweep", "block_grid", "blocks",
+    "check_processors",
     "default_costs", "fit", "fit_tilework", "get_scheme", "interleaved", "paper_cases",
     "paper_target_cycles", "sequential_cycles", "shared_corners", "simulate", "split", "sweep",
     "synthetic_head", "memory_model", "overhead", "with_queueing", "fit_with_memory", "sequential_parts",

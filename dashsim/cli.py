@@ -23,7 +23,8 @@ fractions of the summed processor time) and ``memory`` (reads and misses per lev
 default) or as the record has them (``record``); see :mod:`dashsim.layout`.  ``--tlb``
 (default on) charges the R3000's TLB refills as memory stall (:mod:`dashsim.tlb`).
 ``--contention on`` (the default with ``one-cluster``, available in every mode) iterates
-the frame with the bus and mesh queueing model until its time settles (:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
+the frame with the bus and mesh queueing model until its time settles
+(:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
 
 WORK is a TileWork ``.npz`` (``TileWork.save``), an adaptive frame's ``AdaptiveTrace``
 ``.npz`` (``AdaptiveTrace.save``; recognised by its keys: the corner-pixel protocol is

@@ -122,7 +122,8 @@ def test_den_truncated_and_trailing(tmp_path):
     good = _den_bytes((4, 3, 5))
     p = tmp_path / "t.den"
     p.write_bytes(good[:-7])
-    with pytest.raises(VolumeFormatError, match=r"truncated: header says 60 voxels, file holds 53 bytes after the header"):
+    with pytest.raises(VolumeFormatError,
+                       match=r"truncated: header says 60 voxels, file holds 53 bytes after the header"):
         F.read_den(p)
     p.write_bytes(good + b"\0\0")
     with pytest.raises(VolumeFormatError, match=r"trailing bytes.*2 extra"):

@@ -154,7 +154,8 @@ def layout(scene, width: int, height: int, align: int = PAGE, depth: int = 1) ->
     level_off = np.concatenate([[0], np.cumsum(level_bytes)[:-1]]).astype(np.int64)
     pix_bytes = 3 if scene.coloured else 1
     sizes = [("data", int(np.prod(data_shape)), False), ("opacity", nvox, False), ("normal", 2 * nvox, False),
-             ("octree", int(sum(level_bytes)), False), ("shading", shading.N_CODES if scene.c_reference else shading.TABLE_SIZE, True),
+             ("octree", int(sum(level_bytes)), False),
+             ("shading", shading.N_CODES if scene.c_reference else shading.TABLE_SIZE, True),
              ("depth_cue", DEPTH_CUE_BYTES * max(1, int(depth)), False),
              ("image", pix_bytes * width * height, True), ("pixel_state", width * height, True),
              ("queues", QUEUE_WORDS * QUEUE_PAD, True)]

@@ -26,8 +26,8 @@ Which pixels get traced depends only on traced values, never on the order of reg
 tiles or processors, so the image is deterministic.  :func:`render_adaptive` runs it as one
 ray queue per device in one kernel call (:mod:`volren.kernels.adaptive`: a region's
 children are queued as soon as its corners are known); :func:`render_adaptive_levels`
-drives it level by level from the host, one kernel call per level, and is its reference.  :class:`AdaptiveTrace` records what
-the simulator needs to replay the paper's parallel protocol.
+drives it level by level from the host, one kernel call per level, and is its reference.
+:class:`AdaptiveTrace` records what the simulator needs to replay the paper's parallel protocol.
 """
 
 from __future__ import annotations

@@ -407,7 +407,8 @@ def read_dicom(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name:
     if len(slices) < 3:
         raise VolumeFormatError(f"{folder}: a DICOM series needs >= 3 slices, found {len(slices)}")
     try:
-        row, col = (np.asarray(v, np.float64) for v in np.split(np.asarray(slices[0].ImageOrientationPatient, float), 2))
+        row, col = (np.asarray(v, np.float64)
+                    for v in np.split(np.asarray(slices[0].ImageOrientationPatient, float), 2))
         normal = np.cross(row, col)
         pos = np.array([np.dot(np.asarray(s.ImagePositionPatient, float), normal) for s in slices])
         dy, dx = (float(v) for v in slices[0].PixelSpacing)

@@ -193,7 +193,8 @@ def colormap_colours(name: str, fractions) -> list[tuple[float, float, float]]:
     try:
         cmap = matplotlib.colormaps[name]
     except KeyError:
-        raise TransferFunctionError(f"unknown colormap {name!r} (matplotlib's names: viridis, magma, coolwarm, ...)") from None
+        raise TransferFunctionError(f"unknown colormap {name!r} "
+                                    "(matplotlib's names: viridis, magma, coolwarm, ...)") from None
     return [tuple(float(c) for c in cmap(float(np.clip(f, 0, 1)))[:3]) for f in fractions]
 
 

@@ -176,7 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     k = r.add_argument_group("kernel")
     k.add_argument("--tile", type=_int_at_least(1, "the tile side (pixels)"), default=8, metavar="TILE",
                    help="tile side in pixels (default: 8, the paper's)")
-    k.add_argument("--step", type=_float("impossible camera: the sample step (voxels)", positive=True), default=1.0, metavar="S",
+    k.add_argument("--step", type=_float("impossible camera: the sample step (voxels)", positive=True), default=1.0,
+                   metavar="S",
                    help="sample spacing along a ray in voxels (default: 1)")
     k.add_argument("--cutoff", type=_float("the opacity cutoff", unit_interval=True), default=0.95, metavar="A",
                    help="early ray termination once accumulated opacity exceeds A (default: 0.95)")

@@ -234,7 +234,8 @@ def _memory_why(rows, st) -> str:
              "instruction-count estimate, so its shares include stalls outside the data reads (stack "
              "and other non-voxel data, which the paper found dominate the 320 instructions of a "
              "sample, TLB misses, the write buffer, bus contention) that neither the paper nor the C "
-             "source quantifies, and the model leaves out.  The increase over one processor (more misses with 48 small caches, remote "
+             "source quantifies, and the model leaves out.  The increase over one processor (more misses "
+             "with 48 small caches, remote "
              "homes) is of the paper's size; the shares are smaller because the base they start from "
              "is.\n")
     return text
