@@ -114,7 +114,7 @@ def main(argv=None) -> int:
           f"{aw.accesses.rays} rays / {aw.accesses.reads:,} reads (adaptive); layout "
           f"{fw.accesses.layout.total_bytes / 2**20:.1f} MB; loaded in {time.perf_counter() - t0:.2f} s")
 
-    print("\n== speed: head 423^2, 48 processors, --memory dash (best of %d) ==" % args.repeat)
+    print(f"\n== speed: head 423^2, 48 processors, --memory dash (best of {args.repeat}) ==")
     for label, w in (("nonadaptive", fw), ("adaptive", aw)):
         s = speed(w, args.repeat)
         print(f"{label:12s} frame {s['frame_s']:.2f} s + SGI baseline {s['baseline_s']:.2f} s = "

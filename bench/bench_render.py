@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import datetime
 import gc
 import glob
@@ -144,10 +145,8 @@ def machine_info() -> dict:
     except AttributeError:
         usable = os.cpu_count()
     quota = None
-    try:
+    with contextlib.suppress(OSError):
         quota = Path("/sys/fs/cgroup/cpu.max").read_text().strip()
-    except OSError:
-        pass
     try:
         load = os.getloadavg()
     except OSError:

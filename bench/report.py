@@ -102,7 +102,7 @@ def main(argv=None) -> int:
 
     got = section("table1", "Table 1", lambda: tables.table1(rec, costs))
     if got:
-        r1, res1 = got
+        r1, _res1 = got
         rows += r1
         md += ["## Table 1: rays, samples, 48-processor time and speedup\n", markdown(r1), notes.table1(r1, st)]
 

@@ -49,7 +49,7 @@ def run_volrend(binary: str, folder: str, threads: int, frames: int, adaptive: b
     rows = [[int(w) for w in line.split()] for line in out.splitlines()
             if len(line.split()) == 7 and all(w.isdigit() for w in line.split())]
     per_frame = {}
-    for node, frame, trace_us, interp_us, *_ in rows:  # one row per thread per frame
+    for _node, frame, trace_us, interp_us, *_ in rows:  # one row per thread per frame
         per_frame[frame] = max(per_frame.get(frame, 0), trace_us + interp_us)
     ms = [per_frame[f] / 1e3 for f in sorted(per_frame)]
     return ms[1:] or ms

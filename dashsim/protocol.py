@@ -264,7 +264,6 @@ class CornerProtocol:
     # -- the Tracer interface (dashsim.frame) -------------------------------------------------
     def run_tile(self, proc, t):
         f = self.frame
-        env = f.env
         t0 = f.tile_start(proc, t)
         yield from self._work(proc, self.tiles[t][::-1], t)
         f.tile_done(proc, t, t0)

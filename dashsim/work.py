@@ -238,9 +238,8 @@ def _per_tile(a, grid, what) -> np.ndarray:
     a = np.asarray(a)
     if a.shape != tuple(grid):
         raise RecordError(f"{what}: shape {a.shape} does not match the tile grid {tuple(grid)}")
-    if a.size and not np.issubdtype(a.dtype, np.integer):
-        if not np.all(np.equal(np.mod(a, 1), 0)):
-            raise RecordError(f"{what}: counts must be integers")
+    if a.size and not np.issubdtype(a.dtype, np.integer) and not np.all(np.equal(np.mod(a, 1), 0)):
+        raise RecordError(f"{what}: counts must be integers")
     if a.size and np.issubdtype(a.dtype, np.floating) and not np.all(np.abs(a) <= MAX_FRAME_COUNT):
         raise RecordError(f"{what}: counts above the simulator's limit of {MAX_FRAME_COUNT} (2^44) per frame")
     a = a.astype(np.int64)

@@ -42,14 +42,13 @@ def test_replay_matches_an_adaptive_frame(records):
 
 
 def test_trace_structure(head2_cref):
-    frame, tr = _frame_and_trace(head2_cref)
+    _frame, tr = _frame_and_trace(head2_cref)
     L = tr.layout
     mx, my, mz = head2_cref.shape
     # arrays start on pages, in order, without overlap; about 4 bytes per voxel in all
     assert np.all(L.base % L.align == 0) and np.all(L.base[1:] >= L.base[:-1] + L.nbytes[:-1])
     assert L.nbytes[L.names.index("normal")] == 2 * mx * my * mz
     assert [nm for nm, w in zip(L.names, L.writable) if w] == ["shading", "image", "pixel_state", "queues"]
-    top = head2_cref.octree.top
     n = np.diff(tr.offsets)
     composited = tr.samples > 0
     octree_reads = n - accesses.READS_PER_SAMPLE * tr.samples - composited
@@ -114,7 +113,7 @@ def test_a_wrong_counter_is_reported(head2_cref):
 def test_pixel_read_and_depth_cue_reads(head2_cref):
     # Trace_Ray (the C program) multiplies each sample by depth_cueing[outz] and, when the
     # ray has any opacity, composites over the pixel's old value before storing it
-    frame, tr = _frame_and_trace(head2_cref)
+    _frame, tr = _frame_and_trace(head2_cref)
     L = tr.layout
     img = L.base_of("image")
     cam = orthographic(head2_cref.shape, 90, -36)

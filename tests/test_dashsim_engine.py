@@ -137,7 +137,7 @@ def test_errors_are_reported():
 
     env.process(hog(), "hog")
     env.process(starve(), "starve")
-    with pytest.raises(RuntimeError, match="deadlock.*starve"):
+    with pytest.raises(RuntimeError, match=r"deadlock.*starve"):
         env.run()
     with pytest.raises(RuntimeError, match="not held"):
         Lock(Environment()).release()

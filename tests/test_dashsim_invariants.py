@@ -72,9 +72,9 @@ def test_task_queue_steals_only_after_its_own_block():
     w = _random_frame(11, grid=(20, 20))
     r = simulate(w, 16, "task-queue", costs=COSTS, log=True)
     firsts = {}
-    for t, p, what, arg in r.log:
+    for _t, p, what, arg in r.log:
         if what == "take":
-            q, tile = arg
+            q, _tile = arg
             firsts.setdefault(p, []).append(q)
     for p, qs in firsts.items():
         own = [q == p for q in qs]

@@ -85,7 +85,7 @@ def _frame(addresses_per_ray, pixels):
 def test_each_processor_reads_its_own_depth_cue_copy_in_its_own_cluster():
     # two clusters in use (P = 8); processors 0 (cluster 0) and 4 (cluster 1) read the same
     # depth-cueing factor.  The record's layout has one shared copy, on page 10: home cluster 0.
-    work, rec = _frame([[int(record_layout().base[5]) + 4]], [0])
+    work, _rec = _frame([[int(record_layout().base[5]) + 4]], [0])
     m = Machine(P=8)
     stride = 256 * 1024 // m.line_bytes
     for layout, served in (("c-program", {0: C.LOCAL, 4: C.LOCAL}), ("record", {0: C.LOCAL, 4: C.HOME})):

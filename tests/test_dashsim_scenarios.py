@@ -190,7 +190,7 @@ def test_timeline_segments_tile_the_frame():
     r = simulate(FrameWork.from_cycles(ROW), 2, "task-queue", machine=Machine(P=2, cluster_size=1))
     for p, segs in enumerate(r.segments):
         t = 0
-        for t0, t1, cat, tile in segs:
+        for t0, t1, _cat, _tile in segs:
             assert t0 == t and t1 >= t0
             t = t1
         assert t == r.frame_cycles - r.idle[p]  # the frame barrier's idle follows

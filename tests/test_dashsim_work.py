@@ -74,7 +74,7 @@ def test_bad_records_are_rejected(tmp_path):
     with pytest.raises(FileNotFoundError, match="no TileWork record"):
         FrameWork.load(tmp_path / "missing.npz")
     np.savez(tmp_path / "other.npz", a=np.ones(3))
-    with pytest.raises(ValueError, match="not a TileWork .npz"):
+    with pytest.raises(ValueError, match=r"not a TileWork .npz"):
         FrameWork.load(tmp_path / "other.npz")
 
 

@@ -72,7 +72,7 @@ def test_truncated_records_are_record_errors(tmp_path):
     cut = tmp_path / "cut.npz"
     cut.write_bytes((tmp_path / "tw.npz").read_bytes()[:200])
     for read in (TileWork.load, AdaptiveTrace.load):
-        with pytest.raises(E.RecordError, match="cut.npz"):
+        with pytest.raises(E.RecordError, match=r"cut.npz"):
             read(cut)
     with pytest.raises(DE.RecordError):
         dashsim.FrameWork.load(cut)
@@ -103,14 +103,14 @@ def test_cli_maps_library_errors_to_2_and_bugs_to_1(tmp_path, capsys, monkeypatc
         raise E.CameraError("simulated bad camera")
 
     monkeypatch.setattr(F, "render", bad_input)
-    rc, out, err = run_cli(capsys, "render", "orientation", "-o", tmp_path / "a.png")
+    rc, _out, err = run_cli(capsys, "render", "orientation", "-o", tmp_path / "a.png")
     assert rc == 2 and "simulated bad camera" in err and "internal" not in err
 
     def bug(*a, **k):
         raise ValueError("numpy said no")
 
     monkeypatch.setattr(F, "render", bug)
-    rc, out, err = run_cli(capsys, "render", "orientation", "-o", tmp_path / "a.png")
+    rc, _out, err = run_cli(capsys, "render", "orientation", "-o", tmp_path / "a.png")
     assert rc == 1 and "internal error: ValueError: numpy said no" in err
 
 

@@ -113,7 +113,7 @@ def test_mmcif_matches_pdb(tmp_path):
 
 
 def _write_dicom_series(folder, data_xyz, spacing, slope=1.0, intercept=-1024.0):
-    pydicom = pytest.importorskip("pydicom")
+    pytest.importorskip("pydicom")
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.uid import ExplicitVRLittleEndian, generate_uid
 

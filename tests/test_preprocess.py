@@ -377,7 +377,7 @@ def test_empty_level_matches_descend():
             assert level == t.empty_level[cell], (shape, cell)
             assert visited == (t.top - level + 1 if level >= 0 else t.top + 1)
             # a descent from a lower start stops at the same empty level when it is below
-            v5, l5 = O.descend(t, cell, start_level=1)
+            _v5, l5 = O.descend(t, cell, start_level=1)
             assert l5 == (min(level, 1) if level >= 0 else -1)
 
 

@@ -167,7 +167,7 @@ def test_look_at_size_1_and_nan():
         look_at((10, 10, 10), (30, 30, 30), size=1)
     with pytest.raises(TypeError, match="integer"):
         look_at((10, 10, 10), (30, 30, 30), size=2.5)
-    with pytest.raises(ValueError, match="eye .* not a finite 3-vector"):
+    with pytest.raises(ValueError, match=r"eye .* not a finite 3-vector"):
         look_at((10, 10, 10), (np.nan, 30, 30))
     with pytest.raises(ValueError, match="angle_x must be finite"):
         orthographic((10, 10, 10), np.nan, 3.0)
@@ -325,7 +325,7 @@ def test_dashsim_outputs_checked_before_simulating(tmp_path, capsys, record, mon
 
 
 def test_dashsim_json_written_atomically(tmp_path, capsys, record):
-    rc, out, err = _dash(capsys, "run", record, "--P", "4", "--json", tmp_path / "r.json")
+    rc, _out, err = _dash(capsys, "run", record, "--P", "4", "--json", tmp_path / "r.json")
     assert rc == 0, err
     assert json.loads((tmp_path / "r.json").read_text())
     assert _files(tmp_path) == ["r.json"]

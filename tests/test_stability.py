@@ -125,7 +125,7 @@ def test_rays_along_and_near_the_axes(scene, tilt):
     clipping took a sample outside the box) of it, on and beside faces and edges."""
     for w in AXES:
         w = np.asarray(w, float)
-        axis, u, v = _basis(w)
+        _axis, u, v = _basis(w)
         cam = axis_camera(w + tilt * (u + 0.5 * v))
         _check(render(scene, cam, DENSE), render_reference(scene, cam), cam)
 

@@ -219,7 +219,7 @@ def test_phantom_orientation_counts_per_axis():
         assert np.all(np.abs(np.delete(off, axis)) < 1.0)  # and on that axis
         counts[axis] += 1
     assert counts == [1, 2, 3]
-    lab2, n2 = scipy.ndimage.label(P.phantom_orientation((20, 24, 30)).data > 0, structure=np.ones((3, 3, 3)))
+    _lab2, n2 = scipy.ndimage.label(P.phantom_orientation((20, 24, 30)).data > 0, structure=np.ones((3, 3, 3)))
     assert n2 == 6
 
 
@@ -298,7 +298,7 @@ def test_pdb_parsing_rules(tmp_path):
     ]
     p = tmp_path / "r.pdb"
     p.write_text("".join(lines))
-    xyz, zs = D.read_pdb_atoms(p)
+    _xyz, zs = D.read_pdb_atoms(p)
     np.testing.assert_array_equal(zs, [6, 7, 30])
     assert D.read_pdb_atoms(p, include_water=True)[1].tolist() == [6, 7, 30, 8]
     empty = tmp_path / "empty.pdb"
@@ -315,7 +315,7 @@ def test_density_from_real_1ubi():
     assert elapsed < 5.0, f"density_from_pdb took {elapsed:.2f} s"
     assert v.shape == (300, 300, 91) and v.data.dtype == np.uint8 and v.kind == "density"
     assert v.data.max() == 255
-    xyz, zs = D.read_pdb_atoms(PDB)
+    xyz, _zs = D.read_pdb_atoms(PDB)
     assert len(xyz) == 602
     origin, step = D.pdb_grid(xyz, v.shape, 3.0)
     peak = origin + step * np.array(np.unravel_index(np.argmax(v.data), v.shape))

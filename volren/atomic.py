@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import secrets
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 
@@ -24,19 +24,16 @@ def atomic_target(path: str | os.PathLike) -> Iterator[Path]:
         yield tmp
         os.replace(tmp, path)
     except BaseException:
-        try:
+        with suppress(OSError):
             tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
         raise
 
 
 def write_bytes(path: str | os.PathLike, chunks) -> None:
     """Write byte chunks to ``path`` atomically."""
-    with atomic_target(path) as tmp:
-        # "xb" (not mkstemp) so the final file gets the usual umask permissions
-        with open(tmp, "xb") as f:
-            for c in chunks:
-                f.write(c)
+    # "xb" (not mkstemp) so the final file gets the usual umask permissions
+    with atomic_target(path) as tmp, open(tmp, "xb") as f:
+        for c in chunks:
+            f.write(c)
             f.flush()
             os.fsync(f.fileno())

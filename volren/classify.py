@@ -148,11 +148,10 @@ def gradients(data) -> np.ndarray:
     a = _validate(data)
     gx, gy, gz = _slab_gradients(a, 0, a.shape[0] - 2)
     g = np.stack([gx, gy, gz], axis=-1)
-    if np.issubdtype(g.dtype, np.integer):
-        if g.dtype != np.int32:
-            if g.size and (g.max() > np.iinfo(np.int32).max or g.min() < np.iinfo(np.int32).min):
-                raise TransferFunctionError("gradients do not fit int32")
-            g = g.astype(np.int32)
+    if np.issubdtype(g.dtype, np.integer) and g.dtype != np.int32:
+        if g.size and (g.max() > np.iinfo(np.int32).max or g.min() < np.iinfo(np.int32).min):
+            raise TransferFunctionError("gradients do not fit int32")
+        g = g.astype(np.int32)
     return g
 
 

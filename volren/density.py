@@ -315,7 +315,7 @@ def density_from_atoms(xyz, zs, shape=(300, 300, 91), sigma: float | None = None
     # Index window of each atom per axis, for all atoms at once.
     lo = np.clip(np.ceil((xyz - reach - origin) / step), 0, np.array(shape) - 1).astype(np.int64)
     hi = np.clip(np.floor((xyz + reach - origin) / step), 0, np.array(shape) - 1).astype(np.int64) + 1
-    for p, z, l, h in zip(xyz, zs, lo, hi):
+    for p, z, l, h in zip(xyz, zs, lo, hi):  # noqa: E741 - l, h: each atom's lo and hi box corners
         gx = np.exp(-((coords[0][l[0] : h[0]] - p[0]) ** 2) * inv2s2) * float(z)
         gy = np.exp(-((coords[1][l[1] : h[1]] - p[1]) ** 2) * inv2s2)
         gz = np.exp(-((coords[2][l[2] : h[2]] - p[2]) ** 2) * inv2s2)

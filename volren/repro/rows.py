@@ -37,7 +37,7 @@ def row(table: str, dataset: str, mode: str, scheme: str, quantity: str, P: int,
 
 def fmt(quantity: str, v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "–"
+        return "–"  # noqa: RUF001 - an en dash: the tables' mark for no value
     if quantity in SHARES:
         return f"{100 * v:.1f}%"
     if quantity in ("rays", "samples", "remote_misses"):
@@ -58,7 +58,7 @@ def markdown(rows: list[dict], columns=("dataset", "mode", "scheme", "variant", 
     for r in rows:
         cells = [("" if r[c] is None else str(r[c])) for c in cols]
         q = r["quantity"]
-        ratio = "–" if r["ratio"] is None else f"{r['ratio']:.2f}"
+        ratio = "–" if r["ratio"] is None else f"{r['ratio']:.2f}"  # noqa: RUF001 - as in fmt
         cells += [q, fmt(q, r["paper"]), fmt(q, r["ours"]), ratio]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
