@@ -21,16 +21,14 @@ import statistics
 import time
 
 import jax
-import numpy as np
 from tqdm import tqdm
 
 import volren
-from volren import adaptive as ad
-from volren import camera
-from volren.images import error_stats
-from volren import RenderOptions, prepare, render
-from volren.volume import dataset
 from hostinfo import cpu_model  # bench/hostinfo.py (the script's folder is on sys.path)
+from volren import RenderOptions, camera, prepare, render
+from volren import adaptive as ad
+from volren.images import error_stats
+from volren.volume import dataset
 
 volren.use_cpu_devices()
 
@@ -69,7 +67,7 @@ def run_case(name, repeats, progress):
     for wmax in WMAX:
         for thr in THRESHOLDS:
             a = ad.AdaptiveOptions(wmax=wmax, threshold=thr, compare=">=" if c_ref else ">")
-            f, first, med, best = timed(lambda: ad.render_adaptive(scene, cam, opts, a), repeats)
+            f, first, med, best = timed(lambda a=a: ad.render_adaptive(scene, cam, opts, a), repeats)
             e = error_stats(f.rgba[..., :3], full.rgba[..., :3])
             t = f.work.totals()
             rows.append(dict(case=name, mode="adaptive", wmax=wmax, threshold=thr, first_s=first,
@@ -101,7 +99,8 @@ def main(argv=None):
         if r["mode"] == "nonadaptive":
             full_ms[r["case"]] = r["median_s"]
         ratio = r["median_s"] / full_ms[r["case"]]
-        print(f"{r['case']:8s} {r['mode']:11s} {r['wmax'] or '':>4} {'' if r['threshold'] is None else r['threshold']:>4} "
+        print(f"{r['case']:8s} {r['mode']:11s} {r['wmax'] or '':>4} "
+              f"{'' if r['threshold'] is None else r['threshold']:>4} "
               f"{1e3 * r['median_s']:8.1f} {1e3 * r['first_s']:9.1f} {r['rays_traced']:7d} {r['samples']:8d} "
               f"{r['de_mean']:8.3f} {r['de_p99']:7.2f} {ratio:8.2f}")
     for name, (c1, c2) in C_ADAPTIVE_MS.items():

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import datetime
 import gc
 import glob
@@ -56,7 +57,10 @@ def _pin_cpus(argv):
     thread pools (XLA sizes them from the affinity mask), e.g. to compare with the C
     reference on 1 thread."""
     for n, a in enumerate(argv):
-        spec = a.split("=", 1)[1] if a.startswith("--cpus=") else (argv[n + 1] if a == "--cpus" and n + 1 < len(argv) else None)
+        if a.startswith("--cpus="):
+            spec = a.split("=", 1)[1]
+        else:
+            spec = argv[n + 1] if a == "--cpus" and n + 1 < len(argv) else None
         if spec:
             os.sched_setaffinity(0, {int(c) for c in spec.split(",")})
 
@@ -72,13 +76,17 @@ from tqdm import tqdm  # noqa: E402
 import volren  # noqa: E402
 
 volren.use_cpu_devices()
-from volren import kernels  # noqa: E402
+from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
+from volren import (  # noqa: E402
+    RenderOptions,
+    kernels,
+    prepare,
+    render,
+)
 from volren.camera import orthographic, rotation_sequence  # noqa: E402
+from volren.frame import kernel_inputs, launch  # noqa: E402
 from volren.images import error_stats  # noqa: E402
 from volren.reference import render_reference  # noqa: E402
-from volren import RenderOptions, prepare, render  # noqa: E402
-from volren.frame import kernel_inputs, launch  # noqa: E402
-from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
 
 OUT_DIR = Path(__file__).resolve().parent / "out"
 CASES = ("head-scaleddown2", "headsmall", "head")
@@ -137,10 +145,8 @@ def machine_info() -> dict:
     except AttributeError:
         usable = os.cpu_count()
     quota = None
-    try:
+    with contextlib.suppress(OSError):
         quota = Path("/sys/fs/cgroup/cpu.max").read_text().strip()
-    except OSError:
-        pass
     try:
         load = os.getloadavg()
     except OSError:
@@ -168,7 +174,7 @@ def _jaxlib_version():
     try:
         import jaxlib
         return jaxlib.__version__
-    except Exception:  # noqa: BLE001
+    except Exception:
         return None
 
 
@@ -306,10 +312,10 @@ def time_variants(scene, camera, runs: list[dict], repeats: int, log: CompileLog
         wait_quiet()
         for r in runs:
             m, opts = r["meter"], r["opts"]
-            r["frame_ts"].append(m.time(lambda: render(scene, camera, opts)))
+            r["frame_ts"].append(m.time(lambda opts=opts: render(scene, camera, opts)))
             # the frame's kernel calls, one per device, as volren.render dispatches them
-            r["kernel_ts"].append(m.time(lambda: jax.block_until_ready(launch(scene, camera, opts)[0])))
-            r["inputs_ts"].append(m.time(lambda: kernel_inputs(scene, camera, opts)))
+            r["kernel_ts"].append(m.time(lambda opts=opts: jax.block_until_ready(launch(scene, camera, opts)[0])))
+            r["inputs_ts"].append(m.time(lambda opts=opts: kernel_inputs(scene, camera, opts)))
     steady_compiles = log.since(mark)["compiles"]
     out = []
     for r in runs:
@@ -395,11 +401,11 @@ def sweep_batch(scene, camera, batch_tiles: list[int], repeats: int, log: Compil
     for bt in batch_tiles:
         opts = RenderOptions(batch_tiles=bt)
         k = kernel_inputs(scene, camera, opts)
-        call = lambda: kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg)  # noqa: E731
+        call = lambda k=k: kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg)  # noqa: E731
         mark = log.mark()
         out = jax.device_get(call())
         comp = log.since(mark)
-        (ts,), _, others = _times([lambda: jax.block_until_ready(call())], repeats)
+        (ts,), _, others = _times([lambda call=call: jax.block_until_ready(call())], repeats)
         iters, slots = int(out["iterations"]), int(k.cfg.slots * k.cfg.n_dev)
         med = statistics.median(ts)
         rows.append(dict(batch_tiles=bt, slots=slots, iterations=iters, compiles=comp["compiles"],
@@ -628,10 +634,11 @@ def print_profile(p: dict):
     print(f"  {p['iterations']} loop iterations; {p['op_runs_per_call']:.0f} operation runs per call "
           f"({p['op_runs_per_iteration']:.1f} per iteration), {p['mean_op_us']:.1f} us each on average; "
           f"thunk completion bookkeeping ('end: ...' events) {p['end_bookkeeping_ms_per_call']:.1f} ms per call")
-    print(f"  {'#':>2s} {'operation':30s} {'ms/call':>8s} {'share':>6s} {'runs/call':>9s}  what (shape, source op, fused ops)")
+    print(f"  {'#':>2s} {'operation':30s} {'ms/call':>8s} {'share':>6s} {'runs/call':>9s}"
+          "  what (shape, source op, fused ops)")
     for n, t in enumerate(p["top"], 1):
-        print(f"  {n:2d} {t['name'][:30]:30s} {t['ms_per_call']:8.2f} {t['share'] * 100:5.1f}% {t['count_per_call']:9.0f}"
-              f"  {t['what'][:110]}")
+        print(f"  {n:2d} {t['name'][:30]:30s} {t['ms_per_call']:8.2f} {t['share'] * 100:5.1f}%"
+              f" {t['count_per_call']:9.0f}  {t['what'][:110]}")
     print("  by kind (names without their .N suffix): " + "; ".join(
         f"{g['name']} {g['ms_per_call']:.1f} ms ({g['share'] * 100:.0f}%)" for g in p["groups"]))
 

@@ -27,23 +27,25 @@ the renderer's ``AdaptiveTrace`` record and the rule it was rendered with:
     >>> r.adaptive.wait_entries.sum(), r.adaptive.shared_corners, r.adaptive.pixel_owner
 """
 
+from . import overhead
+from .accesses import AccessTrace
 from .adaptive_work import AdaptiveRule, AdaptiveWork, load_work
 from .costs import Costs, default_costs, fit, fit_tilework, fit_with_memory, paper_cases, paper_target_cycles
 from .engine import Barrier, Environment, Event, Lock
 from .experiment import PAPER_P, Sweep, sweep
 from .frame import sequential_cycles, sequential_parts, simulate
 from .machine import Machine, check_processors
-from . import overhead
-from .accesses import AccessTrace
 from .memory import DashMemory, MemoryStats, NoStall, memory_model, with_queueing
-from .protocol import AdaptiveResult
 from .partition import SCHEMES, block_grid, blocks, get_scheme, interleaved, split
+from .protocol import AdaptiveResult
 from .results import FrameResult, shared_corners
 from .work import FrameWork, synthetic_head
 
 __all__ = [
-    "AdaptiveResult", "AdaptiveRule", "AdaptiveWork", "load_work", "Barrier", "Costs", "Environment", "Event", "FrameResult", "FrameWork", "Lock", "Machine",
-    "AccessTrace", "DashMemory", "MemoryStats", "NoStall", "PAPER_P", "SCHEMES", "Sweep", "block_grid", "blocks", "check_processors",
+    "AdaptiveResult", "AdaptiveRule", "AdaptiveWork", "load_work", "Barrier", "Costs", "Environment", "Event",
+    "FrameResult", "FrameWork", "Lock", "Machine",
+    "AccessTrace", "DashMemory", "MemoryStats", "NoStall", "PAPER_P", "SCHEMES", "Sweep", "block_grid", "blocks",
+    "check_processors",
     "default_costs", "fit", "fit_tilework", "get_scheme", "interleaved", "paper_cases",
     "paper_target_cycles", "sequential_cycles", "shared_corners", "simulate", "split", "sweep",
     "synthetic_head", "memory_model", "overhead", "with_queueing", "fit_with_memory", "sequential_parts",

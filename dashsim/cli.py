@@ -23,7 +23,8 @@ fractions of the summed processor time) and ``memory`` (reads and misses per lev
 default) or as the record has them (``record``); see :mod:`dashsim.layout`.  ``--tlb``
 (default on) charges the R3000's TLB refills as memory stall (:mod:`dashsim.tlb`).
 ``--contention on`` (the default with ``one-cluster``, available in every mode) iterates
-the frame with the bus and mesh queueing model until its time settles (:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
+the frame with the bus and mesh queueing model until its time settles
+(:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
 
 WORK is a TileWork ``.npz`` (``TileWork.save``), an adaptive frame's ``AdaptiveTrace``
 ``.npz`` (``AdaptiveTrace.save``; recognised by its keys: the corner-pixel protocol is
@@ -167,7 +168,7 @@ def _costs_from(path):
 class _Parser(argparse.ArgumentParser):
     """argparse, but a bad argument is one line ``dashsim: error: ...`` (exit status 2)."""
 
-    def error(self, message: str):  # noqa: D401 - argparse API
+    def error(self, message: str):
         one_line = " ".join(str(message).split())
         print(f"dashsim: error: {one_line} (see '{self.prog} --help')", file=sys.stderr)
         raise SystemExit(2)
@@ -361,7 +362,7 @@ def _sweep(args) -> int:
         s.plot_speedups().figure.savefig(args.plots / "speedups.png", dpi=120, bbox_inches="tight")
         top = max(P)
         for r in s.results:
-            if r.P == top:
+            if r.P == top:  # noqa: SIM300 - r.P is the result's processor count, not a constant
                 stem = f"{r.work_name}_{r.scheme}_{r.tile}_P{r.P}"
                 r.plot_owners().figure.savefig(args.plots / f"owners_{stem}.png", dpi=120, bbox_inches="tight")
                 r.plot_timeline().figure.savefig(args.plots / f"timeline_{stem}.png", dpi=120,

@@ -52,13 +52,13 @@ import numpy as np
 from .adaptive_work import AdaptiveWork
 from .costs import Costs, default_costs
 from .engine import Barrier, Environment
+from .errors import OptionsError
 from .machine import Machine, check_processors
 from .memory import NoStall
 from .partition import get_scheme, initial_owner, split
 from .protocol import CornerProtocol
 from .results import BUSY, IDLE, STALL, SYNC, FrameResult
 from .work import FrameWork
-from .errors import OptionsError
 
 
 class Proc:
@@ -259,7 +259,8 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
         work_name=fw.name, scheme=sch.name, P=P, machine=machine, costs=costs, tile=fw.tile,
         image_shape=fw.image_shape, frame_cycles=int(frame_cycles),
         busy=per_proc("busy"), stall=per_proc("stall"), sync=per_proc("sync"), idle=per_proc("idle"),
-        lock_wait=per_proc("lock_wait"), barrier_wait=per_proc("barrier_wait"), tiles=per_proc("tiles"), steals=per_proc("steals"),
+        lock_wait=per_proc("lock_wait"), barrier_wait=per_proc("barrier_wait"), tiles=per_proc("tiles"),
+        steals=per_proc("steals"),
         accesses=per_proc("accesses"),
         owner=np.array(f.owner, np.int64).reshape(grid),
         initial_owner=initial_owner(sch.assignment(), grid),

@@ -264,7 +264,6 @@ class CornerProtocol:
     # -- the Tracer interface (dashsim.frame) -------------------------------------------------
     def run_tile(self, proc, t):
         f = self.frame
-        env = f.env
         t0 = f.tile_start(proc, t)
         yield from self._work(proc, self.tiles[t][::-1], t)
         f.tile_done(proc, t, t0)
@@ -295,7 +294,7 @@ class CornerProtocol:
                 yield from self._work(proc, self.children(b, x, y), tile)
 
     # -- results -------------------------------------------------------------------------
-    def result(self) -> "AdaptiveResult":
+    def result(self) -> AdaptiveResult:
         work = self.work
         h, w, n = self.h, self.w, self.n
         owner = np.array(self.tracer_of, np.int64)

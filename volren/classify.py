@@ -46,8 +46,19 @@ import numpy as np
 
 from . import shading
 from .errors import TransferFunctionError, TransferFunctionTypeError, VolumeError, VolumeTypeError
-from .transfer import (IsoContour, IsoContours, RegionBoundary, colormap_colours, ct_ramp_tf, ct_tf_for,  # noqa: F401
-                       data_range, default_ct_tf, default_density_tf, density_tf_for, iso_tf)
+from .transfer import (
+    IsoContour,
+    IsoContours,
+    RegionBoundary,
+    colormap_colours,
+    ct_ramp_tf,
+    ct_tf_for,
+    data_range,
+    default_ct_tf,
+    default_density_tf,
+    density_tf_for,
+    iso_tf,
+)
 
 __all__ = [
     "RegionBoundary", "IsoContour", "IsoContours", "Classified",
@@ -137,11 +148,10 @@ def gradients(data) -> np.ndarray:
     a = _validate(data)
     gx, gy, gz = _slab_gradients(a, 0, a.shape[0] - 2)
     g = np.stack([gx, gy, gz], axis=-1)
-    if np.issubdtype(g.dtype, np.integer):
-        if g.dtype != np.int32:
-            if g.size and (g.max() > np.iinfo(np.int32).max or g.min() < np.iinfo(np.int32).min):
-                raise TransferFunctionError("gradients do not fit int32")
-            g = g.astype(np.int32)
+    if np.issubdtype(g.dtype, np.integer) and g.dtype != np.int32:
+        if g.size and (g.max() > np.iinfo(np.int32).max or g.min() < np.iinfo(np.int32).min):
+            raise TransferFunctionError("gradients do not fit int32")
+        g = g.astype(np.int32)
     return g
 
 

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from .atomic import write_bytes
-from .volume import Volume, VolumeFormatError
 from .errors import MissingDependencyError, VolumeError
+from .volume import Volume, VolumeFormatError
 
 __all__ = ["DenHeader", "DEN_HEADER_BYTES", "ORDERS", "MissingDependencyError", "require", "read_den_header",
            "read_den", "write_den", "read_npy", "read_raw", "read_nifti", "read_nrrd", "read_tiff", "read_zarr",
@@ -407,7 +407,8 @@ def read_dicom(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name:
     if len(slices) < 3:
         raise VolumeFormatError(f"{folder}: a DICOM series needs >= 3 slices, found {len(slices)}")
     try:
-        row, col = (np.asarray(v, np.float64) for v in np.split(np.asarray(slices[0].ImageOrientationPatient, float), 2))
+        row, col = (np.asarray(v, np.float64)
+                    for v in np.split(np.asarray(slices[0].ImageOrientationPatient, float), 2))
         normal = np.cross(row, col)
         pos = np.array([np.dot(np.asarray(s.ImagePositionPatient, float), normal) for s in slices])
         dy, dx = (float(v) for v in slices[0].PixelSpacing)

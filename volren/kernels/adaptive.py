@@ -47,11 +47,9 @@ from jax import lax
 
 from .bands import Bands, bands, default_band_tiles
 from .layout import _device, _on_devices, prefix_count
+from .march import Frustum, Pool, empty_pool, fence, frustum, locate_packet, march_constants, pre_leap, setup_rays, step
 from .nonadaptive import _rgba
-from .march import (Frustum, Pool, empty_pool, fence, frustum, locate_packet, march_constants, pre_leap, setup_rays,
-                    step)
-from .types import POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, Config, SceneArrays, View, f32, \
-    pool_size
+from .types import POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, AdaptiveRule, Config, SceneArrays, View, f32, pool_size
 
 # Rays set up per step of the set-up loop (a multiple of POOL_QUANTUM: the same bits for any
 # count); a step costs about the same at 128 or 4,096 rays on XLA:CPU (its operations' overhead).
@@ -184,7 +182,7 @@ def decide(out, work: Work, rule: AdaptiveRule, layout, cfg: Config):
     known = work.rounds >= 0
     for lv, (regions, corners, mid_v, mid_h, centre) in enumerate(levels):
         valid = corners < n_local
-        get = lambda a: a.at[corners].get(mode="fill", fill_value=0.0)  # noqa: E731
+        get = lambda a, corners=corners: a.at[corners].get(mode="fill", fill_value=0.0)  # noqa: E731
         vals = [get(col(c)) for c in range(cfg.channels)]
         finished, vals = fence((get(col(7)) >= 0, vals), known)  # (outside the image: finished)
         pending = regions if lv == 0 else examined(split[lv - 1], regions)
