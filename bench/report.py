@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     from hostinfo import cpu_model
     from volren.repro import notes, pareto, tables
     from volren.repro.records import Records
-    from volren.repro.rows import markdown, select
+    from volren.repro.rows import mark_fitted, markdown, select, within
     from volren.repro.setting import setting
 
     st = setting(True if args.quick else None)
@@ -86,6 +86,7 @@ def main(argv=None) -> int:
     md.append(notes.costs(costs, st))
 
     def write():
+        mark_fitted(rows, st.quick)
         _atomic_text(out / "report.md", "\n".join(md))
         _atomic_text(out / "report.json", json.dumps(rows, indent=1))
 
@@ -161,6 +162,11 @@ def main(argv=None) -> int:
                f"![Pareto]({png})\n", pareto.markdown(pts), notes.pareto(pts)]
         _atomic_text(out / "pareto.json", json.dumps([p.as_dict() for p in pts], indent=1))
 
+    mark_fitted(rows, st.quick)
+    n_pred, n_in = within(rows)
+    fitted = sorted({f"{r['dataset']} {r['mode']} {r['quantity']}" for r in rows if r["basis"] == "fitted"})
+    md.append(f"\n{n_in} of the {n_pred} predicted rows with a paper figure are within 10% of it "
+              f"({len(fitted)} rows are fitted{': ' + ', '.join(fitted) if fitted else ''}).\n")
     md.append(f"\n---\nSections took {', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}; "
               f"{time.perf_counter() - t_start:.0f} s in all.\n")
     write()

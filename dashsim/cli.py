@@ -160,7 +160,8 @@ def _costs_from(path):
     try:
         d = json.loads(Path(path).read_text())
         return _costs.Costs(**{k: float(d[k]) for k in ("ray", "sample", "cell", "pixel", "entry")},
-                            miss=float(d["miss"]) if d.get("miss") is not None else None)
+                            miss=float(d["miss"]) if d.get("miss") is not None else None,
+                            hidden_misses=float(d.get("hidden_misses") or 0.0))
     except (OSError, KeyError, TypeError, json.JSONDecodeError) as e:
         raise RecordError(f"{path}: not a costs JSON with ray, sample, cell, pixel, entry ({e})") from None
 
@@ -282,7 +283,9 @@ MACHINES = ("dash", "sgi-4d320")
 
 
 def _model(args, mode):
-    return memory_model(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on")
+    costs = _costs_from(args.costs)
+    return memory_model(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on",
+                        hidden_misses=costs.hidden_misses if costs else 0.0)
 
 
 def _simulate(args, work, P, scheme, tile):
@@ -300,7 +303,8 @@ def _simulate(args, work, P, scheme, tile):
         raise OptionsError("--contention on queues the memory model's transfers: give --memory dash (or no-cache, "
                            "one-cluster)")
     if mode != "none" and (contention == "on" or (contention is None and mode == "one-cluster")):
-        model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on")
+        model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on",
+                           hidden_misses=costs.hidden_misses if costs else 0.0)
         return with_queueing(lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m,
                                                 log=getattr(args, "log", False)), model)
     model = _model(args, mode)

@@ -57,6 +57,15 @@ added to the stall.  The misses are counted once per trace over its accesses in 
 tile order (rays: the trace's order) and charged to whichever processor takes the work.
 Phases and region decisions (a few table entries and pixels) are left out of it.
 
+Calibration (``hidden_misses``, default 0; :func:`dashsim.costs.calibrate_hidden_misses`):
+the one declared stall parameter.  Each interpolated sample also makes ``hidden_misses``
+reads the access trace does not hold (the paper: of a sample's ~320 instructions only 16
+load voxels; the rest are address arithmetic and loads and stores of non-voxel data) that
+miss both caches and go to memory: on the SGI to its one memory, on DASH to a line homed
+where the shared arrays' pages are (local with the share of them in the processor's
+cluster, else the home cluster's latency).  Charged with each tile's (adaptive: each ray's)
+stall, rounded per tile (ray).  It is fitted on one figure, the SGI's nonadaptive share.
+
 ``keep=True`` keeps the caches from one frame to the next (a rotation sequence, Fig. 7;
 the model's own state carries over as long as the machine and the layout stay the same);
 ``keep=False`` starts every frame with empty caches (the paper's flushed caches).
@@ -147,6 +156,7 @@ class MemoryStats:
     mesh_wait: np.ndarray
     tlb_per_tile: np.ndarray | None = None  # TLB refills (tiles,) and (P,); None: no TLB modelled
     tlb_per_processor: np.ndarray | None = None
+    hidden_stall: np.ndarray | None = None  # (P,) cycles of the calibrated hidden misses; None: not modelled
 
     def total(self, name: str) -> int:
         return int(self.per_processor[:, self.counts.index(name)].sum())
@@ -161,6 +171,8 @@ class MemoryStats:
                "l2_misses_in_cluster": t["cluster"] + t["local"], "l2_misses_remote": t["home"] + t["remote"]}
         if self.tlb_per_processor is not None:
             out["tlb_misses"] = int(self.tlb_per_processor.sum())
+        if self.hidden_stall is not None:
+            out["hidden_stall_cycles"] = int(self.hidden_stall.sum())
         return out
 
     def per_cluster(self, name: str) -> np.ndarray:
@@ -173,7 +185,8 @@ class DashMemory:
     """DASH's memory hierarchy over the frame's access trace; see the module docstring."""
 
     def __init__(self, mode: str = "dash", keep: bool = False, page_bytes: int | None = None,
-                 contention: bool | None = None, layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True):
+                 contention: bool | None = None, layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True,
+                 hidden_misses: float = 0.0):
         if mode not in MODES:
             raise OptionsError(f"memory mode {mode!r}: choose from {MODES}")
         if layout not in LAYOUTS:
@@ -184,6 +197,10 @@ class DashMemory:
         if self.tlb is not None and not isinstance(self.tlb, TLB):
             raise OptionsError(f"tlb: True, False or a dashsim.tlb.TLB, not {tlb!r}")
         self.keep = bool(keep)
+        hm = float(hidden_misses)
+        if not np.isfinite(hm) or hm < 0:
+            raise OptionsError(f"hidden_misses {hidden_misses!r}: a finite number of misses per sample, >= 0")
+        self.hidden_misses = hm
         self.page_bytes = page_bytes
         self.contention = (mode == "one-cluster") if contention is None else bool(contention)
         self.caches = None
@@ -195,13 +212,15 @@ class DashMemory:
 
     def __repr__(self):
         tlb = "" if self.tlb == R3000 else f", tlb={self.tlb!r}"
-        return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r}{tlb})"
+        hm = f", hidden_misses={self.hidden_misses:g}" if self.hidden_misses else ""
+        return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r}{tlb}{hm})"
 
     def baseline(self) -> DashMemory:
         """The SGI 4D/320 of the same mode, a separate model (caches, state, counts)."""
         if self._baseline_model is None:
             self._baseline_model = DashMemory(self.mode, keep=False, page_bytes=self.page_bytes, contention=False,
-                                              layout=self.layout, tlb=self.tlb or False)
+                                              layout=self.layout, tlb=self.tlb or False,
+                                              hidden_misses=self.hidden_misses)
             self._baseline_model.results = {}  # sequential frames already run (dashsim.frame._baseline)
         return self._baseline_model
 
@@ -251,6 +270,11 @@ class DashMemory:
                        home=machine.home + fill, remote_dirty=machine.remote_dirty + fill)
             self.caches = C.Caches(machine.P, machine.cluster_size, machine.l1_bytes // line,
                                    machine.l2_bytes // line, line_home, lat, enabled=self.mode != "no-cache")
+            # a hidden miss's latency per processor: local for the share of the shared
+            # arrays' lines homed in its cluster, the home cluster's beyond
+            near = np.bincount(line_home[:nlines], minlength=max(clusters, DASH_CLUSTERS)) / max(1, nlines)
+            self._hidden_lat = [float(near[machine.cluster_of(q)] * lat["local"]
+                                      + (1 - near[machine.cluster_of(q)]) * lat["home"]) for q in range(machine.P)]
             self._key = key
         cs = self.caches
         cs.bus_lines[:] = 0
@@ -283,6 +307,18 @@ class DashMemory:
         self.proc_stall = np.zeros(P, np.int64)
         self.tile_tlb = np.zeros(self.ntiles, np.int64)
         self.proc_tlb = np.zeros(P, np.int64)
+        self.proc_hidden = np.zeros(P, np.int64)
+        self._tile_samples = self._ray_samples = None
+        if self.hidden_misses:
+            self._tile_samples = np.asarray(work.count("samples"), np.int64).ravel().tolist()
+            # a ray's interpolated samples: its depth-cueing reads, one per sample
+            dlo, dhi = lay.span("depth_cue")
+            got = self.trace._cache.get(("samples", dlo, dhi))
+            if got is None:
+                a = trace.addresses
+                c = np.concatenate([[0], np.cumsum((a >= dlo) & (a < dhi), dtype=np.int64)])
+                got = self.trace._cache[("samples", dlo, dhi)] = (c[trace.offsets[1:]] - c[trace.offsets[:-1]]).tolist()
+            self._ray_samples = got
         self._entries = int(work.shading_entries)
         self._traced = np.zeros(npix, bool)
         self._traced[trace.pixel] = True
@@ -344,6 +380,14 @@ class DashMemory:
             got = self.trace._cache[key] = misses_per_segment(lines, off, self.line, self.tlb).tolist()
         return got
 
+    def _hidden(self, p: int, tile: int, samples: int) -> int:
+        """The calibrated hidden misses of ``samples`` samples: their stall cycles."""
+        stall = round(self.hidden_misses * samples * self._hidden_lat[p])
+        self.proc_hidden[p] += stall
+        self.proc_stall[p] += stall
+        self.tile_stall_[tile] += stall
+        return stall
+
     def tile_stall(self, p: int, tile: int) -> int:
         if self.t_off is None:
             self._tile_streams(self._tile)
@@ -351,6 +395,8 @@ class DashMemory:
         stall = self._serve(p, self.t_lines[a:b], self.t_write[a:b], tile)
         if self.tlb is not None:
             stall += self._refills(p, tile, self._tlb_counts("tiles", self.t_lines, self.t_off)[tile])
+        if self._tile_samples is not None:
+            stall += self._hidden(p, tile, self._tile_samples[tile])
         return stall
 
     def _tile_of_pixel(self, pixel: int) -> int:
@@ -386,6 +432,8 @@ class DashMemory:
         stall = self._serve(p, lines[a:b], w[a:b], tile)
         if self.tlb is not None:
             stall += self._refills(p, tile, self._tlb_counts("rays", lines, off)[r])
+        if self._ray_samples is not None:
+            stall += self._hidden(p, tile, self._ray_samples[r])
         return stall
 
     def pixel_stall(self, p: int, pixels) -> int:
@@ -423,16 +471,17 @@ class DashMemory:
                            self.proc_stall.copy(), cs.cluster_of.copy(), cs.bus_lines.copy(),
                            cs.mesh_lines.copy(), cs.bus_wait.copy(), cs.mesh_wait.copy(),
                            None if self.tlb is None else self.tile_tlb.copy(),
-                           None if self.tlb is None else self.proc_tlb.copy())
+                           None if self.tlb is None else self.proc_tlb.copy(),
+                           self.proc_hidden.copy() if self.hidden_misses else None)
 
 
 def memory_model(mode: str | None, keep: bool = False, page_bytes: int | None = None,
-                 layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True):
+                 layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True, hidden_misses: float = 0.0):
     """``"none"`` (or None) -> :class:`NoStall`; ``dash``, ``no-cache``, ``one-cluster`` -> :class:`DashMemory`
     over the arrays placed as ``layout`` says (:mod:`dashsim.layout`)."""
     if mode in (None, "none"):
         return NoStall()
-    return DashMemory(mode, keep=keep, page_bytes=page_bytes, layout=layout, tlb=tlb)
+    return DashMemory(mode, keep=keep, page_bytes=page_bytes, layout=layout, tlb=tlb, hidden_misses=hidden_misses)
 
 
 # -- the queueing model ------------------------------------------------------------------------

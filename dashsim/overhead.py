@@ -34,14 +34,14 @@ PAPER_TABLE3 = {
 
 
 def table3(work, costs=None, P: int = 48, mode: str = "dash", scheme: str = "task-queue",
-           layout: str = DEFAULT_LAYOUT, tlb: bool = True) -> dict:
+           layout: str = DEFAULT_LAYOUT, tlb: bool = True, hidden_misses: float = 0.0) -> dict:
     """Table 3 for one frame: ``{"1 proc SGI": {...}, "<P> proc DASH": {...}, "result": FrameResult}``.
 
     Each platform: ``cpu``, ``memory``, ``sync_idle`` (fractions of its summed processor
     time) and ``increase`` (summed stall cycles over the uniprocessor's, minus 1), plus
     ``frame_ms``; the DASH entry also ``speedup`` (over that SGI frame).
     """
-    model = DashMemory(mode, layout=layout, tlb=tlb)
+    model = DashMemory(mode, layout=layout, tlb=tlb, hidden_misses=hidden_misses)
     busy1, stall1 = sequential_parts(work, costs, model.baseline())
     t1 = busy1 + stall1
     sgi = Machine.sgi_4d320()
@@ -71,7 +71,7 @@ def format_table3(rows: dict, paper: dict | None = None) -> str:
 
 
 def fig7(frames, costs=None, P: int = 48, mode: str = "dash", scheme: str = "task-queue",
-         layout: str = DEFAULT_LAYOUT, tlb: bool = True) -> dict:
+         layout: str = DEFAULT_LAYOUT, tlb: bool = True, hidden_misses: float = 0.0) -> dict:
     """Fig. 7 for a rotation sequence ``frames`` (a list of records with access traces).
 
     Returns ``{"kept": {...}, "flushed": {...}}``, each with per frame (F,) arrays:
@@ -82,7 +82,7 @@ def fig7(frames, costs=None, P: int = 48, mode: str = "dash", scheme: str = "tas
     """
     out = {}
     for label, keep in (("kept", True), ("flushed", False)):
-        model = DashMemory(mode, keep=keep, layout=layout, tlb=tlb)
+        model = DashMemory(mode, keep=keep, layout=layout, tlb=tlb, hidden_misses=hidden_misses)
         rem, within, per, ms, var = [], [], [], [], []
         for w in frames:
             r = simulate(w, P, scheme, costs=costs, memory=model, record=False)

@@ -89,3 +89,44 @@ def test_cli_tlb_switch(records, capsys):
     assert "tlb_misses" not in capsys.readouterr().out
     assert main(["run", str(records["frame"]), "--P", "4", "--memory", "dash"]) == 0
     assert "tlb_misses" in capsys.readouterr().out
+
+
+def test_hidden_misses_the_one_calibration(frame, records):
+    """Hidden misses per sample cost the memory latency each, per tile on one processor and
+    per ray in an adaptive frame; calibrated, the SGI's stall is the share asked for."""
+    from dashsim import costs as K
+    from dashsim.frame import sequential_cycles
+    from dashsim.machine import Machine
+
+    k = 1.5
+    on = dashsim.simulate(frame, 1, memory=DashMemory("dash", hidden_misses=k))
+    off = dashsim.simulate(frame, 1, memory=DashMemory("dash"))
+    model = DashMemory("dash", hidden_misses=k)
+    model.start_frame(Machine(P=1), frame)
+    lat = model._hidden_lat[0]
+    # one DASH processor spills pages to idle clusters: between local and remote
+    assert 30 <= lat <= 100
+    want = sum(round(k * s * lat) for s in np.asarray(frame.count("samples")).ravel().tolist())
+    assert on.memory.hidden_stall.sum() == want == on.stall.sum() - off.stall.sum()
+    assert on.memory.levels()["hidden_stall_cycles"] == want and off.memory.hidden_stall is None
+    # a ray's samples are its depth-cueing reads: the trace and the counters agree
+    assert sum(model._ray_samples) == int(np.asarray(frame.count("samples")).sum())
+    # the SGI: every hidden miss is a local one with the 64-byte line's fill, 55 cycles
+    sgi = DashMemory("dash", hidden_misses=k).baseline()
+    sgi.start_frame(Machine.sgi_4d320(), frame)
+    assert sgi._hidden_lat == [55.0]
+    # calibrated on a share, the modelled SGI stall is that share of the paper's time
+    kk = K.calibrate_hidden_misses(frame, share=0.3)
+    zero = K.Costs(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    stall = sequential_cycles(frame, zero, DashMemory("dash", hidden_misses=kk).baseline())
+    whole = K.paper_uniprocessor_cycles("head", "nonadaptive")
+    assert stall == pytest.approx(0.3 * whole, rel=1e-4)
+    with pytest.raises(OptionsError, match="hidden_misses"):
+        DashMemory("dash", hidden_misses=float("nan"))
+    with pytest.raises(OptionsError, match="already"):
+        K.calibrate_hidden_misses(frame, share=1e-9)
+    # an adaptive frame charges each ray its own samples' hidden misses
+    aw = dashsim.AdaptiveWork.load(records["trace"])
+    a_on = dashsim.simulate(aw, 2, memory=DashMemory("dash", hidden_misses=k))
+    a_on.check()
+    assert a_on.memory.hidden_stall.sum() > 0

@@ -46,10 +46,16 @@ def costs(c, st) -> str:
     if st.quick:
         return ("Compute costs: the simulator's default fit (quick setting), "
                 f"{c.ray:.0f} cycles per ray and {c.sample:.0f} per sample.\n")
+    hidden = getattr(c, "hidden_misses", 0.0)
+    cal = (f"  One stall parameter is calibrated, and declared here: {hidden:.2f} hidden misses per "
+           "interpolated sample (reads the access trace does not hold, going to memory: "
+           "`dashsim.memory.DashMemory(hidden_misses=...)`), fitted so that the SGI's nonadaptive "
+           "memory share is the paper's 20%.  " if hidden else "  ")
     return (f"Compute costs, fitted once: {c.ray:.0f} cycles per ray and {c.sample:.0f} per sample "
             f"(the paper: about 320 instructions per sample), chosen so that the head's two modelled "
             f"uniprocessor frames (compute plus modelled memory stall) take the paper's uniprocessor "
-            f"times (Table 1 time x speedup).  The head's uniprocessor times are therefore calibrated; "
+            f"times (Table 1 time x speedup).{cal}The rows marked fitted in `report.json` (`basis`) are "
+            f"those: the head's uniprocessor times{' and its SGI nonadaptive shares' if hidden else ''}; "
             f"everything else below (48-processor times, speedups, the other data sets, Tables 2 and 3, "
             f"Fig. 7, the projection) is predicted by the model.\n")
 

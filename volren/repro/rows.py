@@ -7,14 +7,15 @@ A row is a dict with the keys of :data:`ROW_KEYS`: ``table`` ("1", "2", "3", "fi
 shares are fractions of 1), ``P``, ``paper`` (None where the paper gives no figure),
 ``ours``, ``ratio`` (ours / paper, None without a paper figure) and ``variant``, which
 says what else distinguishes the row ("octree off", "no cache", "caches kept", "max over
-processors", ...; None for the plain case).
+processors", ...; None for the plain case), and ``basis``: "fitted" for the rows the model
+was calibrated on (:func:`mark_fitted`), "predicted" for every other.
 """
 
 from __future__ import annotations
 
 import math
 
-ROW_KEYS = ("table", "dataset", "mode", "scheme", "quantity", "P", "paper", "ours", "ratio", "variant")
+ROW_KEYS = ("table", "dataset", "mode", "scheme", "quantity", "P", "paper", "ours", "ratio", "variant", "basis")
 QUANTITIES = ("rays", "samples", "time_ms", "speedup", "utilization", "memory_overhead", "memory_increase",
               "sync_idle", "variation",
               # Fig. 7 and the projection need three more: second-level read misses per
@@ -32,7 +33,33 @@ def row(table: str, dataset: str, mode: str, scheme: str, quantity: str, P: int,
     paper = None if paper is None else float(paper)
     ratio = ours / paper if paper not in (None, 0.0) else None
     return dict(table=str(table), dataset=dataset, mode=mode, scheme=scheme, quantity=quantity, P=int(P),
-                paper=paper, ours=ours, ratio=ratio, variant=variant)
+                paper=paper, ours=ours, ratio=ratio, variant=variant, basis="predicted")
+
+
+# What the full setting's model is calibrated on (volren.repro.tables.fitted_costs): the
+# compute costs make the head's two uniprocessor frames take the paper's times, and the
+# hidden misses make the SGI's nonadaptive memory share the paper's (and so its CPU share)
+FITTED = ((("3", "head", "nonadaptive", "sgi-4d320"), ("time_ms", "memory_overhead", "utilization")),
+          (("3", "head", "adaptive", "sgi-4d320"), ("time_ms",)))
+
+
+def mark_fitted(rows: list[dict], quick: bool) -> list[dict]:
+    """Set ``basis`` to "fitted" on the rows the model was calibrated on (none in the quick
+    setting, whose costs are the simulator's defaults); returns ``rows``."""
+    if quick:
+        return rows
+    for r in rows:
+        for (table, ds, mode, scheme), qs in FITTED:
+            if (r["table"], r["dataset"], r["mode"], r["scheme"]) == (table, ds, mode, scheme) \
+                    and r["quantity"] in qs and r["P"] == 1:
+                r["basis"] = "fitted"
+    return rows
+
+
+def within(rows: list[dict], tol: float = 0.10) -> tuple[int, int]:
+    """(predicted rows with a paper figure, of them within ``tol`` of it)."""
+    pred = [r for r in rows if r["basis"] == "predicted" and r["ratio"] is not None]
+    return len(pred), sum(abs(r["ratio"] - 1) <= tol for r in pred)
 
 
 def fmt(quantity: str, v) -> str:

@@ -18,11 +18,13 @@ are calibrated; its 48-processor times, the speedups, every other data set, Tabl
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 import dashsim
 from dashsim import overhead, paper
-from dashsim.costs import default_costs, fit_with_memory
+from dashsim.costs import calibrate_hidden_misses, default_costs, fit_with_memory
 from dashsim.memory import DashMemory, with_queueing
 
 from .records import MODES, Records
@@ -39,14 +41,20 @@ def fitted_costs(rec: Records):
     without a memory model) are used instead."""
     if rec.setting.quick:
         return default_costs()
-    fit = fit_with_memory([rec.work("head", "nonadaptive"), rec.work("head", "adaptive")])
-    return fit.costs
+    head = rec.work("head", "nonadaptive")
+    k = calibrate_hidden_misses(head)  # the one calibrated stall parameter: the SGI's nonadaptive share
+    fit = fit_with_memory([head, rec.work("head", "adaptive")], hidden_misses=k)
+    return replace(fit.costs, hidden_misses=k)
+
+
+def _hidden(costs) -> float:
+    return getattr(costs, "hidden_misses", 0.0) if costs is not None else 0.0
 
 
 def simulate(work, P: int, scheme: str = TASK_QUEUE, costs=None, memory: str | None = "dash", **kw):
     """One frame on P processors with a fresh memory model (``memory=None``: no stalls)."""
     name, _, tile = scheme.partition(":")
-    model = DashMemory(memory) if memory else None
+    model = DashMemory(memory, hidden_misses=_hidden(costs)) if memory else None
     return dashsim.simulate(work, P, name, costs=costs, memory=model, tile=int(tile) if tile else None, **kw)
 
 
@@ -184,7 +192,7 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head"):
             ("sync_idle", "sync_idle"))
     for mode in MODES:
         w = rec.work(case, mode)
-        t3 = overhead.table3(w, costs, P=P)
+        t3 = overhead.table3(w, costs, P=P, hidden_misses=_hidden(costs))
         detail[mode] = t3
         pap = paper.TABLE3[mode] if case == "head" else None
         for plat, scheme, p_ in (("1 proc SGI", "sgi-4d320", 1), (f"{P} proc DASH", TASK_QUEUE, P)):
@@ -203,7 +211,7 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head"):
     w = rec.work(case, "nonadaptive")
     name, _, tile = TASK_QUEUE.partition(":")
     off = with_queueing(lambda m: dashsim.simulate(w, P, name, costs=costs, memory=m, tile=int(tile)),
-                        DashMemory("no-cache"))
+                        DashMemory("no-cache", hidden_misses=_hidden(costs)))
     detail["no-cache"] = off
     nc = paper.NO_CACHE if case == "head" and P == 48 else {}
     rows += [row("3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, off.frame_ms, nc.get("time_ms"), "no cache"),
@@ -224,7 +232,7 @@ def fig7(rec: Records, costs, P: int = 48):
     for name in rec.setting.fig7_cases:
         for mode in MODES:
             frames = [rec.work(name, mode, view=k) for k in range(F)]
-            g = overhead.fig7(frames, costs, P=P)
+            g = overhead.fig7(frames, costs, P=P, hidden_misses=_hidden(costs))
             series[(name, mode)] = g
             later = slice(1, None)
             kept, fl = g["kept"]["remote"][later].mean(), g["flushed"]["remote"][later].mean()
