@@ -136,7 +136,7 @@ def main(argv=None) -> int:
     if got:
         r3, _ = got
         rows += r3
-        md += ["## Table 3: where the time goes, and caches off\n", markdown(r3), notes.table3(r3, st)]
+        md += ["## Table 3: where the time goes, and caches off\n", markdown(r3), notes.table3(r3, st, costs)]
 
     got = section("fig7", "Fig. 7", lambda: tables.fig7(rec, costs))
     if got:

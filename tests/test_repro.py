@@ -207,7 +207,11 @@ def test_memory_note_relates_the_stall_to_the_samples():
     text = notes._memory_why(rows, setting(quick=False))
     # 0.20 x 28 s x 33 MHz / 618,428 samples = 299 cycles; 0.05 x ... / 700,000 = 66
     assert "is 299 stall cycles per interpolated sample" in text and "is 66 (700,000)" in text
-    assert "would need 10.3 of every sample's 25 data reads" in text
+    assert "from data reads alone would need 10.3 of every sample's 25 reads" in text
+    assert "hidden misses" not in text and "the model leaves out" in text
+    # with the calibration: 2.05 hidden misses x (30 + 25 cycles of the SGI's memory and line fill)
+    text = notes._memory_why(rows, setting(quick=False), hidden=2.05)
+    assert "of which 113 are the hidden misses" in text and "the 2.05 calibrated hidden misses" in text
 
 
 def test_speedup_from_table3_shares():
@@ -223,6 +227,8 @@ def test_speedup_from_table3_shares():
     text = notes._speedup_from_shares(rows)
     assert "speedup 36.9 (the simulated frame's)" in text and "it would be 30.0" in text
     assert "the paper's three shares give 32.9" in text
+    # 36.85 - 32.93: 36.85 - 30.03 from the share, 30.03 - 32.93 from the rest
+    assert "adaptive +3.9: +6.8 from the uniprocessor share, -2.9 from the increase" in text
 
 
 def test_variation_note_tells_the_end_game_from_the_tile_costs():

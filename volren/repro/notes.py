@@ -152,7 +152,7 @@ def table2(rows, st) -> str:
     return text + "\n"
 
 
-def table3(rows, st) -> str:
+def table3(rows, st, costs=None) -> str:
     parts = []
     for mode in ("nonadaptive", "adaptive"):
         m1 = _get(rows, mode=mode, P=1, quantity="memory_overhead")
@@ -169,7 +169,7 @@ def table3(rows, st) -> str:
         text += (f"Caches off: {nct['ours']:.0f} ms, speedup {nc['ours']:.1f} against a cacheless "
                  f"uniprocessor (paper {nct['paper']:.0f} ms, {nc['paper']:.0f}), with the cluster buses' "
                  "and mesh ports' queueing.\n\n")
-    text += _memory_why(rows, st)
+    text += _memory_why(rows, st, getattr(costs, "hidden_misses", 0.0) if costs is not None else 0.0)
     text += _speedup_from_shares(rows)
     return text + "\n"
 
@@ -184,8 +184,9 @@ def shares_speedup(P: int, m1: float, increase: float, sync_idle: float) -> floa
 
 
 def _speedup_from_shares(rows) -> str:
-    """How much of the speedup difference the uniprocessor memory share explains."""
-    parts = []
+    """How the speedup's difference from the paper's splits between the uniprocessor memory
+    share and the rest (the growth of stall with P, synchronization)."""
+    parts, split = [], []
     for mode in ("nonadaptive", "adaptive"):
         m1 = _get(rows, mode=mode, P=1, quantity="memory_overhead")
         inc = _get(rows, mode=mode, quantity="memory_increase")
@@ -199,27 +200,32 @@ def _speedup_from_shares(rows) -> str:
         parts.append(f"{mode}: the shares give speedup {ours:.1f} (the simulated frame's); with the "
                      f"paper's uniprocessor share ({_pct(m1['paper'])}) and our increase and "
                      f"synchronization it would be {base:.1f}; the paper's three shares give {paper:.1f}")
+        split.append(f"{mode} {ours - paper:+.1f}: {ours - base:+.1f} from the uniprocessor share, "
+                     f"{base - paper:+.1f} from the increase and synchronization")
     if not parts:
         return ""
     return ("\n\nWhat the shares do to the speedup (P (1 - sync idle) / (1 + share x increase), exact "
             "since compute is the same on 1 and P processors): " + "; ".join(parts) + ".  So the "
-            "speedups above the paper's (Table 1) come from the smaller uniprocessor share, not from "
-            "the growth of memory time with P.\n")
+            "speedups differ from the paper's by " + "; ".join(split) + ".\n")
 
 
-def _memory_why(rows, st) -> str:
-    """Why the memory shares are smaller than the paper's, from the uniprocessor rows."""
+def _memory_why(rows, st, hidden: float = 0.0) -> str:
+    """What the memory model charges and where its shares stand against the paper's, from the
+    uniprocessor rows; ``hidden`` is the calibrated hidden misses per sample (0: none)."""
     from dashsim.machine import Machine
     from volren.accesses import READS_PER_SAMPLE
 
     sgi = Machine.sgi_4d320()
     mem_read = sgi.local - sgi.l1_hit  # a read served from the SGI's memory stalls this long
-    text = ("Why the memory shares are smaller than the paper's: the model charges the reads the C "
-            "program makes of its data (per interpolated sample 8 opacities, 8 normal codes, the 8 "
-            "shades they index and the depth-cueing factor; the pyramid nodes of its octree walk, "
-            "levels 5 down to 2 per box and level 0 at every position of an occupied level-2 box, "
-            "option.c's defaults; per composited ray its pixel; the pixel states and the shading "
-            "table), each at its level's latency, with writes buffered.  ")
+    hidden_cyc = hidden * (sgi.local + sgi.fill_cycles)  # a hidden miss: memory and the line fill
+    text = ("What the memory model charges: the reads the C program makes of its data (per "
+            "interpolated sample 8 opacities, 8 normal codes, the 8 shades they index and the "
+            "depth-cueing factor; the pyramid nodes of its octree walk, levels 5 down to 2 per box "
+            "and level 0 at every position of an occupied level-2 box, option.c's defaults; per "
+            "composited ray its pixel; the pixel states and the shading table) at the addresses the C "
+            "program gives them, each at its level's latency, with writes buffered, and the R3000's "
+            "TLB refills" + (f", and the {hidden:.2f} calibrated hidden misses per sample" if hidden else "")
+            + ".  ")
     for mode in ("nonadaptive", "adaptive"):
         m1 = _get(rows, mode=mode, P=1, quantity="memory_overhead")
         t1 = _get(rows, mode=mode, P=1, quantity="time_ms")
@@ -232,18 +238,21 @@ def _memory_why(rows, st) -> str:
         text += (f"{mode.capitalize()}, one processor: the paper's {_pct(m1['paper'])} of its "
                  f"{t1['ours'] / 1000:.1f} s is {paper:.0f} stall cycles per interpolated sample "
                  f"({n['paper']:,.0f} samples), the model's {_pct(m1['ours'])} is {ours:.0f} "
-                 f"({n['ours']:,.0f}); a read served from the SGI's memory stalls {mem_read} cycles, so "
-                 f"the paper's figure would need {paper / mem_read:.1f} of every sample's "
-                 f"{READS_PER_SAMPLE} data reads to miss both caches, while consecutive samples of a ray "
+                 f"({n['ours']:,.0f})")
+        if hidden:
+            text += (f", of which {hidden_cyc:.0f} are the hidden misses and {ours - hidden_cyc:.0f} the "
+                     f"traced reads and TLB refills")
+        text += (f"; a read served from the SGI's memory stalls {mem_read} cycles, so the paper's figure "
+                 f"from data reads alone would need {paper / mem_read:.1f} of every sample's "
+                 f"{READS_PER_SAMPLE} reads to miss both caches, while consecutive samples of a ray "
                  f"share half their corners and neighbouring rays the rest.  ")
     text += ("The paper measured with MTOOL [7], which counts as memory overhead the time beyond its "
              "instruction-count estimate, so its shares include stalls outside the data reads (stack "
              "and other non-voxel data, which the paper found dominate the 320 instructions of a "
-             "sample, TLB misses, the write buffer, bus contention) that neither the paper nor the C "
-             "source quantifies, and the model leaves out.  The increase over one processor (more misses "
-             "with 48 small caches, remote "
-             "homes) is of the paper's size; the shares are smaller because the base they start from "
-             "is.\n")
+             "sample, the write buffer, bus contention) that neither the paper nor the C source "
+             "quantifies" + (": the hidden misses stand for them, fitted on the SGI's nonadaptive share "
+                             "alone, so the adaptive share and every 48-processor figure test the model"
+                             if hidden else ", and the model leaves out") + ".\n")
     return text
 
 
