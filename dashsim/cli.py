@@ -51,6 +51,7 @@ from . import costs as _costs
 from .adaptive_work import COMPARES, load_work
 from .errors import DashsimError, OptionsError, RecordError
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
+from .files import atomic_target, check_output, protecting_inputs, write_text
 from .frame import simulate
 from .layout import DEFAULT_LAYOUT, LAYOUTS
 from .machine import Machine
@@ -111,24 +112,36 @@ def _positive_int(s: str) -> int:
 
 
 def _check_outputs(*paths) -> None:
-    """Output files are checked before any simulation: an existing, writable folder, not a
-    folder itself, and no two the same file."""
+    """Output files are checked before any simulation (:func:`dashsim.files.check_output`):
+    an existing, writable folder, a regular file if the target exists, none of the run's
+    inputs, and no two the same file."""
     seen = {}
     for what, path in paths:
         if path is None:
             continue
-        path = Path(path)
+        path = check_output(path, what, error=OptionsError)
         parent = path.parent
-        if not parent.is_dir():
-            raise OptionsError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
-        if path.is_dir():
-            raise OptionsError(f"{what} {str(path)!r} is a directory")
         if not os.access(parent, os.W_OK):
             raise OptionsError(f"{what} {str(path)!r}: directory {str(parent)!r} is not writable")
         key = os.path.normcase(str(path.resolve()))
         if key in seen:
             raise OptionsError(f"{seen[key]} and {what} would both write {str(path)!r}")
         seen[key] = what
+
+
+def _inputs(args) -> list:
+    """The files a command reads, known before any work: records (not ``synthetic``) and
+    the costs JSON."""
+    specs = getattr(args, "work", None) or getattr(args, "records", None) or []
+    specs = [specs] if isinstance(specs, str) else specs
+    return [Path(s) for s in specs if not (s == "synthetic" or s.startswith("synthetic:"))] + \
+        [getattr(args, "costs", None)]
+
+
+def _save_figure(fig, path, what: str) -> None:
+    """A matplotlib figure to ``path`` atomically (format by extension)."""
+    with atomic_target(path, what) as tmp:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight")
 
 
 def _memory_args(p) -> None:
@@ -226,11 +239,12 @@ def main(argv=None) -> int:
 
     args = ap.parse_args(argv)
     try:
-        if args.cmd == "fit":
-            return _fit(args)
-        if args.cmd == "run":
-            return _run(args)
-        return _sweep(args)
+        with protecting_inputs(_inputs(args)):  # no output replaces what the command reads
+            if args.cmd == "fit":
+                return _fit(args)
+            if args.cmd == "run":
+                return _run(args)
+            return _sweep(args)
     except (DashsimError, OSError) as e:  # a bad input: records and options are checked where they enter
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"dashsim: error: {msg}", file=sys.stderr)
@@ -247,16 +261,9 @@ def main(argv=None) -> int:
         return 1
 
 
-def _write_text(path: Path, text: str) -> None:
-    """``text`` to ``path`` atomically: a temporary file beside it, then os.replace."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+def _write_text(path: Path, text: str, what: str = "output") -> None:
+    """``text`` to ``path`` atomically (:func:`dashsim.files.write_text`)."""
+    write_text(path, text, what)
 
 
 def _fit(args) -> int:
@@ -275,7 +282,7 @@ def _fit(args) -> int:
         print(f.table())
         costs = f.costs
     if args.json:
-        _write_text(args.json, json.dumps(costs.as_dict(), indent=1))
+        _write_text(args.json, json.dumps(costs.as_dict(), indent=1), "--json")
     return 0
 
 
@@ -322,15 +329,15 @@ def _run(args) -> int:
     for k, v in r.summary().items():
         print(f"{k:18s} {v}")
     if args.json:
-        _write_text(args.json, json.dumps(r.to_dict(), indent=1))
+        _write_text(args.json, json.dumps(r.to_dict(), indent=1), "--json")
     if args.timeline or args.owners:
         import matplotlib
 
         matplotlib.use("Agg")
         if args.timeline:
-            r.plot_timeline().figure.savefig(args.timeline, dpi=120, bbox_inches="tight")
+            _save_figure(r.plot_timeline().figure, args.timeline, "--timeline")
         if args.owners:
-            r.plot_owners().figure.savefig(args.owners, dpi=120, bbox_inches="tight")
+            _save_figure(r.plot_owners().figure, args.owners, "--owners")
     return 0
 
 
@@ -355,7 +362,7 @@ def _sweep(args) -> int:
         print()
         print(s.adaptive_table(48 if 48 in P else max(P)))
     if args.json:
-        _write_text(args.json, json.dumps(s.rows(), indent=1))
+        _write_text(args.json, json.dumps(s.rows(), indent=1), "--json")
     if args.plots:
         import matplotlib
 
@@ -363,14 +370,13 @@ def _sweep(args) -> int:
         import matplotlib.pyplot as plt
 
         args.plots.mkdir(parents=True, exist_ok=True)
-        s.plot_speedups().figure.savefig(args.plots / "speedups.png", dpi=120, bbox_inches="tight")
+        _save_figure(s.plot_speedups().figure, args.plots / "speedups.png", "--plots")
         top = max(P)
         for r in s.results:
             if r.P == top:  # noqa: SIM300 - r.P is the result's processor count, not a constant
                 stem = f"{r.work_name}_{r.scheme}_{r.tile}_P{r.P}"
-                r.plot_owners().figure.savefig(args.plots / f"owners_{stem}.png", dpi=120, bbox_inches="tight")
-                r.plot_timeline().figure.savefig(args.plots / f"timeline_{stem}.png", dpi=120,
-                                                 bbox_inches="tight")
+                _save_figure(r.plot_owners().figure, args.plots / f"owners_{stem}.png", "--plots")
+                _save_figure(r.plot_timeline().figure, args.plots / f"timeline_{stem}.png", "--plots")
                 plt.close("all")
     return 0
 

@@ -12,7 +12,7 @@ import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["DashsimError", "RecordError", "OptionsError", "OptionsTypeError", "RecordTypeError",
+__all__ = ["DashsimError", "RecordError", "OptionsError", "OptionsTypeError", "RecordTypeError", "OutputError",
            "reading_record"]
 
 
@@ -35,6 +35,11 @@ class OptionsTypeError(OptionsError, TypeError):
 
 class RecordTypeError(RecordError, TypeError):
     """An in-memory record of the wrong type (not TileWork- or AdaptiveTrace-like)."""
+
+
+class OutputError(DashsimError, OSError):
+    """An output that may not be written (:mod:`dashsim.files`: not a regular file, one of
+    the run's inputs, no such folder); also an ``OSError``."""
 
 
 @contextmanager

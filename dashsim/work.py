@@ -211,13 +211,18 @@ class FrameWork:
                    shading_entries, name=name)
 
     def save(self, path) -> None:
-        """Write in TileWork's ``.npz`` layout (non-TileWork counters as ``extra_*``)."""
+        """Write in TileWork's ``.npz`` layout (non-TileWork counters as ``extra_*``),
+        atomically (:mod:`dashsim.files`)."""
         arrays = {k: self.count(k) for k in COUNTERS}
         arrays.update({"extra_" + k: v for k, v in self.counts.items() if k not in COUNTERS})
         if self.cycles.any():
             arrays["extra_cycles_direct"] = self.cycles
-        np.savez(path, tile=self.tile, image_shape=np.asarray(self.image_shape),
-                 shading_entries=self.shading_entries, **arrays)
+        from .files import atomic_target
+
+        path = str(path) if str(path).endswith(".npz") else f"{path}.npz"  # as np.savez names it
+        with atomic_target(path, "record") as tmp, open(tmp, "xb") as fh:
+            np.savez(fh, tile=self.tile, image_shape=np.asarray(self.image_shape),
+                     shading_entries=self.shading_entries, **arrays)
 
 
 def check_npz(path) -> None:

@@ -179,7 +179,7 @@ def write_image(path: str | os.PathLike, rgba: np.ndarray, *, alpha: bool = Fals
     if ext == ".exr":
         names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[c]
         pixels = np.ascontiguousarray(img, dtype=np.float32)
-        with atomic_target(path) as tmp:
+        with atomic_target(path, error=ImageWriteError) as tmp:
             _oiio_write(path, tmp, pixels, names=names, alpha=(c == 4), attrs=[("compression", "zip")])
         return
     if not np.isfinite(img).all():
@@ -200,7 +200,7 @@ def write_image(path: str | os.PathLike, rgba: np.ndarray, *, alpha: bool = Fals
     pixels = np.rint(channels.astype(np.float64) * scale).astype(dtype)
     names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[pixels.shape[2]]
     # UnassociatedAlpha: our alpha is already straight; without it OIIO would divide again.
-    with atomic_target(path) as tmp:
+    with atomic_target(path, error=ImageWriteError) as tmp:
         _oiio_write(path, tmp, pixels, names=names, alpha=alpha, attrs=[("oiio:UnassociatedAlpha", 1)])
 
 
@@ -224,7 +224,7 @@ def write_gray8(path: str | os.PathLike, values_uint8: np.ndarray) -> None:
         raise VolrenError(f"write_gray8({path}): .pgm holds one grey channel, got {a.shape[2]}")
     c = a.shape[2]
     names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[c]
-    with atomic_target(path) as tmp:
+    with atomic_target(path, error=ImageWriteError) as tmp:
         _oiio_write(path, tmp, a, names=names, alpha=(c == 4), attrs=[("oiio:UnassociatedAlpha", 1)])
 
 
@@ -355,7 +355,7 @@ def write_gif(path: str | os.PathLike, frames, *, fps: float = 15.0, loop: int =
         raise VolrenError(f"write_gif({path}): frames must be (h, w, 3) uint8 of one size, got {stack.shape}")
     if not fps > 0:
         raise VolrenError(f"write_gif({path}): fps must be positive, got {fps}")
-    with atomic_target(path) as tmp:
+    with atomic_target(path, error=ImageWriteError) as tmp:
         try:
             iio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=loop)
         except OSError as exc:

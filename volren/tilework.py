@@ -112,16 +112,12 @@ class TileWork:
 
 def _atomic_target():
     """volren.atomic's ``atomic_target``, also when this file is loaded on its own (it is
-    pure NumPy so that readers without jax, such as dashsim's tests, can load it)."""
+    pure NumPy so that readers without jax, such as dashsim's tests, can load it): then
+    dashsim's, which volren's wraps."""
     try:
         from .atomic import atomic_target
     except ImportError:
-        import importlib.util
-
-        spec = importlib.util.spec_from_file_location("_volren_atomic", Path(__file__).with_name("atomic.py"))
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        atomic_target = mod.atomic_target
+        from dashsim.files import atomic_target
     return atomic_target
 
 

@@ -241,12 +241,15 @@ def data_dir() -> Path:
 
 
 def _data_file(name: str) -> Path:
+    from .atomic import note_input
+
     p = data_dir() / name
     if not p.is_file():
         raise FileNotFoundError(
             f"data file {name!r} not found at {p} (set the VOLREN_DATA environment variable "
             f"to the folder that holds it)"
         )
+    note_input(p)  # a command's outputs may not replace it
     return p
 
 
@@ -288,7 +291,21 @@ def dataset(name: str) -> Volume:
     and the VOLREN_DATA variable."""
     if name not in DATASETS:
         raise VolumeError(f"unknown dataset {name!r}; datasets: {', '.join(DATASETS)}")
-    return _dataset_cached(name, str(data_dir()))
+    volume = _dataset_cached(name, str(data_dir()))
+    from .atomic import note_input
+
+    for p in dataset_sources(name):  # also when it comes from the memory cache
+        note_input(p)
+    return volume
+
+
+def dataset_sources(name: str) -> list[Path]:
+    """The files of :func:`data_dir` that the data set ``name`` is made from (what a
+    command's outputs may not replace); [] for a name that is not a data set."""
+    if name not in DATASETS:
+        return []
+    source = "1ubi.pdb" if name == "1ubi" else f"{name if name.startswith('head-scaled') else 'head-scaleddown2'}.den"
+    return [data_dir() / source]
 
 
 # file suffix -> (module, reader); a folder ending in .zarr is a zarr array, any other
@@ -363,6 +380,10 @@ def load(spec: str | os.PathLike, **kw: Any) -> Volume:
         if reader == "read_raw" and ("shape" not in kw or "dtype" not in kw):
             raise VolumeTypeError(f"{p}: a .raw file needs shape=(nx, ny, nz) and dtype= keywords")
         read = getattr(importlib.import_module(f"volren.{module}"), reader)
+        from .atomic import note_input
+
+        # a command's outputs may not replace what it reads (a DICOM file names its folder's series)
+        note_input(p.parent if reader == "read_dicom" and not p.is_dir() else p)
         try:
             return read(p, **kw)
         except (VolumeError, OSError):

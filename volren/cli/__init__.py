@@ -49,7 +49,9 @@ import os
 import sys
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
+from ..atomic import protecting_inputs
 from ..devices import use_compilation_cache, use_cpu_devices
 from ..errors import VolrenError
 
@@ -74,6 +76,20 @@ from .render import _render
 __all__ = ["build_parser", "default_input", "frame_paths", "main"]
 
 
+def _input_files(args) -> list:
+    """The files the command's INPUT names, known before any work: the path (a folder: its
+    files; a DICOM file: its folder's series), or a data set's source files."""
+    from ..volume import dataset_sources
+
+    spec = getattr(args, "input", None)
+    if spec is None:
+        return []
+    path = Path(spec)
+    if path.exists():
+        return [path.parent if path.is_file() and path.suffix.lower() == ".dcm" else path]
+    return dataset_sources(str(spec))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 ok, 2 bad input)."""
     parser = build_parser()
@@ -94,7 +110,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             use_compilation_cache()  # $VOLREN_CACHE_DIR (off: none), else ~/.cache/volren/jax
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning  # one line 'volren: warning: ...'
-            return _render(args) if args.command == "render" else _info(args)
+            # no output replaces what the command reads (dashsim.files: the readers add theirs)
+            with protecting_inputs(_input_files(args)):
+                return _render(args) if args.command == "render" else _info(args)
     except CLIError as exc:
         _print_error(str(exc))
         return 2

@@ -4,6 +4,7 @@ once."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,25 @@ def _work_path(args) -> Path | None:
         raise CLIError(f"--work {str(work)!r}: the record is an .npz file")
     _check_parent(work, "--work")
     return work
+
+
+def _check_numbered(o: _Output) -> None:
+    """The existing files among ``o``'s numbered frames, checked as outputs (one listing of
+    the folder: a sequence may have millions of frames, and only existing files can be
+    inputs or other than regular files)."""
+    first = frame_path(o.path, 0, o.n)
+    _check_parent(first, o.what)  # the folder
+    prefix, suffix = o.path.stem + "_", o.path.suffix
+    digits = len(first.stem) - len(prefix)
+    try:
+        names = [e.name for e in os.scandir(o.path.parent)]
+    except OSError:
+        return
+    for name in names:
+        index = name[len(prefix):len(name) - len(suffix)]
+        if (name.startswith(prefix) and name.endswith(suffix) and len(index) == digits and index.isdigit()
+                and int(index) < o.n):
+            _check_parent(o.path.with_name(name), o.what)
 
 
 @dataclass
@@ -85,6 +105,9 @@ def _render_options(args) -> _RenderJob:
     if work is not None:
         outputs.append(_Output("--work", work, numbered))
     _check_distinct(outputs)
+    for o in outputs:  # the numbered frame files that exist: none may be an input or other than a file
+        if o.n is not None:
+            _check_numbered(o)
 
     from ..adaptive import AdaptiveOptions
     from ..frame import RenderOptions

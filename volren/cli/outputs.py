@@ -1,6 +1,6 @@
 """What a run writes, and where: image extensions, numbered frame files, the checks made
-before any work (a folder that exists, no two outputs of a run the same file), and the
-atomic writers of frames and JSON."""
+before any work (a folder that exists, no output that is an input or not a regular file,
+no two outputs of a run the same file), and the atomic writers of frames and JSON."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from dashsim.files import check_output
 
 from ..atomic import write_bytes
 from .errors import CLIError, _user_errors
@@ -86,11 +88,9 @@ def _check_output_path(path: Path, allowed: Sequence[str], what: str) -> None:
 
 
 def _check_parent(path: Path, what: str) -> None:
-    parent = path.parent
-    if not parent.is_dir():
-        raise CLIError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
-    if path.is_dir():
-        raise CLIError(f"{what} {str(path)!r} is a directory")
+    """An existing folder; the target, if it exists, a regular file that is none of the
+    run's inputs (dashsim.files.check_output)."""
+    check_output(path, what, error=CLIError)
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
