@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 
 import numpy as np
 
@@ -13,8 +14,20 @@ from .errors import PROG, _print_error
 from .inputs import DEFAULT_BUILTIN, DEFAULT_DATASET
 
 
+# A value that starts with "-" is a number, not an option, when it reads as one as a user
+# types it: -5, -.5, -5e2, -1.5E-3, and an --iso VALUE:OPACITY such as -0.5:0.3.  argparse's
+# own test (-5, -.5 only) takes "-5e2" for an unknown option.
+_NUMBER = r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
+_NEGATIVE_NUMBER = re.compile(rf"^-{_NUMBER}(:[-+]?{_NUMBER})?$")
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse, but errors are one line ``volren: error: ...`` (exit status 2)."""
+    """argparse, but errors are one line ``volren: error: ...`` (exit status 2), and negative
+    numbers in every notation are values (:data:`_NEGATIVE_NUMBER`)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER  # read by argparse when it splits options
 
     def error(self, message: str):
         _print_error(f"{message} (see '{self.prog} --help')")
