@@ -340,6 +340,23 @@ def png_bytes(img8: np.ndarray) -> bytes:
         return path.read_bytes()
 
 
+# A GIF frame's delay is a 16-bit count of 1/100 s: 0.01 s to 655.35 s a frame.
+GIF_FPS_RANGE = (100.0 / 65535, 100.0)
+
+
+def check_gif_fps(fps: float, what: str = "fps") -> None:
+    """Raise VolrenError unless an animated GIF can hold ``fps`` frames a second
+    (:data:`GIF_FPS_RANGE`: its delays are whole hundredths of a second, 16 bits)."""
+    lo, hi = GIF_FPS_RANGE
+    try:
+        ok = lo <= float(fps) <= hi  # NaN fails
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise VolrenError(f"{what} {fps!r}: an animated GIF holds {lo:.5f} to {hi:g} frames a second (its frame "
+                          f"delay is 0.01 to 655.35 s)")
+
+
 def write_gif(path: str | os.PathLike, frames, *, fps: float = 15.0, loop: int = 0) -> None:
     """An animated GIF of 8-bit ``(h, w, 3)`` frames (:func:`display8`), ``fps`` frames a
     second, looping forever (``loop=0``), through imageio (the ``display`` extra).
@@ -353,8 +370,15 @@ def write_gif(path: str | os.PathLike, frames, *, fps: float = 15.0, loop: int =
     stack = np.stack([np.asarray(f, np.uint8) for f in frames])
     if stack.ndim != 4 or stack.shape[-1] != 3:
         raise VolrenError(f"write_gif({path}): frames must be (h, w, 3) uint8 of one size, got {stack.shape}")
-    if not fps > 0:
-        raise VolrenError(f"write_gif({path}): fps must be positive, got {fps}")
+    check_gif_fps(fps, f"write_gif({path}): fps")
+    # the GIF writer (Pillow) merges identical consecutive frames into one, adding their delays
+    run = longest = 1
+    for a, b in zip(stack[:-1], stack[1:]):
+        run = run + 1 if np.array_equal(a, b) else 1
+        longest = max(longest, run)
+    if longest > 1 and round(100.0 / float(fps)) * longest > 65535:
+        raise VolrenError(f"write_gif({path}): {longest} identical frames in a row at {fps:g} frames a second "
+                          f"make one frame of {longest / float(fps):g} s, beyond a GIF's 655.35 s")
     with atomic_target(path, error=ImageWriteError) as tmp:
         try:
             iio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=loop)

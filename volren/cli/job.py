@@ -128,6 +128,11 @@ def _render_options(args) -> _RenderJob:
                 raise CLIError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
     if args.fps is not None and out.suffix.lower() != ".gif":
         raise CLIError("--fps sets the frame rate of an animated .gif output: it needs -o OUT.gif")
+    if args.fps is not None:
+        from ..images import check_gif_fps
+
+        with _user_errors():  # before any frame is rendered, not after all of them
+            check_gif_fps(args.fps, "--fps")
     return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive,
                       fps=15.0 if args.fps is None else args.fps, accesses=bool(args.accesses),
                       n_frames=n_frames, sequence=sequence, work=work)
