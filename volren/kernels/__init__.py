@@ -6,6 +6,7 @@ refinement level of adaptive sampling in the same call, as one ray queue per dev
 
 Parts: :mod:`~volren.kernels.types` (the inputs and the static Config),
 :mod:`~volren.kernels.layout` (tiles, each device's layout, compaction),
+:mod:`~volren.kernels.exact` (the matmuls that count or decide: float32, never TF32),
 :mod:`~volren.kernels.blocks` (the occupied blocks projected per tile),
 :mod:`~volren.kernels.sampling` (trilinear resampling of a packet),
 :mod:`~volren.kernels.march` (ray set-up, the queue and the pool's loop),

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .exact import exact_matmul
 from .sampling import CORNERS
 from .types import f32
 
@@ -58,9 +59,12 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
         blk = lax.dynamic_slice_in_dim(blocks, i * chunk, chunk, 0)
         corners = jnp.minimum(blk.astype(f32)[:, None, :] + cs[None], hi)  # (chunk, 8, 3)
         rel = corners - origin
-        ci = rel @ u / jnp.dot(u, u)
-        cj = rel @ v / jnp.dot(v, v)
-        ck = rel @ w / jnp.asarray(cam.step, f32)
+        # float32 products, not TF32 (JAX's default on recent GPUs): its 10-bit mantissa
+        # moves a corner by up to ~0.05 pixel or sample, far past the 1e-3 margins that
+        # decide the tiles it touches and the rays' first and last samples
+        ci = exact_matmul(rel, u) / exact_matmul(u, u)
+        cj = exact_matmul(rel, v) / exact_matmul(v, v)
+        ck = exact_matmul(rel, w) / jnp.asarray(cam.step, f32)
         tx0 = jnp.floor(jnp.ceil(jnp.min(ci, 1) - 1e-3) / tile).astype(jnp.int32)
         tx1 = jnp.floor(jnp.floor(jnp.max(ci, 1) + 1e-3) / tile).astype(jnp.int32)
         ty0 = jnp.floor(jnp.ceil(jnp.min(cj, 1) - 1e-3) / tile).astype(jnp.int32)

@@ -12,6 +12,7 @@ from jax import lax
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
+from .exact import exact_matmul
 from .types import Config, View, f32
 
 
@@ -78,7 +79,9 @@ def tiles_to_grid(rows, cfg: Config) -> np.ndarray:
 def prefix_count(mask):
     """Inclusive running count of a bool vector (int32, same length), by small matrix
     products on blocks of 64 (exact in float32 below 2**24; XLA:CPU's cumsum is a
-    reduce-window, 3-4x slower on a pool's 2,048 slots)."""
+    reduce-window, 3-4x slower on a pool's 2,048 slots).  The products ask for float32
+    precision (:func:`~volren.kernels.exact.exact_matmul`): at JAX's default a GPU may
+    use TF32, whose 10-bit mantissa miscounts from 8,192 elements on."""
     return _running_sum(mask.astype(f32)).astype(jnp.int32)
 
 
@@ -86,9 +89,9 @@ def _running_sum(x):
     """Inclusive running sum of a float32 vector of small non-negative integers."""
     n, b = x.shape[0], 64
     if n <= b:
-        return jnp.tril(jnp.ones((n, n), f32)) @ x
+        return exact_matmul(jnp.tril(jnp.ones((n, n), f32)), x)
     rows = -(-n // b)
-    within = jnp.pad(x, (0, rows * b - n)).reshape(rows, b) @ jnp.triu(jnp.ones((b, b), f32))
+    within = exact_matmul(jnp.pad(x, (0, rows * b - n)).reshape(rows, b), jnp.triu(jnp.ones((b, b), f32)))
     totals = within[:, -1]
     within = within + (_running_sum(totals) - totals)[:, None]
     return within.reshape(-1)[:n]
