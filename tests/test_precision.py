@@ -172,3 +172,8 @@ def test_every_kernel_product_asks_for_float32(head2_cref, monkeypatch):
     dots = [e for j in jaxprs for e in _dots(j.jaxpr)]
     assert dots  # the walk reaches the kernels' products (prefix counts, block projection)
     assert [str(e) for e in dots if _inexact(e)] == []
+    # the check bites: the block projection's 5 products at default precision fail it
+    # (traced from the unjitted function: a cached trace of the kernel would hide the patch)
+    monkeypatch.setattr(blocks, "exact_matmul", jnp.matmul)
+    plain = jax.make_jaxpr(partial(K.render_frame.__wrapped__, cfg=k.cfg))(k.scene, k.view, k.pixel_mask)
+    assert sum(map(_inexact, _dots(plain.jaxpr))) == 5
