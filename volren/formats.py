@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .atomic import write_bytes
-from .errors import MissingDependencyError, VolumeError
+from .errors import MissingDependencyError, VolrenError, VolumeError
 from .volume import Volume, VolumeFormatError
 
 __all__ = ["DenHeader", "DEN_HEADER_BYTES", "ORDERS", "MissingDependencyError", "require", "read_den_header",
@@ -263,6 +265,32 @@ def _check3d(data, path: Path) -> np.ndarray:
     return data
 
 
+_PATH_ERRORS = (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError)
+
+
+def _one_line(exc: BaseException) -> str:
+    """``exc`` as ``Type: first line`` (library messages can span lines, the CLI prints one)."""
+    kind = type(exc)
+    name = kind.__name__ if kind.__module__ == "builtins" else f"{kind.__module__}.{kind.__name__}"
+    text = str(exc).strip().splitlines()
+    return f"{name}: {text[0]}" if text else name
+
+
+@contextmanager
+def _decoding(path: Path, fmt: str) -> Iterator[None]:
+    """Reading ``path`` as ``fmt`` through its library: any failure of the library on the
+    file's contents (a corrupt zlib / bz2 / codec stream, a bad header, a short body)
+    becomes one :class:`VolumeFormatError` naming the file and the format.  volren's own
+    errors pass through, and so do a missing or unreadable path and MemoryError, which are
+    not the contents' fault."""
+    try:
+        yield
+    except (VolrenError, MemoryError, *_PATH_ERRORS):
+        raise
+    except Exception as exc:  # libraries raise anything from zlib.error to RuntimeError on bad data
+        raise VolumeFormatError(f"{path}: not a readable {fmt} ({_one_line(exc)})") from exc
+
+
 def read_nifti(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
     """A NIfTI-1/2 image (``.nii``, ``.nii.gz``) through nibabel.
 
@@ -273,12 +301,10 @@ def read_nifti(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name:
     """
     nib = require("nibabel", "reading NIfTI files")
     path = Path(path)
-    try:
+    with _decoding(path, "NIfTI file"):  # a .nii.gz body is decompressed here, in dataobj
         img = nib.as_closest_canonical(nib.load(str(path)))
         data = _check3d(np.asanyarray(img.dataobj), path)
         zooms = img.header.get_zooms()[:3]
-    except nib.filebasedimages.ImageFileError as exc:
-        raise VolumeFormatError(f"{path}: not a NIfTI image: {exc}") from exc
     sp = _spacing3(zooms, path, "voxel size") if spacing is None else spacing
     return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
 
@@ -291,10 +317,8 @@ def read_nrrd(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: 
     """
     nrrd = require("nrrd", "reading NRRD files", package="pynrrd")
     path = Path(path)
-    try:
+    with _decoding(path, "NRRD file"):  # a gzip / bzip2 body is decompressed here
         data, header = nrrd.read(str(path), index_order="F")
-    except nrrd.NRRDError as exc:
-        raise VolumeFormatError(f"{path}: not a readable NRRD file: {exc}") from exc
     data = _check3d(data, path)
     sp = spacing
     if sp is None:
@@ -351,14 +375,12 @@ def read_zarr(path: str | os.PathLike, *, kind: str = "ct", spacing=None, order:
     zarr = require("zarr", "reading zarr arrays")
     path = Path(path)
     _check_order(order, "read_zarr")
-    try:
+    with _decoding(path, "zarr array"):  # a folder that is not an array, or a chunk its codec cannot decode
         arr = zarr.open_array(str(path), mode="r")
-    except Exception as exc:  # zarr raises several types for a folder that is not an array
-        raise VolumeFormatError(f"{path}: not a zarr array: {exc}") from exc
-    data = _check3d(arr[...], path)
+        data = _check3d(arr[...], path)
+        attr = arr.attrs.get("spacing")
     sp = spacing
     if sp is None:
-        attr = arr.attrs.get("spacing")
         sp = (1.0, 1.0, 1.0) if attr is None else _spacing3(attr, path, "spacing attribute")
         if order == "zyx":
             sp = tuple(reversed(sp))
@@ -372,11 +394,9 @@ def read_mrc(path: str | os.PathLike, *, kind: str = "density", spacing=None, na
     cell's x, y, z order (``setup``), spacing the grid step in angstroms; float32."""
     gemmi = require("gemmi", "reading CCP4/MRC maps")
     path = Path(path)
-    try:
+    with _decoding(path, "CCP4/MRC map"):
         m = gemmi.read_ccp4_map(str(path), setup=True)
-    except (RuntimeError, ValueError) as exc:
-        raise VolumeFormatError(f"{path}: not a readable CCP4/MRC map: {exc}") from exc
-    data = _check3d(np.array(m.grid, copy=True), path)
+        data = _check3d(np.array(m.grid, copy=True), path)
     sp = _spacing3(m.grid.spacing, path, "grid spacing") if spacing is None else spacing
     return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
 
