@@ -291,6 +291,21 @@ def _decoding(path: Path, fmt: str) -> Iterator[None]:
         raise VolumeFormatError(f"{path}: not a readable {fmt} ({_one_line(exc)})") from exc
 
 
+@contextmanager
+def _quiet(logger: str) -> Iterator[None]:
+    """Silence a library's logged warnings while it reads (tifffile logs each bad tag of a
+    damaged file on stderr; the error that follows is the one line the user gets)."""
+    import logging
+
+    log = logging.getLogger(logger)
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+
+
 def read_nifti(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
     """A NIfTI-1/2 image (``.nii``, ``.nii.gz``) through nibabel.
 
@@ -332,35 +347,105 @@ def read_nrrd(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: 
     return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
 
 
-def read_tiff(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
-    """A multi-page TIFF stack (one page a z slice, rows y, columns x) through tifffile.
+_TIFF_COLOUR = {2: "RGB", 3: "palette-colour", 6: "YCbCr", 8: "CIELab"}  # TIFF Photometric values
+_MICRONS = {"nm": 1e-3, "um": 1.0, "\u00b5m": 1.0, "\u03bcm": 1.0, "micron": 1.0, "mm": 1e3, "cm": 1e4, "m": 1e6,
+            "in": 25400.0, "inch": 25400.0}  # OME length units, in micrometres (OME's default unit)
 
-    Spacing: x and y from the resolution tags (1 / pixels per unit), z from ImageJ's
-    ``spacing`` metadata; 1 where the file says nothing.
+
+def _tiff_spacing(tf, path: Path) -> tuple[float, float, float]:
+    """Voxel size of a TIFF stack, from metadata that says it is one (see :func:`read_tiff`)."""
+    if tf.is_ome and tf.ome_metadata:
+        return _ome_spacing(tf.ome_metadata, path)
+    ij = tf.imagej_metadata or {}
+    unit = str(ij.get("unit", "")).strip().lower()
+    if "spacing" not in ij and unit in ("", "pixel", "pixels"):
+        # Uncalibrated: any resolution tags are a print density (72 dpi is every image
+        # writer's default), not a voxel size, and nothing says how far apart pages are.
+        return (1.0, 1.0, 1.0)
+    # ImageJ's calibration: the tags hold pixels per ImageJ unit (ImageJ writes
+    # ResolutionUnit NONE and reads them so whatever that tag says); z is spacing=,
+    # ImageJ's own default 1.
+    page = tf.pages[0]
+    sx, sy = (_pixel_size(page.tags.get(tag)) for tag in ("XResolution", "YResolution"))
+    return _spacing3((sx, sy, ij.get("spacing", 1.0)), path, "ImageJ calibration")
+
+
+def _pixel_size(tag) -> float:
+    """1 / a TIFF resolution tag (a rational, pixels per unit); 1 where it is absent or zero."""
+    if tag is None:
+        return 1.0
+    num, den = tag.value
+    return den / num if num > 0 and den > 0 else 1.0
+
+
+def _ome_spacing(xml: str, path: Path) -> tuple[float, float, float]:
+    """PhysicalSizeX/Y/Z of an OME-XML's first Pixels element, in micrometres (1 where absent)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        pixels = next(e for e in ET.fromstring(xml).iter() if e.tag.rsplit("}", 1)[-1] == "Pixels")
+    except (ET.ParseError, StopIteration):
+        raise VolumeFormatError(f"{path}: TIFF with unreadable OME metadata (no Pixels element)") from None
+    sizes = []
+    for axis in "XYZ":
+        value = pixels.get(f"PhysicalSize{axis}")
+        unit = pixels.get(f"PhysicalSize{axis}Unit", "\u00b5m")
+        if value is None:
+            sizes.append(1.0)
+        elif unit.lower() not in _MICRONS:
+            raise VolumeFormatError(f"{path}: TIFF with OME PhysicalSize{axis} in an unknown unit {unit!r}")
+        else:
+            try:
+                sizes.append(float(value) * _MICRONS[unit.lower()])
+            except ValueError:
+                raise VolumeFormatError(f"{path}: TIFF with a bad OME PhysicalSize{axis} {value!r}") from None
+    return _spacing3(sizes, path, "OME physical size")
+
+
+def _tiff_stack(tf, path: Path) -> np.ndarray:
+    """The first series of a TIFF as a greyscale ``(z, y, x)`` array; a colour picture or a
+    multi-channel image is refused (its samples or channels are not a z axis)."""
+    page = tf.pages[0]
+    colour = _TIFF_COLOUR.get(int(page.photometric))
+    series = tf.series[0]
+    sizes = dict(zip(series.axes, series.shape))
+    if colour or page.samplesperpixel > 1 or sizes.get("S", 1) > 1:
+        what = colour or f"{page.samplesperpixel}-sample"
+        raise VolumeFormatError(
+            f"{path}: a colour picture is not a volume: the TIFF holds {what} pixels ({page.samplesperpixel} "
+            f"samples per pixel, axes {series.axes} {series.shape}); write one greyscale page per slice")
+    if sizes.get("C", 1) > 1:
+        raise VolumeFormatError(f"{path}: a TIFF image of {sizes['C']} channels (axes {series.axes} {series.shape}) "
+                                f"is not a scalar volume: write one channel as greyscale pages")
+    data = np.asarray(series.asarray())
+    data = data.reshape([n for n in data.shape if n != 1] or [1])
+    if data.ndim == 2:
+        raise VolumeFormatError(f"{path}: one {data.shape[0]} x {data.shape[1]} TIFF image is not a volume "
+                                f"(a stack needs one page per slice)")
+    return _check3d(data, path)
+
+
+def read_tiff(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
+    """A multi-page greyscale TIFF stack (one page a z slice, rows y, columns x) through tifffile.
+
+    Spacing comes only from metadata that says it is a voxel size:
+
+    * OME-TIFF: the first image's PhysicalSizeX/Y/Z, in micrometres (1 where absent);
+    * ImageJ calibration (a description with ``unit=`` or ``spacing=``): x, y = 1 / the
+      resolution tags (pixels per ImageJ unit, as ImageJ writes and reads them), z =
+      ``spacing`` (ImageJ's default 1);
+    * otherwise (1, 1, 1): the resolution tags of a plain TIFF, whatever their
+      ResolutionUnit, are a print density (72 dpi is every writer's default) and say
+      nothing of z, so they are not taken as spacing.
+
+    A colour picture (RGB/RGBA/palette, samples per pixel > 1) or a multi-channel image is
+    refused: its colour samples are not a z axis.  A corrupt page is a VolumeFormatError.
     """
     tifffile = require("tifffile", "reading TIFF stacks")
     path = Path(path)
-    try:
-        with tifffile.TiffFile(str(path)) as tf:
-            data = tf.asarray()
-            sx = sy = sz = 1.0
-            page = tf.pages[0]
-            for tag, setter in (("XResolution", 0), ("YResolution", 1)):
-                t = page.tags.get(tag)
-                if t is not None:
-                    num, den = t.value
-                    if num > 0 and den > 0:
-                        if setter == 0:
-                            sx = den / num
-                        else:
-                            sy = den / num
-            ij = tf.imagej_metadata or {}
-            if "spacing" in ij:
-                sz = float(ij["spacing"])
-    except tifffile.TiffFileError as exc:
-        raise VolumeFormatError(f"{path}: not a readable TIFF file: {exc}") from exc
-    data = _check3d(data, path)  # (z, y, x)
-    sp = _spacing3((sx, sy, sz), path, "resolution") if spacing is None else spacing
+    with _decoding(path, "TIFF file"), _quiet("tifffile"), tifffile.TiffFile(str(path)) as tf:
+        data = _tiff_stack(tf, path)  # (z, y, x)
+        sp = _tiff_spacing(tf, path) if spacing is None else spacing
     return Volume(np.ascontiguousarray(data.transpose(2, 1, 0)), spacing=sp, name=_name(path, name), kind=kind)
 
 
