@@ -5,6 +5,15 @@ Pure NumPy (never imports jax).  Readers return a :class:`volren.volume.Volume` 
 voxel ``(x, y, z)`` is at flat index ``((z * ny) + y) * nx + x``.  Writers are atomic
 (:mod:`volren.atomic`).  Malformed files raise :class:`volren.volume.VolumeFormatError`
 naming the file and the problem.
+
+The axis-order option (``order=``, the command line's ``--order``; :data:`ORDERS`) means one
+thing for every reader that takes it (``.npy``, raw, zarr): it names the axes of the
+stored array in index order, ``"zyx"`` meaning the array is indexed ``[z, y, x]``; the
+reader transposes it to ``[x, y, z]`` (and a zarr ``spacing`` attribute with it).  How
+the array lies in memory is the container's business (``.npy`` and zarr record C or
+Fortran order); a raw file has no container and is read first index fastest (Fortran
+order, as ``.den``, NRRD and NIfTI store voxels), so raw ``"xyz"`` is x fastest in the
+file and ``"zyx"`` z fastest.
 """
 
 from __future__ import annotations
@@ -162,9 +171,9 @@ def read_npy(path: str | os.PathLike, *, kind: str = "ct", spacing=(1.0, 1.0, 1.
              name: str | None = None) -> Volume:
     """Read a 3-D ``.npy`` array (no pickles).
 
-    ``order="xyz"`` (the default): the array is already indexed ``[x, y, z]``;
-    ``order="zyx"``: it is indexed ``[z, y, x]``, as numpy image stacks usually are
-    (slices first), and is transposed.
+    ``order`` (module docstring): ``"xyz"`` (the default), the array is already indexed
+    ``[x, y, z]``; ``"zyx"``, it is indexed ``[z, y, x]``, as numpy image stacks usually
+    are (slices first), and is transposed.  C- and Fortran-ordered files read alike.
     """
     path = Path(path)
     _check_order(order, "read_npy")
@@ -176,12 +185,16 @@ def read_npy(path: str | os.PathLike, *, kind: str = "ct", spacing=(1.0, 1.0, 1.
         raise VolumeFormatError(f"{path}: expected a 3-D array (nx, ny, nz), got shape {data.shape}")
     if not data.dtype.isnative:
         data = data.astype(data.dtype.newbyteorder("="))
-    if order == "zyx":
-        data = data.transpose(2, 1, 0)
-    return Volume(data, spacing=spacing, name=path.stem if name is None else name, kind=kind)
+    return Volume(_as_xyz(data, order), spacing=spacing, name=path.stem if name is None else name, kind=kind)
+
+
+def _as_xyz(data: np.ndarray, order: str):
+    """An array indexed in ``order`` (:data:`ORDERS`) as one indexed ``[x, y, z]``."""
+    return data if order == "xyz" else data.transpose(2, 1, 0)
 
 
 def _check_order(order: str, what: str) -> None:
+    """The one check (and message) of the axis-order option, for every reader."""
     if order not in ORDERS:
         raise VolumeError(f"{what}: order must be 'xyz' (indexed [x, y, z]) or 'zyx' (indexed [z, y, x]), "
                          f"got {order!r}")
@@ -199,8 +212,9 @@ def read_raw(
 ) -> Volume:
     """Read headerless voxels of ``shape = (nx, ny, nz)`` and ``dtype``.
 
-    ``order="xyz"``: x varies fastest in the file (like ``.den``); ``order="zyx"``: z
-    varies fastest (the C order of ``data[x, y, z]``).  ``dtype`` may carry a byte order
+    ``order`` (module docstring): the stored array's index order, the file holding it
+    first index fastest; so ``"xyz"`` (the default): x varies fastest (like ``.den``);
+    ``"zyx"``: z varies fastest (the C order of ``data[x, y, z]``).  ``dtype`` may carry a byte order
     (``"<u2"``, ``">f4"``); the result is converted to native byte order.  The file size
     must equal ``nx * ny * nz * itemsize`` exactly.
     """
@@ -209,8 +223,7 @@ def read_raw(
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or any(n <= 0 for n in shape):
         raise VolumeError(f"read_raw: shape must be 3 positive ints (nx, ny, nz), got {shape}")
-    if order not in ("xyz", "zyx"):
-        raise VolumeError(f"read_raw: order must be 'xyz' (x fastest) or 'zyx' (z fastest), got {order!r}")
+    _check_order(order, "read_raw")
     expected = int(np.prod(shape)) * dt.itemsize
     size = path.stat().st_size
     if size != expected:
@@ -219,9 +232,9 @@ def read_raw(
             f"{expected} bytes, file holds {size}"
         )
     flat = np.fromfile(path, dtype=dt, count=int(np.prod(shape)))
-    nx, ny, nz = shape
-    data = flat.reshape(nz, ny, nx).transpose(2, 1, 0) if order == "xyz" else flat.reshape(nx, ny, nz)
-    data = np.ascontiguousarray(data).astype(dt.newbyteorder("="), copy=False)
+    # the array indexed in `order`, first index fastest (Fortran order), then to [x, y, z]
+    stored = flat.reshape(shape if order == "xyz" else shape[::-1], order="F")
+    data = np.ascontiguousarray(_as_xyz(stored, order)).astype(dt.newbyteorder("="), copy=False)
     return Volume(data, spacing=spacing, name=path.stem if name is None else name, kind=kind)
 
 
@@ -453,9 +466,9 @@ def read_zarr(path: str | os.PathLike, *, kind: str = "ct", spacing=None, order:
               name: str | None = None) -> Volume:
     """A 3-D zarr array (a ``.zarr`` folder) through zarr.
 
-    ``order="zyx"`` (the default, the usual order of image stacks and OME-Zarr) or
-    ``"xyz"``; spacing from the array's ``spacing`` attribute (in the same axis order
-    as the array), else 1.
+    ``order`` (module docstring): ``"zyx"`` (the default, the usual order of image stacks
+    and OME-Zarr), the array is indexed ``[z, y, x]``, or ``"xyz"``; spacing from the
+    array's ``spacing`` attribute (in the array's own axis order), else 1.
     """
     zarr = require("zarr", "reading zarr arrays")
     path = Path(path)
@@ -467,11 +480,9 @@ def read_zarr(path: str | os.PathLike, *, kind: str = "ct", spacing=None, order:
     sp = spacing
     if sp is None:
         sp = (1.0, 1.0, 1.0) if attr is None else _spacing3(attr, path, "spacing attribute")
-        if order == "zyx":
+        if order == "zyx":  # the attribute lists the array's axes, (z, y, x)
             sp = tuple(reversed(sp))
-    if order == "zyx":
-        data = data.transpose(2, 1, 0)
-    return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
+    return Volume(np.ascontiguousarray(_as_xyz(data, order)), spacing=sp, name=_name(path, name), kind=kind)
 
 
 def read_mrc(path: str | os.PathLike, *, kind: str = "density", spacing=None, name: str | None = None) -> Volume:
