@@ -79,11 +79,12 @@ def test_nifti_gz_corrupt_stream(tmp_path, damage):
     _one_line_naming(exc, p, "NIfTI")
 
 
+@pytest.mark.parametrize("zarr_format", [2, 3])
 @pytest.mark.parametrize("damage", ["flipped", "short"])
-def test_zarr_corrupt_chunk(tmp_path, damage):
+def test_zarr_corrupt_chunk(tmp_path, damage, zarr_format):
     zarr = pytest.importorskip("zarr")
     p = tmp_path / "v.zarr"
-    z = zarr.create_array(store=str(p), shape=SHAPE[::-1], dtype="uint8", chunks=(2, 9, 8))
+    z = zarr.create_array(store=str(p), shape=SHAPE[::-1], dtype="uint8", chunks=(2, 9, 8), zarr_format=zarr_format)
     z[...] = _volume().transpose(2, 1, 0)
     chunk = sorted(f for f in p.rglob("*") if f.is_file() and not f.name.startswith(("zarr.json", ".z")))[0]
     if damage == "flipped":
@@ -116,6 +117,18 @@ def test_tiff_truncated_file_is_one_line(tmp_path, capfd):
         load(p)
     _one_line_naming(exc, p, "TIFF")
     assert capfd.readouterr().err == ""  # tifffile's logged warnings are not printed too
+
+
+def test_cli_reports_a_corrupt_body_in_one_line(tmp_path, capsys):
+    nrrd = pytest.importorskip("nrrd")
+    from volren.cli import main
+
+    p = tmp_path / "v.nrrd"
+    nrrd.write(str(p), _volume(), {"encoding": "gzip"}, index_order="F")
+    _flip_bytes(p, p.read_bytes().index(b"\n\n") + 14)
+    assert main(["info", str(p)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(p) in err[0] and "NRRD" in err[0], err
 
 
 # --------------------------------------------------------------------------- TIFF metadata and colour
@@ -442,3 +455,27 @@ def test_axis_order_raw_default_is_x_fastest_like_den(tmp_path):
 def test_axis_order_one_check_one_message(tmp_path, reader, args):
     with pytest.raises(ValueError, match=r"order must be 'xyz' \(indexed \[x, y, z\]\) or 'zyx'"):
         getattr(formats, reader)(tmp_path / "missing", *args, order="yxz")
+
+
+@pytest.mark.parametrize("orientation", range(1, 9))
+def test_tiff_orientation_tag_is_applied(tmp_path, orientation):
+    tifffile = pytest.importorskip("tifffile")
+    shown = _zyx_array()  # (z, y, x) as displayed: row 0 at the top, column 0 on the left
+    stored = shown.swapaxes(1, 2) if orientation >= 5 else shown  # undo what the reader must do
+    flip_x = orientation in (2, 3, 6, 7)
+    flip_y = orientation in (3, 4, 7, 8)
+    if orientation >= 5:  # stored rows are the picture's columns: a flip of x is one of the stored rows
+        stored = stored[:, ::-1 if flip_x else 1, ::-1 if flip_y else 1]
+    else:
+        stored = stored[:, ::-1 if flip_y else 1, ::-1 if flip_x else 1]
+    p = tmp_path / f"o{orientation}.tif"
+    tifffile.imwrite(p, np.ascontiguousarray(stored), photometric="minisblack",
+                     extratags=[(274, "H", 1, orientation, True)])
+    np.testing.assert_array_equal(load(p).data, _volume())
+
+
+def test_tiff_min_is_white_is_inverted(tmp_path):
+    tifffile = pytest.importorskip("tifffile")
+    p = tmp_path / "w.tif"
+    tifffile.imwrite(p, 255 - _zyx_array(), photometric="miniswhite")
+    np.testing.assert_array_equal(load(p).data, _volume())

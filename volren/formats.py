@@ -415,6 +415,28 @@ def _ome_spacing(xml: str, path: Path) -> tuple[float, float, float]:
     return _spacing3(sizes, path, "OME physical size")
 
 
+def _tiff_as_displayed(data: np.ndarray, page, path: Path) -> np.ndarray:
+    """A ``(z, row, column)`` stack as the TIFF says it is shown, which tifffile does not
+    apply: rows y top to bottom and columns x left to right (the Orientation tag), and a
+    larger value brighter (a MinIsWhite page is inverted)."""
+    tag = page.tags.get("Orientation")
+    o = int(tag.value) if tag is not None else 1
+    if o not in range(1, 9):
+        raise VolumeFormatError(f"{path}: TIFF Orientation {o} is not one of 1..8")
+    if o >= 5:  # the stored rows are the picture's columns
+        data = data.swapaxes(1, 2)
+    flip_x, flip_y = {1: (0, 0), 2: (1, 0), 3: (1, 1), 4: (0, 1), 5: (0, 0), 6: (1, 0), 7: (1, 1), 8: (0, 1)}[o]
+    data = data[:, ::-1 if flip_y else 1, ::-1 if flip_x else 1]
+    if int(page.photometric) == 0:  # MinIsWhite: 0 is white
+        if data.dtype.kind == "u":  # white is the largest value the page's bits hold (1 for 1-bit)
+            data = data.dtype.type(min((1 << int(page.bitspersample)) - 1, np.iinfo(data.dtype).max)) - data
+        elif data.dtype.kind == "b":
+            data = ~data
+        else:
+            raise VolumeFormatError(f"{path}: a MinIsWhite TIFF of {data.dtype} values has no inverse")
+    return data
+
+
 def _tiff_stack(tf, path: Path) -> np.ndarray:
     """The first series of a TIFF as a greyscale ``(z, y, x)`` array; a colour picture or a
     multi-channel image is refused (its samples or channels are not a z axis)."""
@@ -435,7 +457,7 @@ def _tiff_stack(tf, path: Path) -> np.ndarray:
     if data.ndim == 2:
         raise VolumeFormatError(f"{path}: one {data.shape[0]} x {data.shape[1]} TIFF image is not a volume "
                                 f"(a stack needs one page per slice)")
-    return _check3d(data, path)
+    return _tiff_as_displayed(_check3d(data, path), page, path)
 
 
 def read_tiff(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None) -> Volume:
@@ -452,7 +474,9 @@ def read_tiff(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: 
       nothing of z, so they are not taken as spacing.
 
     A colour picture (RGB/RGBA/palette, samples per pixel > 1) or a multi-channel image is
-    refused: its colour samples are not a z axis.  A corrupt page is a VolumeFormatError.
+    refused: its colour samples are not a z axis.  The first page's Orientation tag and a
+    MinIsWhite photometric are applied (tifffile returns the stored rows and values).  A
+    corrupt page is a VolumeFormatError.
     """
     tifffile = require("tifffile", "reading TIFF stacks")
     path = Path(path)
