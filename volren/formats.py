@@ -629,7 +629,7 @@ def _call_bounded(fn, timeout: float, what: str):
 
 
 def _dicom_pixels(ds, timeout: float) -> np.ndarray:
-    """One slice's pixels, rescaled to float64 (``RescaleSlope * stored + RescaleIntercept``)."""
+    """One slice's stored pixels, decoded (compressed data needs an installed decoder)."""
     from pydicom.pixels import get_decoder
 
     f = ds.filename
@@ -652,24 +652,28 @@ def _dicom_pixels(ds, timeout: float) -> np.ndarray:
     if pixels.shape != (int(ds.Rows), int(ds.Columns)):
         raise VolumeFormatError(f"{f}: DICOM pixel data of shape {pixels.shape}, expected one "
                                 f"{ds.Rows} x {ds.Columns} frame (multi-frame files are not read)")
-    slope = float(getattr(ds, "RescaleSlope", 1.0))
-    icept = float(getattr(ds, "RescaleIntercept", 0.0))
-    return pixels.astype(np.float64) * slope + icept
+    return pixels
 
 
-def _narrowest(values: np.ndarray, path: Path) -> np.ndarray:
-    """Rescaled values in the narrowest type that holds them exactly: int16 (CT's
-    Hounsfield units), int32, else float32 (float64 beyond float32's range)."""
-    if not np.all(np.isfinite(values)):
-        raise VolumeFormatError(f"{path}: DICOM rescaled values overflow (RescaleSlope too large)")
-    lo, hi = float(values.min()), float(values.max())
-    if np.array_equal(values, np.round(values)):
-        for dt in (np.int16, np.int32):
-            if np.iinfo(dt).min <= lo and hi <= np.iinfo(dt).max:
-                return values.astype(dt)
-    if max(abs(lo), abs(hi)) < np.finfo(np.float32).max:
-        return values.astype(np.float32)
-    return values
+def _rescaled(slices: list, stored: list, path: Path) -> np.ndarray:
+    """``RescaleSlope * stored + RescaleIntercept`` of each slice, computed in float64, as a
+    ``(z, y, x)`` stack of the narrowest type that holds every value: int16 (CT's
+    Hounsfield units) or int32 where the stored values are integers and every slope and
+    intercept an integer, else float32 (float64 beyond float32's range).  Filled slice by
+    slice, so no float64 copy of the whole series is made."""
+    lines = [(float(getattr(ds, "RescaleSlope", 1.0)), float(getattr(ds, "RescaleIntercept", 0.0))) for ds in slices]
+    ends = np.array([[m * float(px.min()) + b, m * float(px.max()) + b] for (m, b), px in zip(lines, stored)])
+    if not np.all(np.isfinite(ends)):
+        raise VolumeFormatError(f"{path}: DICOM rescaled values overflow (RescaleSlope / RescaleIntercept too large)")
+    lo, hi = float(ends.min()), float(ends.max())
+    integral = all(px.dtype.kind in "iub" for px in stored) and all(m.is_integer() and b.is_integer() for m, b in lines)
+    dt = np.dtype(np.float32 if max(-lo, hi) < np.finfo(np.float32).max else np.float64)
+    if integral:
+        dt = next((np.dtype(t) for t in (np.int16, np.int32) if np.iinfo(t).min <= lo and hi <= np.iinfo(t).max), dt)
+    out = np.empty((len(stored), *stored[0].shape), dt)
+    for k, ((m, b), px) in enumerate(zip(lines, stored)):
+        out[k] = px.astype(np.float64) * m + b  # exact for integers up to 2**53
+    return out
 
 
 def read_dicom(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None,
@@ -703,8 +707,8 @@ def read_dicom(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name:
     if len(slices) < 3:
         raise VolumeFormatError(f"{folder}: a DICOM series needs >= 3 slices, found {len(slices)}")
     slices, sp_file = _dicom_geometry(slices, folder)
-    stack = np.stack([_dicom_pixels(ds, decode_timeout) for ds in slices], axis=0)  # (z, rows=y, cols=x)
-    data = _narrowest(stack, folder)
+    stored = [_dicom_pixels(ds, decode_timeout) for ds in slices]
+    data = _rescaled(slices, stored, folder)  # (z, rows=y, cols=x)
     sp = _spacing3(sp_file, folder, "pixel spacing") if spacing is None else spacing
     return Volume(np.ascontiguousarray(data.transpose(2, 1, 0)), spacing=sp,
                   name=folder.name if name is None else name, kind=kind)
