@@ -529,7 +529,7 @@ def _dicom_files(pydicom, path: Path, folder: Path) -> list:
     """Every DICOM dataset with pixel data in ``folder`` (pixels not yet decoded); the
     named file, if one was, must be DICOM itself."""
     found = []
-    for f in sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")):
+    for f in sorted(p for p in folder.iterdir() if p.is_file() and (p == path or not p.name.startswith("."))):
         try:
             with _decoding(f, "DICOM file"):
                 ds = pydicom.dcmread(str(f))
@@ -554,12 +554,16 @@ def _dicom_series(slices: list, path: Path, folder: Path) -> list:
         named = next(ds for ds in slices if Path(ds.filename) == path)
         return groups[str(getattr(named, "SeriesInstanceUID", ""))]
     if len(groups) > 1:
-        listing = "; ".join(f"{uid or '(no SeriesInstanceUID)'}: {len(g)} files, e.g. {Path(g[0].filename).name}"
-                            f"{' ' + repr(str(g[0].SeriesDescription)) if 'SeriesDescription' in g[0] else ''}"
-                            for uid, g in groups.items())
+        listing = "; ".join(_series_label(uid, g) for uid, g in groups.items())
         raise VolumeFormatError(f"{folder}: {len(groups)} DICOM series in one folder ({listing}); "
                                 f"name one file of the series to read")
     return slices
+
+
+def _series_label(uid: str, group: list) -> str:
+    """``UID 'description': n files, e.g. NAME`` for the error listing a folder's series."""
+    desc = f" {str(group[0].SeriesDescription)!r}" if "SeriesDescription" in group[0] else ""
+    return f"{uid or '(no SeriesInstanceUID)'}{desc}: {len(group)} files, e.g. {Path(group[0].filename).name}"
 
 
 def _dicom_geometry(slices: list, folder: Path):
