@@ -20,7 +20,15 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RecordError, reading_record
-from .schema import ACCESS_KEYS
+from .schema import ACCESS_KEYS, MAX_IMAGE_SIDE, int_array, scalar_int
+
+# A record's shared arrays end within this many bytes: the largest memory of the machines
+# modelled (the SGI 4D/320's 256 MB; DASH's 16 clusters of 16 MB), which the placement and
+# the caches' line table are sized by.  Addresses are uint32 in the record besides.
+MAX_LAYOUT_BYTES = 1 << 28
+# The arrays dashsim's memory model addresses besides the reads: pixel writes and states,
+# and the shading table the shading phase writes.
+REQUIRED_ARRAYS = ("image", "pixel_state", "shading")
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,10 +49,20 @@ class Layout:
     private: np.ndarray | None = None
     private_stride: int = 0
 
+    def __post_init__(self):
+        A = len(self.names)
+        for k in ("base", "nbytes", "writable"):
+            if np.shape(getattr(self, k)) != (A,):
+                raise RecordError(f"layout: {k} has shape {np.shape(getattr(self, k))}, one per array ({A})")
+        if self.private is not None and np.shape(self.private) != (A,):
+            raise RecordError(f"layout: private has shape {np.shape(self.private)}, one per array ({A})")
+        if int(self.align) < 1:  # total_bytes rounds to it
+            raise RecordError(f"layout: align must be >= 1, got {self.align}")
+
     def span(self, name: str) -> tuple[int, int]:
         """Byte range ``[lo, hi)`` of array ``name``."""
         if name not in self.names:
-            raise KeyError(f"the layout has no array {name!r} (it has {list(self.names)})")
+            raise RecordError(f"access trace: the layout has no array {name!r} (it has {list(self.names)})")
         i = self.names.index(name)
         return int(self.base[i]), int(self.base[i] + self.nbytes[i])
 
@@ -106,17 +124,71 @@ class AccessTrace:
 
     @classmethod
     def from_arrays(cls, d) -> AccessTrace:
-        """From a mapping with the ``acc_*`` keys (an open ``.npz`` or ``volren``'s ``arrays()``)."""
+        """From a mapping with the ``acc_*`` keys (an open ``.npz`` or ``volren``'s ``arrays()``);
+        every field is checked, and named in the RecordError that refuses it."""
         missing = [k for k in ACCESS_KEYS if k not in d]
         if missing:
             raise RecordError(f"not an access trace: missing keys {missing}")
-        lay = Layout(tuple(str(n) for n in np.asarray(d["acc_layout_name"])),
-                     np.asarray(d["acc_layout_base"], np.int64), np.asarray(d["acc_layout_bytes"], np.int64),
-                     np.asarray(d["acc_layout_writable"], bool), int(d["acc_align"]),
-                     octree_levels=np.asarray(d["acc_octree_levels"], np.int64))
-        return cls(lay, np.asarray(d["acc_addresses"], np.uint32), np.asarray(d["acc_offsets"], np.int64),
-                   np.asarray(d["acc_pixel"], np.int64), np.asarray(d["acc_write"], np.int64),
-                   int(d["acc_width"]), int(d["acc_height"]))
+        lay = _layout_from(d)
+        width = scalar_int(d["acc_width"], "acc_width", 1, MAX_IMAGE_SIDE)
+        height = scalar_int(d["acc_height"], "acc_height", 1, MAX_IMAGE_SIDE)
+        pixel = int_array(d["acc_pixel"], "acc_pixel", (None,), 0, width * height - 1)
+        R = len(pixel)
+        if len(np.unique(pixel)) != R:
+            raise RecordError("acc_pixel: a pixel has more than one ray")
+        offsets = int_array(d["acc_offsets"], "acc_offsets", (R + 1,), 0)
+        addresses = np.asarray(d["acc_addresses"])
+        if addresses.dtype != np.uint32 or addresses.ndim != 1:  # volren's; any other is checked (a copy)
+            addresses = int_array(addresses, "acc_addresses", (None,), 0, 2 ** 32 - 1)
+        if offsets[0] != 0 or offsets[-1] != len(addresses) or np.any(np.diff(offsets) < 0):
+            raise RecordError(f"acc_offsets: must rise from 0 to the number of reads ({len(addresses)})")
+        write = int_array(d["acc_write"], "acc_write", (R,), 0)
+        for k in ("acc_samples", "acc_cells_visited", "acc_cells_skipped"):
+            int_array(d[k], k, (R,), 0)
+        # every read in one of the layout's arrays and every pixel write in the image: the
+        # caches' line table covers the layout only
+        lo = np.asarray(lay.base, np.int64)
+        order = np.argsort(lo, kind="stable")
+        lo, hi = lo[order], (lo + lay.nbytes)[order]
+        outside = _outside(addresses, lo, hi)
+        if outside:
+            raise RecordError(f"acc_addresses: {outside} reads lie outside the layout's arrays")
+        img_lo, img_hi = lay.span("image")
+        if R and (int(write.min()) < img_lo or int(write.max()) >= img_hi):
+            raise RecordError(f"acc_write: a pixel write outside the image array [{img_lo}, {img_hi})")
+        for name in ("image", "pixel_state"):
+            b, e = lay.span(name)
+            if e - b < width * height:
+                raise RecordError(f"acc_layout_bytes: {name} holds {e - b} bytes, fewer than the "
+                                  f"{width} x {height} pixels of acc_width x acc_height")
+        return cls(lay, addresses.astype(np.uint32), offsets, pixel, write, width, height)
+
+    def check_covers(self, image_shape, rays_per_tile=None, tile: int = 1, traced=None,
+                     shading_entries: int = 0) -> None:
+        """Raise RecordError unless the trace is the frame's: its image ``image_shape`` (h, w),
+        one ray for every traced ray (``rays_per_tile``, (tiles_y, tiles_x), at ``tile``; or
+        the pixels of the (h, w) bool ``traced``), and the ``shading_entries`` the shading
+        phase writes within the layout's table."""
+        h, w = (int(v) for v in image_shape)
+        if (self.height, self.width) != (h, w):
+            raise RecordError(f"acc_width x acc_height: {self.width} x {self.height}, but the frame is {w} x {h}")
+        if traced is not None:
+            want = np.flatnonzero(np.asarray(traced).ravel())
+            if len(want) != self.rays or not np.array_equal(np.sort(self.pixel), want):
+                raise RecordError(f"acc_pixel: the trace has {self.rays} rays, not the {len(want)} traced pixels "
+                                  "of the frame")
+        if rays_per_tile is not None:
+            want = np.asarray(rays_per_tile, np.int64)
+            px, py = self.pixel % w, self.pixel // w
+            got = np.bincount((py // tile) * want.shape[1] + px // tile, minlength=want.size).reshape(want.shape)
+            if not np.array_equal(got, want):
+                bad = int((got != want).sum())
+                raise RecordError(f"acc_pixel: the trace has {self.rays} rays, the frame {int(want.sum())}; "
+                                  f"{bad} tiles differ (an access trace must cover every ray of its frame)")
+        lo, hi = self.layout.span("shading")
+        if int(shading_entries) > hi - lo:
+            raise RecordError(f"shading_entries: {shading_entries} entries, but the layout's shading table holds "
+                              f"{hi - lo}")
 
     @classmethod
     def load(cls, src) -> AccessTrace | None:
@@ -125,6 +197,9 @@ class AccessTrace:
         if src is None or isinstance(src, AccessTrace):
             return src
         if isinstance(src, (str, Path)):
+            from .work import check_npz  # here: work.py imports this module
+
+            check_npz(src)
             with reading_record(src, "access trace"), np.load(src) as z:
                 if "acc_addresses" not in z.files:
                     return None
@@ -148,6 +223,56 @@ class AccessTrace:
             lines[wpos] = self.write // line_bytes
             got = self._cache[line_bytes] = (lines, is_write, offsets)
         return got
+
+
+def _layout_from(d) -> Layout:
+    """The record's layout table, each ``acc_layout_*`` field checked."""
+    names = np.asarray(d["acc_layout_name"])
+    if names.ndim != 1 or names.dtype.kind not in "US":
+        raise RecordError(f"acc_layout_name: one string per array, got {names.dtype} of shape {names.shape}")
+    names = tuple(str(n) for n in names)
+    A = len(names)
+    if len(set(names)) != A:
+        raise RecordError(f"acc_layout_name: an array is named twice in {list(names)}")
+    missing = [n for n in REQUIRED_ARRAYS if n not in names]
+    if missing:
+        raise RecordError(f"acc_layout_name: the layout has no {missing} (the memory model writes to them)")
+    base = int_array(d["acc_layout_base"], "acc_layout_base", (A,), 0)
+    nbytes = int_array(d["acc_layout_bytes"], "acc_layout_bytes", (A,), 0, MAX_LAYOUT_BYTES)
+    writable = np.asarray(d["acc_layout_writable"])
+    if writable.shape != (A,) or writable.dtype.kind not in "biu" or (writable.dtype.kind != "b" and (
+            A and (writable.min() < 0 or writable.max() > 1))):
+        raise RecordError(f"acc_layout_writable: one bool per array ({A}), got {writable.dtype} of shape "
+                          f"{writable.shape}")
+    end = base + nbytes
+    if A and int(end.max()) > MAX_LAYOUT_BYTES:
+        raise RecordError(f"acc_layout_base: the arrays end at byte {int(end.max())}, beyond the simulator's limit "
+                          f"of {MAX_LAYOUT_BYTES} (the modelled machines' memory)")
+    order = np.argsort(base, kind="stable")
+    if np.any(base[order][1:] < end[order][:-1]):
+        raise RecordError("acc_layout_base: two arrays of the layout overlap")
+    align = scalar_int(d["acc_align"], "acc_align", 1, MAX_LAYOUT_BYTES)
+    if align & (align - 1):
+        raise RecordError(f"acc_align: {align} is not a power of two")
+    levels = int_array(d["acc_octree_levels"], "acc_octree_levels", (None,), 0)
+    if len(levels):
+        if "octree" not in names:
+            raise RecordError("acc_octree_levels: octree levels, but the layout has no octree array")
+        size = int(nbytes[names.index("octree")])
+        if levels[0] != 0 or np.any(np.diff(levels) <= 0) or int(levels[-1]) >= max(size, 1):
+            raise RecordError(f"acc_octree_levels: offsets must rise from 0 within the octree's {size} bytes")
+    return Layout(names, base, nbytes, writable.astype(bool), align, octree_levels=levels)
+
+
+def _outside(addresses: np.ndarray, lo: np.ndarray, hi: np.ndarray, chunk: int = 1 << 22) -> int:
+    """How many of ``addresses`` lie in none of the sorted, disjoint ranges ``[lo, hi)``
+    (in chunks: a head frame has tens of millions of reads)."""
+    n = 0
+    for i in range(0, len(addresses), chunk):
+        a = addresses[i:i + chunk]
+        seg = np.searchsorted(lo, a, side="right") - 1
+        n += int(((seg < 0) | (a >= hi[np.maximum(seg, 0)])).sum())
+    return n
 
 
 def synthetic(addresses_per_ray, pixels=None, width: int | None = None, writes=None,

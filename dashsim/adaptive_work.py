@@ -36,8 +36,19 @@ import numpy as np
 
 from .accesses import AccessTrace
 from .errors import RecordError, RecordTypeError, reading_record
-from .schema import DEFAULT_SHADING_ENTRIES, RULE_KEYS, TRACE_KEYS
-from .work import FrameWork, check_npz, tile_grid
+from .schema import (
+    DEFAULT_SHADING_ENTRIES,
+    MAX_IMAGE_SIDE,
+    RULE_KEYS,
+    TRACE_KEYS,
+    bool_array,
+    int_array,
+    scalar,
+    scalar_float,
+    scalar_int,
+    scalar_str,
+)
+from .work import MAX_FRAME_COUNT, FrameWork, check_npz, tile_grid
 
 COMPARES = (">", ">=")
 
@@ -52,13 +63,11 @@ class AdaptiveRule:
     c_reference: bool = False  # corner values rounded to integers (the C reference's pixels)
 
     def __post_init__(self):
-        t = float(self.threshold)
-        if not (np.isfinite(t) and t >= 0):
-            raise RecordError(f"threshold must be a non-negative number, got {self.threshold!r}")
-        if self.compare not in COMPARES:
+        t = scalar_float(self.threshold, "threshold")
+        if not isinstance(self.compare, str) or self.compare not in COMPARES:
             raise RecordError(f"compare must be one of {COMPARES}, got {self.compare!r}")
         object.__setattr__(self, "threshold", t)
-        object.__setattr__(self, "c_reference", bool(self.c_reference))
+        object.__setattr__(self, "c_reference", bool(scalar(self.c_reference, "c_reference")))
 
     def values(self, colour: np.ndarray) -> np.ndarray:
         """(..., 3) float64 on the 0-255 scale from RGBA colour (..., 4) in 0-1."""
@@ -118,32 +127,22 @@ class AdaptiveWork:
     accesses: object = None  # dashsim.accesses.AccessTrace of the traced rays, if the record has one
 
     def __post_init__(self):
-        wmax, tile = int(self.wmax), int(self.tile)
-        if wmax < 1 or wmax & (wmax - 1):
+        wmax = scalar_int(self.wmax, "wmax", 1, MAX_IMAGE_SIDE)
+        tile = scalar_int(self.tile, "tile", 1, MAX_IMAGE_SIDE)
+        if wmax & (wmax - 1):
             raise RecordError(f"wmax must be a power of two >= 1, got {self.wmax}")
         if tile < 1 or tile % wmax:
             raise RecordError(f"tile {tile} is not a multiple of wmax {wmax}: regions must lie in one tile")
-        w, h = int(self.width), int(self.height)
-        for k in ("traced", "samples", "cells_visited", "cells_skipped"):
-            if np.shape(getattr(self, k)) != (h, w):
-                raise RecordError(f"{k}: shape {np.shape(getattr(self, k))}, expected (height, width) = {(h, w)}")
-        if np.shape(self.colour) != (h, w, 4):
-            raise RecordError(f"colour: shape {np.shape(self.colour)}, expected {(h, w, 4)}")
+        w = scalar_int(self.width, "width", 1, MAX_IMAGE_SIDE)
+        h = scalar_int(self.height, "height", 1, MAX_IMAGE_SIDE)
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        for k, v in _pixel_fields(vars(self), h, w).items():
+            set_(k, v)
+        for k, v in _region_fields(vars(self), wmax, h, w).items():
+            set_(k, v)
         set_("wmax", wmax), set_("tile", tile), set_("width", w), set_("height", h)
-        set_("record_tile", int(self.record_tile or tile))
-        set_("traced", np.asarray(self.traced, bool))
-        set_("colour", np.asarray(self.colour, np.float32))
-        for k in ("samples", "cells_visited", "cells_skipped"):
-            a = np.asarray(getattr(self, k)).astype(np.int64)
-            if a.size and a.min() < 0:
-                raise RecordError(f"{k}: counts must be >= 0")
-            set_(k, a)
-        set_("region_size", np.asarray(self.region_size, np.int64).ravel())
-        set_("region_xy", np.asarray(self.region_xy, np.int64).reshape(-1, 2))
-        set_("region_split", np.asarray(self.region_split, bool).ravel())
-        set_("region_parent", np.asarray(self.region_parent, np.int64).ravel())
-        set_("shading_entries", int(self.shading_entries))
+        set_("record_tile", scalar_int(self.record_tile or tile, "record_tile", 1, MAX_IMAGE_SIDE))
+        set_("shading_entries", scalar_int(self.shading_entries, "shading_entries", 0, MAX_FRAME_COUNT))
 
     # -- construction ------------------------------------------------------------------
     @classmethod
@@ -171,6 +170,7 @@ class AdaptiveWork:
             path = Path(src)
             if not path.exists():
                 raise FileNotFoundError(f"no adaptive trace at {path}")
+            check_npz(path)
             with reading_record(path, "AdaptiveTrace"), np.load(path) as z:
                 missing = [k for k in TRACE_KEYS if k not in z.files]
                 if missing:
@@ -186,29 +186,36 @@ class AdaptiveWork:
             d = {k: getattr(src, k) for k in TRACE_KEYS}
             stored = {k: getattr(src, k) for k in RULE_KEYS if hasattr(src, k)}
             acc = AccessTrace.load(getattr(src, "accesses", None))
-        if str(stored.get("metric", "maxdiff")) != "maxdiff":
-            raise RecordError(f"the trace was decided by {stored['metric']}: only the max-difference "
-                             "rule is replayed")
-        rule = rule or AdaptiveRule(pick(threshold, "threshold", 16.0, float, stored),
-                                    pick(compare, "compare", ">", str, stored),
-                                    pick(c_reference, "c_reference", False, bool, stored))
+        metric = scalar_str(stored["metric"], "metric") if "metric" in stored else "maxdiff"
+        if metric != "maxdiff":
+            raise RecordError(f"the trace was decided by {metric}: only the max-difference rule is replayed")
+        rule = rule or AdaptiveRule(pick(threshold, "threshold", 16.0, lambda v: scalar_float(v, "threshold"), stored),
+                                    pick(compare, "compare", ">", lambda v: scalar_str(v, "compare"), stored),
+                                    pick(c_reference, "c_reference", False,
+                                         lambda v: bool(scalar(v, "c_reference")), stored))
         fw = None
         if tilework is not None:
             fw = FrameWork.load(tilework)
             if shading_entries is None:
                 shading_entries = fw.shading_entries
-        traced = np.asarray(d["traced"], bool)
-        aw = cls(wmax=int(d["wmax"]), tile=int(d["tile"]), width=int(d["width"]), height=int(d["height"]),
+        # the per-pixel fields are checked before they are masked with the traced set
+        h = scalar_int(d["height"], "height", 1, MAX_IMAGE_SIDE)
+        w = scalar_int(d["width"], "width", 1, MAX_IMAGE_SIDE)
+        d.update(_pixel_fields(d, h, w))
+        traced = d["traced"]
+        aw = cls(wmax=d["wmax"], tile=d["tile"], width=w, height=h,
                  rule=rule, traced=traced,
                  colour=np.where(traced[..., None], np.asarray(d["colour"], np.float32), 0),
                  samples=np.where(traced, d["samples"], 0), cells_visited=np.where(traced, d["cells_visited"], 0),
                  cells_skipped=np.where(traced, d["cells_skipped"], 0),
                  region_size=d["region_size"], region_xy=d["region_xy"], region_split=d["region_split"],
-                 region_parent=d["region_parent"], record_tile=int(d["tile"]),
+                 region_parent=d["region_parent"], record_tile=d["tile"],
                  shading_entries=DEFAULT_SHADING_ENTRIES if shading_entries is None else shading_entries,
                  name=name or "", accesses=acc)
         if fw is not None:
             aw._check_tilework(fw)
+        if acc is not None:
+            acc.check_covers(aw.image_shape, traced=aw.traced, shading_entries=aw.shading_entries)
         if verify:
             aw.verify()
         return aw
@@ -391,6 +398,37 @@ class AdaptiveWork:
             keys = self.region_key(self.region_size, self.region_xy[:, 0], self.region_xy[:, 1])
             got = self._cache["index"] = {int(k): i for i, k in enumerate(keys.tolist())}
         return got
+
+
+def _pixel_fields(d, h: int, w: int) -> dict:
+    """The per-pixel fields of ``d`` checked: ``traced`` bool, the counts int64 >= 0 (each
+    frame's total bounded as a TileWork's), ``colour`` float32 RGBA, finite where traced."""
+    out = {"traced": bool_array(d["traced"], "traced", (h, w))}
+    for k in ("samples", "cells_visited", "cells_skipped"):
+        a = int_array(d[k], k, (h, w), 0, MAX_FRAME_COUNT)
+        if float(a.sum(dtype=np.float64)) > MAX_FRAME_COUNT:
+            raise RecordError(f"{k}: more than the simulator's limit of {MAX_FRAME_COUNT} (2^44) in the frame")
+        out[k] = a
+    colour = np.asarray(d["colour"])
+    if colour.dtype.kind not in "biuf" or colour.shape != (h, w, 4):
+        raise RecordError(f"colour: {colour.dtype} of shape {colour.shape}, expected numbers of shape {(h, w, 4)}")
+    colour = colour.astype(np.float32)
+    if not np.isfinite(colour[out["traced"]]).all():
+        raise RecordError("colour: a traced pixel's colour is NaN or infinite")
+    out["colour"] = colour
+    return out
+
+
+def _region_fields(d, wmax: int, h: int, w: int) -> dict:
+    """The record's regions checked: one row each in every region array, sides from 1 to
+    ``wmax``, corners in the image, parents -1 or a row."""
+    size = int_array(d["region_size"], "region_size", (None,), 1, wmax)
+    R = len(size)
+    xy = int_array(d["region_xy"], "region_xy", (R, 2), 0)
+    if R and (int(xy[:, 0].max()) >= w or int(xy[:, 1].max()) >= h):
+        raise RecordError(f"region_xy: a region starts outside the {w} x {h} image")
+    return {"region_size": size, "region_xy": xy, "region_split": bool_array(d["region_split"], "region_split", (R,)),
+            "region_parent": int_array(d["region_parent"], "region_parent", (R,), -1, R - 1)}
 
 
 def load_work(src, threshold: float | None = None, compare: str | None = None,

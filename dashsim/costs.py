@@ -78,7 +78,7 @@ from functools import cache
 
 import numpy as np
 
-from .errors import OptionsError
+from .errors import OptionsError, RecordError
 from .machine import CLOCK_HZ
 
 CYCLES_PER_MS = CLOCK_HZ / 1000
@@ -86,6 +86,12 @@ INSTRUCTIONS_PER_SAMPLE = 320  # the paper's disassembly count
 ASSUMED_CPI = 1.0  # R3000: single issue; what the per-sample check compares against
 
 MISS_CYCLES = 150.0  # a ray that misses the volume (see the module docstring)
+# A coefficient at most this many cycles per unit of work: with every counter at the
+# frame's limit (dashsim.work.MAX_FRAME_COUNT, 2^44) the frame's cycles stay inside int64.
+MAX_COST = float(1 << 16)
+# Hidden misses per sample at most this many (a sample makes 25 reads; the fit gives about 2).
+MAX_HIDDEN_MISSES = 1000.0
+COST_FIELDS = ("ray", "sample", "cell", "pixel", "entry")
 
 # The work units each coefficient multiplies, named as in FrameWork.totals (``rays_missed``
 # = rays - rays_hit: :func:`split_rays`).
@@ -118,6 +124,35 @@ class Costs:
     # built from one fit uses it; tile_cycles and ray_cycles ignore it
     hidden_misses: float = 0.0
 
+    def __post_init__(self):
+        # a cost file's numbers arrive here: each a finite number of cycles in [0, MAX_COST]
+        # (checked, not converted: the arithmetic stays what the caller's numbers give)
+        for k in COST_FIELDS + (("miss",) if self.miss is not None else ()):
+            _number(getattr(self, k), k, MAX_COST)
+        _number(self.hidden_misses, "hidden_misses", MAX_HIDDEN_MISSES)
+
+    @classmethod
+    def load(cls, path) -> Costs:
+        """From a costs JSON (``dashsim fit --json``): ``ray``, ``sample``, ``cell``, ``pixel``,
+        ``entry``, optionally ``miss`` and ``hidden_misses``; each field checked and named."""
+        import json
+        from pathlib import Path
+
+        try:
+            d = json.loads(Path(path).read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise RecordError(f"{path}: not a costs JSON ({type(e).__name__}: {e})") from None
+        if not isinstance(d, dict):
+            raise RecordError(f"{path}: a costs JSON is an object of coefficients, got {type(d).__name__}")
+        missing = [k for k in COST_FIELDS if k not in d]
+        if missing:
+            raise RecordError(f"{path}: the costs JSON has no {missing}")
+        try:
+            return cls(**{k: d[k] for k in COST_FIELDS}, miss=d.get("miss"),
+                       hidden_misses=d.get("hidden_misses") or 0.0)
+        except RecordError as e:
+            raise RecordError(f"{path}: {e}") from None
+
     @property
     def miss_cost(self) -> float:
         return self.ray if self.miss is None else self.miss
@@ -149,6 +184,19 @@ class Costs:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["miss"] = self.miss_cost
         return d
+
+
+def _number(v, field: str, hi: float) -> float:
+    """``v`` as a float: a real number (not a bool or a string), finite, in [0, hi]."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise RecordError(f"costs: {field} must be a number, got {type(v).__name__} {str(v)[:40]!r}")
+    try:
+        f = float(v)
+    except OverflowError:  # a JSON integer beyond any float
+        f = float("inf")
+    if not (np.isfinite(f) and 0 <= f <= hi):
+        raise RecordError(f"costs: {field} must be a finite number of cycles in [0, {hi:g}], got {f!r}")
+    return f
 
 
 PRIORS = Costs(ray=0.0, sample=0.0, cell=0.0, pixel=60.0, entry=300.0, miss=MISS_CYCLES)

@@ -24,6 +24,7 @@ from .adaptive_work import AdaptiveWork, load_work
 from .errors import OptionsError
 from .frame import simulate
 from .partition import ALIASES, SCHEMES
+from .schema import MAX_IMAGE_SIDE
 from .work import FrameWork
 
 PAPER_P = (1, 2, 4, 8, 16, 32, 48, 64)
@@ -36,7 +37,13 @@ def parse_scheme(spec: str) -> tuple[str, int | None]:
     name = ALIASES.get(name, name)
     if name not in SCHEMES:
         raise OptionsError(f"unknown scheme {spec!r}; choose from {sorted(SCHEMES)}")
-    return name, (int(tile) if tile else None)
+    if not tile:
+        return name, None
+    # a tile side, as --tile: an integer, bounded as a record's (the coarsened grid is allocated)
+    if not (tile.isascii() and tile.isdigit()) or not 1 <= int(tile) <= MAX_IMAGE_SIDE:
+        raise OptionsError(f"scheme {spec!r}: the tile after ':' must be an integer from 1 to {MAX_IMAGE_SIDE}, "
+                           f"got {tile!r}")
+    return name, int(tile)
 
 
 @dataclass

@@ -23,6 +23,12 @@ Access traces (``dashsim.accesses.AccessTrace``; optional in either record)
     arrays the addresses fall in.
 """
 
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import RecordError
+
 COUNTERS = ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")
 # Counters of every volren TileWork that older records (and synthetic frames) may lack.
 OPTIONAL = ("rays_traced", "pixels_interpolated")
@@ -38,3 +44,93 @@ DEFAULT_SHADING_ENTRIES = 7_938
 ACCESS_KEYS = ("acc_addresses", "acc_offsets", "acc_pixel", "acc_write", "acc_samples", "acc_cells_visited",
                "acc_cells_skipped", "acc_layout_name", "acc_layout_base", "acc_layout_bytes",
                "acc_layout_writable", "acc_align", "acc_octree_levels", "acc_width", "acc_height")
+
+
+# -- field checks: every reader validates each field where it reads it, naming the field -------
+# Bounds the records imply nothing about are documented limits: an image side (the paper's
+# images are at most 432 pixels; the C program's MAX_OUTLEN is 4,096 samples a ray).
+MAX_IMAGE_SIDE = 1 << 14
+
+
+def _fail(field: str, message: str):
+    raise RecordError(f"{field}: {message}")
+
+
+def scalar(value, field: str) -> np.ndarray:
+    """``value`` as a 0-d numeric (or bool) array; RecordError naming ``field`` otherwise."""
+    a = np.asarray(value)
+    if a.ndim != 0:
+        _fail(field, f"must be a single number, got an array of shape {a.shape}")
+    if a.dtype.kind not in "biuf":
+        _fail(field, f"must be a number, got {a.dtype} {_show(a)}")
+    return a
+
+
+def scalar_int(value, field: str, lo: int | None = None, hi: int | None = None) -> int:
+    """``value`` as an int within ``[lo, hi]`` (a float must be integral and finite)."""
+    a = scalar(value, field)
+    if a.dtype.kind == "f" and not (np.isfinite(a) and float(a) == np.floor(a)):
+        _fail(field, f"must be an integer, got {_show(a)}")
+    v = int(a)
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        shown = v if abs(v) < 10 ** 15 else f"{v:.3g}"
+        _fail(field, f"{shown} outside [{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]")
+    return v
+
+
+def scalar_float(value, field: str, lo: float = 0.0, hi: float = float("inf")) -> float:
+    """``value`` as a finite float within ``[lo, hi]``."""
+    v = float(scalar(value, field))
+    if not (np.isfinite(v) and lo <= v <= hi):
+        _fail(field, f"must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
+    return v
+
+
+def scalar_str(value, field: str) -> str:
+    """``value`` as a str (a 0-d string array, as ``np.savez`` stores one)."""
+    a = np.asarray(value)
+    if a.ndim != 0 or a.dtype.kind not in "US":
+        _fail(field, f"must be one string, got {a.dtype} of shape {a.shape}")
+    return str(a)
+
+
+def int_array(value, field: str, shape=None, lo: int | None = None, hi: int | None = None,
+              ndim: int | None = None) -> np.ndarray:
+    """``value`` as an int64 array: numeric with integral values, of ``shape`` (None entries:
+    any length) or ``ndim`` dimensions, each value within ``[lo, hi]``."""
+    a = np.asarray(value)
+    if a.dtype.kind not in "biuf":
+        _fail(field, f"must hold integers, got dtype {a.dtype}")
+    want = len(shape) if shape is not None else ndim
+    if want is not None and a.ndim != want:
+        _fail(field, f"must have {want} dimension(s), got shape {a.shape}")
+    if shape is not None and any(s is not None and s != n for s, n in zip(shape, a.shape)):
+        _fail(field, f"shape {a.shape}, expected {tuple('any' if s is None else s for s in shape)}")
+    if a.dtype.kind == "f" and a.size:
+        if not np.all(np.isfinite(a)) or not np.all(a == np.floor(a)):
+            _fail(field, "must hold integers (a non-integral, NaN or infinite value)")
+        if np.abs(a).max() >= 2.0 ** 63:
+            _fail(field, "a value beyond int64")
+    if a.dtype.kind == "u" and a.size and int(a.max()) >= 2 ** 63:
+        _fail(field, "a value beyond int64")
+    a = a.astype(np.int64)
+    if a.size and lo is not None and int(a.min()) < lo:
+        _fail(field, f"a value {int(a.min())} below {lo}")
+    if a.size and hi is not None and int(a.max()) > hi:
+        _fail(field, f"a value {int(a.max())} above {hi}")
+    return a
+
+
+def bool_array(value, field: str, shape=None) -> np.ndarray:
+    """``value`` as a bool array of ``shape``: bool, or integers that are 0 or 1."""
+    a = np.asarray(value)
+    if a.dtype.kind != "b":
+        a = int_array(a, field, shape, 0, 1)
+    elif shape is not None:
+        int_array(a, field, shape)
+    return a.astype(bool)
+
+
+def _show(a: np.ndarray) -> str:
+    s = repr(a.item()) if a.size == 1 else f"shape {a.shape}"
+    return s if len(s) <= 40 else s[:37] + "..."

@@ -30,8 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from .accesses import AccessTrace
-from .errors import RecordError, RecordTypeError, reading_record
-from .schema import COUNTERS, OPTIONAL  # the record's keys (dashsim.schema)
+from .errors import OptionsError, RecordError, RecordTypeError, reading_record
+from .schema import COUNTERS, MAX_IMAGE_SIDE, OPTIONAL, int_array, scalar_int  # the record's keys
+
+# synthetic:SIZE frames at most this many pixels a side (the paper's images are at most
+# 432; the frame's per-pixel arrays are a few float64 copies of SIZE x SIZE)
+MAX_SYNTHETIC_SIZE = 2048
 
 
 def tile_grid(image_shape, tile) -> tuple[int, int]:
@@ -52,32 +56,27 @@ class FrameWork:
     accesses: object = None  # dashsim.accesses.AccessTrace of the frame's rays, if the record has one
 
     def __post_init__(self):
-        tile = int(self.tile)
-        if tile < 1:
-            raise RecordError(f"tile must be positive, got {self.tile}")
-        shape = tuple(np.asarray(self.image_shape).reshape(-1))
-        if len(shape) != 2:
-            raise RecordError(f"image_shape must be (height, width), got {tuple(self.image_shape)!r}")
-        h, w = (int(v) for v in shape)
-        if h < 1 or w < 1:
-            raise RecordError(f"image_shape must be positive, got {self.image_shape}")
+        tile = scalar_int(self.tile, "tile", 1, MAX_IMAGE_SIDE)
+        # (height, width), each at most MAX_IMAGE_SIDE: the grid below sizes the frame's arrays
+        h, w = (int(v) for v in int_array(self.image_shape, "image_shape", (2,), 1, MAX_IMAGE_SIDE))
         grid = tile_grid((h, w), tile)
         counts = {}
         for k, a in self.counts.items():
-            counts[k] = _per_tile(a, grid, k)
+            counts[k] = _per_tile(a, grid, k, f" (image_shape {(h, w)} at tile {tile})")
             total = float(counts[k].sum(dtype=np.float64)) if counts[k].size else 0.0
             if total > MAX_FRAME_COUNT:
                 raise RecordError(f"{k}: {total:.3g} in the frame exceeds the "
                                  f"simulator's limit of {MAX_FRAME_COUNT} (2^44) per counter: the cycle "
                                  f"counts would overflow int64")
         cycles = np.zeros(grid, np.int64) if self.cycles is None else _per_tile(self.cycles, grid, "cycles")
-        if int(self.shading_entries) < 0:
-            raise RecordError("shading_entries must be >= 0")
+        if int(cycles.sum(dtype=np.float64)) > MAX_FRAME_COUNT:
+            raise RecordError(f"cycles: more than the simulator's limit of {MAX_FRAME_COUNT} (2^44) in the frame")
+        entries = scalar_int(self.shading_entries, "shading_entries", 0, MAX_FRAME_COUNT)
         object.__setattr__(self, "tile", tile)
         object.__setattr__(self, "image_shape", (h, w))
         object.__setattr__(self, "counts", counts)
         object.__setattr__(self, "cycles", cycles)
-        object.__setattr__(self, "shading_entries", int(self.shading_entries))
+        object.__setattr__(self, "shading_entries", entries)
 
     # -- shape ---------------------------------------------------------------------------
     @property
@@ -167,21 +166,26 @@ class FrameWork:
             if not path.exists():
                 raise FileNotFoundError(f"no TileWork record at {path}")
             check_npz(path)
-            with reading_record(path, "TileWork"), np.load(path) as z:
+            with reading_record(path, "TileWork"), np.load(path) as z:  # fields checked by __init__
                 missing = [k for k in ("tile", "image_shape", *COUNTERS) if k not in z.files]
                 if missing:
                     raise RecordError(f"{path}: not a TileWork .npz, missing keys {missing}")
                 counts = {k: z[k] for k in COUNTERS}
                 counts.update({k: z[k] for k in OPTIONAL if k in z.files})
                 direct = z["extra_cycles_direct"] if "extra_cycles_direct" in z.files else None
+                tile = scalar_int(z["tile"], "tile", 1, MAX_IMAGE_SIDE)
+                shape = int_array(z["image_shape"], "image_shape", (2,), 1, MAX_IMAGE_SIDE)
                 # extras never override a real counter (as in from_tilework)
                 for k in z.files:
                     if k.startswith("extra_") and k != "extra_cycles_direct":
                         counts.setdefault(k[6:], z[k])
-                entries = int(z["shading_entries"]) if "shading_entries" in z.files else 0
+                entries = z["shading_entries"] if "shading_entries" in z.files else 0
                 acc = AccessTrace.from_arrays(z) if "acc_addresses" in z.files else None
-                return cls(int(z["tile"]), tuple(int(v) for v in z["image_shape"]), counts,
-                           entries, direct, name=path.stem if name is None else name, accesses=acc)
+                fw = cls(tile, tuple(int(v) for v in shape), counts, entries, direct,
+                         name=path.stem if name is None else name, accesses=acc)
+            if acc is not None:
+                acc.check_covers(fw.image_shape, fw.rays, fw.tile)
+            return fw
         return cls.from_tilework(src, name or "")
 
     @classmethod
@@ -221,12 +225,33 @@ class FrameWork:
 
 
 def check_npz(path) -> None:
-    """Raise RecordError unless ``path`` is an ``.npz`` archive (what records are)."""
+    """Raise RecordError unless ``path`` is an ``.npz`` archive (what records are) whose every
+    array holds the bytes its header declares (a crafted header would size an allocation)."""
     import zipfile
+
+    from numpy.lib import format as npy
 
     if not zipfile.is_zipfile(path):
         raise RecordError(f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by "
                          "volren render --work)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with zf.open(info) as fh:
+                    version = npy.read_magic(fh)
+                    read = npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0
+                    shape, _, dtype = read(fh, max_header_size=1 << 16)
+                    header = fh.tell()
+                need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+                if need > info.file_size - header:
+                    raise RecordError(f"{path}: array {info.filename[:-4]!r} declares shape {shape} of {dtype} "
+                                     f"({need} bytes) but holds {info.file_size - header} bytes")
+    except (ValueError, EOFError, OSError, zipfile.BadZipFile) as exc:
+        if isinstance(exc, RecordError):
+            raise
+        raise RecordError(f"{path}: not a readable work record .npz ({type(exc).__name__}: {exc})") from None
 
 
 # A frame's counter (summed over its tiles) at most this: times its cost in cycles, summed
@@ -234,10 +259,14 @@ def check_npz(path) -> None:
 MAX_FRAME_COUNT = 1 << 44
 
 
-def _per_tile(a, grid, what) -> np.ndarray:
+def _per_tile(a, grid, what, source: str = "") -> np.ndarray:
     a = np.asarray(a)
+    if a.dtype.kind not in "biuf":
+        raise RecordError(f"{what}: counts must be numbers, got dtype {a.dtype}")
     if a.shape != tuple(grid):
-        raise RecordError(f"{what}: shape {a.shape} does not match the tile grid {tuple(grid)}")
+        raise RecordError(f"{what}: shape {a.shape} does not match the tile grid {tuple(grid)}{source}")
+    if a.dtype.kind == "u" and a.size and int(a.max()) > MAX_FRAME_COUNT:  # before int64 could wrap it
+        raise RecordError(f"{what}: counts above the simulator's limit of {MAX_FRAME_COUNT} (2^44) per frame")
     if a.size and not np.issubdtype(a.dtype, np.integer) and not np.all(np.equal(np.mod(a, 1), 0)):
         raise RecordError(f"{what}: counts must be integers")
     if a.size and np.issubdtype(a.dtype, np.floating) and not np.all(np.abs(a) <= MAX_FRAME_COUNT):
@@ -259,7 +288,7 @@ def _block_sum(a, f, grid) -> np.ndarray:
 def synthetic_head(size: int = 423, tile: int = 8, seed: int = 0, samples: int = 729_333,
                    shading_entries: int = 7_938, adaptive_rays: int | None = None,
                    wmax: int = 4) -> FrameWork:
-    """A head-like frame of ``size x size`` pixels.
+    """A head-like frame of ``size x size`` pixels (1 to :data:`MAX_SYNTHETIC_SIZE`).
 
     Samples are zero outside a disc of radius ``0.42 size`` (rays that see only empty
     space) and concentrated at its rim (the skull, where rays graze bone and composite
@@ -275,6 +304,12 @@ def synthetic_head(size: int = 423, tile: int = 8, seed: int = 0, samples: int =
     pixels counted in ``pixels_interpolated``.  It has no regions or corner states, so
     it cannot drive the corner-pixel protocol.
     """
+    if not isinstance(size, (int, np.integer)) or not 1 <= size <= MAX_SYNTHETIC_SIZE:
+        raise OptionsError(f"synthetic frame size {size!r}: an integer from 1 to {MAX_SYNTHETIC_SIZE} pixels a side")
+    size = int(size)
+    tile = scalar_int(tile, "tile", 1, MAX_IMAGE_SIDE)
+    samples = scalar_int(samples, "samples", 0, MAX_FRAME_COUNT)
+    wmax = scalar_int(wmax, "wmax", 1, MAX_IMAGE_SIDE)
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[0:size, 0:size]
     c = (size - 1) / 2
