@@ -86,9 +86,10 @@ INSTRUCTIONS_PER_SAMPLE = 320  # the paper's disassembly count
 ASSUMED_CPI = 1.0  # R3000: single issue; what the per-sample check compares against
 
 MISS_CYCLES = 150.0  # a ray that misses the volume (see the module docstring)
-# A coefficient at most this many cycles per unit of work: with every counter at the
-# frame's limit (dashsim.work.MAX_FRAME_COUNT, 2^44) the frame's cycles stay inside int64.
-MAX_COST = float(1 << 16)
+# A coefficient at most this many cycles per unit of work (16 ms of the R3000): far above
+# any fit (a scaled-down head's ray, whose stall the memory fit takes out, is about 10^5),
+# and low enough that a frame's cycles stay inside int64 while its counters sum to < 2^42.
+MAX_COST = float(1 << 19)
 # Hidden misses per sample at most this many (a sample makes 25 reads; the fit gives about 2).
 MAX_HIDDEN_MISSES = 1000.0
 COST_FIELDS = ("ray", "sample", "cell", "pixel", "entry")
