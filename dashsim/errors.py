@@ -9,6 +9,7 @@ catching ``ValueError`` keep working.
 from __future__ import annotations
 
 import zipfile
+import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -45,5 +46,5 @@ def reading_record(path, what: str) -> Iterator[None]:
         yield
     except DashsimError:
         raise
-    except (KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+    except (KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:  # zlib: a corrupt member
         raise RecordError(f"{path}: not a readable {what} .npz ({type(exc).__name__}: {exc})") from exc

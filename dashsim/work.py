@@ -184,7 +184,7 @@ class FrameWork:
                 fw = cls(tile, tuple(int(v) for v in shape), counts, entries, direct,
                          name=path.stem if name is None else name, accesses=acc)
             if acc is not None:
-                acc.check_covers(fw.image_shape, fw.rays, fw.tile)
+                acc.check_covers(fw.image_shape, fw.rays, fw.tile, shading_entries=fw.shading_entries)
             return fw
         return cls.from_tilework(src, name or "")
 
@@ -228,6 +228,7 @@ def check_npz(path) -> None:
     """Raise RecordError unless ``path`` is an ``.npz`` archive (what records are) whose every
     array holds the bytes its header declares (a crafted header would size an allocation)."""
     import zipfile
+    import zlib
 
     from numpy.lib import format as npy
 
@@ -248,7 +249,7 @@ def check_npz(path) -> None:
                 if need > info.file_size - header:
                     raise RecordError(f"{path}: array {info.filename[:-4]!r} declares shape {shape} of {dtype} "
                                      f"({need} bytes) but holds {info.file_size - header} bytes")
-    except (ValueError, EOFError, OSError, zipfile.BadZipFile) as exc:
+    except (ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         if isinstance(exc, RecordError):
             raise
         raise RecordError(f"{path}: not a readable work record .npz ({type(exc).__name__}: {exc})") from None
