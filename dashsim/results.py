@@ -279,3 +279,17 @@ def shared_corners(owner: np.ndarray, tile: int, image_shape, wmax: int = 4) -> 
     o = owner[ty_hi, tx_hi]
     same = (o == owner[ty_hi, tx_lo]) & (o == owner[ty_lo, tx_hi]) & (o == owner[ty_lo, tx_lo])
     return int((~same).sum())
+
+
+def check_picture_path(path, what: str = "picture") -> None:
+    """Raise OptionsError unless matplotlib can write a picture to ``path`` (its extension
+    names a format it has): to be called before the simulation, as the outputs are checked."""
+    from pathlib import Path
+
+    from matplotlib.backend_bases import FigureCanvasBase  # the formats savefig writes, any backend
+
+    ext = Path(path).suffix.lower().lstrip(".")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if ext and ext not in formats:  # no extension: savefig writes its default format
+        raise OptionsError(f"{what} {str(path)!r}: the extension {'.' + ext!r} names no "
+                           f"picture format; use one of {', '.join(sorted(formats))}")
