@@ -45,17 +45,19 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from . import costs as _costs
 from .adaptive_work import COMPARES, load_work
-from .errors import DashsimError, OptionsError, RecordError
+from .errors import DashsimError, OptionsError
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
 from .files import atomic_target, check_output, protecting_inputs, write_text
 from .frame import simulate
 from .layout import DEFAULT_LAYOUT, LAYOUTS
 from .machine import Machine
 from .memory import MODES, DashMemory, memory_model, with_queueing
+from .results import check_picture_path
 from .work import FrameWork, synthetic_head
 
 
@@ -68,7 +70,9 @@ def _work(spec: str, args=None):
         return synthetic_head(size=size, tile=4)
     if args is None:
         return FrameWork.load(spec)
-    return load_work(spec, args.threshold, args.compare, args.c_reference)
+    # fit takes no rule options: the traces' own rules
+    return load_work(spec, getattr(args, "threshold", None), getattr(args, "compare", None),
+                     getattr(args, "c_reference", None))
 
 
 def _rule_args(p) -> None:
@@ -168,15 +172,13 @@ def _memory_args(p) -> None:
 
 
 def _costs_from(path):
+    """The costs JSON at ``path`` (None: the defaults), each field checked and named
+    (:meth:`dashsim.costs.Costs.load`), as floats (what the simulation always used)."""
     if path is None:
         return None
-    try:
-        d = json.loads(Path(path).read_text())
-        return _costs.Costs(**{k: float(d[k]) for k in ("ray", "sample", "cell", "pixel", "entry")},
-                            miss=float(d["miss"]) if d.get("miss") is not None else None,
-                            hidden_misses=float(d.get("hidden_misses") or 0.0))
-    except (OSError, KeyError, TypeError, json.JSONDecodeError) as e:
-        raise RecordError(f"{path}: not a costs JSON with ray, sample, cell, pixel, entry ({e})") from None
+    c = _costs.Costs.load(path)
+    return replace(c, **{k: float(getattr(c, k)) for k in _costs.COST_FIELDS},
+                   miss=None if c.miss is None else float(c.miss), hidden_misses=float(c.hidden_misses))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -188,7 +190,8 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``dashsim sweep | run | fit``."""
     ap = _Parser(prog="dashsim", description=__doc__.split("\n\n")[0])
     ap.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
     sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
@@ -236,8 +239,11 @@ def main(argv=None) -> int:
     ft.add_argument("--tlb", choices=("on", "off"), default="on", help="TLB refills in the modelled stalls "
                                                                         "(see run --tlb)")
     ft.add_argument("--json", type=Path, help="write the fitted costs as JSON (for run --costs)")
+    return ap
 
-    args = ap.parse_args(argv)
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         with protecting_inputs(_inputs(args)):  # no output replaces what the command reads
             if args.cmd == "fit":
@@ -320,6 +326,9 @@ def _simulate(args, work, P, scheme, tile):
 
 def _run(args) -> int:
     _check_outputs(("--json", args.json), ("--timeline", args.timeline), ("--owners", args.owners))
+    for what, path in (("--timeline", args.timeline), ("--owners", args.owners)):
+        if path is not None:
+            check_picture_path(path, what)  # a picture format, before the simulation
     name, tile = parse_scheme(args.scheme)
     r = _simulate(args, _work(args.work, args), args.P, name, args.tile or tile)
     r.check()

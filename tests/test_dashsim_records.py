@@ -379,3 +379,36 @@ def test_a_corrupt_compressed_member_is_a_record_error(tmp_path):
     path.write_bytes(bytes(raw))
     with pytest.raises(DashsimError):
         run(path)
+
+
+@pytest.mark.parametrize("field, value", [("sample", "abc"), ("ray", [1, 2]), ("miss", "x"), ("pixel", True)])
+def test_run_costs_file_fields_are_named(tmp_path, capsys, field, value):
+    """run --costs reads the file with Costs.load: a non-numeric field is one line naming
+    it (it was float()'s ValueError, an internal error)."""
+    path = tmp_path / "costs.json"
+    path.write_text(json.dumps({**C.default_costs().as_dict(), field: value}))
+    assert main(["run", "synthetic:16", "--costs", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "internal error" not in err and err.count("\n") == 1
+
+
+def test_run_costs_file_gives_the_same_frame_as_before(tmp_path, capsys):
+    """Integer coefficients in the JSON are read as the floats the simulation always used."""
+    path = tmp_path / "costs.json"
+    path.write_text(json.dumps({k: int(v) for k, v in C.default_costs().as_dict().items() if v is not None}))
+    assert main(["run", "synthetic:16", "--P", "4", "--costs", str(path), "--json", str(tmp_path / "a.json")]) == 0
+    capsys.readouterr()
+    got = json.loads((tmp_path / "a.json").read_text())
+    costs = C.Costs(**{k: float(v) for k, v in json.loads(path.read_text()).items()})
+    from dashsim.frame import simulate
+
+    want = simulate(synthetic_head(size=16, tile=4), 4, "task-queue", costs=costs)
+    assert got["frame_ms"] == pytest.approx(want.frame_ms, rel=0, abs=0)
+
+
+@pytest.mark.parametrize("flag", ["--timeline", "--owners"])
+def test_run_picture_extension_checked_before_simulating(tmp_path, capsys, flag):
+    assert main(["run", "synthetic:16", "--json", str(tmp_path / "a.json"), flag, str(tmp_path / "t.xyz")]) == 2
+    err = capsys.readouterr().err
+    assert flag in err and "picture format" in err and "internal error" not in err
+    assert not (tmp_path / "a.json").exists()  # refused before anything was written

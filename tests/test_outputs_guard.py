@@ -108,10 +108,9 @@ def test_an_input_announced_later_is_refused_at_the_move(tmp_path):
     being made (a reader's note_input) is not replaced, the temporary file is removed."""
     src = tmp_path / "volume.den"
     src.write_bytes(b"voxels")
-    with F.protecting_inputs(), pytest.raises(OutputError, match="input"):
-        with F.atomic_target(src, "--stats") as tmp:
-            F.note_input(src)
-            tmp.write_bytes(b"{}")
+    with F.protecting_inputs(), pytest.raises(OutputError, match="input"), F.atomic_target(src, "--stats") as tmp:
+        F.note_input(src)
+        tmp.write_bytes(b"{}")
     assert src.read_bytes() == b"voxels"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["volume.den"]
 

@@ -33,6 +33,7 @@ Contract
 from __future__ import annotations
 
 import os
+from itertools import pairwise
 from pathlib import Path
 
 import colour
@@ -373,7 +374,7 @@ def write_gif(path: str | os.PathLike, frames, *, fps: float = 15.0, loop: int =
     check_gif_fps(fps, f"write_gif({path}): fps")
     # the GIF writer (Pillow) merges identical consecutive frames into one, adding their delays
     run = longest = 1
-    for a, b in zip(stack[:-1], stack[1:]):
+    for a, b in pairwise(stack):
         run = run + 1 if np.array_equal(a, b) else 1
         longest = max(longest, run)
     if longest > 1 and round(100.0 / float(fps)) * longest > 65535:

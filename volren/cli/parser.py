@@ -13,7 +13,6 @@ import numpy as np
 from .errors import PROG, _print_error
 from .inputs import DEFAULT_BUILTIN, DEFAULT_DATASET
 
-
 # A value that starts with "-" is a number, not an option, when it reads as one as a user
 # types it: -5, -.5, -5e2, -1.5E-3, and an --iso VALUE:OPACITY such as -0.5:0.3.  argparse's
 # own test (-5, -.5 only) takes "-5e2" for an unknown option.
