@@ -273,11 +273,12 @@ def _dataset_cached(name: str, directory: str) -> Volume:
         side = src.spacing[0] * (src.shape[0] - 1) / (_RESAMPLED[name][0] - 1)
         # built once per machine (seconds), then read from the disk cache (volren.datacache)
         data = cached_array(name, "resample-v1", [_data_file("head-scaleddown2.den")],
-                            lambda: resample(src, _RESAMPLED[name]).data)
+                            lambda: resample(src, _RESAMPLED[name]).data, shape=_RESAMPLED[name])
         return Volume(data, spacing=(side,) * 3, name=name, kind="ct")
     if name == "1ubi":
         pdb, shape = _data_file("1ubi.pdb"), (300, 300, 91)
-        data = cached_array(name, "density-v1", [pdb], lambda: density_from_pdb(pdb, shape=shape).data)
+        data = cached_array(name, "density-v1", [pdb], lambda: density_from_pdb(pdb, shape=shape).data,
+                            shape=shape)
         # the grid's spacing needs only the atoms' box, not the density sum
         _, step = pdb_grid(read_pdb_atoms(pdb)[0], shape)
         return Volume(data, spacing=tuple(float(s) for s in step / step.min()), name=name, kind="density")
