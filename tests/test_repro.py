@@ -89,6 +89,37 @@ def test_records_trace_tiles_in_scan_order(quick_records):
         assert np.array_equal(np.lexsort((px, py, t_of)), np.arange(tr.rays))
 
 
+def test_a_damaged_or_replaced_record_is_rendered_again(quick_records, tmp_path):
+    """Records carry a check file (name, size, SHA-256): a record that does not agree with
+    it is rendered again, not loaded (a truncated one raised, a swapped one was used)."""
+    import shutil
+
+    from volren.repro import records as RC
+
+    src = quick_records.path("headsmall", "nonadaptive")
+    quick_records.work("headsmall", "nonadaptive")  # rendered (and sealed) if not yet
+    rec = Records(quick_records.setting, tmp_path, progress=False)
+    path = rec.path("headsmall", "nonadaptive")
+    shutil.copy(src, path)
+    shutil.copy(RC._check_path(src), RC._check_path(path))
+    assert RC._sealed(path)
+    want = rec.work("headsmall", "nonadaptive")
+    other = rec.path("headsmall", "adaptive")
+    for damage in ("truncate", "swap", "no check"):
+        if damage == "truncate":
+            path.write_bytes(src.read_bytes()[:1000])
+        elif damage == "swap":  # another frame's record under this name
+            rec.work("headsmall", "adaptive")
+            shutil.copy(other, path)
+        else:
+            RC._check_path(path).unlink()
+        assert not RC._sealed(path)
+        rec.forget()
+        got = rec.work("headsmall", "nonadaptive")
+        assert RC._sealed(path)
+        assert np.array_equal(got.count("samples"), want.count("samples")) and got.image_shape == want.image_shape
+
+
 # ----------------------------------------------------------------------------- the report
 
 

@@ -10,14 +10,17 @@ quite the 8 x 8 frame); larger tiles are the 8 x 8 record coarsened.  View ``k``
 paper's first view rotated ``3 k`` degrees about y (Fig. 7's sequence).
 
 Records are files ``<folder>/<case>-<source>-<mode>-v<k>[-nooct][-t<tile>]-<key>.npz``; the key hashes the
-case, the options and volren's source, so a changed renderer re-renders instead of
-reusing stale counts.  The folder is ``$VOLREN_RECORDS``, else
-``~/.cache/volren/records``.  Writes are atomic (``record.save``).
+case, the options and the record-making source (:func:`source_hash`), so a changed renderer
+re-renders instead of reusing stale counts.  Each record has a check file beside it
+(``<record>.npz.check``: its name, size and SHA-256); a record whose check does not agree
+(damaged, replaced, or written without one) is rendered again.  The folder is
+``$VOLREN_RECORDS``, else ``~/.cache/volren/records``.  Writes are atomic (``record.save``).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from dataclasses import astuple, replace
 from functools import lru_cache
@@ -42,13 +45,49 @@ def records_dir() -> Path:
 
 @lru_cache(maxsize=1)
 def source_hash() -> str:
-    """A hash of volren's and dashsim's record-making source: any change re-renders."""
+    """A hash of the source that makes the records: volren's modules and subpackages (the
+    kernels included; not the reproduction's own code, ``repro``, nor the command line) and
+    the record schema in dashsim (``dashsim/schema.py``, ``dashsim/accesses.py``): any
+    change to them re-renders."""
     h = hashlib.sha256()
     pkg = Path(__file__).resolve().parents[1]
-    for p in sorted(pkg.glob("*.py")):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
+    files = [p for p in pkg.rglob("*.py") if p.relative_to(pkg).parts[0] not in ("repro", "cli")]
+    files += [pkg.parent / "dashsim" / n for n in ("schema.py", "accesses.py")]
+    for p in sorted(files, key=lambda q: q.relative_to(pkg.parent).as_posix()):
+        if p.is_file():
+            h.update(p.relative_to(pkg.parent).as_posix().encode())
+            h.update(p.read_bytes())
     return h.hexdigest()[:12]
+
+
+def _check_path(path: Path) -> Path:
+    return path.with_name(path.name + ".check")
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 22), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _seal(path: Path) -> None:
+    """Write the record's check file: the name it was made for, its size and SHA-256."""
+    from volren.atomic import write_bytes
+
+    check = {"record": path.name, "bytes": path.stat().st_size, "sha256": _file_digest(path)}
+    write_bytes(_check_path(path), [json.dumps(check).encode("utf-8")])
+
+
+def _sealed(path: Path) -> bool:
+    """Whether ``path`` is the whole record made for its name (its check file agrees)."""
+    try:
+        check = json.loads(_check_path(path).read_text())
+        return (isinstance(check, dict) and check.get("record") == path.name
+                and check.get("bytes") == path.stat().st_size and check.get("sha256") == _file_digest(path))
+    except (OSError, ValueError):
+        return False
 
 
 def view_angles(k: int) -> tuple[float, float]:
@@ -119,6 +158,7 @@ class Records:
             frame = render(scene, cam, opts)
         self.folder.mkdir(parents=True, exist_ok=True)
         accesses.save_work(path, frame, scene, cam, opts, accesses=True)
+        _seal(path)
         return path
 
     def work(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE):
@@ -129,7 +169,7 @@ class Records:
         key = (case, mode, view, octree, tile)
         if key not in self._loaded:
             path = self.path(case, mode, view, octree, tile)
-            if not path.is_file():
+            if not (path.is_file() and _sealed(path)):  # missing, damaged, replaced or unchecked: re-render
                 if self.progress:
                     print(f"rendering {case.label} {mode} view {view}{'' if octree else ' (octree off)'} "
                           f"tile {tile} with access traces -> {path}", flush=True)
