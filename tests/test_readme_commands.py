@@ -47,21 +47,21 @@ def readme_commands() -> list[tuple[str, list[str]]]:
 @pytest.fixture(scope="module")
 def head_records(tmp_path_factory):
     """The records ``dashsim fit --memory`` is for: the head's nonadaptive TileWork and
-    adaptive AdaptiveTrace with access traces, in C-reference geometry; head-scaleddown2
-    here (186 x 186, seconds), a head the fit's targets still fit."""
+    adaptive AdaptiveTrace with access traces, in C-reference geometry: the quick
+    reproduction's head (head-scaleddown2, 186 x 186; a head the fit's targets still fit),
+    from the records folder the report tests share (``$VOLREN_RECORDS``)."""
     if not have_data("head-scaleddown2.den"):
         pytest.skip("shared data head-scaleddown2 is absent")
-    from volren import accesses, adaptive, prepare, render
-    from volren.camera import orthographic
-    from volren.volume import dataset
+    import os
 
-    tmp = tmp_path_factory.mktemp("readme_head")
-    scene = prepare(dataset("head-scaleddown2"), c_reference=True)
-    cam = orthographic(scene.shape, 90, -36)
-    accesses.save_work(tmp / "head.npz", render(scene, cam), scene, cam, accesses=True)
-    f = adaptive.render_adaptive(scene, cam, adaptive=adaptive.AdaptiveOptions(compare=">="))
-    accesses.save_work(tmp / "head-trace.npz", f, scene, cam, accesses=True)
-    return {"frame": tmp / "head.npz", "trace": tmp / "head-trace.npz"}
+    from volren.repro.records import Records
+    from volren.repro.setting import setting
+
+    rec = Records(setting(quick=True), os.environ.get("VOLREN_RECORDS") or tmp_path_factory.mktemp("records"),
+                  progress=False)
+    for mode in ("nonadaptive", "adaptive"):
+        rec.work("head", mode)  # rendered if not yet
+    return {"frame": rec.path("head", "nonadaptive"), "trace": rec.path("head", "adaptive")}
 
 
 def _placeholders(tmp: Path, records: dict, head: dict) -> dict[str, str]:

@@ -293,7 +293,7 @@ def test_dashsim_image_shape_of_one_element(tmp_path, capsys, record):
         d = dict(z)
     d["image_shape"] = np.array([32])
     np.savez(tmp_path / "one.npz", **d)
-    _dash_error(*_dash(capsys, "run", tmp_path / "one.npz"), 2, "image_shape must be (height, width)")
+    _dash_error(*_dash(capsys, "run", tmp_path / "one.npz"), 2, "image_shape: shape (1,), expected (2,)")
 
 
 @pytest.mark.parametrize("argv, needle", [
