@@ -1,6 +1,9 @@
 """Colour and image files: sRGB encoding, OpenImageIO I/O, CIEDE2000 image comparison.
 
-NumPy + OpenImageIO + colour-science; never imports jax.
+NumPy + OpenImageIO + colour-science; never imports jax.  OpenImageIO is imported where a
+file is read or written and colour-science where a colour difference is computed (it brings
+in matplotlib and scipy: seconds), so ``import volren`` and a render that writes a PNG pay
+for neither; the sRGB transfer functions are NumPy here, bit for bit colour-science's.
 
 Contract
 --------
@@ -36,9 +39,7 @@ import os
 from itertools import pairwise
 from pathlib import Path
 
-import colour
 import numpy as np
-import OpenImageIO as oiio
 
 from .atomic import atomic_target
 from .errors import OutputError, VolrenError
@@ -69,8 +70,6 @@ FORMATS: dict[str, str] = {
 }
 GRAY8_FORMATS = (".png", ".tif", ".tiff", ".pgm")
 
-_SRGB = colour.RGB_COLOURSPACES["sRGB"]
-
 
 class ImageWriteError(OutputError):
     """OpenImageIO could not write an image (no partial file is left behind)."""
@@ -78,22 +77,45 @@ class ImageWriteError(OutputError):
 
 # --------------------------------------------------------------------------- transfer functions
 
+# IEC 61966-2-1 sRGB, in the operations and order colour-science 0.4 uses (float64,
+# ``sign(x) * |x| ** p`` for its ``spow``), so the codes written are the same bit for bit
+# (tests/test_images.py compares them); the threshold of the EOTF is the inverse EOTF's
+# value at the linear threshold, as there.
+_LIN_KNEE = 0.0031308
+_ENC_KNEE = _LIN_KNEE * 12.92
+
+
+def _spow(x: np.ndarray, p: float) -> np.ndarray:
+    return np.sign(x) * np.abs(x) ** p
+
+
+def _eotf_inverse_srgb(x: np.ndarray) -> np.ndarray:
+    """Linear -> sRGB-encoded, float64 (no clipping)."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.where(x <= _LIN_KNEE, x * 12.92, 1.055 * _spow(x, 1 / 2.4) - 0.055)
+
+
+def _eotf_srgb(v: np.ndarray) -> np.ndarray:
+    """sRGB-encoded -> linear, float64 (no clipping)."""
+    v = np.asarray(v, dtype=np.float64)
+    return np.where(v <= _ENC_KNEE, v / 12.92, _spow((v + 0.055) / 1.055, 2.4))
+
 
 def linear_to_srgb(rgb: np.ndarray) -> np.ndarray:
     """Linear values -> sRGB-encoded values in [0, 1] (input clipped to [0, 1]), float32."""
     x = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
-    return np.asarray(colour.models.eotf_inverse_sRGB(x), dtype=np.float32)
+    return np.asarray(_eotf_inverse_srgb(x), dtype=np.float32)
 
 
 def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
     """sRGB-encoded values in [0, 1] -> linear values, float32 (the sRGB EOTF)."""
     x = np.clip(np.asarray(encoded, dtype=np.float64), 0.0, 1.0)
-    return np.asarray(colour.models.eotf_sRGB(x), dtype=np.float32)
+    return np.asarray(_eotf_srgb(x), dtype=np.float32)
 
 
 def linear_to_srgb8(rgb: np.ndarray) -> np.ndarray:
     """Linear values (any shape) -> 8-bit sRGB codes: clip to [0, 1], encode, round; uint8."""
-    e = colour.models.eotf_inverse_sRGB(np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0))
+    e = _eotf_inverse_srgb(np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0))
     return np.rint(np.asarray(e) * 255.0).astype(np.uint8)
 
 
@@ -139,6 +161,8 @@ def _extension(path: Path, allowed) -> str:
 
 def _oiio_write(target: Path, tmp: Path, pixels: np.ndarray, *, names, alpha: bool, attrs=()) -> None:
     """Write ``pixels`` ``(h, w, c)`` (uint8, uint16 or float32) to ``tmp`` with OIIO."""
+    import OpenImageIO as oiio
+
     h, w, c = pixels.shape
     fmt = {np.dtype(np.uint8): "uint8", np.dtype(np.uint16): "uint16", np.dtype(np.float32): "float"}[pixels.dtype]
     spec = oiio.ImageSpec(w, h, c, fmt)
@@ -244,6 +268,8 @@ def read_image(path: str | os.PathLike, *, linear: bool = True) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"image not found: {path}")
+    import OpenImageIO as oiio
+
     cfg = oiio.ImageSpec()
     cfg.attribute("oiio:UnassociatedAlpha", 1)  # give us the stored alpha, unaltered
     inp = oiio.ImageInput.open(str(path), cfg)
@@ -273,8 +299,11 @@ def read_image(path: str | os.PathLike, *, linear: bool = True) -> np.ndarray:
 
 def _lab(rgb: np.ndarray) -> np.ndarray:
     """Linear sRGB ``(h, w, 3)`` in [0, 1] -> CIE Lab (D65), float64."""
-    xyz = colour.RGB_to_XYZ(rgb, _SRGB, apply_cctf_decoding=False)
-    return np.asarray(colour.XYZ_to_Lab(xyz, _SRGB.whitepoint), dtype=np.float64)
+    import colour
+
+    srgb = colour.RGB_COLOURSPACES["sRGB"]
+    xyz = colour.RGB_to_XYZ(rgb, srgb, apply_cctf_decoding=False)
+    return np.asarray(colour.XYZ_to_Lab(xyz, srgb.whitepoint), dtype=np.float64)
 
 
 def ciede2000(rgb_a: np.ndarray, rgb_b: np.ndarray) -> np.ndarray:
@@ -286,6 +315,8 @@ def ciede2000(rgb_a: np.ndarray, rgb_b: np.ndarray) -> np.ndarray:
     b = _rgb(rgb_b, "ciede2000 second image")
     if a.shape != b.shape:
         raise VolrenError(f"ciede2000: image shapes differ: {a.shape[:2]} vs {b.shape[:2]}")
+    import colour
+
     la = _lab(np.clip(a, 0.0, 1.0))
     lb = _lab(np.clip(b, 0.0, 1.0))
     return np.asarray(colour.delta_E(la, lb, method="CIE 2000"), dtype=np.float64)
