@@ -37,7 +37,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.ndimage
 
 from .errors import VolumeError, VolumeFormatError, VolumeTypeError
 
@@ -155,6 +154,8 @@ def resample(volume: Volume, shape: tuple[int, int, int], *, spacing=None) -> Vo
     # zoom's output side is round(n_in * factor); with factor = n_out / n_in that
     # product is n_out to within one ulp, so the shape is exactly the one asked for.
     factors = [o / i for o, i in zip(shape, src)]
+    import scipy.ndimage  # here, not at the top: a second of import that loading a volume never needs
+
     out = scipy.ndimage.zoom(volume.data.astype(np.float32), zoom=factors, order=1)
     if out.shape != shape:  # explicit, so it also holds under python -O
         raise AssertionError(f"resample: zoom gave shape {out.shape}, expected {shape}")
@@ -221,6 +222,8 @@ def isotropic(volume: Volume, voxel: float | None = None, *, max_growth: float =
     shape = shape_for(h)
     if np.any(shape < 3):
         raise VolumeError(f"isotropic: voxel size {h:g} leaves fewer than 3 voxels on an axis of {volume!r}")
+    import scipy.ndimage  # as in resample
+
     out = scipy.ndimage.affine_transform(volume.data.astype(np.float32), h / sp, output_shape=tuple(shape),
                                          order=1, mode="nearest")
     dt = volume.data.dtype
