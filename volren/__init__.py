@@ -12,20 +12,56 @@ The user-facing API::
 Data flow: volume -> scene (:mod:`volren.scene`) -> kernels (:mod:`volren.kernels`) ->
 frame (:mod:`volren.frame`, :mod:`volren.adaptive`) -> TileWork / AdaptiveTrace records,
 which ``dashsim`` replays.
+
+Importing ``volren`` is cheap: the names below are looked up in their modules on first
+use (PEP 562), so jax is imported by the first ``volren.render`` / ``volren.prepare`` (or
+``import volren.frame``), OpenImageIO by the first image read or write, colour-science by
+the first colour difference, scipy by the first resampling; ``tests/test_startup.py``
+checks that ``import volren`` imports none of them.
 """
 
-from . import errors, images
-from .adaptive import AdaptiveOptions, AdaptiveTrace, render_adaptive
-from .camera import Camera, look_at, orthographic, reference_sequence, rotation_sequence
-from .classify import IsoContour, IsoContours, RegionBoundary
-from .devices import use_compilation_cache, use_cpu_devices
+import importlib as _importlib
+
+from . import errors
 from .errors import CameraError, OptionsError, RecordError, VolrenError, VolumeError
-from .frame import Frame, RenderOptions, render, render_sequence
-from .images import read_image, write_image
-from .scene import Scene, prepare, scene_from_classified
-from .tilework import TileWork
-from .viewer import view
-from .volume import Volume, dataset, load
+
+# name -> the submodule that defines it (imported when the name is first asked for)
+_LAZY = {
+    "AdaptiveOptions": "adaptive", "AdaptiveTrace": "adaptive", "render_adaptive": "adaptive",
+    "Camera": "camera", "look_at": "camera", "orthographic": "camera", "reference_sequence": "camera",
+    "rotation_sequence": "camera",
+    "IsoContour": "classify", "IsoContours": "classify", "RegionBoundary": "classify",
+    "use_compilation_cache": "devices", "use_cpu_devices": "devices",
+    "Frame": "frame", "RenderOptions": "frame", "render": "frame", "render_sequence": "frame",
+    "read_image": "images", "write_image": "images",
+    "Scene": "scene", "prepare": "scene", "scene_from_classified": "scene",
+    "TileWork": "tilework",
+    "view": "viewer",
+    "Volume": "volume", "dataset": "volume", "load": "volume",
+}
+# the submodules an eager ``import volren`` used to leave as attributes (dir() keeps them)
+_SUBMODULES = ("adaptive", "atomic", "camera", "classify", "devices", "errors", "formats", "frame", "images",
+               "kernels", "octree", "scene", "shading", "tilework", "transfer", "viewer", "volume")
+
+
+def __getattr__(name: str):
+    mod = _LAZY.get(name)
+    if mod is not None:
+        value = getattr(_importlib.import_module(f".{mod}", __name__), name)
+        globals()[name] = value  # once: later lookups are plain attribute reads
+        return value
+    if name in _SUBMODULES:
+        return _importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    """What an eager import showed: the public names, the submodules and the module dunders."""
+    names = set(globals()) | set(_LAZY) | set(_SUBMODULES)
+    return sorted(n for n in names if not n.startswith("_") or (n.endswith("__") and n not in _OWN))
+
+
+_OWN = ("__getattr__", "__dir__")
 
 __all__ = ["AdaptiveOptions", "AdaptiveTrace", "Camera", "CameraError", "Frame", "IsoContour", "IsoContours",
            "OptionsError", "RecordError", "RegionBoundary", "RenderOptions", "Scene", "TileWork", "Volume",
