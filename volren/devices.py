@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import warnings
 from pathlib import Path
 
@@ -23,6 +24,8 @@ _FLAG = "--xla_force_host_platform_device_count"
 
 
 def _backends_started() -> bool:
+    if "jax" not in sys.modules:  # nothing can have started them; and asking would import jax (seconds)
+        return False
     try:
         from jax._src import xla_bridge
         return bool(xla_bridge.backends_are_initialized())
