@@ -195,11 +195,31 @@ class KernelInputs(NamedTuple):
     camera: Camera
 
 
-def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> KernelInputs:
+def largest_tile(camera: Camera, multiple: int = 1) -> int:
+    """The largest tile a frame of ``camera`` can use: its longer side rounded up to a
+    multiple of ``multiple`` (an adaptive frame's ``wmax``), one tile covering the image."""
+    side = max(int(camera.width), int(camera.height))
+    return -(-side // multiple) * multiple
+
+
+def check_tile(options: RenderOptions, camera: Camera, multiple: int = 1) -> None:
+    """OptionsError for a tile larger than :func:`largest_tile`: the tile sizes the kernel's
+    pool and per-pixel layout (``tile**2`` pixels a tile, past the image edge too), and it
+    is the scheduling unit of the frame's TileWork, so it is refused, not clamped."""
+    top = largest_tile(camera, multiple)
+    if int(options.tile) > top:
+        raise OptionsError(f"tile (--tile) {options.tile} is larger than a {camera.width} x {camera.height} "
+                           f"image needs: the largest useful tile is {top} (one tile covers the image)")
+
+
+def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *,
+                  tile_multiple: int = 1) -> KernelInputs:
     """The arguments of :func:`volren.kernels.render_frame` for one view on all of
     :func:`devices_for` (with D > 1 devices: the scene's arrays replicated over them,
-    ``cfg.n_dev = D`` and a pool of ``slots / D`` per device)."""
+    ``cfg.n_dev = D`` and a pool of ``slots / D`` per device).  ``tile_multiple``: what the
+    tile must be a multiple of (an adaptive frame's ``wmax``; :func:`check_tile`)."""
     _check_camera(scene, camera)
+    check_tile(options, camera, tile_multiple)
     camera = options.camera_for(camera)
     n_tiles = int(np.prod(tile_grid((camera.height, camera.width), options.tile)))
     if options.tile_order is None:
@@ -234,9 +254,13 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
         # while its slowest ray finishes; one more compiled size, shared by all levels
         slots = max(64, slots // SMALL_POOL)
     devs = devices_for(options)
+    slots = kernels.pool_size(max(64, slots // len(devs)) if len(devs) > 1 else slots)
+    # no more slots than the device has pixels to trace (batch_tiles is not bounded by the
+    # image: 10^6 tiles asked 13 GB of pool); the image and counters do not depend on it
+    local_pixels = -(-n_tiles // len(devs)) * int(options.tile) ** 2
+    slots = min(slots, kernels.pool_size(local_pixels))
     spacing = float(np.linalg.norm(camera.u))
-    cfg = kernels.Config(width=camera.width, height=camera.height, tile=int(options.tile),
-                         slots=kernels.pool_size(max(64, slots // len(devs)) if len(devs) > 1 else slots),
+    cfg = kernels.Config(width=camera.width, height=camera.height, tile=int(options.tile), slots=slots,
                          vol_shape=tuple(scene.shape), top=scene.octree.top, coloured=scene.coloured,
                          block_size=scene.block_size,
                          # perspective views do not project blocks (the kernel ignores them):
@@ -309,7 +333,7 @@ def _scene_arrays(scene: Scene, devs) -> kernels.SceneArrays:
     return cache[key]
 
 
-def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None):
+def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *, tile_multiple: int = 1):
     """Dispatch the frame's kernel call (asynchronous): ``(device outputs, cfg)``.
 
     With D devices (:func:`devices_for`) one program runs on all of them: device ``d`` sets
@@ -317,7 +341,7 @@ def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None
     ``slots / D`` rays; its per-pixel outputs stay in its own layout
     (:func:`volren.kernels.to_image` puts them in image order).
     """
-    k = kernel_inputs(scene, camera, options, pixel_mask)
+    k = kernel_inputs(scene, camera, options, pixel_mask, tile_multiple=tile_multiple)
     return kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg), k.cfg
 
 
@@ -336,7 +360,8 @@ class ImageRows:
         return self._host if dtype is None else self._host.astype(dtype)
 
 
-def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
+def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *,
+                 tile_multiple: int = 1) -> dict:
     """Trace the rays of ``pixel_mask`` (default: all pixels) in one kernel call
     (:func:`launch`, on all devices).  Returns host arrays: ``rgba`` (h, w, 4) float32 (8-bit
     rounded in C-reference mode), ``counters`` (h, w, 4) int32 (samples, cells visited,
@@ -344,7 +369,7 @@ def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mas
     ``tile_sums`` (tiles_y, tiles_x, 5) the counters and hits summed per tile, and the
     kernel's figures.
     """
-    dev, cfg = launch(scene, camera, options, pixel_mask)
+    dev, cfg = launch(scene, camera, options, pixel_mask, tile_multiple=tile_multiple)
     out = jax.device_get(dev)
     img = lambda k: kernels.to_image(out[k], cfg)  # noqa: E731
     return dict(rgba=img("rgba"), counters=img("counters"), hit=img("hit"),

@@ -19,6 +19,10 @@ def block_footprint(block_size: int, pixel_spacing: float, tile: int) -> int:
 
 
 BLOCK_CHUNK = 512  # occupied blocks projected per step of the loop in _project_blocks
+# ... at most this many (block, tile) pairs a step: a step's arrays are chunk x footprint^2,
+# and the footprint grows with the image side over the tile (a 64^3 volume at 8,192 pixels
+# and tile 1: 512 x 1,000^2 pairs, about 13 GB); fewer blocks a step give the same min / max
+PROJECT_PAIRS = 1 << 22
 DUMMY_LIMIT = -(1 << 19)  # block corners below this are padding (volren.scene.DUMMY_BLOCK)
 
 
@@ -42,7 +46,8 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
     transfer function never changes the kernel's shapes.  Only the chunks that hold
     occupied blocks are projected (a loop with a data-dependent trip count), so the
     padding costs nothing per frame; min and max do not depend on the order, so the
-    result is the same as projecting every row at once.
+    result is the same as projecting every row at once (chunks of fewer blocks where the
+    footprint is wide: :data:`PROJECT_PAIRS`).
     """
     ty, tx = -(-height // tile), -(-width // tile)
     hi = jnp.asarray([s - 1 for s in vol_shape], f32)
@@ -50,12 +55,13 @@ def _project_blocks(blocks, block_size, cam, vol_shape, width, height, tile, foo
     origin, u, v, w = (jnp.asarray(getattr(cam, k), f32) for k in ("origin", "u", "v", "w"))
     a = jnp.arange(footprint, dtype=jnp.int32)
     rows = blocks.shape[0]
-    chunk = min(BLOCK_CHUNK, rows)
+    chunk = max(1, min(BLOCK_CHUNK, rows, PROJECT_PAIRS // footprint ** 2))
     n_real = jnp.sum(blocks[:, 0] > DUMMY_LIMIT)
     n_chunks = jnp.maximum((n_real + chunk - 1) // chunk, 1)
 
     def project(i, acc):
         lo, hi_k, overflow = acc
+        # (a last chunk past the end starts earlier: its rows again, which min / max ignore)
         blk = lax.dynamic_slice_in_dim(blocks, i * chunk, chunk, 0)
         corners = jnp.minimum(blk.astype(f32)[:, None, :] + cs[None], hi)  # (chunk, 8, 3)
         rel = corners - origin
