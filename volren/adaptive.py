@@ -43,11 +43,20 @@ import numpy as np
 from . import kernels
 from .atomic import atomic_target
 from .errors import OptionsError, reading_record
-from .frame import Frame, RenderOptions, kernel_inputs, make_tilework, tilework_from_sums, trace_pixels
+from .frame import (
+    Frame,
+    RenderOptions,
+    check_tile,
+    kernel_inputs,
+    make_tilework,
+    tilework_from_sums,
+    trace_pixels,
+)
 from .kernels.adaptive import layout_of as adaptive_layout
 from .kernels.adaptive import merge_halo
 from .kernels.bands import pixel_levels, region_grid, tile_rows_to_grid
 from .scene import Scene
+from .tilework import tile_grid
 
 METRICS = ("maxdiff", "ciede2000")
 # The adaptive kernel's pool is the frame's divided by this (at most one slot per tile of a
@@ -146,10 +155,34 @@ class AdaptiveTrace:
     @classmethod
     def load(cls, path: str | Path) -> AdaptiveTrace:
         with reading_record(path, "AdaptiveTrace"), np.load(path) as z:
-            return cls(wmax=int(z["wmax"]), tile=int(z["tile"]), width=int(z["width"]),
-                       height=int(z["height"]), threshold=float(z["threshold"]), compare=str(z["compare"]),
+            sizes = _checked_sizes(z)
+            return cls(**sizes, threshold=float(z["threshold"]), compare=str(z["compare"]),
                        metric=str(z["metric"]), c_reference=bool(z["c_reference"]),
                        **{k: z[k] for k in cls._ARRAYS})
+
+
+def _checked_sizes(z) -> dict:
+    """An AdaptiveTrace record's sizing fields checked against each other and its arrays,
+    by dashsim's checks of the same record (:mod:`dashsim.schema`, errors naming the
+    field): ``wmax`` a power of two dividing ``tile``, the sides at most ``MAX_IMAGE_SIDE``,
+    every per-pixel array (height, width), the region arrays one row per region.  Returns
+    ``wmax``, ``tile``, ``width``, ``height``."""
+    from dashsim.adaptive_work import _pixel_fields, _region_fields
+    from dashsim.errors import RecordError  # (as the checks above: reading_record names the file)
+    from dashsim.schema import MAX_IMAGE_SIDE, int_array, scalar_int
+
+    wmax = scalar_int(z["wmax"], "wmax", 1, MAX_IMAGE_SIDE)
+    tile = scalar_int(z["tile"], "tile", 1, MAX_IMAGE_SIDE)
+    if wmax & (wmax - 1) or tile % wmax:
+        raise RecordError(f"wmax: {wmax} must be a power of two dividing the tile {tile}")
+    w = scalar_int(z["width"], "width", 1, MAX_IMAGE_SIDE)
+    h = scalar_int(z["height"], "height", 1, MAX_IMAGE_SIDE)
+    _pixel_fields(z, h, w)
+    R = len(_region_fields(z, wmax, h, w)["region_size"])
+    int_array(z["region_tile"], "region_tile", (R,), 0, int(np.prod(tile_grid((h, w), tile))) - 1)
+    int_array(z["region_corners"], "region_corners", (R, 4), -1, w * h - 1)
+    int_array(z["traced_level"], "traced_level", (h, w), -1, 64)
+    return dict(wmax=wmax, tile=tile, width=w, height=h)
 
 
 def _difference(vals: np.ndarray, inside: np.ndarray, metric: str) -> np.ndarray:
@@ -248,12 +281,28 @@ def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = Fal
     return out
 
 
-def _check(options, adaptive):
+def largest_wmax(camera) -> int:
+    """The largest useful region side for ``camera``'s image: the smallest power of two
+    that spans it (``side - 1`` pixels: a region's corners are ``wmax`` apart)."""
+    span = max(int(camera.width), int(camera.height)) - 1
+    return 1 << max(span - 1, 0).bit_length()
+
+
+def _check(options, adaptive, camera=None):
+    """The options, defaults filled in; OptionsError for a wmax that does not divide the
+    tile, and (given the camera) for a wmax or tile larger than the image needs: both size
+    the kernel's layout (``tile % wmax == 0``: a huge wmax forces a huge tile)."""
     options = options or RenderOptions()
     adaptive = adaptive or AdaptiveOptions()
     if int(options.tile) % int(adaptive.wmax):
         raise OptionsError(f"wmax = {adaptive.wmax} must divide the tile size {options.tile} "
                          "(regions are aligned to tiles)")
+    if camera is not None:
+        top = largest_wmax(camera)
+        if int(adaptive.wmax) > top:
+            raise OptionsError(f"wmax (--wmax) {adaptive.wmax} is larger than a {camera.width} x {camera.height} "
+                               f"image needs: the largest useful wmax is {top}")
+        check_tile(options, camera, int(adaptive.wmax))
     return options, adaptive
 
 
@@ -337,11 +386,11 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     record are built on the host.  The CIEDE2000 metric, which needs colour-science, takes
     :func:`render_adaptive_levels`.
     """
-    options, adaptive = _check(options, adaptive)
+    options, adaptive = _check(options, adaptive, camera)
     if adaptive.metric != "maxdiff":
         return render_adaptive_levels(scene, camera, options, adaptive)
     t0 = time.perf_counter()
-    k = kernel_inputs(scene, camera, options)
+    k = kernel_inputs(scene, camera, options, tile_multiple=int(adaptive.wmax))
     camera = k.camera
     rule = kernels.AdaptiveRule(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
                                 round8=np.bool_(scene.c_reference))
@@ -400,7 +449,7 @@ def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None =
     The straightforward reference of :func:`render_adaptive` (tests compare the two
     exactly), and the path for the CIEDE2000 metric.
     """
-    options, adaptive = _check(options, adaptive)
+    options, adaptive = _check(options, adaptive, camera)
     wmax = int(adaptive.wmax)
     t0 = time.perf_counter()
     w, h = camera.width, camera.height
@@ -422,7 +471,7 @@ def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None =
         want &= ~traced
         if want.any():
             tl = time.perf_counter()
-            out = trace_pixels(scene, camera, options, want.reshape(h, w))
+            out = trace_pixels(scene, camera, options, want.reshape(h, w), tile_multiple=wmax)
             level_seconds.append(time.perf_counter() - tl)
             kernel_iters += out["iterations"]
             rgba[want] = out["rgba"].reshape(n, 4)[want]

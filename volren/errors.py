@@ -77,11 +77,15 @@ class TransferFunctionTypeError(TransferFunctionError, TypeError):
 @contextmanager
 def reading_record(path, what: str) -> Iterator[None]:
     """Reading the record ``path``: a truncated, foreign or incomplete ``.npz`` (zip, key,
-    value or EOF errors) becomes one :class:`RecordError` naming the file; a missing file
-    stays ``FileNotFoundError``."""
+    value or EOF errors, or a field :mod:`dashsim.schema`'s checks refuse) becomes one
+    :class:`RecordError` naming the file; a missing file stays ``FileNotFoundError``."""
+    from dashsim.errors import DashsimError  # (pure Python: volren's readers reuse its field checks)
+
     try:
         yield
     except VolrenError:
         raise
+    except DashsimError as exc:  # a field that dashsim's checks refused: they name it
+        raise RecordError(f"{path}: {exc}") from exc
     except (KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise RecordError(f"{path}: not a readable {what} .npz ({type(exc).__name__}: {exc})") from exc

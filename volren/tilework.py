@@ -104,10 +104,37 @@ class TileWork:
         from .errors import reading_record  # here: this module also loads on its own (dashsim's tests)
 
         with reading_record(path, "TileWork"), np.load(path) as z:
-            extra = {k[6:]: z[k] for k in z.files if k.startswith("extra_")}
-            return cls(tile=int(z["tile"]), image_shape=tuple(int(v) for v in z["image_shape"]),
-                       shading_entries=int(z["shading_entries"]), extra=extra,
-                       **{name: z[name].astype(np.int64) for name in COUNTERS})
+            tile, shape, entries, counts, extra = _checked_fields(z)
+            return cls(tile=tile, image_shape=shape, shading_entries=entries, extra=extra, **counts)
+
+
+def _checked_fields(z):
+    """The record's fields checked against what the record implies, before anything is
+    built from them (dashsim's checks of the same record, :mod:`dashsim.schema`; their
+    errors name the field): ``tile`` and ``image_shape`` at most ``MAX_IMAGE_SIDE``, every
+    counter and extra array of the tile grid they imply, counts non-negative integers,
+    ``rays_cast`` the pixels of each tile.  Returns ``(tile, image_shape, shading_entries,
+    counters, extra)``."""
+    from dashsim.errors import RecordError  # (as the checks above: reading_record names the file)
+    from dashsim.schema import MAX_IMAGE_SIDE, int_array, scalar_int
+    from dashsim.work import _per_tile
+
+    tile = scalar_int(z["tile"], "tile", 1, MAX_IMAGE_SIDE)
+    h, w = (int(v) for v in int_array(z["image_shape"], "image_shape", (2,), 1, MAX_IMAGE_SIDE))
+    grid = tile_grid((h, w), tile)
+    where = f" (image_shape {(h, w)} at tile {tile})"
+    counts = {name: _per_tile(z[name], grid, name, where) for name in COUNTERS}
+    extra = {k[6:]: z[k] for k in z.files if k.startswith("extra_")}
+    for k, a in extra.items():
+        if np.shape(a) != grid:
+            raise RecordError(f"extra_{k}: shape {np.shape(a)} does not match the tile grid {grid}{where}")
+    # every pixel is a ray of the image plane: rays_cast is fixed by the image and the tile
+    ys, xs = np.arange(grid[0]) * tile, np.arange(grid[1]) * tile
+    pixels = np.minimum(tile, h - ys)[:, None] * np.minimum(tile, w - xs)[None, :]
+    if not np.array_equal(counts["rays_cast"], pixels):
+        raise RecordError(f"rays_cast: does not count each tile's pixels{where}")
+    entries = scalar_int(z["shading_entries"], "shading_entries", 0)
+    return tile, (h, w), entries, counts, extra
 
 
 def _atomic_target():
