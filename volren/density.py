@@ -43,6 +43,41 @@ surfaces of the paper's density maps; the map's maximum falls on the heaviest at
 side chains together and move the maximum between atoms."""
 
 
+# Bounds on one map's work, checked before the grid is allocated or any atom is splatted
+# (the environment variables lift them).  The grid: float64 cells while it is summed (the
+# default 300 x 300 x 91 is 8.2 million, 66 MB).  The splat: grid cells added over all atoms
+# (each atom's +-3 sigma box; 1ubi's 660 atoms 21 million).  The grid is fitted to the atoms'
+# box, so atoms packed into a tiny box each cover most of the grid: 1,000 atoms within 1 A
+# were 5 billion cell updates (22 s) and are refused; a real protein's atoms overlap a cell
+# some tens at a time (sigma 1 A), far below the bound.
+MAX_GRID_CELLS = 1 << 27  # 1 GiB of float64
+MAX_SPLAT_CELLS = 1 << 30  # about 4 s
+
+
+def _limit(env: str, default: int) -> int:
+    text = os.environ.get(env, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise VolumeError(f"${env} must be a positive integer, got {text!r}")
+    return value
+
+
+def max_grid_cells() -> int:
+    """The bound on a map's grid cells: :data:`MAX_GRID_CELLS` or $VOLREN_MAX_GRID_CELLS."""
+    return _limit("VOLREN_MAX_GRID_CELLS", MAX_GRID_CELLS)
+
+
+def max_splat_cells() -> int:
+    """The bound on grid cells splatted over all atoms: :data:`MAX_SPLAT_CELLS` or
+    $VOLREN_MAX_SPLAT_CELLS."""
+    return _limit("VOLREN_MAX_SPLAT_CELLS", MAX_SPLAT_CELLS)
+
+
 def _element(line: str, lineno: int, path: Path) -> int:
     """Atomic number of one ATOM/HETATM record."""
     el = "".join(ch for ch in line[76:78] if ch.isalpha()).upper()
@@ -116,6 +151,10 @@ def pdb_grid(xyz: np.ndarray, shape: tuple[int, int, int], margin: float = 3.0) 
     n = np.array(shape, dtype=np.float64)
     if n.shape != (3,) or np.any(n < 3):
         raise VolumeError(f"pdb_grid: shape must be 3 sides >= 3, got {shape}")
+    limit = max_grid_cells()
+    if float(np.prod(n)) > limit:
+        raise VolumeError(f"pdb_grid: shape {tuple(int(k) for k in n)} has {np.prod(n):.4g} cells, above the limit "
+                          f"of {limit} (set VOLREN_MAX_GRID_CELLS to lift it)")
     lo = xyz.min(axis=0) - margin
     hi = xyz.max(axis=0) + margin
     step = (hi - lo) / (n - 1)
@@ -308,16 +347,30 @@ def density_from_atoms(xyz, zs, shape=(300, 300, 91), sigma: float | None = None
     xyz = np.asarray(xyz, np.float64)
     zs = np.asarray(zs)
     origin, step = pdb_grid(xyz, shape, margin)
-    rho = np.zeros(shape, np.float64)
-    coords = [origin[a] + step[a] * np.arange(shape[a]) for a in range(3)]
     reach = 3.0 * sigma
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
     # Index window of each atom per axis, for all atoms at once.
     lo = np.clip(np.ceil((xyz - reach - origin) / step), 0, np.array(shape) - 1).astype(np.int64)
     hi = np.clip(np.floor((xyz + reach - origin) / step), 0, np.array(shape) - 1).astype(np.int64) + 1
+    _check_splat(lo, hi, xyz, shape, sigma, margin)
+    rho = np.zeros(shape, np.float64)
+    coords = [origin[a] + step[a] * np.arange(shape[a]) for a in range(3)]
     for p, z, l, h in zip(xyz, zs, lo, hi):  # noqa: E741 - l, h: each atom's lo and hi box corners
         gx = np.exp(-((coords[0][l[0] : h[0]] - p[0]) ** 2) * inv2s2) * float(z)
         gy = np.exp(-((coords[1][l[1] : h[1]] - p[1]) ** 2) * inv2s2)
         gz = np.exp(-((coords[2][l[2] : h[2]] - p[2]) ** 2) * inv2s2)
         rho[l[0] : h[0], l[1] : h[1], l[2] : h[2]] += gx[:, None, None] * gy[None, :, None] * gz[None, None, :]
     return _to_volume(rho, step, name)
+
+
+def _check_splat(lo: np.ndarray, hi: np.ndarray, xyz: np.ndarray, shape, sigma: float, margin: float) -> None:
+    """VolumeError when the atoms' windows ``[lo, hi)`` (n, 3) cover more grid cells in all
+    than :func:`max_splat_cells`: the splat's cost, known before any of it is done."""
+    cells = float(np.prod(np.maximum(hi - lo, 0), axis=1, dtype=np.float64).sum())
+    limit = max_splat_cells()
+    if cells > limit:
+        box = np.ptp(xyz, axis=0) + 2 * margin
+        raise VolumeError(f"density_from_pdb: {len(xyz)} atoms in a box of {' x '.join(f'{b:.3g}' for b in box)} A "
+                          f"cover {cells:.3g} cells of the {' x '.join(map(str, shape))} grid (sigma {sigma:g} A), "
+                          f"above the limit of {limit} (set VOLREN_MAX_SPLAT_CELLS to lift it); a larger margin, "
+                          f"a smaller shape or sigma shrinks each atom's footprint")
