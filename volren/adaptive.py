@@ -48,6 +48,7 @@ from .frame import (
     RenderOptions,
     check_tile,
     kernel_inputs,
+    largest_wmax,
     make_tilework,
     tilework_from_sums,
     trace_pixels,
@@ -281,13 +282,6 @@ def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = Fal
     return out
 
 
-def largest_wmax(camera) -> int:
-    """The largest useful region side for ``camera``'s image: the smallest power of two
-    that spans it (``side - 1`` pixels: a region's corners are ``wmax`` apart)."""
-    span = max(int(camera.width), int(camera.height)) - 1
-    return 1 << max(span - 1, 0).bit_length()
-
-
 def _check(options, adaptive, camera=None):
     """The options, defaults filled in; OptionsError for a wmax that does not divide the
     tile, and (given the camera) for a wmax or tile larger than the image needs: both size
@@ -471,7 +465,7 @@ def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None =
         want &= ~traced
         if want.any():
             tl = time.perf_counter()
-            out = trace_pixels(scene, camera, options, want.reshape(h, w), tile_multiple=wmax)
+            out = trace_pixels(scene, camera, options, want.reshape(h, w))
             level_seconds.append(time.perf_counter() - tl)
             kernel_iters += out["iterations"]
             rgba[want] = out["rgba"].reshape(n, 4)[want]

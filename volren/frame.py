@@ -202,22 +202,34 @@ def largest_tile(camera: Camera, multiple: int = 1) -> int:
     return -(-side // multiple) * multiple
 
 
-def check_tile(options: RenderOptions, camera: Camera, multiple: int = 1) -> None:
+def largest_wmax(camera: Camera) -> int:
+    """The largest useful adaptive region side for ``camera``'s image: the smallest power
+    of two that spans it (``side - 1`` pixels: a region's corners are ``wmax`` apart)."""
+    span = max(int(camera.width), int(camera.height)) - 1
+    return 1 << max(span - 1, 0).bit_length()
+
+
+def check_tile(options: RenderOptions, camera: Camera, multiple: int | None = 1) -> None:
     """OptionsError for a tile larger than :func:`largest_tile`: the tile sizes the kernel's
     pool and per-pixel layout (``tile**2`` pixels a tile, past the image edge too), and it
-    is the scheduling unit of the frame's TileWork, so it is refused, not clamped."""
+    is the scheduling unit of the frame's TileWork, so it is refused, not clamped.
+    ``multiple`` None: any wmax the tile allows (its power-of-two part, at most
+    :func:`largest_wmax`): the partial traces of an adaptive frame, whose wmax is checked."""
+    tile = int(options.tile)
+    if multiple is None:
+        multiple = min(tile & -tile, largest_wmax(camera))
     top = largest_tile(camera, multiple)
-    if int(options.tile) > top:
+    if tile > top:
         raise OptionsError(f"tile (--tile) {options.tile} is larger than a {camera.width} x {camera.height} "
                            f"image needs: the largest useful tile is {top} (one tile covers the image)")
 
 
 def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *,
-                  tile_multiple: int = 1) -> KernelInputs:
+                  tile_multiple: int | None = 1) -> KernelInputs:
     """The arguments of :func:`volren.kernels.render_frame` for one view on all of
     :func:`devices_for` (with D > 1 devices: the scene's arrays replicated over them,
     ``cfg.n_dev = D`` and a pool of ``slots / D`` per device).  ``tile_multiple``: what the
-    tile must be a multiple of (an adaptive frame's ``wmax``; :func:`check_tile`)."""
+    tile must be a multiple of (an adaptive frame's ``wmax``; None: any it allows; :func:`check_tile`)."""
     _check_camera(scene, camera)
     check_tile(options, camera, tile_multiple)
     camera = options.camera_for(camera)
@@ -333,7 +345,8 @@ def _scene_arrays(scene: Scene, devs) -> kernels.SceneArrays:
     return cache[key]
 
 
-def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *, tile_multiple: int = 1):
+def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *,
+           tile_multiple: int | None = 1):
     """Dispatch the frame's kernel call (asynchronous): ``(device outputs, cfg)``.
 
     With D devices (:func:`devices_for`) one program runs on all of them: device ``d`` sets
@@ -360,8 +373,7 @@ class ImageRows:
         return self._host if dtype is None else self._host.astype(dtype)
 
 
-def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *,
-                 tile_multiple: int = 1) -> dict:
+def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None) -> dict:
     """Trace the rays of ``pixel_mask`` (default: all pixels) in one kernel call
     (:func:`launch`, on all devices).  Returns host arrays: ``rgba`` (h, w, 4) float32 (8-bit
     rounded in C-reference mode), ``counters`` (h, w, 4) int32 (samples, cells visited,
@@ -369,7 +381,8 @@ def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mas
     ``tile_sums`` (tiles_y, tiles_x, 5) the counters and hits summed per tile, and the
     kernel's figures.
     """
-    dev, cfg = launch(scene, camera, options, pixel_mask, tile_multiple=tile_multiple)
+    # (the rays of a mask: an adaptive frame's levels, whose caller checked its wmax)
+    dev, cfg = launch(scene, camera, options, pixel_mask, tile_multiple=None)
     out = jax.device_get(dev)
     img = lambda k: kernels.to_image(out[k], cfg)  # noqa: E731
     return dict(rgba=img("rgba"), counters=img("counters"), hit=img("hit"),
