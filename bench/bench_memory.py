@@ -9,7 +9,7 @@
    or rendered there when absent (``head-acc.npz``, ``head-trace-acc.npz``).
 2. Speed: one 48-processor frame with the memory model (``--memory dash``): seconds for
    the frame, for its SGI baseline and in all, and reads per second (best of --repeat).
-3. The cost fit without double counting (``costs.fit_with_memory``): compute cycles per
+3. The cost fit without double counting (``calibration.fit_with_memory``): compute cycles per
    sample next to the paper's ~320 instructions.
 4. With those costs: Table 3 for both modes, the speedups at 48 (paper: 40 and 33), caching
    off (paper: speedup 23, 2.7 s) and all pages on one cluster with bus/mesh queueing.
@@ -37,6 +37,7 @@ import numpy as np  # noqa: E402
 import dashsim  # noqa: E402
 from dashsim import costs as C  # noqa: E402
 from dashsim import overhead  # noqa: E402
+from dashsim.calibration import fit_with_memory  # noqa: E402
 from dashsim.memory import DashMemory, with_queueing  # noqa: E402
 from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
 
@@ -123,7 +124,7 @@ def main(argv=None) -> int:
         report[f"speed_{label}"] = {k: v for k, v in s.items() if k != "result"}
 
     print("\n== cost fit with the memory model (compute + modelled SGI stall = Table 1 time x speedup) ==")
-    f = C.fit_with_memory([fw, aw])
+    f = fit_with_memory([fw, aw])
     print(f.table())
     costs = f.costs
     report["fit"] = dict(costs=costs.as_dict(), stall=f.stall, cycles_per_sample=costs.sample,

@@ -30,7 +30,8 @@ the renderer's ``AdaptiveTrace`` record and the rule it was rendered with:
 from . import overhead
 from .accesses import AccessTrace
 from .adaptive_work import AdaptiveRule, AdaptiveWork, load_work
-from .costs import Costs, default_costs, fit, fit_tilework, fit_with_memory, paper_cases, paper_target_cycles
+from .calibration import fit_with_memory
+from .costs import Costs, default_costs, fit, fit_tilework, paper_cases, paper_target_cycles
 from .engine import Barrier, Environment, Event, Lock
 from .experiment import PAPER_P, Sweep, sweep
 from .frame import sequential_cycles, sequential_parts, simulate

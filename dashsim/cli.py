@@ -50,6 +50,7 @@ from pathlib import Path
 
 from . import costs as _costs
 from .adaptive_work import COMPARES, load_work
+from .calibration import fit_with_memory
 from .errors import DashsimError, OptionsError
 from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
 from .files import atomic_target, check_output, protecting_inputs, write_text
@@ -283,7 +284,7 @@ def _fit(args) -> int:
         if len(args.records) != 2:
             raise OptionsError("fit --memory needs 2 records: the head nonadaptive and adaptive, with access traces")
         works = [_work(r, args) for r in args.records]
-        f = _costs.fit_with_memory(works, mode=args.memory, layout=args.layout,
+        f = fit_with_memory(works, mode=args.memory, layout=args.layout,
                                     tlb=args.tlb == "on")
         print(f.table())
         costs = f.costs

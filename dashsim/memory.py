@@ -57,7 +57,7 @@ added to the stall.  The misses are counted once per trace over its accesses in 
 tile order (rays: the trace's order) and charged to whichever processor takes the work.
 Phases and region decisions (a few table entries and pixels) are left out of it.
 
-Calibration (``hidden_misses``, default 0; :func:`dashsim.costs.calibrate_hidden_misses`):
+Calibration (``hidden_misses``, default 0; :func:`dashsim.calibration.calibrate_hidden_misses`):
 the one declared stall parameter.  Each interpolated sample also makes ``hidden_misses``
 reads the access trace does not hold (the paper: of a sample's ~320 instructions only 16
 load voxels; the rest are address arithmetic and loads and stores of non-voxel data) that

@@ -9,6 +9,7 @@ import pytest
 import dashsim
 from dashsim import costs as C
 from dashsim import schema
+from dashsim.calibration import fit_with_memory
 from dashsim.cli import main
 from dashsim.memory import DashMemory, NoStall
 from dashsim.placement import page_homes
@@ -123,7 +124,7 @@ def test_fit_with_memory_counts_compute_and_stall_once(records, frame):
     # head-scaleddown4 stands in for the paper's head: with its few rays the split into rays
     # that hit and miss leaves the two equations without a positive solution, so every
     # ray costs ``ray`` here (miss=None); the bookkeeping checked is the same
-    f = C.fit_with_memory([frame, aw], fixed=replace(C.PRIORS, miss=None))
+    f = fit_with_memory([frame, aw], fixed=replace(C.PRIORS, miss=None))
     for case in ("head-nonadaptive", "head-adaptive"):
         whole = C.paper_uniprocessor_cycles(*case.split("-"))
         assert f.predicted[case] + f.stall[case] == pytest.approx(whole, rel=1e-9)

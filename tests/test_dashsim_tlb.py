@@ -94,7 +94,8 @@ def test_cli_tlb_switch(records, capsys):
 def test_hidden_misses_the_one_calibration(frame, records):
     """Hidden misses per sample cost the memory latency each, per tile on one processor and
     per ray in an adaptive frame; calibrated, the SGI's stall is the share asked for."""
-    from dashsim import costs as K
+    from dashsim import calibration as K
+    from dashsim import costs as C
     from dashsim.frame import sequential_cycles
     from dashsim.machine import Machine
 
@@ -117,9 +118,9 @@ def test_hidden_misses_the_one_calibration(frame, records):
     assert sgi._hidden_lat == [55.0]
     # calibrated on a share, the modelled SGI stall is that share of the paper's time
     kk = K.calibrate_hidden_misses(frame, share=0.3)
-    zero = K.Costs(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    zero = C.Costs(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     stall = sequential_cycles(frame, zero, DashMemory("dash", hidden_misses=kk).baseline())
-    whole = K.paper_uniprocessor_cycles("head", "nonadaptive")
+    whole = C.paper_uniprocessor_cycles("head", "nonadaptive")
     assert stall == pytest.approx(0.3 * whole, rel=1e-4)
     with pytest.raises(OptionsError, match="hidden_misses"):
         DashMemory("dash", hidden_misses=float("nan"))

@@ -24,7 +24,8 @@ import numpy as np
 
 import dashsim
 from dashsim import overhead, paper
-from dashsim.costs import calibrate_hidden_misses, default_costs, fit_with_memory
+from dashsim.calibration import calibrate_hidden_misses, fit_with_memory
+from dashsim.costs import default_costs
 from dashsim.memory import DashMemory, with_queueing
 
 from .records import MODES, Records
