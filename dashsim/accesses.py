@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RecordError, reading_record
-from .schema import ACCESS_KEYS, MAX_IMAGE_SIDE, int_array, scalar_int
+from .schema import ACCESS_KEYS, MAX_IMAGE_SIDE, check_npz, int_array, scalar_int
 
 # A record's shared arrays end within this many bytes: the largest memory of the machines
 # modelled (the SGI 4D/320's 256 MB; DASH's 16 clusters of 16 MB), which the placement and
@@ -197,8 +197,6 @@ class AccessTrace:
         if src is None or isinstance(src, AccessTrace):
             return src
         if isinstance(src, (str, Path)):
-            from .work import check_npz  # here: work.py imports this module
-
             check_npz(src)
             with reading_record(src, "access trace"), np.load(src) as z:
                 if "acc_addresses" not in z.files:

@@ -42,13 +42,15 @@ from .schema import (
     RULE_KEYS,
     TRACE_KEYS,
     bool_array,
+    check_npz,
     int_array,
     scalar,
     scalar_float,
     scalar_int,
     scalar_str,
+    tile_grid,
 )
-from .work import MAX_FRAME_COUNT, FrameWork, check_npz, tile_grid
+from .work import MAX_FRAME_COUNT, FrameWork
 
 COMPARES = (">", ">=")
 

@@ -32,6 +32,10 @@ from .errors import RecordError
 COUNTERS = ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")
 # Counters of every volren TileWork that older records (and synthetic frames) may lack.
 OPTIONAL = ("rays_traced", "pixels_interpolated")
+# Every counter volren's TileWork holds and writes, in the order it writes them.
+TILEWORK_COUNTERS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
+                     "cells_skipped", "rays_early")
+assert sorted(TILEWORK_COUNTERS) == sorted(COUNTERS + OPTIONAL)
 TILEWORK_SCALARS = ("tile", "image_shape", "shading_entries")
 
 TRACE_KEYS = ("wmax", "tile", "width", "height", "region_size", "region_xy", "region_split",
@@ -44,6 +48,44 @@ DEFAULT_SHADING_ENTRIES = 7_938
 ACCESS_KEYS = ("acc_addresses", "acc_offsets", "acc_pixel", "acc_write", "acc_samples", "acc_cells_visited",
                "acc_cells_skipped", "acc_layout_name", "acc_layout_base", "acc_layout_bytes",
                "acc_layout_writable", "acc_align", "acc_octree_levels", "acc_width", "acc_height")
+
+
+def tile_grid(image_shape, tile) -> tuple[int, int]:
+    """Number of tiles (tiles_y, tiles_x) covering an image of (height, width) with square
+    tiles of side ``tile`` (the last row and column may be partial)."""
+    h, w = image_shape
+    return (-(-h // tile), -(-w // tile))
+
+
+def check_npz(path) -> None:
+    """Raise RecordError unless ``path`` is an ``.npz`` archive (what records are) whose every
+    array holds the bytes its header declares (a crafted header would size an allocation)."""
+    import zipfile
+    import zlib
+
+    from numpy.lib import format as npy
+
+    if not zipfile.is_zipfile(path):
+        raise RecordError(f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by "
+                         "volren render --work)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with zf.open(info) as fh:
+                    version = npy.read_magic(fh)
+                    read = npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0
+                    shape, _, dtype = read(fh, max_header_size=1 << 16)
+                    header = fh.tell()
+                need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+                if need > info.file_size - header:
+                    raise RecordError(f"{path}: array {info.filename[:-4]!r} declares shape {shape} of {dtype} "
+                                     f"({need} bytes) but holds {info.file_size - header} bytes")
+    except (ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        if isinstance(exc, RecordError):
+            raise
+        raise RecordError(f"{path}: not a readable work record .npz ({type(exc).__name__}: {exc})") from None
 
 
 # -- field checks: every reader validates each field where it reads it, naming the field -------

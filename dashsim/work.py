@@ -31,16 +31,11 @@ import numpy as np
 
 from .accesses import AccessTrace
 from .errors import OptionsError, RecordError, RecordTypeError, reading_record
-from .schema import COUNTERS, MAX_IMAGE_SIDE, OPTIONAL, int_array, scalar_int  # the record's keys
+from .schema import COUNTERS, MAX_IMAGE_SIDE, OPTIONAL, check_npz, int_array, scalar_int, tile_grid
 
 # synthetic:SIZE frames at most this many pixels a side (the paper's images are at most
 # 432; the frame's per-pixel arrays are a few float64 copies of SIZE x SIZE)
 MAX_SYNTHETIC_SIZE = 2048
-
-
-def tile_grid(image_shape, tile) -> tuple[int, int]:
-    h, w = image_shape
-    return (-(-h // tile), -(-w // tile))
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,37 +222,6 @@ class FrameWork:
         with atomic_target(path, "record") as tmp, open(tmp, "xb") as fh:
             np.savez(fh, tile=self.tile, image_shape=np.asarray(self.image_shape),
                      shading_entries=self.shading_entries, **arrays)
-
-
-def check_npz(path) -> None:
-    """Raise RecordError unless ``path`` is an ``.npz`` archive (what records are) whose every
-    array holds the bytes its header declares (a crafted header would size an allocation)."""
-    import zipfile
-    import zlib
-
-    from numpy.lib import format as npy
-
-    if not zipfile.is_zipfile(path):
-        raise RecordError(f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by "
-                         "volren render --work)")
-    try:
-        with zipfile.ZipFile(path) as zf:
-            for info in zf.infolist():
-                if not info.filename.endswith(".npy"):
-                    continue
-                with zf.open(info) as fh:
-                    version = npy.read_magic(fh)
-                    read = npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0
-                    shape, _, dtype = read(fh, max_header_size=1 << 16)
-                    header = fh.tell()
-                need = int(np.prod(shape, dtype=object)) * dtype.itemsize
-                if need > info.file_size - header:
-                    raise RecordError(f"{path}: array {info.filename[:-4]!r} declares shape {shape} of {dtype} "
-                                     f"({need} bytes) but holds {info.file_size - header} bytes")
-    except (ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        if isinstance(exc, RecordError):
-            raise
-        raise RecordError(f"{path}: not a readable work record .npz ({type(exc).__name__}: {exc})") from None
 
 
 # A frame's counter (summed over its tiles) at most this: times its cost in cycles, summed

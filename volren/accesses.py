@@ -88,6 +88,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dashsim.schema import ACCESS_KEYS
+
 from . import shading
 from .errors import RecordError
 from .replay import CORNERS, _fma, _ray_setup, replay, tile_order
@@ -100,9 +102,7 @@ QUEUE_PAD = 64  # bytes per queue word: one line each, also with the SGI's 64-by
 READS_PER_SAMPLE = 25  # 8 corners x (opacity, normal code, shade) + the depth-cueing factor
 CORNER_READS = 24
 DEPTH_CUE_BYTES = 4  # a C float per entry
-KEYS = ("acc_addresses", "acc_offsets", "acc_pixel", "acc_write", "acc_samples", "acc_cells_visited",
-        "acc_cells_skipped", "acc_layout_name", "acc_layout_base", "acc_layout_bytes",
-        "acc_layout_writable", "acc_align", "acc_octree_levels", "acc_width", "acc_height")
+KEYS = ACCESS_KEYS  # the trace's keys: the record contract, written once in dashsim.schema
 
 
 @dataclass(frozen=True, eq=False)

@@ -50,8 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-COUNTERS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
-            "cells_skipped", "rays_early")
+# the record contract is written once, in dashsim.schema (pure Python: this file still loads on its own)
+from dashsim.schema import TILEWORK_COUNTERS as COUNTERS
+from dashsim.schema import tile_grid
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,3 @@ def _atomic_target():
     return atomic_target
 
 
-def tile_grid(image_shape: tuple[int, int], tile: int) -> tuple[int, int]:
-    """Number of tiles (tiles_y, tiles_x) covering an image of (height, width)."""
-    h, w = image_shape
-    return (-(-h // tile), -(-w // tile))
