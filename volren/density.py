@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import VolumeError
-from .volume import Volume, VolumeFormatError
+from .errors import VolumeError, VolumeFormatError
+from .voxels import Volume
 
 __all__ = ["DEFAULT_SIGMA", "METHODS", "read_pdb_atoms", "read_structure_atoms", "pdb_grid", "density_from_atoms",
            "density_from_pdb", "density_from_structure", "gemmi_density"]

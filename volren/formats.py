@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from .atomic import write_bytes
-from .errors import MissingDependencyError, VolrenError, VolumeError
-from .volume import Volume, VolumeFormatError
+from .errors import MissingDependencyError, VolrenError, VolumeError, VolumeFormatError
+from .voxels import Volume
 
 __all__ = ["DenHeader", "DEN_HEADER_BYTES", "ORDERS", "MissingDependencyError", "require", "read_den_header",
            "read_den", "write_den", "read_npy", "read_raw", "read_nifti", "read_nrrd", "read_tiff", "read_zarr",

@@ -10,7 +10,7 @@ import functools
 import numpy as np
 
 from .errors import VolumeError
-from .volume import Volume
+from .voxels import Volume
 
 __all__ = ["phantom_head", "phantom_orientation"]
 
