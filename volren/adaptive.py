@@ -156,9 +156,12 @@ class AdaptiveTrace:
     @classmethod
     def load(cls, path: str | Path) -> AdaptiveTrace:
         with reading_record(path, "AdaptiveTrace"), np.load(path) as z:
+            from dashsim.schema import scalar, scalar_float, scalar_str  # the rule's fields, checked and named
+
             sizes = _checked_sizes(z)
-            return cls(**sizes, threshold=float(z["threshold"]), compare=str(z["compare"]),
-                       metric=str(z["metric"]), c_reference=bool(z["c_reference"]),
+            return cls(**sizes, threshold=scalar_float(z["threshold"], "threshold"),
+                       compare=scalar_str(z["compare"], "compare"), metric=scalar_str(z["metric"], "metric"),
+                       c_reference=bool(scalar(z["c_reference"], "c_reference")),
                        **{k: z[k] for k in cls._ARRAYS})
 
 
