@@ -10,8 +10,8 @@ import pytest
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
-from test_dashsim_records import CORRUPTIONS, corrupt  # noqa: E402
 
+from test_dashsim_records import CORRUPTIONS, corrupt  # noqa: E402
 from volren.adaptive import AdaptiveTrace  # noqa: E402
 from volren.errors import VolrenError  # noqa: E402
 from volren.tilework import TileWork  # noqa: E402
