@@ -116,6 +116,32 @@ def test_box_samples_are_the_references():
         assert np.array_equal(box_samples(cam), np.stack(ray_setup(cam)[2:])), k
 
 
+def test_device_box_is_the_hosts():
+    """The default mode's box on the device (volren.kernels.box, float64 under
+    jax.enable_x64) takes exactly camera.box_samples' samples: random views, views along
+    and within 1e-7 / 1e-4 of each axis (parallel slabs), tiny and odd image sizes."""
+    import jax
+
+    from volren.kernels import box
+
+    rng = np.random.default_rng(18)
+    cams = []
+    for _ in range(40):
+        shape = tuple(int(x) for x in rng.integers(4, 90, 3))
+        ax, ay = (float(rng.choice([0, 90, 180, -90, rng.uniform(-180, 180), rng.uniform(-1e-6, 1e-6)]))
+                  for _ in range(2))
+        cams.append(orthographic(shape, ax, ay, size=int(rng.integers(2, 70)), step=float(rng.choice([0.3, 1, 2]))))
+    for w in AXES:
+        _axis, u, v = _basis(np.asarray(w, float))
+        cams += [axis_camera(np.asarray(w, float) + t * (u + 0.5 * v)) for t in (0.0, 1e-7, -1e-7, 1e-4)]
+    cams.append(look_at((20, 30, 40), eye=(-40.0, 10.0, 70.0), size=33))  # perspective: the host's, put there
+    devs = jax.devices()[:1]
+    for k, cam in enumerate(cams):
+        k0, k1 = (np.asarray(a).reshape(cam.height, box.row_stride(cam.width))[:, :cam.width].reshape(-1)
+                  for a in box.box_samples(cam, devs))
+        assert np.array_equal(np.stack([np.where(k1 < 0, 0, k0), k1]), box_samples(cam)), k
+
+
 AXES = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
 
 

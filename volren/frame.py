@@ -21,8 +21,9 @@ import jax
 import numpy as np
 
 from . import kernels, shading
-from .camera import Camera, box_samples
+from .camera import Camera
 from .errors import CameraError, OptionsError, OptionsTypeError
+from .kernels import box as kernel_box
 from .scene import Scene
 from .tilework import TileWork, tile_grid
 
@@ -223,9 +224,11 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
                         cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
                         skip_tiles=np.bool_(options.skip_tiles and not mip), round8=np.bool_(scene.c_reference),
                         tile_order=order, tile_mask=np.ones(n_tiles, bool),
-                        # default mode: the box decided in float64 (the C reference: its own float32)
-                        k_box=_unused_box(camera.n_pixels, tuple(devices_for(options))) if scene.c_reference
-                        else box_samples(camera),
+                        # default mode: the box decided in float64, on the devices (the C
+                        # reference: its own float32)
+                        k_box=_unused_box(camera.height * kernel_box.row_stride(camera.width),
+                                          tuple(devices_for(options))) if scene.c_reference
+                        else kernel_box.box_samples(camera, devices_for(options)),
                         host_clip=np.bool_(not scene.c_reference))
     mask = np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1)
     slots = options.slots
@@ -257,14 +260,11 @@ def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _unused_box(n_pixels: int, devs: tuple):
+def _unused_box(n: int, devs: tuple):
     """The C-reference mode's ``View.k_box`` (unused there: it clips in float32 as the C
-    code does): zeros kept on the devices, so a frame does not send 2 x n_pixels int32."""
-    zeros = np.zeros((2, n_pixels), np.int32)
-    if len(devs) == 1:
-        return jax.device_put(zeros, devs[0])
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-    return jax.device_put(zeros, NamedSharding(Mesh(np.array(devs), ("d",)), PartitionSpec()))
+    code does): zeros kept on the devices, so a frame does not send 2 x n int32."""
+    zeros = jax.device_put(np.zeros(n, np.int32), kernel_box.box_sharding(devs))
+    return (zeros, zeros)
 
 
 def tilework_from_sums(tile: int, shape, sums: np.ndarray, traced=None) -> TileWork:

@@ -13,6 +13,7 @@ from jax import lax
 
 from ..camera import pixel_ray_axes
 from .blocks import _project_blocks
+from .box import row_stride
 from .layout import _device, compact, local_layout, prefix_count, tile_order_pixels
 from .sampling import corner_cell, resample
 from .types import LEAP_EPS, POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, Config, SceneArrays, View, f32, pool_size
@@ -71,9 +72,10 @@ def setup_rays(pixel, view: View, fr: Frustum, cfg: Config):
     # pixel, divisions included) inside each of its consumers below
     start, direc, k0, k1 = fence(pixel_ray_axes(view.cam._asdict(), i, j, cfg.vol_shape, jnp, f32), _known(view))
     host = jnp.asarray(view.host_clip, bool)
-    pix = jnp.minimum(pixel, cfg.npix - 1)
-    k0 = jnp.where(host, view.k_box[0][pix], k0)
-    k1 = jnp.where(host, view.k_box[1][pix], k1)
+    at = jnp.minimum(j, cfg.height - 1) * row_stride(width) + i  # (past the image: its last row)
+    kb1 = view.k_box[1][at]
+    k0 = jnp.where(host, jnp.where(kb1 < 0, 0, view.k_box[0][at]), k0)  # (a miss: k0 = 0, as the host's)
+    k1 = jnp.where(host, kb1, k1)
     hit = inside & (k0 <= k1)
     tiles_x = -(-width // tile)
     pix_tile = jnp.minimum((j // tile) * tiles_x + i // tile, cfg.n_tiles - 1)

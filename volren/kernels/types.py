@@ -69,11 +69,13 @@ class View(NamedTuple):
     round8: jax.Array  # () bool: colour rounded to 8 bits (the C reference's pixels)
     tile_order: jax.Array  # int32 (tiles,) order in which tiles enter the queue
     tile_mask: jax.Array  # bool (tiles,) tiles to trace
-    # Each ray's first and last sample inside the box, decided on the host in float64
-    # (:func:`volren.camera.box_samples`, the reference's arithmetic): float32 clipping
-    # took one sample outside the box on near-axis rays.  Used where ``host_clip``; the
-    # C-reference mode keeps the C code's own float32 clipping (host_clip False).
-    k_box: jax.Array  # int32 (2, npix)
+    # Each ray's first and last sample inside the box, decided in float64
+    # (:func:`volren.kernels.box.box_samples`, the reference's arithmetic): float32
+    # clipping took one sample outside the box on near-axis rays.  Used where
+    # ``host_clip``; the C-reference mode keeps the C code's own float32 clipping
+    # (host_clip False).  ``k1 = -1``: the ray misses the box (``k0`` is then any value).
+    # Pixel (i, j) at j * W + i, W the width rounded up to volren.kernels.box.ROW_QUANTUM.
+    k_box: tuple  # (k0, k1) int32 (height * W,) each
     host_clip: jax.Array  # () bool
 
 
