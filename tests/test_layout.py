@@ -64,6 +64,9 @@ def test_bands_own_every_pixel_once_and_hold_the_next_row(w, h, tile, n_dev, bt,
     flat = bd.pixel.reshape(-1)
     owner = bd.owner_index()
     assert np.array_equal(flat[owner], np.arange(w * h))
+    vals = np.random.default_rng(w).random((flat.size, 3))  # own_rows: the same rows as the owner index's gather
+    assert np.array_equal(bd.own_rows(vals), vals[owner]) and np.array_equal(bd.own_rows(vals[:, 0]), vals[owner, 0])
+    assert not np.may_share_memory(bd.own_rows(vals), vals)
     rows = np.arange(flat.size).reshape(n_dev, bd.nb, bd.band_h + 1, bd.row)
     own = np.zeros(flat.size, bool)
     own[rows[:, :, :bd.band_h].reshape(-1)] = True

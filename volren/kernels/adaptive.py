@@ -439,16 +439,15 @@ def merge_halo(bd: Bands, traced, *rows):
     every logical ray once: a pixel traced only as the halo of the band above takes that
     band's row.  Returns ``(traced, rows..., halo_only)`` (``halo_only``: image indices of
     those pixels)."""
-    owner = bd.owner_index()
     h_rows, h_pix = bd.halo_index()
-    t = np.take(np.asarray(traced), owner)
+    t = bd.own_rows(traced)
     extra = np.asarray(traced)[h_rows] & ~t[h_pix]
     src, dst = h_rows[extra], h_pix[extra]
     t[dst] = True
     res = []
     for r in rows:
         r = np.asarray(r)
-        img = np.take(r, owner, axis=0)
+        img = bd.own_rows(r)
         img[dst] = r[src]
         res.append(img)
     return (t, *res, dst)

@@ -81,6 +81,18 @@ class Bands:
         (``n_dev * n_local``), of each image pixel in its own band (not a halo)."""
         return _owner_index(self)
 
+    def own_rows(self, rows: np.ndarray) -> np.ndarray:
+        """``np.take(rows, self.owner_index(), axis=0)`` as strided copies: the devices'
+        rows (``n_dev * n_local``, ...) -> image order (height * width, ...), each pixel from
+        its own band (a band's rows, less the halo, are whole image rows: a view, then one
+        copy; the gather took 1.5-10 times as long)."""
+        a = np.asarray(rows)
+        tail = a.shape[1:]
+        a = a.reshape((self.n_dev, self.nb, self.band_h + 1, self.row) + tail)[:, :, :self.band_h, :self.width]
+        img = np.swapaxes(a, 0, 1).reshape((self.nb * self.n_dev * self.band_h, self.width) + tail)[:self.height]
+        img = img.reshape((self.width * self.height,) + tail)
+        return img.copy() if np.may_share_memory(img, a) else img  # (a copy always: callers write to it)
+
     def halo_index(self) -> tuple[np.ndarray, np.ndarray]:
         """(rows, pixels): the halo rows (devices' layouts concatenated) that hold an image
         pixel, and that pixel's image index (row 0 of the band below)."""
