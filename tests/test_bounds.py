@@ -199,3 +199,17 @@ def test_1ubi_density_is_bit_identical():
     v = density_from_pdb(UBI, shape=(300, 300, 91))
     digest = hashlib.sha256(np.ascontiguousarray(v.data).tobytes()).hexdigest()
     assert digest == "a0e1492701231ace4abfe73288e1914a663ff43283ce948c106afe232074b08a"
+
+
+def test_the_papers_tile_is_accepted_on_images_smaller_than_it():
+    """A 5 x 5 image at the default 8 x 8 tile (its pool is 64 pixels whatever the image):
+    accepted; one pixel more than both is not."""
+    from types import SimpleNamespace
+
+    from volren.frame import PAPER_TILE, check_tile
+
+    cam = SimpleNamespace(width=5, height=5)
+    check_tile(RenderOptions(tile=PAPER_TILE), cam)
+    check_tile(RenderOptions(tile=6), cam)
+    with pytest.raises(OptionsError, match="largest useful tile is 8"):
+        check_tile(RenderOptions(tile=PAPER_TILE + 1), cam)

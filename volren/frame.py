@@ -210,8 +210,12 @@ def largest_wmax(camera: Camera) -> int:
     return 1 << max(span - 1, 0).bit_length()
 
 
+PAPER_TILE = 8  # the paper's tile side, RenderOptions' default
+
+
 def check_tile(options: RenderOptions, camera: Camera, multiple: int | None = 1) -> None:
-    """OptionsError for a tile larger than :func:`largest_tile`: the tile sizes the kernel's
+    """OptionsError for a tile larger than :func:`largest_tile` (or than :data:`PAPER_TILE`,
+    which is always accepted, for images smaller than it): the tile sizes the kernel's
     pool and per-pixel layout (``tile**2`` pixels a tile, past the image edge too), and it
     is the scheduling unit of the frame's TileWork, so it is refused, not clamped.
     ``multiple`` None: any wmax the tile allows (its power-of-two part, at most
@@ -219,7 +223,8 @@ def check_tile(options: RenderOptions, camera: Camera, multiple: int | None = 1)
     tile = int(options.tile)
     if multiple is None:
         multiple = min(tile & -tile, largest_wmax(camera))
-    top = largest_tile(camera, multiple)
+    # the paper's 8 x 8 tile (the default) is always accepted: its pool is small whatever the image
+    top = max(largest_tile(camera, multiple), PAPER_TILE)
     if tile > top:
         raise OptionsError(f"tile (--tile) {options.tile} is larger than a {camera.width} x {camera.height} "
                            f"image needs: the largest useful tile is {top} (one tile covers the image)")
