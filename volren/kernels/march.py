@@ -16,7 +16,19 @@ from .blocks import _project_blocks
 from .box import row_stride
 from .layout import _device, compact, local_layout, prefix_count, tile_order_pixels
 from .sampling import corner_cell, resample
-from .types import LEAP_EPS, POOL_QUANTUM, TAIL_PACKET, TAIL_SHRINK, Config, SceneArrays, View, f32, pool_size
+from .types import (
+    LEAP_EPS,
+    POOL_QUANTUM,
+    TAIL_PACKET,
+    TAIL_SHRINK,
+    Config,
+    March,
+    Packet,
+    SceneArrays,
+    View,
+    f32,
+    pool_size,
+)
 
 
 # -- per-frame set-up -------------------------------------------------------------------------
@@ -115,24 +127,7 @@ def make_queue(rays: Rays, view: View, cfg: Config, tile_mask, pixel_mask, part=
     return Queue(queue, n)
 
 
-class March(NamedTuple):
-    """The frame's constants that every step reads (built once per traced call)."""
 
-    packed: jax.Array
-    empty_level: jax.Array
-    values: jax.Array
-    colour_rows: tuple  # 3 x float32 (256,): per-channel rows gather faster than (256, 3) rows
-    table: jax.Array
-    step: jax.Array
-    cutoff: jax.Array
-    use_octree: jax.Array
-    clamp_hi: jax.Array
-    cue_k: jax.Array  # depth cue per sample index
-    unit_step: jax.Array  # bool: step == 1 voxel (no opacity correction)
-    # largest sample opacity: 1 in the default mode (eight float32 trilinear weights can sum
-    # to 1 + an ulp, and alpha 1.0000001 made 1 - alpha negative); inf in the C reference's
-    # (its code does not clamp: its images stay bit-identical)
-    a_max: jax.Array
 
 
 def march_constants(scene: SceneArrays, view: View) -> March:
@@ -239,16 +234,7 @@ def pre_leap(pool: Pool, m: March, cfg: Config) -> Pool:
                          nk=pool.nk + leap.astype(jnp.int32))
 
 
-class Packet(NamedTuple):
-    """The next K sample positions of every slot (arrays (K, S): lane-major, so that one
-    lane of every slot is a contiguous row)."""
 
-    kk: jax.Array  # int32 sample index of each lane: k, k + 1, ..., k + K - 1
-    kf: jax.Array  # float32 the same
-    base: jax.Array  # int32 packed index of the corner cell's (0, 0, 0) voxel
-    fr: tuple  # 3 x float32 fractions in the cell
-    lvl: jax.Array  # int32 octree verdict (-1: occupied, sample here)
-    target: jax.Array  # int32 the chain's next sample index after this lane
 
 
 def locate_packet(pool: Pool, m: March, cfg: Config) -> Packet:

@@ -12,7 +12,7 @@ from jax import lax
 from .types import Config, f32
 
 if TYPE_CHECKING:  # (annotations only: march imports this module)
-    from .march import March, Packet
+    from .types import March, Packet
 
 
 # Trilinear corners (dz, dy, dx), in the order of _corner_offsets and _weights.

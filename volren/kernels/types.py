@@ -129,3 +129,34 @@ class Config:
         """Pixels per device in its tile-major layout (:func:`local_layout`)."""
         return self.local_tiles * self.tile * self.tile
 
+
+class March(NamedTuple):
+    """The frame's constants that every step reads (built once per traced call)."""
+
+    packed: jax.Array
+    empty_level: jax.Array
+    values: jax.Array
+    colour_rows: tuple  # 3 x float32 (256,): per-channel rows gather faster than (256, 3) rows
+    table: jax.Array
+    step: jax.Array
+    cutoff: jax.Array
+    use_octree: jax.Array
+    clamp_hi: jax.Array
+    cue_k: jax.Array  # depth cue per sample index
+    unit_step: jax.Array  # bool: step == 1 voxel (no opacity correction)
+    # largest sample opacity: 1 in the default mode (eight float32 trilinear weights can sum
+    # to 1 + an ulp, and alpha 1.0000001 made 1 - alpha negative); inf in the C reference's
+    # (its code does not clamp: its images stay bit-identical)
+    a_max: jax.Array
+
+
+class Packet(NamedTuple):
+    """The next K sample positions of every slot (arrays (K, S): lane-major, so that one
+    lane of every slot is a contiguous row)."""
+
+    kk: jax.Array  # int32 sample index of each lane: k, k + 1, ..., k + K - 1
+    kf: jax.Array  # float32 the same
+    base: jax.Array  # int32 packed index of the corner cell's (0, 0, 0) voxel
+    fr: tuple  # 3 x float32 fractions in the cell
+    lvl: jax.Array  # int32 octree verdict (-1: occupied, sample here)
+    target: jax.Array  # int32 the chain's next sample index after this lane
