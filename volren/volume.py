@@ -244,15 +244,15 @@ FILE_FORMATS: dict[str, tuple[str, str]] = {
     ".nii.gz": ("formats", "read_nifti"),
     ".nrrd": ("formats", "read_nrrd"),
     ".nhdr": ("formats", "read_nrrd"),
-    ".tif": ("formats", "read_tiff"),
-    ".tiff": ("formats", "read_tiff"),
+    ".tif": ("tiff", "read_tiff"),
+    ".tiff": ("tiff", "read_tiff"),
     ".zarr": ("formats", "read_zarr"),
     ".mrc": ("formats", "read_mrc"),
     ".map": ("formats", "read_mrc"),
     ".ccp4": ("formats", "read_mrc"),
     ".cif": ("density", "density_from_structure"),
     ".mmcif": ("density", "density_from_structure"),
-    ".dcm": ("formats", "read_dicom"),
+    ".dcm": ("dicom", "read_dicom"),
 }
 _EXTENSIONS = tuple(FILE_FORMATS)
 
