@@ -38,7 +38,8 @@ import dashsim  # noqa: E402
 from dashsim import costs as C  # noqa: E402
 from dashsim import overhead  # noqa: E402
 from dashsim.calibration import fit_with_memory  # noqa: E402
-from dashsim.memory import DashMemory, with_queueing  # noqa: E402
+from dashsim.memory import DashMemory  # noqa: E402
+from dashsim.queueing import with_queueing  # noqa: E402
 from hostinfo import cpu_model  # noqa: E402  (bench/hostinfo.py)
 
 

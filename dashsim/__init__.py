@@ -36,9 +36,10 @@ from .engine import Barrier, Environment, Event, Lock
 from .experiment import PAPER_P, Sweep, sweep
 from .frame import sequential_cycles, sequential_parts, simulate
 from .machine import Machine, check_processors
-from .memory import DashMemory, MemoryStats, NoStall, memory_model, with_queueing
+from .memory import DashMemory, MemoryStats, NoStall, memory_model
 from .partition import SCHEMES, block_grid, blocks, get_scheme, interleaved, split
 from .protocol import AdaptiveResult
+from .queueing import with_queueing
 from .results import FrameResult, shared_corners
 from .work import FrameWork, synthetic_head
 

@@ -24,7 +24,7 @@ default) or as the record has them (``record``); see :mod:`dashsim.layout`.  ``-
 (default on) charges the R3000's TLB refills as memory stall (:mod:`dashsim.tlb`).
 ``--contention on`` (the default with ``one-cluster``, available in every mode) iterates
 the frame with the bus and mesh queueing model until its time settles
-(:func:`dashsim.memory.with_queueing`; ``sweep`` runs it without queueing).
+(:func:`dashsim.queueing.with_queueing`; ``sweep`` runs it without queueing).
 
 WORK is a TileWork ``.npz`` (``TileWork.save``), an adaptive frame's ``AdaptiveTrace``
 ``.npz`` (``AdaptiveTrace.save``; recognised by its keys: the corner-pixel protocol is
@@ -57,7 +57,8 @@ from .files import atomic_target, check_output, protecting_inputs, write_text
 from .frame import simulate
 from .layout import DEFAULT_LAYOUT, LAYOUTS
 from .machine import Machine
-from .memory import MODES, DashMemory, memory_model, with_queueing
+from .memory import MODES, DashMemory, memory_model
+from .queueing import with_queueing
 from .results import check_picture_path
 from .work import FrameWork, synthetic_head
 

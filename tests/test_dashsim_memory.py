@@ -98,7 +98,7 @@ def test_adaptive_protocol_with_the_memory_model(records):
 
 
 def test_queueing_model_on_one_cluster(frame):
-    from dashsim.memory import with_queueing
+    from dashsim.queueing import with_queueing
 
     r = with_queueing(lambda m: dashsim.simulate(frame, 48, memory=m), DashMemory("one-cluster"))
     q = r.extra["queueing"]

@@ -26,7 +26,8 @@ import dashsim
 from dashsim import overhead, paper
 from dashsim.calibration import calibrate_hidden_misses, fit_with_memory
 from dashsim.costs import default_costs
-from dashsim.memory import DashMemory, with_queueing
+from dashsim.memory import DashMemory
+from dashsim.queueing import with_queueing
 
 from .records import MODES, Records
 from .rows import row
@@ -208,7 +209,7 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head"):
                 rows.append(row("3", case, mode, scheme, "samples", p_, totals(w)["samples"],
                                 paper_row(case, mode).get("samples")))
     # without caches every read crosses a cluster bus: the frame is iterated with the
-    # buses' and mesh ports' queueing until its time settles (dashsim.memory.with_queueing)
+    # buses' and mesh ports' queueing until its time settles (dashsim.queueing.with_queueing)
     w = rec.work(case, "nonadaptive")
     name, _, tile = TASK_QUEUE.partition(":")
     off = with_queueing(lambda m: dashsim.simulate(w, P, name, costs=costs, memory=m, tile=int(tile)),
