@@ -20,12 +20,11 @@ kernels; everything else here is a traced value, so a rotation sequence compiles
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .errors import CameraError, CameraTypeError
+from .errors import CameraError, CameraTypeError, positive_int_env
 
 # Below this extent (voxels) along an axis over the whole ray, the C reference treats the
 # ray as parallel to that axis's slab (DESIGN.md 3.1).
@@ -40,16 +39,7 @@ _INT32_MAX = (1 << 31) - 1
 
 
 def _limit(env: str, default: int) -> int:
-    text = os.environ.get(env, "").strip()
-    if not text:
-        return default
-    try:
-        value = int(text)
-    except ValueError:
-        raise CameraError(f"${env} must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise CameraError(f"${env} must be a positive integer, got {text!r}")
-    return value
+    return positive_int_env(env, default, CameraError)
 
 
 def max_samples_per_ray() -> int:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import VolumeError, VolumeFormatError
+from .errors import VolumeError, VolumeFormatError, positive_int_env
 from .voxels import Volume
 
 __all__ = ["DEFAULT_SIGMA", "METHODS", "read_pdb_atoms", "read_structure_atoms", "pdb_grid", "density_from_atoms",
@@ -55,16 +55,7 @@ MAX_SPLAT_CELLS = 1 << 30  # about 4 s
 
 
 def _limit(env: str, default: int) -> int:
-    text = os.environ.get(env, "").strip()
-    if not text:
-        return default
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise VolumeError(f"${env} must be a positive integer, got {text!r}")
-    return value
+    return positive_int_env(env, default, VolumeError)
 
 
 def max_grid_cells() -> int:

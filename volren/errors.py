@@ -18,7 +18,7 @@ from contextlib import contextmanager
 __all__ = ["VolrenError", "VolumeError", "VolumeFormatError", "MissingDependencyError",
            "CameraError", "OptionsError", "TransferFunctionError", "RecordError", "OutputError",
            "VolumeTypeError", "CameraTypeError", "OptionsTypeError", "TransferFunctionTypeError",
-           "reading_record"]
+           "positive_int_env", "reading_record"]
 
 
 class VolrenError(ValueError):
@@ -72,6 +72,23 @@ class OptionsTypeError(OptionsError, TypeError):
 
 class TransferFunctionTypeError(TransferFunctionError, TypeError):
     """A transfer-function parameter of the wrong type."""
+
+
+def positive_int_env(name: str, default: int, error: type[VolrenError] = VolrenError) -> int:
+    """The positive integer in environment variable ``name`` (a budget a user may lift),
+    ``default`` when it is unset or blank; ``error`` naming the variable otherwise."""
+    import os
+
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise error(f"${name} must be a positive integer, got {text!r}")
+    return value
 
 
 @contextmanager
