@@ -10,6 +10,7 @@ the same result twice, never another exception.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -339,6 +340,19 @@ def corrupt(a: np.ndarray, how: str, rng) -> np.ndarray | None:
     return np.where(pick, value, f)
 
 
+def saved_with_corrupt_field(d: dict, key: str, how: str, seed: int, folder) -> Path:
+    """``d`` written as ``folder/bad.npz`` with its field ``key`` corrupted ``how``."""
+    d = dict(d)
+    bad = corrupt(d[key], how, np.random.default_rng(seed))
+    if bad is None:
+        del d[key]
+    else:
+        d[key] = bad
+    path = Path(folder) / "bad.npz"
+    np.savez(path, **d)
+    return path
+
+
 @settings(max_examples=30)
 @given(kind=st.sampled_from(sorted(RECORDS)), key_index=st.integers(0, 10 ** 6),
        how=st.sampled_from(CORRUPTIONS), seed=st.integers(0, 2 ** 32 - 1))
@@ -346,13 +360,7 @@ def test_any_corrupt_field_is_refused_or_simulates_consistently(tmp_path_factory
     d = RECORDS[kind]()
     keys = sorted(set(d) - ({"metric"} if kind == "adaptive" else set()) | (set(RULE_KEYS) & set(d)))
     key = keys[key_index % len(keys)]
-    bad = corrupt(d[key], how, np.random.default_rng(seed))
-    if bad is None:
-        del d[key]
-    else:
-        d[key] = bad
-    path = tmp_path_factory.mktemp("prop") / "bad.npz"
-    np.savez(path, **d)
+    path = saved_with_corrupt_field(d, key, how, seed, tmp_path_factory.mktemp("prop"))
     try:
         first = run(path)
     except DashsimError:

@@ -11,7 +11,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from test_dashsim_records import CORRUPTIONS, corrupt  # noqa: E402
+from test_dashsim_records import CORRUPTIONS, saved_with_corrupt_field  # noqa: E402
 from volren.adaptive import AdaptiveTrace  # noqa: E402
 from volren.errors import VolrenError  # noqa: E402
 from volren.tilework import TileWork  # noqa: E402
@@ -40,16 +40,9 @@ def test_the_valid_records_load(arrays, tmp_path):
 @given(kind=st.sampled_from(sorted(READERS)), key_index=st.integers(0, 10 ** 6),
        how=st.sampled_from(CORRUPTIONS), seed=st.integers(0, 2 ** 32 - 1))
 def test_any_corrupt_field_is_refused_or_loads(arrays, tmp_path_factory, kind, key_index, how, seed):
-    d = dict(arrays[kind])
-    keys = sorted(d)
-    key = keys[key_index % len(keys)]
-    bad = corrupt(d[key], how, np.random.default_rng(seed))
-    if bad is None:
-        del d[key]
-    else:
-        d[key] = bad
-    path = tmp_path_factory.mktemp("vprop") / "bad.npz"
-    np.savez(path, **d)
+    keys = sorted(arrays[kind])
+    path = saved_with_corrupt_field(arrays[kind], keys[key_index % len(keys)], how, seed,
+                                    tmp_path_factory.mktemp("vprop"))
     try:
         READERS[kind](path)
     except VolrenError as exc:
