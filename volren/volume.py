@@ -165,15 +165,12 @@ def data_dir() -> Path:
 
 
 def _data_file(name: str) -> Path:
-    from .atomic import note_input
-
     p = data_dir() / name
     if not p.is_file():
         raise FileNotFoundError(
             f"data file {name!r} not found at {p} (set the VOLREN_DATA environment variable "
             f"to the folder that holds it)"
         )
-    note_input(p)  # a command's outputs may not replace it
     return p
 
 
@@ -222,6 +219,16 @@ def dataset(name: str) -> Volume:
     for p in dataset_sources(name):  # also when it comes from the memory cache
         note_input(p)
     return volume
+
+
+def input_files(spec: str | os.PathLike) -> list[Path]:
+    """What loading ``spec`` reads, known before it is read (a command's outputs may not
+    replace it): an existing path (a folder: its files; a ``.dcm`` file: its folder's
+    series), else a data set's source files (:func:`dataset_sources`), else []."""
+    p = Path(os.fspath(spec))
+    if p.exists():
+        return [p.parent if p.is_file() and file_suffix(p) == ".dcm" else p]
+    return dataset_sources(str(spec))
 
 
 def dataset_sources(name: str) -> list[Path]:
@@ -307,8 +314,8 @@ def load(spec: str | os.PathLike, **kw: Any) -> Volume:
         read = getattr(importlib.import_module(f"volren.{module}"), reader)
         from .atomic import note_input
 
-        # a command's outputs may not replace what it reads (a DICOM file names its folder's series)
-        note_input(p.parent if reader == "read_dicom" and not p.is_dir() else p)
+        for f in input_files(p):  # a command's outputs may not replace what it reads
+            note_input(f)
         try:
             return read(p, **kw)
         except (VolumeError, OSError):

@@ -49,7 +49,6 @@ import os
 import sys
 import warnings
 from collections.abc import Sequence
-from pathlib import Path
 
 from ..atomic import protecting_inputs
 from ..devices import use_compilation_cache, use_cpu_devices
@@ -77,17 +76,11 @@ __all__ = ["build_parser", "default_input", "frame_paths", "main"]
 
 
 def _input_files(args) -> list:
-    """The files the command's INPUT names, known before any work: the path (a folder: its
-    files; a DICOM file: its folder's series), or a data set's source files."""
-    from ..volume import dataset_sources
+    """The files the command's INPUT names, known before any work (volume.input_files)."""
+    from ..volume import input_files
 
     spec = getattr(args, "input", None)
-    if spec is None:
-        return []
-    path = Path(spec)
-    if path.exists():
-        return [path.parent if path.is_file() and path.suffix.lower() == ".dcm" else path]
-    return dataset_sources(str(spec))
+    return [] if spec is None else input_files(spec)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
