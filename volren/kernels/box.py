@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..camera import PARALLEL_EPS, Camera
+from .placement import replicated, spans_processes
 
 # The box's rows are padded to a multiple of this many pixels (see box_inputs).
 ROW_QUANTUM = 8
@@ -94,20 +95,15 @@ def _clip(cols, rows, span, enter, leave, hi, parallel, kmaxf):
 def _compiled(devs: tuple):
     """The jitted clip for ``devs``: on the first, then copied to the others when several
     (two CPU devices computing it each took 1.3-1.5 times as long as one and the copy;
-    rows split between them and gathered, 1.5-2 times)."""
+    rows split between them and gathered, 1.5-2 times).  Devices of several processes
+    each compute it (no array moves between processes)."""
+    if spans_processes(devs):
+        return jax.jit(_clip, out_shardings=(replicated(devs),) * 2)
     one = jax.sharding.SingleDeviceSharding(devs[0])
     clip = jax.jit(_clip, out_shardings=(one, one))
     if len(devs) == 1:
         return clip
-    return lambda *args: jax.device_put(clip(*args), box_sharding(devs))
-
-
-@lru_cache(maxsize=8)
-def box_sharding(devs: tuple):
-    """Where a frame's ``View.k_box`` lives: on its device, or replicated over its devices."""
-    if len(devs) == 1:
-        return jax.sharding.SingleDeviceSharding(devs[0])
-    return jax.sharding.NamedSharding(jax.sharding.Mesh(np.array(devs), ("d",)), jax.sharding.PartitionSpec())
+    return lambda *args: jax.device_put(clip(*args), replicated(devs))
 
 
 def box_samples(cam: Camera, devs) -> tuple:
@@ -123,7 +119,7 @@ def box_samples(cam: Camera, devs) -> tuple:
 
         k = host_box(cam).reshape(2, cam.height, cam.width)
         k = np.pad(k, ((0, 0), (0, 0), (0, row_stride(cam.width) - cam.width))).reshape(2, -1)
-        return tuple(jax.device_put(k[i], box_sharding(devs)) for i in range(2))
+        return tuple(jax.device_put(k[i], replicated(devs)) for i in range(2))
     args = box_inputs(cam)
     with jax.enable_x64(True):
         return _compiled(devs)(*args)

@@ -9,9 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
+from . import placement
 from .exact import exact_matmul
 from .types import Config, View, f32
 
@@ -135,7 +135,7 @@ def _on_devices(body, args, cfg: Config, local):
     """
     if cfg.n_dev == 1:
         return body(*args, cfg=cfg, part=None)
-    mesh = Mesh(np.array(jax.devices()[:cfg.n_dev]), ("d",))
+    mesh = placement.mesh(tuple(placement.by_ids(cfg.devices) if cfg.devices else jax.devices()[:cfg.n_dev]))
 
     def split(*a):  # (the device's rows, the replicated rest): one spec covers each part
         out = body(*a, cfg=cfg, part=cfg.n_dev)

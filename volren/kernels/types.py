@@ -106,6 +106,7 @@ class Config:
     wmax: int = 0  # adaptive region side (render_adaptive_frame only)
     band_tiles: int = 0  # adaptive frames: tile rows per band of a device (0: one band each)
     mip: bool = False  # maximum-intensity projection of SceneArrays.values instead of compositing
+    devices: tuple[int, ...] = ()  # ids of the n_dev devices, in order (empty: the first n_dev)
 
     @property
     def npix(self) -> int:
