@@ -32,7 +32,8 @@ _LAZY = {
     "rotation_sequence": "camera",
     "IsoContour": "classify", "IsoContours": "classify", "RegionBoundary": "classify",
     "use_compilation_cache": "devices", "use_cpu_devices": "devices",
-    "Frame": "frame", "RenderOptions": "frame", "render": "frame", "render_sequence": "frame",
+    "Frame": "frame", "RenderOptions": "frame", "render": "frame",
+    "render_sequence": "sequence",
     "read_image": "images", "write_image": "images",
     "Scene": "scene", "prepare": "scene", "scene_from_classified": "scene",
     "TileWork": "tilework",
@@ -40,8 +41,8 @@ _LAZY = {
     "Volume": "volume", "dataset": "volume", "load": "volume",
 }
 # the submodules an eager ``import volren`` used to leave as attributes (dir() keeps them)
-_SUBMODULES = ("adaptive", "atomic", "camera", "classify", "devices", "errors", "formats", "frame", "images",
-               "kernels", "octree", "scene", "shading", "tilework", "transfer", "viewer", "volume")
+_SUBMODULES = ("adaptive", "atomic", "camera", "classify", "devices", "distributed", "errors", "formats", "frame",
+               "images", "kernels", "octree", "scene", "shading", "tilework", "transfer", "viewer", "volume")
 
 
 def __getattr__(name: str):

@@ -37,10 +37,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import jax
 import numpy as np
 
-from . import kernels
+from . import distributed, kernels
 from .atomic import atomic_target
 from .errors import OptionsError, reading_record
 from .frame import (
@@ -394,7 +393,7 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     wmax = int(adaptive.wmax)
     cfg = dataclasses.replace(k.cfg, wmax=wmax, slots=adaptive_slots(k.cfg), packet=k.cfg.packet * ADAPTIVE_PACKET,
                               band_tiles=int(adaptive.band_tiles or 0))
-    out = jax.device_get(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
+    out = distributed.to_host(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
     bd = adaptive_layout(cfg)
     w, h, tile = camera.width, camera.height, int(options.tile)
     traced, rgba, counters, hit, halo_only = merge_halo(bd, out["traced"], out["rgba"], out["counters"],

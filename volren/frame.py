@@ -20,10 +20,11 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from . import kernels, shading
+from . import distributed, kernels, shading
 from .camera import Camera
 from .errors import CameraError, OptionsError, OptionsTypeError
 from .kernels import box as kernel_box
+from .kernels import placement
 from .scene import Scene
 from .tilework import TileWork, tile_grid
 
@@ -287,7 +288,8 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
                          # a footprint from their tiny pixel spacing would ask for GBs
                          footprint=1 if camera.perspective else
                          kernels.block_footprint(scene.block_size, max(spacing, 1e-6), int(options.tile)),
-                         pre_leaps=PRE_LEAPS, packet=int(options.packet), n_dev=len(devs), mip=mip)
+                         pre_leaps=PRE_LEAPS, packet=int(options.packet), n_dev=len(devs), mip=mip,
+                         devices=tuple(d.id for d in devs))
     return KernelInputs(_scene_arrays(scene, devs), view, mask, cfg, camera)
 
 
@@ -304,7 +306,7 @@ def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
 def _unused_box(n: int, devs: tuple):
     """The C-reference mode's ``View.k_box`` (unused there: it clips in float32 as the C
     code does): zeros kept on the devices, so a frame does not send 2 x n int32."""
-    zeros = jax.device_put(np.zeros(n, np.int32), kernel_box.box_sharding(devs))
+    zeros = jax.device_put(np.zeros(n, np.int32), placement.replicated(devs))
     return (zeros, zeros)
 
 
@@ -331,22 +333,27 @@ def _per_tile_count(h: int, w: int, tile: int) -> np.ndarray:
 
 
 def devices_for(options: RenderOptions) -> list:
-    """The devices that share a frame (the default backend's, at most ``options.devices``)."""
-    devs = jax.devices()
-    return devs[:options.devices] if options.devices else devs
+    """The devices that share a frame: the default backend's (of every process after
+    :func:`volren.distributed.initialize`; this process's inside
+    :func:`volren.distributed.own_devices`), at most ``options.devices``."""
+    devs = distributed.frame_devices()
+    if options.devices:
+        devs = devs[:options.devices]
+        if placement.spans_processes(distributed.frame_devices()) and \
+                {d.process_index for d in devs} != set(range(distributed.process_count())):
+            raise OptionsError(f"devices={options.devices}: a frame over {distributed.process_count()} processes "
+                               f"needs a device of each (it has {len(distributed.frame_devices())})")
+    return devs
 
 
 def _scene_arrays(scene: Scene, devs) -> kernels.SceneArrays:
     """The scene's device arrays, replicated over ``devs`` when there are several (once)."""
     if len(devs) == 1:
         return scene.arrays
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
     key = tuple(d.id for d in devs)
     cache = scene.replicas
     if key not in cache:
-        sharding = NamedSharding(Mesh(np.array(devs), ("d",)), PartitionSpec())
-        cache[key] = jax.device_put(scene.arrays, sharding)
+        cache[key] = placement.put_replicated(scene.arrays, devs)
     return cache[key]
 
 
@@ -374,7 +381,7 @@ class ImageRows:
 
     def __array__(self, dtype=None, copy=None):
         if self._host is None:
-            self._host = kernels.to_image(jax.device_get(self._rows), self._cfg)
+            self._host = kernels.to_image(distributed.to_host(self._rows), self._cfg)
         return self._host if dtype is None else self._host.astype(dtype)
 
 
@@ -388,7 +395,7 @@ def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mas
     """
     # (the rays of a mask: an adaptive frame's levels, whose caller checked its wmax)
     dev, cfg = launch(scene, camera, options, pixel_mask, tile_multiple=None)
-    out = jax.device_get(dev)
+    out = distributed.to_host(dev)
     img = lambda k: kernels.to_image(out[k], cfg)  # noqa: E731
     return dict(rgba=img("rgba"), counters=img("counters"), hit=img("hit"),
                 tile_sums=kernels.tiles_to_grid(out["tile_sums"], cfg),
@@ -418,8 +425,9 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     dev, cfg = launch(scene, camera, options)
     # only what the frame needs now crosses to the host; the per-pixel counters stay a
     # device array until someone reads them (a copy of 12 bytes per pixel saved)
-    out = jax.device_get({k: dev[k] for k in ("rgba", "tile_sums", "traced", "tiles_seen", "block_overflow",
-                                              "iterations")})
+    keys = ("rgba", "tile_sums", "traced", "tiles_seen", "block_overflow", "iterations")
+    across = not dev["rgba"].is_fully_addressable  # (over several processes: every one takes part in a read)
+    out = distributed.to_host({k: dev[k] for k in keys + (("counters",) if across else ())})
     seconds = time.perf_counter() - t0
     rgba = kernels.to_image(out["rgba"], cfg)
     shape = rgba.shape[:2]
@@ -431,15 +439,4 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
                  kernel_iterations=int(out["iterations"]), slots=options.slots,
                  devices=len(devices_for(options)), seconds=seconds, image=list(shape))
     return Frame(rgba=rgba, work=work, stats=stats, c_reference=scene.c_reference,
-                 counters=ImageRows(dev["counters"], cfg))
-
-
-def render_sequence(scene: Scene, cameras, options: RenderOptions | None = None, progress: bool = False):
-    """Render several views (one compiled kernel for all of them); yields Frames."""
-    cams = list(cameras)
-    it = cams
-    if progress:
-        from tqdm import tqdm
-        it = tqdm(cams, desc="frames", unit="frame")
-    for cam in it:
-        yield render(scene, cam, options)
+                 counters=kernels.to_image(out["counters"], cfg) if across else ImageRows(dev["counters"], cfg))
