@@ -83,6 +83,28 @@ def _input_files(args) -> list:
     return [] if spec is None else input_files(spec)
 
 
+def _join_run(args) -> bool:
+    """Join a run of several processes (volren.distributed) when ``render``'s options or
+    $VOLREN_COORDINATOR ... ask for one; whether it did.  Before anything starts JAX."""
+    from .. import distributed
+
+    if args.command != "render":
+        return False
+    names = {"coordinator": "--coordinator", "num_processes": "--num-processes", "process_id": "--process-id"}
+    given = {k: getattr(args, k) for k in names}
+    env = distributed.from_environment() or {}
+    asked = {k: given[k] if given[k] is not None else env.get(k) for k in names}
+    if all(v is None for v in asked.values()):
+        return False  # (--split then changes nothing: one process renders every frame)
+    missing = [names[k] for k, v in asked.items() if v is None]
+    if missing:
+        raise CLIError(f"a run over several processes needs --coordinator, --num-processes and --process-id "
+                       f"(or ${distributed.COORDINATOR_ENV} ...): {', '.join(missing)} missing")
+    distributed.initialize(asked["coordinator"], asked["num_processes"], asked["process_id"],
+                           timeout=args.distributed_timeout)
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 ok, 2 bad input)."""
     parser = build_parser()
@@ -95,7 +117,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         try:
-            use_cpu_devices()  # before anything starts JAX: one XLA CPU device per core
+            # before anything starts JAX: one XLA CPU device per core (of each process of a run)
+            if not _join_run(args):
+                use_cpu_devices()
         except VolrenError as exc:
             raise CLIError(str(exc)) from None
         with warnings.catch_warnings():
@@ -105,7 +129,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             warnings.showwarning = _show_warning  # one line 'volren: warning: ...'
             # no output replaces what the command reads (dashsim.files: the readers add theirs)
             with protecting_inputs(_input_files(args)):
-                return _render(args) if args.command == "render" else _info(args)
+                try:
+                    return _render(args) if args.command == "render" else _info(args)
+                finally:
+                    from .. import distributed
+
+                    distributed.shutdown()  # (a run of several processes: they leave together)
     except CLIError as exc:
         _print_error(str(exc))
         return 2

@@ -67,6 +67,7 @@ class _RenderJob:
     n_frames: int = 1  # frames to render (3 * K with --frames K)
     sequence: bool = False  # --frames given
     work: Path | None = None  # --work (numbered per frame in a sequence)
+    split: str = "tiles"  # over several processes: each frame's tiles, or whole frames (--split)
 
     @property
     def gif(self) -> bool:
@@ -126,6 +127,8 @@ def _render_options(args) -> _RenderJob:
                                        compare=">=" if args.c_reference else ">")
             if options.tile % adaptive.wmax:
                 raise CLIError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
+    if args.split == "frames" and not sequence:
+        raise CLIError("--split frames gives each process whole frames of a sequence: it needs --frames K")
     if args.fps is not None and out.suffix.lower() != ".gif":
         raise CLIError("--fps sets the frame rate of an animated .gif output: it needs -o OUT.gif")
     if args.fps is not None:
@@ -135,4 +138,4 @@ def _render_options(args) -> _RenderJob:
             check_gif_fps(args.fps, "--fps")
     return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive,
                       fps=15.0 if args.fps is None else args.fps, accesses=bool(args.accesses),
-                      n_frames=n_frames, sequence=sequence, work=work)
+                      n_frames=n_frames, sequence=sequence, work=work, split=args.split)

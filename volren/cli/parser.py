@@ -156,6 +156,23 @@ def _add_work_options(p: argparse.ArgumentParser) -> None:
                         "array layout, for dashsim's memory model; replayed on the host, slower)")
 
 
+def _add_distributed_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("several processes or hosts (jax.distributed; default from $VOLREN_COORDINATOR, "
+                             "$VOLREN_NUM_PROCESSES, $VOLREN_PROCESS_ID)")
+    g.add_argument("--coordinator", metavar="HOST:PORT",
+                   help="address of process 0, where the processes of one run meet (the same in each)")
+    g.add_argument("--num-processes", type=_int_at_least(1, "the number of processes"), metavar="N",
+                   help="processes in the run (the same in each); each renders on its local devices")
+    g.add_argument("--process-id", type=_int_at_least(0, "the process id"), metavar="I",
+                   help="this process's number, 0 to N-1; only process 0 writes outputs")
+    g.add_argument("--split", choices=("tiles", "frames"), default="tiles",
+                   help="tiles: each frame's tiles over the devices of every process (default); frames: "
+                        "each process renders whole frames of a --frames sequence (throughput)")
+    g.add_argument("--distributed-timeout", type=_float("the timeout (seconds)", positive=True), metavar="S",
+                   help="seconds to wait for the other processes to join, and for each answer, before "
+                        "exiting with one line (default: $VOLREN_DISTRIBUTED_TIMEOUT, else 300)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog=PROG, description="volren: a JAX volume ray tracer after Nieh & Levoy (1992).")
     sub = ap.add_subparsers(dest="command", metavar="{render,info}", parser_class=_Parser)
@@ -204,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_tf_options(r)
     _add_work_options(r)
     _add_input_options(r)
+    _add_distributed_options(r)
 
     i = sub.add_parser("info", help="describe a volume: shape, values, opacity and octree statistics",
                        description="Shape, value range, opacity (default classification) and octree statistics "

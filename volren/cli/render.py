@@ -19,34 +19,47 @@ def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool,
                    progress: bool) -> tuple[list[dict], bool, Exception | None]:
     """Render and write every frame and its --work record, one camera at a time (a progress
     bar for sequences); their stats, whether Ctrl-C stopped the run, and the error that
-    stopped it (the frames finished before either are kept; an animated GIF gets those)."""
+    stopped it (the frames finished before either are kept; an animated GIF gets those).
+    Over several processes each renders its share and only process 0 writes."""
+    from .. import distributed
     from ..adaptive import render_adaptive
     from ..frame import render
 
+    writes = distributed.is_main()
+    progress = progress and writes
+
+    def checked(it):  # the cameras, made as needed; an impossible one names its frame
+        for i in range(job.n_frames):
+            with _user_errors(f"impossible camera (frame {i})"):
+                cam = next(it, None)
+            if cam is None:
+                return
+            yield i, cam
+
+    def one(item):
+        i, cam = item
+        with _user_errors(f"render failed (frame {i})" if job.sequence else "render failed"):
+            return cam, (render(scene, cam, job.options) if job.adaptive is None else
+                         render_adaptive(scene, cam, job.options, job.adaptive))
+
+    items = checked(iter(cameras))
+    frames = distributed.split_frames(one, items) if job.split == "frames" and distributed.process_count() > 1 \
+        else map(one, items)
     shown: list[np.ndarray] = []
-    it = cameras
     if progress:
         from tqdm import tqdm
 
-        it = bar = tqdm(it, total=job.n_frames, desc="frames", unit="frame", file=sys.stderr, disable=None)
+        frames = bar = tqdm(frames, total=job.n_frames, desc="frames", unit="frame", file=sys.stderr, disable=None)
     frames_stats: list[dict] = []
     interrupted, error = False, None
     try:
-        it = iter(it)
-        for i in range(job.n_frames):
-            with _user_errors(f"impossible camera (frame {i})"):  # cameras are made as needed
-                cam = next(it, None)
-            if cam is None:
-                break
-            with _user_errors(f"render failed (frame {i})" if job.sequence else "render failed"):
-                frame = render(scene, cam, job.options) if job.adaptive is None else \
-                    render_adaptive(scene, cam, job.options, job.adaptive)
+        for i, (cam, frame) in enumerate(frames):
             if job.gif:
                 shown.append(frame.srgb8())
-            else:
+            elif writes:
                 _write_frame(job.image_path(i), frame, grey=grey)
             work_path = job.work_path(i)
-            if work_path is not None:
+            if work_path is not None and writes:
                 from ..accesses import save_work
 
                 with _user_errors(f"cannot write {work_path}"):
@@ -61,7 +74,7 @@ def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool,
     finally:
         if progress:
             bar.close()
-    if job.gif and shown:
+    if job.gif and shown and writes:
         from ..images import write_gif
 
         with _user_errors():
@@ -109,7 +122,10 @@ def _render(args) -> int:
     if error is not None:
         report.update(error=_internal_error(error) if bug else str(error), failed_frame=done,
                       frames_requested=job.n_frames)
-    if job.stats_path is not None:
+    from .. import distributed
+
+    main = distributed.is_main()  # process 0 writes and reports; the others only take part
+    if job.stats_path is not None and main:
         with _user_errors(f"cannot write {job.stats_path}"):
             _write_json_atomic(job.stats_path, report)
     if error is not None:
@@ -122,6 +138,8 @@ def _render(args) -> int:
         _print_error(f"frame {done}: {_internal_error(error)} {kept} (a bug in volren; rerun with --debug "
                      f"for the traceback)")
         return 1
+    if not main:
+        return 130 if interrupted else 0
     if interrupted:
         where = f"{paths[0]} ... {paths[-1]}" if paths[0] != paths[-1] else f"{paths[0]}"
         stats = f", their stats in {job.stats_path}" if job.stats_path is not None else ""
