@@ -52,6 +52,7 @@ from .frame import (
     tilework_from_sums,
     trace_pixels,
 )
+from .kernels import executables
 from .kernels.adaptive import layout_of as adaptive_layout
 from .kernels.adaptive import merge_halo
 from .kernels.bands import pixel_levels, region_grid, tile_rows_to_grid
@@ -393,7 +394,8 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     wmax = int(adaptive.wmax)
     cfg = dataclasses.replace(k.cfg, wmax=wmax, slots=adaptive_slots(k.cfg), packet=k.cfg.packet * ADAPTIVE_PACKET,
                               band_tiles=int(adaptive.band_tiles or 0))
-    out = distributed.to_host(kernels.render_adaptive_frame(k.scene, k.view, rule, cfg))
+    out = distributed.to_host(executables.run("adaptive", kernels.render_adaptive_frame, (k.scene, k.view, rule),
+                                                 cfg))
     bd = adaptive_layout(cfg)
     w, h, tile = camera.width, camera.height, int(options.tile)
     traced, rgba, counters, hit, halo_only = merge_halo(bd, out["traced"], out["rgba"], out["counters"],

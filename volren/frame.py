@@ -24,7 +24,7 @@ from . import distributed, kernels, shading
 from .camera import Camera
 from .errors import CameraError, OptionsError, OptionsTypeError
 from .kernels import box as kernel_box
-from .kernels import placement
+from .kernels import executables, placement
 from .scene import Scene
 from .tilework import TileWork, tile_grid
 
@@ -367,7 +367,7 @@ def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None
     (:func:`volren.kernels.to_image` puts them in image order).
     """
     k = kernel_inputs(scene, camera, options, pixel_mask, tile_multiple=tile_multiple)
-    return kernels.render_frame(k.scene, k.view, k.pixel_mask, k.cfg), k.cfg
+    return executables.run("frame", kernels.render_frame, (k.scene, k.view, k.pixel_mask), k.cfg), k.cfg
 
 
 class ImageRows:

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..camera import PARALLEL_EPS, Camera
+from . import executables
 from .placement import replicated, spans_processes
 
 # The box's rows are padded to a multiple of this many pixels (see box_inputs).
@@ -100,7 +101,12 @@ def _compiled(devs: tuple):
     if spans_processes(devs):
         return jax.jit(_clip, out_shardings=(replicated(devs),) * 2)
     one = jax.sharding.SingleDeviceSharding(devs[0])
-    clip = jax.jit(_clip, out_shardings=(one, one))
+    jitted = jax.jit(_clip, out_shardings=(one, one))
+    name = f"box-clip-on-{devs[0].id}"
+
+    def clip(*args):  # (its executable kept whole: a new process does not trace it)
+        return executables.run(name, jitted, args)
+
     if len(devs) == 1:
         return clip
     return lambda *args: jax.device_put(clip(*args), replicated(devs))
