@@ -87,10 +87,12 @@ def use_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
     :func:`compilation_cache_dir`; None there means off); returns the folder used or None.
 
     A process that renders a shape it has compiled before (any earlier process of this
-    user) then loads the kernel instead of compiling it: the command line's first frame
-    takes well under a second instead of several (bench/README.md).  Entries are keyed by
-    JAX on the program, its shapes, the JAX version and the devices, so a stale entry is
-    never used.  The command line calls this; a library user may.
+    user) then loads the kernel instead of compiling it, and volren's own kernels whole,
+    without tracing them (:mod:`volren.kernels.executables`, in the folder's
+    ``volren-executables``): the command line's first frame takes 0.3 s instead of several
+    (bench/README.md).  Entries are keyed on the program, its shapes, the JAX version and
+    the devices, so a stale entry is never used.  The command line calls this; a library
+    user may.
     """
     folder = compilation_cache_dir() if path is None else Path(path).expanduser()
     if folder is None:
