@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 __all__ = ["DashsimError", "RecordError", "OptionsError", "OptionsTypeError", "RecordTypeError", "OutputError",
-           "reading_record"]
+           "ClusterError", "reading_record"]
 
 
 class DashsimError(ValueError):
@@ -41,6 +41,12 @@ class RecordTypeError(RecordError, TypeError):
 class OutputError(DashsimError, OSError):
     """An output that may not be written (:mod:`dashsim.files`: not a regular file, one of
     the run's inputs, no such folder); also an ``OSError``."""
+
+
+class ClusterError(DashsimError):
+    """The Dask cluster of ``--workers`` / ``--scheduler`` could not run the jobs: no
+    scheduler at the address, a worker that died, a lost connection
+    (:mod:`dashsim.cluster`)."""
 
 
 @contextmanager

@@ -1,0 +1,186 @@
+"""Simulations on a Dask cluster: ``--workers N`` and ``--scheduler ADDRESS`` (optional extra).
+
+Contract
+--------
+``session(workers, scheduler)`` is a context giving ``None`` when neither is set (the caller
+runs serially and Dask is never imported), else a :class:`Pool` on a
+``dask.distributed.LocalCluster`` of ``workers`` single-threaded worker processes, or on the
+running scheduler at ``scheduler``; leaving it closes what it opened.  ``run(calls, pool)``
+runs every ``(fn, *args)`` call and returns the results in submission order: a plain loop
+without a pool, else one future per call, with a progress bar over the futures.
+
+A call carries records as :class:`Load` specs (a module-level loader and its small
+arguments, e.g. a path), never arrays: the worker loads a record itself, once per process
+(:func:`resolve`; the last :data:`CACHED` loads are kept).  Functions, arguments and results
+travel pickled, so they are module-level and plain (``FrameResult`` is).  An error inside a
+worker is raised here as itself (a :class:`dashsim.errors.DashsimError` stays one); a worker
+that dies or a scheduler that cannot be reached is a :class:`dashsim.errors.ClusterError`.
+Nothing here imports jax, and Dask only once a pool is asked for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from functools import lru_cache
+
+from .errors import ClusterError, OptionsError
+
+EXTRA = 'pip install -e ".[distributed]"'
+CONNECT_TIMEOUT_S = 10.0  # how long --scheduler waits for the scheduler to answer
+CACHED = 4  # records a worker process keeps loaded
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--workers N`` and ``--scheduler ADDRESS`` (one or the other) on ``parser``."""
+    g = parser.add_argument_group(f"running on Dask (the optional extra: {EXTRA})")
+    x = g.add_mutually_exclusive_group()
+    x.add_argument("--workers", type=_count, metavar="N",
+                   help="simulate on a local Dask cluster of N worker processes, one thread each")
+    x.add_argument("--scheduler", metavar="ADDRESS",
+                   help="simulate on the running Dask scheduler at ADDRESS (tcp://HOST:PORT); its workers "
+                        "read the records at the paths this machine gives")
+
+
+def _count(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number of worker processes, got {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"at least 1 worker process, got {v}")
+    return v
+
+
+@dataclass(frozen=True)
+class Load:
+    """``loader(*args)``, called where a job runs: a record as a job carries it."""
+
+    loader: Callable
+    args: tuple = ()
+
+
+def resolve(x):
+    """``x`` loaded when it is a :class:`Load` (once per process), else ``x`` itself."""
+    return _loaded(x) if isinstance(x, Load) else x
+
+
+@lru_cache(maxsize=CACHED)
+def _loaded(spec: Load):
+    return spec.loader(*spec.args)
+
+
+def _call(fn, args):
+    """What a worker runs: ``fn`` on the call's arguments, its :class:`Load` specs loaded."""
+    return fn(*[resolve(a) for a in args])
+
+
+class Pool:
+    """A Dask client to map calls over (see the module docstring)."""
+
+    def __init__(self, client):
+        self.client = client
+
+    def map(self, calls, desc: str = "jobs", unit: str = "job", progress: bool = True) -> list:
+        """Every ``(fn, *args)`` of ``calls`` as a future; the results in submission order."""
+        from distributed import as_completed
+        from tqdm import tqdm
+
+        futures = [self.client.submit(_call, c[0], tuple(c[1:]), pure=False) for c in calls]
+        try:
+            with tqdm(total=len(futures), desc=desc, unit=unit, disable=not progress) as bar:
+                for f in as_completed(futures, loop=self.client.loop):
+                    if f.status == "error":
+                        f.result()  # the worker's exception, raised here
+                    bar.update()
+            return self.client.gather(futures)
+        except Exception as e:
+            self.client.cancel(futures)
+            err = _cluster_error(e)
+            if err is e:
+                raise
+            raise err from e
+
+
+def _cluster_error(e: Exception) -> Exception:
+    """What the user sees of a failed future: the job's own error, or a ClusterError."""
+    from distributed import KilledWorker
+    from distributed.comm.core import CommClosedError
+
+    if isinstance(e, KilledWorker):
+        return ClusterError(f"a Dask worker died while running a job ({e}); out of memory?")
+    if isinstance(e, CommClosedError):
+        return ClusterError(f"lost the connection to the Dask scheduler ({e})")
+    return e
+
+
+def run(calls, pool: Pool | None = None, desc: str = "jobs", unit: str = "job", progress: bool = True) -> list:
+    """The results of every ``(fn, *args)`` in order: here, one after another, without a
+    pool (no progress bar), else on the pool's workers (:meth:`Pool.map`)."""
+    if pool is None:
+        return [c[0](*c[1:]) for c in calls]
+    return pool.map(calls, desc, unit, progress)
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError as e:
+        raise OptionsError(f"--workers and --scheduler run on Dask, which is not installed ({e}): {EXTRA}") from None
+    return distributed
+
+
+def _check_address(address) -> None:
+    """A scheduler address Dask can dial (``tcp://HOST:PORT``, ``HOST:PORT``, ``tls://...``),
+    checked before connecting (a client made with a bad one lingers on exit)."""
+    from distributed.comm import parse_address
+    from distributed.comm.addressing import parse_host_port
+    from distributed.comm.registry import get_backend
+
+    try:
+        scheme, location = parse_address(str(address))
+        get_backend(scheme)
+        if scheme != "inproc":
+            parse_host_port(location)
+    except ValueError as e:
+        raise OptionsError(f"--scheduler {address!r}: not a Dask scheduler address ({e}); give tcp://HOST:PORT") \
+            from None
+
+
+@contextmanager
+def session(workers: int | None = None, scheduler: str | None = None,
+            timeout: float | None = None) -> Iterator[Pool | None]:
+    """A :class:`Pool` on a new local cluster (``workers``) or a running scheduler (waited
+    for ``timeout`` seconds, default :data:`CONNECT_TIMEOUT_S`), closed on leaving; ``None``
+    (and no Dask import) when neither is given."""
+    if workers is None and scheduler is None:
+        yield None
+        return
+    if workers is not None and scheduler is not None:
+        raise OptionsError("give --workers (a local cluster) or --scheduler (a running one), not both")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise OptionsError(f"--workers: at least 1 worker process, got {workers!r}")
+    distributed = _distributed()
+    timeout = CONNECT_TIMEOUT_S if timeout is None else timeout
+    cluster = None
+    if scheduler is not None:
+        _check_address(scheduler)
+        try:
+            client = distributed.Client(scheduler, timeout=timeout, set_as_default=False)
+        except OSError as e:  # unreachable: a timeout is an OSError
+            msg = " ".join(str(e).split())
+            raise ClusterError(f"--scheduler {scheduler!r}: no Dask scheduler answered within {timeout:g} s "
+                               f"({msg})") from None
+    else:  # the dashboard on a free port (bokeh is not required: without it there is none)
+        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                           dashboard_address=":0", silence_logs=logging.CRITICAL)
+        client = distributed.Client(cluster, set_as_default=False)
+    try:
+        yield Pool(client)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
