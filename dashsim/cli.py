@@ -5,6 +5,7 @@
     dashsim sweep WORK [WORK ...] [--schemes task-queue,static-interleaved:4,...]
                   [--P 1,2,4,8,16,32,48,64] [--json OUT.json] [--plots DIR] [--no-progress]
                   [--threshold T] [--compare '>'] [--c-reference]
+                  [--workers N | --scheduler ADDRESS]
     dashsim run WORK [--P 48] [--machine dash|sgi-4d320] [--scheme task-queue] [--tile N]
                 [--timeline OUT.png] [--owners OUT.png] [--json OUT.json] [--log]
                 [--threshold T] [--compare '>'] [--c-reference]
@@ -25,6 +26,9 @@ default) or as the record has them (``record``); see :mod:`dashsim.layout`.  ``-
 ``--contention on`` (the default with ``one-cluster``, available in every mode) iterates
 the frame with the bus and mesh queueing model until its time settles
 (:func:`dashsim.queueing.with_queueing`; ``sweep`` runs it without queueing).
+``sweep --workers N`` runs the simulations on a local Dask cluster of N worker processes,
+``--scheduler ADDRESS`` on a running one (:mod:`dashsim.cluster`; the ``distributed``
+extra): the same results in the same order, each worker loading the records itself.
 
 WORK is a TileWork ``.npz`` (``TileWork.save``), an adaptive frame's ``AdaptiveTrace``
 ``.npz`` (``AdaptiveTrace.save``; recognised by its keys: the corner-pixel protocol is
@@ -48,11 +52,12 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from . import cluster
 from . import costs as _costs
 from .adaptive_work import COMPARES, load_work
 from .calibration import fit_with_memory
 from .errors import DashsimError, OptionsError
-from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme, sweep
+from .experiment import PAPER_P, SCHEME_ORDER, named, parse_scheme, sweep
 from .files import atomic_target, check_output, protecting_inputs, write_text
 from .frame import simulate
 from .layout import DEFAULT_LAYOUT, LAYOUTS
@@ -64,17 +69,27 @@ from .work import FrameWork, synthetic_head
 
 
 def _work(spec: str, args=None):
+    if args is None and not (spec == "synthetic" or spec.startswith("synthetic:")):
+        return FrameWork.load(spec)
+    # fit takes no rule options: the traces' own rules
+    return _work_by_rule(spec, getattr(args, "threshold", None), getattr(args, "compare", None),
+                         getattr(args, "c_reference", None))
+
+
+def _work_by_rule(spec: str, threshold=None, compare=None, c_reference=None):
+    """A record (adaptive traces under the given rule, None: its own) or ``synthetic[:SIZE]``."""
     if spec == "synthetic" or spec.startswith("synthetic:"):
         try:
             size = int(spec.partition(":")[2] or 423)
         except ValueError:
             raise OptionsError(f"synthetic:SIZE needs an integer SIZE, got {spec!r}") from None
         return synthetic_head(size=size, tile=4)
-    if args is None:
-        return FrameWork.load(spec)
-    # fit takes no rule options: the traces' own rules
-    return load_work(spec, getattr(args, "threshold", None), getattr(args, "compare", None),
-                     getattr(args, "c_reference", None))
+    return load_work(spec, threshold, compare, c_reference)
+
+
+def _sweep_work(spec: str, rule: tuple, name: str):
+    """A sweep's frame as a Dask worker loads it (:class:`dashsim.cluster.Load`)."""
+    return named(_work_by_rule(spec, *rule), name)
 
 
 def _rule_args(p) -> None:
@@ -208,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     _rule_args(sw)
     _memory_args(sw)
+    cluster.add_arguments(sw)
 
     rn = sub.add_parser("run", help="simulate one frame")
     rn.add_argument("work", help="a TileWork or AdaptiveTrace .npz record (volren render --work), or "
@@ -352,20 +368,33 @@ def _run(args) -> int:
     return 0
 
 
+def _absolute(spec: str) -> str:
+    """A record's path as workers elsewhere can open it (``synthetic[:SIZE]`` as it is)."""
+    return spec if spec == "synthetic" or spec.startswith("synthetic:") else str(Path(spec).resolve())
+
+
 def _sweep(args) -> int:
     _check_outputs(("--json", args.json))
     if args.contention == "on":
         raise OptionsError("sweep runs without queueing; --contention on is for run")
     if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
         raise OptionsError(f"--plots {str(args.plots)!r} is a file, not a directory")
-    works = {}
+    works, specs = {}, {}
     for spec in args.work:
-        fw = _work(spec, args)
+        fw = _work(spec, args)  # every record checked here, before any simulation
         works[fw.name or spec] = fw
+        specs[fw.name or spec] = spec
     P = args.P
-    s = sweep(works, P, args.schemes, progress=not args.no_progress,
-              record=bool(args.plots), costs=_costs_from(args.costs),
-              memory=_model(args, args.memory))
+    costs = _costs_from(args.costs)
+    with cluster.session(args.workers, args.scheduler) as pool:
+        memory = _model(args, args.memory)
+        if pool is not None:  # the workers load the records (by path) and the model themselves
+            rule = (args.threshold, args.compare, args.c_reference)
+            works = {name: cluster.Load(_sweep_work, (_absolute(specs[name]), rule, name)) for name in works}
+            memory = cluster.Load(memory_model, (args.memory, False, args.page_bytes, args.layout, args.tlb == "on",
+                                                 costs.hidden_misses if costs else 0.0))
+        s = sweep(works, P, args.schemes, progress=not args.no_progress, record=bool(args.plots), costs=costs,
+                  memory=memory, pool=pool)
     print(s.table())
     print()
     print(s.load_table(48 if 48 in P else max(P)))

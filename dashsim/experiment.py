@@ -142,33 +142,49 @@ def _load(w):
     return load_work(w)
 
 
+def named(w, name: str):
+    """The frame ``w`` (anything :func:`_load` takes) under the name ``name``."""
+    fw = _load(w)
+    if fw.name == name:
+        return fw
+    if isinstance(fw, AdaptiveWork):
+        return fw.renamed(name)
+    return FrameWork(fw.tile, fw.image_shape, fw.counts, fw.shading_entries, fw.cycles, name, fw.accesses)
+
+
 def sweep(works, P=PAPER_P, schemes=SCHEME_ORDER, *, costs=None, memory=None,
-          progress: bool = True, record: bool = False) -> Sweep:
-    """Simulate every (frame, scheme, P); see the module docstring."""
+          progress: bool = True, record: bool = False, pool=None) -> Sweep:
+    """Simulate every (frame, scheme, P); see the module docstring.
+
+    ``pool`` (a :class:`dashsim.cluster.Pool`) runs the simulations on Dask workers, in the
+    same order and with the same results: ``works`` is then ``{name: dashsim.cluster.Load}``
+    (each worker loads the frame itself, under that name) and ``memory`` a ``Load`` of the
+    model too (one per worker process, as the serial sweep shares one)."""
     from tqdm import tqdm
 
     if not isinstance(works, dict):
         fw = _load(works)
         works = {fw.name or "frame": fw}
-    frames = {}
-    for name, w in works.items():
-        fw = _load(w)
-        if fw.name == name:
-            frames[name] = fw
-        elif isinstance(fw, AdaptiveWork):
-            frames[name] = fw.renamed(name)
-        else:
-            frames[name] = FrameWork(fw.tile, fw.image_shape, fw.counts, fw.shading_entries, fw.cycles, name,
-                                     fw.accesses)
+    frames = works if pool is not None else {name: named(w, name) for name, w in works.items()}
     specs = [parse_scheme(s) for s in schemes]
     asked = {int(p) for p in P}
     Ps = sorted(asked | {1})  # P = 1 always runs: it is every speedup_p1's reference
     jobs = [(n, s, t, p) for n in frames for s, t in specs for p in Ps]
     results, reference = [], {}
-    for name, scheme, tile, p in tqdm(jobs, desc="dashsim sweep", unit="frame", disable=not progress):
-        r = simulate(frames[name], p, scheme, costs=costs, memory=memory, tile=tile, record=record)
+    if pool is None:
+        done = (simulate(frames[name], p, scheme, costs=costs, memory=memory, tile=tile, record=record)
+                for name, scheme, tile, p in tqdm(jobs, desc="dashsim sweep", unit="frame", disable=not progress))
+    else:
+        done = pool.map([(_simulate, frames[name], p, scheme, costs, memory, tile, record)
+                         for name, scheme, tile, p in jobs], desc="dashsim sweep", unit="frame", progress=progress)
+    for (name, _, _, p), r in zip(jobs, done):
         if p == 1:
             reference[(name, Sweep.label(r))] = r
         if p in asked:
             results.append(r)
     return Sweep(results, reference)
+
+
+def _simulate(work, P, scheme, costs, memory, tile, record):
+    """One job of a sweep on a Dask worker (:func:`dashsim.cluster.run`: positional arguments)."""
+    return simulate(work, P, scheme, costs=costs, memory=memory, tile=tile, record=record)
