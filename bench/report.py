@@ -1,6 +1,7 @@
 """The paper reproduced: every table and figure, ours beside the paper's, as Markdown and JSON.
 
     .venv/bin/python bench/report.py --out DIR [--quick] [--records FOLDER] [--skip pareto,...]
+                                     [--workers N | --scheduler ADDRESS]
 
 Writes ``DIR/report.md`` (tables, the reasons where we differ, plots ``DIR/*.png``),
 ``DIR/report.json`` (a list of rows ``{"table", "dataset", "mode", "scheme", "quantity",
@@ -9,6 +10,10 @@ Writes ``DIR/report.md`` (tables, the reasons where we differ, plots ``DIR/*.png
 (or ``VOLREN_QUICK=1``) is the CI setting: small stand-in data sets, few processor
 counts; its ratios are not comparisons with the paper.  Work records are rendered once
 into ``--records`` (default ``$VOLREN_RECORDS`` or ``~/.cache/volren/records``).
+``--workers N`` runs the simulations on a local Dask cluster of N worker processes,
+``--scheduler ADDRESS`` on a running one (``dashsim.cluster``; the ``distributed`` extra):
+the same report.json, each table's frames (each Fig. 7 chain) as jobs that load their
+records from the folder themselves.  Rendering records and the Pareto section stay here.
 """
 
 from __future__ import annotations
@@ -24,6 +29,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+
+from dashsim import cluster  # noqa: E402  (no jax, no Dask until a pool is asked for)
+from dashsim.errors import DashsimError  # noqa: E402
 
 SECTIONS = ("table1", "fig6", "table2", "table3", "fig7", "projection", "pareto")
 
@@ -51,11 +59,21 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="the CI setting (also VOLREN_QUICK=1)")
     ap.add_argument("--records", type=Path, help="folder of the work records (rendered there when absent)")
     ap.add_argument("--skip", default="", help=f"comma-separated sections to leave out, of {','.join(SECTIONS)}")
+    cluster.add_arguments(ap)
     args = ap.parse_args(argv)
     skip = {s for s in args.skip.split(",") if s}
     if skip - set(SECTIONS):
         ap.error(f"--skip: unknown sections {sorted(skip - set(SECTIONS))}; choose from {', '.join(SECTIONS)}")
+    try:
+        with cluster.session(args.workers, args.scheduler) as pool:
+            return _report(args, skip, pool)
+    except DashsimError as e:  # a bad record or option, a failed cluster: one line, as dashsim's
+        print(f"report.py: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
 
+
+def _report(args, skip: set, pool) -> int:
+    """Every section not in ``skip``; the simulations on ``pool`` when given (else here)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -101,13 +119,13 @@ def main(argv=None) -> int:
         print(f"   {timings[name]:.1f} s", flush=True)
         return got
 
-    got = section("table1", "Table 1", lambda: tables.table1(rec, costs))
+    got = section("table1", "Table 1", lambda: tables.table1(rec, costs, pool=pool))
     if got:
         r1, _res1 = got
         rows += r1
         md += ["## Table 1: rays, samples, 48-processor time and speedup\n", markdown(r1), notes.table1(r1, st)]
 
-    got = section("fig6", "Fig. 6", lambda: tables.fig6(rec, costs))
+    got = section("fig6", "Fig. 6", lambda: tables.fig6(rec, costs, pool=pool))
     if got:
         r6, curves = got
         rows += r6
@@ -117,7 +135,7 @@ def main(argv=None) -> int:
         md += ["## Fig. 6: speedup against processors\n", f"![Fig. 6]({png})\n",
                markdown([r for r in r6 if r["P"] in (16, 32, 48, 64) or r["paper"] is not None]), notes.fig6(r6, st)]
 
-    got = section("table2", "Table 2", lambda: tables.table2(rec, costs))
+    got = section("table2", "Table 2", lambda: tables.table2(rec, costs, pool=pool))
     if got:
         r2, res2 = got
         rows += r2
@@ -132,13 +150,13 @@ def main(argv=None) -> int:
                f"Which processor traced each tile (the paper's Figure 1), nonadaptive:\n\n![owners]({png_owner})\n",
                f"Task-queue timeline (compute, memory stall, synchronization, idle):\n\n![timeline]({png_tl})\n"]
 
-    got = section("table3", "Table 3", lambda: tables.table3(rec, costs))
+    got = section("table3", "Table 3", lambda: tables.table3(rec, costs, pool=pool))
     if got:
         r3, _ = got
         rows += r3
         md += ["## Table 3: where the time goes, and caches off\n", markdown(r3), notes.table3(r3, st, costs)]
 
-    got = section("fig7", "Fig. 7", lambda: tables.fig7(rec, costs))
+    got = section("fig7", "Fig. 7", lambda: tables.fig7(rec, costs, pool=pool))
     if got:
         r7, series = got
         rows += r7
@@ -147,7 +165,7 @@ def main(argv=None) -> int:
         md += ["## Fig. 7: temporal locality over a rotation\n", f"![Fig. 7]({png})\n", markdown(r7),
                notes.fig7(r7, st)]
 
-    got = section("projection", "64-processor projection", lambda: tables.projection(rec, costs))
+    got = section("projection", "64-processor projection", lambda: tables.projection(rec, costs, pool=pool))
     if got:
         rp, _ = got
         rows += rp

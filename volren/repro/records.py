@@ -15,6 +15,9 @@ re-renders instead of reusing stale counts.  Each record has a check file beside
 (``<record>.npz.check``: its name, size and SHA-256); a record whose check does not agree
 (damaged, replaced, or written without one) is rendered again.  The folder is
 ``$VOLREN_RECORDS``, else ``~/.cache/volren/records``.  Writes are atomic (``record.save``).
+``Records.spec`` gives a frame as a Dask job carries it (its path; the worker loads it with
+:func:`load_record`): the workers of ``bench/report.py --scheduler`` must see the folder at
+the same path.
 """
 
 from __future__ import annotations
@@ -122,6 +125,16 @@ def adaptive_options(case: Case, threshold: float = 16.0, wmax: int = 4):
     return AdaptiveOptions(wmax=wmax, threshold=threshold, compare=">=" if case.c_reference else ">")
 
 
+def load_record(path, mode: str, name: str):
+    """A record as dashsim's work object under ``name``: an :class:`dashsim.AdaptiveWork`
+    (adaptive; its own rule) or a :class:`dashsim.FrameWork`."""
+    import dashsim
+
+    if mode == "adaptive":
+        return dashsim.AdaptiveWork.load(path, name=name)
+    return replace(dashsim.FrameWork.load(path), name=name)
+
+
 class Records:
     """The work records of one :class:`Setting`, rendered on first use (see the module doc)."""
 
@@ -161,27 +174,38 @@ class Records:
         _seal(path)
         return path
 
+    def ready(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE) -> Path:
+        """The frame's record on disk: rendered first if missing, damaged, replaced or unchecked."""
+        case = self.case(case)
+        path = self.path(case, mode, view, octree, tile)
+        if not (path.is_file() and _sealed(path)):
+            if self.progress:
+                print(f"rendering {case.label} {mode} view {view}{'' if octree else ' (octree off)'} "
+                      f"tile {tile} with access traces -> {path}", flush=True)
+            self.render(case, mode, view, octree, tile)
+        return path
+
+    def name(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE) -> str:
+        """The frame's name in dashsim's results (``head-adaptive-v3``, ...)."""
+        return (f"{self.case(case).name}-{mode}" + ("" if view == 0 else f"-v{view}") + ("" if octree else "-nooct")
+                + ("" if tile == RECORD_TILE else f"-t{tile}"))
+
     def work(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE):
         """The dashsim work object of a frame (loaded once per Records)."""
-        import dashsim
-
         case = self.case(case)
         key = (case, mode, view, octree, tile)
         if key not in self._loaded:
-            path = self.path(case, mode, view, octree, tile)
-            if not (path.is_file() and _sealed(path)):  # missing, damaged, replaced or unchecked: re-render
-                if self.progress:
-                    print(f"rendering {case.label} {mode} view {view}{'' if octree else ' (octree off)'} "
-                          f"tile {tile} with access traces -> {path}", flush=True)
-                self.render(case, mode, view, octree, tile)
-            name = (f"{case.name}-{mode}" + ("" if view == 0 else f"-v{view}") + ("" if octree else "-nooct")
-                    + ("" if tile == RECORD_TILE else f"-t{tile}"))
-            w = (dashsim.AdaptiveWork.load(path, name=name) if mode == "adaptive"
-                 else dashsim.FrameWork.load(path))
-            if mode == "nonadaptive":
-                w = replace(w, name=name)
-            self._loaded[key] = w
+            path = self.ready(case, mode, view, octree, tile)
+            self._loaded[key] = load_record(path, mode, self.name(case, mode, view, octree, tile))
         return self._loaded[key]
+
+    def spec(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE):
+        """The frame as a Dask job carries it (:class:`dashsim.cluster.Load`): its record's
+        absolute path (rendered here first if need be), which the worker loads itself."""
+        from dashsim.cluster import Load
+
+        path = self.ready(case, mode, view, octree, tile).resolve()
+        return Load(load_record, (str(path), mode, self.name(case, mode, view, octree, tile)))
 
     def forget(self) -> None:
         """Drop loaded records (they hold the access traces: hundreds of MB for the head)."""

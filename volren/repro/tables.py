@@ -9,6 +9,11 @@ frame unless a sequence keeps its caches (Fig. 7), and task queues of 8 x 8 tile
 a scheme says otherwise.  Speedups are against the modelled SGI 4D/320 uniprocessor, as
 the paper's.
 
+``pool`` (a :class:`dashsim.cluster.Pool`; ``bench/report.py --workers N`` or
+``--scheduler ADDRESS``) runs a table's simulations on Dask workers, one job per frame
+(per Fig. 7 chain of frames), which load the records themselves; without one they run
+here, one after another.  The rows are the same either way, in the same order.
+
 The compute costs are fitted once (:func:`fitted_costs`): cycles per ray and per sample
 such that the head's modelled uniprocessor frames (compute + modelled stall) take the
 paper's Table 1 uniprocessor times (time x speedup).  So the head's uniprocessor times
@@ -19,11 +24,12 @@ are calibrated; its 48-processor times, the speedups, every other data set, Tabl
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 
 import dashsim
-from dashsim import overhead, paper
+from dashsim import cluster, overhead, paper
 from dashsim.calibration import calibrate_hidden_misses, fit_with_memory
 from dashsim.costs import default_costs
 from dashsim.memory import DashMemory
@@ -69,30 +75,41 @@ def paper_row(name: str, mode: str) -> dict:
     return paper.TABLE1.get((name, mode), {})
 
 
+def _frame(rec: Records, pool, case, mode: str, **kw):
+    """A frame as a job takes it: loaded here (serial), else its record's path for a worker."""
+    return rec.work(case, mode, **kw) if pool is None else rec.spec(case, mode, **kw)
+
+
+def _run(calls: list, pool, desc: str) -> list:
+    return cluster.run(calls, pool, desc=desc, unit="frame")
+
+
 # ----------------------------------------------------------------------------- Table 1
 
 
-def table1(rec: Records, costs, P: int = 48):
+def _totals_and_frame(work, P: int, costs):
+    return totals(work), simulate(work, P, costs=costs)
+
+
+def table1(rec: Records, costs, P: int = 48, pool=None):
     """Rays, samples, P-processor time and speedup per data set and mode."""
     rows, results = [], {}
-    for case in rec.setting.cases:
-        for mode in MODES:
-            w = rec.work(case, mode)
-            t = totals(w)
-            r = simulate(w, P, costs=costs)
-            results[(case.name, mode)] = r
-            p = paper_row(case.name, mode)
-            rows += [row("1", case.name, mode, TASK_QUEUE, "rays", P, t["rays_traced"], p.get("rays")),
-                     row("1", case.name, mode, TASK_QUEUE, "samples", P, t["samples"], p.get("samples")),
-                     row("1", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, p.get("ms")),
-                     row("1", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup, p.get("speedup"))]
+    keys = [(case, mode) for case in rec.setting.cases for mode in MODES]
+    got = _run([(_totals_and_frame, _frame(rec, pool, c, m), P, costs) for c, m in keys], pool, "Table 1")
+    for (case, mode), (t, r) in zip(keys, got):
+        results[(case.name, mode)] = r
+        p = paper_row(case.name, mode)
+        rows += [row("1", case.name, mode, TASK_QUEUE, "rays", P, t["rays_traced"], p.get("rays")),
+                 row("1", case.name, mode, TASK_QUEUE, "samples", P, t["samples"], p.get("samples")),
+                 row("1", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, p.get("ms")),
+                 row("1", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup, p.get("speedup"))]
     return rows, results
 
 
 # ----------------------------------------------------------------------------- Fig. 6
 
 
-def fig6(rec: Records, costs, cases=None):
+def fig6(rec: Records, costs, cases=None, pool=None):
     """Speedup against P for every case and mode, and with the octree off for
     ``setting.octree_off_cases`` (the paper: still nearly linear).  The paper's figure is
     given at P = 48 only (Table 1's speedups)."""
@@ -100,12 +117,14 @@ def fig6(rec: Records, costs, cases=None):
     runs = [(c, m, True) for c in cases for m in MODES] + \
            [(c, m, False) for c in rec.setting.octree_off_cases for m in MODES]
     rows, curves = [], {}
+    calls = [(simulate, _frame(rec, pool, name, mode, octree=octree), P, TASK_QUEUE, costs)
+             for name, mode, octree in runs for P in rec.setting.P]
+    got = iter(_run(calls, pool, "Fig. 6"))
     for name, mode, octree in runs:
-        w = rec.work(name, mode, octree=octree)
         variant = None if octree else "octree off"
         pts = []
         for P in rec.setting.P:
-            r = simulate(w, P, costs=costs)
+            r = next(got)
             pts.append((P, r.speedup, r.frame_ms))
             pap = paper_row(name, mode).get("speedup") if (P == 48 and octree) else None
             rows.append(row("fig6", name, mode, TASK_QUEUE, "speedup", P, r.speedup, pap, variant))
@@ -139,7 +158,7 @@ def plot_fig6(curves, ax=None):
 # ----------------------------------------------------------------------------- Table 2
 
 
-def table2(rec: Records, costs, P: int = 48, case: str = "head"):
+def table2(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
     """Load distribution at P: per-processor time range and variation ((max - min) / max)
     under task queues, static contiguous, static interleaved (every tile size of the
     setting; the best frame time is marked "best tile", as the paper reported) and a
@@ -149,9 +168,12 @@ def table2(rec: Records, costs, P: int = 48, case: str = "head"):
     schemes = ([TASK_QUEUE, "task-queue-cref:8", "static-contiguous:8"]
                + [f"static-interleaved:{t}" for t in tiles] + ["central-queue:8"])
     rows, results = [], {}
+    recorded = partial(simulate, record=True)
+    calls = [(recorded, _frame(rec, pool, case, mode, tile=4) if s.endswith(":4") else _frame(rec, pool, case, mode),
+              P, s, costs) for mode in MODES for s in schemes]
+    got = iter(_run(calls, pool, "Table 2"))
     for mode in MODES:
-        w8, w4 = rec.work(case, mode), rec.work(case, mode, tile=4)
-        res = {s: simulate(w4 if s.endswith(":4") else w8, P, s, costs=costs, record=True) for s in schemes}
+        res = {s: next(got) for s in schemes}
         inter = [s for s in schemes if s.startswith("static-interleaved")]
         best = min(inter, key=lambda s: res[s].frame_cycles)
         for s in schemes:
@@ -186,15 +208,29 @@ def last_tile_ms(r) -> float:
 # ----------------------------------------------------------------------------- Table 3
 
 
-def table3(rec: Records, costs, P: int = 48, case: str = "head"):
+def _table3_frame(work, costs, P: int):
+    """Table 3 of one frame (:func:`dashsim.overhead.table3`) and its samples."""
+    return overhead.table3(work, costs, P=P, hidden_misses=_hidden(costs)), totals(work)["samples"]
+
+
+def _without_caches(work, P: int, costs):
+    """The frame without caches: every read crosses a cluster bus, so it is iterated with the
+    buses' and mesh ports' queueing until its time settles (:func:`dashsim.queueing.with_queueing`)."""
+    name, _, tile = TASK_QUEUE.partition(":")
+    return with_queueing(lambda m: dashsim.simulate(work, P, name, costs=costs, memory=m, tile=int(tile)),
+                         DashMemory("no-cache", hidden_misses=_hidden(costs)))
+
+
+def table3(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
     """Table 3's shares on the SGI uniprocessor and on P DASH processors, both modes, and
     the nonadaptive frame without caches (against a cacheless uniprocessor)."""
     rows, detail = [], {}
     keys = (("cpu", "utilization"), ("memory", "memory_overhead"), ("increase", "memory_increase"),
             ("sync_idle", "sync_idle"))
-    for mode in MODES:
-        w = rec.work(case, mode)
-        t3 = overhead.table3(w, costs, P=P, hidden_misses=_hidden(costs))
+    calls = [(_table3_frame, _frame(rec, pool, case, mode), costs, P) for mode in MODES]
+    calls.append((_without_caches, _frame(rec, pool, case, "nonadaptive"), P, costs))
+    got = _run(calls, pool, "Table 3")
+    for mode, (t3, samples) in zip(MODES, got):
         detail[mode] = t3
         pap = paper.TABLE3[mode] if case == "head" else None
         for plat, scheme, p_ in (("1 proc SGI", "sgi-4d320", 1), (f"{P} proc DASH", TASK_QUEUE, P)):
@@ -206,14 +242,9 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head"):
             rows.append(row("3", case, mode, scheme, "time_ms", p_, t3[plat]["frame_ms"],
                             None if p_ == 1 else paper_row(case, mode).get("ms")))
             if p_ == 1:  # the work the shares are of (the notes relate the stall to it)
-                rows.append(row("3", case, mode, scheme, "samples", p_, totals(w)["samples"],
+                rows.append(row("3", case, mode, scheme, "samples", p_, samples,
                                 paper_row(case, mode).get("samples")))
-    # without caches every read crosses a cluster bus: the frame is iterated with the
-    # buses' and mesh ports' queueing until its time settles (dashsim.queueing.with_queueing)
-    w = rec.work(case, "nonadaptive")
-    name, _, tile = TASK_QUEUE.partition(":")
-    off = with_queueing(lambda m: dashsim.simulate(w, P, name, costs=costs, memory=m, tile=int(tile)),
-                        DashMemory("no-cache", hidden_misses=_hidden(costs)))
+    off = got[-1]
     detail["no-cache"] = off
     nc = paper.NO_CACHE if case == "head" and P == 48 else {}
     rows += [row("3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, off.frame_ms, nc.get("time_ms"), "no cache"),
@@ -224,18 +255,39 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head"):
 # ----------------------------------------------------------------------------- Fig. 7
 
 
-def fig7(rec: Records, costs, P: int = 48):
+def _chain(frames, keep: bool, costs, P: int):
+    """One Fig. 7 chain on a worker: its frames loaded one at a time, in order."""
+    return overhead.fig7_chain((cluster.resolve(f) for f in frames), keep, costs, P=P, hidden_misses=_hidden(costs))
+
+
+def _fig7_series(rec: Records, costs, P: int, pool):
+    """``{(case, mode): overhead.fig7(...)}``: here, one sequence at a time (each dropped
+    after), or every chain (kept, flushed) of every sequence as one job of the pool."""
+    F = rec.setting.fig7_frames
+    keys = [(name, mode) for name in rec.setting.fig7_cases for mode in MODES]
+    if pool is None:
+        series = {}
+        for name, mode in keys:
+            frames = [rec.work(name, mode, view=k) for k in range(F)]
+            series[(name, mode)] = overhead.fig7(frames, costs, P=P, hidden_misses=_hidden(costs))
+            del frames
+            rec.forget()  # a head sequence holds gigabytes of traces
+        return series
+    calls = [(_chain, [rec.spec(name, mode, view=k) for k in range(F)], keep, costs, P)
+             for name, mode in keys for keep in (True, False)]
+    got = iter(_run(calls, pool, "Fig. 7"))
+    return {key: overhead.fig7_series(next(got), next(got)) for key in keys}
+
+
+def fig7(rec: Records, costs, P: int = 48, pool=None):
     """Fig. 7: a rotation of ``setting.fig7_frames`` views 3 degrees apart at P, caches
     kept between frames and flushed before each.  Rows (frames after the first, where
     kept caches can matter): remote L2 read misses per cluster with each, their cut, and
     the largest frame-time difference (flushed - kept)."""
-    rows, series = [], {}
-    F = rec.setting.fig7_frames
+    rows, series = [], _fig7_series(rec, costs, P, pool)
     for name in rec.setting.fig7_cases:
         for mode in MODES:
-            frames = [rec.work(name, mode, view=k) for k in range(F)]
-            g = overhead.fig7(frames, costs, P=P, hidden_misses=_hidden(costs))
-            series[(name, mode)] = g
+            g = series[(name, mode)]
             later = slice(1, None)
             kept, fl = g["kept"]["remote"][later].mean(), g["flushed"]["remote"][later].mean()
             cut = 1 - kept / fl if fl else 0.0
@@ -251,8 +303,6 @@ def fig7(rec: Records, costs, P: int = 48):
                          None, "min over the rotation"),
                      row("fig7", name, mode, TASK_QUEUE, "variation", P, float(g["kept"]["variation"].max()),
                          None, "max over the rotation")]
-            del frames
-            rec.forget()  # a head sequence holds gigabytes of traces
     return rows, series
 
 
@@ -279,20 +329,20 @@ def plot_fig7(series, axes=None):
 # ----------------------------------------------------------------------------- projection
 
 
-def projection(rec: Records, costs, P: int = 64):
+def projection(rec: Records, costs, P: int = 64, pool=None):
     """The paper's 64-processor projection (4 frames/s at 256^3, 15 at 128^3: its
     adaptive 48-processor times scaled by 48/64), against the simulated 64-processor DASH
     for the head and headsmall as made here and for the setting's cubic volumes."""
     rows, results = [], {}
     cases = [rec.case("head"), rec.case("headsmall")] + list(rec.setting.projection_cases)
-    for case in cases:
-        for mode in MODES:
-            r = simulate(rec.work(case, mode), P, costs=costs)
-            results[(case.name, mode)] = r
-            key = {"head": "head", "headsmall": "headsmall", "cube256": "head", "cube128": "headsmall"}.get(case.name)
-            pt = paper.PROJECTION["time_ms"].get(key) if mode == "adaptive" and key else None
-            pf = paper.PROJECTION["fps"].get(key) if mode == "adaptive" and key else None
-            rows += [row("projection", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, pt),
-                     row("projection", case.name, mode, TASK_QUEUE, "fps", P, 1000.0 / r.frame_ms, pf),
-                     row("projection", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup)]
+    keys = [(case, mode) for case in cases for mode in MODES]
+    got = _run([(simulate, _frame(rec, pool, c, m), P, TASK_QUEUE, costs) for c, m in keys], pool, "projection")
+    for (case, mode), r in zip(keys, got):
+        results[(case.name, mode)] = r
+        key = {"head": "head", "headsmall": "headsmall", "cube256": "head", "cube128": "headsmall"}.get(case.name)
+        pt = paper.PROJECTION["time_ms"].get(key) if mode == "adaptive" and key else None
+        pf = paper.PROJECTION["fps"].get(key) if mode == "adaptive" and key else None
+        rows += [row("projection", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, pt),
+                 row("projection", case.name, mode, TASK_QUEUE, "fps", P, 1000.0 / r.frame_ms, pf),
+                 row("projection", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup)]
     return rows, results
