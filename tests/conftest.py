@@ -5,7 +5,9 @@ kernel compiles only a handful of times for the whole suite."""
 from __future__ import annotations
 
 import os
+import sys
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,8 @@ import pytest
 import volren
 from volren import shading
 from volren.volume import data_dir
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # No persistent compilation cache for the in-process command-line tests (the user's cache
 # stays untouched; test_devices.py checks the cache in a subprocess of its own).
@@ -93,6 +97,27 @@ def records(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def quick_records(tmp_path_factory):
+    """The quick reproduction's records (volren.repro), rendered on first use into
+    ``$VOLREN_RECORDS`` when set, else a temporary folder."""
+    from volren.repro.records import Records
+    from volren.repro.setting import setting
+
+    folder = os.environ.get("VOLREN_RECORDS") or tmp_path_factory.mktemp("records")
+    return Records(setting(quick=True), folder, progress=False)
+
+
+@pytest.fixture(scope="session")
+def quick_report(quick_records, tmp_path_factory):
+    """``bench/report.py --quick --skip pareto`` run here (serial): its output folder."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import report
+
+    out = tmp_path_factory.mktemp("report")
+    assert report.main(["--out", str(out), "--quick", "--records", str(quick_records.folder),
+                        "--skip", "pareto"]) == 0
+    return out
 
 
 def run_cli(capsys, *argv):

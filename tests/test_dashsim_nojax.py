@@ -1,4 +1,5 @@
-"""dashsim imports and simulates with jax (and volren, which needs jax) unavailable."""
+"""dashsim imports and simulates with jax (and volren, which needs jax) unavailable; a
+serial sweep imports no Dask."""
 
 import os
 import subprocess
@@ -8,6 +9,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 SCRIPT = r"""
+import contextlib
+import io
 import sys
 
 class Block:
@@ -27,10 +30,12 @@ else:
 
 import numpy as np
 import dashsim
-from dashsim import cli, experiment, results  # every module, not just the package
+from dashsim import cli, cluster, experiment, results  # every module, not just the package
 r = dashsim.simulate(dashsim.FrameWork.from_cycles(np.full((4, 4), 1000)), 4, 'task-queue')
 r.check()
-bad = sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'volren'))
+with contextlib.redirect_stdout(io.StringIO()):  # a serial sweep: no Dask either
+    assert cli.main(['sweep', 'synthetic:16', '--P', '1,2', '--no-progress']) == 0
+bad = sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'volren', 'dask', 'distributed'))
 assert not bad, bad
 print('ok', r.frame_cycles)
 """

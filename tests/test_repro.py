@@ -2,16 +2,14 @@
 
 The quick setting's records (small stand-in frames with access traces) are rendered once
 per session into ``$VOLREN_RECORDS`` when set (``.ci/run`` points it at a folder the
-notebooks then reuse), else into a temporary folder.
+notebooks then reuse), else into a temporary folder (the ``quick_records`` and
+``quick_report`` fixtures, in conftest.py: tests/test_dask_sweeps.py uses them too).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,14 +19,7 @@ from volren.repro import rows as R
 from volren.repro.records import RECORD_TILE, Records
 from volren.repro.setting import QUICK_ENV, setting
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = need_data("head-scaleddown2.den")
-
-
-@pytest.fixture(scope="session")
-def quick_records(tmp_path_factory):
-    folder = os.environ.get("VOLREN_RECORDS") or tmp_path_factory.mktemp("records")
-    return Records(setting(quick=True), folder, progress=False)
 
 
 # ----------------------------------------------------------------------------- rows
@@ -121,17 +112,6 @@ def test_a_damaged_or_replaced_record_is_rendered_again(quick_records, tmp_path)
 
 
 # ----------------------------------------------------------------------------- the report
-
-
-@pytest.fixture(scope="session")
-def quick_report(quick_records, tmp_path_factory):
-    sys.path.insert(0, str(ROOT / "bench"))
-    import report
-
-    out = tmp_path_factory.mktemp("report")
-    assert report.main(["--out", str(out), "--quick", "--records", str(quick_records.folder),
-                        "--skip", "pareto"]) == 0
-    return out
 
 
 def test_report_rows_follow_the_schema(quick_report):
