@@ -31,7 +31,7 @@ from .errors import ClusterError, OptionsError
 
 EXTRA = 'pip install -e ".[distributed]"'
 CONNECT_TIMEOUT_S = 10.0  # how long --scheduler waits for the scheduler to answer
-CACHED = 4  # records a worker process keeps loaded
+CACHED = 2  # records a worker process keeps loaded (a head frame with its traces: about 1 GB once simulated)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,9 +63,12 @@ class Load:
     args: tuple = ()
 
 
-def resolve(x):
-    """``x`` loaded when it is a :class:`Load` (once per process), else ``x`` itself."""
-    return _loaded(x) if isinstance(x, Load) else x
+def resolve(x, cache: bool = True):
+    """``x`` loaded when it is a :class:`Load` (once per process, unless ``cache`` is False:
+    a frame used once), else ``x`` itself."""
+    if not isinstance(x, Load):
+        return x
+    return _loaded(x) if cache else x.loader(*x.args)
 
 
 @lru_cache(maxsize=CACHED)

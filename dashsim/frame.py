@@ -46,6 +46,7 @@ that machine).
 from __future__ import annotations
 
 import time as _time
+import weakref
 
 import numpy as np
 
@@ -293,16 +294,32 @@ def _run(work, machine: Machine, scheme, costs: Costs, memory, tile, record: boo
 
 def _baseline(work, costs: Costs, memory, tile) -> int:
     """:func:`sequential_cycles` of the frame, remembered by a stateful baseline model
-    (``memory.results``, keyed by the access trace, the costs and the tile) for sweeps."""
+    (``memory.results``, keyed by the access trace, the costs and the tile) for sweeps.  The
+    trace is held weakly: a model that runs many frames (a rotation, one at a time) does not
+    keep every frame's trace, and what was derived from it, alive."""
     cache = getattr(memory, "results", None)
     trace = getattr(work, "accesses", None)
     if cache is None or trace is None:
         return sequential_cycles(work, costs, memory)
     key = (id(trace), costs, tile)
     got = cache.get(key)
-    if got is None or got[0] is not trace:
-        got = cache[key] = (trace, sequential_cycles(work, costs, memory))
+    if got is None or got[0]() is not trace:
+        try:
+            ref = weakref.ref(trace)
+        except TypeError:  # not weakly referable: held
+            ref = _Held(trace)
+        got = cache[key] = (ref, sequential_cycles(work, costs, memory))
     return got[1]
+
+
+class _Held:
+    """A strong reference with weakref.ref's call: ``_Held(x)() is x``."""
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __call__(self):
+        return self.obj
 
 
 def sequential_cycles(work, costs: Costs | None = None, memory=None,

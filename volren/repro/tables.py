@@ -256,8 +256,10 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
 
 
 def _chain(frames, keep: bool, costs, P: int):
-    """One Fig. 7 chain on a worker: its frames loaded one at a time, in order."""
-    return overhead.fig7_chain((cluster.resolve(f) for f in frames), keep, costs, P=P, hidden_misses=_hidden(costs))
+    """One Fig. 7 chain on a worker: its frames loaded one at a time, in order, each dropped
+    after its simulation (a head frame holds about 1 GB of traces once simulated)."""
+    return overhead.fig7_chain((cluster.resolve(f, cache=False) for f in frames), keep, costs, P=P,
+                               hidden_misses=_hidden(costs))
 
 
 def _fig7_series(rec: Records, costs, P: int, pool):
