@@ -144,6 +144,7 @@ class Records:
         self.folder = Path(folder) if folder is not None else records_dir()
         self.progress = progress
         self._loaded: dict = {}
+        self._specs: dict = {}
 
     def case(self, name: str | Case) -> Case:
         return name if isinstance(name, Case) else self.setting.case(name)
@@ -204,8 +205,12 @@ class Records:
         absolute path (rendered here first if need be), which the worker loads itself."""
         from dashsim.cluster import Load
 
-        path = self.ready(case, mode, view, octree, tile).resolve()
-        return Load(load_record, (str(path), mode, self.name(case, mode, view, octree, tile)))
+        case = self.case(case)
+        key = (case, mode, view, octree, tile)
+        if key not in self._specs:  # checked once (its check file hashes the whole record)
+            path = self.ready(case, mode, view, octree, tile).resolve()
+            self._specs[key] = Load(load_record, (str(path), mode, self.name(case, mode, view, octree, tile)))
+        return self._specs[key]
 
     def forget(self) -> None:
         """Drop loaded records (they hold the access traces: hundreds of MB for the head)."""
