@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import uuid
+from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -82,17 +84,42 @@ def _call(fn, args):
 
 
 class Pool:
-    """A Dask client to map calls over (see the module docstring)."""
+    """A Dask client to map calls over (see the module docstring).
+
+    A call whose arguments hold a record (a :class:`Load`) prefers the worker that got that
+    record first (new records go to the worker with the fewest), so that each record is
+    loaded and prepared (its traces relocated, its lines derived: seconds for a head frame)
+    on one worker, not on all; an idle worker still takes the others' calls (Dask's work
+    stealing: the preference is loose)."""
 
     def __init__(self, client):
         self.client = client
+        self._homes: dict = {}  # Load -> the worker it was sent to first
+
+    def _home(self, call) -> str | None:
+        spec = next((a for a in call[1:] if isinstance(a, Load)), None)
+        if spec is None:
+            return None
+        if spec not in self._homes:
+            workers = sorted(self.client.scheduler_info(n_workers=-1)["workers"])
+            if not workers:
+                return None
+            count = Counter(self._homes.values())
+            self._homes[spec] = min(workers, key=lambda w: count[w])
+        return self._homes[spec]
+
+    def _submit(self, call):
+        fn, home = call[0], self._home(call)
+        name = getattr(getattr(fn, "func", fn), "__name__", "job").strip("_<>") or "job"
+        where = {} if home is None else {"workers": [home], "allow_other_workers": True}
+        return self.client.submit(_call, fn, tuple(call[1:]), key=f"{name}-{uuid.uuid4().hex}", **where)
 
     def map(self, calls, desc: str = "jobs", unit: str = "job", progress: bool = True) -> list:
         """Every ``(fn, *args)`` of ``calls`` as a future; the results in submission order."""
         from distributed import as_completed
         from tqdm import tqdm
 
-        futures = [self.client.submit(_call, c[0], tuple(c[1:]), pure=False) for c in calls]
+        futures = [self._submit(c) for c in calls]
         try:
             with tqdm(total=len(futures), desc=desc, unit=unit, disable=not progress) as bar:
                 for f in as_completed(futures, loop=self.client.loop):
@@ -114,7 +141,8 @@ def _cluster_error(e: Exception) -> Exception:
     from distributed.comm.core import CommClosedError
 
     if isinstance(e, KilledWorker):
-        return ClusterError(f"a Dask worker died while running a job ({e}); out of memory?")
+        where = getattr(getattr(e, "last_worker", None), "address", "?")
+        return ClusterError(f"Dask workers died running a job, the last on {where} (out of memory? its log says)")
     if isinstance(e, CommClosedError):
         return ClusterError(f"lost the connection to the Dask scheduler ({e})")
     return e
@@ -177,10 +205,17 @@ def session(workers: int | None = None, scheduler: str | None = None,
             msg = " ".join(str(e).split())
             raise ClusterError(f"--scheduler {scheduler!r}: no Dask scheduler answered within {timeout:g} s "
                                f"({msg})") from None
-    else:  # the dashboard on a free port (bokeh is not required: without it there is none)
-        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address=":0", silence_logs=logging.CRITICAL)
+    else:
+        import dask
+
+        # the dashboard on a free port (without bokeh there is none); glibc's own malloc
+        # tuning: Dask's workers set MALLOC_TRIM_THRESHOLD_, which fixes the mmap threshold
+        # and makes the simulator's array temporaries page faults (a head frame 1.2 -> 2.2 s)
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                               dashboard_address=":0", silence_logs=logging.CRITICAL)
         client = distributed.Client(cluster, set_as_default=False)
+        client.wait_for_workers(workers, timeout=60)
     try:
         yield Pool(client)
     finally:

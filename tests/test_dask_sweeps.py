@@ -166,3 +166,14 @@ def test_workers_load_the_records_themselves_and_never_jax(pool, quick_records, 
     mods = pool.client.run(eval, "sorted(m for m in __import__('sys').modules if m.split('.')[0] == 'jax' "
                                  "or m.startswith(('volren.frame', 'volren.kernels', 'volren.scene')))")
     assert len(mods) == 2 and all(v == [] for v in mods.values()), mods
+
+
+def test_a_dead_worker_is_a_cluster_error():
+    import types
+
+    from distributed import KilledWorker
+
+    err = cluster._cluster_error(KilledWorker("job-1", types.SimpleNamespace(address="tcp://10.0.0.2:4001"), 3))
+    assert isinstance(err, ClusterError) and "died" in str(err) and "tcp://10.0.0.2:4001" in str(err)
+    other = OptionsError("a job's own error")
+    assert cluster._cluster_error(other) is other
