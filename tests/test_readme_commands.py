@@ -73,7 +73,7 @@ def _placeholders(tmp: Path, records: dict, head: dict) -> dict[str, str]:
             "head.json": str(tmp / "head.json"),
             "N": "32", "AX": "90", "AY": "-36", "K": "1", "F": "10", "T": "16", "W": "4", "S": "1",
             "R": "1.5", "NAME": "viridis", "SX": "1", "SY": "1", "SZ": "2", "LOW": "95", "HIGH": "135",
-            "V[:OPACITY]": "100:0.5", "X": "8", "Y": "8", "Z": "4"}
+            "V[:OPACITY]": "100:0.5", "X": "8", "Y": "8", "Z": "4", "HOST:PORT": "localhost:1234", "I": "0"}
 
 
 def _argv(text: str, values: dict[str, str]) -> list[str]:
