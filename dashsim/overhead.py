@@ -11,9 +11,9 @@ with the caches kept from frame to frame and flushed before each, and returns pe
 the second-level read misses per cluster, those served within the cluster (another cache
 of the cluster, or its memory) and those served remotely (a remote home, or a dirty copy
 elsewhere), and the frame times.  The paper's Fig. 7 plots the remote ones (averaged over
-clusters) with and without interframe effects.  Its two runs are chains of their own
-(:func:`fig7_chain`, joined by :func:`fig7_series`), so they can run apart (one Dask job
-each in ``bench/report.py --workers``).
+clusters) with and without interframe effects.  Each frame runs with both before the
+next is taken, so a sequence can be fed one frame at a time (one Dask job a sequence in
+``bench/report.py --workers``, loading each frame when it is reached).
 
 ``PAPER_TABLE3`` holds the paper's figures to print beside them.
 """
@@ -74,38 +74,30 @@ def format_table3(rows: dict, paper: dict | None = None) -> str:
 
 def fig7(frames, costs=None, P: int = 48, mode: str = "dash", scheme: str = "task-queue",
          layout: str = DEFAULT_LAYOUT, tlb: bool = True, hidden_misses: float = 0.0) -> dict:
-    """Fig. 7 for a rotation sequence ``frames`` (a list of records with access traces).
+    """Fig. 7 for a rotation sequence ``frames`` (records with access traces: a list, or
+    any iterable, taken once in order).
 
     Returns ``{"kept": {...}, "flushed": {...}}``, each with per frame (F,) arrays:
     ``remote`` and ``within`` (L2 read misses per cluster, mean over the clusters in use),
     ``remote_per_cluster`` (F, clusters), ``frame_ms``, ``variation`` (Table 2's load
     variation, :meth:`dashsim.results.FrameResult.load`); and ``frame_ms_difference``
-    (flushed - kept) per frame.
+    (flushed - kept) per frame.  The two runs have a memory model each; every frame goes
+    through both before the next is taken, so a caller may load one frame at a time.
     """
-    return fig7_series(*(fig7_chain(frames, keep, costs, P, mode, scheme, layout, tlb, hidden_misses)
-                         for keep in (True, False)))
-
-
-def fig7_chain(frames, keep: bool, costs=None, P: int = 48, mode: str = "dash", scheme: str = "task-queue",
-               layout: str = DEFAULT_LAYOUT, tlb: bool = True, hidden_misses: float = 0.0) -> dict:
-    """One of :func:`fig7`'s chains: the frames (any iterable, taken in order) on one memory
-    model, caches kept between frames (``keep``) or flushed before each; its per-frame arrays."""
-    model = DashMemory(mode, keep=keep, layout=layout, tlb=tlb, hidden_misses=hidden_misses)
-    rem, within, per, ms, var = [], [], [], [], []
+    runs = {label: (DashMemory(mode, keep=keep, layout=layout, tlb=tlb, hidden_misses=hidden_misses),
+                    {k: [] for k in ("remote", "within", "remote_per_cluster", "frame_ms", "variation")})
+            for label, keep in (("kept", True), ("flushed", False))}
     for w in frames:
-        r = simulate(w, P, scheme, costs=costs, memory=model, record=False)
-        st = r.memory
-        far = st.per_cluster("home") + st.per_cluster("remote")
-        near = st.per_cluster("cluster") + st.per_cluster("local")
-        rem.append(far.mean())
-        within.append(near.mean())
-        per.append(far)
-        ms.append(r.frame_ms)
-        var.append(r.load()["variation"])
-    return dict(remote=np.array(rem), within=np.array(within), remote_per_cluster=np.array(per),
-                frame_ms=np.array(ms), variation=np.array(var))
-
-
-def fig7_series(kept: dict, flushed: dict) -> dict:
-    """:func:`fig7`'s result from its two chains (:func:`fig7_chain`)."""
-    return {"kept": kept, "flushed": flushed, "frame_ms_difference": flushed["frame_ms"] - kept["frame_ms"]}
+        for model, got in runs.values():
+            r = simulate(w, P, scheme, costs=costs, memory=model, record=False)
+            st = r.memory
+            far = st.per_cluster("home") + st.per_cluster("remote")
+            near = st.per_cluster("cluster") + st.per_cluster("local")
+            got["remote"].append(far.mean())
+            got["within"].append(near.mean())
+            got["remote_per_cluster"].append(far)
+            got["frame_ms"].append(r.frame_ms)
+            got["variation"].append(r.load()["variation"])
+    out = {label: {k: np.array(v) for k, v in got.items()} for label, (_, got) in runs.items()}
+    out["frame_ms_difference"] = out["flushed"]["frame_ms"] - out["kept"]["frame_ms"]
+    return out

@@ -177,3 +177,21 @@ def test_a_dead_worker_is_a_cluster_error():
     assert isinstance(err, ClusterError) and "died" in str(err) and "tcp://10.0.0.2:4001" in str(err)
     other = OptionsError("a job's own error")
     assert cluster._cluster_error(other) is other
+
+
+@need_data("head-scaleddown2.den")
+def test_fig7_takes_a_sequence_one_frame_at_a_time(quick_records):
+    """overhead.fig7 over a generator (how a worker feeds it: each frame loaded when
+    reached) gives the arrays of the list the serial report passes."""
+    import numpy as np
+
+    from dashsim import overhead
+
+    specs = [quick_records.spec("headsmall", "adaptive", view=k) for k in range(3)]
+    listed = overhead.fig7([cluster.resolve(s) for s in specs], P=8)
+    fed = overhead.fig7((cluster.resolve(s, cache=False) for s in specs), P=8)
+    for label in ("kept", "flushed"):
+        assert listed[label].keys() == fed[label].keys()
+        for k, v in listed[label].items():
+            assert np.array_equal(v, fed[label][k]) and len(v) == 3, (label, k)
+    assert np.array_equal(listed["frame_ms_difference"], fed["frame_ms_difference"])

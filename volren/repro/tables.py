@@ -11,8 +11,8 @@ the paper's.
 
 ``pool`` (a :class:`dashsim.cluster.Pool`; ``bench/report.py --workers N`` or
 ``--scheduler ADDRESS``) runs a table's simulations on Dask workers, one job per frame
-(per Fig. 7 chain of frames), which load the records themselves; without one they run
-here, one after another.  The rows are the same either way, in the same order.
+(per Fig. 7 sequence: its chain of frames), which load the records themselves; without
+one they run here, one after another.  The rows are the same either way, in the same order.
 
 The compute costs are fitted once (:func:`fitted_costs`): cycles per ray and per sample
 such that the head's modelled uniprocessor frames (compute + modelled stall) take the
@@ -255,16 +255,15 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
 # ----------------------------------------------------------------------------- Fig. 7
 
 
-def _chain(frames, keep: bool, costs, P: int):
-    """One Fig. 7 chain on a worker: its frames loaded one at a time, in order, each dropped
-    after its simulation (a head frame holds about 1 GB of traces once simulated)."""
-    return overhead.fig7_chain((cluster.resolve(f, cache=False) for f in frames), keep, costs, P=P,
-                               hidden_misses=_hidden(costs))
+def _fig7_sequence(frames, costs, P: int):
+    """One Fig. 7 sequence on a worker: its frames loaded one at a time, in order, each
+    dropped after both its runs (a head frame holds about 1 GB of traces once simulated)."""
+    return overhead.fig7((cluster.resolve(f, cache=False) for f in frames), costs, P=P, hidden_misses=_hidden(costs))
 
 
 def _fig7_series(rec: Records, costs, P: int, pool):
     """``{(case, mode): overhead.fig7(...)}``: here, one sequence at a time (each dropped
-    after), or every chain (kept, flushed) of every sequence as one job of the pool."""
+    after), or every sequence (its chain of frames, caches kept and flushed) as one job."""
     F = rec.setting.fig7_frames
     keys = [(name, mode) for name in rec.setting.fig7_cases for mode in MODES]
     if pool is None:
@@ -275,10 +274,8 @@ def _fig7_series(rec: Records, costs, P: int, pool):
             del frames
             rec.forget()  # a head sequence holds gigabytes of traces
         return series
-    calls = [(_chain, [rec.spec(name, mode, view=k) for k in range(F)], keep, costs, P)
-             for name, mode in keys for keep in (True, False)]
-    got = iter(_run(calls, pool, "Fig. 7"))
-    return {key: overhead.fig7_series(next(got), next(got)) for key in keys}
+    calls = [(_fig7_sequence, [rec.spec(name, mode, view=k) for k in range(F)], costs, P) for name, mode in keys]
+    return dict(zip(keys, _run(calls, pool, "Fig. 7")))
 
 
 def fig7(rec: Records, costs, P: int = 48, pool=None):
