@@ -27,6 +27,7 @@ from dashsim.errors import ClusterError, OptionsError
 from dashsim.experiment import parse_scheme
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.xdist_group("quick_records")  # with tests/test_repro.py: its records, its report
 WATCHDOG_S = 180  # an in-process test that takes longer ends the test process (with tracebacks)
 
 

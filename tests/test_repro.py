@@ -19,7 +19,8 @@ from volren.repro import rows as R
 from volren.repro.records import RECORD_TILE, Records
 from volren.repro.setting import QUICK_ENV, setting
 
-pytestmark = need_data("head-scaleddown2.den")
+# one xdist worker for every test of the quick records and report (pyproject.toml: --dist loadgroup)
+pytestmark = [need_data("head-scaleddown2.den"), pytest.mark.xdist_group("quick_records")]
 
 
 # ----------------------------------------------------------------------------- rows
