@@ -387,7 +387,7 @@ def _sweep(args) -> int:
     P = args.P
     costs = _costs_from(args.costs)
     with cluster.session(args.workers, args.scheduler) as pool:
-        memory = _model(args, args.memory)
+        memory = _model(args, args.memory)  # its options checked here either way
         if pool is not None:  # the workers load the records (by path) and the model themselves
             rule = (args.threshold, args.compare, args.c_reference)
             works = {name: cluster.Load(_sweep_work, (_absolute(specs[name]), rule, name)) for name in works}

@@ -11,7 +11,8 @@ without a pool, else one future per call, with a progress bar over the futures.
 
 A call carries records as :class:`Load` specs (a module-level loader and its small
 arguments, e.g. a path), never arrays: the worker loads a record itself, once per process
-(:func:`resolve`; the last :data:`CACHED` loads are kept).  Functions, arguments and results
+(:func:`resolve`; the last :data:`CACHED` loads are kept), and a record's calls prefer the
+worker it went to first (:class:`Pool`).  Functions, arguments and results
 travel pickled, so they are module-level and plain (``FrameResult`` is).  An error inside a
 worker is raised here as itself (a :class:`dashsim.errors.DashsimError` stays one); a worker
 that dies or a scheduler that cannot be reached is a :class:`dashsim.errors.ClusterError`.
@@ -209,14 +210,16 @@ def session(workers: int | None = None, scheduler: str | None = None,
         import dask
 
         # the dashboard on a free port (without bokeh there is none); glibc's own malloc
-        # tuning: Dask's workers set MALLOC_TRIM_THRESHOLD_, which fixes the mmap threshold
-        # and makes the simulator's array temporaries page faults (a head frame 1.2 -> 2.2 s)
+        # tuning: Dask's nannies set MALLOC_TRIM_THRESHOLD_, which fixes the mmap threshold,
+        # so every large temporary of the simulator is mapped and unmapped (a warm head
+        # frame 1.2 -> 2.2 s)
         with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                dashboard_address=":0", silence_logs=logging.CRITICAL)
         client = distributed.Client(cluster, set_as_default=False)
-        client.wait_for_workers(workers, timeout=60)
     try:
+        if cluster is not None:
+            client.wait_for_workers(workers, timeout=60)  # (records go to workers by name)
         yield Pool(client)
     finally:
         client.close()
