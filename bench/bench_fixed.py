@@ -146,7 +146,7 @@ def main(argv=None) -> int:
         opts = adaptive.AdaptiveOptions(compare=cmp)
         t = medians({"host": lambda sc=sc, c=c, opts=opts: adaptive.render_adaptive(sc, c, adaptive=opts).rgba},
                     a.repeats)["host"]
-        print(f"  {'C-reference' if sc.c_reference else 'default':12s} mode {1e3 * t:6.2f} ms")
+        print(f"  {sc.rules.name:12s} mode {1e3 * t:6.2f} ms")
     return 0
 
 

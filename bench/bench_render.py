@@ -195,7 +195,7 @@ def _ref_key(scene, camera, step: float) -> str:
         h.update(str((a.shape, a.dtype.str)).encode())
         h.update(a.tobytes())
     h.update(np.asarray(camera.matrix, np.float64).tobytes())
-    h.update(repr((camera.width, camera.height, camera.depth, float(step), scene.c_reference)).encode())
+    h.update(repr((camera.width, camera.height, camera.depth, float(step), scene.rules.c_reference)).encode())
     for mod in ("reference", "shading", "camera", "frame", "scene", "classify"):
         h.update((ROOT / "volren" / f"{mod}.py").read_bytes())
     return h.hexdigest()

@@ -177,8 +177,9 @@ def camera_of(case: Case, view: int = 0):
 def adaptive_options(case: Case, threshold: float = 16.0, wmax: int = 4):
     """The paper's adaptive rule (difference > 16), the C reference's (>= 16) in its mode."""
     from volren.adaptive import AdaptiveOptions
+    from volren.rules import rules_for
 
-    return AdaptiveOptions(wmax=wmax, threshold=threshold, compare=">=" if case.c_reference else ">")
+    return AdaptiveOptions(wmax=wmax, threshold=threshold, compare=rules_for(case.c_reference).compare)
 
 
 def load_record(path, mode: str, name: str):

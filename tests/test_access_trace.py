@@ -178,7 +178,7 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
     tree = scene.octree
     l_top = min(access_trace.PYR_HIGHEST_LEVEL, tree.top)
     hi = np.asarray(scene.shape, np.float32) - 1
-    from volren.rendering import C_CLAMP
+    from volren.rules import C_CLAMP
     clamp = (hi - np.float32(C_CLAMP)).astype(np.float32)
     rng = np.random.default_rng(0)
     hit = np.flatnonzero(k0[tr.pixel] <= k1[tr.pixel])

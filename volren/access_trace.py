@@ -92,7 +92,6 @@ import numpy as np
 from dashsim.accesses import Layout  # the record's layout table: the contract's, written once there
 from dashsim.schema import ACCESS_KEYS
 
-from . import shading
 from .errors import RecordError
 from .kernels.types import PIXEL_COUNTERS, RAYS_EARLY, SAMPLES
 from .replay import CORNERS, _fma, _ray_setup, replay, tile_order
@@ -137,7 +136,7 @@ def layout(scene, width: int, height: int, align: int = PAGE, depth: int = 1) ->
     pix_bytes = 3 if scene.coloured else 1
     sizes = [("data", int(np.prod(data_shape)), False), ("opacity", nvox, False), ("normal", 2 * nvox, False),
              ("octree", int(sum(level_bytes)), False),
-             ("shading", shading.N_CODES if scene.c_reference else shading.TABLE_SIZE, True),
+             ("shading", scene.rules.table_entries, True),
              ("depth_cue", DEPTH_CUE_BYTES * max(1, int(depth)), False),
              ("image", pix_bytes * width * height, True), ("pixel_state", width * height, True),
              ("queues", QUEUE_WORDS * QUEUE_PAD, True)]
@@ -264,7 +263,6 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     """
     from dataclasses import replace
 
-    from .rendering import C_CLAMP
 
     f32 = np.float32
     cam = options.camera_for(camera)
@@ -276,8 +274,7 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     step = f32(cam.step)
     mx, my, mz = scene.shape
     n = np.array([mx, my, mz])
-    hi = np.asarray(scene.shape, f32) - 1
-    clamp = (hi - f32(C_CLAMP) if scene.c_reference else hi).astype(f32)
+    clamp = scene.rules.limit(scene.shape)
     tree = scene.octree
     top = tree.top
     l_top = min(PYR_HIGHEST_LEVEL, top)

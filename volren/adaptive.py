@@ -338,7 +338,7 @@ def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level
     # a grey scene's three colour channels are equal: fill one of them and the opacity
     chans = [0, 1, 2, 3] if scene.coloured else [0, 3]
     values = rgba.reshape(h, w, 4)[..., chans].astype(np.float64)
-    if scene.c_reference:  # 8-bit values: the blends are truncated on the 0-255 scale
+    if scene.rules.round8:  # 8-bit values: the blends are truncated on the 0-255 scale
         values *= 255.0
         image = fill(values, traced.reshape(h, w), wmax, truncate=True, inplace=True)
         image /= 255.0
@@ -365,13 +365,13 @@ def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level
         cells_skipped=counters[:, CELLS_SKIPPED].reshape(h, w),
         colour=np.asarray(rgba, np.float32).reshape(h, w, 4),
         threshold=float(adaptive.threshold), compare=adaptive.compare, metric=adaptive.metric,
-        c_reference=bool(scene.c_reference), level_seconds=level_seconds)
+        c_reference=scene.rules.c_reference, level_seconds=level_seconds)
     stats = work.totals()
     stats.update(adaptive=dict(wmax=wmax, threshold=adaptive.threshold, compare=adaptive.compare,
                                metric=adaptive.metric, levels=len(regions)),
                  kernel_iterations=int(kernel_iters), slots=options.slots,
                  seconds=time.perf_counter() - t0, image=[h, w])
-    return Frame(rgba=rgba8, work=work, stats=stats, c_reference=scene.c_reference,
+    return Frame(rgba=rgba8, work=work, stats=stats, rules=scene.rules,
                  trace=trace, counters=np.asarray(counters).reshape(h, w, -1))
 
 
@@ -392,7 +392,7 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     k = kernel_inputs(scene, camera, options, tile_multiple=int(adaptive.wmax))
     camera = k.camera
     rule = kernels.SplitRule(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
-                             round8=np.bool_(scene.c_reference))
+                             round8=np.bool_(scene.rules.round8))
     wmax = int(adaptive.wmax)
     cfg = adaptive_config(k.cfg, wmax, adaptive.band_tiles)
     out = distributed.to_host(executables.run("adaptive", kernels.render_adaptive_frame, (k.scene, k.view, rule), cfg))
@@ -485,7 +485,7 @@ def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None =
             level_of[want] = level
         if b > 1:
             vals = rgba[np.maximum(corners, 0), :3].astype(np.float64) * 255.0
-            if scene.c_reference:  # the C reference compares its 8-bit pixels
+            if scene.rules.round8:  # the C reference compares its 8-bit pixels
                 vals = np.rint(vals)
             split = _splits(_difference(vals, corners >= 0, adaptive.metric), adaptive)
         else:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import Camera, ray_setup
-from .rendering import C_CLAMP, view_table
+from .rendering import view_table
 from .scene import Scene
 
 
@@ -44,7 +44,7 @@ def render_reference(scene: Scene, camera: Camera, *, step: float | None = None,
     step = camera.step
     op, pc = _trilinear_fields(scene, view_table(scene, camera))
     n = np.asarray(scene.shape)
-    hi = n - 1.0 - (C_CLAMP if scene.c_reference else 0.0)
+    hi = n - 1.0 - scene.rules.clamp
     start, direc, k0, k1 = ray_setup(camera, np)
     out = np.zeros((camera.n_pixels, 4))
     rays = np.flatnonzero(k0 <= k1)

@@ -4,10 +4,11 @@ Per view, :func:`render` computes only the 2^13-entry shading table (on the host
 entries, microseconds) and runs the jitted kernel (:mod:`volren.kernels`) on a prepared
 :class:`volren.scene.Scene`.
 
-Modes.  ``c_reference=True`` reproduces the C reference (docs/c-reference.md): its classification
-rounding, normal truncation, integer shading table, light quirk, coordinate clamp, and
-pixels rounded to 8 bits.  The default mode lights correctly (light rotated with the view,
-not translated), keeps float shades and returns float pixels.
+Modes.  The scene's :class:`volren.rules.Rules` decide what differs: the C reference's
+(docs/c-reference.md) classification rounding, normal truncation, integer shading table,
+light quirk, coordinate clamp, and pixels rounded to 8 bits; the default mode lights
+correctly (light rotated with the view, not translated), keeps float shades and returns
+float pixels.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from .errors import CameraError, OptionsError, OptionsTypeError
 from .kernels import box as kernel_box
 from .kernels import executables, placement
 from .kernels.types import PACKET, PIXEL_COUNTERS, PRE_LEAPS, SUM_HIT  # (the defaults: defined there, once)
+from .rules import DEFAULT, Rules
 from .scene import Scene
 from .tilework import TileWork, tile_grid
 
@@ -33,8 +35,6 @@ MODES = ("composite", "mip")
 # Pool size divisor for kernel calls that trace fewer rays than the pool holds.
 SMALL_POOL = 4
 SMALL_POOL_RAYS = 4
-# Coordinate clamp of the C reference: n - 1 - 1e-5 - 1/255 (docs/c-reference.md).
-C_CLAMP = 1e-5 + 1.0 / 255.0
 
 
 def _is_int(x) -> bool:
@@ -148,7 +148,7 @@ class Frame:
     rgba: np.ndarray
     work: TileWork
     stats: dict
-    c_reference: bool = False
+    rules: Rules = DEFAULT  # the rules it was rendered by (the scene's: volren.rules)
     trace: object = None  # adaptive frames: the volren.adaptive.AdaptiveTrace record
     counters: object = None  # numpy array or ImageRows (see above)
 
@@ -158,8 +158,7 @@ class Frame:
 
     def srgb8(self) -> np.ndarray:
         """uint8 (height, width, 3): the image as shown (:func:`volren.images.display8`)."""
-        from .images import display8
-        return display8(self.rgba, c_reference=self.c_reference)
+        return self.rules.display8(self.rgba)
 
     def _repr_png_(self) -> bytes:
         """Jupyter shows a Frame as its :meth:`srgb8` image."""
@@ -170,12 +169,8 @@ class Frame:
 def view_table(scene: Scene, camera: Camera) -> np.ndarray:
     """The view's shading table, float32 (8192,), 0-255 scale (read-only: the table of a
     view rendered again, e.g. with other options, is the one computed before)."""
-    if scene.c_reference:
-        light, halfway = shading.light_vectors_c_reference(camera.matrix)
-    else:
-        light, halfway = shading.light_vectors(camera.rotation)
-    light, halfway = np.asarray(light), np.asarray(halfway)
-    return _table(bool(scene.c_reference), light.dtype.str, light.tobytes(), halfway.dtype.str, halfway.tobytes())
+    light, halfway = scene.rules.light(camera)
+    return _table(scene.rules.c_reference, light.dtype.str, light.tobytes(), halfway.dtype.str, halfway.tobytes())
 
 
 @lru_cache(maxsize=16)
@@ -256,25 +251,24 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
             raise OptionsError(f"tile_order must be a permutation of the {n_tiles} tiles")
     cam = kernels.CameraParams(**{k: (np.asarray(v, np.float32) if k != "kmax" else np.int32(v))
                                   for k, v in camera.params().items()})
-    hi = np.asarray(scene.shape, np.float32) - 1
-    clamp = hi - C_CLAMP if scene.c_reference else hi
+    rules = scene.rules
     mip = options.mode == "mip"
-    if mip and scene.c_reference:
+    if mip and not rules.mip:
         raise OptionsError("maximum-intensity projection is not part of the C reference: render it "
-                         "without c_reference")
+                           "without c_reference")
     # MIP takes every sample in the box: opacity, the octree and the blocks do not bound it
     view = kernels.View(cam=cam, table=view_table(scene, camera),
                         cutoff=np.float32(options.cutoff if options.early_stop and not mip else 2.0),
-                        octree=np.bool_(options.octree and not mip), clamp=clamp.astype(np.float32),
+                        octree=np.bool_(options.octree and not mip), clamp=rules.limit(scene.shape),
                         cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
-                        skip_tiles=np.bool_(options.skip_tiles and not mip), round8=np.bool_(scene.c_reference),
+                        skip_tiles=np.bool_(options.skip_tiles and not mip), round8=np.bool_(rules.round8),
                         tile_order=order, tile_mask=np.ones(n_tiles, bool),
                         # default mode: the box decided in float64, on the devices (the C
                         # reference: its own float32)
-                        k_box=_unused_box(camera.height * kernel_box.row_stride(camera.width),
-                                          tuple(devices_for(options))) if scene.c_reference
-                        else kernel_box.box_samples(camera, devices_for(options)),
-                        host_clip=np.bool_(not scene.c_reference))
+                        k_box=kernel_box.box_samples(camera, devices_for(options)) if rules.host_clip
+                        else _unused_box(camera.height * kernel_box.row_stride(camera.width),
+                                         tuple(devices_for(options))),
+                        host_clip=np.bool_(rules.host_clip))
     mask = np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1)
     slots = options.slots
     if pixel_mask is not None and np.count_nonzero(pixel_mask) <= SMALL_POOL_RAYS * slots:
@@ -444,5 +438,5 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
                  tiles_seen=int(np.count_nonzero(out["tiles_seen"])), block_overflow=bool(out["block_overflow"]),
                  kernel_iterations=int(out["iterations"]), slots=options.slots,
                  devices=len(devices_for(options)), seconds=seconds, image=list(shape))
-    return Frame(rgba=rgba, work=work, stats=stats, c_reference=scene.c_reference,
+    return Frame(rgba=rgba, work=work, stats=stats, rules=scene.rules,
                  counters=kernels.to_image(out["counters"], cfg) if across else ImageRows(dev.counters, cfg))

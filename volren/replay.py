@@ -58,7 +58,7 @@ def _ray_setup(scene, cam, options, tile: int):
         d = np.broadcast_to(p["w"], start.shape).astype(f32)
     step = p["step"]
     k0, k1 = clip_to_box(start, d, step, kmax, scene.shape, np)
-    if not scene.c_reference:  # the kernel's default mode: the box decided in float64
+    if scene.rules.host_clip:  # the kernel's default mode: the box decided in float64
         k0, k1 = box_samples(cam)
     hit = k0 <= k1
     tiles_x, tiles_y = -(-w // tile), -(-h // tile)
@@ -139,7 +139,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     cube's level, -1 occupied: a sample), ``k`` int32 (the sample index of the position),
     and per ray ``samples``, ``cells_visited``, ``cells_skipped`` int32 (R,).
     """
-    from .rendering import C_CLAMP, RenderOptions
+    from .rendering import RenderOptions
 
     options = options or RenderOptions()
     cam = options.camera_for(camera)
@@ -157,8 +157,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     mx, my, mz = scene.shape
     n = np.array([mx, my, mz])
     cx, cy = mx - 1, my - 1
-    hi = np.asarray(scene.shape, f32) - 1
-    clamp = (hi - f32(C_CLAMP) if scene.c_reference else hi).astype(f32)
+    clamp = scene.rules.limit(scene.shape)
     top = scene.octree.top
     use_octree = bool(options.octree)
     empty = np.ascontiguousarray(np.asarray(scene.octree.empty_level).transpose(2, 1, 0)).reshape(-1)

@@ -25,6 +25,7 @@ from .classify import Classified, IsoContours, RegionBoundary, classify, ct_tf_f
 from .errors import OptionsError, VolumeError
 from .kernels import SceneArrays, block_rows
 from .octree import Octree, build_octree
+from .rules import DEFAULT, Rules, rules_for
 from .volume import Volume, isotropic
 
 # Level of the octree whose occupied cubes are projected to skip tiles and shorten rays.
@@ -54,7 +55,7 @@ class Scene:
 
     volume: Volume | None  # None for a scene made from a classified volume alone
     tf: RegionBoundary | IsoContours
-    c_reference: bool
+    rules: Rules  # the default or the C reference's (volren.rules), decided by prepare
     classified: Classified
     octree: Octree
     coloured: bool  # static in the kernel: a grey and a colour transfer function compile apart
@@ -104,7 +105,8 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
     (classification, octree, cameras made from ``scene.shape``) works on that grid;
     ``scene.voxel`` is the physical size of one of its voxels.  ``c_reference=True``
     keeps the C reference's voxel index space exactly (it is the test oracle): the
-    spacing is ignored and ``scene.voxel`` is ``(1, 1, 1)``.
+    spacing is ignored and ``scene.voxel`` is ``(1, 1, 1)``.  The choice becomes
+    ``scene.rules`` (:mod:`volren.rules`), which every later stage reads.
     """
     if min(volume.shape) < MIN_SIDE:
         # classification drops a 1-voxel border and trilinear cells need 2 voxels a side
@@ -112,24 +114,24 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
                           f"side needs at least {MIN_SIDE} voxels (the working volume loses 1 on every side, and "
                           f"trilinear cells need 2); pad it")
     tf = default_tf(volume) if tf is None else tf
-    if c_reference and not isinstance(tf, RegionBoundary):
+    rules = rules_for(bool(c_reference))
+    if rules.c_reference and not isinstance(tf, RegionBoundary):
         raise OptionsError("c_reference mode reproduces the C reference's CT classification: "
                          "it needs a RegionBoundary transfer function")
-    key = (_volume_key(volume), tf, bool(c_reference))
+    key = (_volume_key(volume), tf, rules)
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
     t0 = time.perf_counter()
-    grid = volume if c_reference else isotropic(volume)
-    cl = classify(grid.data, tf, c_reference=c_reference)
+    grid = isotropic(volume) if rules.resample else volume
+    cl = classify(grid.data, tf, c_reference=rules.c_reference)
     if not np.any(cl.opacity):
         lo, hi = float(grid.data.min()), float(grid.data.max())
         warnings.warn(f"{volume.name or 'volume'}: the transfer function ({type(tf).__name__}) makes every voxel "
                       f"transparent (data {lo:g} ... {hi:g}): the image will be empty; choose a CT ramp or "
                       f"isovalues inside the data's range", TransparentVolumeWarning, stacklevel=2)
-    scene = scene_from_classified(cl, volume=volume, tf=tf, c_reference=c_reference,
-                                  values=mip_values(grid.data))
-    sx, sy, sz = (1.0, 1.0, 1.0) if c_reference else (float(s) for s in grid.spacing)
+    scene = scene_from_classified(cl, volume=volume, tf=tf, rules=rules, values=mip_values(grid.data))
+    sx, sy, sz = (float(s) for s in grid.spacing) if rules.resample else (1.0, 1.0, 1.0)
     voxel = (sx, sy, sz)
     scene = replace(scene, prep_seconds=time.perf_counter() - t0, voxel=voxel)
     _CACHE[key] = scene
@@ -155,7 +157,7 @@ def mip_values(data) -> np.ndarray:
     return np.rint(np.clip((f - lo) / (hi - lo), 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
-def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_reference: bool = False,
+def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, rules: Rules = DEFAULT,
                           values=None) -> Scene:
     """Octree and device arrays for an already classified working volume.
 
@@ -163,7 +165,8 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_refere
     takes the maximum of (:func:`mip_values`; default the opacity).
 
     ``cl``: a :class:`volren.classify.Classified` (or any object with its four arrays);
-    tests use this to render hand-made opacity fields.
+    tests use this to render hand-made opacity fields.  ``rules``: the rules it is rendered
+    by (:mod:`volren.rules`; the classification's own were chosen when ``cl`` was made).
     """
     t0 = time.perf_counter()
     tree = build_octree(cl.opacity)
@@ -184,6 +187,6 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, c_refere
                          colour_lut=jnp.asarray(cl.colour_lut, jnp.float32), blocks=jnp.asarray(blocks),
                          values=jnp.asarray(flat_xyz(cl.opacity if values is None else values)))
     jax.block_until_ready(arrays)
-    return Scene(volume=volume, tf=tf, c_reference=bool(c_reference), classified=cl, octree=tree,
+    return Scene(volume=volume, tf=tf, rules=rules, classified=cl, octree=tree,
                  coloured=coloured, arrays=arrays, block_size=1 << level,
                  prep_seconds=time.perf_counter() - t0)

@@ -114,19 +114,22 @@ def _render_options(args) -> _RenderJob:
 
     from ..adaptive import AdaptiveOptions
     from ..rendering import RenderOptions
+    from ..rules import rules_for
+
+    rules = rules_for(args.c_reference)  # what prepare will make of --c-reference (volren.rules)
 
     with _user_errors():
-        if args.mip and (args.c_reference or args.adaptive):
+        if args.mip and (not rules.mip or args.adaptive):
             raise CLIError("--mip is a mode of its own: not with --c-reference or --adaptive")
         options = RenderOptions(tile=args.tile, step=args.step, cutoff=args.cutoff,
                                 octree=not args.no_octree, early_stop=not args.no_early_stop,
                                 mode="mip" if args.mip else "composite")
         adaptive = None
         if args.adaptive:
-            # the C reference splits at >=, the paper at >
+            # the rules' comparison: the C reference splits at >=, the paper at >
             adaptive = AdaptiveOptions(wmax=4 if args.wmax is None else args.wmax,
                                        threshold=16.0 if args.threshold is None else args.threshold,
-                                       compare=">=" if args.c_reference else ">")
+                                       compare=rules.compare)
             if options.tile % adaptive.wmax:
                 raise CLIError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
     if args.split == "frames" and not sequence:

@@ -118,7 +118,7 @@ def _write_frame(path: Path, frame, *, grey: bool) -> None:
         if ext == ".exr":
             # float32 linear premultiplied RGBA (in C-reference mode: the 8-bit values / 255)
             write_image(path, frame.rgba)
-        elif frame.c_reference:
+        elif frame.rules.round8:
             write_gray8(path, frame.pixels8())  # the C reference's 8-bit codes, as they are
         else:
             rgb = to_display(frame.rgba, "grey" if grey else "colour")
