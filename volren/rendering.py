@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -249,8 +249,9 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
         order = np.asarray(options.tile_order, np.int32)
         if order.shape != (n_tiles,) or not np.array_equal(np.sort(order), np.arange(n_tiles)):
             raise OptionsError(f"tile_order must be a permutation of the {n_tiles} tiles")
-    cam = kernels.CameraParams(**{k: (np.asarray(v, np.float32) if k != "kmax" else np.int32(v))
-                                  for k, v in camera.params().items()})
+    traced: dict[str, Any] = {k: (np.asarray(v, np.float32) if k != "kmax" else np.int32(v))
+                              for k, v in camera.params().items()}
+    cam = kernels.CameraParams(**traced)
     rules = scene.rules
     mip = options.mode == "mip"
     if mip and not rules.mip:
@@ -283,7 +284,7 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
     slots = min(slots, kernels.pool_size(local_pixels))
     spacing = float(np.linalg.norm(camera.u))
     cfg = kernels.Config(width=camera.width, height=camera.height, tile=int(options.tile), slots=slots,
-                         vol_shape=tuple(scene.shape), top=scene.octree.top, coloured=scene.coloured,
+                         vol_shape=scene.shape, top=scene.octree.top, coloured=scene.coloured,
                          block_size=scene.block_size,
                          # perspective views do not project blocks (the kernel ignores them):
                          # a footprint from their tiny pixel spacing would ask for GBs
@@ -317,9 +318,9 @@ def tilework_from_sums(tile: int, shape, sums: np.ndarray, traced=None) -> TileW
     traced per tile (default: every pixel, a nonadaptive frame)."""
     cast = _per_tile_count(shape[0], shape[1], tile)
     traced = cast if traced is None else traced
+    counters: dict[str, Any] = {name: sums[..., i] for i, name in enumerate(PIXEL_COUNTERS)}
     return TileWork(tile=tile, image_shape=tuple(shape), rays_cast=cast, rays_traced=traced,
-                    pixels_interpolated=cast - traced, rays_hit=sums[..., SUM_HIT],
-                    **{name: sums[..., i] for i, name in enumerate(PIXEL_COUNTERS)},
+                    pixels_interpolated=cast - traced, rays_hit=sums[..., SUM_HIT], **counters,
                     shading_entries=shading.N_CODES)
 
 
@@ -376,7 +377,8 @@ class ImageRows:
     (``np.asarray``): a frame's per-pixel counters, which most callers never read."""
 
     def __init__(self, rows, cfg: kernels.Config):
-        self._rows, self._cfg, self._host = rows, cfg, None
+        self._rows, self._cfg = rows, cfg
+        self._host: np.ndarray | None = None
         self.shape = (cfg.height, cfg.width) + tuple(rows.shape[1:])
         self.dtype = rows.dtype
 
@@ -410,12 +412,11 @@ def make_tilework(tile: int, counters: np.ndarray, hit: np.ndarray, traced: np.n
                   interpolated: np.ndarray) -> TileWork:
     """Per-tile sums of per-pixel work (all (h, w) arrays; counters (h, w, 4))."""
     h, w = hit.shape
+    sums: dict[str, Any] = {name: _per_tile(counters[..., i], tile) for i, name in enumerate(PIXEL_COUNTERS)}
     return TileWork(tile=tile, image_shape=(h, w),
                     rays_cast=_per_tile_count(h, w, tile),
                     rays_traced=_per_tile(traced, tile), pixels_interpolated=_per_tile(interpolated, tile),
-                    rays_hit=_per_tile(hit, tile),
-                    **{name: _per_tile(counters[..., i], tile) for i, name in enumerate(PIXEL_COUNTERS)},
-                    shading_entries=shading.N_CODES)
+                    rays_hit=_per_tile(hit, tile), **sums, shading_entries=shading.N_CODES)
 
 
 def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -> Frame:
@@ -433,7 +434,7 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     shape = rgba.shape[:2]
     sums = kernels.tiles_to_grid(out["tile_sums"], cfg).astype(np.int64)
     work = tilework_from_sums(int(options.tile), shape, sums)
-    stats = work.totals()
+    stats: dict[str, Any] = work.totals()
     stats.update(rays_traced_in_kernel=int(np.count_nonzero(out["traced"])),
                  tiles_seen=int(np.count_nonzero(out["tiles_seen"])), block_overflow=bool(out["block_overflow"]),
                  kernel_iterations=int(out["iterations"]), slots=options.slots,

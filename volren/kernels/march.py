@@ -140,7 +140,7 @@ def march_constants(scene: SceneArrays, view: View) -> March:
     lut = scene.colour_lut.T
     return March(packed=scene.packed, empty_level=scene.empty_level, values=scene.values,
                  colour_rows=(lut[0], lut[1], lut[2]),
-                 table=view.table, step=step, cutoff=jnp.asarray(view.cutoff, f32),
+                 table=jnp.asarray(view.table), step=step, cutoff=jnp.asarray(view.cutoff, f32),
                  use_octree=jnp.asarray(view.octree, bool), clamp_hi=jnp.asarray(view.clamp, f32),
                  cue_k=jnp.asarray(view.cue, f32) * step / jnp.asarray(view.cue_depth, f32),
                  unit_step=step == 1,

@@ -39,7 +39,7 @@ def _trace(rays: Rays, view: View, m: March, cfg: Config, part: int | None, pixe
            out: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Trace the rays of ``pixel_mask`` (this device's layout) in this device's tiles of
     ``view.tile_mask``; their rows land in ``out``.  Returns ``(out, iterations)``."""
-    queue = make_queue(rays, view, cfg, view.tile_mask, pixel_mask, part)
+    queue = make_queue(rays, view, cfg, jnp.asarray(view.tile_mask), pixel_mask, part)
     return run_pool(rays, queue, m, cfg, out, cfg.slots)
 
 

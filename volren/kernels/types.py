@@ -4,10 +4,11 @@ rule, and the static :class:`Config` (each new value compiles once)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, TypeAlias
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 # A leap lands on ceil(exit - LEAP_EPS): a sample this close before the cube's exit face
 # is visited once more rather than risk skipping one just past it (float32 positions of
@@ -65,50 +66,56 @@ class SceneArrays(NamedTuple):
     values: jax.Array  # uint8 (mx*my*mz,) data on 0-255, x fastest: what Config.mip projects
 
 
+# The traced fields of CameraParams, View and SplitRule: NumPy values where the host makes them
+# (volren.rendering.kernel_inputs), jax.Array inside the jitted call that receives them.
+HostArray: TypeAlias = jax.Array | np.ndarray
+HostScalar: TypeAlias = jax.Array | np.generic  # a () field
+
+
 class CameraParams(NamedTuple):
     """A camera as traced values (:meth:`volren.camera.Camera.params`, float32)."""
 
-    origin: jax.Array  # (3,) plane point of pixel (0, 0)
-    u: jax.Array  # (3,) per column
-    v: jax.Array  # (3,) per row
-    w: jax.Array  # (3,) unit view direction
-    eye: jax.Array  # (3,) centre of projection (perspective)
-    persp: jax.Array  # () > 0 for perspective
-    step: jax.Array  # () sample spacing, voxels
-    kmax: jax.Array  # () int32 last sample index
+    origin: HostArray  # (3,) plane point of pixel (0, 0)
+    u: HostArray  # (3,) per column
+    v: HostArray  # (3,) per row
+    w: HostArray  # (3,) unit view direction
+    eye: HostArray  # (3,) centre of projection (perspective)
+    persp: HostScalar  # () > 0 for perspective
+    step: HostScalar  # () sample spacing, voxels
+    kmax: HostScalar  # () int32 last sample index
 
 
 class View(NamedTuple):
     """Everything about one frame that is traced (no recompilation when it changes)."""
 
     cam: CameraParams
-    table: jax.Array  # float32 (8192,) shade per normal code, 0-255 scale
-    cutoff: jax.Array  # () stop once accumulated opacity exceeds it (> 1: never)
-    octree: jax.Array  # () bool: leap over empty octree cubes
-    clamp: jax.Array  # (3,) upper clamp of sample coordinates
-    cue: jax.Array  # () depth-cue strength
-    cue_depth: jax.Array  # () depth (voxels) at which the cue reaches 1 - cue
-    skip_tiles: jax.Array  # () bool: drop tiles that see no occupied block, clip rays to blocks
-    round8: jax.Array  # () bool: colour rounded to 8 bits (the C reference's pixels)
-    tile_order: jax.Array  # int32 (tiles,) order in which tiles enter the queue
-    tile_mask: jax.Array  # bool (tiles,) tiles to trace
+    table: HostArray  # float32 (8192,) shade per normal code, 0-255 scale
+    cutoff: HostScalar  # () stop once accumulated opacity exceeds it (> 1: never)
+    octree: HostScalar  # () bool: leap over empty octree cubes
+    clamp: HostArray  # (3,) upper clamp of sample coordinates
+    cue: HostScalar  # () depth-cue strength
+    cue_depth: HostScalar  # () depth (voxels) at which the cue reaches 1 - cue
+    skip_tiles: HostScalar  # () bool: drop tiles that see no occupied block, clip rays to blocks
+    round8: HostScalar  # () bool: colour rounded to 8 bits (the C reference's pixels)
+    tile_order: HostArray  # int32 (tiles,) order in which tiles enter the queue
+    tile_mask: HostArray  # bool (tiles,) tiles to trace
     # Each ray's first and last sample inside the box, decided in float64
     # (:func:`volren.kernels.box.box_samples`, the reference's arithmetic): float32
     # clipping took one sample outside the box on near-axis rays.  Used where
     # ``host_clip``; the C-reference mode keeps the C code's own float32 clipping
     # (host_clip False).  ``k1 = -1``: the ray misses the box (``k0`` is then any value).
     # Pixel (i, j) at j * W + i, W the width rounded up to volren.kernels.box.ROW_QUANTUM.
-    k_box: tuple[jax.Array, jax.Array]  # (k0, k1) int32 (height * W,) each
-    host_clip: jax.Array  # () bool
+    k_box: tuple[HostArray, HostArray]  # (k0, k1) int32 (height * W,) each
+    host_clip: HostScalar  # () bool
 
 
 class SplitRule(NamedTuple):
     """When an adaptive region splits (traced values; the record's rule, as dashsim reads it, is
     ``dashsim.adaptive_work.AdaptiveRule``)."""
 
-    threshold: jax.Array  # () colour difference, 0-255 scale; <= 0 splits every region
-    ge: jax.Array  # () bool: split at >= (the C reference) instead of > (the paper)
-    round8: jax.Array  # () bool: compare 8-bit corner values
+    threshold: HostScalar  # () colour difference, 0-255 scale; <= 0 splits every region
+    ge: HostScalar  # () bool: split at >= (the C reference) instead of > (the paper)
+    round8: HostScalar  # () bool: compare 8-bit corner values
 
 
 @dataclass(frozen=True)
