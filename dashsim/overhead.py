@@ -85,13 +85,15 @@ def fig7(frames, costs=None, P: int = 48, mode: str = "dash", scheme: str = "tas
     (flushed - kept) per frame.  The two runs have a memory model each; every frame goes
     through both before the next is taken, so a caller may load one frame at a time.
     """
-    runs = {label: (DashMemory(mode, keep=keep, layout=layout, tlb=tlb, hidden_misses=hidden_misses),
-                    {k: [] for k in ("remote", "within", "remote_per_cluster", "frame_ms", "variation")})
-            for label, keep in (("kept", True), ("flushed", False))}
+    runs: dict[str, tuple[DashMemory, dict[str, list[object]]]] = {
+        label: (DashMemory(mode, keep=keep, layout=layout, tlb=tlb, hidden_misses=hidden_misses),
+                {k: [] for k in ("remote", "within", "remote_per_cluster", "frame_ms", "variation")})
+        for label, keep in (("kept", True), ("flushed", False))}
     for w in frames:
         for model, got in runs.values():
             r = simulate(w, P, scheme, costs=costs, memory=model, record=False)
             st = r.memory
+            assert st is not None  # a DashMemory's frame has its statistics
             far = st.per_cluster("home") + st.per_cluster("remote")
             near = st.per_cluster("cluster") + st.per_cluster("local")
             got["remote"].append(far.mean())

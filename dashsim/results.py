@@ -32,10 +32,17 @@ Matplotlib is imported only by the plotting methods.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import OptionsError
+
+if TYPE_CHECKING:  # the types of the fields only (dashsim.protocol imports this module)
+    from .costs import Costs
+    from .machine import Machine
+    from .memory_stats import MemoryStats
+    from .protocol import AdaptiveResult
 
 # Time categories: indices into per-processor accounting and timeline segments, and their
 # names (FrameResult's per-processor arrays).  Every cycle of a processor's frame is in
@@ -51,8 +58,8 @@ class FrameResult:
     work_name: str
     scheme: str
     P: int
-    machine: object
-    costs: object
+    machine: Machine
+    costs: Costs
     tile: int
     image_shape: tuple
     frame_cycles: int
@@ -74,10 +81,10 @@ class FrameResult:
     events: int
     wall_s: float
     adaptive_protocol: bool = False  # True when the corner-pixel protocol ran (dashsim.protocol)
-    adaptive: object = None  # dashsim.protocol.AdaptiveResult of an adaptive frame
+    adaptive: AdaptiveResult | None = None  # dashsim.protocol.AdaptiveResult of an adaptive frame
     segments: list | None = None
     log: list | None = None
-    memory: object = None  # dashsim.memory.MemoryStats of the frame (None without a memory model)
+    memory: MemoryStats | None = None  # dashsim.memory.MemoryStats of the frame (None without a memory model)
     extra: dict = field(default_factory=dict)
 
     # -- headline numbers --------------------------------------------------------------
