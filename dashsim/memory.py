@@ -118,10 +118,11 @@ class NoStall:
 class DashMemory:
     """DASH's memory hierarchy over the frame's access trace; see the module docstring."""
 
+    results: dict[tuple, tuple]  # a baseline model's sequential frames (set by baseline(); dashsim.frame._baseline)
+
     def __init__(self, mode: str = "dash", keep: bool = False, page_bytes: int | None = None,
                  contention: bool | None = None, layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True,
-                 hidden_misses: float = 0.0, write_buffer: C.WriteBuffer | bool | None = True,
-                 index: str = "physical"):
+                 hidden_misses: float = 0.0, write_buffer: C.WriteBuffer | bool | None = True, index: str = "physical"):
         if mode not in MODES:
             raise OptionsError(f"memory mode {mode!r}: choose from {MODES}")
         if index not in INDEXES:
@@ -144,13 +145,13 @@ class DashMemory:
         self.hidden_misses = hm
         self.page_bytes = page_bytes
         self.contention = (mode == "one-cluster") if contention is None else bool(contention)
-        self.caches = None
-        self._phys = None  # physical indexing: (page id per virtual page, lines per page)
-        self._key = None
-        self._priv = None  # (first line, end line, stride in lines) of the private arrays
-        self.bus_wait = None  # per-transfer waits (cycles) set by with_queueing
-        self.mesh_wait = None
-        self._baseline_model = None
+        self.caches: C.Caches | None = None
+        self._phys: tuple[np.ndarray, int] | None = None  # physical index: (page id per virtual page, lines per page)
+        self._key: tuple | None = None
+        self._priv: tuple[int, int, int] | None = None  # (first line, end line, stride in lines) of the private arrays
+        self.bus_wait: np.ndarray | None = None  # per-transfer waits (cycles) set by with_queueing
+        self.mesh_wait: np.ndarray | None = None
+        self._baseline_model: DashMemory | None = None
 
     def __repr__(self):
         tlb = "" if self.tlb == R3000 else f", tlb={self.tlb!r}"
@@ -171,12 +172,12 @@ class DashMemory:
 
     # -- frame set-up ----------------------------------------------------------------------
     def start_frame(self, machine, work) -> None:
-        trace = getattr(work, "accesses", None)
+        trace = AccessTrace.load(getattr(work, "accesses", None))
         if trace is None:
             raise RecordError(f"the frame {getattr(work, 'name', '') or ''!s} has no access trace, which the "
                              "memory model needs: write its record with 'volren render ... --work FRAME.npz "
                              "--accesses'".replace("frame  has", "frame has"))
-        trace = relocate(AccessTrace.load(trace), self.layout)
+        trace = relocate(trace, self.layout)
         line = int(machine.line_bytes)
         page = int(self.page_bytes or machine.page_bytes)
         lay = trace.layout
@@ -234,9 +235,8 @@ class DashMemory:
                 cache_home = np.zeros((int(ids.max()) + 1) * per, np.int16)
                 cache_home[(ids[:, None] * per + np.arange(per)).ravel()] = ph
                 self._phys = (ids, per)
-            self.caches = C.Caches(machine.P, machine.cluster_size, machine.l1_bytes // line,
-                                   machine.l2_bytes // line, cache_home, lat, enabled=self.mode != "no-cache",
-                                   write_buffer=self.write_buffer)
+            self.caches = C.Caches(machine.P, machine.cluster_size, machine.l1_bytes // line, machine.l2_bytes // line,
+                                   cache_home, lat, enabled=self.mode != "no-cache", write_buffer=self.write_buffer)
             # a hidden miss's latency per processor: local for the share of the shared
             # arrays' lines homed in its cluster, the home cluster's beyond
             near = np.bincount(line_home[:nlines], minlength=max(clusters, DASH_CLUSTERS)) / max(1, nlines)
@@ -249,7 +249,7 @@ class DashMemory:
         cs.bus_lines[:] = 0
         cs.mesh_lines[:] = 0
         cs.wb_stall[:] = 0
-        if self.contention and self.bus_wait is not None:
+        if self.contention and self.bus_wait is not None and self.mesh_wait is not None:
             cs.bus_wait[:] = self.bus_wait[:len(cs.bus_wait)]
             cs.mesh_wait[:] = self.mesh_wait[:len(cs.mesh_wait)]
         else:
@@ -260,7 +260,7 @@ class DashMemory:
         grid = work.grid
         self.ntiles = grid[0] * grid[1]
         self.grid = grid
-        self.t_off = None  # the tiles' streams, made on the first tile_stall (not used by adaptive frames)
+        self.t_off: list | None = None  # the tiles' streams, made on the first tile_stall (not used by adaptive frames)
         self._tile = work.tile
         npix = trace.width * trace.height
         self.ray_of = np.full(npix, -1, np.int64)
@@ -316,6 +316,7 @@ class DashMemory:
     # -- serving accesses --------------------------------------------------------------------
     def _serve(self, p, x, w, tile=-1) -> int:
         cs = self.caches
+        assert cs is not None, "start_frame first"
         if self._priv is not None and p:  # processor p reads its own copy of the private arrays
             lo, hi, stride = self._priv
             m = (x >= lo) & (x < hi)
@@ -335,51 +336,49 @@ class DashMemory:
             self.tile_stall_[tile] += stall
         return int(stall)
 
-    def _refills(self, p: int, tile: int, n: int) -> int:
+    def _refills(self, t: TLB, p: int, tile: int, n: int) -> int:
         """Charge ``n`` TLB refills to processor ``p`` (and ``tile``): their stall cycles."""
         self.proc_tlb[p] += n
         self.tile_tlb[tile] += n
-        stall = n * self.tlb.refill_cycles
+        stall = n * t.refill_cycles
         self.proc_stall[p] += stall
         self.tile_stall_[tile] += stall
         return stall
 
-    def _tlb_counts(self, kind: str, lines, off) -> list:
+    def _tlb_counts(self, t: TLB, kind: str, lines, off) -> list:
         """TLB misses per tile (``kind`` "tiles") or per ray ("rays") over the frame's
         stream in that order (:mod:`dashsim.tlb`), cached with the trace (by pages: the
         SGI's 64-byte lines share the count of DASH's 16-byte ones)."""
-        t = self.tlb
         key = ("tlb", kind, self._tile if kind == "tiles" else 0, t.page_bytes, t.user_entries)
         got = self.trace._cache.get(key)
         if got is None:
             got = self.trace._cache[key] = misses_per_segment(lines, off, self.line, t).tolist()
         return got
 
-    def _tlb_profile(self, kind: str, lines, off):
+    def _tlb_profile(self, t: TLB, kind: str, lines, off):
         """The :class:`dashsim.tlb.Profile` of the tiles' or rays' segments, cached with
         the trace (by pages, as :meth:`_tlb_counts`)."""
-        t = self.tlb
         key = ("tlb-profile", kind, self._tile if kind == "tiles" else 0, t.page_bytes, t.user_entries)
         got = self.trace._cache.get(key)
         if got is None:
             got = self.trace._cache[key] = profile(lines, off, self.line, t)
         return got
 
-    def _tlb(self, p: int, tile: int, kind: str, seg: int, lines, off):
+    def _tlb(self, t: TLB, p: int, tile: int, kind: str, seg: int, lines, off):
         """The TLB refills of segment ``seg`` (a tile or a ray) on processor ``p``: their
         stall cycles, and the lines of their page-table entries to read (None: none)."""
-        if self.tlb.order == "program":
-            return self._refills(p, tile, self._tlb_counts(kind, lines, off)[seg]), None
-        prof = self._tlb_profile(kind, lines, off)
+        if t.order == "program":
+            return self._refills(t, p, tile, self._tlb_counts(t, kind, lines, off)[seg]), None
+        prof = self._tlb_profile(t, kind, lines, off)
         n, missed, self._tlb_state[p] = prof.run(self._tlb_state[p], seg)
-        stall = self._refills(p, tile, n)
+        stall = self._refills(t, p, tile, n)
         if not n or self._pt_line is None:
             return stall, None
         pages = missed if prof.internal_pages is None else prof.internal_pages[seg] + missed
         pg = np.asarray(pages, np.int64)
         if self._priv is not None and p:  # processor p's own copies of the private arrays
             lo, hi, stride = self._priv
-            per = self.tlb.page_bytes // self.line
+            per = t.page_bytes // self.line
             m = (pg >= lo // per) & (pg < -(-hi // per))
             pg = pg + m * (p * stride // per)
         base, line = self._pt_line
@@ -390,7 +389,7 @@ class DashMemory:
         beyond the private arrays, so never moved to a processor's copy) after its own."""
         stall = 0
         if self.tlb is not None:
-            stall, pte = self._tlb(p, tile, kind, seg, lines, off)
+            stall, pte = self._tlb(self.tlb, p, tile, kind, seg, lines, off)
             if pte is not None:
                 x = np.concatenate([x, pte])
                 w = np.concatenate([w, np.zeros(len(pte), bool)])
@@ -407,9 +406,9 @@ class DashMemory:
     def tile_stall(self, p: int, tile: int) -> int:
         if self.t_off is None:
             self._tile_streams(self._tile)
+        assert self.t_off is not None
         a, b = self.t_off[tile], self.t_off[tile + 1]
-        stall = self._with_pte(p, tile, "tiles", tile, self.t_lines, self.t_off, self.t_lines[a:b],
-                               self.t_write[a:b])
+        stall = self._with_pte(p, tile, "tiles", tile, self.t_lines, self.t_off, self.t_lines[a:b], self.t_write[a:b])
         if self._tile_samples is not None:
             stall += self._hidden(p, tile, self._tile_samples[tile])
         return stall
@@ -479,6 +478,7 @@ class DashMemory:
 
     def stats(self) -> MemoryStats:
         cs = self.caches
+        assert cs is not None, "start_frame first"
         return MemoryStats(self.mode, self.line, int(self.page_bytes or self.machine.page_bytes), C.COUNT_NAMES,
                            self.per_tile.copy(), self.tile_stall_.copy(), self.per_proc.copy(),
                            self.proc_stall.copy(), cs.cluster_of.copy(), cs.bus_lines.copy(),
