@@ -135,8 +135,8 @@ class Lock(_Waitable):
     def __init__(self, env: Environment, name: str = "lock"):
         self.env = env
         self.name = name
-        self.holder = None
-        self.waiters = deque()
+        self.holder: Process | None = None
+        self.waiters: deque[Process] = deque()
         self.acquisitions = 0
         self.contended = 0
         self._register(env)
@@ -178,7 +178,7 @@ class Barrier(_Waitable):
         self.name = name
         self.parties = parties
         self.release_delay = int(release_delay)
-        self.waiting = []
+        self.waiting: list[Process] = []
         self.generation = 0
         self._register(env)
 
@@ -205,7 +205,7 @@ class Event(_Waitable):
         self.env = env
         self.name = name
         self.triggered = False
-        self.waiters = []
+        self.waiters: list[Process] = []
         self._register(env)
 
     def _request(self, env, proc):

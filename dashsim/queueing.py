@@ -53,6 +53,7 @@ def with_queueing(run, model, iterations: int = 8, tol: float = 0.01):
         model.bus_wait, model.mesh_wait = bw, mw
         if len(times) > 1 and abs(times[-1] - times[-2]) <= tol * times[-2]:
             break
+    assert r is not None, "with_queueing runs at least one frame (iterations >= 1)"
     r.extra["queueing"] = {"frame_cycles": times, "bus_wait": model.bus_wait.tolist(),
                            "mesh_wait": model.mesh_wait.tolist()}
     return r
