@@ -384,7 +384,7 @@ class Caches:
                 pending.append(max(t, pending[-1] if pending else t) + drain)
             if not self.enabled:
                 if not wi:
-                    where = LOCAL if h == c else HOME
+                    where: int | None = LOCAL if h == c else HOME  # None (below): a write miss, counted in WRITES
                     counts[where] += 1
                     stall += int(self.stall_of[where]) + int(self.bus_wait[c])
                     self.bus_lines[c] += 1

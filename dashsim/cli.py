@@ -137,7 +137,7 @@ def _check_outputs(*paths) -> None:
     """Output files are checked before any simulation (:func:`dashsim.files.check_output`):
     an existing, writable folder, a regular file if the target exists, none of the run's
     inputs, and no two the same file."""
-    seen = {}
+    seen: dict[str, str] = {}
     for what, path in paths:
         if path is None:
             continue

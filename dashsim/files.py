@@ -39,7 +39,7 @@ class _Inputs:
     def __init__(self) -> None:
         self.files: dict[tuple[int, int], str] = {}
 
-    def add(self, path: str | os.PathLike) -> None:
+    def add(self, path: str | os.PathLike[str]) -> None:
         try:
             st = os.stat(path)
         except (OSError, ValueError):  # not there (yet): nothing to protect

@@ -109,7 +109,8 @@ def misses(pages: np.ndarray, entries: int) -> np.ndarray:
 def misses_slow(pages, entries: int) -> np.ndarray:
     """:func:`misses` one access at a time over a plain list, most recent last: the
     obviously-right reference."""
-    recent, out = [], []
+    recent: list[int] = []
+    out: list[bool] = []
     for pg in np.asarray(pages, np.int64).tolist():
         if pg in recent:
             recent.remove(pg)
