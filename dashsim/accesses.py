@@ -180,7 +180,7 @@ class AccessTrace:
         if (self.height, self.width) != (h, w):
             raise RecordError(f"acc_width x acc_height: {self.width} x {self.height}, but the frame is {w} x {h}")
         if traced is not None:
-            want = np.flatnonzero(np.asarray(traced).ravel())
+            want: np.ndarray = np.flatnonzero(np.asarray(traced).ravel())  # (rays,); below (tiles_y, tiles_x)
             if len(want) != self.rays or not np.array_equal(np.sort(self.pixel), want):
                 raise RecordError(f"acc_pixel: the trace has {self.rays} rays, not the {len(want)} traced pixels "
                                   "of the frame")
@@ -232,10 +232,10 @@ class AccessTrace:
 
 def _layout_from(d) -> Layout:
     """The record's layout table, each ``acc_layout_*`` field checked."""
-    names = np.asarray(d["acc_layout_name"])
-    if names.ndim != 1 or names.dtype.kind not in "US":
-        raise RecordError(f"acc_layout_name: one string per array, got {names.dtype} of shape {names.shape}")
-    names = tuple(str(n) for n in names)
+    table = np.asarray(d["acc_layout_name"])
+    if table.ndim != 1 or table.dtype.kind not in "US":
+        raise RecordError(f"acc_layout_name: one string per array, got {table.dtype} of shape {table.shape}")
+    names = tuple(str(n) for n in table)
     A = len(names)
     if len(set(names)) != A:
         raise RecordError(f"acc_layout_name: an array is named twice in {list(names)}")

@@ -161,6 +161,7 @@ def placement(lay: Layout, kind: str = DEFAULT_LAYOUT) -> Placement:
     names, base, nbytes, writable, private = [], [], [], [], []
     for i, name in enumerate(lay.names):
         if name == "octree" and "octree0" in placed:
+            assert lay.octree_levels is not None  # _segments split the octree at its levels
             last = f"octree{len(lay.octree_levels) - 1}"
             b, nb = placed["octree0"], placed[last] + size[last] - placed["octree0"]
         else:

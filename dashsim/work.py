@@ -43,7 +43,7 @@ class FrameWork:
     """Per-tile counters of one frame; see the module docstring."""
 
     tile: int
-    image_shape: tuple[int, int]
+    image_shape: tuple[int, ...]  # any two sides; __post_init__ stores (height, width) as ints
     counts: dict = field(default_factory=dict)  # name -> (tiles_y, tiles_x) int64
     shading_entries: int = 0
     cycles: np.ndarray | None = None  # (tiles_y, tiles_x) int64, charged directly
@@ -103,6 +103,7 @@ class FrameWork:
         out = {k: int(v.sum()) for k, v in self.counts.items()}
         out["rays"] = int(self.rays.sum())
         out["shading_entries"] = self.shading_entries
+        assert self.cycles is not None  # __post_init__ made it (zeros when not given)
         out["cycles"] = int(self.cycles.sum())
         out["tiles"] = self.ntiles
         return out
@@ -214,14 +215,16 @@ class FrameWork:
         atomically (:mod:`dashsim.files`)."""
         arrays = {k: self.count(k) for k in COUNTERS}
         arrays.update({"extra_" + k: v for k, v in self.counts.items() if k not in COUNTERS})
+        assert self.cycles is not None  # __post_init__ made it (zeros when not given)
         if self.cycles.any():
             arrays["extra_cycles_direct"] = self.cycles
         from .files import atomic_target
 
         path = str(path) if str(path).endswith(".npz") else f"{path}.npz"  # as np.savez names it
         with atomic_target(path, "record") as tmp, open(tmp, "xb") as fh:
+            # mypy matches **arrays against savez's allow_pickle: bool as well; no key here is that name
             np.savez(fh, tile=self.tile, image_shape=np.asarray(self.image_shape),
-                     shading_entries=self.shading_entries, **arrays)
+                     shading_entries=self.shading_entries, **arrays)  # type: ignore[arg-type]
 
 
 # A frame's counter (summed over its tiles) at most this: times its cost in cycles, summed
