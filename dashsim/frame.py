@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import time as _time
 import weakref
+from collections.abc import Callable
 
 import numpy as np
 
@@ -73,7 +74,7 @@ class Proc:
         self.cluster = cluster
         self.busy = self.stall = self.sync = self.idle = self.lock_wait = self.barrier_wait = 0
         self.tiles = self.steals = self.accesses = 0
-        self.segs = [] if record else None
+        self.segs: list[tuple[int, int, int, int]] | None = [] if record else None  # (t0, t1, category, tile)
 
 
 class NonadaptiveTracer:
@@ -105,6 +106,8 @@ class NonadaptiveTracer:
 class Frame:
     """The live state of one simulated frame (what schemes and tracers see as ``ctx``)."""
 
+    frame_cycles: int  # set by _run, from run()
+
     def __init__(self, work, machine, scheme, costs, memory, record, log, tracer_cls):
         self.work = work
         self.machine = machine
@@ -113,7 +116,7 @@ class Frame:
         self.costs = costs
         self.memory = memory
         self.record = record
-        self.log = [] if log else None
+        self.log: list[tuple[int, int, str, int | str]] | None = [] if log else None  # (time, processor, what, arg)
         grid = work.grid
         n = work.ntiles
         # Plain Python ints: the engine's timeouts must be int, and list indexing is
@@ -278,11 +281,12 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
 def _run(work, machine: Machine, scheme, costs: Costs, memory, tile, record: bool, log: bool):
     """Run one frame; returns the finished :class:`Frame`, the scheme and the work as scheduled."""
     sch = get_scheme(scheme)
+    tracer: Callable[[Frame], CornerProtocol | NonadaptiveTracer]  # the Frame's tracer_cls
     if isinstance(work, AdaptiveWork):
         aw = work.at_tile(tile)
         fw = aw.framework()
         tracer = lambda frame: CornerProtocol(frame, aw)  # noqa: E731
-        scheduled = aw
+        scheduled: AdaptiveWork | FrameWork = aw
     else:
         fw = FrameWork.load(work).at_tile(tile)
         tracer = NonadaptiveTracer
@@ -305,7 +309,7 @@ def _baseline(work, costs: Costs, memory, tile) -> int:
     got = cache.get(key)
     if got is None or got[0]() is not trace:
         try:
-            ref = weakref.ref(trace)
+            ref: Callable[[], object] = weakref.ref(trace)
         except TypeError:  # not weakly referable: held
             ref = _Held(trace)
         got = cache[key] = (ref, sequential_cycles(work, costs, memory))
