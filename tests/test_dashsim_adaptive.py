@@ -62,7 +62,7 @@ def _case(cases, name):
 
 def rebuild(case, res):
     """The image from the simulated traced pixels, filled as volren fills it."""
-    from volren.adaptive import fill
+    from volren.fill import fill
 
     c_ref = case.rule["c_reference"]
     scale = 255.0 if c_ref else 1.0

@@ -1,9 +1,9 @@
-"""The recursive midpoint fill (volren.adaptive.fill) against its straightforward reference."""
+"""The recursive midpoint fill (volren.fill.fill) against its straightforward reference."""
 
 import numpy as np
 import pytest
 
-from volren import adaptive as ad
+from volren.fill import fill
 
 
 def fill_reference(values, traced, wmax, truncate=False):
@@ -50,6 +50,6 @@ def test_fill_equals_its_reference_bit_for_bit(h, w, wmax, truncate):
     traced = np.zeros((h, w), bool)
     traced[::wmax, ::wmax] = True
     traced |= rng.random((h, w)) < 0.2  # some finer levels traced too
-    got = ad.fill(values, traced, wmax, truncate)
+    got = fill(values, traced, wmax, truncate)
     ref = fill_reference(values, traced, wmax, truncate)
     assert got.tobytes() == ref.tobytes()

@@ -27,7 +27,7 @@ from .errors import CameraError, OptionsError, RecordError, VolrenError, VolumeE
 
 # name -> the submodule that defines it (imported when the name is first asked for)
 _LAZY = {
-    "AdaptiveOptions": "adaptive", "AdaptiveTrace": "adaptive", "render_adaptive": "adaptive",
+    "AdaptiveOptions": "adaptive", "AdaptiveTrace": "adaptive_trace", "render_adaptive": "adaptive",
     "Camera": "camera", "look_at": "camera", "orthographic": "camera", "reference_sequence": "camera",
     "rotation_sequence": "camera",
     "IsoContour": "classify", "IsoContours": "classify", "RegionBoundary": "classify",

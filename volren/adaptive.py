@@ -1,4 +1,4 @@
-"""Adaptive image sampling (the paper's section 2): regions, their split rule, the fill, the record.
+"""Adaptive image sampling (the paper's section 2): regions and their split rule, the frame.
 
 Regions are ``wmax`` pixels on a side, start at multiples of ``wmax`` (aligned to the
 tile grid: ``tile % wmax == 0``), and have their corners ``wmax`` apart, so a region of
@@ -27,21 +27,22 @@ tiles or processors, so the image is deterministic.  :func:`render_adaptive` run
 ray queue per device in one kernel call (:mod:`volren.kernels.adaptive`: a region's
 children are queued as soon as its corners are known); :func:`render_adaptive_levels`
 drives it level by level from the host, one kernel call per level, and is its reference.
-:class:`AdaptiveTrace` records what the simulator needs to replay the paper's parallel protocol.
+:class:`volren.adaptive_trace.AdaptiveTrace` records what the simulator needs to replay the paper's
+parallel protocol; :func:`volren.fill.fill` is the fill.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import distributed, kernels
-from .atomic import atomic_target
-from .errors import OptionsError, reading_record
+from .adaptive_trace import AdaptiveTrace
+from .errors import OptionsError
+from .fill import fill, region_corners
 from .kernels import executables
 from .kernels.adaptive import layout_of as adaptive_layout
 from .kernels.adaptive import merge_halo
@@ -54,12 +55,10 @@ from .rendering import (
     check_tile,
     kernel_inputs,
     largest_wmax,
-    make_tilework,
-    tilework_from_sums,
     trace_pixels,
 )
 from .scene import Scene
-from .tilework import tile_grid
+from .tile_sums import make_tilework, tilework_from_sums
 
 METRICS = ("maxdiff", "ciede2000")
 # The adaptive kernel's pool is the frame's divided by this (at most one slot per tile of a
@@ -101,96 +100,6 @@ class AdaptiveOptions:
             raise OptionsError(f"metric must be one of {METRICS}, got {self.metric!r}")
 
 
-@dataclass(frozen=True, eq=False)
-class AdaptiveTrace:
-    """What an adaptive frame did, as plain NumPy arrays (for the simulator's replay).
-
-    Regions, one row per region examined (every level), in level order:
-    ``region_size`` (R,) side b; ``region_xy`` (R, 2) top-left pixel (x, y);
-    ``region_tile`` (R,) scan-line tile index of that pixel; ``region_corners`` (R, 4)
-    pixel indices ``y * width + x`` of the corners (x, y), (x+b, y), (x, y+b), (x+b, y+b),
-    -1 where outside the image; ``region_split`` (R,) bool; ``region_parent`` (R,) index
-    of the parent region (-1 at the top level).
-    Pixels, (h, w): ``traced`` bool; ``traced_level`` int8 (the level whose kernel call
-    traced it, 0 first; -1 untraced); ``samples``, ``cells_visited``, ``cells_skipped``
-    int32 (each traced ray's own work); ``colour`` float32 (h, w, 4) of traced pixels.
-    The rule: ``threshold``, ``compare``, ``metric``, ``c_reference``.
-    """
-
-    wmax: int
-    tile: int
-    width: int
-    height: int
-    region_size: np.ndarray
-    region_xy: np.ndarray
-    region_tile: np.ndarray
-    region_corners: np.ndarray
-    region_split: np.ndarray
-    region_parent: np.ndarray
-    traced: np.ndarray
-    traced_level: np.ndarray
-    samples: np.ndarray
-    cells_visited: np.ndarray
-    cells_skipped: np.ndarray
-    colour: np.ndarray
-    threshold: float = 16.0  # the rule that decided the splits
-    compare: str = ">"
-    metric: str = "maxdiff"
-    c_reference: bool = False  # corner values were 8-bit (the C reference's pixels)
-    level_seconds: list = field(default_factory=list)
-
-    _ARRAYS = ("region_size", "region_xy", "region_tile", "region_corners", "region_split",
-               "region_parent", "traced", "traced_level", "samples", "cells_visited",
-               "cells_skipped", "colour")
-
-    def arrays(self) -> dict:
-        """The ``.npz`` record (dashsim's ``dashsim.schema`` reads it)."""
-        return dict(wmax=self.wmax, tile=self.tile, width=self.width, height=self.height,
-                    threshold=self.threshold, compare=self.compare, metric=self.metric,
-                    c_reference=self.c_reference, **{k: getattr(self, k) for k in self._ARRAYS})
-
-    def save(self, path: str | Path, extra: dict | None = None) -> None:
-        """Write an ``.npz`` (atomically: temporary file, then rename); ``extra``: more
-        arrays for the same file (e.g. the access trace, :mod:`volren.access_trace`)."""
-        with atomic_target(path) as tmp, open(tmp, "xb") as fh:
-            np.savez(fh, **self.arrays(), **(extra or {}))
-
-    @classmethod
-    def load(cls, path: str | Path) -> AdaptiveTrace:
-        with reading_record(path, "AdaptiveTrace"), np.load(path) as z:
-            from dashsim.schema import scalar, scalar_float, scalar_str  # the rule's fields, checked and named
-
-            sizes = _checked_sizes(z)
-            return cls(**sizes, threshold=scalar_float(z["threshold"], "threshold"),
-                       compare=scalar_str(z["compare"], "compare"), metric=scalar_str(z["metric"], "metric"),
-                       c_reference=bool(scalar(z["c_reference"], "c_reference")),
-                       **{k: z[k] for k in cls._ARRAYS})
-
-
-def _checked_sizes(z) -> dict:
-    """An AdaptiveTrace record's sizing fields checked against each other and its arrays,
-    by dashsim's checks of the same record (:mod:`dashsim.schema`, errors naming the
-    field): ``wmax`` a power of two dividing ``tile``, the sides at most ``MAX_IMAGE_SIDE``,
-    every per-pixel array (height, width), the region arrays one row per region.  Returns
-    ``wmax``, ``tile``, ``width``, ``height``."""
-    from dashsim.adaptive_work import _pixel_fields, _region_fields
-    from dashsim.errors import RecordError  # (as the checks above: reading_record names the file)
-    from dashsim.schema import MAX_IMAGE_SIDE, int_array, scalar_int
-
-    wmax = scalar_int(z["wmax"], "wmax", 1, MAX_IMAGE_SIDE)
-    tile = scalar_int(z["tile"], "tile", 1, MAX_IMAGE_SIDE)
-    if wmax & (wmax - 1) or tile % wmax:
-        raise RecordError(f"wmax: {wmax} must be a power of two dividing the tile {tile}")
-    w = scalar_int(z["width"], "width", 1, MAX_IMAGE_SIDE)
-    h = scalar_int(z["height"], "height", 1, MAX_IMAGE_SIDE)
-    _pixel_fields(z, h, w)
-    R = len(_region_fields(z, wmax, h, w)["region_size"])
-    int_array(z["region_tile"], "region_tile", (R,), 0, int(np.prod(tile_grid((h, w), tile))) - 1)
-    int_array(z["region_corners"], "region_corners", (R, 4), -1, w * h - 1)
-    int_array(z["traced_level"], "traced_level", (h, w), -1, 64)
-    return dict(wmax=wmax, tile=tile, width=w, height=h)
-
-
 def _difference(vals: np.ndarray, inside: np.ndarray, metric: str) -> np.ndarray:
     """Colour difference of each region's corners: vals (R, 4, 3) on 0-255, inside (R, 4)."""
     if metric == "maxdiff":
@@ -205,86 +114,6 @@ def _difference(vals: np.ndarray, inside: np.ndarray, metric: str) -> np.ndarray
             d = ciede2000(lin[:, a][None], lin[:, b][None])[0]
             worst = np.maximum(worst, np.where(inside[:, a] & inside[:, b], d, 0.0))
     return worst
-
-
-def region_corners(xy: np.ndarray, b: int, width: int, height: int):
-    """(R, 4) corner pixel indices of regions at xy (R, 2) of side b; -1 outside the image."""
-    x, y = xy[:, 0:1], xy[:, 1:2]
-    cx = np.concatenate([x, x + b, x, x + b], axis=1)
-    cy = np.concatenate([y, y, y + b, y + b], axis=1)
-    inside = (cx < width) & (cy < height)
-    return np.where(inside, cy * width + cx, -1)
-
-
-def _odd_neighbours(a: np.ndarray, axis: int):
-    """For the odd positions along ``axis``: the entries before and after them, the one
-    after the last replaced by the one before it when the axis ends there (the region's
-    own first row or column stands for a corner past the image edge)."""
-    n = a.shape[axis]
-    m = n // 2  # odd positions 1, 3, ..., 2m - 1
-    take = lambda sl: a[(slice(None),) * axis + (sl,)]  # noqa: E731
-    before = take(slice(0, 2 * m - 1, 2))
-    if 2 * m < n:
-        after = take(slice(2, 2 * m + 1, 2))
-    else:  # the last odd position is the axis's last entry
-        after = np.concatenate([take(slice(2, 2 * m - 1, 2)), take(slice(2 * m - 2, 2 * m - 1))], axis=axis)
-    return before, after
-
-
-def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = False,
-         inplace: bool = False) -> np.ndarray:
-    """Recursive midpoint interpolation of untraced pixels (see the module docstring).
-
-    ``values`` (h, w, C) float, meaningful where ``traced`` (h, w); returns a filled copy
-    (float64).
-
-    Level by level (region side ``b = wmax ... 2``, half side ``s = b / 2``), the points
-    of all regions at once form the grid of pixels at multiples of ``s``: corners at even
-    grid indices (known from the level above), edge midpoints (one odd index) get the mean
-    of their two corners, centres the mean of four; a corner past the image edge is the
-    region's own first row or column.  These are the bilinear blends at (1/2, 0),
-    (0, 1/2) and (1/2, 1/2).  Only untraced points are written.  (Strided views of the
-    grid: every blend of a level is computed before any is written.)
-    """
-    ok = inplace and isinstance(values, np.ndarray) and values.dtype == np.float64
-    out = values if ok else np.array(values, np.float64)
-    known = np.array(traced, bool)
-    b = wmax
-    while b >= 2:
-        s = b // 2
-        g = out[::s, ::s]  # views: writes go to `out`
-        kg = known[::s, ::s]
-        gy, gx = kg.shape
-        blends = []
-        # (in-place arithmetic: the same operations, in the same order, as 0.5 * (x0 + x1)
-        # and 0.25 * (a00 + a01 + a10 + a11), without their temporaries)
-        if gx > 1:  # midpoints of horizontal edges: even row, odd column
-            x0, x1 = _odd_neighbours(g[0::2], 1)
-            v = np.add(x0, x1)
-            v *= 0.5
-            blends.append(((slice(0, None, 2), slice(1, None, 2)), v))
-        if gy > 1:  # midpoints of vertical edges: odd row, even column
-            y0, y1 = _odd_neighbours(g[:, 0::2], 0)
-            v = np.add(y0, y1)
-            v *= 0.5
-            blends.append(((slice(1, None, 2), slice(0, None, 2)), v))
-        if gx > 1 and gy > 1:  # centres
-            r0, r1 = _odd_neighbours(g, 0)
-            a00, a01 = _odd_neighbours(r0, 1)
-            a10, a11 = _odd_neighbours(r1, 1)
-            v = np.add(a00, a01)
-            v += a10
-            v += a11
-            v *= 0.25
-            blends.append(((slice(1, None, 2), slice(1, None, 2)), v))
-        for idx, v in blends:
-            if truncate:  # C's (int) of a non-negative blend of integer values
-                v += 1e-9
-                np.floor(v, out=v)
-            np.copyto(g[idx], v, where=~kg[idx][..., None])
-            kg[idx] = True
-        b = s
-    return out
 
 
 def _check(options, adaptive, camera=None):

@@ -26,9 +26,10 @@ from .camera import Camera
 from .errors import CameraError, OptionsError, OptionsTypeError
 from .kernels import box as kernel_box
 from .kernels import executables, placement
-from .kernels.types import PACKET, PIXEL_COUNTERS, PRE_LEAPS, SUM_HIT  # (the defaults: defined there, once)
+from .kernels.types import PACKET, PRE_LEAPS  # (the defaults: defined there, once)
 from .rules import DEFAULT, Rules
 from .scene import Scene
+from .tile_sums import tilework_from_sums
 from .tilework import TileWork, tile_grid
 
 MODES = ("composite", "mip")
@@ -137,7 +138,7 @@ class Frame:
     ``rgba``: float32 (height, width, 4), linear premultiplied colour (0-1) and opacity over
     a black background, row 0 at the top.  ``work``: the frame's :class:`TileWork`.
     ``stats``: counters summed, timings and kernel figures (JSON-ready).  ``trace``: the
-    :class:`volren.adaptive.AdaptiveTrace` of an adaptive frame (None otherwise).
+    :class:`volren.adaptive_trace.AdaptiveTrace` of an adaptive frame (None otherwise).
     ``counters``: int32 (height, width, 4) the kernel's per-pixel counters of the traced
     rays (samples, cells visited, cells skipped, stopped early; 0 where not traced), what
     :mod:`volren.access_trace` checks its replay against; for :func:`render` an
@@ -149,7 +150,7 @@ class Frame:
     work: TileWork
     stats: dict
     rules: Rules = DEFAULT  # the rules it was rendered by (the scene's: volren.rules)
-    trace: object = None  # adaptive frames: the volren.adaptive.AdaptiveTrace record
+    trace: object = None  # adaptive frames: the volren.adaptive_trace.AdaptiveTrace record
     counters: object = None  # numpy array or ImageRows (see above)
 
     def pixels8(self) -> np.ndarray:
@@ -295,43 +296,12 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
     return KernelInputs(_scene_arrays(scene, devs), view, mask, cfg, camera)
 
 
-def _per_tile(a: np.ndarray, tile: int) -> np.ndarray:
-    """Sum an (h, w) array over tiles -> (tiles_y, tiles_x) int64."""
-    h, w = a.shape
-    ty, tx = tile_grid((h, w), tile)
-    p = np.zeros((ty * tile, tx * tile), np.int64)
-    p[:h, :w] = a
-    return p.reshape(ty, tile, tx, tile).sum(axis=(1, 3))
-
-
 @lru_cache(maxsize=8)
 def _unused_box(n: int, devs: tuple):
     """The C-reference mode's ``View.k_box`` (unused there: it clips in float32 as the C
     code does): zeros kept on the devices, so a frame does not send 2 x n int32."""
     zeros = jax.device_put(np.zeros(n, np.int32), placement.replicated(devs))
     return (zeros, zeros)
-
-
-def tilework_from_sums(tile: int, shape, sums: np.ndarray, traced=None) -> TileWork:
-    """A frame's TileWork from the kernel's per-tile sums ``(tiles_y, tiles_x, >= 5)`` int64:
-    samples, cells visited, cells skipped, stopped early, rays that hit; ``traced``: rays
-    traced per tile (default: every pixel, a nonadaptive frame)."""
-    cast = _per_tile_count(shape[0], shape[1], tile)
-    traced = cast if traced is None else traced
-    counters: dict[str, Any] = {name: sums[..., i] for i, name in enumerate(PIXEL_COUNTERS)}
-    return TileWork(tile=tile, image_shape=tuple(shape), rays_cast=cast, rays_traced=traced,
-                    pixels_interpolated=cast - traced, rays_hit=sums[..., SUM_HIT], **counters,
-                    shading_entries=shading.N_CODES)
-
-
-@lru_cache(maxsize=16)
-def _tile_counts(h: int, w: int, tile: int) -> np.ndarray:
-    return _per_tile(np.ones((h, w), np.int64), tile)
-
-
-def _per_tile_count(h: int, w: int, tile: int) -> np.ndarray:
-    """(tiles_y, tiles_x) int64: pixels of each tile inside the image (a fresh copy)."""
-    return _tile_counts(h, w, tile).copy()
 
 
 def devices_for(options: RenderOptions) -> list:
@@ -406,17 +376,6 @@ def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mas
                 tiles_seen=int(np.asarray(out.tiles_seen).sum()),
                 block_overflow=bool(out.block_overflow), iterations=int(out.iterations),
                 devices=len(devices_for(options)))
-
-
-def make_tilework(tile: int, counters: np.ndarray, hit: np.ndarray, traced: np.ndarray,
-                  interpolated: np.ndarray) -> TileWork:
-    """Per-tile sums of per-pixel work (all (h, w) arrays; counters (h, w, 4))."""
-    h, w = hit.shape
-    sums: dict[str, Any] = {name: _per_tile(counters[..., i], tile) for i, name in enumerate(PIXEL_COUNTERS)}
-    return TileWork(tile=tile, image_shape=(h, w),
-                    rays_cast=_per_tile_count(h, w, tile),
-                    rays_traced=_per_tile(traced, tile), pixels_interpolated=_per_tile(interpolated, tile),
-                    rays_hit=_per_tile(hit, tile), **sums, shading_entries=shading.N_CODES)
 
 
 def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -> Frame:
