@@ -56,10 +56,10 @@ from .costs import Costs, default_costs
 from .engine import Barrier, Environment
 from .errors import OptionsError
 from .machine import Machine, check_processors
-from .memory import NoStall
 from .partition import get_scheme, initial_owner, split
 from .protocol import CornerProtocol
 from .results import BUSY, IDLE, STALL, SYNC, FrameResult
+from .stall import NoStall
 from .work import FrameWork
 
 

@@ -1,36 +1,10 @@
-"""Memory stall cycles: the hook the frame simulation calls, and DASH's memory model behind it.
+"""DASH's memory model: the memory stall cycles of each piece of work, from the frame's access trace.
 
-Contract
---------
-A memory model is any object with these methods; the frame simulation calls them in
-logical-time order, so a model keeps per-processor cache state between calls, and the
-stall of a piece of work is computed when the processor starts it, from the caches as
-they are at that logical time (a tile's or ray's accesses take effect at its start):
-
-``start_frame(machine, work) -> None``
-    once per simulated frame, before any other call.
-``tile_stall(p, tile) -> int``
-    stall cycles of processor ``p`` tracing tile ``tile`` (flat scan-line index), charged
-    as the memory-stall category right after the tile's compute cycles.  The corner-pixel
-    protocol does not call it: it charges its rays one by one (``ray_stall``).
-``ray_stall(p, pixel) -> int``
-    adaptive frames: the stall of the ray of ``pixel`` (y * width + x), its reads, pixel
-    write and pixel-state write; charged right after the ray's compute cycles, before the
-    pixel counts as traced.
-``pixel_stall(p, pixels) -> int``
-    adaptive frames: reading the states and values of the corner ``pixels`` (a list) of a
-    region decision.
-``phase_stall(p, phase, units) -> int``
-    stall cycles of processor ``p`` in the shading (``"shade"``, units = table entries)
-    or interpolation (``"interp"``, units = pixels) phase.
-``baseline() -> model``
-    a model for the SGI 4D/320 baseline of the same frame, independent of this one's state.
-
-:class:`NoStall` charges nothing (every access hits).  :class:`DashMemory` is DASH's
-hierarchy (:mod:`dashsim.caches`: direct-mapped 64 KB L1 and 256 KB L2 per processor,
-16-byte lines, snooping within a cluster, a directory per cluster memory, the latencies of
-:class:`dashsim.machine.Machine`) over the frame's access trace (:mod:`dashsim.accesses`)
-and page placement (:mod:`dashsim.placement`).  Its modes:
+A model of the contract in :mod:`dashsim.stall` (the hook the frame simulation calls):
+:class:`DashMemory` is DASH's hierarchy (:mod:`dashsim.caches`: direct-mapped 64 KB L1 and
+256 KB L2 per processor, 16-byte lines, snooping within a cluster, a directory per cluster
+memory, the latencies of :class:`dashsim.machine.Machine`) over the frame's access trace
+(:mod:`dashsim.accesses`) and page placement (:mod:`dashsim.placement`).  Its modes:
 
 ``dash``         caches on, pages interleaved over the clusters in use (the paper's set-up);
 ``no-cache``     every access goes to memory (the paper's 23x-speedup experiment; its
@@ -77,42 +51,13 @@ from .layout import DEFAULT_LAYOUT, LAYOUTS, relocate
 from .memory_stats import MemoryStats
 from .partition import split
 from .placement import frame_ids, page_homes
+from .stall import NoStall
 from .tlb import PTE_BYTES, R3000, TLB, misses_per_segment, profile
 
 MODES = ("dash", "no-cache", "one-cluster")
 INDEXES = ("virtual", "physical")
 DASH_CLUSTERS = 12  # clusters built (48 processors); a 64-processor machine has 16
 SMALL_BATCH = 24  # batches this short go through the one-at-a-time model (faster in Python)
-
-
-class NoStall:
-    """Zero stall cycles everywhere (see module docstring)."""
-
-    __slots__ = ()
-
-    def start_frame(self, machine, work) -> None:
-        pass
-
-    def tile_stall(self, p: int, tile: int) -> int:
-        return 0
-
-    def ray_stall(self, p: int, pixel: int) -> int:
-        return 0
-
-    def pixel_stall(self, p: int, pixels) -> int:
-        return 0
-
-    def phase_stall(self, p: int, phase: str, units: int) -> int:
-        return 0
-
-    def baseline(self) -> NoStall:
-        return self
-
-    def stats(self):
-        return None
-
-    def __repr__(self):
-        return "NoStall()"
 
 
 class DashMemory:

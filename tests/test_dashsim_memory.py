@@ -12,8 +12,9 @@ from dashsim import schema
 from dashsim.calibration import fit_with_memory
 from dashsim.cli import main
 from dashsim.errors import OptionsError
-from dashsim.memory import DashMemory, NoStall
+from dashsim.memory import DashMemory
 from dashsim.placement import page_homes
+from dashsim.stall import NoStall
 
 
 def test_writer_and_reader_agree_on_the_record_schema(records):
