@@ -173,7 +173,7 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
     L = tr.layout
     cam = orthographic(scene.shape, 90, -36)
     opts = RenderOptions()
-    start, d, k0, k1, _ = access_trace._ray_setup(scene, cam, replace(opts, skip_tiles=False), 8)
+    start, d, k0, k1, _ = access_trace.kernel_rays(scene, cam, replace(opts, skip_tiles=False), 8)
     c = np.asarray(frame.counters).reshape(-1, 4)
     tree = scene.octree
     l_top = min(access_trace.PYR_HIGHEST_LEVEL, tree.top)
@@ -187,7 +187,7 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
     for r in rays:
         pix = int(tr.pixel[r])
         ks = np.arange(k0[pix], k1[pix] + 1).astype(np.float32) * np.float32(cam.step)
-        pos = [access_trace._fma(ks, d[pix, ax], np.float32(start[pix, ax])) for ax in range(3)]
+        pos = [access_trace.fma(ks, d[pix, ax], np.float32(start[pix, ax])) for ax in range(3)]
         cells = np.stack([np.minimum(np.floor(np.clip(pos[ax], 0, clamp[ax])).astype(np.int64),
                                      scene.shape[ax] - 2) for ax in range(3)], axis=1)
         stop_after = int(c[pix, 0]) if c[pix, 3] > 0 else -1

@@ -72,15 +72,19 @@ def test_block_projection_in_bounded_chunks_gives_the_same_ranges(small, monkeyp
     cam = orthographic(scene.shape, size=256)
     k = kernel_inputs(scene, cam, RenderOptions(tile=2, devices=1))
     cfg = k.cfg
-    args = (k.scene.blocks, cfg.block_size, k.view.cam, cfg.vol_shape, cfg.width, cfg.height, cfg.tile,
+    args = (k.scene.blocks, cfg.block_size, k.view.cam._asdict(), cfg.vol_shape, cfg.width, cfg.height, cfg.tile,
             cfg.footprint)
     assert cfg.footprint ** 2 * k.scene.blocks.shape[0] > 3 * cfg.footprint ** 2
-    whole = [np.asarray(a) for a in B._project_blocks(*args)]
+    whole = [np.asarray(a) for a in B.project_blocks(*args)]
     monkeypatch.setattr(B, "PROJECT_PAIRS", 3 * cfg.footprint ** 2)  # 3 blocks a step: a ragged last chunk
-    chunked = [np.asarray(a) for a in B._project_blocks(*args)]
+    chunked = [np.asarray(a) for a in B.project_blocks(*args)]
     for a, b in zip(whole, chunked):
         np.testing.assert_array_equal(a, b)
     assert np.isfinite(whole[0]).any()
+    # the host replay's projection (volren.replay) is this function in NumPy: the same ranges
+    host = B.project_blocks(np.asarray(k.scene.blocks), *args[1:], xp=np)
+    for a, b in zip(whole, host):
+        assert a.dtype == b.dtype and a.tobytes() == np.asarray(b).tobytes()
 
 
 # -- volren's readers: sizing fields checked against the record ----------------------------------

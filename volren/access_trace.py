@@ -94,8 +94,10 @@ from dashsim.schema import ACCESS_KEYS
 
 from . import shading
 from .errors import RecordError
+from .kernels.exact import fma
+from .kernels.sampling import CORNERS
 from .kernels.types import PIXEL_COUNTERS, RAYS_EARLY, SAMPLES
-from .replay import CORNERS, _fma, _ray_setup, replay, tile_order
+from .replay import kernel_rays, replay, tile_order
 
 __all__ = ["Layout", "AccessTrace", "layout", "replay", "trace_frame", "KEYS"]
 
@@ -270,7 +272,7 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     cam = options.camera_for(camera)
     pixels = np.asarray(pixels, np.int64)
     R = len(pixels)
-    start, d, k0, k1, _ = _ray_setup(scene, cam, replace(options, skip_tiles=False), int(options.tile))
+    start, d, k0, k1, _ = kernel_rays(scene, cam, replace(options, skip_tiles=False), int(options.tile))
     start, d, k0, k1 = start[pixels], d[pixels], k0[pixels].astype(np.int64), k1[pixels].astype(np.int64)
     flag, lim = np.asarray(early[0], bool), np.asarray(early[1], np.int64)
     step = f32(cam.step)
@@ -325,7 +327,7 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     idx = np.flatnonzero(k0 <= k1)
     while len(idx):
         ks = k[idx].astype(f32) * step
-        c = np.stack([np.minimum(np.floor(np.clip(_fma(ks, d[idx, ax], start[idx, ax]), f32(0), clamp[ax]))
+        c = np.stack([np.minimum(np.floor(np.clip(fma(ks, d[idx, ax], start[idx, ax]), f32(0), clamp[ax]))
                                  .astype(np.int64), n[ax] - 2) for ax in range(3)], axis=1)
         lev = level[idx]
         new = first[idx] | per_level(lev, lambda m, lv, c=c, idx=idx: node(c[m], lv) != box[idx[m]],

@@ -360,7 +360,7 @@ def box_samples(cam: Camera) -> np.ndarray:
     return np.stack([np.where(dropped, 0, k0), np.where(dropped, -1, k1)]).astype(np.int32)
 
 
-def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None):
+def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None, madd=None):
     """Rays of pixels ``(i, j)`` (column, row arrays) for camera params ``p``.
 
     Works with NumPy (float64: the reference) and with jax.numpy inside jit (float32,
@@ -369,28 +369,39 @@ def pixel_rays(p: dict, i, j, volume_shape, xp=np, dtype=None):
     along the whole ray is below 1e-5 is skipped (or the ray dropped when its start lies
     outside that slab), samples run from ceil of the entry to floor of the exit.
     Returns ``start (P, 3)``, ``d (P, 3)``, ``k0 (P,)``, ``k1 (P,)``.
+
+    ``madd(c, a, b)``: how ``c + a * b`` is computed (default: as written).  The kernel's
+    rays in NumPy float32 pass :func:`volren.kernels.exact.fma`'s one rounding, the fused
+    multiply-add XLA:CPU contracts each such sum into (the host replay, :mod:`volren.replay`).
     """
-    start, d, k0, k1 = pixel_ray_axes(p, i, j, volume_shape, xp, dtype)
+    start, d, k0, k1 = pixel_ray_axes(p, i, j, volume_shape, xp, dtype, madd)
     return xp.stack(start, axis=1), xp.stack(d, axis=1), k0, k1
 
 
-def pixel_ray_axes(p: dict, i, j, volume_shape, xp=np, dtype=None):
+def pixel_ray_axes(p: dict, i, j, volume_shape, xp=np, dtype=None, madd=None):
     """:func:`pixel_rays` axis by axis: ``start`` and ``d`` as 3-tuples of (P,) arrays.
 
     (The kernel's form: per-axis arrays fuse into a few element-wise loops under XLA, where
     (P, 3) arrays and reductions over their last axis cost several times more.)"""
-    start, d = _ray_line_axes(p, i, j, xp, dtype)
+    start, d = _ray_line_axes(p, i, j, xp, dtype, madd)
     k0, k1 = _clip_axes(start, d, xp.asarray(p["step"], start[0].dtype), p["kmax"], volume_shape, xp)
     return start, d, k0, k1
 
 
-def _ray_line_axes(p: dict, i, j, xp=np, dtype=None):
+def _plain_madd(c, a, b):
+    """``c + a * b`` as written (jax.numpy: XLA contracts it; NumPy float64: the reference)."""
+    return c + a * b
+
+
+def _ray_line_axes(p: dict, i, j, xp=np, dtype=None, madd=None):
     dtype = dtype or xp.float64
+    madd = madd or _plain_madd
     origin, u, v, w, eye = (xp.asarray(p[k], dtype) for k in ("origin", "u", "v", "w", "eye"))
     fi, fj = xp.asarray(i, dtype), xp.asarray(j, dtype)
-    start = tuple(origin[a] + fi * u[a] + fj * v[a] for a in range(3))
+    # (each operand in the order of the sum as written: so the kernel traces it as before)
+    start = tuple(madd(madd(origin[a], fi, u[a]), fj, v[a]) for a in range(3))  # origin + i u + j v
     toward = tuple(start[a] - eye[a] for a in range(3))
-    norm = xp.sqrt(toward[0] ** 2 + toward[1] ** 2 + toward[2] ** 2)
+    norm = xp.sqrt(madd(madd(toward[0] * toward[0], toward[1], toward[1]), toward[2], toward[2]))
     persp = xp.asarray(p["persp"], dtype) > 0
     safe = xp.where(norm > 0, norm, 1)
     d = tuple(xp.where(persp, toward[a] / safe, w[a]) for a in range(3))

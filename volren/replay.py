@@ -12,111 +12,46 @@ from __future__ import annotations
 
 import numpy as np
 
+from .camera import pixel_rays
 from .kernels import LEAP_EPS
-
-CORNERS = tuple((dz, dy, dx) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1))  # the kernel's order
-
-
-# -- float32 arithmetic as XLA's CPU backend compiles it -----------------------------------
-def _fma(a, b, c):
-    """float32 ``a * b + c`` with one rounding (XLA contracts it into a fused multiply-add).
-
-    The product of two float32 is exact in float64, so only the sum rounds twice (to
-    float64, then float32); that differs from one rounding only on exact float32 ties
-    of the float64 sum, which a test of the kernel's counters would show.
-    """
-    return (np.asarray(a, np.float64) * np.asarray(b, np.float64) + np.asarray(c, np.float64)).astype(np.float32)
+from .kernels.blocks import DUMMY_LIMIT, block_footprint, project_blocks
+from .kernels.exact import fma
+from .kernels.march import clip_to_tiles, tile_frustum
 
 
-def _dot3(rel, u):
-    """``rel @ u`` over the last axis (3) as XLA computes it: a chain of fused multiply-adds."""
-    return _fma(rel[..., 2], u[2], _fma(rel[..., 1], u[1], rel[..., 0] * u[0]))
-
-
-def _ray_setup(scene, cam, options, tile: int):
+def kernel_rays(scene, cam, options, tile: int):
     """Per pixel (scan-line order): start (P, 3), direction (P, 3) float32, the traced
     sample range k0, k1 int32 after block clipping, and ``candidate`` (rays the kernel
-    traces).  The kernel's ray set-up (:func:`volren.camera.pixel_rays`) and
-    ``_project_blocks`` in NumPy float32."""
-    from .camera import box_samples, clip_to_box
-    from .scene import BLOCK_LEVEL
+    traces).  The kernel's own ray set-up and block projection, in NumPy float32
+    (:func:`volren.camera.pixel_rays` with XLA:CPU's fused multiply-adds,
+    :func:`volren.kernels.blocks.project_blocks`, :func:`volren.kernels.march.clip_to_tiles`)."""
+    from .camera import box_samples
 
     f32 = np.float32
-    p = {k: np.asarray(v, f32) for k, v in cam.params().items() if k != "kmax"}
-    kmax = np.int32(cam.kmax)
+    p = cam.params()
     w, h = cam.width, cam.height
     npix = w * h
-    j, i = np.divmod(np.arange(npix, dtype=np.int32), w)
-    fi, fj = i.astype(f32), j.astype(f32)
-    start = np.stack([_fma(fj, p["v"][a], _fma(fi, p["u"][a], p["origin"][a])) for a in range(3)], axis=1)
-    if cam.perspective:
-        toward = start - p["eye"]
-        norm = np.sqrt(_fma(toward[:, 2], toward[:, 2], _fma(toward[:, 1], toward[:, 1],
-                                                             toward[:, 0] * toward[:, 0])))[:, None]
-        d = (toward / np.where(norm > 0, norm, f32(1))).astype(f32)
-    else:
-        d = np.broadcast_to(p["w"], start.shape).astype(f32)
-    step = p["step"]
-    k0, k1 = clip_to_box(start, d, step, kmax, scene.shape, np)
+    pixel = np.arange(npix, dtype=np.int32)
+    j, i = np.divmod(pixel, w)
+    start, d, k0, k1 = pixel_rays(p, i, j, scene.shape, np, f32, madd=lambda c, a, b: fma(a, b, c))
     if not scene.c_reference:  # the kernel's default mode: the box decided in float64
         k0, k1 = box_samples(cam)
-    hit = k0 <= k1
     tiles_x, tiles_y = -(-w // tile), -(-h // tile)
-    pix_tile = (j // tile) * tiles_x + i // tile
-    use_blocks = bool(options.skip_tiles) and not cam.perspective
-    if use_blocks:
-        kmin_t, kmax_t, overflow = _project_blocks(scene, p, tile, tiles_x, tiles_y, BLOCK_LEVEL, cam)
-        use_blocks = not overflow
-    if use_blocks:
-        sees = kmin_t <= kmax_t
-        lo = np.where(sees, kmin_t, 0)[pix_tile]
-        hi = np.where(sees, kmax_t, 0)[pix_tile]
-        k0 = np.maximum(k0, np.ceil(lo - f32(LEAP_EPS)).astype(np.int32))
-        k1 = np.minimum(k1, np.floor(hi + f32(LEAP_EPS)).astype(np.int32))
-        candidate = hit & sees[pix_tile] & (k0 <= k1)
+    n_tiles = tiles_x * tiles_y
+    if options.skip_tiles and not cam.perspective:  # (the kernel ignores the projection otherwise)
+        blocks = np.asarray(scene.arrays.blocks)
+        footprint = block_footprint(scene.block_size, max(float(np.linalg.norm(cam.u)), 1e-6), tile)
+        p32 = {k: np.asarray(v, f32) for k, v in p.items()}
+        kmin, kmax, overflow = project_blocks(blocks[blocks[:, 0] > DUMMY_LIMIT], scene.block_size, p32,
+                                              scene.shape, w, h, tile, footprint, np)
     else:
-        candidate = hit & (k0 <= k1)
+        kmin, kmax, overflow = np.zeros(n_tiles, f32), np.zeros(n_tiles, f32), np.asarray(False)
+    fr = tile_frustum(kmin, kmax, overflow, options.skip_tiles, p["persp"], np)
+    # (tiles that see no block: no ray of theirs is traced; 0, as NumPy warns on casting inf)
+    kmin, kmax = np.where(fr.sees, fr.kmin, 0), np.where(fr.sees, fr.kmax, 0)
+    k0, k1, hit, pix_tile = clip_to_tiles(k0, k1, pixel < npix, i, j, kmin, kmax, fr.use_blocks, w, tile, n_tiles, np)
+    candidate = hit & fr.sees[pix_tile] & (k0 <= k1)
     return start, d, k0.astype(np.int32), k1.astype(np.int32), candidate
-
-
-def _project_blocks(scene, p, tile, tiles_x, tiles_y, block_level, cam):
-    """Per tile the sample range that can meet an occupied block (the kernel's projection)."""
-    f32 = np.float32
-    tree = scene.octree
-    level = min(block_level, tree.top)
-    bs = 1 << level
-    blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
-    if len(blocks) == 0:
-        return np.full(tiles_x * tiles_y, np.inf, f32), np.full(tiles_x * tiles_y, -np.inf, f32), False
-    spacing = float(np.linalg.norm(cam.u))
-    footprint = int(np.ceil(bs * np.sqrt(3.0) / max(spacing, 1e-6) / tile)) + 1
-    hi = np.asarray([s - 1 for s in scene.shape], f32)
-    cs = np.asarray(CORNERS, f32)[:, ::-1] * f32(bs)
-    corners = np.minimum(blocks.astype(f32)[:, None, :] + cs[None], hi)
-    rel = (corners - p["origin"]).astype(f32)
-    u, v, w = p["u"], p["v"], p["w"]
-    ci = _dot3(rel, u) / _dot3(u[None], u)[0]
-    cj = _dot3(rel, v) / _dot3(v[None], v)[0]
-    ck = _dot3(rel, w) / p["step"]
-    t = f32(tile)
-    tx0 = np.floor(np.ceil(ci.min(1) - f32(1e-3)) / t).astype(np.int32)
-    tx1 = np.floor(np.floor(ci.max(1) + f32(1e-3)) / t).astype(np.int32)
-    ty0 = np.floor(np.ceil(cj.min(1) - f32(1e-3)) / t).astype(np.int32)
-    ty1 = np.floor(np.floor(cj.max(1) + f32(1e-3)) / t).astype(np.int32)
-    kmin, kmax = ck.min(1), ck.max(1)
-    overflow = bool(np.any((ty1 - ty0 >= footprint) | (tx1 - tx0 >= footprint)))
-    a = np.arange(footprint, dtype=np.int32)
-    yy = ty0[:, None, None] + a[None, :, None]
-    xx = tx0[:, None, None] + a[None, None, :]
-    ok = (yy <= ty1[:, None, None]) & (xx <= tx1[:, None, None]) & (yy >= 0) & (xx >= 0) \
-        & (yy < tiles_y) & (xx < tiles_x)
-    idx = np.broadcast_to(yy * tiles_x + xx, ok.shape)[ok]
-    nb = np.broadcast_to(np.arange(len(blocks))[:, None, None], ok.shape)[ok]
-    lo = np.full(tiles_x * tiles_y, np.inf, f32)
-    hik = np.full(tiles_x * tiles_y, -np.inf, f32)
-    np.minimum.at(lo, idx, kmin[nb])
-    np.maximum.at(hik, idx, kmax[nb])
-    return lo, hik, overflow
 
 
 def tile_order(width: int, height: int, tile: int) -> np.ndarray:
@@ -148,7 +83,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
         pixels = tile_order(cam.width, cam.height, tile)
     pixels = np.asarray(pixels, np.int64)
     R = len(pixels)
-    start, d, k0, k1, cand = _ray_setup(scene, cam, options, tile)
+    start, d, k0, k1, cand = kernel_rays(scene, cam, options, tile)
     if early is None:
         flag, limit = np.zeros(R, bool), np.zeros(R, np.int64)
     else:
@@ -179,7 +114,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     while len(idx):
         kf = k.astype(f32)
         ks = kf * step
-        pos = [_fma(ks, dd[:, ax], o[:, ax]) for ax in range(3)]
+        pos = [fma(ks, dd[:, ax], o[:, ax]) for ax in range(3)]
         i0 = [np.minimum(np.floor(np.clip(pos[ax], f32(0), clamp[ax])).astype(np.int64), n[ax] - 2)
               for ax in range(3)]
         if use_octree:

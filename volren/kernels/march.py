@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import replace
-from typing import NamedTuple, TypeVar
+from types import ModuleType
+from typing import Any, NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +14,7 @@ import numpy as np
 from jax import lax
 
 from ..camera import pixel_ray_axes
-from .blocks import _project_blocks
+from .blocks import project_blocks
 from .box import row_stride
 from .layout import _device, compact, local_layout, prefix_count, tile_order_pixels
 from .sampling import corner_cell, resample
@@ -54,7 +55,7 @@ class Rays(NamedTuple):
 
 
 class Frustum(NamedTuple):
-    """The frame's per-tile block clip (:func:`volren.kernels.blocks._project_blocks`)."""
+    """The frame's per-tile block clip (:func:`volren.kernels.blocks.project_blocks`)."""
 
     kmin: jax.Array  # float32 (tiles,) first sample that can meet an occupied block
     kmax: jax.Array  # float32 (tiles,) last one
@@ -65,10 +66,16 @@ class Frustum(NamedTuple):
 
 def frustum(scene: SceneArrays, view: View, cfg: Config) -> Frustum:
     """The occupied blocks projected per tile, once per frame."""
-    kmin, kmax, overflow = _project_blocks(scene.blocks, cfg.block_size, view.cam, cfg.vol_shape, cfg.width,
-                                           cfg.height, cfg.tile, cfg.footprint)
-    use_blocks = jnp.asarray(view.skip_tiles, bool) & (jnp.asarray(view.cam.persp) == 0) & ~overflow
-    return Frustum(kmin, kmax, use_blocks, jnp.where(use_blocks, kmin <= kmax, True), overflow)
+    kmin, kmax, overflow = project_blocks(scene.blocks, cfg.block_size, view.cam._asdict(), cfg.vol_shape, cfg.width,
+                                          cfg.height, cfg.tile, cfg.footprint)
+    return tile_frustum(kmin, kmax, overflow, view.skip_tiles, view.cam.persp)
+
+
+def tile_frustum(kmin: Any, kmax: Any, overflow: Any, skip_tiles: Any, persp: Any, xp: ModuleType = jnp) -> Frustum:
+    """The :class:`Frustum` of a block projection (:func:`project_blocks`' ``kmin, kmax,
+    overflow``) for a view that skips tiles or not, orthographic (``persp`` 0) or not."""
+    use_blocks = xp.asarray(skip_tiles, bool) & (xp.asarray(persp) == 0) & ~overflow
+    return Frustum(kmin, kmax, use_blocks, xp.where(use_blocks, kmin <= kmax, True), overflow)
 
 
 def _known(view: View) -> jax.Array:
@@ -92,12 +99,22 @@ def setup_rays(pixel: jax.Array, view: View, fr: Frustum, cfg: Config) -> tuple[
     kb1 = view.k_box[1][at]
     k0 = jnp.where(host, jnp.where(kb1 < 0, 0, view.k_box[0][at]), k0)  # (a miss: k0 = 0, as the host's)
     k1 = jnp.where(host, kb1, k1)
+    return (start, direc, *clip_to_tiles(k0, k1, inside, i, j, fr.kmin, fr.kmax, fr.use_blocks, width, tile,
+                                         cfg.n_tiles))
+
+
+def clip_to_tiles(k0: Any, k1: Any, inside: Any, i: Any, j: Any, kmin: Any, kmax: Any, use_blocks: Any, width: int,
+                  tile: int, n_tiles: int, xp: ModuleType = jnp) -> tuple[Any, Any, Any, Any]:
+    """Rays of pixels ``(i, j)`` with box clip ``k0, k1`` (int32) cut, where ``use_blocks``,
+    to their tile's block range ``[kmin, kmax]`` (:class:`Frustum`): ``(k0, k1, hit,
+    pix_tile)``, ``hit``: ``inside`` (bool, the pixel lies in the image) and the ray meets
+    the box.  The kernel's, and in NumPy the host replay's (:mod:`volren.replay`)."""
     hit = inside & (k0 <= k1)
     tiles_x = -(-width // tile)
-    pix_tile = jnp.minimum((j // tile) * tiles_x + i // tile, cfg.n_tiles - 1)
-    k0 = jnp.where(fr.use_blocks, jnp.maximum(k0, jnp.ceil(fr.kmin[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
-    k1 = jnp.where(fr.use_blocks, jnp.minimum(k1, jnp.floor(fr.kmax[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    return start, direc, k0, k1, hit, pix_tile
+    pix_tile = xp.minimum((j // tile) * tiles_x + i // tile, n_tiles - 1)
+    k0 = xp.where(use_blocks, xp.maximum(k0, xp.ceil(kmin[pix_tile] - LEAP_EPS).astype(xp.int32)), k0)
+    k1 = xp.where(use_blocks, xp.minimum(k1, xp.floor(kmax[pix_tile] + LEAP_EPS).astype(xp.int32)), k1)
+    return k0, k1, hit, pix_tile
 
 
 def frame_rays(scene: SceneArrays, view: View, cfg: Config, part: int | None = None) -> Rays:
