@@ -99,6 +99,11 @@ def test_prefix_count_and_compact_are_exact_under_tf32(n):
             assert int(k) == m.sum() and np.array_equal(np.asarray(out), want)
 
 
+def _default_precision(a, b, xp=jnp):
+    """``exact_matmul``'s signature at JAX's default precision (TF32 where enabled)."""
+    return jnp.matmul(a, b)
+
+
 def _frame_rays(scene, cam):
     k = kernel_inputs(scene, cam, volren.RenderOptions(tile=8))
     fr = fresh(march.frustum, k.cfg)(k.scene, k.view)
@@ -121,7 +126,7 @@ def test_block_clip_is_unchanged_under_tf32(head2_cref, angles, monkeypatch):
     ref = _frame_rays(head2_cref, cam)
     with tf32_matmuls():
         assert _differ(ref, _frame_rays(head2_cref, cam)) == []
-        monkeypatch.setattr(blocks, "exact_matmul", jnp.matmul)
+        monkeypatch.setattr(blocks, "exact_matmul", _default_precision)
         assert {"kmin", "k0"} <= set(_differ(ref, _frame_rays(head2_cref, cam)))
 
 
@@ -174,6 +179,6 @@ def test_every_kernel_product_asks_for_float32(head2_cref, monkeypatch):
     assert [str(e) for e in dots if _inexact(e)] == []
     # the check bites: the block projection's 5 products at default precision fail it
     # (traced from the unjitted function: a cached trace of the kernel would hide the patch)
-    monkeypatch.setattr(blocks, "exact_matmul", jnp.matmul)
+    monkeypatch.setattr(blocks, "exact_matmul", _default_precision)
     plain = jax.make_jaxpr(partial(K.render_frame.__wrapped__, cfg=k.cfg))(k.scene, k.view, k.pixel_mask)
     assert sum(map(_inexact, _dots(plain.jaxpr))) == 5
