@@ -168,6 +168,8 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
     # every read of 300 rays (some stopped early) against the walk written as the C loop
     from dataclasses import replace
 
+    from volren.kernels.exact import fma
+
     scene = head2_cref
     frame, tr = _frame_and_trace(scene)
     L = tr.layout
@@ -187,7 +189,7 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
     for r in rays:
         pix = int(tr.pixel[r])
         ks = np.arange(k0[pix], k1[pix] + 1).astype(np.float32) * np.float32(cam.step)
-        pos = [access_trace.fma(ks, d[pix, ax], np.float32(start[pix, ax])) for ax in range(3)]
+        pos = [fma(ks, d[pix, ax], np.float32(start[pix, ax])) for ax in range(3)]
         cells = np.stack([np.minimum(np.floor(np.clip(pos[ax], 0, clamp[ax])).astype(np.int64),
                                      scene.shape[ax] - 2) for ax in range(3)], axis=1)
         stop_after = int(c[pix, 0]) if c[pix, 3] > 0 else -1

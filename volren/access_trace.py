@@ -61,9 +61,10 @@ a sample and there are no octree reads.  The trace's octree reads are therefore 
 kernel's ``cells_visited`` (its descents from the top at every leap), which the record
 keeps as counts.
 
-The replay (:func:`replay`) uses the kernel's float32 arithmetic as XLA compiles it on
-the CPU (``a * b + c`` contracted into one fused multiply-add: the ray starts, the sample
-positions and the block projection's dot products), the same clamp, corner cell,
+The replay (:func:`replay`) runs the kernel's own geometry in NumPy, with its float32
+arithmetic as XLA compiles it on the CPU (``a * b + c`` contracted into one fused
+multiply-add: the ray starts, the sample positions and the block projection's dot
+products; :mod:`volren.replay`), the same clamp, corner cell,
 empty-cube leaps with ``LEAP_EPS``, and the per-tile sample range of the projected
 occupied blocks.  Opacity is not replayed: a ray the kernel stopped early (its per-pixel
 ``stopped early`` counter) stops after its counted number of samples; any other ray
@@ -94,8 +95,9 @@ from dashsim.schema import ACCESS_KEYS
 
 from . import shading
 from .errors import RecordError
-from .kernels.exact import fma
-from .kernels.sampling import CORNERS
+from .kernels.exact import madd
+from .kernels.march import sample_positions
+from .kernels.sampling import CORNERS, corner_cell
 from .kernels.types import PIXEL_COUNTERS, RAYS_EARLY, SAMPLES
 from .replay import kernel_rays, replay, tile_order
 
@@ -276,8 +278,7 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     start, d, k0, k1 = start[pixels], d[pixels], k0[pixels].astype(np.int64), k1[pixels].astype(np.int64)
     flag, lim = np.asarray(early[0], bool), np.asarray(early[1], np.int64)
     step = f32(cam.step)
-    mx, my, mz = scene.shape
-    n = np.array([mx, my, mz])
+    mx, my, _ = scene.shape
     hi = np.asarray(scene.shape, f32) - 1
     clamp = (hi - f32(C_CLAMP) if scene.c_reference else hi).astype(f32)
     tree = scene.octree
@@ -326,9 +327,9 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     first = np.ones(R, bool)
     idx = np.flatnonzero(k0 <= k1)
     while len(idx):
-        ks = k[idx].astype(f32) * step
-        c = np.stack([np.minimum(np.floor(np.clip(fma(ks, d[idx, ax], start[idx, ax]), f32(0), clamp[ax]))
-                                 .astype(np.int64), n[ax] - 2) for ax in range(3)], axis=1)
+        _, pos = sample_positions(k[idx], [start[idx, ax] for ax in range(3)], [d[idx, ax] for ax in range(3)],
+                                  step, madd)
+        c = np.stack(corner_cell(pos, clamp, scene.shape, np)[1], axis=1).astype(np.int64)
         lev = level[idx]
         new = first[idx] | per_level(lev, lambda m, lv, c=c, idx=idx: node(c[m], lv) != box[idx[m]],
                                      np.zeros(len(idx), bool))

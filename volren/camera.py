@@ -388,14 +388,15 @@ def pixel_ray_axes(p: dict, i, j, volume_shape, xp=np, dtype=None, madd=None):
     return start, d, k0, k1
 
 
-def _plain_madd(c, a, b):
-    """``c + a * b`` as written (jax.numpy: XLA contracts it; NumPy float64: the reference)."""
+def plain_madd(c, a, b):
+    """``c + a * b`` as written (jax.numpy: XLA:CPU contracts it into a fused multiply-add;
+    NumPy float64: the reference)."""
     return c + a * b
 
 
 def _ray_line_axes(p: dict, i, j, xp=np, dtype=None, madd=None):
     dtype = dtype or xp.float64
-    madd = madd or _plain_madd
+    madd = madd or plain_madd
     origin, u, v, w, eye = (xp.asarray(p[k], dtype) for k in ("origin", "u", "v", "w", "eye"))
     fi, fj = xp.asarray(i, dtype), xp.asarray(j, dtype)
     # (each operand in the order of the sum as written: so the kernel traces it as before)

@@ -6,6 +6,16 @@ same clamp, corner cell, empty-cube leaps with ``LEAP_EPS`` and per-tile sample 
 the projected occupied blocks), and returns per ray the events of its march and its sample,
 visit and leap counts, which must equal the kernel's counters.  :mod:`volren.access_trace`
 turns the events into the C program's memory reads.
+
+The geometry is the kernel's own code run over NumPy (``xp=np``), not a copy of it: the
+ray set-up (:func:`volren.camera.pixel_rays`, :func:`volren.kernels.march.clip_to_tiles`,
+:func:`~volren.kernels.march.tile_frustum`), the block projection
+(:func:`volren.kernels.blocks.project_blocks`), the sample positions, corner cells and
+leaps (:func:`~volren.kernels.march.sample_positions`,
+:func:`volren.kernels.sampling.corner_cell`, :func:`~volren.kernels.march.leap_to`), with
+XLA:CPU's roundings where NumPy's differ (:mod:`volren.kernels.exact`: the fused
+multiply-adds, the dot products, the saturating int32 conversion).  What is the replay's
+own: the loop over the rays (a ray at a time per step, no pool) and the events it records.
 """
 
 from __future__ import annotations
@@ -13,10 +23,10 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import pixel_rays
-from .kernels import LEAP_EPS
 from .kernels.blocks import DUMMY_LIMIT, block_footprint, project_blocks
-from .kernels.exact import fma
-from .kernels.march import clip_to_tiles, tile_frustum
+from .kernels.exact import madd
+from .kernels.march import clip_to_tiles, leap_to, sample_positions, tile_frustum
+from .kernels.sampling import corner_cell
 
 
 def kernel_rays(scene, cam, options, tile: int):
@@ -33,7 +43,7 @@ def kernel_rays(scene, cam, options, tile: int):
     npix = w * h
     pixel = np.arange(npix, dtype=np.int32)
     j, i = np.divmod(pixel, w)
-    start, d, k0, k1 = pixel_rays(p, i, j, scene.shape, np, f32, madd=lambda c, a, b: fma(a, b, c))
+    start, d, k0, k1 = pixel_rays(p, i, j, scene.shape, np, f32, madd)
     if not scene.c_reference:  # the kernel's default mode: the box decided in float64
         k0, k1 = box_samples(cam)
     tiles_x, tiles_y = -(-w // tile), -(-h // tile)
@@ -89,8 +99,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     else:
         flag, limit = np.asarray(early[0], bool), np.asarray(early[1], np.int64)
     f32 = np.float32
-    mx, my, mz = scene.shape
-    n = np.array([mx, my, mz])
+    mx, my, _ = scene.shape
     cx, cy = mx - 1, my - 1
     hi = np.asarray(scene.shape, f32) - 1
     clamp = (hi - f32(C_CLAMP) if scene.c_reference else hi).astype(f32)
@@ -112,11 +121,9 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     ev_ray, ev_cell, ev_lvl, ev_k = [], [], [], []
     idx = np.arange(len(live))
     while len(idx):
-        kf = k.astype(f32)
-        ks = kf * step
-        pos = [fma(ks, dd[:, ax], o[:, ax]) for ax in range(3)]
-        i0 = [np.minimum(np.floor(np.clip(pos[ax], f32(0), clamp[ax])).astype(np.int64), n[ax] - 2)
-              for ax in range(3)]
+        d_axes = [dd[:, ax] for ax in range(3)]
+        kf, pos = sample_positions(k, [o[:, ax] for ax in range(3)], d_axes, step, madd)
+        _, i0, _ = corner_cell(pos, clamp, scene.shape, np)
         if use_octree:
             lvl = empty[(i0[2] * cy + i0[1]) * cx + i0[0]].astype(np.int64)
         else:
@@ -131,21 +138,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
         nk[idx] += leap
         ns[idx] += ~leap
         # the leap: first sample index past the empty cube of level lvl holding the cell
-        lv = np.maximum(lvl, 0)
-        size = (1 << lv).astype(f32)
-        t_exit = np.full(len(idx), np.inf, f32)
-        for ax in range(3):
-            dax = dd[:, ax]
-            lo = ((i0[ax] >> lv) << lv).astype(f32)
-            bound = np.where(dax > 0, lo + size, lo)
-            tiny = np.abs(dax) < f32(1e-12)
-            t = np.where(tiny, f32(np.inf), (bound - pos[ax]) / np.where(tiny, f32(1), dax))
-            t_exit = np.minimum(t_exit, t)
-        k_exit = kf + t_exit / step
-        with np.errstate(invalid="ignore"):
-            jump = np.ceil(k_exit - f32(LEAP_EPS))
-        jump = np.where(np.isfinite(jump), jump, 2.0**31 - 1).astype(np.int64)
-        knew = np.where(leap, np.maximum(k + 1, jump), k + 1)
+        knew = np.where(leap, leap_to(k, kf, pos, i0, lvl, d_axes, step, np), k + 1)
         done = (knew > kend) | (~leap & fl & (ns[idx] >= lim))
         keep = ~done
         idx, o, dd, k, kend, fl, lim = idx[keep], o[keep], dd[keep], knew[keep], kend[keep], fl[keep], lim[keep]

@@ -11,7 +11,9 @@ the same way at any precision, so the CPU results are bit-identical.
 The host replay of the march (:mod:`volren.replay`) runs the kernel's geometry in NumPy
 float32 with the kernel's own code (``xp=np``), where XLA:CPU contracts ``c + a * b``
 into one fused multiply-add and a product with a vector into a chain of them: :func:`fma`
-and ``exact_matmul(..., xp=np)`` give those roundings in NumPy.
+(:func:`madd` in the argument order of the geometry's ``madd`` hooks) and
+``exact_matmul(..., xp=np)`` give those roundings in NumPy; :func:`as_int32` its
+saturating conversion to int32.
 """
 
 from __future__ import annotations
@@ -52,3 +54,18 @@ def fma(a: ArrayLike, b: ArrayLike, c: ArrayLike) -> np.ndarray:
     """
     return (np.asarray(a, np.float64) * np.asarray(b, np.float64) + np.asarray(c, np.float64)).astype(np.float32)
 
+
+
+def madd(c: ArrayLike, a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """``c + a * b`` with one rounding: :func:`fma` in the order of the ``madd`` hooks of
+    :func:`volren.camera.pixel_rays` and :func:`volren.kernels.march.sample_positions`."""
+    return fma(a, b, c)
+
+
+def as_int32(x: Any, xp: ModuleType = jnp) -> Any:
+    """Float to int32 as XLA converts: out-of-range values saturate (``+inf``: the largest
+    int32), NaN gives 0.  (NumPy's own cast of such values is undefined.)"""
+    if xp is np:
+        x = np.asarray(x, np.float64)
+        return np.where(np.isnan(x), 0, np.clip(x, -2.0 ** 31, 2.0 ** 31 - 1)).astype(np.int32)
+    return x.astype(jnp.int32)

@@ -3,7 +3,7 @@ slots of rays through octree leaps and packets of samples (see :mod:`volren.kern
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from types import ModuleType
 from typing import Any, NamedTuple, TypeVar
@@ -13,9 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ..camera import pixel_ray_axes
+from ..camera import pixel_ray_axes, plain_madd
 from .blocks import project_blocks
 from .box import row_stride
+from .exact import as_int32
 from .layout import _device, compact, local_layout, prefix_count, tile_order_pixels
 from .sampling import corner_cell, resample
 from .types import (
@@ -218,28 +219,37 @@ def locate(k: jax.Array, o: Sequence[jax.Array], d: Sequence[jax.Array], m: Marc
     """Sample positions ``o + k * step * d`` (any shape), their corner cells, fractions and
     the octree's verdict: ``(kf, p, fr, i0, lvl)``, ``lvl`` = largest empty level, -1 occupied."""
     mx, my, _ = cfg.vol_shape
-    kf = k.astype(f32)
-    ks = kf * m.step
-    p = [o[ax] + ks * d[ax] for ax in range(3)]
+    kf, p = sample_positions(k, o, d, m.step)
     _, i0, fr = corner_cell(p, m.clamp_hi, cfg.vol_shape)
     cell = (i0[2] * (my - 1) + i0[1]) * (mx - 1) + i0[0]
     lvl = jnp.where(m.use_octree, m.empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
     return kf, p, fr, i0, lvl
 
 
-def leap_to(k: jax.Array, kf: jax.Array, p: Sequence[jax.Array], i0: Sequence[jax.Array], lvl: jax.Array,
-            d: Sequence[jax.Array], m: March) -> jax.Array:
-    """First sample index past the empty cube of level ``lvl`` around cell ``i0`` (>= k + 1)."""
-    lv = jnp.maximum(lvl, 0)
+def sample_positions(k: Any, o: Sequence[Any], d: Sequence[Any], step: Any, madd: Callable[[Any, Any, Any], Any]
+                     = plain_madd) -> tuple[Any, list[Any]]:
+    """Sample ``k``'s index as float32 and its position ``o + k * step * d`` per axis:
+    ``(kf, p)``.  ``madd(c, a, b)`` computes ``c + a * b``: as written in the kernel (XLA
+    contracts it), :func:`volren.kernels.exact.madd` in the host replay."""
+    kf = k.astype(f32)
+    ks = kf * step
+    return kf, [madd(o[ax], ks, d[ax]) for ax in range(3)]
+
+
+def leap_to(k: Any, kf: Any, p: Sequence[Any], i0: Sequence[Any], lvl: Any, d: Sequence[Any], step: Any,
+            xp: ModuleType = jnp) -> Any:
+    """First sample index past the empty cube of level ``lvl`` around cell ``i0`` (>= k + 1).
+    (``xp=np``: the host replay's, :mod:`volren.replay`.)"""
+    lv = xp.maximum(lvl, 0)
     size = (1 << lv).astype(f32)
-    t_exit: jax.Array | float = jnp.inf
+    t_exit: Any = xp.inf
     for ax in range(3):
         lo = ((i0[ax] >> lv) << lv).astype(f32)
-        bound = jnp.where(d[ax] > 0, lo + size, lo)
-        tiny = jnp.abs(d[ax]) < 1e-12
-        t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d[ax])))
-    k_exit = kf + t_exit / m.step
-    return jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
+        bound = xp.where(d[ax] > 0, lo + size, lo)
+        tiny = xp.abs(d[ax]) < 1e-12
+        t_exit = xp.minimum(t_exit, xp.where(tiny, xp.inf, (bound - p[ax]) / xp.where(tiny, 1.0, d[ax])))
+    k_exit = kf + t_exit / step
+    return xp.maximum(k + 1, as_int32(xp.ceil(k_exit - LEAP_EPS), xp))
 
 
 def descents(lvl: jax.Array, cfg: Config) -> jax.Array:
@@ -253,7 +263,7 @@ def pre_leap(pool: Pool, m: March, cfg: Config) -> Pool:
     live = (pool.rid < npix) & (pool.k <= pool.k1)
     kf, p, _, i0, lvl = locate(pool.k, pool.o, pool.d, m, cfg)
     leap = live & (lvl >= 0)
-    return pool._replace(k=jnp.where(leap, leap_to(pool.k, kf, p, i0, lvl, pool.d, m), pool.k),
+    return pool._replace(k=jnp.where(leap, leap_to(pool.k, kf, p, i0, lvl, pool.d, m.step), pool.k),
                          nv=pool.nv + jnp.where(leap & m.use_octree, descents(lvl, cfg), 0),
                          nk=pool.nk + leap.astype(jnp.int32))
 
@@ -268,7 +278,7 @@ def locate_packet(pool: Pool, m: March, cfg: Config) -> Packet:
     o = [a[None, :] for a in pool.o]
     d = [a[None, :] for a in pool.d]
     kf, p, fr, i0, lvl = locate(kk, o, d, m, cfg)
-    target = jnp.where(lvl >= 0, leap_to(kk, kf, p, i0, lvl, d, m), kk + 1)
+    target = jnp.where(lvl >= 0, leap_to(kk, kf, p, i0, lvl, d, m.step), kk + 1)
     base = (i0[2] * my + i0[1]) * mx + i0[0]
     return Packet(kk=kk, kf=kf, base=base, fr=tuple(fr), lvl=lvl, target=target)
 

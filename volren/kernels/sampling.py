@@ -4,7 +4,8 @@ gathers of a packet of samples, opacity and shade (x colour) per lane."""
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import TYPE_CHECKING
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -33,16 +34,17 @@ def corner_weights(fr: Sequence[jax.Array]) -> list[jax.Array]:
     return [wz[dz] * wy[dy] * wx[dx] for dz, dy, dx in CORNERS]
 
 
-def corner_cell(points: Sequence[jax.Array], clamp_hi: jax.Array | Sequence[float], vol_shape: Sequence[int]
-                ) -> tuple[list[jax.Array], list[jax.Array], list[jax.Array]]:
+def corner_cell(points: Sequence[Any], clamp_hi: Any, vol_shape: Sequence[int], xp: ModuleType = jnp
+                ) -> tuple[list[Any], list[Any], list[Any]]:
     """Clamp sample points (per-axis arrays) and find their corner cell and fractions.
 
     Coordinates are clamped to ``[0, clamp_hi]``; the corner cell is ``min(floor, n - 2)``
     so a point on a far face interpolates exactly (fraction 1).  Returns the clamped
-    points, the cell (per-axis int32) and the fractions.
+    points, the cell (per-axis int32) and the fractions.  (``xp=np``: the host replay's,
+    :mod:`volren.replay`.)
     """
-    pc = [jnp.clip(points[ax], 0.0, clamp_hi[ax]) for ax in range(3)]
-    i0 = [jnp.minimum(jnp.floor(pc[ax]).astype(jnp.int32), vol_shape[ax] - 2) for ax in range(3)]
+    pc = [xp.clip(points[ax], 0.0, clamp_hi[ax]) for ax in range(3)]
+    i0 = [xp.minimum(xp.floor(pc[ax]).astype(xp.int32), vol_shape[ax] - 2) for ax in range(3)]
     fr = [pc[ax] - i0[ax].astype(pc[ax].dtype) for ax in range(3)]
     return pc, i0, fr
 
