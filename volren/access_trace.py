@@ -97,7 +97,7 @@ from . import shading
 from .errors import RecordError
 from .kernels.exact import madd
 from .kernels.march import sample_positions
-from .kernels.sampling import CORNERS, corner_cell
+from .kernels.sampling import corner_cell, corner_offsets
 from .kernels.types import PIXEL_COUNTERS, RAYS_EARLY, SAMPLES
 from .replay import kernel_rays, replay, tile_order
 
@@ -199,6 +199,13 @@ class AccessTrace:
         return out
 
 
+def _normal_codes(scene) -> np.ndarray:
+    """int64 (voxels,): each voxel's 13-bit normal code, flat (x fastest): the index of its
+    shading-table entry."""
+    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
+    return codes.astype(np.int64) & 8191
+
+
 def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.ndarray, np.ndarray]:
     """Expand the events of a replay without the octree (every position a sample) into byte
     addresses (uint32) and per-ray offsets (see module docstring)."""
@@ -211,12 +218,11 @@ def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.n
     per_ray = np.bincount(ev["ray"], weights=n_ev, minlength=R).astype(np.int64)
     offsets = np.concatenate([[0], np.cumsum(per_ray)]).astype(np.int64)
     out = np.empty(int(offsets[-1]), np.uint32)
-    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
-    codes = codes.astype(np.int64) & 8191
+    codes = _normal_codes(scene)
     opc, nrm, shd = lay.base_of("opacity"), lay.base_of("normal"), lay.base_of("shading")
     dcue = lay.base_of("depth_cue")
     kk = ev["k"].astype(np.int64)
-    coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
+    coff = corner_offsets(mx, my).astype(np.int64)
     ev_start = np.concatenate([[0], np.cumsum(n_ev)]).astype(np.int64)
     cell = ev["cell"].astype(np.int64)
     for e0 in range(0, len(n_ev), chunk):
@@ -290,10 +296,9 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     c_shapes = [np.array(sh, np.int64) for sh in pyramid_shapes(scene.shape)]  # the C pyramid: its addresses
     assert lay.octree_levels is not None  # (layout() always gives the octree's levels)
     oct_base = lay.base_of("octree") + lay.octree_levels
-    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
-    codes = codes.astype(np.int64) & 8191
+    codes = _normal_codes(scene)
     opc, nrm, shd, dcue = (lay.base_of(a) for a in ("opacity", "normal", "shading", "depth_cue"))
-    coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
+    coff = corner_offsets(mx, my).astype(np.int64)
 
     def node(c, lev, shapes=shapes):  # linear index of the level-lev node holding cells c (n, 3)
         sh = shapes[lev]

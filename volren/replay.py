@@ -25,7 +25,7 @@ import numpy as np
 from .camera import pixel_rays
 from .kernels.blocks import DUMMY_LIMIT, block_footprint, project_blocks
 from .kernels.exact import madd
-from .kernels.march import clip_to_tiles, leap_to, sample_positions, tile_frustum
+from .kernels.march import clip_to_tiles, descents, leap_to, sample_positions, tile_frustum
 from .kernels.sampling import corner_cell
 
 
@@ -133,7 +133,7 @@ def replay(scene, camera, options=None, pixels=None, early=None):
         ev_lvl.append(lvl.astype(np.int8))
         ev_k.append(k.astype(np.int32))
         if use_octree:
-            nv[idx] += np.where(lvl >= 0, top - lvl + 1, top + 1)
+            nv[idx] += descents(lvl, top, np)
         leap = lvl >= 0
         nk[idx] += leap
         ns[idx] += ~leap

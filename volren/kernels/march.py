@@ -252,9 +252,10 @@ def leap_to(k: Any, kf: Any, p: Sequence[Any], i0: Sequence[Any], lvl: Any, d: S
     return xp.maximum(k + 1, as_int32(xp.ceil(k_exit - LEAP_EPS), xp))
 
 
-def descents(lvl: jax.Array, cfg: Config) -> jax.Array:
-    """Octree nodes a descent from the root examines (see TileWork.cells_visited)."""
-    return jnp.where(lvl >= 0, cfg.top - lvl + 1, cfg.top + 1)
+def descents(lvl: Any, top: int, xp: ModuleType = jnp) -> Any:
+    """Octree nodes a descent from the root (level ``top``) examines (see
+    TileWork.cells_visited).  (``xp=np``: the host replay's, :mod:`volren.replay`.)"""
+    return xp.where(lvl >= 0, top - lvl + 1, top + 1)
 
 
 def pre_leap(pool: Pool, m: March, cfg: Config) -> Pool:
@@ -264,7 +265,7 @@ def pre_leap(pool: Pool, m: March, cfg: Config) -> Pool:
     kf, p, _, i0, lvl = locate(pool.k, pool.o, pool.d, m, cfg)
     leap = live & (lvl >= 0)
     return pool._replace(k=jnp.where(leap, leap_to(pool.k, kf, p, i0, lvl, pool.d, m.step), pool.k),
-                         nv=pool.nv + jnp.where(leap & m.use_octree, descents(lvl, cfg), 0),
+                         nv=pool.nv + jnp.where(leap & m.use_octree, descents(lvl, cfg.top), 0),
                          nk=pool.nk + leap.astype(jnp.int32))
 
 
@@ -304,7 +305,7 @@ def advance(pool: Pool, pk: Packet, a_s: jax.Array, c_s: Sequence[jax.Array], m:
             trans = 1.0 - a
             c = [jnp.where(samp, c[ch] + c_s[ch][j] * trans, c[ch]) for ch in range(cfg.channels)]
             a = jnp.where(samp, a + a_s[j] * trans, a)
-        nv = nv + jnp.where(at & m.use_octree, descents(lvl, cfg), 0)
+        nv = nv + jnp.where(at & m.use_octree, descents(lvl, cfg.top), 0)
         nk = nk + (at & (lvl >= 0)).astype(jnp.int32)
         ns = ns + samp.astype(jnp.int32)
         cur = jnp.where(at, pk.target[j], cur)

@@ -18,11 +18,12 @@ if TYPE_CHECKING:  # (annotations only: march imports this module)
     from .types import March, Packet
 
 
-# Trilinear corners (dz, dy, dx), in the order of _corner_offsets and _weights.
+# Trilinear corners (dz, dy, dx), in the order of corner_offsets and _weights.
 CORNERS = tuple((dz, dy, dx) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1))
 
 
-def _corner_offsets(mx: int, my: int) -> np.ndarray:
+def corner_offsets(mx: int, my: int) -> np.ndarray:
+    """int32 (8,): each corner's offset from its cell's voxel in a flat (x fastest) volume."""
     return np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int32)
 
 
@@ -59,7 +60,7 @@ def trilinear(values: jax.Array, shape: tuple[int, int, int], points: jax.Array)
     pts = [points[:, ax] for ax in range(3)]
     _, i0, fr = corner_cell(pts, [mx - 1.0, my - 1.0, mz - 1.0], shape)
     base = (i0[2] * my + i0[1]) * mx + i0[0]
-    return _sum(w * values[base + int(off)] for w, off in zip(corner_weights(fr), _corner_offsets(mx, my)))
+    return _sum(w * values[base + int(off)] for w, off in zip(corner_weights(fr), corner_offsets(mx, my)))
 
 
 def _sum(terms: Iterable[jax.Array]) -> jax.Array:
@@ -93,7 +94,7 @@ def resample(pk: Packet, m: March, cfg: Config) -> tuple[jax.Array, list[jax.Arr
     shape = pk.base.shape
     base = pk.base.reshape(-1)
     weights = corner_weights(pk.fr)
-    offsets = _corner_offsets(mx, my)
+    offsets = corner_offsets(mx, my)
     if cfg.mip:  # the data value, trilinear, 0-255 scale (no shading, no opacity)
         pairs = (_gather_pairs(m.values, base + int(offsets[n])) for n in range(0, 8, 2))
         value = _sum(weights[n + x] * pair[:, x].reshape(shape).astype(f32)
