@@ -203,3 +203,35 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
         got = tr.reads(int(r)).astype(np.int64)
         oct_got = got[(got >= L.base_of("octree")) & (got < L.base_of("shading"))]
         assert np.array_equal(oct_got, expect), r
+
+
+@pytest.mark.parametrize("mode, view", [("head2_cref", "first"), ("head2", "rotated"), ("head2", "perspective")])
+def test_replay_rays_are_the_kernels_bit_for_bit(mode, view, request):
+    # the replay's ray set-up (volren.replay.kernel_rays: the kernel's own functions over
+    # NumPy) against the kernel's frame_rays, every pixel: start, direction, candidate, and
+    # the sample range of every candidate
+    import jax
+
+    from volren.camera import look_at
+    from volren.kernels import march
+    from volren.rendering import kernel_inputs
+
+    scene = request.getfixturevalue(mode)
+    n = np.asarray(scene.shape, float)
+    cam = {"first": orthographic(scene.shape, 90, -36), "rotated": orthographic(scene.shape, 63, 20),
+           "perspective": look_at(scene.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0]), size=40, fov=35)}[view]
+    opts = RenderOptions(tile=8, devices=1)
+    k = kernel_inputs(scene, cam, opts)
+    rays = jax.jit(lambda s, v: march.frame_rays(s, v, k.cfg))(k.scene, k.view)
+    pixel = np.asarray(rays.pixel)
+    real = pixel < cam.n_pixels
+    pix = pixel[real]
+    start, d, k0, k1, cand = access_trace.kernel_rays(scene, opts.camera_for(cam), opts, 8)
+    for ax in range(3):
+        assert np.asarray(rays.start[ax])[real].tobytes() == start[pix, ax].tobytes()
+        assert np.asarray(rays.direc[ax])[real].tobytes() == d[pix, ax].tobytes()
+    assert np.array_equal(np.asarray(rays.candidate)[real], cand[pix])
+    traced = np.asarray(rays.candidate)[real]
+    assert traced.any()
+    assert np.array_equal(np.asarray(rays.k0)[real][traced], k0[pix][traced])
+    assert np.array_equal(np.asarray(rays.k1)[real][traced], k1[pix][traced])
