@@ -61,9 +61,10 @@ a sample and there are no octree reads.  The trace's octree reads are therefore 
 kernel's ``cells_visited`` (its descents from the top at every leap), which the record
 keeps as counts.
 
-The replay (:func:`replay`) uses the kernel's float32 arithmetic as XLA compiles it on
-the CPU (``a * b + c`` contracted into one fused multiply-add: the ray starts, the sample
-positions and the block projection's dot products), the same clamp, corner cell,
+The replay (:func:`replay`) runs the kernel's own geometry in NumPy, with its float32
+arithmetic as XLA compiles it on the CPU (``a * b + c`` contracted into one fused
+multiply-add: the ray starts, the sample positions and the block projection's dot
+products; :mod:`volren.replay`), the same clamp, corner cell,
 empty-cube leaps with ``LEAP_EPS``, and the per-tile sample range of the projected
 occupied blocks.  Opacity is not replayed: a ray the kernel stopped early (its per-pixel
 ``stopped early`` counter) stops after its counted number of samples; any other ray
@@ -93,8 +94,11 @@ from dashsim.accesses import Layout  # the record's layout table: the contract's
 from dashsim.schema import ACCESS_KEYS
 
 from .errors import RecordError
+from .kernels.exact import madd
+from .kernels.march import sample_positions
+from .kernels.sampling import corner_cell, corner_offsets
 from .kernels.types import PIXEL_COUNTERS, RAYS_EARLY, SAMPLES
-from .replay import CORNERS, _fma, _ray_setup, replay, tile_order
+from .replay import kernel_rays, replay, tile_order
 
 __all__ = ["Layout", "AccessTrace", "layout", "replay", "trace_frame", "KEYS"]
 
@@ -194,6 +198,13 @@ class AccessTrace:
         return out
 
 
+def _normal_codes(scene) -> np.ndarray:
+    """int64 (voxels,): each voxel's 13-bit normal code, flat (x fastest): the index of its
+    shading-table entry."""
+    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
+    return codes.astype(np.int64) & 8191
+
+
 def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.ndarray, np.ndarray]:
     """Expand the events of a replay without the octree (every position a sample) into byte
     addresses (uint32) and per-ray offsets (see module docstring)."""
@@ -206,12 +217,11 @@ def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.n
     per_ray = np.bincount(ev["ray"], weights=n_ev, minlength=R).astype(np.int64)
     offsets = np.concatenate([[0], np.cumsum(per_ray)]).astype(np.int64)
     out = np.empty(int(offsets[-1]), np.uint32)
-    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
-    codes = codes.astype(np.int64) & 8191
+    codes = _normal_codes(scene)
     opc, nrm, shd = lay.base_of("opacity"), lay.base_of("normal"), lay.base_of("shading")
     dcue = lay.base_of("depth_cue")
     kk = ev["k"].astype(np.int64)
-    coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
+    coff = corner_offsets(mx, my).astype(np.int64)
     ev_start = np.concatenate([[0], np.cumsum(n_ev)]).astype(np.int64)
     cell = ev["cell"].astype(np.int64)
     for e0 in range(0, len(n_ev), chunk):
@@ -268,12 +278,11 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     cam = options.camera_for(camera)
     pixels = np.asarray(pixels, np.int64)
     R = len(pixels)
-    start, d, k0, k1, _ = _ray_setup(scene, cam, replace(options, skip_tiles=False), int(options.tile))
+    start, d, k0, k1, _ = kernel_rays(scene, cam, replace(options, skip_tiles=False), int(options.tile))
     start, d, k0, k1 = start[pixels], d[pixels], k0[pixels].astype(np.int64), k1[pixels].astype(np.int64)
     flag, lim = np.asarray(early[0], bool), np.asarray(early[1], np.int64)
     step = f32(cam.step)
-    mx, my, mz = scene.shape
-    n = np.array([mx, my, mz])
+    mx, my, _ = scene.shape
     clamp = scene.rules.limit(scene.shape)
     tree = scene.octree
     top = tree.top
@@ -284,10 +293,9 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     c_shapes = [np.array(sh, np.int64) for sh in pyramid_shapes(scene.shape)]  # the C pyramid: its addresses
     assert lay.octree_levels is not None  # (layout() always gives the octree's levels)
     oct_base = lay.base_of("octree") + lay.octree_levels
-    codes = np.ascontiguousarray(np.asarray(scene.classified.normal_code).transpose(2, 1, 0)).reshape(-1)
-    codes = codes.astype(np.int64) & 8191
+    codes = _normal_codes(scene)
     opc, nrm, shd, dcue = (lay.base_of(a) for a in ("opacity", "normal", "shading", "depth_cue"))
-    coff = np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int64)
+    coff = corner_offsets(mx, my).astype(np.int64)
 
     def node(c, lev, shapes=shapes):  # linear index of the level-lev node holding cells c (n, 3)
         sh = shapes[lev]
@@ -321,9 +329,9 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     first = np.ones(R, bool)
     idx = np.flatnonzero(k0 <= k1)
     while len(idx):
-        ks = k[idx].astype(f32) * step
-        c = np.stack([np.minimum(np.floor(np.clip(_fma(ks, d[idx, ax], start[idx, ax]), f32(0), clamp[ax]))
-                                 .astype(np.int64), n[ax] - 2) for ax in range(3)], axis=1)
+        _, pos = sample_positions(k[idx], [start[idx, ax] for ax in range(3)], [d[idx, ax] for ax in range(3)],
+                                  step, madd)
+        c = np.stack(corner_cell(pos, clamp, scene.shape, np)[1], axis=1).astype(np.int64)
         lev = level[idx]
         new = first[idx] | per_level(lev, lambda m, lv, c=c, idx=idx: node(c[m], lv) != box[idx[m]],
                                      np.zeros(len(idx), bool))

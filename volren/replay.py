@@ -6,117 +6,62 @@ same clamp, corner cell, empty-cube leaps with ``LEAP_EPS`` and per-tile sample 
 the projected occupied blocks), and returns per ray the events of its march and its sample,
 visit and leap counts, which must equal the kernel's counters.  :mod:`volren.access_trace`
 turns the events into the C program's memory reads.
+
+The geometry is the kernel's own code run over NumPy (``xp=np``), not a copy of it: the
+ray set-up (:func:`volren.camera.pixel_rays`, :func:`volren.kernels.march.clip_to_tiles`,
+:func:`~volren.kernels.march.tile_frustum`), the block projection
+(:func:`volren.kernels.blocks.project_blocks`), the sample positions, corner cells and
+leaps (:func:`~volren.kernels.march.sample_positions`,
+:func:`volren.kernels.sampling.corner_cell`, :func:`~volren.kernels.march.leap_to`), with
+XLA:CPU's roundings where NumPy's differ (:mod:`volren.kernels.exact`: the fused
+multiply-adds, the dot products, the saturating int32 conversion).  What is the replay's
+own: the loop over the rays (a ray at a time per step, no pool) and the events it records.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .kernels import LEAP_EPS
-
-CORNERS = tuple((dz, dy, dx) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1))  # the kernel's order
-
-
-# -- float32 arithmetic as XLA's CPU backend compiles it -----------------------------------
-def _fma(a, b, c):
-    """float32 ``a * b + c`` with one rounding (XLA contracts it into a fused multiply-add).
-
-    The product of two float32 is exact in float64, so only the sum rounds twice (to
-    float64, then float32); that differs from one rounding only on exact float32 ties
-    of the float64 sum, which a test of the kernel's counters would show.
-    """
-    return (np.asarray(a, np.float64) * np.asarray(b, np.float64) + np.asarray(c, np.float64)).astype(np.float32)
+from .camera import pixel_rays
+from .kernels.blocks import DUMMY_LIMIT, block_footprint, project_blocks
+from .kernels.exact import madd
+from .kernels.march import clip_to_tiles, descents, leap_to, sample_positions, tile_frustum
+from .kernels.sampling import corner_cell
 
 
-def _dot3(rel, u):
-    """``rel @ u`` over the last axis (3) as XLA computes it: a chain of fused multiply-adds."""
-    return _fma(rel[..., 2], u[2], _fma(rel[..., 1], u[1], rel[..., 0] * u[0]))
-
-
-def _ray_setup(scene, cam, options, tile: int):
+def kernel_rays(scene, cam, options, tile: int):
     """Per pixel (scan-line order): start (P, 3), direction (P, 3) float32, the traced
     sample range k0, k1 int32 after block clipping, and ``candidate`` (rays the kernel
-    traces).  The kernel's ray set-up (:func:`volren.camera.pixel_rays`) and
-    ``_project_blocks`` in NumPy float32."""
-    from .camera import box_samples, clip_to_box
-    from .scene import BLOCK_LEVEL
+    traces).  The kernel's own ray set-up and block projection, in NumPy float32
+    (:func:`volren.camera.pixel_rays` with XLA:CPU's fused multiply-adds,
+    :func:`volren.kernels.blocks.project_blocks`, :func:`volren.kernels.march.clip_to_tiles`)."""
+    from .camera import box_samples
 
     f32 = np.float32
-    p = {k: np.asarray(v, f32) for k, v in cam.params().items() if k != "kmax"}
-    kmax = np.int32(cam.kmax)
+    p = cam.params()
     w, h = cam.width, cam.height
     npix = w * h
-    j, i = np.divmod(np.arange(npix, dtype=np.int32), w)
-    fi, fj = i.astype(f32), j.astype(f32)
-    start = np.stack([_fma(fj, p["v"][a], _fma(fi, p["u"][a], p["origin"][a])) for a in range(3)], axis=1)
-    if cam.perspective:
-        toward = start - p["eye"]
-        norm = np.sqrt(_fma(toward[:, 2], toward[:, 2], _fma(toward[:, 1], toward[:, 1],
-                                                             toward[:, 0] * toward[:, 0])))[:, None]
-        d = (toward / np.where(norm > 0, norm, f32(1))).astype(f32)
-    else:
-        d = np.broadcast_to(p["w"], start.shape).astype(f32)
-    step = p["step"]
-    k0, k1 = clip_to_box(start, d, step, kmax, scene.shape, np)
+    pixel = np.arange(npix, dtype=np.int32)
+    j, i = np.divmod(pixel, w)
+    start, d, k0, k1 = pixel_rays(p, i, j, scene.shape, np, f32, madd)
     if scene.rules.host_clip:  # the kernel's default mode: the box decided in float64
         k0, k1 = box_samples(cam)
-    hit = k0 <= k1
     tiles_x, tiles_y = -(-w // tile), -(-h // tile)
-    pix_tile = (j // tile) * tiles_x + i // tile
-    use_blocks = bool(options.skip_tiles) and not cam.perspective
-    if use_blocks:
-        kmin_t, kmax_t, overflow = _project_blocks(scene, p, tile, tiles_x, tiles_y, BLOCK_LEVEL, cam)
-        use_blocks = not overflow
-    if use_blocks:
-        sees = kmin_t <= kmax_t
-        lo = np.where(sees, kmin_t, 0)[pix_tile]
-        hi = np.where(sees, kmax_t, 0)[pix_tile]
-        k0 = np.maximum(k0, np.ceil(lo - f32(LEAP_EPS)).astype(np.int32))
-        k1 = np.minimum(k1, np.floor(hi + f32(LEAP_EPS)).astype(np.int32))
-        candidate = hit & sees[pix_tile] & (k0 <= k1)
+    n_tiles = tiles_x * tiles_y
+    if options.skip_tiles and not cam.perspective:  # (the kernel ignores the projection otherwise)
+        blocks = np.asarray(scene.arrays.blocks)
+        footprint = block_footprint(scene.block_size, max(float(np.linalg.norm(cam.u)), 1e-6), tile)
+        p32 = {k: np.asarray(v, f32) for k, v in p.items()}
+        kmin, kmax, overflow = project_blocks(blocks[blocks[:, 0] > DUMMY_LIMIT], scene.block_size, p32,
+                                              scene.shape, w, h, tile, footprint, np)
     else:
-        candidate = hit & (k0 <= k1)
+        kmin, kmax, overflow = np.zeros(n_tiles, f32), np.zeros(n_tiles, f32), np.asarray(False)
+    fr = tile_frustum(kmin, kmax, overflow, options.skip_tiles, p["persp"], np)
+    # (tiles that see no block: no ray of theirs is traced; 0, as NumPy warns on casting inf)
+    kmin, kmax = np.where(fr.sees, fr.kmin, 0), np.where(fr.sees, fr.kmax, 0)
+    k0, k1, hit, pix_tile = clip_to_tiles(k0, k1, pixel < npix, i, j, kmin, kmax, fr.use_blocks, w, tile, n_tiles, np)
+    candidate = hit & fr.sees[pix_tile] & (k0 <= k1)
     return start, d, k0.astype(np.int32), k1.astype(np.int32), candidate
-
-
-def _project_blocks(scene, p, tile, tiles_x, tiles_y, block_level, cam):
-    """Per tile the sample range that can meet an occupied block (the kernel's projection)."""
-    f32 = np.float32
-    tree = scene.octree
-    level = min(block_level, tree.top)
-    bs = 1 << level
-    blocks = np.argwhere(tree.levels[level]).astype(np.int32) << level
-    if len(blocks) == 0:
-        return np.full(tiles_x * tiles_y, np.inf, f32), np.full(tiles_x * tiles_y, -np.inf, f32), False
-    spacing = float(np.linalg.norm(cam.u))
-    footprint = int(np.ceil(bs * np.sqrt(3.0) / max(spacing, 1e-6) / tile)) + 1
-    hi = np.asarray([s - 1 for s in scene.shape], f32)
-    cs = np.asarray(CORNERS, f32)[:, ::-1] * f32(bs)
-    corners = np.minimum(blocks.astype(f32)[:, None, :] + cs[None], hi)
-    rel = (corners - p["origin"]).astype(f32)
-    u, v, w = p["u"], p["v"], p["w"]
-    ci = _dot3(rel, u) / _dot3(u[None], u)[0]
-    cj = _dot3(rel, v) / _dot3(v[None], v)[0]
-    ck = _dot3(rel, w) / p["step"]
-    t = f32(tile)
-    tx0 = np.floor(np.ceil(ci.min(1) - f32(1e-3)) / t).astype(np.int32)
-    tx1 = np.floor(np.floor(ci.max(1) + f32(1e-3)) / t).astype(np.int32)
-    ty0 = np.floor(np.ceil(cj.min(1) - f32(1e-3)) / t).astype(np.int32)
-    ty1 = np.floor(np.floor(cj.max(1) + f32(1e-3)) / t).astype(np.int32)
-    kmin, kmax = ck.min(1), ck.max(1)
-    overflow = bool(np.any((ty1 - ty0 >= footprint) | (tx1 - tx0 >= footprint)))
-    a = np.arange(footprint, dtype=np.int32)
-    yy = ty0[:, None, None] + a[None, :, None]
-    xx = tx0[:, None, None] + a[None, None, :]
-    ok = (yy <= ty1[:, None, None]) & (xx <= tx1[:, None, None]) & (yy >= 0) & (xx >= 0) \
-        & (yy < tiles_y) & (xx < tiles_x)
-    idx = np.broadcast_to(yy * tiles_x + xx, ok.shape)[ok]
-    nb = np.broadcast_to(np.arange(len(blocks))[:, None, None], ok.shape)[ok]
-    lo = np.full(tiles_x * tiles_y, np.inf, f32)
-    hik = np.full(tiles_x * tiles_y, -np.inf, f32)
-    np.minimum.at(lo, idx, kmin[nb])
-    np.maximum.at(hik, idx, kmax[nb])
-    return lo, hik, overflow
 
 
 def tile_order(width: int, height: int, tile: int) -> np.ndarray:
@@ -148,14 +93,13 @@ def replay(scene, camera, options=None, pixels=None, early=None):
         pixels = tile_order(cam.width, cam.height, tile)
     pixels = np.asarray(pixels, np.int64)
     R = len(pixels)
-    start, d, k0, k1, cand = _ray_setup(scene, cam, options, tile)
+    start, d, k0, k1, cand = kernel_rays(scene, cam, options, tile)
     if early is None:
         flag, limit = np.zeros(R, bool), np.zeros(R, np.int64)
     else:
         flag, limit = np.asarray(early[0], bool), np.asarray(early[1], np.int64)
     f32 = np.float32
-    mx, my, mz = scene.shape
-    n = np.array([mx, my, mz])
+    mx, my, _ = scene.shape
     cx, cy = mx - 1, my - 1
     clamp = scene.rules.limit(scene.shape)
     top = scene.octree.top
@@ -176,11 +120,9 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     ev_ray, ev_cell, ev_lvl, ev_k = [], [], [], []
     idx = np.arange(len(live))
     while len(idx):
-        kf = k.astype(f32)
-        ks = kf * step
-        pos = [_fma(ks, dd[:, ax], o[:, ax]) for ax in range(3)]
-        i0 = [np.minimum(np.floor(np.clip(pos[ax], f32(0), clamp[ax])).astype(np.int64), n[ax] - 2)
-              for ax in range(3)]
+        d_axes = [dd[:, ax] for ax in range(3)]
+        kf, pos = sample_positions(k, [o[:, ax] for ax in range(3)], d_axes, step, madd)
+        _, i0, _ = corner_cell(pos, clamp, scene.shape, np)
         if use_octree:
             lvl = empty[(i0[2] * cy + i0[1]) * cx + i0[0]].astype(np.int64)
         else:
@@ -190,26 +132,12 @@ def replay(scene, camera, options=None, pixels=None, early=None):
         ev_lvl.append(lvl.astype(np.int8))
         ev_k.append(k.astype(np.int32))
         if use_octree:
-            nv[idx] += np.where(lvl >= 0, top - lvl + 1, top + 1)
+            nv[idx] += descents(lvl, top, np)
         leap = lvl >= 0
         nk[idx] += leap
         ns[idx] += ~leap
         # the leap: first sample index past the empty cube of level lvl holding the cell
-        lv = np.maximum(lvl, 0)
-        size = (1 << lv).astype(f32)
-        t_exit = np.full(len(idx), np.inf, f32)
-        for ax in range(3):
-            dax = dd[:, ax]
-            lo = ((i0[ax] >> lv) << lv).astype(f32)
-            bound = np.where(dax > 0, lo + size, lo)
-            tiny = np.abs(dax) < f32(1e-12)
-            t = np.where(tiny, f32(np.inf), (bound - pos[ax]) / np.where(tiny, f32(1), dax))
-            t_exit = np.minimum(t_exit, t)
-        k_exit = kf + t_exit / step
-        with np.errstate(invalid="ignore"):
-            jump = np.ceil(k_exit - f32(LEAP_EPS))
-        jump = np.where(np.isfinite(jump), jump, 2.0**31 - 1).astype(np.int64)
-        knew = np.where(leap, np.maximum(k + 1, jump), k + 1)
+        knew = np.where(leap, leap_to(k, kf, pos, i0, lvl, d_axes, step, np), k + 1)
         done = (knew > kend) | (~leap & fl & (ns[idx] >= lim))
         keep = ~done
         idx, o, dd, k, kend, fl, lim = idx[keep], o[keep], dd[keep], knew[keep], kend[keep], fl[keep], lim[keep]

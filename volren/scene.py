@@ -178,7 +178,7 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, rules: R
     # tile) to one row per cell of the level (kernels.block_rows), so that a new transfer
     # function changes the scene's arrays and never the kernel's shapes: it recompiles
     # nothing.  The kernel projects only the chunks that hold occupied blocks, so the
-    # padding costs no frame time (kernels._project_blocks).
+    # padding costs no frame time (kernels.blocks.project_blocks).
     rows = block_rows(tree.levels[level].size)
     blocks = np.full((max(rows, len(occupied), 1), 3), DUMMY_BLOCK, np.int32)
     blocks[:len(occupied)] = occupied

@@ -3,18 +3,20 @@ slots of rays through octree leaps and packets of samples (see :mod:`volren.kern
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
-from typing import NamedTuple, TypeVar
+from types import ModuleType
+from typing import Any, NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ..camera import pixel_ray_axes
-from .blocks import _project_blocks
+from ..camera import pixel_ray_axes, plain_madd
+from .blocks import project_blocks
 from .box import row_stride
+from .exact import as_int32
 from .layout import _device, compact, local_layout, prefix_count, tile_order_pixels
 from .sampling import corner_cell, resample
 from .types import (
@@ -54,7 +56,7 @@ class Rays(NamedTuple):
 
 
 class Frustum(NamedTuple):
-    """The frame's per-tile block clip (:func:`volren.kernels.blocks._project_blocks`)."""
+    """The frame's per-tile block clip (:func:`volren.kernels.blocks.project_blocks`)."""
 
     kmin: jax.Array  # float32 (tiles,) first sample that can meet an occupied block
     kmax: jax.Array  # float32 (tiles,) last one
@@ -65,10 +67,16 @@ class Frustum(NamedTuple):
 
 def frustum(scene: SceneArrays, view: View, cfg: Config) -> Frustum:
     """The occupied blocks projected per tile, once per frame."""
-    kmin, kmax, overflow = _project_blocks(scene.blocks, cfg.block_size, view.cam, cfg.vol_shape, cfg.width,
-                                           cfg.height, cfg.tile, cfg.footprint)
-    use_blocks = jnp.asarray(view.skip_tiles, bool) & (jnp.asarray(view.cam.persp) == 0) & ~overflow
-    return Frustum(kmin, kmax, use_blocks, jnp.where(use_blocks, kmin <= kmax, True), overflow)
+    kmin, kmax, overflow = project_blocks(scene.blocks, cfg.block_size, view.cam._asdict(), cfg.vol_shape, cfg.width,
+                                          cfg.height, cfg.tile, cfg.footprint)
+    return tile_frustum(kmin, kmax, overflow, view.skip_tiles, view.cam.persp)
+
+
+def tile_frustum(kmin: Any, kmax: Any, overflow: Any, skip_tiles: Any, persp: Any, xp: ModuleType = jnp) -> Frustum:
+    """The :class:`Frustum` of a block projection (:func:`project_blocks`' ``kmin, kmax,
+    overflow``) for a view that skips tiles or not, orthographic (``persp`` 0) or not."""
+    use_blocks = xp.asarray(skip_tiles, bool) & (xp.asarray(persp) == 0) & ~overflow
+    return Frustum(kmin, kmax, use_blocks, xp.where(use_blocks, kmin <= kmax, True), overflow)
 
 
 def _known(view: View) -> jax.Array:
@@ -92,12 +100,22 @@ def setup_rays(pixel: jax.Array, view: View, fr: Frustum, cfg: Config) -> tuple[
     kb1 = view.k_box[1][at]
     k0 = jnp.where(host, jnp.where(kb1 < 0, 0, view.k_box[0][at]), k0)  # (a miss: k0 = 0, as the host's)
     k1 = jnp.where(host, kb1, k1)
+    return (start, direc, *clip_to_tiles(k0, k1, inside, i, j, fr.kmin, fr.kmax, fr.use_blocks, width, tile,
+                                         cfg.n_tiles))
+
+
+def clip_to_tiles(k0: Any, k1: Any, inside: Any, i: Any, j: Any, kmin: Any, kmax: Any, use_blocks: Any, width: int,
+                  tile: int, n_tiles: int, xp: ModuleType = jnp) -> tuple[Any, Any, Any, Any]:
+    """Rays of pixels ``(i, j)`` with box clip ``k0, k1`` (int32) cut, where ``use_blocks``,
+    to their tile's block range ``[kmin, kmax]`` (:class:`Frustum`): ``(k0, k1, hit,
+    pix_tile)``, ``hit``: ``inside`` (bool, the pixel lies in the image) and the ray meets
+    the box.  The kernel's, and in NumPy the host replay's (:mod:`volren.replay`)."""
     hit = inside & (k0 <= k1)
     tiles_x = -(-width // tile)
-    pix_tile = jnp.minimum((j // tile) * tiles_x + i // tile, cfg.n_tiles - 1)
-    k0 = jnp.where(fr.use_blocks, jnp.maximum(k0, jnp.ceil(fr.kmin[pix_tile] - LEAP_EPS).astype(jnp.int32)), k0)
-    k1 = jnp.where(fr.use_blocks, jnp.minimum(k1, jnp.floor(fr.kmax[pix_tile] + LEAP_EPS).astype(jnp.int32)), k1)
-    return start, direc, k0, k1, hit, pix_tile
+    pix_tile = xp.minimum((j // tile) * tiles_x + i // tile, n_tiles - 1)
+    k0 = xp.where(use_blocks, xp.maximum(k0, xp.ceil(kmin[pix_tile] - LEAP_EPS).astype(xp.int32)), k0)
+    k1 = xp.where(use_blocks, xp.minimum(k1, xp.floor(kmax[pix_tile] + LEAP_EPS).astype(xp.int32)), k1)
+    return k0, k1, hit, pix_tile
 
 
 def frame_rays(scene: SceneArrays, view: View, cfg: Config, part: int | None = None) -> Rays:
@@ -201,33 +219,43 @@ def locate(k: jax.Array, o: Sequence[jax.Array], d: Sequence[jax.Array], m: Marc
     """Sample positions ``o + k * step * d`` (any shape), their corner cells, fractions and
     the octree's verdict: ``(kf, p, fr, i0, lvl)``, ``lvl`` = largest empty level, -1 occupied."""
     mx, my, _ = cfg.vol_shape
-    kf = k.astype(f32)
-    ks = kf * m.step
-    p = [o[ax] + ks * d[ax] for ax in range(3)]
+    kf, p = sample_positions(k, o, d, m.step)
     _, i0, fr = corner_cell(p, m.clamp_hi, cfg.vol_shape)
     cell = (i0[2] * (my - 1) + i0[1]) * (mx - 1) + i0[0]
     lvl = jnp.where(m.use_octree, m.empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
     return kf, p, fr, i0, lvl
 
 
-def leap_to(k: jax.Array, kf: jax.Array, p: Sequence[jax.Array], i0: Sequence[jax.Array], lvl: jax.Array,
-            d: Sequence[jax.Array], m: March) -> jax.Array:
-    """First sample index past the empty cube of level ``lvl`` around cell ``i0`` (>= k + 1)."""
-    lv = jnp.maximum(lvl, 0)
+def sample_positions(k: Any, o: Sequence[Any], d: Sequence[Any], step: Any, madd: Callable[[Any, Any, Any], Any]
+                     = plain_madd) -> tuple[Any, list[Any]]:
+    """Sample ``k``'s index as float32 and its position ``o + k * step * d`` per axis:
+    ``(kf, p)``.  ``madd(c, a, b)`` computes ``c + a * b``: as written in the kernel (XLA
+    contracts it), :func:`volren.kernels.exact.madd` in the host replay."""
+    kf = k.astype(f32)
+    ks = kf * step
+    return kf, [madd(o[ax], ks, d[ax]) for ax in range(3)]
+
+
+def leap_to(k: Any, kf: Any, p: Sequence[Any], i0: Sequence[Any], lvl: Any, d: Sequence[Any], step: Any,
+            xp: ModuleType = jnp) -> Any:
+    """First sample index past the empty cube of level ``lvl`` around cell ``i0`` (>= k + 1).
+    (``xp=np``: the host replay's, :mod:`volren.replay`.)"""
+    lv = xp.maximum(lvl, 0)
     size = (1 << lv).astype(f32)
-    t_exit: jax.Array | float = jnp.inf
+    t_exit: Any = xp.inf
     for ax in range(3):
         lo = ((i0[ax] >> lv) << lv).astype(f32)
-        bound = jnp.where(d[ax] > 0, lo + size, lo)
-        tiny = jnp.abs(d[ax]) < 1e-12
-        t_exit = jnp.minimum(t_exit, jnp.where(tiny, jnp.inf, (bound - p[ax]) / jnp.where(tiny, 1.0, d[ax])))
-    k_exit = kf + t_exit / m.step
-    return jnp.maximum(k + 1, jnp.ceil(k_exit - LEAP_EPS).astype(jnp.int32))
+        bound = xp.where(d[ax] > 0, lo + size, lo)
+        tiny = xp.abs(d[ax]) < 1e-12
+        t_exit = xp.minimum(t_exit, xp.where(tiny, xp.inf, (bound - p[ax]) / xp.where(tiny, 1.0, d[ax])))
+    k_exit = kf + t_exit / step
+    return xp.maximum(k + 1, as_int32(xp.ceil(k_exit - LEAP_EPS), xp))
 
 
-def descents(lvl: jax.Array, cfg: Config) -> jax.Array:
-    """Octree nodes a descent from the root examines (see TileWork.cells_visited)."""
-    return jnp.where(lvl >= 0, cfg.top - lvl + 1, cfg.top + 1)
+def descents(lvl: Any, top: int, xp: ModuleType = jnp) -> Any:
+    """Octree nodes a descent from the root (level ``top``) examines (see
+    TileWork.cells_visited).  (``xp=np``: the host replay's, :mod:`volren.replay`.)"""
+    return xp.where(lvl >= 0, top - lvl + 1, top + 1)
 
 
 def pre_leap(pool: Pool, m: March, cfg: Config) -> Pool:
@@ -236,8 +264,8 @@ def pre_leap(pool: Pool, m: March, cfg: Config) -> Pool:
     live = (pool.rid < npix) & (pool.k <= pool.k1)
     kf, p, _, i0, lvl = locate(pool.k, pool.o, pool.d, m, cfg)
     leap = live & (lvl >= 0)
-    return pool._replace(k=jnp.where(leap, leap_to(pool.k, kf, p, i0, lvl, pool.d, m), pool.k),
-                         nv=pool.nv + jnp.where(leap & m.use_octree, descents(lvl, cfg), 0),
+    return pool._replace(k=jnp.where(leap, leap_to(pool.k, kf, p, i0, lvl, pool.d, m.step), pool.k),
+                         nv=pool.nv + jnp.where(leap & m.use_octree, descents(lvl, cfg.top), 0),
                          nk=pool.nk + leap.astype(jnp.int32))
 
 
@@ -251,7 +279,7 @@ def locate_packet(pool: Pool, m: March, cfg: Config) -> Packet:
     o = [a[None, :] for a in pool.o]
     d = [a[None, :] for a in pool.d]
     kf, p, fr, i0, lvl = locate(kk, o, d, m, cfg)
-    target = jnp.where(lvl >= 0, leap_to(kk, kf, p, i0, lvl, d, m), kk + 1)
+    target = jnp.where(lvl >= 0, leap_to(kk, kf, p, i0, lvl, d, m.step), kk + 1)
     base = (i0[2] * my + i0[1]) * mx + i0[0]
     return Packet(kk=kk, kf=kf, base=base, fr=tuple(fr), lvl=lvl, target=target)
 
@@ -277,7 +305,7 @@ def advance(pool: Pool, pk: Packet, a_s: jax.Array, c_s: Sequence[jax.Array], m:
             trans = 1.0 - a
             c = [jnp.where(samp, c[ch] + c_s[ch][j] * trans, c[ch]) for ch in range(cfg.channels)]
             a = jnp.where(samp, a + a_s[j] * trans, a)
-        nv = nv + jnp.where(at & m.use_octree, descents(lvl, cfg), 0)
+        nv = nv + jnp.where(at & m.use_octree, descents(lvl, cfg.top), 0)
         nk = nk + (at & (lvl >= 0)).astype(jnp.int32)
         ns = ns + samp.astype(jnp.int32)
         cur = jnp.where(at, pk.target[j], cur)

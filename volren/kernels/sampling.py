@@ -4,7 +4,8 @@ gathers of a packet of samples, opacity and shade (x colour) per lane."""
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import TYPE_CHECKING
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -17,11 +18,12 @@ if TYPE_CHECKING:  # (annotations only: march imports this module)
     from .types import March, Packet
 
 
-# Trilinear corners (dz, dy, dx), in the order of _corner_offsets and _weights.
+# Trilinear corners (dz, dy, dx), in the order of corner_offsets and _weights.
 CORNERS = tuple((dz, dy, dx) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1))
 
 
-def _corner_offsets(mx: int, my: int) -> np.ndarray:
+def corner_offsets(mx: int, my: int) -> np.ndarray:
+    """int32 (8,): each corner's offset from its cell's voxel in a flat (x fastest) volume."""
     return np.array([dz * mx * my + dy * mx + dx for dz, dy, dx in CORNERS], np.int32)
 
 
@@ -33,16 +35,17 @@ def corner_weights(fr: Sequence[jax.Array]) -> list[jax.Array]:
     return [wz[dz] * wy[dy] * wx[dx] for dz, dy, dx in CORNERS]
 
 
-def corner_cell(points: Sequence[jax.Array], clamp_hi: jax.Array | Sequence[float], vol_shape: Sequence[int]
-                ) -> tuple[list[jax.Array], list[jax.Array], list[jax.Array]]:
+def corner_cell(points: Sequence[Any], clamp_hi: Any, vol_shape: Sequence[int], xp: ModuleType = jnp
+                ) -> tuple[list[Any], list[Any], list[Any]]:
     """Clamp sample points (per-axis arrays) and find their corner cell and fractions.
 
     Coordinates are clamped to ``[0, clamp_hi]``; the corner cell is ``min(floor, n - 2)``
     so a point on a far face interpolates exactly (fraction 1).  Returns the clamped
-    points, the cell (per-axis int32) and the fractions.
+    points, the cell (per-axis int32) and the fractions.  (``xp=np``: the host replay's,
+    :mod:`volren.replay`.)
     """
-    pc = [jnp.clip(points[ax], 0.0, clamp_hi[ax]) for ax in range(3)]
-    i0 = [jnp.minimum(jnp.floor(pc[ax]).astype(jnp.int32), vol_shape[ax] - 2) for ax in range(3)]
+    pc = [xp.clip(points[ax], 0.0, clamp_hi[ax]) for ax in range(3)]
+    i0 = [xp.minimum(xp.floor(pc[ax]).astype(xp.int32), vol_shape[ax] - 2) for ax in range(3)]
     fr = [pc[ax] - i0[ax].astype(pc[ax].dtype) for ax in range(3)]
     return pc, i0, fr
 
@@ -57,7 +60,7 @@ def trilinear(values: jax.Array, shape: tuple[int, int, int], points: jax.Array)
     pts = [points[:, ax] for ax in range(3)]
     _, i0, fr = corner_cell(pts, [mx - 1.0, my - 1.0, mz - 1.0], shape)
     base = (i0[2] * my + i0[1]) * mx + i0[0]
-    return _sum(w * values[base + int(off)] for w, off in zip(corner_weights(fr), _corner_offsets(mx, my)))
+    return _sum(w * values[base + int(off)] for w, off in zip(corner_weights(fr), corner_offsets(mx, my)))
 
 
 def _sum(terms: Iterable[jax.Array]) -> jax.Array:
@@ -91,7 +94,7 @@ def resample(pk: Packet, m: March, cfg: Config) -> tuple[jax.Array, list[jax.Arr
     shape = pk.base.shape
     base = pk.base.reshape(-1)
     weights = corner_weights(pk.fr)
-    offsets = _corner_offsets(mx, my)
+    offsets = corner_offsets(mx, my)
     if cfg.mip:  # the data value, trilinear, 0-255 scale (no shading, no opacity)
         pairs = (_gather_pairs(m.values, base + int(offsets[n])) for n in range(0, 8, 2))
         value = _sum(weights[n + x] * pair[:, x].reshape(shape).astype(f32)
