@@ -1,4 +1,5 @@
-"""Command line: ``dashsim sweep | run | fit`` (entry point ``dashsim = dashsim.cli:main``).
+"""Command line: ``dashsim sweep | run | fit`` (entry point ``dashsim = dashsim.cli:main``): the parser;
+what each command does is :mod:`dashsim.commands`.
 
 ::
 
@@ -47,50 +48,17 @@ on stderr), 130 after Ctrl-C, 1 on anything else (a bug: one line ``internal err
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from . import cluster
-from . import costs as _costs
-from .adaptive_work import COMPARES, load_work
-from .calibration import fit_with_memory
-from .errors import DashsimError, OptionsError
-from .experiment import PAPER_P, SCHEME_ORDER, named, parse_scheme, sweep
-from .files import atomic_target, check_output, protecting_inputs, write_text
-from .frame import simulate
+from .adaptive_work import COMPARES
+from .commands import MACHINES, fit_command, run_command, sweep_command
+from .errors import DashsimError
+from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme
+from .files import protecting_inputs
 from .layout import DEFAULT_LAYOUT, LAYOUTS
-from .machine import Machine
-from .memory import MODES, DashMemory, memory_model
-from .queueing import with_queueing
-from .results import check_picture_path
-from .work import FrameWork, synthetic_head
-
-
-def _work(spec: str, args=None):
-    if args is None and not (spec == "synthetic" or spec.startswith("synthetic:")):
-        return FrameWork.load(spec)
-    # fit takes no rule options: the traces' own rules
-    return _work_by_rule(spec, getattr(args, "threshold", None), getattr(args, "compare", None),
-                         getattr(args, "c_reference", None))
-
-
-def _work_by_rule(spec: str, threshold=None, compare=None, c_reference=None):
-    """A record (adaptive traces under the given rule, None: its own) or ``synthetic[:SIZE]``."""
-    if spec == "synthetic" or spec.startswith("synthetic:"):
-        try:
-            size = int(spec.partition(":")[2] or 423)
-        except ValueError:
-            raise OptionsError(f"synthetic:SIZE needs an integer SIZE, got {spec!r}") from None
-        return synthetic_head(size=size, tile=4)
-    return load_work(spec, threshold, compare, c_reference)
-
-
-def _sweep_work(spec: str, rule: tuple, name: str):
-    """A sweep's frame as a Dask worker loads it (:class:`dashsim.cluster.Load`)."""
-    return named(_work_by_rule(spec, *rule), name)
+from .memory import MODES
 
 
 def _rule_args(p) -> None:
@@ -133,24 +101,6 @@ def _positive_int(s: str) -> int:
     return v
 
 
-def _check_outputs(*paths) -> None:
-    """Output files are checked before any simulation (:func:`dashsim.files.check_output`):
-    an existing, writable folder, a regular file if the target exists, none of the run's
-    inputs, and no two the same file."""
-    seen: dict[str, str] = {}
-    for what, path in paths:
-        if path is None:
-            continue
-        path = check_output(path, what, error=OptionsError)
-        parent = path.parent
-        if not os.access(parent, os.W_OK):
-            raise OptionsError(f"{what} {str(path)!r}: directory {str(parent)!r} is not writable")
-        key = os.path.normcase(str(path.resolve()))
-        if key in seen:
-            raise OptionsError(f"{seen[key]} and {what} would both write {str(path)!r}")
-        seen[key] = what
-
-
 def _inputs(args) -> list:
     """The files a command reads, known before any work: records (not ``synthetic``) and
     the costs JSON."""
@@ -158,12 +108,6 @@ def _inputs(args) -> list:
     specs = [specs] if isinstance(specs, str) else specs
     return [Path(s) for s in specs if not (s == "synthetic" or s.startswith("synthetic:"))] + \
         [getattr(args, "costs", None)]
-
-
-def _save_figure(fig, path, what: str) -> None:
-    """A matplotlib figure to ``path`` atomically (format by extension)."""
-    with atomic_target(path, what) as tmp:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight")
 
 
 def _memory_args(p) -> None:
@@ -193,16 +137,6 @@ def _memory_args(p) -> None:
     g.add_argument("--costs", type=Path, default=None, metavar="COSTS.json",
                    help="compute costs (a 'dashsim fit --json' output; default: the fit of the paper's CPU "
                         "share, dashsim fit)")
-
-
-def _costs_from(path):
-    """The costs JSON at ``path`` (None: the defaults), each field checked and named
-    (:meth:`dashsim.costs.Costs.load`), as floats (what the simulation always used)."""
-    if path is None:
-        return None
-    c = _costs.Costs.load(path)
-    return replace(c, **{k: float(getattr(c, k)) for k in _costs.COST_FIELDS},
-                   miss=None if c.miss is None else float(c.miss), hidden_misses=float(c.hidden_misses))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -272,10 +206,10 @@ def main(argv=None) -> int:
     try:
         with protecting_inputs(_inputs(args)):  # no output replaces what the command reads
             if args.cmd == "fit":
-                return _fit(args)
+                return fit_command(args)
             if args.cmd == "run":
-                return _run(args)
-            return _sweep(args)
+                return run_command(args)
+            return sweep_command(args)
     except (DashsimError, OSError) as e:  # a bad input: records and options are checked where they enter
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"dashsim: error: {msg}", file=sys.stderr)
@@ -290,146 +224,6 @@ def main(argv=None) -> int:
         print(f"dashsim: error: internal error: {type(e).__name__}: {msg} (a bug in dashsim; rerun with "
               f"--debug for the traceback)", file=sys.stderr)
         return 1
-
-
-def _write_text(path: Path, text: str, what: str = "output") -> None:
-    """``text`` to ``path`` atomically (:func:`dashsim.files.write_text`)."""
-    write_text(path, text, what)
-
-
-def _fit(args) -> int:
-    _check_outputs(("--json", args.json))
-    if args.memory is None:
-        if args.records:
-            raise OptionsError("records are fitted with the memory model: give --memory dash (or no-cache, ...)")
-        print(_costs.report())
-        costs = _costs.default_costs()
-    else:
-        if len(args.records) != 2:
-            raise OptionsError("fit --memory needs 2 records: the head nonadaptive and adaptive, with access traces")
-        works = [_work(r, args) for r in args.records]
-        f = fit_with_memory(works, mode=args.memory, layout=args.layout,
-                                    tlb=args.tlb == "on")
-        print(f.table())
-        costs = f.costs
-    if args.json:
-        _write_text(args.json, json.dumps(costs.as_dict(), indent=1), "--json")
-    return 0
-
-
-MACHINES = ("dash", "sgi-4d320")
-
-
-def _model(args, mode):
-    costs = _costs_from(args.costs)
-    return memory_model(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on",
-                        hidden_misses=costs.hidden_misses if costs else 0.0,
-                        write_buffer=getattr(args, "write_buffer", "on") == "on",
-                        index=getattr(args, "index", "physical"))
-
-
-def _simulate(args, work, P, scheme, tile):
-    costs = _costs_from(args.costs)
-    mode = args.memory
-    if getattr(args, "machine", "dash") == "sgi-4d320":
-        if P != 1:
-            raise OptionsError(f"--machine sgi-4d320 is a uniprocessor: give --P 1, not --P {P}")
-        # the sequential program: its tiles in scan-line order, no locks, no barriers
-        model = _model(args, mode)
-        return simulate(work, 1, "static-contiguous", tile=tile, costs=costs, memory=model,
-                        machine=Machine.sgi_4d320(), log=getattr(args, "log", False))
-    contention = getattr(args, "contention", None)
-    if contention == "on" and mode == "none":
-        raise OptionsError("--contention on queues the memory model's transfers: give --memory dash (or no-cache, "
-                           "one-cluster)")
-    if mode != "none" and (contention == "on" or (contention is None and mode == "one-cluster")):
-        model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on",
-                           hidden_misses=costs.hidden_misses if costs else 0.0,
-                           write_buffer=args.write_buffer == "on", index=args.index)
-        return with_queueing(lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m,
-                                                log=getattr(args, "log", False)), model)
-    model = _model(args, mode)
-    return simulate(work, P, scheme, tile=tile, costs=costs, memory=model, log=getattr(args, "log", False))
-
-
-def _run(args) -> int:
-    _check_outputs(("--json", args.json), ("--timeline", args.timeline), ("--owners", args.owners))
-    for what, path in (("--timeline", args.timeline), ("--owners", args.owners)):
-        if path is not None:
-            check_picture_path(path, what)  # a picture format, before the simulation
-    name, tile = parse_scheme(args.scheme)
-    r = _simulate(args, _work(args.work, args), args.P, name, args.tile or tile)
-    r.check()
-    if args.log:
-        for ev in r.log:
-            print(*ev)
-    for k, v in r.summary().items():
-        print(f"{k:18s} {v}")
-    if args.json:
-        _write_text(args.json, json.dumps(r.to_dict(), indent=1), "--json")
-    if args.timeline or args.owners:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        if args.timeline:
-            _save_figure(r.plot_timeline().figure, args.timeline, "--timeline")
-        if args.owners:
-            _save_figure(r.plot_owners().figure, args.owners, "--owners")
-    return 0
-
-
-def _absolute(spec: str) -> str:
-    """A record's path as workers elsewhere can open it (``synthetic[:SIZE]`` as it is)."""
-    return spec if spec == "synthetic" or spec.startswith("synthetic:") else str(Path(spec).resolve())
-
-
-def _sweep(args) -> int:
-    _check_outputs(("--json", args.json))
-    if args.contention == "on":
-        raise OptionsError("sweep runs without queueing; --contention on is for run")
-    if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
-        raise OptionsError(f"--plots {str(args.plots)!r} is a file, not a directory")
-    works, specs = {}, {}
-    for spec in args.work:
-        fw = _work(spec, args)  # every record checked here, before any simulation
-        works[fw.name or spec] = fw
-        specs[fw.name or spec] = spec
-    P = args.P
-    costs = _costs_from(args.costs)
-    with cluster.session(args.workers, args.scheduler) as pool:
-        memory = _model(args, args.memory)  # its options checked here either way
-        if pool is not None:  # the workers load the records (by path) and the model themselves
-            rule = (args.threshold, args.compare, args.c_reference)
-            works = {name: cluster.Load(_sweep_work, (_absolute(specs[name]), rule, name)) for name in works}
-            memory = cluster.Load(memory_model, (args.memory, False, args.page_bytes, args.layout, args.tlb == "on",
-                                                 costs.hidden_misses if costs else 0.0, args.write_buffer == "on",
-                                                 args.index))
-        s = sweep(works, P, args.schemes, progress=not args.no_progress, record=bool(args.plots), costs=costs,
-                  memory=memory, pool=pool)
-    print(s.table())
-    print()
-    print(s.load_table(48 if 48 in P else max(P)))
-    if any(r.adaptive is not None for r in s.results):
-        print()
-        print(s.adaptive_table(48 if 48 in P else max(P)))
-    if args.json:
-        _write_text(args.json, json.dumps(s.rows(), indent=1), "--json")
-    if args.plots:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        args.plots.mkdir(parents=True, exist_ok=True)
-        _save_figure(s.plot_speedups().figure, args.plots / "speedups.png", "--plots")
-        top = max(P)
-        for r in s.results:
-            if r.P == top:  # noqa: SIM300 - r.P is the result's processor count, not a constant
-                stem = f"{r.work_name}_{r.scheme}_{r.tile}_P{r.P}"
-                _save_figure(r.plot_owners().figure, args.plots / f"owners_{stem}.png", "--plots")
-                _save_figure(r.plot_timeline().figure, args.plots / f"timeline_{stem}.png", "--plots")
-                plt.close("all")
-    return 0
 
 
 if __name__ == "__main__":

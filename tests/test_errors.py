@@ -116,13 +116,14 @@ def test_cli_maps_library_errors_to_2_and_bugs_to_1(tmp_path, capsys, monkeypatc
 
 def test_dashsim_cli_maps_bugs_to_1(tmp_path, capsys, monkeypatch):
     import dashsim.cli as dcli
+    import dashsim.commands as dcommands
 
     dashsim.synthetic_head(size=16, tile=4).save(tmp_path / "tw.npz")
 
     def bug(*a, **k):
         raise IndexError("simulated bug")
 
-    monkeypatch.setattr(dcli, "simulate", bug)
+    monkeypatch.setattr(dcommands, "simulate", bug)
     assert dcli.main(["run", str(tmp_path / "tw.npz")]) == 1
     assert "internal error: IndexError: simulated bug" in capsys.readouterr().err
     with pytest.raises(IndexError):

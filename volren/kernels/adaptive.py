@@ -11,7 +11,7 @@ device waits for another (each owns whole bands of tile rows with a halo row,
 :mod:`volren.kernels.bands`; no collective at all).
 
 Set-up only for the rays that enter the queue: a ray's start, direction and clipped sample
-range are computed when it is appended, in chunks of :data:`SETUP_CHUNK`, and stored at its
+range are computed when it is appended, in chunks of :data:`volren.kernels.types.SETUP_CHUNK`, and stored at its
 queue position; pixels the frame never traces cost nothing but the final fill (on the
 host).
 
@@ -35,10 +35,8 @@ traced: the view and the rule.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from dataclasses import replace
 from functools import partial
-from functools import reduce as functools_reduce
 from typing import NamedTuple
 
 import jax
@@ -48,8 +46,9 @@ from jax import lax
 
 from .bands import Bands, bands, default_band_tiles
 from .layout import _device, _on_devices, prefix_count
-from .march import Frustum, Pool, empty_pool, fence, frustum, locate_packet, march_constants, pre_leap, setup_rays, step
+from .march import Frustum, Pool, empty_pool, frustum, locate_packet, march_constants, pre_leap, setup_rays, step
 from .nonadaptive import _rgba
+from .splits import LayoutArrays, chunk_size, decide, examined, gather_list, list_size, want_points
 from .types import (
     POOL_QUANTUM,
     ROW_EARLY,
@@ -66,9 +65,6 @@ from .types import (
     pool_size,
 )
 
-# Rays set up per step of the set-up loop (a multiple of POOL_QUANTUM: the same bits for any
-# count); a step costs about the same at 128 or 4,096 rays on XLA:CPU (its operations' overhead).
-SETUP_CHUNK = 4096
 # A round of split decisions runs once 1/EXPAND_IDLE of the slots would idle ...
 EXPAND_IDLE = 8
 # ... and 1/EXPAND_NEW of a pool's worth of rays finished since the last round (or when the
@@ -102,10 +98,7 @@ class Work(NamedTuple):
     rounds: jax.Array  # int32 () rounds of split decisions
 
 
-# What a round reads of this device's band layout: per level but the last, (regions, corners,
-# mid_v, mid_h, centre), then the child corner points of every level (:func:`want_points`).
-LayoutArrays = tuple[list[tuple[jax.Array, ...]], tuple[jax.Array, ...]]
-# ... and the rest of what it reads: (rule, layout, pixels, view, frustum).
+# What a round reads: (rule, band layout (splits.LayoutArrays), pixels, view, frustum).
 RoundContext = tuple[SplitRule, LayoutArrays, jax.Array, View, Frustum]
 # The outer loop's state in _run: (rows, big pool, its packet, small pool, its packet, work,
 # the big pool runs, iterations); the pools without their rows (out=None).
@@ -123,7 +116,7 @@ def enqueue(work: Work, idx: jax.Array, n: jax.Array, pixel: jax.Array, view: Vi
     (``k1 = -1``): the pool retires it in its first iteration with zero colour and
     counters, as if it had never been traced (cheaper than keeping it out: a scatter per
     array)."""
-    ch = _chunk(idx.shape[0])
+    ch = chunk_size(idx.shape[0])
     lane = jnp.arange(ch, dtype=jnp.int32)
     n_local = pixel.shape[0]
 
@@ -143,119 +136,12 @@ def enqueue(work: Work, idx: jax.Array, n: jax.Array, pixel: jax.Array, view: Vi
     return lax.fori_loop(0, (n + ch - 1) // ch, chunk, work)
 
 
-def _chunk(m: int) -> int:
-    """Rays set up per step for a list of ``m``: :data:`SETUP_CHUNK`, or ``m`` rounded up
-    to the pool quantum if shorter."""
-    return min(SETUP_CHUNK, pool_size(m))
-
-
-def gather_list(groups: Iterable[tuple[jax.Array, jax.Array]], size: int, fill: int) -> tuple[jax.Array, jax.Array]:
-    """The flagged points of ``groups`` (pairs of (flags bool (G,), points int32 (G,))),
-    in order, in one list of ``size`` (a multiple of the set-up chunk): ``(list, n)``.
-    (Each group is scattered into the list at its own offset: concatenating the groups'
-    flags first cost XLA:CPU more than the whole round.)"""
-    out = jnp.full(size, fill, jnp.int32)
-    n = jnp.int32(0)
-    for flags, points in groups:
-        rank = prefix_count(flags) - 1
-        out = out.at[jnp.where(flags, n + rank, size)].set(points, mode="drop")
-        n = n + rank[-1] + 1
-    return out, n
-
-
-def _quads(a: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """The four corners of each cell of a grid (..., R + 1, C + 1) -> 4 x (..., R, C)."""
-    return a[..., :-1, :-1], a[..., :-1, 1:], a[..., 1:, :-1], a[..., 1:, 1:]
-
-
-def _or_pairs(s: jax.Array, axis: int) -> jax.Array:
-    """Entry ``i`` of the result: ``s[i - 1] | s[i]`` along ``axis`` (out-of-range: False);
-    one longer than ``s`` along it (the edges shared by neighbouring regions)."""
-    pad = [(0, 0)] * s.ndim
-    pad[axis] = (1, 1)
-    p = jnp.pad(s, pad)
-    n = p.shape[axis]
-    return lax.slice_in_dim(p, 0, n - 1, axis=axis) | lax.slice_in_dim(p, 1, n, axis=axis)
-
-
-def examined(split_above: jax.Array, regions: jax.Array) -> jax.Array:
-    """A level's examined regions: those whose parent (one level up) split, inside the image."""
-    ry, rx = regions.shape[-2:]
-    return jnp.repeat(jnp.repeat(split_above, 2, axis=-2), 2, axis=-1)[..., :ry, :rx] & regions
-
-
-def _spread(v: jax.Array, valid: jax.Array, round8: jax.Array) -> jax.Array:
-    """One channel's range (max - min) over the corners of each region (``valid``: the
-    corners inside the image; ``round8``: of the 8-bit values)."""
-    v = jnp.where(round8, jnp.floor(v + 0.5), v)
-    hi = functools_reduce(jnp.maximum, _quads(jnp.where(valid, v, -jnp.inf)))
-    lo = functools_reduce(jnp.minimum, _quads(jnp.where(valid, v, jnp.inf)))
-    return hi - lo
-
-
-def decide(out: jax.Array, work: Work, rule: SplitRule, layout: LayoutArrays, cfg: Config
-           ) -> tuple[tuple[jax.Array, ...], tuple[jax.Array, ...], jax.Array, jax.Array]:
-    """One round of split decisions: every examined, undecided region whose corner rays have
-    all finished is decided, and the corners of the children of those that split, not
-    queued yet, are listed.  Levels are visited from the top, so children whose corners
-    are all known already are decided in the same round.  Returns ``(decided, split, idx,
-    n)``: the new region states and the new corners, local pixels ``idx[:n]``.
-
-    A corner is new when a region beside it splits in this round and none split before
-    (the edge midpoints are shared by two regions): no look-up of the queued pixels.  It
-    writes none of the frame's large arrays."""
-    n_local = out.shape[0]
-    col = lambda c: out[:, c]  # noqa: E731
-    thr = jnp.asarray(rule.threshold, f32)
-    ge = jnp.asarray(rule.ge, bool)
-    round8 = jnp.asarray(rule.round8, bool)
-    decided, split = list(work.decided), list(work.split)
-    want: list[tuple[jax.Array, jax.Array]] = []
-    levels, _ = layout
-    # XLA:CPU fuses a producer into each of its consumers and recomputes it there: every
-    # array read by several (the corner values, the decisions) is materialised first, or
-    # the neighbour look-ups below recompute the gathers per element (a round took ~2 ms)
-    known = work.rounds >= 0
-    for lv, (regions, corners, mid_v, mid_h, centre) in enumerate(levels):
-        valid = corners < n_local
-        get = lambda a, corners=corners: a.at[corners].get(mode="fill", fill_value=0.0)  # noqa: E731
-        vals = [get(col(c)) for c in range(cfg.channels)]
-        finished, vals = fence((get(col(ROW_EARLY)) >= 0, vals), known)  # (outside the image: finished)
-        pending = regions if lv == 0 else examined(split[lv - 1], regions)
-        ready = pending & ~decided[lv] & functools_reduce(jnp.logical_and, _quads(finished))
-        # the largest over channels, element-wise (no reduction over a last axis)
-        diff = functools_reduce(jnp.maximum, (_spread(v, valid, round8) for v in vals))
-        new = ready & ((thr <= 0) | jnp.where(ge, diff >= thr, diff > thr))
-        ready, new = fence((ready, new), known)
-        old = split[lv]
-        decided[lv] = decided[lv] | ready
-        split[lv] = old | new
-        for pts, w in ((mid_v, _or_pairs(new, 2) & ~_or_pairs(old, 2)), (mid_h, _or_pairs(new, 1) & ~_or_pairs(old, 1)),
-                       (centre, new)):
-            want.append((fence((w & (pts < n_local)).reshape(-1), known), pts.reshape(-1)))
-    idx, n = gather_list(want, list_size(sum(p.shape[0] for _, p in want)), n_local)
-    return tuple(decided), tuple(split), idx, n
-
-
 def expand(out: jax.Array, work: Work, ctx: RoundContext, cfg: Config) -> Work:
     """A round (:func:`decide`), its new corners appended to the queue (:func:`enqueue`)."""
     rule, layout, pixel, view, fr = ctx
-    decided, split, idx, n = decide(out, work, rule, layout, cfg)
+    decided, split, idx, n = decide(out, (work.decided, work.split), work.rounds, rule, layout, cfg)
     work = work._replace(decided=decided, split=split, since=jnp.int32(0), rounds=work.rounds + 1)
     return enqueue(work, idx, n, pixel, view, fr, cfg)
-
-
-def list_size(m: int) -> int:
-    """Entries of a list of up to ``m`` points: whole set-up chunks."""
-    ch = _chunk(m)
-    return -(-m // ch) * ch
-
-
-def want_points(bd: Bands) -> list[np.ndarray]:
-    """Every child corner point of every level that splits, in groups (per level: the
-    vertical edges' midpoints, the horizontal edges', the centres), each int32 (n_dev, .)
-    in the order :func:`decide` counts them (``n_local`` outside the image)."""
-    return [getattr(lv, k).reshape(bd.n_dev, -1) for lv in bd.levels[:-1] for k in ("mid_v", "mid_h", "centre")]
 
 
 def refill(pool: Pool, work: Work) -> Pool:
@@ -430,7 +316,7 @@ def _adaptive(scene: SceneArrays, view: View, rule: SplitRule, *, cfg: Config, p
     layout = ([tuple(jnp.asarray(getattr(lv, k))[dev] for k in ("regions", "corners", "mid_v", "mid_h", "centre"))
                for lv in levels[:-1]], points)
     zeros_like_regions = [jnp.zeros(lv.regions.shape[1:], bool) for lv in levels]
-    q = n_local + _chunk(n_local)  # (a chunk is written whole at the queue's end)
+    q = n_local + chunk_size(n_local)  # (a chunk is written whole at the queue's end)
     z = lambda dt: jnp.zeros(q, dt)  # noqa: E731
     work = Work(qpix=z(jnp.int32), qhit=z(bool), qo=(z(f32),) * 3, qd=(z(f32),) * 3,
                 qk0=z(jnp.int32), qk1=z(jnp.int32), qn=jnp.int32(0),

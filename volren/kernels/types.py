@@ -31,6 +31,11 @@ PACKET = 2
 PRE_LEAPS = 2
 
 
+# Rays set up per step of the set-up loop (a multiple of POOL_QUANTUM: the same bits for any
+# count); a step costs about the same at 128 or 4,096 rays on XLA:CPU (its operations' overhead).
+SETUP_CHUNK = 4096
+
+
 def pool_size(slots: int) -> int:
     """``slots`` rounded up to a positive multiple of :data:`POOL_QUANTUM`."""
     return max(POOL_QUANTUM, -(-int(slots) // POOL_QUANTUM) * POOL_QUANTUM)
