@@ -9,7 +9,7 @@ all variants alike:
 1. **The empty frame** (C-reference mode, ``render_frame`` with no pixel to trace): the
    kernel cut after each stage (the block projection; the rays' set-up; the rays
    materialised with their candidate flags; the queue; the pool's loops), then whole.
-2. **The default mode's box clip**: :func:`volren.camera.box_samples` (NumPy, float64) against
+2. **The default mode's box clip**: :func:`volren.rays.box_samples` (NumPy, float64) against
    :func:`volren.kernels.box.box_samples` (the device, float64) on the frame's devices and on one.
 3. **render_adaptive's host part** (both modes): the kernel's outputs computed once and
    returned ready, so the time is the host's (kernel inputs, merge, fill, record).
@@ -34,7 +34,7 @@ import numpy as np
 
 import volren
 from bench.hostinfo import cpu_model
-from volren import adaptive, camera, kernels
+from volren import adaptive, camera, kernels, rays
 from volren.kernels import layout, march
 from volren.kernels import nonadaptive as na
 from volren.kernels.types import f32
@@ -128,7 +128,7 @@ def main(argv=None) -> int:
     dscene = volren.prepare(vol)
     dcam = camera.orthographic(dscene.shape, 90, -36)
     devs = jax.devices()
-    fns = {"host (NumPy)": lambda: camera.box_samples(dcam)}
+    fns = {"host (NumPy)": lambda: rays.box_samples(dcam)}
     try:
         from volren.kernels import box
         fns.update({f"device, {len(devs)} devices": lambda: box.box_samples(dcam, devs),

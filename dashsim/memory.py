@@ -52,7 +52,8 @@ from .memory_stats import MemoryStats
 from .partition import split
 from .placement import frame_ids, page_homes
 from .stall import NoStall
-from .tlb import PTE_BYTES, R3000, TLB, misses_per_segment, profile
+from .tlb import PTE_BYTES, R3000, TLB
+from .tlb_charges import TLBCharges
 
 MODES = ("dash", "no-cache", "one-cluster")
 INDEXES = ("virtual", "physical")
@@ -60,7 +61,7 @@ DASH_CLUSTERS = 12  # clusters built (48 processors); a 64-processor machine has
 SMALL_BATCH = 24  # batches this short go through the one-at-a-time model (faster in Python)
 
 
-class DashMemory:
+class DashMemory(TLBCharges):
     """DASH's memory hierarchy over the frame's access trace; see the module docstring."""
 
     results: dict[tuple, tuple]  # a baseline model's sequential frames (set by baseline(); dashsim.frame._baseline)
@@ -280,54 +281,6 @@ class DashMemory:
             self.per_tile[tile] += counts
             self.tile_stall_[tile] += stall
         return int(stall)
-
-    def _refills(self, t: TLB, p: int, tile: int, n: int) -> int:
-        """Charge ``n`` TLB refills to processor ``p`` (and ``tile``): their stall cycles."""
-        self.proc_tlb[p] += n
-        self.tile_tlb[tile] += n
-        stall = n * t.refill_cycles
-        self.proc_stall[p] += stall
-        self.tile_stall_[tile] += stall
-        return stall
-
-    def _tlb_counts(self, t: TLB, kind: str, lines, off) -> list:
-        """TLB misses per tile (``kind`` "tiles") or per ray ("rays") over the frame's
-        stream in that order (:mod:`dashsim.tlb`), cached with the trace (by pages: the
-        SGI's 64-byte lines share the count of DASH's 16-byte ones)."""
-        key = ("tlb", kind, self._tile if kind == "tiles" else 0, t.page_bytes, t.user_entries)
-        got = self.trace._cache.get(key)
-        if got is None:
-            got = self.trace._cache[key] = misses_per_segment(lines, off, self.line, t).tolist()
-        return got
-
-    def _tlb_profile(self, t: TLB, kind: str, lines, off):
-        """The :class:`dashsim.tlb.Profile` of the tiles' or rays' segments, cached with
-        the trace (by pages, as :meth:`_tlb_counts`)."""
-        key = ("tlb-profile", kind, self._tile if kind == "tiles" else 0, t.page_bytes, t.user_entries)
-        got = self.trace._cache.get(key)
-        if got is None:
-            got = self.trace._cache[key] = profile(lines, off, self.line, t)
-        return got
-
-    def _tlb(self, t: TLB, p: int, tile: int, kind: str, seg: int, lines, off):
-        """The TLB refills of segment ``seg`` (a tile or a ray) on processor ``p``: their
-        stall cycles, and the lines of their page-table entries to read (None: none)."""
-        if t.order == "program":
-            return self._refills(t, p, tile, self._tlb_counts(t, kind, lines, off)[seg]), None
-        prof = self._tlb_profile(t, kind, lines, off)
-        n, missed, self._tlb_state[p] = prof.run(self._tlb_state[p], seg)
-        stall = self._refills(t, p, tile, n)
-        if not n or self._pt_line is None:
-            return stall, None
-        pages = missed if prof.internal_pages is None else prof.internal_pages[seg] + missed
-        pg = np.asarray(pages, np.int64)
-        if self._priv is not None and p:  # processor p's own copies of the private arrays
-            lo, hi, stride = self._priv
-            per = t.page_bytes // self.line
-            m = (pg >= lo // per) & (pg < -(-hi // per))
-            pg = pg + m * (p * stride // per)
-        base, line = self._pt_line
-        return stall, (base + pg * PTE_BYTES) // line
 
     def _with_pte(self, p, tile, kind, seg, lines, off, x, w) -> int:
         """Serve a batch ``x, w`` and its TLB refills: the page-table entries' reads (lines

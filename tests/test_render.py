@@ -8,7 +8,7 @@ import pytest
 from scipy import ndimage
 
 from conftest import hand_classified, need_data
-from volren import RenderOptions, camera, kernels, prepare, render, scene_from_classified, shading
+from volren import RenderOptions, camera, kernels, prepare, rays, render, scene_from_classified, shading
 from volren.images import error_stats
 from volren.phantoms import phantom_orientation
 from volren.reference import render_reference
@@ -68,7 +68,7 @@ def test_opaque_slab_stops_at_first_sample():
     scene = scene_from_classified(hand_classified(np.full((N, N, N), 255, np.uint8)))
     cam = axis_camera((0.3, 0.2, 1.0))
     f = render(scene, cam)
-    _, _, k0, k1 = camera.ray_setup(cam)
+    _, _, k0, k1 = rays.ray_setup(cam)
     hit = k0 <= k1
     t = f.work.totals()
     assert t["samples"] == hit.sum() == t["rays_hit"]

@@ -6,7 +6,7 @@ so the kernel compiles once for them.  Every output is checked for NaN and Inf.
 
 Tolerance of the kernel (float32) against the reference (float64) on the same samples
 (the two take the same sample set: the default mode decides the box in float64, see
-``volren.camera.box_samples``): per sample,
+``volren.rays.box_samples``): per sample,
 
 * the position ``start + k step d`` is off by at most a few ulps of its magnitude:
   ``<= 4 (L + N) 2^-24`` per coordinate (``L`` the largest side, ``N`` samples per ray),
@@ -32,9 +32,10 @@ import pytest
 
 from conftest import hand_classified
 from volren import RenderOptions, Volume, prepare, render
-from volren.camera import Camera, box_samples, look_at, orthographic, ray_setup
+from volren.camera import Camera, look_at, orthographic
 from volren.classify import classify, ct_tf_for
 from volren.errors import VolumeError
+from volren.rays import box_samples, ray_setup
 from volren.reference import render_reference
 from volren.rendering import view_table
 from volren.scene import TransparentVolumeWarning, scene_from_classified
@@ -102,7 +103,7 @@ def _check(frame, ref, camera):
 
 
 def test_box_samples_are_the_references():
-    """The kernel's per-frame float64 box (camera.box_samples, a fast path) takes exactly the
+    """The kernel's per-frame float64 box (rays.box_samples, a fast path) takes exactly the
     samples of the reference's ray_setup, for random and axis-aligned cameras."""
     rng = np.random.default_rng(4)
     for k in range(60):
@@ -118,7 +119,7 @@ def test_box_samples_are_the_references():
 
 def test_device_box_is_the_hosts():
     """The default mode's box on the device (volren.kernels.box, float64 under
-    jax.enable_x64) takes exactly camera.box_samples' samples: random views, views along
+    jax.enable_x64) takes exactly rays.box_samples' samples: random views, views along
     and within 1e-7 / 1e-4 of each axis (parallel slabs), tiny and odd image sizes."""
     import jax
 

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera, ray_setup
+from .camera import Camera
+from .rays import ray_setup
 from .rendering import view_table
 from .scene import Scene
 

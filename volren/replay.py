@@ -8,7 +8,7 @@ visit and leap counts, which must equal the kernel's counters.  :mod:`volren.acc
 turns the events into the C program's memory reads.
 
 The geometry is the kernel's own code run over NumPy (``xp=np``), not a copy of it: the
-ray set-up (:func:`volren.camera.pixel_rays`, :func:`volren.kernels.march.clip_to_tiles`,
+ray set-up (:func:`volren.rays.pixel_rays`, :func:`volren.kernels.march.clip_to_tiles`,
 :func:`~volren.kernels.march.tile_frustum`), the block projection
 (:func:`volren.kernels.blocks.project_blocks`), the sample positions, corner cells and
 leaps (:func:`~volren.kernels.march.sample_positions`,
@@ -22,20 +22,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import pixel_rays
 from .kernels.blocks import DUMMY_LIMIT, block_footprint, project_blocks
 from .kernels.exact import madd
 from .kernels.march import clip_to_tiles, descents, leap_to, sample_positions, tile_frustum
 from .kernels.sampling import corner_cell
+from .rays import pixel_rays
 
 
 def kernel_rays(scene, cam, options, tile: int):
     """Per pixel (scan-line order): start (P, 3), direction (P, 3) float32, the traced
     sample range k0, k1 int32 after block clipping, and ``candidate`` (rays the kernel
     traces).  The kernel's own ray set-up and block projection, in NumPy float32
-    (:func:`volren.camera.pixel_rays` with XLA:CPU's fused multiply-adds,
+    (:func:`volren.rays.pixel_rays` with XLA:CPU's fused multiply-adds,
     :func:`volren.kernels.blocks.project_blocks`, :func:`volren.kernels.march.clip_to_tiles`)."""
-    from .camera import box_samples
+    from .rays import box_samples
 
     f32 = np.float32
     p = cam.params()

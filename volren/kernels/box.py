@@ -1,6 +1,6 @@
 """The default mode's box clip on the device, in float64: :func:`box_samples`.
 
-:func:`volren.camera.box_samples` decides each ray's first and last sample inside the box
+:func:`volren.rays.box_samples` decides each ray's first and last sample inside the box
 in float64 on the host (the float32 clip of the kernels can be one sample off on rays
 nearly parallel to a face); over every pixel of a 424^2 frame that took 3-7 ms of NumPy a
 frame.  Here the same float64 operations, in the same order, run as one small jitted
@@ -47,7 +47,7 @@ def box_inputs(cam: Camera) -> tuple:
     ``j * v``, and per axis
     ``span`` (3,) the ray's extent ``w * step * kmax``, ``enter`` and ``leave`` (3,) the
     box face a ray crosses first and last, ``hi`` (3,), ``parallel`` bool (3,); ``kmax``
-    () float64.  (NumPy, as :func:`volren.camera.box_samples` computes them.)"""
+    () float64.  (NumPy, as :func:`volren.rays.box_samples` computes them.)"""
     p = cam.params()
     fi, fj = np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64)
     cols = np.stack([p["origin"][a] + fi * p["u"][a] for a in range(3)])
@@ -66,7 +66,7 @@ def box_inputs(cam: Camera) -> tuple:
 
 def _clip(cols: jax.Array, rows: jax.Array, span: jax.Array, enter: jax.Array, leave: jax.Array, hi: jax.Array,
           parallel: jax.Array, kmaxf: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(k0, k1)`` int32 (h * W,) each: :func:`volren.camera.box_samples`' arithmetic per
+    """``(k0, k1)`` int32 (h * W,) each: :func:`volren.rays.box_samples`' arithmetic per
     pixel (``W`` columns a row, :func:`row_stride`), except that a ray that misses has
     ``k1 = -1`` and any ``k0`` (the kernels read ``k0`` only where ``k1 >= 0``: a ray that
     does not miss has ``0 <= t0 <= t1``, so ``k1 >= 0``).  That keeps each result one
@@ -120,12 +120,12 @@ def box_samples(cam: Camera, devs: Iterable[jax.Device]) -> tuple[jax.Array, jax
     """``View.k_box`` of the default mode: ``(k0, k1)`` int32 (height * W,) each on
     ``devs`` (replicated; pixel ``(i, j)`` at ``j * W + i``, W = :func:`row_stride`), the
     first and last sample of each pixel's ray inside the box as
-    :func:`volren.camera.box_samples` decides them (``k1 = -1``: the ray misses, ``k0``
+    :func:`volren.rays.box_samples` decides them (``k1 = -1``: the ray misses, ``k0``
     is then any value).  Orthographic cameras on the device; perspective ones on the
     host, then put there."""
     devs = tuple(devs)
     if cam.perspective:
-        from ..camera import box_samples as host_box
+        from ..rays import box_samples as host_box
 
         k: np.ndarray = host_box(cam).reshape(2, cam.height, cam.width)  # (then padded, flat)
         k = np.pad(k, ((0, 0), (0, 0), (0, row_stride(cam.width) - cam.width))).reshape(2, -1)

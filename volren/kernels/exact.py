@@ -58,7 +58,7 @@ def fma(a: ArrayLike, b: ArrayLike, c: ArrayLike) -> np.ndarray:
 
 def madd(c: ArrayLike, a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """``c + a * b`` with one rounding: :func:`fma` in the order of the ``madd`` hooks of
-    :func:`volren.camera.pixel_rays` and :func:`volren.kernels.march.sample_positions`."""
+    :func:`volren.rays.pixel_rays` and :func:`volren.kernels.march.sample_positions`."""
     return fma(a, b, c)
 
 

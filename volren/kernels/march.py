@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ..camera import pixel_ray_axes, plain_madd
+from ..rays import pixel_ray_axes, plain_madd
 from .blocks import project_blocks
 from .box import row_stride
 from .exact import as_int32
