@@ -16,6 +16,7 @@ from .frame import sequential_cycles
 from .machine import Machine
 from .memory import DashMemory
 from .overhead import PAPER_TABLE3
+from .walk import totals as walk_totals
 
 __all__ = ["calibrate_hidden_misses", "fit_with_memory"]
 
@@ -32,7 +33,10 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
     and ``hidden_misses`` calibrated misses per sample (:func:`calibrate_hidden_misses`),
     the sequential run; it does not depend on the compute costs), and the compute targets
     are the whole uniprocessor times (:func:`paper_uniprocessor_cycles`) less those stalls:
-    memory time is counted once, by the model.  ``Fit.stall`` holds the stalls.
+    memory time is counted once, by the model.  ``Fit.stall`` holds the stalls.  The units
+    are the frames' counters and their pyramid walks counted from the access traces
+    (:mod:`dashsim.walk`), so ``fixed``'s walk and tile costs (the instruction-count
+    priors of :data:`dashsim.costs.PRIORS`) are charged as the simulator charges them.
     """
     works, names = list(works), tuple(names)
     if len(works) != len(names):
@@ -44,7 +48,7 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
         model = DashMemory(mode, layout=layout, tlb=tlb, hidden_misses=hidden_misses)
         stall = sequential_cycles(w, zero, model.baseline())
         fw = w.framework() if hasattr(w, "framework") else w
-        t = fw.totals()
+        t = {**fw.totals(), **walk_totals(fw)}  # the pyramid walk's units from the access trace
         target = paper_uniprocessor_cycles(ds, m) - stall
         if target <= 0:
             raise OptionsError(f"{name}: the modelled stall ({stall} cycles) exceeds the paper's whole time")

@@ -2,37 +2,47 @@
 
 Contract
 --------
-``Costs(ray, sample, cell, pixel, entry, miss)`` charges, in cycles of the 33 MHz R3000,
+``Costs(ray, sample, cell, pixel, entry, miss, hidden_misses, descend, box, position, tile)``
+charges, in cycles of the 33 MHz R3000,
 
-* ``ray``    per traced ray that meets the volume (``rays_hit``; set-up, box clipping,
-  compositing, the pixel, and -- while octree cells are not counted -- the octree
-  traversal of the ray's empty space),
+* ``ray``    per traced ray that meets the volume (``rays_hit``): its set-up beyond a
+  missed ray's, the composite onto its pixel, and whatever per ray the other units leave;
 * ``miss``   per traced ray that misses the volume (``FrameWork.rays`` less ``rays_hit``):
   the pixel's ray start and its box clip, after which ``Trace_Ray`` returns.  ``None``
   (the class default) charges a miss what a ray costs, as the model did before it told
   them apart; the fits below fix it at ``MISS_CYCLES``,
 * ``sample`` per sample trilinearly interpolated and composited,
-* ``cell``   per octree node examined (``cells_visited``),
+* ``descend``, ``box``, ``position``: the C program's pyramid walk, counted per ray from the
+  access trace (:mod:`dashsim.walk`): a read of a set pyramid bit above the lowest level
+  (the walk drops a level), every other box of levels 2-5 (the far boundary on three axes
+  and the step to the next box), every sample position of an occupied level-2 box (its
+  level-0 bit).  A frame without an access trace has no walk counts: zero cycles,
+* ``tile``   per tile: the tile loop's set-up (the scheduler charges the queue operation
+  itself, :mod:`dashsim.partition`),
+* ``cell``   per octree node of the kernel's own count (``cells_visited``: its descents from
+  the root at every leap, not the C walk); 0 in every fit,
 * ``pixel``  per untraced pixel filled by bilinear interpolation (adaptive mode; charged in
   the interpolation phase, not to the tile),
 * ``entry``  per shading-table entry (the shading phase).
 
-A tile costs ``ray * hits + miss * (rays - hits) + sample * samples + cell * cells_visited``
-rounded to an integer, plus the tile's directly charged ``FrameWork.cycles`` (a frame
-without ``rays_hit`` counts every ray as a hit).  A tile's fixed cost is its queue
-operation, which the scheduler charges (:mod:`dashsim.partition`).  In the adaptive
-protocol (:mod:`dashsim.protocol`) the same formula is applied to each ray on its own and
-rounded per ray (:meth:`Costs.ray_cycles`), so a pixel becomes traced when its own ray is
-done; an adaptive trace has no per-pixel box test, so there a ray the kernel did not march
-(no sample, no octree visit or leap: it missed the box, or its tile sees no occupied block)
-is charged as a miss.  These are *compute* cycles only (CPU busy time at an assumed CPI
-folded into the coefficients); memory stall is the memory model's (:mod:`dashsim.memory`),
-never part of this fit.
+A tile costs ``ray * hits + miss * (rays - hits) + sample * samples + cell * cells_visited
++ descend * descents + box * box_steps + position * positions + tile`` rounded to an
+integer, plus the tile's directly charged ``FrameWork.cycles`` (a frame without
+``rays_hit`` counts every ray as a hit).  In the adaptive protocol (:mod:`dashsim.protocol`)
+the tile's ``tile`` is charged when it starts and the rest per ray, each ray rounded on its
+own (:meth:`Costs.ray_cycles`), so a pixel becomes traced when its own ray is done; an
+adaptive trace has no per-pixel box test, so there a ray the kernel did not march (no
+sample, no octree visit or leap: it missed the box, or its tile sees no occupied block) is
+charged as a miss, plus its walk.  These are *compute* cycles only (CPU busy time, the
+R3000's latencies in the coefficients); memory stall is the memory model's
+(:mod:`dashsim.memory`), never part of this fit.
 
-``MISS_CYCLES`` = 150, from the instructions of the C program's path for a ray that misses:
-its start (a 4 x 3 matrix-vector product), the box clip of three axes (two divisions each,
-12 cycles apiece on the R3010) and the call: about 100 instructions and 70 cycles of
-division latency.
+Priors (``PRIORS``; :data:`PRIOR_SOURCES` has each count, ``dashsim fit`` prints them):
+instruction counts of the C loops (SPLASH volrend raytrace.c, adaptive.c) on the R3000
+and R3010 (one instruction a cycle, 12-cycle integer multiplies, 35-cycle divides, MIPS I's
+float-to-integer truncation through the FPU's rounding mode): ``miss`` = 150,
+``descend`` = 45, ``box`` = 250, ``position`` = 90, ``tile`` = 130, ``pixel`` = 60,
+``entry`` = 300 (0.3% of the frame, so the value hardly matters).
 
 The fit
 -------
@@ -44,26 +54,22 @@ Table 3 is measured on the head only; headsmall's targets assume the same shares
 (120 x 40 x 0.80 -> 126.7 M; 90 x 30 x 0.76 -> 67.7 M cycles).
 
 Two head cases give two equations, so two coefficients are fitted (``ray``, ``sample``)
-and the others are fixed priors, each from an instruction count of the C loop:
-``entry`` = 300 (normal from the 13-bit code with a software square root -- MIPS I has no
-sqrt --, two dot products, a 10th power by 4 multiplies, clamp: 0.3% of the frame, so the
-value hardly matters); ``pixel`` = 60 (4 loads and 3 linear blends with R3010 latencies);
-``cell`` = 0 because neither the paper nor the C reference reports octree cells: the
-traversal is folded into ``ray``.  :func:`fit` re-runs with any coefficients free (e.g.
-``cell`` once the renderer's real ``TileWork`` gives ``cells_visited``):
+and the others are the priors.  :func:`fit` re-runs with any coefficients free;
 :func:`fit_tilework` takes frames and their target cycles.
 
 Counts: the default fit uses the C reference's counts for the head at 423 x 423
-(docs/c-reference.md), the geometry this project renders, so the cost model is consistent with
-the TileWork the renderer produces; :func:`report` (``dashsim fit``) prints it next to the
-fit on the paper's own Table 1 counts, with each case's residual (predicted / target - 1:
-zero on the head by construction, two equations and two unknowns; headsmall predicted),
-and the check below.  The figures are in ``bench/README.md``.
+(docs/c-reference.md) and the walk counted from the access traces of the same frames
+(``CREF_COUNTS``), the geometry this project renders.  :func:`report` (``dashsim fit``)
+prints every cost with its source, and each case's residual (predicted / target - 1: zero
+on the head by construction, two equations and two unknowns; headsmall predicted), for
+that fit, the same on the paper's own Table 1 counts (the walk scaled from ours by the
+rays traced), the model without the walk and the tile (the octree folded into ``ray``, as
+before them), and the check below.
 
 Per-sample check: the paper counts ~320 instructions per interpolated sample; at the
-assumed CPI of 1 (the R3000 issues one instruction per cycle) that is 320 cycles.  The
-report prints the fitted ``sample`` against it, and a fit with ``sample`` forced to 320
-(``ray`` and ``pixel`` free) to show how well the data allow that.
+assumed CPI of 1 that is 320 cycles.  The report prints the fitted ``sample`` against it,
+and a fit with ``sample`` fixed at 320 (``ray`` and ``box`` free): the two head frames do
+not pin the split between a sample and the walk (docs/simulator.md, "Compute costs").
 
 With the memory model (:func:`dashsim.calibration.fit_with_memory`, ``dashsim fit --memory dash HEAD.npz
 HEAD_TRACE.npz``) the targets are instead the paper's *whole* uniprocessor times (Table 1
@@ -86,6 +92,30 @@ INSTRUCTIONS_PER_SAMPLE = 320  # the paper's disassembly count
 ASSUMED_CPI = 1.0  # R3000: single issue; what the per-sample check compares against
 
 MISS_CYCLES = 150.0  # a ray that misses the volume (see the module docstring)
+# The pyramid walk and the tile loop (dashsim.walk; each an instruction count of the C loop,
+# cycles of the 33 MHz R3000 with the R3010's latencies: see PRIOR_SOURCES)
+DESCEND_CYCLES = 45.0
+BOX_CYCLES = 250.0
+POSITION_CYCLES = 90.0
+TILE_CYCLES = 130.0
+PRIOR_SOURCES = {
+    "descend": "PYR(): 3 shifts, 2 loads of pyr_len, 2 integer multiplies (12 cycles each on the "
+               "R3000), the bit's byte and shift: ~18 instructions + ~20 cycles of multiply latency; "
+               "the test and level--: 5",
+    "box": "PYR() 38 + per axis (3): the sign test, ROUNDDOWN (MIPS I has no trunc.w.s: cfc1/ctc1 "
+           "around cvt.w.s, ~10 instructions), int->float, 2 mul.s, sub.s, MIN: ~36 cycles; "
+           "next_box: 3 FMAs 21, 3 VXEL 45, the pop-up test ~20, copies 9: ~250 cycles",
+    "position": "the span loop: 3 (long) casts 30, PYR(0) 38, the bit test, 3 add.s/stores and the "
+                "loop step: ~90 cycles (the trilinear interpolation itself is `sample`)",
+    "tile": "Ray_Trace_Non_Adaptively per tile: work / and % lnum_xblocks (one div, 35 cycles), 2 "
+            "multiplies by the block lengths (24), the row loop's tests and the column loop's start "
+            "per row (8 rows x 8): ~130 cycles (a 4 x 4 tile's 32 fewer are left out)",
+    "miss": "a missed ray: its start (4 x 3 matrix-vector product), the box clip's 6 divisions "
+            "(12 cycles each), the call: ~100 instructions + 70 cycles of division latency",
+    "pixel": "4 loads and 3 linear blends with R3010 latencies",
+    "sample": "the paper's ~320 instructions per interpolated sample, at CPI 1",
+    "entry": "the normal from the 13-bit code, a software sqrt, 2 dot products, a 10th power, clamp",
+}
 # A coefficient at most this many cycles per unit of work (16 ms of the R3000): far above
 # any fit (a scaled-down head's ray, whose stall the memory fit takes out, is about 10^5),
 # and low enough that a frame's cycles stay inside int64 while its counters sum to < 2^42.
@@ -93,11 +123,14 @@ MAX_COST = float(1 << 19)
 # Hidden misses per sample at most this many (a sample makes 25 reads; the fit gives about 2).
 MAX_HIDDEN_MISSES = 1000.0
 COST_FIELDS = ("ray", "sample", "cell", "pixel", "entry")
+# per-unit costs a costs JSON may leave out (0: a cost file written before they existed)
+WALK_FIELDS = ("descend", "box", "position", "tile")
 
 # The work units each coefficient multiplies, named as in FrameWork.totals (``rays_missed``
 # = rays - rays_hit: :func:`split_rays`).
 UNIT_OF = {"ray": "rays_hit", "sample": "samples", "cell": "cells_visited",
-           "pixel": "pixels_interpolated", "entry": "shading_entries", "miss": "rays_missed"}
+           "pixel": "pixels_interpolated", "entry": "shading_entries", "miss": "rays_missed",
+           "descend": "descents", "box": "box_steps", "position": "positions", "tile": "tiles"}
 
 
 def split_rays(totals: dict) -> dict:
@@ -124,18 +157,25 @@ class Costs:
     # sample, dashsim.memory.DashMemory), carried with the fitted costs so that every model
     # built from one fit uses it; tile_cycles and ray_cycles ignore it
     hidden_misses: float = 0.0
+    # the C program's pyramid walk (dashsim.walk, counted from the access trace) and a tile's
+    # loop set-up; 0 unless given (PRIORS holds the instruction counts)
+    descend: float = 0.0
+    box: float = 0.0
+    position: float = 0.0
+    tile: float = 0.0
 
     def __post_init__(self):
         # a cost file's numbers arrive here: each a finite number of cycles in [0, MAX_COST]
         # (checked, not converted: the arithmetic stays what the caller's numbers give)
-        for k in COST_FIELDS + (("miss",) if self.miss is not None else ()):
+        for k in COST_FIELDS + WALK_FIELDS + (("miss",) if self.miss is not None else ()):
             _number(getattr(self, k), k, MAX_COST)
         _number(self.hidden_misses, "hidden_misses", MAX_HIDDEN_MISSES)
 
     @classmethod
     def load(cls, path) -> Costs:
         """From a costs JSON (``dashsim fit --json``): ``ray``, ``sample``, ``cell``, ``pixel``,
-        ``entry``, optionally ``miss`` and ``hidden_misses``; each field checked and named."""
+        ``entry``, optionally ``miss``, ``hidden_misses`` and the walk's and tile's costs
+        (:data:`WALK_FIELDS`, 0 when absent); each field checked and named."""
         import json
         from pathlib import Path
 
@@ -150,7 +190,8 @@ class Costs:
             raise RecordError(f"{path}: the costs JSON has no {missing}")
         try:
             return cls(**{k: d[k] for k in COST_FIELDS}, miss=d.get("miss"),
-                       hidden_misses=d.get("hidden_misses") or 0.0)
+                       hidden_misses=d.get("hidden_misses") or 0.0,
+                       **{k: d.get(k, 0.0) for k in WALK_FIELDS})
         except RecordError as e:
             raise RecordError(f"{path}: {e}") from None
 
@@ -158,20 +199,37 @@ class Costs:
     def miss_cost(self) -> float:
         return self.ray if self.miss is None else self.miss
 
+    @property
+    def walks(self) -> bool:
+        """Whether the pyramid walk is charged (any of its three costs non-zero)."""
+        return bool(self.descend or self.box or self.position)
+
+    def walk_cycles(self, counts: dict):
+        """``descend * descents + box * box_steps + position * positions`` (float, elementwise)."""
+        return (self.descend * np.asarray(counts["descents"]) + self.box * np.asarray(counts["box_steps"])
+                + self.position * np.asarray(counts["positions"]))
+
     def tile_cycles(self, work) -> np.ndarray:
         """Compute cycles per tile, (tiles_y, tiles_x) int64 (pixels excluded: see module doc)."""
         rays = work.rays
         hits = np.minimum(work.counts["rays_hit"], rays) if "rays_hit" in work.counts else rays
         c = (self.ray * hits + self.miss_cost * (rays - hits) + self.sample * work.count("samples")
-             + self.cell * work.count("cells_visited"))
+             + self.cell * work.count("cells_visited") + self.tile)
+        if self.walks:
+            from .walk import tile_walk
+
+            c = c + self.walk_cycles(tile_walk(work))
         return np.rint(c).astype(np.int64) + work.cycles
 
-    def ray_cycles(self, samples, cells_visited, hit=True) -> np.ndarray:
+    def ray_cycles(self, samples, cells_visited, hit=True, walk: dict | None = None) -> np.ndarray:
         """Compute cycles of single rays (the adaptive protocol charges each ray on its own):
         ``rint(ray + sample * samples + cell * cells_visited)`` per element where ``hit``,
-        ``rint(miss)`` elsewhere; int64."""
+        ``rint(miss)`` elsewhere, plus the ray's pyramid walk (``walk``: per-ray counts of
+        :data:`dashsim.walk.WALK_UNITS`; a ray that misses the box has none); int64."""
         c = self.ray + self.sample * np.asarray(samples) + self.cell * np.asarray(cells_visited)
         c = np.where(hit, c, self.miss_cost)
+        if walk is not None and self.walks:
+            c = c + self.walk_cycles(walk)
         return np.rint(c).astype(np.int64)
 
     def cycles(self, totals: dict) -> float:
@@ -200,7 +258,10 @@ def _number(v, field: str, hi: float) -> float:
     return f
 
 
-PRIORS = Costs(ray=0.0, sample=0.0, cell=0.0, pixel=60.0, entry=300.0, miss=MISS_CYCLES)
+PRIORS = Costs(ray=0.0, sample=0.0, cell=0.0, pixel=60.0, entry=300.0, miss=MISS_CYCLES,
+               descend=DESCEND_CYCLES, box=BOX_CYCLES, position=POSITION_CYCLES, tile=TILE_CYCLES)
+# The model before the walk and the tile were charged (the octree folded into ``ray``)
+PRIORS_NO_WALK = replace(PRIORS, descend=0.0, box=0.0, position=0.0, tile=0.0)
 
 # Paper, Table 1 (48 processors): time in ms, speedup; Table 3: uniprocessor CPU share.
 PAPER_TABLE1 = {
@@ -217,12 +278,20 @@ PAPER_TABLE_ENTRIES = 2**13
 # The C reference at the same datasets (docs/c-reference.md, "Times"): 423^2 and 209^2 images.
 # rays_hit: volren's count in the same geometry (the box test is the C program's), the
 # adaptive frame's the rays it marches; the paper does not give one (all its rays count as hits).
+# descents, box_steps, positions: the C program's pyramid walk in the same frames, counted
+# from volren's access traces of them (dashsim.walk; the report's records, 2026-12-24).
 CREF_COUNTS = {
-    ("head", "nonadaptive"): dict(rays=178_929, rays_hit=100_023, samples=729_333),
-    ("head", "adaptive"): dict(rays=24_581, rays_hit=15_871, samples=353_144),
-    ("headsmall", "nonadaptive"): dict(rays=43_681, rays_hit=24_359, samples=101_436),
+    ("head", "nonadaptive"): dict(rays=178_929, rays_hit=100_023, samples=729_333,
+                                  descents=894_113, box_steps=1_397_761, positions=1_133_986),
+    ("head", "adaptive"): dict(rays=24_581, rays_hit=15_871, samples=353_144,
+                               descents=389_786, box_steps=502_503, positions=562_470),
+    ("headsmall", "nonadaptive"): dict(rays=43_681, rays_hit=24_359, samples=101_436,
+                                       descents=184_986, box_steps=236_465, positions=201_079),
 }
+# headsmall adaptive has no C reference counts: this project's frame (its rays and walk)
+WALK_ONLY = {("headsmall", "adaptive"): dict(rays=6_991, descents=84_287, box_steps=96_936, positions=117_934)}
 CREF_PIXELS = {"head": 423 * 423, "headsmall": 209 * 209}
+TILE = 8  # the paper's tiles (8 x 8 pixels)
 CREF_TABLE_ENTRIES = 7_938
 
 
@@ -251,9 +320,15 @@ def paper_cases(counts: str = "cref") -> list[Case]:
     out = []
     for (ds, mode), row in table.items():
         interp = pixels[ds] - row["rays"] if mode == "adaptive" else 0
+        # the walk: the C reference's counts (the paper gives none), scaled by the rays traced
+        cref = CREF_COUNTS.get((ds, mode)) or WALK_ONLY.get((ds, mode))
+        scale = row["rays"] / cref["rays"] if cref else 0.0
+        walk = {k: (cref[k] * scale if cref else 0.0) for k in ("descents", "box_steps", "positions")}
+        side = -(-int(round(pixels[ds] ** 0.5)) // TILE)
         out.append(Case(f"{ds}-{mode}", {"rays": row["rays"], "rays_hit": row.get("rays_hit", row["rays"]),
                                          "samples": row["samples"],
-                                         "pixels_interpolated": interp, "shading_entries": entries},
+                                         "pixels_interpolated": interp, "shading_entries": entries,
+                                         "tiles": side * side, **walk},
                         paper_target_cycles(ds, mode)))
     return out
 
@@ -269,9 +344,25 @@ class Fit:
     stall: dict = None  # fit_with_memory: name -> modelled SGI stall cycles (not part of the targets above)
 
     def table(self) -> str:
-        lines = ["costs: " + ", ".join(f"{k}={v:.1f}" for k, v in self.costs.as_dict().items())
-                 + f"  (free: {', '.join(self.free)})",
-                 f"{'case':26s} {'target Mcyc':>12s} {'model Mcyc':>11s} {'residual':>9s}  role"]
+        """Every cost with its value and where it comes from (fitted, or the prior's
+        instruction count), then each case's target, model and residual."""
+        d = self.costs.as_dict()
+        lines = [f"{'cost':9s} {'cycles':>8s}  {'per':19s} source"]
+        for k in ("ray", "miss", "sample", "descend", "box", "position", "tile", "cell", "pixel", "entry"):
+            if k in self.free:
+                src = "fitted"
+            elif k == "cell":
+                src = ("not charged: the kernel's descents from the root are not the C walk"
+                       if not d[k] else "fixed")
+            elif not d[k] and k in WALK_FIELDS:
+                src = "not charged (the model without the walk)"
+            else:
+                src = "prior: " + PRIOR_SOURCES.get(k, "fixed")
+            lines.append(f"{k:9s} {d[k]:8.1f}  {UNIT_OF[k]:19s} {src}")
+        if self.costs.hidden_misses:
+            lines.append(f"{'hidden':9s} {self.costs.hidden_misses:8.2f}  {'misses per sample':19s} "
+                         "the one calibrated stall parameter (dashsim.calibration)")
+        lines.append(f"{'case':26s} {'target Mcyc':>12s} {'model Mcyc':>11s} {'residual':>9s}  role")
         for c in self.cases:
             role = "fit" if c.name in self.fitted_on else "predict"
             lines.append(f"{c.name:26s} {c.target / 1e6:12.2f} {self.predicted[c.name] / 1e6:11.2f} "
@@ -334,12 +425,13 @@ def fit_tilework(records, free=("ray", "sample"), fixed: Costs = PRIORS, fit_on=
     ``.npz``, a FrameWork); ``target_cycles`` e.g. :func:`paper_target_cycles`.  With
     ``fit_on=None`` all records are fitted.
     """
+    from .walk import totals as walk_totals
     from .work import FrameWork
 
     cases = []
     for name, work, target in records:
         fw = FrameWork.load(work)
-        t = fw.totals()
+        t = {**fw.totals(), **walk_totals(fw)}
         cases.append(Case(name, split_rays(t), float(target)))
     return fit(cases, free, fixed, fit_on=fit_on if fit_on is not None else tuple(c.name for c in cases))
 
@@ -361,13 +453,18 @@ def default_costs() -> Costs:
 
 
 def report() -> str:
-    """The fits on both sets of counts and the sample = 320 sensitivity check, as text."""
-    parts = []
-    for counts in ("cref", "paper"):
-        parts.append(f"== {counts} counts, ray and sample free ==\n" + fit(paper_cases(counts)).table())
-    for counts in ("cref", "paper"):
-        f = fit(paper_cases(counts), free=("ray", "pixel"),
-                fixed=replace(PRIORS, sample=INSTRUCTIONS_PER_SAMPLE * ASSUMED_CPI))
-        parts.append(f"== {counts} counts, sample fixed at {INSTRUCTIONS_PER_SAMPLE} cycles, "
-                     f"ray and pixel free ==\n" + f.table())
+    """The fits (every cost with its source, every case's residual), as text: the default
+    (C reference counts, the walk's priors, ray and sample free), the same on the paper's
+    Table 1 counts, the model without the walk (the octree folded into ``ray``), and the
+    sensitivity check with ``sample`` at the paper's 320 instructions (ray and box free)."""
+    parts = [f"== {counts} counts, ray and sample free, the walk's and tile's priors ==\n"
+             + fit(paper_cases(counts)).table() for counts in ("cref", "paper")]
+    parts.append("== cref counts, without the walk and the tile (the octree folded into ray) ==\n"
+                 + fit(paper_cases("cref"), fixed=PRIORS_NO_WALK).table())
+    try:
+        f = fit(paper_cases("cref"), free=("ray", "box"),
+                fixed=replace(PRIORS, sample=INSTRUCTIONS_PER_SAMPLE * ASSUMED_CPI)).table()
+    except OptionsError as e:
+        f = f"(no fit: {e})"
+    parts.append(f"== cref counts, sample fixed at {INSTRUCTIONS_PER_SAMPLE} cycles, ray and box free ==\n" + f)
     return "\n\n".join(parts)

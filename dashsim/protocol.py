@@ -34,8 +34,10 @@ progress belongs to a ray that is running and needs nothing from anyone.
 
 Costs, charged per processor
 ----------------------------
-* a ray: ``rint(ray + sample * samples + cell * cells_visited)`` cycles of its own work
-  (:meth:`dashsim.costs.Costs.ray_cycles`, the nonadaptive tile cost applied per ray),
+* a tile: its loop set-up, ``Costs.tile`` cycles before its first region, **busy**;
+* a ray: ``rint(ray + sample * samples + cell * cells_visited + walk)`` cycles of its own
+  work, ``walk`` its pyramid walk counted from the access trace (:func:`ray_cycles`,
+  :meth:`dashsim.costs.Costs.ray_cycles`, the nonadaptive tile cost applied per ray),
   **busy**; the region tests themselves cost nothing extra (the fit folds them into
   ``ray``);
 * a ray's memory stall (``memory.ray_stall``: its reads, pixel and pixel-state writes,
@@ -78,6 +80,23 @@ UNTRACED, IN_PROGRESS, TRACED = 0, 1, 2
 
 
 # -- the protocol -------------------------------------------------------------------------
+def ray_cycles(work: AdaptiveWork, costs) -> np.ndarray:
+    """(h, w) int64 compute cycles of each traced ray (0 where untraced): the record's
+    counters (:meth:`AdaptiveWork.ray_cycles`) and, where ``costs`` charge it, the ray's
+    pyramid walk from the access trace (:func:`dashsim.walk.pixel_walk`), rounded per ray."""
+    if not getattr(costs, "walks", False):
+        return work.ray_cycles(costs)
+    key = ("rays+walk", costs)
+    got = work._cache.get(key)
+    if got is None:
+        from .walk import pixel_walk
+
+        walk = pixel_walk(work.accesses, work.height, work.width)
+        got = np.where(work.traced, costs.ray_cycles(work.samples, work.cells_visited, work.marched, walk), 0)
+        work._cache[key] = got
+    return got
+
+
 class CornerProtocol:
     """The frame's tracer in adaptive mode: the six steps (see the module docstring)."""
 
@@ -94,7 +113,8 @@ class CornerProtocol:
         self.tracer_of = [-1] * self.n
         self.count = [0] * self.n
         self.values = work.pixel_values
-        self.cycles = work.ray_cycles(frame.costs).ravel().tolist()
+        self.cycles = ray_cycles(work, frame.costs).ravel().tolist()
+        self.tile_cycles = int(np.rint(getattr(frame.costs, "tile", 0.0)))
         self.tiles = work.tile_regions()
         self.rule = work.rule
         self.always = work.rule.threshold <= 0
@@ -265,6 +285,12 @@ class CornerProtocol:
     def run_tile(self, proc, t):
         f = self.frame
         t0 = f.tile_start(proc, t)
+        c = self.tile_cycles
+        if c:  # the tile loop's set-up (Costs.tile), before its first region
+            yield c
+            proc.busy += c
+            if proc.segs is not None:
+                proc.segs.append((t0, t0 + c, BUSY, t))
         yield from self._work(proc, self.tiles[t][::-1], t)
         f.tile_done(proc, t, t0)
 

@@ -21,38 +21,46 @@ def test_fit_on_head_predicts_headsmall(counts):
         assert abs(f.residual[name]) < 1e-9  # two equations, two unknowns
     for name, res in f.residual.items():
         if name.startswith("headsmall"):
-            assert abs(res) < 0.12, (name, res)  # prediction, reported in the docstring
+            assert abs(res) < 0.10, (name, res)  # prediction, printed by dashsim fit
     assert f.costs.ray > 0 and f.costs.sample > 0
 
 
 def test_per_sample_cost_against_320_instructions():
     # The paper: ~320 instructions per interpolated sample; at CPI 1 that is 320 cycles.
-    # The fit lands at 1-4 cycles per instruction (2.0 with the C reference's counts),
-    # which is plausible for FP-heavy R3000/R3010 code; the docstring discusses it.
-    for counts in ("cref", "paper"):
-        cpi = fit(paper_cases(counts)).costs.sample / C.INSTRUCTIONS_PER_SAMPLE
-        assert 1.0 <= cpi <= 4.0
-    assert default_costs().sample / 320 == pytest.approx(2.02, abs=0.01)
+    # With the walk's priors the paper's own counts give 1.22 cycles per instruction; the C
+    # reference's counts (our frames) only 0.49: their adaptive frame has 44% more samples
+    # than the paper's, and the two head equations then put the time on ray and walk.
+    cpi = {counts: fit(paper_cases(counts)).costs.sample / C.INSTRUCTIONS_PER_SAMPLE for counts in ("cref", "paper")}
+    assert cpi["paper"] == pytest.approx(1.22, abs=0.01) and cpi["cref"] == pytest.approx(0.49, abs=0.01)
+    # without the walk (the octree folded into ray) the C reference's counts gave 2.02
+    assert fit(paper_cases("cref"), fixed=C.PRIORS_NO_WALK).costs.sample / 320 == pytest.approx(2.02, abs=0.01)
 
 
-def test_forcing_320_cycles_per_sample_mispredicts_headsmall():
+def test_320_cycles_per_sample_with_ray_and_box_free():
     from dataclasses import replace
 
-    f = fit(paper_cases("cref"), free=("ray", "pixel"), fixed=replace(C.PRIORS, sample=320.0))
-    assert f.residual["headsmall-nonadaptive"] > 0.2
+    f = fit(paper_cases("cref"), free=("ray", "box"), fixed=replace(C.PRIORS, sample=320.0))
+    assert round(f.costs.box) == 112 and round(f.costs.ray) == 1918
+    assert 0.05 < f.residual["headsmall-nonadaptive"] < 0.10
+    assert "ray and box free" in C.report()
 
 
 def test_default_costs_are_the_cref_fit():
     c = default_costs()
-    assert (round(c.ray), round(c.sample), c.cell, c.pixel, c.entry, c.miss) == (2536, 646, 0.0, 60.0, 300.0, 150.0)
+    assert (round(c.ray), round(c.sample), c.cell, c.pixel, c.entry, c.miss) == (1181, 157, 0.0, 60.0, 300.0, 150.0)
+    assert (c.descend, c.box, c.position, c.tile) == (45.0, 250.0, 90.0, 130.0)
     # the two head equations by hand: 7,938 entries at 300, the adaptive frame's 154,348
-    # interpolated pixels at 60, the rays that miss (78,906 and 8,710) at 150
-    for (mode, hit, miss, samples, pixels) in (("nonadaptive", 100_023, 78_906, 729_333, 0),
-                                               ("adaptive", 15_871, 8_710, 353_144, 423 * 423 - 24_581)):
-        total = c.ray * hit + 150 * miss + c.sample * samples + 60 * pixels + 300 * 7_938
+    # interpolated pixels at 60, the rays that miss (78,906 and 8,710) at 150, 2,809 tiles
+    # at 130, the walk (descents, box steps, positions) at 45, 250 and 90
+    for (mode, hit, miss, samples, pixels, walk) in (
+            ("nonadaptive", 100_023, 78_906, 729_333, 0, (894_113, 1_397_761, 1_133_986)),
+            ("adaptive", 15_871, 8_710, 353_144, 423 * 423 - 24_581, (389_786, 502_503, 562_470))):
+        total = (c.ray * hit + 150 * miss + c.sample * samples + 60 * pixels + 300 * 7_938 + 130 * 53 * 53
+                 + 45 * walk[0] + 250 * walk[1] + 90 * walk[2])
         assert total == pytest.approx(C.paper_target_cycles("head", mode))
     text = C.report()
     assert "headsmall-nonadaptive" in text and "predict" in text
+    assert "prior: PYR()" in text and "fitted" in text  # every cost with its source
 
 
 def test_tile_cycles_and_totals():
@@ -61,6 +69,8 @@ def test_tile_cycles_and_totals():
                   cycles=[[7, 0]])
     c = Costs(ray=2.5, sample=3, cell=10, pixel=1, entry=1)
     assert c.tile_cycles(w).tolist() == [[160 + 300 + 50 + 7, 25 + 10]]
+    # a tile's fixed cost: every tile, empty or not (no trace: no walk)
+    assert Costs(ray=2.5, sample=3, cell=10, tile=130).tile_cycles(w).tolist() == [[517 + 130, 35 + 130]]
     assert c.cycles({"rays": 2, "samples": 1, "shading_entries": 4}) == 2 * 2.5 + 3 + 4
     # an adaptive record's rays_traced, where present, is what a ray costs
     w2 = FrameWork(tile=8, image_shape=(8, 8), counts={"rays_cast": [[64]], "rays_traced": [[9]]})
@@ -76,7 +86,9 @@ def test_tile_cycles_and_totals():
 
 
 def test_fit_tilework_recovers_known_costs():
-    truth = Costs(ray=900, sample=700, cell=35, pixel=60, entry=300)
+    from dataclasses import replace
+
+    truth = replace(C.PRIORS, ray=900, sample=700, cell=35)  # the priors' tile cost included (no walk: no trace)
     rng = np.random.default_rng(3)
     recs = []
     for i in range(4):
