@@ -17,8 +17,9 @@ charges, in cycles of the 33 MHz R3000,
   (the walk drops a level), every other box of levels 2-5 (the far boundary on three axes
   and the step to the next box), every sample position of an occupied level-2 box (its
   level-0 bit).  A frame without an access trace has no walk counts: zero cycles,
-* ``tile``   per tile: the tile loop's set-up (the scheduler charges the queue operation
-  itself, :mod:`dashsim.partition`),
+* ``tile``   per tile of pixels (``rays_cast`` > 0: a synthetic frame of direct cycles,
+  ``FrameWork.from_cycles``, has none): the tile loop's set-up (the scheduler charges the
+  queue operation itself, :mod:`dashsim.partition`),
 * ``cell``   per octree node of the kernel's own count (``cells_visited``: its descents from
   the root at every leap, not the C walk); 0 in every fit,
 * ``pixel``  per untraced pixel filled by bilinear interpolation (adaptive mode; charged in
@@ -214,7 +215,7 @@ class Costs:
         rays = work.rays
         hits = np.minimum(work.counts["rays_hit"], rays) if "rays_hit" in work.counts else rays
         c = (self.ray * hits + self.miss_cost * (rays - hits) + self.sample * work.count("samples")
-             + self.cell * work.count("cells_visited") + self.tile)
+             + self.cell * work.count("cells_visited") + self.tile * (work.count("rays_cast") > 0))
         if self.walks:
             from .walk import tile_walk
 

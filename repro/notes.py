@@ -51,10 +51,16 @@ def costs(c, st) -> str:
            "interpolated sample (reads the access trace does not hold, going to memory: "
            "`dashsim.memory.DashMemory(hidden_misses=...)`), fitted so that the SGI's nonadaptive "
            "memory share is the paper's 20%.  " if hidden else "  ")
+    walk = (f"  The other costs are priors, instruction counts of the C loops: {c.miss_cost:.0f} per ray "
+            f"that misses the volume, {c.descend:.0f} / {c.box:.0f} / {c.position:.0f} per descent / box / "
+            f"sample position of the C program's pyramid walk (counted from the access traces), {c.tile:.0f} per tile "
+            f"(`dashsim fit` prints each with its source and the fit's residuals).  "
+            if getattr(c, "walks", False) else "  ")
     return (f"Compute costs, fitted once: {c.ray:.0f} cycles per ray and {c.sample:.0f} per sample "
             f"(the paper: about 320 instructions per sample), chosen so that the head's two modelled "
             f"uniprocessor frames (compute plus modelled memory stall) take the paper's uniprocessor "
-            f"times (Table 1 time x speedup).{cal}The rows marked fitted in `report.json` (`basis`) are "
+            f"times (Table 1 time x speedup).{walk}{cal.lstrip()}The rows marked fitted in `report.json` "
+            f"(`basis`) are "
             f"those: the head's uniprocessor times{' and its SGI nonadaptive shares' if hidden else ''}; "
             f"everything else below (48-processor times, speedups, the other data sets, Tables 2 and 3, "
             f"Fig. 7, the projection) is predicted by the model.\n")
