@@ -5,8 +5,11 @@ alone, everything else at the default, on the head's nonadaptive and adaptive fr
 (:func:`dashsim.overhead.table3`: the SGI uniprocessor and P DASH processors): where the
 arrays lie (``layout``), the TLB (off; one TLB in the program's order with free page-table
 loads, the model before per-processor TLBs), how caches are indexed (``index``), the
-write buffer (off) and the one calibrated stall parameter (``hidden_misses`` 0, the compute
-costs refitted without it, :func:`dashsim.calibration.fit_with_memory`).  :func:`summary`
+write buffer (off), the one calibrated stall parameter (``hidden_misses`` 0, the compute
+costs refitted without it, :func:`dashsim.calibration.fit_with_memory`) and the split of
+compute between samples and the pyramid walk (the costs refitted without the walk and the
+tile, or with ``sample`` at the paper's 320 instructions and ``ray`` and ``box`` fitted;
+the calibration kept).  :func:`summary`
 gives, per figure, the default, the range over the choices and every choice's value, and
 per choice how many of its figures lie within 10% of the paper's.  Every choice's costs
 are the default's fitted ones (the calibration's are refitted), so a choice moves the
@@ -29,8 +32,14 @@ VARIANTS: tuple[tuple[str, dict[str, object]], ...] = (
     ("virtual index", {"index": "virtual"}),
     ("write buffer off", {"write_buffer": False}),
     ("no calibration", {"hidden_misses": 0.0}),
+    ("costs without the walk", {"costs": "no-walk"}),
+    ("sample at 320 cycles", {"costs": "sample-320"}),
 )
 NO_CALIBRATION = "no calibration"
+# compute-cost variants (refitted with the calibration kept, repro.tables.brackets): the
+# model before the walk and the tile were charged (the octree folded into ``ray``), and
+# ``sample`` fixed at the paper's 320 instructions with ``ray`` and ``box`` fitted instead
+COST_VARIANTS = ("no-walk", "sample-320")
 
 # the figures: (key, label, platform, field, kind); kind "share" prints a percentage
 FIGURES = (("sgi_memory", "memory share, SGI 1 proc", "1 proc SGI", "memory", "share"),
@@ -44,6 +53,7 @@ FIGURES = (("sgi_memory", "memory share, SGI 1 proc", "1 proc SGI", "memory", "s
 def bracket_frame(work, costs, P: int, options: dict) -> dict:
     """The figures of one frame under one choice: ``{key: value}`` (:data:`FIGURES`)."""
     opts = dict(options)
+    opts.pop("costs", None)  # a compute-cost variant: ``costs`` are already its refit
     hm = opts.pop("hidden_misses", getattr(costs, "hidden_misses", 0.0))
     t3 = table3(work, costs, P=P, hidden_misses=hm, **opts)
     plat = {"1 proc SGI": t3["1 proc SGI"], "48 proc DASH": t3[f"{P} proc DASH"]}

@@ -32,7 +32,7 @@ import numpy as np
 import dashsim
 from dashsim import cluster, overhead, paper
 from dashsim.calibration import calibrate_hidden_misses, fit_with_memory
-from dashsim.costs import default_costs
+from dashsim.costs import INSTRUCTIONS_PER_SAMPLE, PRIORS, PRIORS_NO_WALK, default_costs
 from dashsim.memory import DashMemory
 from dashsim.queueing import with_queueing
 
@@ -267,16 +267,25 @@ def brackets(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
     ``(summary, results)``; "no calibration" refits the compute costs without it."""
     from dashsim.brackets import NO_CALIBRATION, VARIANTS, summary
 
-    costs0 = None
-    if any(v == NO_CALIBRATION for v, _ in VARIANTS) and not rec.setting.quick:
-        fit = fit_with_memory([rec.work(case, "nonadaptive"), rec.work(case, "adaptive")], hidden_misses=0.0)
-        costs0 = replace(fit.costs, hidden_misses=0.0)
+    refit: dict = {}  # variant -> its refitted costs (the full setting only)
+    if not rec.setting.quick:
+        works = [rec.work(case, "nonadaptive"), rec.work(case, "adaptive")]
+        k = _hidden(costs)
+        for v, opts in VARIANTS:
+            if v == NO_CALIBRATION:
+                refit[v] = replace(fit_with_memory(works, hidden_misses=0.0).costs, hidden_misses=0.0)
+            elif opts.get("costs") == "no-walk":
+                refit[v] = replace(fit_with_memory(works, hidden_misses=k, fixed=PRIORS_NO_WALK).costs,
+                                   hidden_misses=k)
+            elif opts.get("costs") == "sample-320":
+                f = fit_with_memory(works, hidden_misses=k, free=("ray", "box"),
+                                    fixed=replace(PRIORS, sample=float(INSTRUCTIONS_PER_SAMPLE)))
+                refit[v] = replace(f.costs, hidden_misses=k)
     keys, calls = [], []
     for v, opts in VARIANTS:
         for mode in MODES:
             keys.append((v, mode))
-            calls.append((_bracket_frame, _frame(rec, pool, case, mode),
-                          costs0 if v == NO_CALIBRATION and costs0 is not None else costs, P, opts))
+            calls.append((_bracket_frame, _frame(rec, pool, case, mode), refit.get(v, costs), P, opts))
     got = _run(calls, pool, "brackets")
     results = dict(zip(keys, got))
     return summary(results, fitted=() if rec.setting.quick else (("nonadaptive", "sgi_memory"),)), results
