@@ -313,6 +313,9 @@ BRACKETS = ("Each modelling choice that the machine or the program leaves open i
             "at the default (`dashsim.brackets`): where the arrays lie (`record`: the record's own page-aligned "
             "arrays, against the C program's), the TLB (off; one TLB in the program's order with free "
             "page-table loads), cache indexing (`virtual`: by the program's addresses, against the frames each "
-            "cluster hands out), the write buffer (off) and the one calibrated stall parameter (none, the "
-            "compute costs refitted without it).  The range column spans the default and every choice; the "
-            "costs are the default's fitted ones, so a choice moves the uniprocessor times too.\n")
+            "cluster hands out), the write buffer (off), the one calibrated stall parameter (none, the "
+            "compute costs refitted without it) and the split of compute between samples and the C program's "
+            "pyramid walk (the costs refitted, the calibration kept: without the walk and the tile, the model "
+            "before them; with `sample` at the paper's 320 instructions and `ray` and `box` fitted).  The "
+            "range column spans the default and every choice; the costs are the default's fitted ones (the "
+            "refitted choices' their own), so a choice moves the uniprocessor times too.\n")
