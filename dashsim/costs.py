@@ -342,7 +342,7 @@ class Fit:
     cases: tuple  # all cases, fitted and predicted
     predicted: dict  # name -> cycles
     residual: dict  # name -> predicted / target - 1
-    stall: dict = None  # fit_with_memory: name -> modelled SGI stall cycles (not part of the targets above)
+    stall: dict | None = None  # fit_with_memory: name -> modelled SGI stall cycles (not part of the targets above)
 
     def table(self) -> str:
         """Every cost with its value and where it comes from (fitted, or the prior's

@@ -76,7 +76,7 @@ def block_grid(P: int, grid) -> tuple[int, int]:
     """(block rows, block cols) with rows * cols == P, blocks closest to square."""
     P = check_processors(P)
     ty, tx = grid
-    best = None
+    best: tuple[tuple[float, int], tuple[int, int]] | None = None
     for rows in range(1, P + 1):
         if P % rows:
             continue
@@ -86,6 +86,7 @@ def block_grid(P: int, grid) -> tuple[int, int]:
         key = (round(aspect, 12), rows)
         if best is None or key < best[0]:
             best = (key, (rows, cols))
+    assert best is not None  # rows = 1 always divides P
     return best[1]
 
 
@@ -154,6 +155,11 @@ class Scheme:
 
 
 class _Static(Scheme):
+    @staticmethod
+    def _layout(P: int, grid) -> list[list[int]]:
+        """Each processor's tiles (the subclasses' static assignment)."""
+        raise NotImplementedError
+
     def setup(self, ctx, grid):
         self._lists = self._layout(ctx.machine.P, grid)
 

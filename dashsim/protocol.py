@@ -120,15 +120,15 @@ class CornerProtocol:
         self.always = work.rule.threshold <= 0
         self.gt = work.rule.compare == ">"
         self.thr = work.rule.threshold
-        self.waitq = [deque() for _ in range(P)]
+        self.waitq: list[deque] = [deque() for _ in range(P)]
         self.wait_entries = [0] * P
         self.busy_waits = [0] * P
         self.busy_wait_cycles = [0] * P
         self.early_splits = [0] * P
         self.rays = [0] * P
         self.regions = [0] * P
-        self.decisions = {}  # region key -> (split, processor, deferred)
-        self.events = {}  # pixel -> Event, made when a processor first spins on it
+        self.decisions: dict[int, tuple] = {}  # region key -> (split, processor, deferred)
+        self.events: dict[int, Event] = {}  # pixel -> Event, made when a processor first spins on it
         self.lat = [[m.latency(p, c) for c in range(m.clusters)] for p in range(P)]
         self.ray_stall = frame.memory.ray_stall
         self.pixel_stall = frame.memory.pixel_stall
