@@ -45,8 +45,10 @@ C_ADAPTIVE_MS = {"head": (30.0, 18.0)}  # the C reference, 1 / 2 threads, this m
 
 def machine() -> str:
     cpu = cpu_model()
-    return (f"{platform.platform()}; {cpu}; {os.cpu_count()} cores; jax {jax.__version__} "
-            f"{[str(d) for d in jax.devices()]}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    return (
+        f"{platform.platform()}; {cpu}; {os.cpu_count()} cores; jax {jax.__version__} "
+        f"{[str(d) for d in jax.devices()]}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}"
+    )
 
 
 def timed(fn, repeats):
@@ -67,19 +69,43 @@ def run_case(name, repeats, progress):
     cam = camera.orthographic(scene.shape, *FIRST_VIEW)
     opts = RenderOptions()
     full, first, med, best = timed(lambda: render(scene, cam, opts), repeats)
-    rows = [dict(case=name, mode="nonadaptive", wmax=None, threshold=None, first_s=first, median_s=med,
-                 min_s=best, rays_traced=full.work.totals()["rays_traced"],
-                 samples=full.work.totals()["samples"], de_mean=0.0, de_p99=0.0)]
+    rows = [
+        dict(
+            case=name,
+            mode="nonadaptive",
+            wmax=None,
+            threshold=None,
+            first_s=first,
+            median_s=med,
+            min_s=best,
+            rays_traced=full.work.totals()["rays_traced"],
+            samples=full.work.totals()["samples"],
+            de_mean=0.0,
+            de_p99=0.0,
+        )
+    ]
     for wmax in WMAX:
         for thr in THRESHOLDS:
             a = ad.AdaptiveOptions(wmax=wmax, threshold=thr, compare=">=" if c_ref else ">")
             f, first, med, best = timed(lambda a=a: ad.render_adaptive(scene, cam, opts, a), repeats)
             e = error_stats(f.rgba[..., :3], full.rgba[..., :3])
             t = f.work.totals()
-            rows.append(dict(case=name, mode="adaptive", wmax=wmax, threshold=thr, first_s=first,
-                             median_s=med, min_s=best, rays_traced=t["rays_traced"], samples=t["samples"],
-                             de_mean=e["ciede2000_mean"], de_p99=e["ciede2000_p99"],
-                             level_s=[round(x, 4) for x in f.trace.level_seconds]))
+            rows.append(
+                dict(
+                    case=name,
+                    mode="adaptive",
+                    wmax=wmax,
+                    threshold=thr,
+                    first_s=first,
+                    median_s=med,
+                    min_s=best,
+                    rays_traced=t["rays_traced"],
+                    samples=t["samples"],
+                    de_mean=e["ciede2000_mean"],
+                    de_p99=e["ciede2000_p99"],
+                    level_s=[round(x, 4) for x in f.trace.level_seconds],
+                )
+            )
             progress.update()
     return rows
 
@@ -97,24 +123,30 @@ def main(argv=None):
     with tqdm(total=len(cases) * len(WMAX) * len(THRESHOLDS), desc="adaptive", unit="config") as bar:
         for name in cases:
             rows += run_case(name, args.repeats, bar)
-    hdr = f"{'case':8s} {'mode':11s} {'wmax':>4s} {'thr':>4s} {'ms':>8s} {'first ms':>9s} {'rays':>7s} " \
-          f"{'samples':>8s} {'dE mean':>8s} {'dE p99':>7s} {'vs full':>8s}"
+    hdr = (
+        f"{'case':8s} {'mode':11s} {'wmax':>4s} {'thr':>4s} {'ms':>8s} {'first ms':>9s} {'rays':>7s} "
+        f"{'samples':>8s} {'dE mean':>8s} {'dE p99':>7s} {'vs full':>8s}"
+    )
     print(hdr)
     full_ms = {}
     for r in rows:
         if r["mode"] == "nonadaptive":
             full_ms[r["case"]] = r["median_s"]
         ratio = r["median_s"] / full_ms[r["case"]]
-        print(f"{r['case']:8s} {r['mode']:11s} {r['wmax'] or '':>4} "
-              f"{'' if r['threshold'] is None else r['threshold']:>4} "
-              f"{1e3 * r['median_s']:8.1f} {1e3 * r['first_s']:9.1f} {r['rays_traced']:7d} {r['samples']:8d} "
-              f"{r['de_mean']:8.3f} {r['de_p99']:7.2f} {ratio:8.2f}")
+        print(
+            f"{r['case']:8s} {r['mode']:11s} {r['wmax'] or '':>4} "
+            f"{'' if r['threshold'] is None else r['threshold']:>4} "
+            f"{1e3 * r['median_s']:8.1f} {1e3 * r['first_s']:9.1f} {r['rays_traced']:7d} {r['samples']:8d} "
+            f"{r['de_mean']:8.3f} {r['de_p99']:7.2f} {ratio:8.2f}"
+        )
     for name, (c1, c2) in C_ADAPTIVE_MS.items():
         pick = [r for r in rows if r["case"] == name and r["wmax"] == 4 and r["threshold"] == 16]
         if pick:
             ms = 1e3 * pick[0]["median_s"]
-            print(f"{name} adaptive (wmax 4, >= 16): {ms:.1f} ms; C reference {c1:.0f} ms (1 thread) / "
-                  f"{c2:.0f} ms (2 threads): ratio {ms / c1:.2f} / {ms / c2:.2f}")
+            print(
+                f"{name} adaptive (wmax 4, >= 16): {ms:.1f} ms; C reference {c1:.0f} ms (1 thread) / "
+                f"{c2:.0f} ms (2 threads): ratio {ms / c1:.2f} / {ms / c2:.2f}"
+            )
     if args.json:
         tmp = args.json + ".tmp"
         with open(tmp, "w") as fh:
@@ -122,14 +154,20 @@ def main(argv=None):
         os.replace(tmp, args.json)
     if args.plot:
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+
         fig, axes = plt.subplots(1, len(cases), figsize=(6 * len(cases), 4.5), squeeze=False)
         for ax, name in zip(axes[0], cases):
             for wmax, mk in zip(WMAX, "os^"):
                 pts = [r for r in rows if r["case"] == name and r["wmax"] == wmax]
-                ax.plot([1e3 * r["median_s"] for r in pts], [max(r["de_mean"], 1e-4) for r in pts], mk + "-",
-                        label=f"wmax {wmax}")
+                ax.plot(
+                    [1e3 * r["median_s"] for r in pts],
+                    [max(r["de_mean"], 1e-4) for r in pts],
+                    mk + "-",
+                    label=f"wmax {wmax}",
+                )
                 for r in pts:
                     ax.annotate(str(r["threshold"]), (1e3 * r["median_s"], max(r["de_mean"], 1e-4)), fontsize=7)
             ax.axvline(1e3 * full_ms[name], color="k", ls=":", label="nonadaptive")

@@ -76,8 +76,12 @@ def atoms_of(path: Path):
     st = gemmi.read_structure(str(path))
     st.remove_waters()
     st.remove_alternative_conformations()
-    rows = [(f"{r.name} {r.seqid.num} {a.name}", a.element.name, a.b_iso, (a.pos.x, a.pos.y, a.pos.z))
-            for ch in st[0] for r in ch for a in r]
+    rows = [
+        (f"{r.name} {r.seqid.num} {a.name}", a.element.name, a.b_iso, (a.pos.x, a.pos.y, a.pos.z))
+        for ch in st[0]
+        for r in ch
+        for a in r
+    ]
     return rows, np.array([p for *_, p in rows])
 
 
@@ -93,10 +97,14 @@ def main(argv=None) -> int:
     from volren.density import density_from_pdb, density_from_structure, pdb_grid
 
     path = Path(args.pdb)
-    print(f"machine: {platform.platform()}; {cpu_model()}; {os.cpu_count()} cores; "
-          f"numpy {np.__version__}; gemmi {gemmi.__version__}")
-    print(f"map: {path.name} on {SHAPE[0]} x {SHAPE[1]} x {SHAPE[2]}; times: best / median of "
-          f"{args.repeats} after 1 warm-up, file -> uint8 volume, one process")
+    print(
+        f"machine: {platform.platform()}; {cpu_model()}; {os.cpu_count()} cores; "
+        f"numpy {np.__version__}; gemmi {gemmi.__version__}"
+    )
+    print(
+        f"map: {path.name} on {SHAPE[0]} x {SHAPE[1]} x {SHAPE[2]}; times: best / median of "
+        f"{args.repeats} after 1 warm-up, file -> uint8 volume, one process"
+    )
     nan_count = {}
 
     def unblurred():
@@ -152,13 +160,17 @@ def main(argv=None) -> int:
             print(f"  rendered {name}: {png}", flush=True)
 
     print()
-    print(f"{'map':<10} {'best s':>7} {'median s':>8} {'pearson':>8} {'mean':>6} "
-          f"{'>=40':>6} {'>=100':>6} {'>=170':>6} {'rays':>8} {'samples':>10}  maximum")
+    print(
+        f"{'map':<10} {'best s':>7} {'median s':>8} {'pearson':>8} {'mean':>6} "
+        f"{'>=40':>6} {'>=100':>6} {'>=170':>6} {'rays':>8} {'samples':>10}  maximum"
+    )
     for name, r in res.items():
         a = r["above"]
-        print(f"{name:<10} {r['best']:>7.2f} {r['median']:>8.2f} {r['pearson']:>8.3f} {r['mean']:>6.2f} "
-              f"{a[0]:>6.2%} {a[1]:>6.2%} {a[2]:>6.2%} {r.get('rays', 0):>8d} {r.get('samples', 0):>10d}  "
-              f"{r['max_at']}: {r['max_atom']}")
+        print(
+            f"{name:<10} {r['best']:>7.2f} {r['median']:>8.2f} {r['pearson']:>8.3f} {r['mean']:>6.2f} "
+            f"{a[0]:>6.2%} {a[1]:>6.2%} {a[2]:>6.2%} {r.get('rays', 0):>8d} {r.get('samples', 0):>10d}  "
+            f"{r['max_at']}: {r['max_atom']}"
+        )
     if not args.no_render:
         print("PNGs: " + ", ".join(r["png"] for r in res.values()))
     return 0

@@ -40,8 +40,13 @@ def worker(args) -> None:
     from volren import distributed
 
     if args.processes > 1:
-        distributed.initialize(f"localhost:{args.port}", args.processes, args.process_id,
-                               local_devices=args.devices // args.processes, timeout=300)
+        distributed.initialize(
+            f"localhost:{args.port}",
+            args.processes,
+            args.process_id,
+            local_devices=args.devices // args.processes,
+            timeout=300,
+        )
     else:
         import volren
 
@@ -57,8 +62,7 @@ def worker(args) -> None:
     list(render_sequence(scene, warm, adaptive=adaptive, split=args.split))
     cams = rotation_sequence(scene.shape, args.frames, *FIRST_VIEW, 3.0)
     t0 = time.perf_counter()
-    samples = sum(int(f.work.samples.sum()) for f in render_sequence(scene, cams, adaptive=adaptive,
-                                                                     split=args.split))
+    samples = sum(int(f.work.samples.sum()) for f in render_sequence(scene, cams, adaptive=adaptive, split=args.split))
     seconds = time.perf_counter() - t0
     if distributed.is_main():
         print(json.dumps(dict(seconds=seconds, fps=args.frames / seconds, samples=samples)), flush=True)
@@ -74,12 +78,29 @@ def free_port() -> int:
 def run(args, processes: int, split: str) -> dict:
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    cmd = [sys.executable, __file__, "--worker", "--case", args.case, "--frames", str(args.frames),
-           "--devices", str(args.devices), "--processes", str(processes), "--split", split, "--port", str(port)]
+    cmd = [
+        sys.executable,
+        __file__,
+        "--worker",
+        "--case",
+        args.case,
+        "--frames",
+        str(args.frames),
+        "--devices",
+        str(args.devices),
+        "--processes",
+        str(processes),
+        "--split",
+        split,
+        "--port",
+        str(port),
+    ]
     if args.adaptive:
         cmd.append("--adaptive")
-    procs = [subprocess.Popen(cmd + ["--process-id", str(i)], env=env, stdout=subprocess.PIPE, text=True)
-             for i in range(processes)]
+    procs = [
+        subprocess.Popen(cmd + ["--process-id", str(i)], env=env, stdout=subprocess.PIPE, text=True)
+        for i in range(processes)
+    ]
     outs = [p.communicate(timeout=1800)[0] for p in procs]
     if any(p.returncode for p in procs):
         raise SystemExit(f"a worker failed: {[p.returncode for p in procs]}")
@@ -101,8 +122,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.worker:
         return worker(args)
-    print(f"machine: {platform.node()}, {cpu_model()}, {os.cpu_count()} cores; {args.case}, {args.frames} frames"
-          f"{' adaptive' if args.adaptive else ''}, {args.devices} CPU devices in all, {args.rounds} rounds")
+    print(
+        f"machine: {platform.node()}, {cpu_model()}, {os.cpu_count()} cores; {args.case}, {args.frames} frames"
+        f"{' adaptive' if args.adaptive else ''}, {args.devices} CPU devices in all, {args.rounds} rounds"
+    )
     kinds = [("1 process", 1, "tiles"), ("2 processes, tiles", 2, "tiles"), ("2 processes, frames", 2, "frames")]
     fps = {k: [] for k, _, _ in kinds}
     ratio = {k: [] for k, _, _ in kinds}

@@ -49,8 +49,14 @@ def _env(tree: Path, cache: str | None = None) -> dict:
 def wall(code: str, tree: Path) -> float:
     """Seconds of a fresh ``python -c code`` (run in ``tree``, which is first on the path)."""
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], check=True, env=_env(tree), cwd=tree,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-c", code],
+        check=True,
+        env=_env(tree),
+        cwd=tree,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return time.perf_counter() - t
 
 
@@ -59,9 +65,25 @@ def render(inp: str, tree: Path, cache: str, extra: list[str]) -> tuple[float, f
     with tempfile.TemporaryDirectory() as d:
         stats = Path(d) / "s.json"
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "volren", "render", inp, "-o", str(Path(d) / "o.png"),
-                        "--stats", str(stats), *extra], check=True, env=_env(tree, cache), cwd=tree,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "volren",
+                "render",
+                inp,
+                "-o",
+                str(Path(d) / "o.png"),
+                "--stats",
+                str(stats),
+                *extra,
+            ],
+            check=True,
+            env=_env(tree, cache),
+            cwd=tree,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         w = time.perf_counter() - t
         return float(json.loads(stats.read_text())["stats"]["seconds"]), w
 
@@ -77,8 +99,10 @@ def main(argv=None) -> int:
     extra = ["--c-reference"] if args.c_reference else []
     import jax  # only for its version in the header
 
-    print(f"machine: {platform.platform()}; {cpu_model()}; {os.cpu_count()} cores; Python "
-          f"{platform.python_version()}; jax {jax.__version__}; {args.repeats} fresh processes each, medians")
+    print(
+        f"machine: {platform.platform()}; {cpu_model()}; {os.cpu_count()} cores; Python "
+        f"{platform.python_version()}; jax {jax.__version__}; {args.repeats} fresh processes each, medians"
+    )
     trees = {"now": ROOT} if args.baseline is None else {"baseline": args.baseline.resolve(), "now": ROOT}
     rows: dict[str, list[float]] = {}
 

@@ -68,6 +68,7 @@ class Cut(NamedTuple):
 
 def _cut(stage: str):
     """The nonadaptive kernel's body stopped after ``stage`` (a tiny output that needs it)."""
+
     def body(scene, view, pixel_mask, *, cfg, part):
         pixel = jnp.asarray(layout.local_layout(cfg.width, cfg.height, cfg.tile, cfg.n_dev))[layout._device(part)]
         fr = march.frustum(scene, view, cfg)
@@ -107,8 +108,10 @@ def main(argv=None) -> int:
     ap.add_argument("--case", default="head")
     ap.add_argument("--repeats", type=int, default=21)
     a = ap.parse_args(argv)
-    print(f"machine: {platform.platform()}; {cpu_model()}; {os.cpu_count()} cores; jax {jax.__version__}; "
-          f"{len(jax.devices())} devices; load {os.getloadavg()}")
+    print(
+        f"machine: {platform.platform()}; {cpu_model()}; {os.cpu_count()} cores; jax {jax.__version__}; "
+        f"{len(jax.devices())} devices; load {os.getloadavg()}"
+    )
     vol = dataset(a.case)
 
     scene = volren.prepare(vol, c_reference=True)
@@ -131,8 +134,13 @@ def main(argv=None) -> int:
     fns = {"host (NumPy)": lambda: rays.box_samples(dcam)}
     try:
         from volren.kernels import box
-        fns.update({f"device, {len(devs)} devices": lambda: box.box_samples(dcam, devs),
-                    "device, one device": lambda: box.box_samples(dcam, devs[:1])})
+
+        fns.update(
+            {
+                f"device, {len(devs)} devices": lambda: box.box_samples(dcam, devs),
+                "device, one device": lambda: box.box_samples(dcam, devs[:1]),
+            }
+        )
     except ImportError:  # (a tree before the clip moved to the device: its host figure alone)
         pass
     res = medians(fns, a.repeats)
@@ -144,8 +152,9 @@ def main(argv=None) -> int:
     kernels.render_adaptive_frame = _ready_kernel(kernels.render_adaptive_frame)
     for sc, c, cmp in ((scene, cam, ">="), (dscene, dcam, ">")):
         opts = adaptive.AdaptiveOptions(compare=cmp)
-        t = medians({"host": lambda sc=sc, c=c, opts=opts: adaptive.render_adaptive(sc, c, adaptive=opts).rgba},
-                    a.repeats)["host"]
+        t = medians(
+            {"host": lambda sc=sc, c=c, opts=opts: adaptive.render_adaptive(sc, c, adaptive=opts).rgba}, a.repeats
+        )["host"]
         print(f"  {sc.rules.name:12s} mode {1e3 * t:6.2f} ms")
     return 0
 

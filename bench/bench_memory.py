@@ -47,12 +47,15 @@ from dashsim.queueing import with_queueing  # noqa: E402
 
 def machine_info() -> str:
     cpu = cpu_model(platform.processor() or platform.machine())
-    return (f"{platform.platform()} | {cpu} | {os.cpu_count()} CPUs | Python {platform.python_version()} | "
-            f"numpy {np.__version__}")
+    return (
+        f"{platform.platform()} | {cpu} | {os.cpu_count()} CPUs | Python {platform.python_version()} | "
+        f"numpy {np.__version__}"
+    )
 
 
-def render_records(out: Path, dataset: str = "head", views=(FIRST_VIEW,), adaptive_too: bool = True,
-                   stem: str | None = None) -> list:
+def render_records(
+    out: Path, dataset: str = "head", views=(FIRST_VIEW,), adaptive_too: bool = True, stem: str | None = None
+) -> list:
     """Render ``dataset`` (C-reference mode) at ``views`` and save work records with traces."""
     from volren import access_trace, adaptive, prepare, render
     from volren.camera import orthographic
@@ -95,8 +98,12 @@ def speed(work, repeat: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--records", type=Path, default=ROOT / "bench" / "out" / "records",
-                    help="directory of the records (rendered there when absent)")
+    ap.add_argument(
+        "--records",
+        type=Path,
+        default=ROOT / "bench" / "out" / "records",
+        help="directory of the records (rendered there when absent)",
+    )
     ap.add_argument("--repeat", type=int, default=3, help="timed runs of the speed test (best is shown)")
     ap.add_argument("--fig7", default="headsmall", help="dataset of the Fig. 7 rotation ('none': skip)")
     ap.add_argument("--fig7-frames", type=int, default=10, help="frames of the Fig. 7 rotation")
@@ -114,25 +121,33 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     fw = dashsim.FrameWork.load(paths[0])
     aw = dashsim.AdaptiveWork.load(paths[1])
-    print(f"records: {fw.accesses.rays} rays / {fw.accesses.reads:,} reads (nonadaptive), "
-          f"{aw.accesses.rays} rays / {aw.accesses.reads:,} reads (adaptive); layout "
-          f"{fw.accesses.layout.total_bytes / 2**20:.1f} MB; loaded in {time.perf_counter() - t0:.2f} s")
+    print(
+        f"records: {fw.accesses.rays} rays / {fw.accesses.reads:,} reads (nonadaptive), "
+        f"{aw.accesses.rays} rays / {aw.accesses.reads:,} reads (adaptive); layout "
+        f"{fw.accesses.layout.total_bytes / 2**20:.1f} MB; loaded in {time.perf_counter() - t0:.2f} s"
+    )
 
     print(f"\n== speed: head 423^2, 48 processors, --memory dash (best of {args.repeat}) ==")
     for label, w in (("nonadaptive", fw), ("adaptive", aw)):
         s = speed(w, args.repeat)
-        print(f"{label:12s} frame {s['frame_s']:.2f} s + SGI baseline {s['baseline_s']:.2f} s = "
-              f"{s['total_s']:.2f} s; {s['reads_per_s_frame'] / 1e6:.1f} M reads/s in the frame, "
-              f"{s['reads_per_s_total'] / 1e6:.1f} M reads/s in all")
+        print(
+            f"{label:12s} frame {s['frame_s']:.2f} s + SGI baseline {s['baseline_s']:.2f} s = "
+            f"{s['total_s']:.2f} s; {s['reads_per_s_frame'] / 1e6:.1f} M reads/s in the frame, "
+            f"{s['reads_per_s_total'] / 1e6:.1f} M reads/s in all"
+        )
         report[f"speed_{label}"] = {k: v for k, v in s.items() if k != "result"}
 
     print("\n== cost fit with the memory model (compute + modelled SGI stall = Table 1 time x speedup) ==")
     f = fit_with_memory([fw, aw])
     print(f.table())
     costs = f.costs
-    report["fit"] = dict(costs=costs.as_dict(), stall=f.stall, cycles_per_sample=costs.sample,
-                         paper_instructions_per_sample=C.INSTRUCTIONS_PER_SAMPLE,
-                         cpu_share_fit=C.default_costs().as_dict())
+    report["fit"] = dict(
+        costs=costs.as_dict(),
+        stall=f.stall,
+        cycles_per_sample=costs.sample,
+        paper_instructions_per_sample=C.INSTRUCTIONS_PER_SAMPLE,
+        cpu_share_fit=C.default_costs().as_dict(),
+    )
     print(f"(the fit without the model, on the paper's CPU share: {C.default_costs().sample:.0f} cycles per sample)")
 
     print("\n== Table 3 (head, 48 processors, task queue, fitted costs) ==")
@@ -140,8 +155,10 @@ def main(argv=None) -> int:
         rows = overhead.table3(w, costs)
         d = rows["48 proc DASH"]
         paper = C.PAPER_TABLE1[("head", label)]
-        print(f"-- {label}: frame {d['frame_ms']:.0f} ms (paper {paper['ms']}), speedup {d['speedup']:.1f} "
-              f"(paper {paper['speedup']}); SGI frame {rows['1 proc SGI']['frame_ms']:.0f} ms")
+        print(
+            f"-- {label}: frame {d['frame_ms']:.0f} ms (paper {paper['ms']}), speedup {d['speedup']:.1f} "
+            f"(paper {paper['speedup']}); SGI frame {rows['1 proc SGI']['frame_ms']:.0f} ms"
+        )
         print(overhead.format_table3(rows, overhead.PAPER_TABLE3[label]))
         report[f"table3_{label}"] = {k: v for k, v in rows.items() if k != "result"}
 
@@ -151,14 +168,20 @@ def main(argv=None) -> int:
     one = with_queueing(lambda m: dashsim.simulate(fw, 48, costs=costs, memory=m), DashMemory("one-cluster"))
     for label, r in (("dash", on), ("no-cache", off), ("one-cluster", one)):
         util = r.memory.bus_lines * (r.memory.line_bytes / (64e6 / 33e6)) / r.frame_cycles
-        print(f"{label:12s} frame {r.frame_ms:7.0f} ms  speedup {r.speedup:5.1f}  stall share "
-              f"{100 * r.breakdown()['stall']:5.1f}%  busiest cluster bus {100 * util.max():5.1f}% "
-              f"(cluster {int(util.argmax())}), mean {100 * util.mean():4.1f}%")
-    print(f"no-cache / cache frame time: {off.frame_cycles / on.frame_cycles:.2f}x (paper: 2.7 s, 3.9x; "
-          f"speedup 23 against the uncached uniprocessor)")
+        print(
+            f"{label:12s} frame {r.frame_ms:7.0f} ms  speedup {r.speedup:5.1f}  stall share "
+            f"{100 * r.breakdown()['stall']:5.1f}%  busiest cluster bus {100 * util.max():5.1f}% "
+            f"(cluster {int(util.argmax())}), mean {100 * util.mean():4.1f}%"
+        )
+    print(
+        f"no-cache / cache frame time: {off.frame_cycles / on.frame_cycles:.2f}x (paper: 2.7 s, 3.9x; "
+        f"speedup 23 against the uncached uniprocessor)"
+    )
     print(f"one-cluster queueing iterations (frame cycles): {one.extra['queueing']['frame_cycles']}")
-    report["switches"] = {k: dict(frame_ms=r.frame_ms, speedup=r.speedup, shares=r.shares())
-                          for k, r in (("dash", on), ("no-cache", off), ("one-cluster", one))}
+    report["switches"] = {
+        k: dict(frame_ms=r.frame_ms, speedup=r.speedup, shares=r.shares())
+        for k, r in (("dash", on), ("no-cache", off), ("one-cluster", one))
+    }
 
     if args.fig7 != "none":
         print(f"\n== Fig. 7: {args.fig7}, {args.fig7_frames} frames rotating 3 degrees about y, 48 processors ==")
@@ -176,17 +199,23 @@ def main(argv=None) -> int:
             print(f"-- {label}: per frame, L2 read misses per cluster (mean of 12 clusters)")
             print("frame  remote kept  remote flushed  within kept  within flushed   ms kept  ms flushed  diff ms")
             for k in range(args.fig7_frames):
-                print(f"{k:5d} {kept['remote'][k]:12.0f} {fl['remote'][k]:15.0f} {kept['within'][k]:12.0f} "
-                      f"{fl['within'][k]:15.0f} {kept['frame_ms'][k]:9.1f} {fl['frame_ms'][k]:11.1f} "
-                      f"{g['frame_ms_difference'][k]:8.2f}")
+                print(
+                    f"{k:5d} {kept['remote'][k]:12.0f} {fl['remote'][k]:15.0f} {kept['within'][k]:12.0f} "
+                    f"{fl['within'][k]:15.0f} {kept['frame_ms'][k]:9.1f} {fl['frame_ms'][k]:11.1f} "
+                    f"{g['frame_ms_difference'][k]:8.2f}"
+                )
             later = slice(1, None)
             red = 1 - kept["remote"][later].mean() / fl["remote"][later].mean()
-            print(f"frames 1..: remote misses {100 * red:.0f}% fewer with kept caches; within-cluster "
-                  f"{100 * (1 - kept['within'][later].mean() / fl['within'][later].mean()):.0f}% fewer; "
-                  f"frame time {g['frame_ms_difference'][later].mean():.2f} ms longer flushed (max "
-                  f"{g['frame_ms_difference'][later].max():.2f})")
-            report[f"fig7_{label}"] = {k: (v.tolist() if isinstance(v, np.ndarray) else
-                                          {a: b.tolist() for a, b in v.items()}) for k, v in g.items()}
+            print(
+                f"frames 1..: remote misses {100 * red:.0f}% fewer with kept caches; within-cluster "
+                f"{100 * (1 - kept['within'][later].mean() / fl['within'][later].mean()):.0f}% fewer; "
+                f"frame time {g['frame_ms_difference'][later].mean():.2f} ms longer flushed (max "
+                f"{g['frame_ms_difference'][later].max():.2f})"
+            )
+            report[f"fig7_{label}"] = {
+                k: (v.tolist() if isinstance(v, np.ndarray) else {a: b.tolist() for a, b in v.items()})
+                for k, v in g.items()
+            }
     if args.json:
         args.json.write_text(json.dumps(report, indent=1, default=float))
     return 0

@@ -69,8 +69,10 @@ def main(argv=None) -> int:
     ap.add_argument("--slots", default="256,512,1024,2048,4096")
     ap.add_argument("--repeats", type=int, default=7)
     a = ap.parse_args(argv)
-    print(f"machine: {platform.platform()}; {cpu_model()}; {os.cpu_count()} cores; jax {jax.__version__}; "
-          f"{len(jax.devices())} devices; load {os.getloadavg()}")
+    print(
+        f"machine: {platform.platform()}; {cpu_model()}; {os.cpu_count()} cores; jax {jax.__version__}; "
+        f"{len(jax.devices())} devices; load {os.getloadavg()}"
+    )
     scene = volren.prepare(dataset(a.case), c_reference=True)
     cam = camera.orthographic(scene.shape, 90, -36)
     k = kernel_inputs(scene, cam, RenderOptions())
@@ -89,19 +91,24 @@ def main(argv=None) -> int:
     for s in sorted({s for s, _ in fns}):
         (c0, full, out), (_, empty, _) = res[(s, "full")], res[(s, "empty")]
         it = iters(out)
-        print(f"  {s:5d} slots: frame {1e3 * full:6.1f} ms, empty {1e3 * empty:5.1f} ms, {it:5d} iterations, "
-              f"{1e6 * (full - empty) / it:6.1f} us an iteration ({1e9 * (full - empty) / it / s:5.1f} ns a slot); "
-              f"first call {c0:.1f} s")
+        print(
+            f"  {s:5d} slots: frame {1e3 * full:6.1f} ms, empty {1e3 * empty:5.1f} ms, {it:5d} iterations, "
+            f"{1e6 * (full - empty) / it:6.1f} us an iteration ({1e9 * (full - empty) / it / s:5.1f} ns a slot); "
+            f"first call {c0:.1f} s"
+        )
 
     from volren import adaptive as ad
+
     acfg = ad.adaptive_config(k.cfg, 4)
-    print(f"\n2. the adaptive queue (wmax 4, {acfg.slots} slots a device at packets of {acfg.packet}) against the "
-          f"nonadaptive frame")
+    print(
+        f"\n2. the adaptive queue (wmax 4, {acfg.slots} slots a device at packets of {acfg.packet}) against the "
+        f"nonadaptive frame"
+    )
     rules = {"threshold 16": 16.0, "no split": 1e9, "all split": 0.0}
     fns = {"nonadaptive": frame(k.cfg, all_px)}
     for n, thr in rules.items():
         rule = kernels.SplitRule(np.float32(thr), np.bool_(True), np.bool_(True))
-        fns[n] = (lambda rule=rule: kernels.render_adaptive_frame(k.scene, k.view, rule, acfg))
+        fns[n] = lambda rule=rule: kernels.render_adaptive_frame(k.scene, k.view, rule, acfg)
     # the floor of any design on this pool: the adaptive frame's own rays in one pass, no
     # dependencies (render_frame with the traced pixels as its mask: every pixel set up)
     traced = ad.render_adaptive(scene, cam, adaptive=ad.AdaptiveOptions(compare=">=")).trace.traced.reshape(-1)
@@ -113,8 +120,10 @@ def main(argv=None) -> int:
     for n, (_, t, out) in res.items():
         if n == "render_adaptive":
             host = t - res["threshold 16"][1]
-            print(f"  {n:18s} {1e3 * t:6.1f} ms ({t / base:4.2f}): the kernel and {1e3 * host:4.1f} ms on the host "
-                  f"(merge, fill, record)")
+            print(
+                f"  {n:18s} {1e3 * t:6.1f} ms ({t / base:4.2f}): the kernel and {1e3 * host:4.1f} ms on the host "
+                f"(merge, fill, record)"
+            )
             continue
         ns = int(np.asarray(out.counters)[:, SAMPLES].sum())
         # (render_frame's "traced" is the rays that can meet an occupied block; the frame
@@ -122,8 +131,10 @@ def main(argv=None) -> int:
         rays = k.cfg.npix if n == "nonadaptive" else int(np.asarray(out.traced).sum())
         its = np.asarray(out.iterations).reshape(-1).tolist()
         rounds = np.asarray(out.rounds).reshape(-1).tolist() if hasattr(out, "rounds") else "-"
-        print(f"  {n:18s} {1e3 * t:6.1f} ms ({t / base:4.2f} of nonadaptive), {rays:7d} pixels traced, "
-              f"{ns:7d} samples (halo rays twice), iterations {its}, rounds {rounds}")
+        print(
+            f"  {n:18s} {1e3 * t:6.1f} ms ({t / base:4.2f} of nonadaptive), {rays:7d} pixels traced, "
+            f"{ns:7d} samples (halo rays twice), iterations {its}, rounds {rounds}"
+        )
 
     if k.cfg.n_dev > 1:
         print("\n3. devices: each one's tiles alone against all tiles")

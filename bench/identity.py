@@ -48,13 +48,33 @@ CASES = (
 # Cases rendered in voxel geometry (unit spacing): the default mode renders in physical
 # units since volumes carry their spacing, so these compare with records of the default-mode
 # cases saved before that change (``--compare DIR`` reads ``head2.npz`` for ``head2@voxels``).
-VOXEL_CASES = (("head2@voxels", "head-scaleddown2", False, FIRST_VIEW, 8),
-               ("1ubi@voxels", "1ubi", False, FIRST_VIEW, 8))
+VOXEL_CASES = (
+    ("head2@voxels", "head-scaleddown2", False, FIRST_VIEW, 8),
+    ("1ubi@voxels", "1ubi", False, FIRST_VIEW, 8),
+)
 QUICK = ("head2-cref", "head2-cref-tile4", "head2-cref-rot", "head2@voxels")
-STATS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
-         "cells_skipped", "rays_early", "shading_entries", "tiles")
-WORK = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
-        "cells_skipped", "rays_early")
+STATS = (
+    "rays_cast",
+    "rays_traced",
+    "pixels_interpolated",
+    "rays_hit",
+    "samples",
+    "cells_visited",
+    "cells_skipped",
+    "rays_early",
+    "shading_entries",
+    "tiles",
+)
+WORK = (
+    "rays_cast",
+    "rays_traced",
+    "pixels_interpolated",
+    "rays_hit",
+    "samples",
+    "cells_visited",
+    "cells_skipped",
+    "rays_early",
+)
 
 
 def _api():
@@ -68,9 +88,24 @@ def _api():
 
 
 def _trace_arrays(trace) -> dict:
-    names = [n for n in ("region_size", "region_xy", "region_tile", "region_corners", "region_split",
-                         "region_parent", "traced", "traced_level", "samples", "cells_visited",
-                         "cells_skipped", "colour") if hasattr(trace, n)]
+    names = [
+        n
+        for n in (
+            "region_size",
+            "region_xy",
+            "region_tile",
+            "region_corners",
+            "region_split",
+            "region_parent",
+            "traced",
+            "traced_level",
+            "samples",
+            "cells_visited",
+            "cells_skipped",
+            "colour",
+        )
+        if hasattr(trace, n)
+    ]
     return {"trace_" + n: np.asarray(getattr(trace, n)) for n in names}
 
 
@@ -121,8 +156,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="the head-scaleddown2 cases only")
     ap.add_argument("--cases", help="comma-separated case names (default: all)")
     args = ap.parse_args(argv)
-    cases = [c for c in CASES + VOXEL_CASES if (not args.quick or c[0] in QUICK)
-             and (not args.cases or c[0] in args.cases.split(","))]
+    cases = [
+        c
+        for c in CASES + VOXEL_CASES
+        if (not args.quick or c[0] in QUICK) and (not args.cases or c[0] in args.cases.split(","))
+    ]
     failed = 0
     for case in cases:
         now = record(case)

@@ -38,8 +38,10 @@ def main(argv=None):
         ad.work.save(out / f"{name}-adaptive.npz")
         ad.trace.save(out / f"{name}-trace.npz")
         t, u = full.work.totals(), ad.work.totals()
-        print(f"{name}: {cam.width}^2; nonadaptive {t['rays_traced']} rays, {t['samples']} samples; "
-              f"adaptive {u['rays_traced']} rays, {u['samples']} samples -> {out}")
+        print(
+            f"{name}: {cam.width}^2; nonadaptive {t['rays_traced']} rays, {t['samples']} samples; "
+            f"adaptive {u['rays_traced']} rays, {u['samples']} samples -> {out}"
+        )
 
 
 if __name__ == "__main__":

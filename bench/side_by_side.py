@@ -46,8 +46,11 @@ def run_volrend(binary: str, folder: str, threads: int, frames: int, adaptive: b
     """Per-frame milliseconds of one run of the binary on ``folder/v.den`` (cold frame dropped)."""
     cmd = [binary, str(threads), "v", str(frames)] + (["-a"] if adaptive else [])
     out = subprocess.run(cmd, cwd=folder, capture_output=True, text=True, timeout=900, check=True).stdout
-    rows = [[int(w) for w in line.split()] for line in out.splitlines()
-            if len(line.split()) == 7 and all(w.isdigit() for w in line.split())]
+    rows = [
+        [int(w) for w in line.split()]
+        for line in out.splitlines()
+        if len(line.split()) == 7 and all(w.isdigit() for w in line.split())
+    ]
     per_frame = {}
     for _node, frame, trace_us, interp_us, *_ in rows:  # one row per thread per frame
         per_frame[frame] = max(per_frame.get(frame, 0), trace_us + interp_us)
@@ -57,8 +60,11 @@ def run_volrend(binary: str, folder: str, threads: int, frames: int, adaptive: b
 
 def time_volren(scene, camera, repeats: int, adaptive: bool) -> list[float]:
     opts = volren.AdaptiveOptions(compare=">=")
-    fn = (lambda: volren.render_adaptive(scene, camera, adaptive=opts)) if adaptive else \
-        (lambda: volren.render(scene, camera))
+    fn = (
+        (lambda: volren.render_adaptive(scene, camera, adaptive=opts))
+        if adaptive
+        else (lambda: volren.render(scene, camera))
+    )
     ts = []
     for _ in range(repeats):
         t = time.perf_counter()
@@ -88,10 +94,17 @@ def side_by_side(binary: str, cases=CASES, rounds: int = 5, frames: int = 4, rep
                     t[f"c{th}"] += run_volrend(binary, tmp, th, frames, False)
                     t[f"c{th}_ad"] += run_volrend(binary, tmp, th, frames, True)
         med = {k: statistics.median(v) for k, v in t.items()}
-        row = dict(case=case, image=camera_side(cam), medians_ms=med, mins_ms={k: min(v) for k, v in t.items()},
-                   ratio_vs_c2=med["volren"] / med["c2"], ratio_vs_c1=med["volren"] / med["c1"],
-                   ratio_ad_vs_c2=med["volren_ad"] / med["c2_ad"], adaptive_over_full=med["volren_ad"] / med["volren"],
-                   c_adaptive_over_full=med["c2_ad"] / med["c2"])
+        row = dict(
+            case=case,
+            image=camera_side(cam),
+            medians_ms=med,
+            mins_ms={k: min(v) for k, v in t.items()},
+            ratio_vs_c2=med["volren"] / med["c2"],
+            ratio_vs_c1=med["volren"] / med["c1"],
+            ratio_ad_vs_c2=med["volren_ad"] / med["c2_ad"],
+            adaptive_over_full=med["volren_ad"] / med["volren"],
+            c_adaptive_over_full=med["c2_ad"] / med["c2"],
+        )
         rows.append(row)
         print_row(row)
     return rows
@@ -103,10 +116,13 @@ def camera_side(cam) -> int:
 
 def print_row(r: dict) -> None:
     m = r["medians_ms"]
-    print(f"{r['case']:17s} {r['image']:4d}^2  volren {m['volren']:7.1f} ms (adaptive {m['volren_ad']:7.1f})  "
-          f"C 1t {m['c1']:6.1f} / 2t {m['c2']:6.1f} ms (adaptive {m['c1_ad']:5.1f} / {m['c2_ad']:5.1f})  "
-          f"volren/C2t {r['ratio_vs_c2']:.2f}  adaptive/C2t {r['ratio_ad_vs_c2']:.2f}  "
-          f"adaptive/full: volren {r['adaptive_over_full']:.2f}, C {r['c_adaptive_over_full']:.2f}", flush=True)
+    print(
+        f"{r['case']:17s} {r['image']:4d}^2  volren {m['volren']:7.1f} ms (adaptive {m['volren_ad']:7.1f})  "
+        f"C 1t {m['c1']:6.1f} / 2t {m['c2']:6.1f} ms (adaptive {m['c1_ad']:5.1f} / {m['c2_ad']:5.1f})  "
+        f"volren/C2t {r['ratio_vs_c2']:.2f}  adaptive/C2t {r['ratio_ad_vs_c2']:.2f}  "
+        f"adaptive/full: volren {r['adaptive_over_full']:.2f}, C {r['c_adaptive_over_full']:.2f}",
+        flush=True,
+    )
 
 
 def main(argv=None) -> int:
@@ -118,8 +134,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="volren frames per round and mode")
     ap.add_argument("--json", help="write the figures to this JSON file")
     a = ap.parse_args(argv)
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()}; "
-          f"volren devices {len(__import__('jax').devices())}")
+    print(
+        f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()}; "
+        f"volren devices {len(__import__('jax').devices())}"
+    )
     rows = side_by_side(a.volrend, [c for c in a.cases.split(",") if c], a.rounds, a.frames, a.repeats)
     if a.json:
         Path(a.json).write_text(json.dumps(dict(rows=rows, loadavg_end=os.getloadavg()), indent=1))

@@ -146,7 +146,7 @@ class AccessTrace:
         offsets = int_array(d["acc_offsets"], "acc_offsets", (R + 1,), 0)
         addresses = np.asarray(d["acc_addresses"])
         if addresses.dtype != np.uint32 or addresses.ndim != 1:  # volren's; any other is checked (a copy)
-            addresses = int_array(addresses, "acc_addresses", (None,), 0, 2 ** 32 - 1)
+            addresses = int_array(addresses, "acc_addresses", (None,), 0, 2**32 - 1)
         if offsets[0] != 0 or offsets[-1] != len(addresses) or np.any(np.diff(offsets) < 0):
             raise RecordError(f"acc_offsets: must rise from 0 to the number of reads ({len(addresses)})")
         write = int_array(d["acc_write"], "acc_write", (R,), 0)
@@ -166,12 +166,15 @@ class AccessTrace:
         for name in ("image", "pixel_state"):
             b, e = lay.span(name)
             if e - b < width * height:
-                raise RecordError(f"acc_layout_bytes: {name} holds {e - b} bytes, fewer than the "
-                                  f"{width} x {height} pixels of acc_width x acc_height")
+                raise RecordError(
+                    f"acc_layout_bytes: {name} holds {e - b} bytes, fewer than the "
+                    f"{width} x {height} pixels of acc_width x acc_height"
+                )
         return cls(lay, addresses.astype(np.uint32), offsets, pixel, write, width, height)
 
-    def check_covers(self, image_shape, rays_per_tile=None, tile: int = 1, traced=None,
-                     shading_entries: int = 0) -> None:
+    def check_covers(
+        self, image_shape, rays_per_tile=None, tile: int = 1, traced=None, shading_entries: int = 0
+    ) -> None:
         """Raise RecordError unless the trace is the frame's: its image ``image_shape`` (h, w),
         one ray for every traced ray (``rays_per_tile``, (tiles_y, tiles_x), at ``tile``; or
         the pixels of the (h, w) bool ``traced``), and the ``shading_entries`` the shading
@@ -182,20 +185,24 @@ class AccessTrace:
         if traced is not None:
             want: np.ndarray = np.flatnonzero(np.asarray(traced).ravel())  # (rays,); below (tiles_y, tiles_x)
             if len(want) != self.rays or not np.array_equal(np.sort(self.pixel), want):
-                raise RecordError(f"acc_pixel: the trace has {self.rays} rays, not the {len(want)} traced pixels "
-                                  "of the frame")
+                raise RecordError(
+                    f"acc_pixel: the trace has {self.rays} rays, not the {len(want)} traced pixels of the frame"
+                )
         if rays_per_tile is not None:
             want = np.asarray(rays_per_tile, np.int64)
             px, py = self.pixel % w, self.pixel // w
             got = np.bincount((py // tile) * want.shape[1] + px // tile, minlength=want.size).reshape(want.shape)
             if not np.array_equal(got, want):
                 bad = int((got != want).sum())
-                raise RecordError(f"acc_pixel: the trace has {self.rays} rays, the frame {int(want.sum())}; "
-                                  f"{bad} tiles differ (an access trace must cover every ray of its frame)")
+                raise RecordError(
+                    f"acc_pixel: the trace has {self.rays} rays, the frame {int(want.sum())}; "
+                    f"{bad} tiles differ (an access trace must cover every ray of its frame)"
+                )
         lo, hi = self.layout.span("shading")
         if int(shading_entries) > hi - lo:
-            raise RecordError(f"shading_entries: {shading_entries} entries, but the layout's shading table holds "
-                              f"{hi - lo}")
+            raise RecordError(
+                f"shading_entries: {shading_entries} entries, but the layout's shading table holds {hi - lo}"
+            )
 
     @classmethod
     def load(cls, src) -> AccessTrace | None:
@@ -245,14 +252,20 @@ def _layout_from(d) -> Layout:
     base = int_array(d["acc_layout_base"], "acc_layout_base", (A,), 0)
     nbytes = int_array(d["acc_layout_bytes"], "acc_layout_bytes", (A,), 0, MAX_LAYOUT_BYTES)
     writable = np.asarray(d["acc_layout_writable"])
-    if writable.shape != (A,) or writable.dtype.kind not in "biu" or (writable.dtype.kind != "b" and (
-            A and (writable.min() < 0 or writable.max() > 1))):
-        raise RecordError(f"acc_layout_writable: one bool per array ({A}), got {writable.dtype} of shape "
-                          f"{writable.shape}")
+    if (
+        writable.shape != (A,)
+        or writable.dtype.kind not in "biu"
+        or (writable.dtype.kind != "b" and (A and (writable.min() < 0 or writable.max() > 1)))
+    ):
+        raise RecordError(
+            f"acc_layout_writable: one bool per array ({A}), got {writable.dtype} of shape {writable.shape}"
+        )
     end = base + nbytes
     if A and int(end.max()) > MAX_LAYOUT_BYTES:
-        raise RecordError(f"acc_layout_base: the arrays end at byte {int(end.max())}, beyond the simulator's limit "
-                          f"of {MAX_LAYOUT_BYTES} (the modelled machines' memory)")
+        raise RecordError(
+            f"acc_layout_base: the arrays end at byte {int(end.max())}, beyond the simulator's limit "
+            f"of {MAX_LAYOUT_BYTES} (the modelled machines' memory)"
+        )
     order = np.argsort(base, kind="stable")
     if np.any(base[order][1:] < end[order][:-1]):
         raise RecordError("acc_layout_base: two arrays of the layout overlap")
@@ -274,14 +287,15 @@ def _outside(addresses: np.ndarray, lo: np.ndarray, hi: np.ndarray, chunk: int =
     (in chunks: a head frame has tens of millions of reads)."""
     n = 0
     for i in range(0, len(addresses), chunk):
-        a = addresses[i:i + chunk]
+        a = addresses[i : i + chunk]
         seg = np.searchsorted(lo, a, side="right") - 1
         n += int(((seg < 0) | (a >= hi[np.maximum(seg, 0)])).sum())
     return n
 
 
-def synthetic(addresses_per_ray, pixels=None, width: int | None = None, writes=None,
-              layout: Layout | None = None) -> AccessTrace:
+def synthetic(
+    addresses_per_ray, pixels=None, width: int | None = None, writes=None, layout: Layout | None = None
+) -> AccessTrace:
     """An access trace from lists of byte addresses per ray (tests, scenarios).
 
     ``pixels`` default 0 .. R-1 on a ``width x 1`` image; ``writes`` (R,) the pixel-write

@@ -148,10 +148,19 @@ class AdaptiveWork:
 
     # -- construction ------------------------------------------------------------------
     @classmethod
-    def load(cls, src, threshold: float | None = None, compare: str | None = None,
-             c_reference: bool | None = None, *,
-             rule: AdaptiveRule | None = None, shading_entries: int | None = None, tilework=None,
-             name: str | None = None, verify: bool = True) -> AdaptiveWork:
+    def load(
+        cls,
+        src,
+        threshold: float | None = None,
+        compare: str | None = None,
+        c_reference: bool | None = None,
+        *,
+        rule: AdaptiveRule | None = None,
+        shading_entries: int | None = None,
+        tilework=None,
+        name: str | None = None,
+        verify: bool = True,
+    ) -> AdaptiveWork:
         """From an ``AdaptiveTrace``-like object or its ``.npz``; an AdaptiveWork is returned as is.
 
         The rule (``threshold``, ``compare``, ``c_reference``, or ``rule``) is the one the
@@ -163,6 +172,7 @@ class AdaptiveWork:
         """
         if isinstance(src, AdaptiveWork):
             return src
+
         def pick(given, key, default, conv, rec):
             if given is not None:
                 return given
@@ -191,10 +201,11 @@ class AdaptiveWork:
         metric = scalar_str(stored["metric"], "metric") if "metric" in stored else "maxdiff"
         if metric != "maxdiff":
             raise RecordError(f"the trace was decided by {metric}: only the max-difference rule is replayed")
-        rule = rule or AdaptiveRule(pick(threshold, "threshold", 16.0, lambda v: scalar_float(v, "threshold"), stored),
-                                    pick(compare, "compare", ">", lambda v: scalar_str(v, "compare"), stored),
-                                    pick(c_reference, "c_reference", False,
-                                         lambda v: bool(scalar(v, "c_reference")), stored))
+        rule = rule or AdaptiveRule(
+            pick(threshold, "threshold", 16.0, lambda v: scalar_float(v, "threshold"), stored),
+            pick(compare, "compare", ">", lambda v: scalar_str(v, "compare"), stored),
+            pick(c_reference, "c_reference", False, lambda v: bool(scalar(v, "c_reference")), stored),
+        )
         fw = None
         if tilework is not None:
             fw = FrameWork.load(tilework)
@@ -205,15 +216,26 @@ class AdaptiveWork:
         w = scalar_int(d["width"], "width", 1, MAX_IMAGE_SIDE)
         d.update(_pixel_fields(d, h, w))
         traced = d["traced"]
-        aw = cls(wmax=d["wmax"], tile=d["tile"], width=w, height=h,
-                 rule=rule, traced=traced,
-                 colour=np.where(traced[..., None], np.asarray(d["colour"], np.float32), 0),
-                 samples=np.where(traced, d["samples"], 0), cells_visited=np.where(traced, d["cells_visited"], 0),
-                 cells_skipped=np.where(traced, d["cells_skipped"], 0),
-                 region_size=d["region_size"], region_xy=d["region_xy"], region_split=d["region_split"],
-                 region_parent=d["region_parent"], record_tile=d["tile"],
-                 shading_entries=DEFAULT_SHADING_ENTRIES if shading_entries is None else shading_entries,
-                 name=name or "", accesses=acc)
+        aw = cls(
+            wmax=d["wmax"],
+            tile=d["tile"],
+            width=w,
+            height=h,
+            rule=rule,
+            traced=traced,
+            colour=np.where(traced[..., None], np.asarray(d["colour"], np.float32), 0),
+            samples=np.where(traced, d["samples"], 0),
+            cells_visited=np.where(traced, d["cells_visited"], 0),
+            cells_skipped=np.where(traced, d["cells_skipped"], 0),
+            region_size=d["region_size"],
+            region_xy=d["region_xy"],
+            region_split=d["region_split"],
+            region_parent=d["region_parent"],
+            record_tile=d["tile"],
+            shading_entries=DEFAULT_SHADING_ENTRIES if shading_entries is None else shading_entries,
+            name=name or "",
+            accesses=acc,
+        )
         if fw is not None:
             aw._check_tilework(fw)
         if acc is not None:
@@ -234,8 +256,9 @@ class AdaptiveWork:
 
     def renamed(self, name: str) -> AdaptiveWork:
         other = replace(self, name=name)
-        other.__dict__["_cache"] = {k: v for k, v in self._cache.items()
-                                    if not (isinstance(k, tuple) and k[0] == "framework")}
+        other.__dict__["_cache"] = {
+            k: v for k, v in self._cache.items() if not (isinstance(k, tuple) and k[0] == "framework")
+        }
         return other
 
     def at_tile(self, tile: int | None) -> AdaptiveWork:
@@ -297,12 +320,16 @@ class AdaptiveWork:
 
     def _make_framework(self) -> FrameWork:
         t = self.traced.astype(np.int64)
-        counts = {"rays_cast": np.ones_like(t), "rays_traced": t, "pixels_interpolated": 1 - t,
-                  "rays_hit": self.marched.astype(np.int64),
-                  "samples": self.samples, "cells_visited": self.cells_visited,
-                  "cells_skipped": self.cells_skipped}
-        fw = FrameWork.from_pixels(counts, tile=self.tile, shading_entries=self.shading_entries,
-                                   name=self.name)
+        counts = {
+            "rays_cast": np.ones_like(t),
+            "rays_traced": t,
+            "pixels_interpolated": 1 - t,
+            "rays_hit": self.marched.astype(np.int64),
+            "samples": self.samples,
+            "cells_visited": self.cells_visited,
+            "cells_skipped": self.cells_skipped,
+        }
+        fw = FrameWork.from_pixels(counts, tile=self.tile, shading_entries=self.shading_entries, name=self.name)
         return replace(fw, accesses=self.accesses)
 
     def tile_regions(self) -> list:
@@ -368,14 +395,17 @@ class AdaptiveWork:
             kids = np.concatenate([xy[split] + np.array([dx, dy]) for dy in (0, half) for dx in (0, half)])
             xy = kids[(kids[:, 0] < w) & (kids[:, 1] < h)]
             b = half
-        return SerialReplay(np.concatenate(sizes), np.concatenate(xys), np.concatenate(splits),
-                            need.reshape(h, w), unknown)
+        return SerialReplay(
+            np.concatenate(sizes), np.concatenate(xys), np.concatenate(splits), need.reshape(h, w), unknown
+        )
 
     def verify(self) -> SerialReplay:
         """Raise ValueError unless the rule reproduces the record; returns the replay."""
         s = self.serial()
-        hint = (f"the rule ({self.rule}) does not reproduce this record: give the threshold, "
-                "compare ('>' paper, '>=' C reference) and c_reference it was rendered with")
+        hint = (
+            f"the rule ({self.rule}) does not reproduce this record: give the threshold, "
+            "compare ('>' paper, '>=' C reference) and c_reference it was rendered with"
+        )
         if s.split_with_unknown:
             raise RecordError(f"{hint} ({s.split_with_unknown} regions need pixels the record did not trace)")
         mine = self.region_key(s.size, s.xy[:, 0], s.xy[:, 1])
@@ -429,12 +459,15 @@ def _region_fields(d, wmax: int, h: int, w: int) -> dict:
     xy = int_array(d["region_xy"], "region_xy", (R, 2), 0)
     if R and (int(xy[:, 0].max()) >= w or int(xy[:, 1].max()) >= h):
         raise RecordError(f"region_xy: a region starts outside the {w} x {h} image")
-    return {"region_size": size, "region_xy": xy, "region_split": bool_array(d["region_split"], "region_split", (R,)),
-            "region_parent": int_array(d["region_parent"], "region_parent", (R,), -1, R - 1)}
+    return {
+        "region_size": size,
+        "region_xy": xy,
+        "region_split": bool_array(d["region_split"], "region_split", (R,)),
+        "region_parent": int_array(d["region_parent"], "region_parent", (R,), -1, R - 1),
+    }
 
 
-def load_work(src, threshold: float | None = None, compare: str | None = None,
-              c_reference: bool | None = None, **kw):
+def load_work(src, threshold: float | None = None, compare: str | None = None, c_reference: bool | None = None, **kw):
     """A FrameWork (TileWork record) or an AdaptiveWork (AdaptiveTrace record), by content.
 
     ``.npz`` files with ``region_size`` are adaptive traces; objects with
@@ -454,5 +487,3 @@ def load_work(src, threshold: float | None = None, compare: str | None = None,
     if hasattr(src, "region_size"):
         return AdaptiveWork.load(src, threshold, compare, c_reference, **kw)
     return FrameWork.load(src)
-
-

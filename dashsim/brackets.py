@@ -42,12 +42,14 @@ NO_CALIBRATION = "no calibration"
 COST_VARIANTS = ("no-walk", "sample-320")
 
 # the figures: (key, label, platform, field, kind); kind "share" prints a percentage
-FIGURES = (("sgi_memory", "memory share, SGI 1 proc", "1 proc SGI", "memory", "share"),
-           ("dash_memory", "memory share, DASH 48", "48 proc DASH", "memory", "share"),
-           ("increase", "increase in stall over the SGI", "48 proc DASH", "increase", "share"),
-           ("sync_idle", "sync + idle, DASH 48", "48 proc DASH", "sync_idle", "share"),
-           ("speedup", "speedup at 48", "48 proc DASH", "speedup", "number"),
-           ("time_ms", "48-processor time (ms)", "48 proc DASH", "frame_ms", "number"))
+FIGURES = (
+    ("sgi_memory", "memory share, SGI 1 proc", "1 proc SGI", "memory", "share"),
+    ("dash_memory", "memory share, DASH 48", "48 proc DASH", "memory", "share"),
+    ("increase", "increase in stall over the SGI", "48 proc DASH", "increase", "share"),
+    ("sync_idle", "sync + idle, DASH 48", "48 proc DASH", "sync_idle", "share"),
+    ("speedup", "speedup at 48", "48 proc DASH", "speedup", "number"),
+    ("time_ms", "48-processor time (ms)", "48 proc DASH", "frame_ms", "number"),
+)
 
 
 def bracket_frame(work, costs, P: int, options: dict) -> dict:
@@ -63,9 +65,14 @@ def bracket_frame(work, costs, P: int, options: dict) -> dict:
 def paper_figures(mode: str) -> dict:
     """The paper's head figures for ``mode`` (None where it gives none)."""
     t3, t1 = PAPER_TABLE3[mode], TABLE1.get(("head", mode), {})
-    return {"sgi_memory": t3["1 proc SGI"]["memory"], "dash_memory": t3["48 proc DASH"]["memory"],
-            "increase": t3["48 proc DASH"]["increase"], "sync_idle": t3["48 proc DASH"]["sync_idle"],
-            "speedup": t1.get("speedup"), "time_ms": t1.get("ms")}
+    return {
+        "sgi_memory": t3["1 proc SGI"]["memory"],
+        "dash_memory": t3["48 proc DASH"]["memory"],
+        "increase": t3["48 proc DASH"]["increase"],
+        "sync_idle": t3["48 proc DASH"]["sync_idle"],
+        "speedup": t1.get("speedup"),
+        "time_ms": t1.get("ms"),
+    }
 
 
 def _within(v, p, tol=0.10) -> bool:
@@ -84,9 +91,19 @@ def summary(results: dict, fitted=(("nonadaptive", "sgi_memory"),)) -> dict:
         pap = paper_figures(mode)
         for key, label, _p, _f, kind in FIGURES:
             vals = {v: results[(v, mode)][key] for v in variants if (v, mode) in results}
-            rows.append(dict(mode=mode, figure=key, label=label, kind=kind, paper=pap.get(key),
-                             default=vals.get("default"), low=min(vals.values()), high=max(vals.values()),
-                             values=vals))
+            rows.append(
+                dict(
+                    mode=mode,
+                    figure=key,
+                    label=label,
+                    kind=kind,
+                    paper=pap.get(key),
+                    default=vals.get("default"),
+                    low=min(vals.values()),
+                    high=max(vals.values()),
+                    values=vals,
+                )
+            )
             if (mode, key) in fitted or pap.get(key) is None:
                 continue
             for v, x in vals.items():
@@ -112,8 +129,13 @@ def markdown(summ: dict) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         k = r["kind"]
-        cells = [r["mode"], r["label"], _fmt(k, r["paper"]), _fmt(k, r["default"]),
-                 f"{_fmt(k, r['low'])} – {_fmt(k, r['high'])}"]  # noqa: RUF001 - an en dash
+        cells = [
+            r["mode"],
+            r["label"],
+            _fmt(k, r["paper"]),
+            _fmt(k, r["default"]),
+            f"{_fmt(k, r['low'])} – {_fmt(k, r['high'])}",  # noqa: RUF001 - an en dash
+        ]
         cells += [_fmt(k, r["values"].get(v)) for v in variants]
         lines.append("| " + " | ".join(cells) + " |")
     counts = "; ".join(f"{v}: {c['within_10pct']} of {c['predicted']}" for v, c in summ["within"].items())

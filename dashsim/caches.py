@@ -144,8 +144,17 @@ class Caches:
     dict of ``l1_hit``, ``l2_hit``, ``local``, ``home``, ``remote_dirty`` (cycles).
     """
 
-    def __init__(self, P: int, cluster_size: int, l1_sets: int, l2_sets: int, home: np.ndarray,
-                 latency: dict, enabled: bool = True, write_buffer: WriteBuffer | None = None):
+    def __init__(
+        self,
+        P: int,
+        cluster_size: int,
+        l1_sets: int,
+        l2_sets: int,
+        home: np.ndarray,
+        latency: dict,
+        enabled: bool = True,
+        write_buffer: WriteBuffer | None = None,
+    ):
         if l2_sets % l1_sets:
             raise ValueError("the model relies on inclusion: L2 sets must be a multiple of L1 sets")
         self.P, self.enabled = int(P), bool(enabled)
@@ -156,14 +165,25 @@ class Caches:
         self.owner = np.full(len(self.home), -1, np.int32)
         self.cluster_of = np.arange(P) // cluster_size
         clusters = int(self.cluster_of[-1]) + 1
-        self.mates = [np.array([q for q in range(P) if self.cluster_of[q] == self.cluster_of[p] and q != p],
-                               np.int64) for p in range(P)]
+        self.mates = [
+            np.array([q for q in range(P) if self.cluster_of[q] == self.cluster_of[p] and q != p], np.int64)
+            for p in range(P)
+        ]
         h = self.home.max(initial=0) + 1
         self.nclusters = max(clusters, int(h))
         lat = latency
         base = lat["l1_hit"]
-        self.stall_of = np.array([0, lat["l2_hit"] - base, lat["local"] - base, lat["local"] - base,
-                                  lat["home"] - base, lat["remote_dirty"] - base], np.int64)
+        self.stall_of = np.array(
+            [
+                0,
+                lat["l2_hit"] - base,
+                lat["local"] - base,
+                lat["local"] - base,
+                lat["home"] - base,
+                lat["remote_dirty"] - base,
+            ],
+            np.int64,
+        )
         self.wb = write_buffer
         self.wb_stall = np.zeros(P, np.int64)
         self.drain_of = (int(lat["l2_hit"]), int(lat["local"]), int(lat["home"]))
@@ -237,8 +257,10 @@ class Caches:
             if self.wb is not None and nw >= self.wb.depth:  # fewer writes than the depth never wait
                 rs = np.zeros(n, np.int64)
                 hr = self.home[rx].astype(np.int64)
-                rs[~w] = np.where(local, self.stall_of[LOCAL], self.stall_of[HOME] + self.bus_wait[hr]
-                                  + self.mesh_wait[hr]) + self.bus_wait[c]
+                rs[~w] = (
+                    np.where(local, self.stall_of[LOCAL], self.stall_of[HOME] + self.bus_wait[hr] + self.mesh_wait[hr])
+                    + self.bus_wait[c]
+                )
                 stall += self._wb(p, wpos, self.home[x[wpos]] == c, np.zeros(nw, bool), rs)
             return counts, int(stall)
         hit1 = self._direct(self.l1[p], x, self.n1)
@@ -301,7 +323,7 @@ class Caches:
             two_hop = (home == c) | (home == self.cluster_of[od])
             cat[dirty] = np.where(two_hop[dirty], HOME, REMOTE)
         nc = np.bincount(cat, minlength=6)
-        counts[CLUSTER:REMOTE + 1] = nc[CLUSTER:REMOTE + 1]
+        counts[CLUSTER : REMOTE + 1] = nc[CLUSTER : REMOTE + 1]
         stall = int(counts[L2]) * int(self.stall_of[L2]) + int(nc @ self.stall_of)
         # bus and network transfers; queueing waits of the read misses
         hf = home[cat >= HOME]

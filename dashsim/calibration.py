@@ -21,9 +21,16 @@ from .walk import totals as walk_totals
 __all__ = ["calibrate_hidden_misses", "fit_with_memory"]
 
 
-def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-adaptive"),
-                    free=("ray", "sample"), fixed: Costs = PRIORS, layout: str = "c-program",
-                    tlb: bool = True, hidden_misses: float = 0.0) -> Fit:
+def fit_with_memory(
+    works,
+    mode: str = "dash",
+    names=("head-nonadaptive", "head-adaptive"),
+    free=("ray", "sample"),
+    fixed: Costs = PRIORS,
+    layout: str = "c-program",
+    tlb: bool = True,
+    hidden_misses: float = 0.0,
+) -> Fit:
     """Fit compute so that compute + the modelled SGI stalls equal the paper's uniprocessor times.
 
     ``works``: the frames named by ``names`` (``"<dataset>-<mode>"`` of Table 1; default the
@@ -58,8 +65,14 @@ def fit_with_memory(works, mode: str = "dash", names=("head-nonadaptive", "head-
     return replace(f, stall=stalls)
 
 
-def calibrate_hidden_misses(work, share: float | None = None, mode: str = "dash", layout: str = "c-program",
-                            tlb: bool = True, name: str = "head-nonadaptive") -> float:
+def calibrate_hidden_misses(
+    work,
+    share: float | None = None,
+    mode: str = "dash",
+    layout: str = "c-program",
+    tlb: bool = True,
+    name: str = "head-nonadaptive",
+) -> float:
     """The one calibrated stall parameter: hidden misses per interpolated sample
     (:class:`dashsim.memory.DashMemory`'s ``hidden_misses``) such that the SGI's modelled
     stall is ``share`` (default the paper's Table 3 figure for ``name``, 20% for the head
@@ -85,6 +98,8 @@ def calibrate_hidden_misses(work, share: float | None = None, mode: str = "dash"
     samples = float(fw.totals()["samples"])
     k = (share * whole - stall0) / (samples * lat)
     if k < 0:
-        raise OptionsError(f"{name}: the modelled SGI stall is already {100 * stall0 / whole:.1f}% of the paper's "
-                           f"time, above the {100 * share:.1f}% to calibrate to")
+        raise OptionsError(
+            f"{name}: the modelled SGI stall is already {100 * stall0 / whole:.1f}% of the paper's "
+            f"time, above the {100 * share:.1f}% to calibrate to"
+        )
     return float(k)

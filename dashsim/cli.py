@@ -62,8 +62,9 @@ from .memory import MODES
 
 
 def _rule_args(p) -> None:
-    g = p.add_argument_group("adaptive traces (AdaptiveTrace .npz): the rule they were rendered with "
-                             "(default: the rule the trace stores)")
+    g = p.add_argument_group(
+        "adaptive traces (AdaptiveTrace .npz): the rule they were rendered with (default: the rule the trace stores)"
+    )
     g.add_argument("--threshold", type=float, default=None, help="colour difference on 0-255 (paper: 16)")
     g.add_argument("--compare", choices=COMPARES, default=None, help="'>' paper, '>=' C reference")
     g.add_argument("--c-reference", action="store_true", default=None, help="corner values rounded to 8 bits")
@@ -106,37 +107,72 @@ def _inputs(args) -> list:
     the costs JSON."""
     specs = getattr(args, "work", None) or getattr(args, "records", None) or []
     specs = [specs] if isinstance(specs, str) else specs
-    return [Path(s) for s in specs if not (s == "synthetic" or s.startswith("synthetic:"))] + \
-        [getattr(args, "costs", None)]
+    return [Path(s) for s in specs if not (s == "synthetic" or s.startswith("synthetic:"))] + [
+        getattr(args, "costs", None)
+    ]
 
 
 def _memory_args(p) -> None:
-    g = p.add_argument_group("memory model (needs a record with access traces: volren render ... --work "
-                             "FRAME.npz --accesses)")
-    g.add_argument("--memory", choices=("none",) + MODES, default="none",
-                   help="none: no stalls (default); dash: DASH's caches and directory, pages interleaved over "
-                        "the clusters in use; no-cache: every access to memory (baseline without caching too); "
-                        "one-cluster: every page on cluster 0, with bus and mesh queueing (the hot spot)")
-    g.add_argument("--page-bytes", type=int, default=None, metavar="BYTES",
-                   help="page size for the placement (default: the machine's, 4096)")
-    g.add_argument("--layout", choices=LAYOUTS, default=DEFAULT_LAYOUT,
-                   help="where the arrays lie: c-program (default), SPLASH volrend's allocation order, "
-                        "sizes and private data; record, the record's own page-aligned arrays")
-    g.add_argument("--tlb", choices=("on", "off"), default="on",
-                   help="on (default): the R3000's 56 user TLB entries of 4 KB pages, 20 cycles a refill, "
-                        "charged as memory stall; off: every translation hits")
-    g.add_argument("--write-buffer", choices=("on", "off"), default="on",
-                   help="on (default): the first-level cache's four-deep write buffer, a write stalling when "
-                        "it finds it full; off: writes never stall")
-    g.add_argument("--index", choices=("physical", "virtual"), default="physical",
-                   help="cache sets by the frames each home cluster's memory hands out in page order "
-                        "(physical, default) or by the program's addresses (virtual)")
-    g.add_argument("--contention", choices=("on", "off"), default=None,
-                   help="queueing on the cluster buses and mesh ports, the frame iterated until its time "
-                        "settles (run only; default: on with one-cluster, off otherwise)")
-    g.add_argument("--costs", type=Path, default=None, metavar="COSTS.json",
-                   help="compute costs (a 'dashsim fit --json' output; default: the fit of the paper's CPU "
-                        "share, dashsim fit)")
+    g = p.add_argument_group(
+        "memory model (needs a record with access traces: volren render ... --work FRAME.npz --accesses)"
+    )
+    g.add_argument(
+        "--memory",
+        choices=("none",) + MODES,
+        default="none",
+        help="none: no stalls (default); dash: DASH's caches and directory, pages interleaved over "
+        "the clusters in use; no-cache: every access to memory (baseline without caching too); "
+        "one-cluster: every page on cluster 0, with bus and mesh queueing (the hot spot)",
+    )
+    g.add_argument(
+        "--page-bytes",
+        type=int,
+        default=None,
+        metavar="BYTES",
+        help="page size for the placement (default: the machine's, 4096)",
+    )
+    g.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        default=DEFAULT_LAYOUT,
+        help="where the arrays lie: c-program (default), SPLASH volrend's allocation order, "
+        "sizes and private data; record, the record's own page-aligned arrays",
+    )
+    g.add_argument(
+        "--tlb",
+        choices=("on", "off"),
+        default="on",
+        help="on (default): the R3000's 56 user TLB entries of 4 KB pages, 20 cycles a refill, "
+        "charged as memory stall; off: every translation hits",
+    )
+    g.add_argument(
+        "--write-buffer",
+        choices=("on", "off"),
+        default="on",
+        help="on (default): the first-level cache's four-deep write buffer, a write stalling when "
+        "it finds it full; off: writes never stall",
+    )
+    g.add_argument(
+        "--index",
+        choices=("physical", "virtual"),
+        default="physical",
+        help="cache sets by the frames each home cluster's memory hands out in page order "
+        "(physical, default) or by the program's addresses (virtual)",
+    )
+    g.add_argument(
+        "--contention",
+        choices=("on", "off"),
+        default=None,
+        help="queueing on the cluster buses and mesh ports, the frame iterated until its time "
+        "settles (run only; default: on with one-cluster, off otherwise)",
+    )
+    g.add_argument(
+        "--costs",
+        type=Path,
+        default=None,
+        metavar="COSTS.json",
+        help="compute costs (a 'dashsim fit --json' output; default: the fit of the paper's CPU share, dashsim fit)",
+    )
 
 
 class _Parser(argparse.ArgumentParser):
@@ -156,8 +192,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("sweep", help="simulate every scheme and P; print Table 1/2-like summaries")
     sw.add_argument("work", nargs="+", help="TileWork or AdaptiveTrace .npz records, or 'synthetic[:SIZE]'")
-    sw.add_argument("--schemes", type=_schemes, default=list(SCHEME_ORDER),
-                    help="comma-separated schemes, each 'name' or 'name:tile' (default: all four)")
+    sw.add_argument(
+        "--schemes",
+        type=_schemes,
+        default=list(SCHEME_ORDER),
+        help="comma-separated schemes, each 'name' or 'name:tile' (default: all four)",
+    )
     sw.add_argument("--P", type=_ints, default=list(PAPER_P), help="comma-separated processor counts")
     sw.add_argument("--json", type=Path, help="write every result's summary as JSON")
     sw.add_argument("--plots", type=Path, help="directory for speedup / owner / timeline pictures")
@@ -167,36 +207,59 @@ def build_parser() -> argparse.ArgumentParser:
     cluster.add_arguments(sw)
 
     rn = sub.add_parser("run", help="simulate one frame")
-    rn.add_argument("work", help="a TileWork or AdaptiveTrace .npz record (volren render --work), or "
-                                 "'synthetic[:SIZE]'")
+    rn.add_argument(
+        "work", help="a TileWork or AdaptiveTrace .npz record (volren render --work), or 'synthetic[:SIZE]'"
+    )
     rn.add_argument("--P", type=int, default=48, help="processors, 1 to 64 (default 48)")
-    rn.add_argument("--machine", choices=MACHINES, default="dash",
-                    help="dash (default); sgi-4d320: the paper's uniprocessor baseline (--P 1, 64-byte "
-                         "lines, all memory local, the tiles in scan-line order, no locks: Table 3's "
-                         "first column)")
-    rn.add_argument("--scheme", default="task-queue",
-                    help="task-queue (default), static-contiguous, static-interleaved, central-queue; "
-                         "'name:tile' reschedules with larger tiles")
+    rn.add_argument(
+        "--machine",
+        choices=MACHINES,
+        default="dash",
+        help="dash (default); sgi-4d320: the paper's uniprocessor baseline (--P 1, 64-byte "
+        "lines, all memory local, the tiles in scan-line order, no locks: Table 3's "
+        "first column)",
+    )
+    rn.add_argument(
+        "--scheme",
+        default="task-queue",
+        help="task-queue (default), static-contiguous, static-interleaved, central-queue; "
+        "'name:tile' reschedules with larger tiles",
+    )
     rn.add_argument("--tile", type=_positive_int, help="scheduling tile side (a multiple of the record's)")
     rn.add_argument("--timeline", type=Path, help="write the per-processor timeline picture")
     rn.add_argument("--owners", type=Path, help="write the tile-owner picture (the paper's Figure 1)")
-    rn.add_argument("--json", type=Path, help="write the result as JSON (frame_ms, speedup, shares, memory "
-                                              "counts, per-processor arrays)")
+    rn.add_argument(
+        "--json",
+        type=Path,
+        help="write the result as JSON (frame_ms, speedup, shares, memory counts, per-processor arrays)",
+    )
     rn.add_argument("--log", action="store_true", help="print the event log")
     _rule_args(rn)
     _memory_args(rn)
 
     ft = sub.add_parser("fit", help="print the cost-model fits and residuals")
-    ft.add_argument("records", nargs="*", metavar="RECORD.npz",
-                    help="with --memory: the head's nonadaptive TileWork and adaptive AdaptiveTrace records "
-                         "with access traces (C-reference geometry), in that order")
-    ft.add_argument("--memory", choices=MODES, default=None,
-                    help="fit compute so that compute + the modelled SGI stalls equal the paper's "
-                         "uniprocessor times")
-    ft.add_argument("--layout", choices=LAYOUTS, default=DEFAULT_LAYOUT,
-                    help="where the arrays lie for the modelled stalls (see run --layout)")
-    ft.add_argument("--tlb", choices=("on", "off"), default="on", help="TLB refills in the modelled stalls "
-                                                                        "(see run --tlb)")
+    ft.add_argument(
+        "records",
+        nargs="*",
+        metavar="RECORD.npz",
+        help="with --memory: the head's nonadaptive TileWork and adaptive AdaptiveTrace records "
+        "with access traces (C-reference geometry), in that order",
+    )
+    ft.add_argument(
+        "--memory",
+        choices=MODES,
+        default=None,
+        help="fit compute so that compute + the modelled SGI stalls equal the paper's uniprocessor times",
+    )
+    ft.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        default=DEFAULT_LAYOUT,
+        help="where the arrays lie for the modelled stalls (see run --layout)",
+    )
+    ft.add_argument(
+        "--tlb", choices=("on", "off"), default="on", help="TLB refills in the modelled stalls (see run --tlb)"
+    )
     ft.add_argument("--json", type=Path, help="write the fitted costs as JSON (for run --costs)")
     return ap
 
@@ -221,8 +284,11 @@ def main(argv=None) -> int:
         if args.debug:
             raise
         msg = " ".join(str(e).split())
-        print(f"dashsim: error: internal error: {type(e).__name__}: {msg} (a bug in dashsim; rerun with "
-              f"--debug for the traceback)", file=sys.stderr)
+        print(
+            f"dashsim: error: internal error: {type(e).__name__}: {msg} (a bug in dashsim; rerun with "
+            f"--debug for the traceback)",
+            file=sys.stderr,
+        )
         return 1
 
 

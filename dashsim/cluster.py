@@ -41,11 +41,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``--workers N`` and ``--scheduler ADDRESS`` (one or the other) on ``parser``."""
     g = parser.add_argument_group(f"running on Dask (the optional extra: {EXTRA})")
     x = g.add_mutually_exclusive_group()
-    x.add_argument("--workers", type=_count, metavar="N",
-                   help="simulate on a local Dask cluster of N worker processes, one thread each")
-    x.add_argument("--scheduler", metavar="ADDRESS",
-                   help="simulate on the running Dask scheduler at ADDRESS (tcp://HOST:PORT); its workers "
-                        "read the records at the paths this machine gives")
+    x.add_argument(
+        "--workers",
+        type=_count,
+        metavar="N",
+        help="simulate on a local Dask cluster of N worker processes, one thread each",
+    )
+    x.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="simulate on the running Dask scheduler at ADDRESS (tcp://HOST:PORT); its workers "
+        "read the records at the paths this machine gives",
+    )
 
 
 def _count(s: str) -> int:
@@ -178,13 +185,15 @@ def _check_address(address) -> None:
         if scheme != "inproc":
             parse_host_port(location)
     except ValueError as e:
-        raise OptionsError(f"--scheduler {address!r}: not a Dask scheduler address ({e}); give tcp://HOST:PORT") \
-            from None
+        raise OptionsError(
+            f"--scheduler {address!r}: not a Dask scheduler address ({e}); give tcp://HOST:PORT"
+        ) from None
 
 
 @contextmanager
-def session(workers: int | None = None, scheduler: str | None = None,
-            timeout: float | None = None) -> Iterator[Pool | None]:
+def session(
+    workers: int | None = None, scheduler: str | None = None, timeout: float | None = None
+) -> Iterator[Pool | None]:
     """A :class:`Pool` on a new local cluster (``workers``) or a running scheduler (waited
     for ``timeout`` seconds, default :data:`CONNECT_TIMEOUT_S`), closed on leaving; ``None``
     (and no Dask import) when neither is given."""
@@ -204,8 +213,9 @@ def session(workers: int | None = None, scheduler: str | None = None,
             client = distributed.Client(scheduler, timeout=timeout, set_as_default=False)
         except OSError as e:  # unreachable: a timeout is an OSError
             msg = " ".join(str(e).split())
-            raise ClusterError(f"--scheduler {scheduler!r}: no Dask scheduler answered within {timeout:g} s "
-                               f"({msg})") from None
+            raise ClusterError(
+                f"--scheduler {scheduler!r}: no Dask scheduler answered within {timeout:g} s ({msg})"
+            ) from None
     else:
         import dask
 
@@ -214,8 +224,13 @@ def session(workers: int | None = None, scheduler: str | None = None,
         # so every large temporary of the simulator is mapped and unmapped (a warm head
         # frame 1.2 -> 2.2 s)
         with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
-            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                               dashboard_address=":0", silence_logs=logging.CRITICAL)
+            cluster = distributed.LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=logging.CRITICAL,
+            )
         client = distributed.Client(cluster, set_as_default=False)
     try:
         if cluster is not None:

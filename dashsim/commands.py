@@ -30,8 +30,9 @@ def _work(spec: str, args=None):
     if args is None and not (spec == "synthetic" or spec.startswith("synthetic:")):
         return FrameWork.load(spec)
     # fit takes no rule options: the traces' own rules
-    return _work_by_rule(spec, getattr(args, "threshold", None), getattr(args, "compare", None),
-                         getattr(args, "c_reference", None))
+    return _work_by_rule(
+        spec, getattr(args, "threshold", None), getattr(args, "compare", None), getattr(args, "c_reference", None)
+    )
 
 
 def _work_by_rule(spec: str, threshold=None, compare=None, c_reference=None):
@@ -80,8 +81,12 @@ def _costs_from(path):
     if path is None:
         return None
     c = _costs.Costs.load(path)
-    return replace(c, **{k: float(getattr(c, k)) for k in _costs.COST_FIELDS},
-                   miss=None if c.miss is None else float(c.miss), hidden_misses=float(c.hidden_misses))
+    return replace(
+        c,
+        **{k: float(getattr(c, k)) for k in _costs.COST_FIELDS},
+        miss=None if c.miss is None else float(c.miss),
+        hidden_misses=float(c.hidden_misses),
+    )
 
 
 def _write_text(path: Path, text: str, what: str = "output") -> None:
@@ -101,8 +106,7 @@ def fit_command(args) -> int:
         if len(args.records) != 2:
             raise OptionsError("fit --memory needs 2 records: the head nonadaptive and adaptive, with access traces")
         works = [_work(r, args) for r in args.records]
-        f = fit_with_memory(works, mode=args.memory, layout=args.layout,
-                                    tlb=args.tlb == "on")
+        f = fit_with_memory(works, mode=args.memory, layout=args.layout, tlb=args.tlb == "on")
         print(f.table())
         costs = f.costs
     if args.json:
@@ -115,10 +119,15 @@ MACHINES = ("dash", "sgi-4d320")
 
 def _model(args, mode):
     costs = _costs_from(args.costs)
-    return memory_model(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on",
-                        hidden_misses=costs.hidden_misses if costs else 0.0,
-                        write_buffer=getattr(args, "write_buffer", "on") == "on",
-                        index=getattr(args, "index", "physical"))
+    return memory_model(
+        mode,
+        page_bytes=args.page_bytes,
+        layout=args.layout,
+        tlb=args.tlb == "on",
+        hidden_misses=costs.hidden_misses if costs else 0.0,
+        write_buffer=getattr(args, "write_buffer", "on") == "on",
+        index=getattr(args, "index", "physical"),
+    )
 
 
 def _simulate(args, work, P, scheme, tile):
@@ -129,18 +138,35 @@ def _simulate(args, work, P, scheme, tile):
             raise OptionsError(f"--machine sgi-4d320 is a uniprocessor: give --P 1, not --P {P}")
         # the sequential program: its tiles in scan-line order, no locks, no barriers
         model = _model(args, mode)
-        return simulate(work, 1, "static-contiguous", tile=tile, costs=costs, memory=model,
-                        machine=Machine.sgi_4d320(), log=getattr(args, "log", False))
+        return simulate(
+            work,
+            1,
+            "static-contiguous",
+            tile=tile,
+            costs=costs,
+            memory=model,
+            machine=Machine.sgi_4d320(),
+            log=getattr(args, "log", False),
+        )
     contention = getattr(args, "contention", None)
     if contention == "on" and mode == "none":
-        raise OptionsError("--contention on queues the memory model's transfers: give --memory dash (or no-cache, "
-                           "one-cluster)")
+        raise OptionsError(
+            "--contention on queues the memory model's transfers: give --memory dash (or no-cache, one-cluster)"
+        )
     if mode != "none" and (contention == "on" or (contention is None and mode == "one-cluster")):
-        model = DashMemory(mode, page_bytes=args.page_bytes, layout=args.layout, tlb=args.tlb == "on",
-                           hidden_misses=costs.hidden_misses if costs else 0.0,
-                           write_buffer=args.write_buffer == "on", index=args.index)
-        return with_queueing(lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m,
-                                                log=getattr(args, "log", False)), model)
+        model = DashMemory(
+            mode,
+            page_bytes=args.page_bytes,
+            layout=args.layout,
+            tlb=args.tlb == "on",
+            hidden_misses=costs.hidden_misses if costs else 0.0,
+            write_buffer=args.write_buffer == "on",
+            index=args.index,
+        )
+        return with_queueing(
+            lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m, log=getattr(args, "log", False)),
+            model,
+        )
     model = _model(args, mode)
     return simulate(work, P, scheme, tile=tile, costs=costs, memory=model, log=getattr(args, "log", False))
 
@@ -196,11 +222,29 @@ def sweep_command(args) -> int:
         if pool is not None:  # the workers load the records (by path) and the model themselves
             rule = (args.threshold, args.compare, args.c_reference)
             works = {name: cluster.Load(_sweep_work, (_absolute(specs[name]), rule, name)) for name in works}
-            memory = cluster.Load(memory_model, (args.memory, False, args.page_bytes, args.layout, args.tlb == "on",
-                                                 costs.hidden_misses if costs else 0.0, args.write_buffer == "on",
-                                                 args.index))
-        s = sweep(works, P, args.schemes, progress=not args.no_progress, record=bool(args.plots), costs=costs,
-                  memory=memory, pool=pool)
+            memory = cluster.Load(
+                memory_model,
+                (
+                    args.memory,
+                    False,
+                    args.page_bytes,
+                    args.layout,
+                    args.tlb == "on",
+                    costs.hidden_misses if costs else 0.0,
+                    args.write_buffer == "on",
+                    args.index,
+                ),
+            )
+        s = sweep(
+            works,
+            P,
+            args.schemes,
+            progress=not args.no_progress,
+            record=bool(args.plots),
+            costs=costs,
+            memory=memory,
+            pool=pool,
+        )
     print(s.table())
     print()
     print(s.load_table(48 if 48 in P else max(P)))

@@ -86,6 +86,18 @@ from functools import cache
 import numpy as np
 
 from .errors import OptionsError, RecordError
+from .fit_data import (  # the declared data of the fits (re-exported: dashsim.costs.CREF_COUNTS, ...)
+    CREF_COUNTS,
+    CREF_PIXELS,
+    CREF_TABLE_ENTRIES,
+    PAPER_CPU_SHARE,
+    PAPER_PIXELS,
+    PAPER_TABLE1,
+    PAPER_TABLE_ENTRIES,
+    PRIOR_SOURCES,
+    TILE,
+    WALK_ONLY,
+)
 from .machine import CLOCK_HZ
 
 CYCLES_PER_MS = CLOCK_HZ / 1000
@@ -99,24 +111,6 @@ DESCEND_CYCLES = 45.0
 BOX_CYCLES = 250.0
 POSITION_CYCLES = 90.0
 TILE_CYCLES = 130.0
-PRIOR_SOURCES = {
-    "descend": "PYR(): 3 shifts, 2 loads of pyr_len, 2 integer multiplies (12 cycles each on the "
-               "R3000), the bit's byte and shift: ~18 instructions + ~20 cycles of multiply latency; "
-               "the test and level--: 5",
-    "box": "PYR() 38 + per axis (3): the sign test, ROUNDDOWN (MIPS I has no trunc.w.s: cfc1/ctc1 "
-           "around cvt.w.s, ~10 instructions), int->float, 2 mul.s, sub.s, MIN: ~36 cycles; "
-           "next_box: 3 FMAs 21, 3 VXEL 45, the pop-up test ~20, copies 9: ~250 cycles",
-    "position": "the span loop: 3 (long) casts 30, PYR(0) 38, the bit test, 3 add.s/stores and the "
-                "loop step: ~90 cycles (the trilinear interpolation itself is `sample`)",
-    "tile": "Ray_Trace_Non_Adaptively per tile: work / and % lnum_xblocks (one div, 35 cycles), 2 "
-            "multiplies by the block lengths (24), the row loop's tests and the column loop's start "
-            "per row (8 rows x 8): ~130 cycles (a 4 x 4 tile's 32 fewer are left out)",
-    "miss": "a missed ray: its start (4 x 3 matrix-vector product), the box clip's 6 divisions "
-            "(12 cycles each), the call: ~100 instructions + 70 cycles of division latency",
-    "pixel": "4 loads and 3 linear blends with R3010 latencies",
-    "sample": "the paper's ~320 instructions per interpolated sample, at CPI 1",
-    "entry": "the normal from the 13-bit code, a software sqrt, 2 dot products, a 10th power, clamp",
-}
 # A coefficient at most this many cycles per unit of work (16 ms of the R3000): far above
 # any fit (a scaled-down head's ray, whose stall the memory fit takes out, is about 10^5),
 # and low enough that a frame's cycles stay inside int64 while its counters sum to < 2^42.
@@ -129,9 +123,18 @@ WALK_FIELDS = ("descend", "box", "position", "tile")
 
 # The work units each coefficient multiplies, named as in FrameWork.totals (``rays_missed``
 # = rays - rays_hit: :func:`split_rays`).
-UNIT_OF = {"ray": "rays_hit", "sample": "samples", "cell": "cells_visited",
-           "pixel": "pixels_interpolated", "entry": "shading_entries", "miss": "rays_missed",
-           "descend": "descents", "box": "box_steps", "position": "positions", "tile": "tiles"}
+UNIT_OF = {
+    "ray": "rays_hit",
+    "sample": "samples",
+    "cell": "cells_visited",
+    "pixel": "pixels_interpolated",
+    "entry": "shading_entries",
+    "miss": "rays_missed",
+    "descend": "descents",
+    "box": "box_steps",
+    "position": "positions",
+    "tile": "tiles",
+}
 
 
 def split_rays(totals: dict) -> dict:
@@ -190,9 +193,12 @@ class Costs:
         if missing:
             raise RecordError(f"{path}: the costs JSON has no {missing}")
         try:
-            return cls(**{k: d[k] for k in COST_FIELDS}, miss=d.get("miss"),
-                       hidden_misses=d.get("hidden_misses") or 0.0,
-                       **{k: d.get(k, 0.0) for k in WALK_FIELDS})
+            return cls(
+                **{k: d[k] for k in COST_FIELDS},
+                miss=d.get("miss"),
+                hidden_misses=d.get("hidden_misses") or 0.0,
+                **{k: d.get(k, 0.0) for k in WALK_FIELDS},
+            )
         except RecordError as e:
             raise RecordError(f"{path}: {e}") from None
 
@@ -207,15 +213,23 @@ class Costs:
 
     def walk_cycles(self, counts: dict):
         """``descend * descents + box * box_steps + position * positions`` (float, elementwise)."""
-        return (self.descend * np.asarray(counts["descents"]) + self.box * np.asarray(counts["box_steps"])
-                + self.position * np.asarray(counts["positions"]))
+        return (
+            self.descend * np.asarray(counts["descents"])
+            + self.box * np.asarray(counts["box_steps"])
+            + self.position * np.asarray(counts["positions"])
+        )
 
     def tile_cycles(self, work) -> np.ndarray:
         """Compute cycles per tile, (tiles_y, tiles_x) int64 (pixels excluded: see module doc)."""
         rays = work.rays
         hits = np.minimum(work.counts["rays_hit"], rays) if "rays_hit" in work.counts else rays
-        c = (self.ray * hits + self.miss_cost * (rays - hits) + self.sample * work.count("samples")
-             + self.cell * work.count("cells_visited") + self.tile * (work.count("rays_cast") > 0))
+        c = (
+            self.ray * hits
+            + self.miss_cost * (rays - hits)
+            + self.sample * work.count("samples")
+            + self.cell * work.count("cells_visited")
+            + self.tile * (work.count("rays_cast") > 0)
+        )
         if self.walks:
             from .walk import tile_walk
 
@@ -236,8 +250,9 @@ class Costs:
     def cycles(self, totals: dict) -> float:
         """Compute cycles of a whole frame from summed counts (``FrameWork.totals``)."""
         t = split_rays(totals)
-        return sum(getattr(self, k) * float(t.get(u, 0)) for k, u in UNIT_OF.items() if k != "miss") \
-            + self.miss_cost * float(t["rays_missed"])
+        return sum(
+            getattr(self, k) * float(t.get(u, 0)) for k, u in UNIT_OF.items() if k != "miss"
+        ) + self.miss_cost * float(t["rays_missed"])
 
     def as_dict(self) -> dict:
         """The coefficients by name (``miss`` resolved: what a miss is charged)."""
@@ -259,41 +274,20 @@ def _number(v, field: str, hi: float) -> float:
     return f
 
 
-PRIORS = Costs(ray=0.0, sample=0.0, cell=0.0, pixel=60.0, entry=300.0, miss=MISS_CYCLES,
-               descend=DESCEND_CYCLES, box=BOX_CYCLES, position=POSITION_CYCLES, tile=TILE_CYCLES)
+PRIORS = Costs(
+    ray=0.0,
+    sample=0.0,
+    cell=0.0,
+    pixel=60.0,
+    entry=300.0,
+    miss=MISS_CYCLES,
+    descend=DESCEND_CYCLES,
+    box=BOX_CYCLES,
+    position=POSITION_CYCLES,
+    tile=TILE_CYCLES,
+)
 # The model before the walk and the tile were charged (the octree folded into ``ray``)
 PRIORS_NO_WALK = replace(PRIORS, descend=0.0, box=0.0, position=0.0, tile=0.0)
-
-# Paper, Table 1 (48 processors): time in ms, speedup; Table 3: uniprocessor CPU share.
-PAPER_TABLE1 = {
-    ("head", "nonadaptive"): dict(rays=173_056, samples=618_428, ms=700, speedup=40),
-    ("head", "adaptive"): dict(rays=21_723, samples=245_132, ms=340, speedup=33),
-    ("headsmall", "nonadaptive"): dict(rays=43_681, samples=87_683, ms=120, speedup=40),
-    ("headsmall", "adaptive"): dict(rays=7_844, samples=62_337, ms=90, speedup=30),
-    ("ribonuclease", "nonadaptive"): dict(rays=186_624, samples=882_553, ms=850, speedup=40),
-    ("ribonuclease", "adaptive"): dict(rays=38_141, samples=456_258, ms=480, speedup=33),
-}
-PAPER_CPU_SHARE = {"nonadaptive": 0.80, "adaptive": 0.76}
-PAPER_PIXELS = {"head": 416 * 416, "headsmall": 209 * 209, "ribonuclease": 432 * 432}
-PAPER_TABLE_ENTRIES = 2**13
-# The C reference at the same datasets (docs/c-reference.md, "Times"): 423^2 and 209^2 images.
-# rays_hit: volren's count in the same geometry (the box test is the C program's), the
-# adaptive frame's the rays it marches; the paper does not give one (all its rays count as hits).
-# descents, box_steps, positions: the C program's pyramid walk in the same frames, counted
-# from volren's access traces of them (dashsim.walk; the report's records, 2026-12-24).
-CREF_COUNTS = {
-    ("head", "nonadaptive"): dict(rays=178_929, rays_hit=100_023, samples=729_333,
-                                  descents=894_113, box_steps=1_397_761, positions=1_133_986),
-    ("head", "adaptive"): dict(rays=24_581, rays_hit=15_871, samples=353_144,
-                               descents=389_786, box_steps=502_503, positions=562_470),
-    ("headsmall", "nonadaptive"): dict(rays=43_681, rays_hit=24_359, samples=101_436,
-                                       descents=184_986, box_steps=236_465, positions=201_079),
-}
-# headsmall adaptive has no C reference counts: this project's frame (its rays and walk)
-WALK_ONLY = {("headsmall", "adaptive"): dict(rays=6_991, descents=84_287, box_steps=96_936, positions=117_934)}
-CREF_PIXELS = {"head": 423 * 423, "headsmall": 209 * 209}
-TILE = 8  # the paper's tiles (8 x 8 pixels)
-CREF_TABLE_ENTRIES = 7_938
 
 
 def paper_target_cycles(dataset: str, mode: str) -> float:
@@ -315,8 +309,7 @@ def paper_cases(counts: str = "cref") -> list[Case]:
     """Head and headsmall cases with the paper's targets; ``counts`` = "cref" or "paper"."""
     table, pixels, entries = {
         "cref": (CREF_COUNTS, CREF_PIXELS, CREF_TABLE_ENTRIES),
-        "paper": ({k: v for k, v in PAPER_TABLE1.items() if k[0] != "ribonuclease"},
-                  PAPER_PIXELS, PAPER_TABLE_ENTRIES),
+        "paper": ({k: v for k, v in PAPER_TABLE1.items() if k[0] != "ribonuclease"}, PAPER_PIXELS, PAPER_TABLE_ENTRIES),
     }[counts]
     out = []
     for (ds, mode), row in table.items():
@@ -326,11 +319,21 @@ def paper_cases(counts: str = "cref") -> list[Case]:
         scale = row["rays"] / cref["rays"] if cref else 0.0
         walk = {k: (cref[k] * scale if cref else 0.0) for k in ("descents", "box_steps", "positions")}
         side = -(-int(round(pixels[ds] ** 0.5)) // TILE)
-        out.append(Case(f"{ds}-{mode}", {"rays": row["rays"], "rays_hit": row.get("rays_hit", row["rays"]),
-                                         "samples": row["samples"],
-                                         "pixels_interpolated": interp, "shading_entries": entries,
-                                         "tiles": side * side, **walk},
-                        paper_target_cycles(ds, mode)))
+        out.append(
+            Case(
+                f"{ds}-{mode}",
+                {
+                    "rays": row["rays"],
+                    "rays_hit": row.get("rays_hit", row["rays"]),
+                    "samples": row["samples"],
+                    "pixels_interpolated": interp,
+                    "shading_entries": entries,
+                    "tiles": side * side,
+                    **walk,
+                },
+                paper_target_cycles(ds, mode),
+            )
+        )
     return out
 
 
@@ -353,29 +356,36 @@ class Fit:
             if k in self.free:
                 src = "fitted"
             elif k == "cell":
-                src = ("not charged: the kernel's descents from the root are not the C walk"
-                       if not d[k] else "fixed")
+                src = "not charged: the kernel's descents from the root are not the C walk" if not d[k] else "fixed"
             elif not d[k] and k in WALK_FIELDS:
                 src = "not charged (the model without the walk)"
             else:
                 src = "prior: " + PRIOR_SOURCES.get(k, "fixed")
             lines.append(f"{k:9s} {d[k]:8.1f}  {UNIT_OF[k]:19s} {src}")
         if self.costs.hidden_misses:
-            lines.append(f"{'hidden':9s} {self.costs.hidden_misses:8.2f}  {'misses per sample':19s} "
-                         "the one calibrated stall parameter (dashsim.calibration)")
+            lines.append(
+                f"{'hidden':9s} {self.costs.hidden_misses:8.2f}  {'misses per sample':19s} "
+                "the one calibrated stall parameter (dashsim.calibration)"
+            )
         lines.append(f"{'case':26s} {'target Mcyc':>12s} {'model Mcyc':>11s} {'residual':>9s}  role")
         for c in self.cases:
             role = "fit" if c.name in self.fitted_on else "predict"
-            lines.append(f"{c.name:26s} {c.target / 1e6:12.2f} {self.predicted[c.name] / 1e6:11.2f} "
-                         f"{100 * self.residual[c.name]:+8.2f}%  {role}")
+            lines.append(
+                f"{c.name:26s} {c.target / 1e6:12.2f} {self.predicted[c.name] / 1e6:11.2f} "
+                f"{100 * self.residual[c.name]:+8.2f}%  {role}"
+            )
         for name, st in (self.stall or {}).items():
             whole = st + next(c.target for c in self.cases if c.name == name)
-            lines.append(f"{name}: modelled SGI stall {st / 1e6:.2f} Mcyc = {100 * st / whole:.1f}% of the "
-                         f"paper's uniprocessor time {whole / 1e6:.2f} Mcyc (the target is the rest)")
+            lines.append(
+                f"{name}: modelled SGI stall {st / 1e6:.2f} Mcyc = {100 * st / whole:.1f}% of the "
+                f"paper's uniprocessor time {whole / 1e6:.2f} Mcyc (the target is the rest)"
+            )
         s = self.costs.sample
-        lines.append(f"per sample: {s:.0f} cycles = {s / INSTRUCTIONS_PER_SAMPLE:.2f} cycles per "
-                     f"instruction at the paper's {INSTRUCTIONS_PER_SAMPLE} instructions "
-                     f"(assumed CPI {ASSUMED_CPI:g} -> {ASSUMED_CPI * INSTRUCTIONS_PER_SAMPLE:.0f} cycles)")
+        lines.append(
+            f"per sample: {s:.0f} cycles = {s / INSTRUCTIONS_PER_SAMPLE:.2f} cycles per "
+            f"instruction at the paper's {INSTRUCTIONS_PER_SAMPLE} instructions "
+            f"(assumed CPI {ASSUMED_CPI:g} -> {ASSUMED_CPI * INSTRUCTIONS_PER_SAMPLE:.0f} cycles)"
+        )
         return "\n".join(lines)
 
 
@@ -411,8 +421,10 @@ def fit(cases, free=("ray", "sample"), fixed: Costs = PRIORS, fit_on=None) -> Fi
     b = np.array([1.0 - fixed_part.cycles(c.totals) / c.target for c in used])
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
     if np.any(x < 0):
-        raise OptionsError(f"fit gives negative costs {dict(zip(free, x))}: the fixed priors "
-                         "leave no room, or the cases are inconsistent")
+        raise OptionsError(
+            f"fit gives negative costs {dict(zip(free, x))}: the fixed priors "
+            "leave no room, or the cases are inconsistent"
+        )
     costs = replace(fixed, **{k: float(v) for k, v in zip(free, x)})
     pred = {c.name: costs.cycles(c.totals) for c in cases}
     res = {c.name: pred[c.name] / c.target - 1 for c in cases}
@@ -458,13 +470,20 @@ def report() -> str:
     (C reference counts, the walk's priors, ray and sample free), the same on the paper's
     Table 1 counts, the model without the walk (the octree folded into ``ray``), and the
     sensitivity check with ``sample`` at the paper's 320 instructions (ray and box free)."""
-    parts = [f"== {counts} counts, ray and sample free, the walk's and tile's priors ==\n"
-             + fit(paper_cases(counts)).table() for counts in ("cref", "paper")]
-    parts.append("== cref counts, without the walk and the tile (the octree folded into ray) ==\n"
-                 + fit(paper_cases("cref"), fixed=PRIORS_NO_WALK).table())
+    parts = [
+        f"== {counts} counts, ray and sample free, the walk's and tile's priors ==\n" + fit(paper_cases(counts)).table()
+        for counts in ("cref", "paper")
+    ]
+    parts.append(
+        "== cref counts, without the walk and the tile (the octree folded into ray) ==\n"
+        + fit(paper_cases("cref"), fixed=PRIORS_NO_WALK).table()
+    )
     try:
-        f = fit(paper_cases("cref"), free=("ray", "box"),
-                fixed=replace(PRIORS, sample=INSTRUCTIONS_PER_SAMPLE * ASSUMED_CPI)).table()
+        f = fit(
+            paper_cases("cref"),
+            free=("ray", "box"),
+            fixed=replace(PRIORS, sample=INSTRUCTIONS_PER_SAMPLE * ASSUMED_CPI),
+        ).table()
     except OptionsError as e:
         f = f"(no fit: {e})"
     parts.append(f"== cref counts, sample fixed at {INSTRUCTIONS_PER_SAMPLE} cycles, ray and box free ==\n" + f)

@@ -108,8 +108,7 @@ class Environment:
                     if cmd._request(self, proc):
                         continue
                     break
-                raise TypeError(f"{proc.name} yielded {cmd!r}: expected an int timeout, "
-                                "a Lock, a Barrier or an Event")
+                raise TypeError(f"{proc.name} yielded {cmd!r}: expected an int timeout, a Lock, a Barrier or an Event")
         self.events += events
         stuck = {w.name: names for w in self._waitables if (names := w._waiting_names())}
         if stuck:

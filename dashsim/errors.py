@@ -13,8 +13,16 @@ import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["DashsimError", "RecordError", "OptionsError", "OptionsTypeError", "RecordTypeError", "OutputError",
-           "ClusterError", "reading_record"]
+__all__ = [
+    "DashsimError",
+    "RecordError",
+    "OptionsError",
+    "OptionsTypeError",
+    "RecordTypeError",
+    "OutputError",
+    "ClusterError",
+    "reading_record",
+]
 
 
 class DashsimError(ValueError):

@@ -41,8 +41,9 @@ def parse_scheme(spec: str) -> tuple[str, int | None]:
         return name, None
     # a tile side, as --tile: an integer, bounded as a record's (the coarsened grid is allocated)
     if not (tile.isascii() and tile.isdigit()) or not 1 <= int(tile) <= MAX_IMAGE_SIDE:
-        raise OptionsError(f"scheme {spec!r}: the tile after ':' must be an integer from 1 to {MAX_IMAGE_SIDE}, "
-                           f"got {tile!r}")
+        raise OptionsError(
+            f"scheme {spec!r}: the tile after ':' must be an integer from 1 to {MAX_IMAGE_SIDE}, got {tile!r}"
+        )
     return name, int(tile)
 
 
@@ -74,44 +75,56 @@ class Sweep:
         return out
 
     def table(self) -> str:
-        head = (f"{'work':22s} {'scheme':22s} {'P':>3s} {'frame ms':>9s} {'spd SGI':>7s} {'spd P1':>7s} "
-                f"{'busy%':>6s} {'stall%':>6s} {'sync%':>6s} {'idle%':>6s} {'lockwait':>9s} "
-                f"{'steals':>6s} {'var%':>5s}")
+        head = (
+            f"{'work':22s} {'scheme':22s} {'P':>3s} {'frame ms':>9s} {'spd SGI':>7s} {'spd P1':>7s} "
+            f"{'busy%':>6s} {'stall%':>6s} {'sync%':>6s} {'idle%':>6s} {'lockwait':>9s} "
+            f"{'steals':>6s} {'var%':>5s}"
+        )
         lines = [head, "-" * len(head)]
         for d in self.rows():
-            lines.append(f"{d['work'][:22]:22s} {d['scheme'][:22]:22s} {d['P']:3d} {d['frame_ms']:9.2f} "
-                         f"{d['speedup']:7.2f} {d['speedup_p1']:7.2f} {100 * d['busy']:6.1f} "
-                         f"{100 * d['stall']:6.1f} {100 * d['sync']:6.2f} {100 * d['idle']:6.2f} "
-                         f"{d['lock_wait_cycles']:9d} {d['steals']:6d} {100 * d['variation']:5.1f}")
+            lines.append(
+                f"{d['work'][:22]:22s} {d['scheme'][:22]:22s} {d['P']:3d} {d['frame_ms']:9.2f} "
+                f"{d['speedup']:7.2f} {d['speedup_p1']:7.2f} {100 * d['busy']:6.1f} "
+                f"{100 * d['stall']:6.1f} {100 * d['sync']:6.2f} {100 * d['idle']:6.2f} "
+                f"{d['lock_wait_cycles']:9d} {d['steals']:6d} {100 * d['variation']:5.1f}"
+            )
         return "\n".join(lines)
 
     def load_table(self, P: int = 48) -> str:
         """Table 2: per-processor time range and variation at P processors."""
-        lines = [f"load distribution, {P} processors (per-processor rendering time: all but barrier waits)",
-                 f"{'work':22s} {'scheme':22s} {'min-max ms':>17s} {'variation ms':>12s} {'(rel)':>6s}"]
+        lines = [
+            f"load distribution, {P} processors (per-processor rendering time: all but barrier waits)",
+            f"{'work':22s} {'scheme':22s} {'min-max ms':>17s} {'variation ms':>12s} {'(rel)':>6s}",
+        ]
         for r in self.results:
             if r.P != P:
                 continue
             ld = r.load()
-            lines.append(f"{r.work_name[:22]:22s} {self.label(r)[:22]:22s} "
-                         f"{ld['min_ms']:7.1f} - {ld['max_ms']:7.1f} {ld['variation_ms']:12.2f} "
-                         f"{100 * ld['variation']:5.1f}%")
+            lines.append(
+                f"{r.work_name[:22]:22s} {self.label(r)[:22]:22s} "
+                f"{ld['min_ms']:7.1f} - {ld['max_ms']:7.1f} {ld['variation_ms']:12.2f} "
+                f"{100 * ld['variation']:5.1f}%"
+            )
         return "\n".join(lines)
 
     def adaptive_table(self, P: int = 48) -> str:
         """Per adaptive frame and scheme at P: what the corner-pixel protocol did."""
-        lines = [f"adaptive sampling across {P} processors (corner-pixel protocol)",
-                 f"{'work':22s} {'scheme':22s} {'rays':>7s} {'waitq':>6s} {'early':>6s} {'spins':>6s} "
-                 f"{'spin cyc':>9s} {'shared':>7s} {'uses':>7s} {'serial?':>7s}"]
+        lines = [
+            f"adaptive sampling across {P} processors (corner-pixel protocol)",
+            f"{'work':22s} {'scheme':22s} {'rays':>7s} {'waitq':>6s} {'early':>6s} {'spins':>6s} "
+            f"{'spin cyc':>9s} {'shared':>7s} {'uses':>7s} {'serial?':>7s}",
+        ]
         for r in self.results:
             a = r.adaptive
             if r.P != P or a is None:
                 continue
             d = a.summary()
-            lines.append(f"{r.work_name[:22]:22s} {self.label(r)[:22]:22s} {d['rays_traced']:7d} "
-                         f"{d['wait_queue_entries']:6d} {d['early_splits']:6d} {d['busy_waits']:6d} "
-                         f"{d['busy_wait_cycles']:9d} {d['shared_corners']:7d} {d['shared_corner_uses']:7d} "
-                         f"{'yes' if d['matches_serial'] else 'NO':>7s}")
+            lines.append(
+                f"{r.work_name[:22]:22s} {self.label(r)[:22]:22s} {d['rays_traced']:7d} "
+                f"{d['wait_queue_entries']:6d} {d['early_splits']:6d} {d['busy_waits']:6d} "
+                f"{d['busy_wait_cycles']:9d} {d['shared_corners']:7d} {d['shared_corner_uses']:7d} "
+                f"{'yes' if d['matches_serial'] else 'NO':>7s}"
+            )
         return "\n".join(lines)
 
     def plot_speedups(self, ax=None, work: str | None = None):
@@ -152,8 +165,17 @@ def named(w, name: str):
     return FrameWork(fw.tile, fw.image_shape, fw.counts, fw.shading_entries, fw.cycles, name, fw.accesses)
 
 
-def sweep(works, P=PAPER_P, schemes=SCHEME_ORDER, *, costs=None, memory=None,
-          progress: bool = True, record: bool = False, pool=None) -> Sweep:
+def sweep(
+    works,
+    P=PAPER_P,
+    schemes=SCHEME_ORDER,
+    *,
+    costs=None,
+    memory=None,
+    progress: bool = True,
+    record: bool = False,
+    pool=None,
+) -> Sweep:
     """Simulate every (frame, scheme, P); see the module docstring.
 
     ``pool`` (a :class:`dashsim.cluster.Pool`) runs the simulations on Dask workers, in the
@@ -172,11 +194,17 @@ def sweep(works, P=PAPER_P, schemes=SCHEME_ORDER, *, costs=None, memory=None,
     jobs = [(n, s, t, p) for n in frames for s, t in specs for p in Ps]
     results, reference = [], {}
     if pool is None:
-        done = (simulate(frames[name], p, scheme, costs=costs, memory=memory, tile=tile, record=record)
-                for name, scheme, tile, p in tqdm(jobs, desc="dashsim sweep", unit="frame", disable=not progress))
+        done = (
+            simulate(frames[name], p, scheme, costs=costs, memory=memory, tile=tile, record=record)
+            for name, scheme, tile, p in tqdm(jobs, desc="dashsim sweep", unit="frame", disable=not progress)
+        )
     else:
-        done = pool.map([(_simulate, frames[name], p, scheme, costs, memory, tile, record)
-                         for name, scheme, tile, p in jobs], desc="dashsim sweep", unit="frame", progress=progress)
+        done = pool.map(
+            [(_simulate, frames[name], p, scheme, costs, memory, tile, record) for name, scheme, tile, p in jobs],
+            desc="dashsim sweep",
+            unit="frame",
+            progress=progress,
+        )
     for (name, _, _, p), r in zip(jobs, done):
         if p == 1:
             reference[(name, Sweep.label(r))] = r

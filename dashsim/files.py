@@ -79,8 +79,13 @@ def note_input(path: str | os.PathLike) -> None:
         inputs.add(path)
 
 
-_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-          (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket"))
+_KINDS = (
+    (stat.S_ISDIR, "a directory"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISFIFO, "a named pipe"),
+    (stat.S_ISSOCK, "a socket"),
+)
 
 
 def check_output(path: str | os.PathLike, what: str = "output", *, error: type[Exception] = OutputError) -> Path:
@@ -99,20 +104,22 @@ def check_output(path: str | os.PathLike, what: str = "output", *, error: type[E
         raise error(f"{what} {str(path)!r}: cannot check it ({exc.strerror or exc})") from None
     for is_kind, kind in _KINDS:
         if is_kind(st.st_mode):
-            raise error(f"{what} {str(path)!r} is {kind}, not a regular file: refused (only a regular file "
-                        f"is replaced by an output)")
+            raise error(
+                f"{what} {str(path)!r} is {kind}, not a regular file: refused (only a regular file "
+                f"is replaced by an output)"
+            )
     inputs = _RUN_INPUTS.get()
     if inputs is not None and (st.st_dev, st.st_ino) in inputs.files:
         src = inputs.files[(st.st_dev, st.st_ino)]
         same = "" if os.path.abspath(src) == os.path.abspath(path) else f" (the same file as {src!r})"
-        raise error(f"{what} {str(path)!r} is an input of this run{same}: refused, an output never replaces "
-                    f"an input")
+        raise error(f"{what} {str(path)!r} is an input of this run{same}: refused, an output never replaces an input")
     return path
 
 
 @contextmanager
-def atomic_target(path: str | os.PathLike, what: str = "output", *,
-                  error: type[Exception] = OutputError) -> Iterator[Path]:
+def atomic_target(
+    path: str | os.PathLike, what: str = "output", *, error: type[Exception] = OutputError
+) -> Iterator[Path]:
     """Temporary path beside ``path`` (same extension, so format-sniffing writers such as
     OpenImageIO and matplotlib pick the right format); replaces ``path`` with it when the
     block finishes without error, else removes it.  :func:`check_output` runs first and
@@ -129,8 +136,9 @@ def atomic_target(path: str | os.PathLike, what: str = "output", *,
         raise
 
 
-def write_bytes(path: str | os.PathLike, chunks: Iterable[bytes], what: str = "output", *,
-                error: type[Exception] = OutputError) -> None:
+def write_bytes(
+    path: str | os.PathLike, chunks: Iterable[bytes], what: str = "output", *, error: type[Exception] = OutputError
+) -> None:
     """Write byte chunks to ``path`` atomically (:func:`atomic_target`), synced to disk."""
     # "xb" (not mkstemp) so the final file gets the usual umask permissions
     with atomic_target(path, what, error=error) as tmp, open(tmp, "xb") as f:
@@ -140,7 +148,8 @@ def write_bytes(path: str | os.PathLike, chunks: Iterable[bytes], what: str = "o
         os.fsync(f.fileno())
 
 
-def write_text(path: str | os.PathLike, text: str, what: str = "output", *,
-               error: type[Exception] = OutputError) -> None:
+def write_text(
+    path: str | os.PathLike, text: str, what: str = "output", *, error: type[Exception] = OutputError
+) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     write_bytes(path, [text.encode("utf-8")], what, error=error)

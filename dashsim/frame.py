@@ -66,8 +66,20 @@ from .work import FrameWork
 class Proc:
     """Per-processor accounting, updated by the processes as they run."""
 
-    __slots__ = ("id", "cluster", "busy", "stall", "sync", "idle", "lock_wait", "barrier_wait",
-                 "tiles", "steals", "accesses", "segs")
+    __slots__ = (
+        "id",
+        "cluster",
+        "busy",
+        "stall",
+        "sync",
+        "idle",
+        "lock_wait",
+        "barrier_wait",
+        "tiles",
+        "steals",
+        "accesses",
+        "segs",
+    )
 
     def __init__(self, p, cluster, record):
         self.id = p
@@ -227,9 +239,18 @@ def _shares(n, P, per_unit):
     return [(b[p + 1] - b[p], r[p + 1] - r[p]) for p in range(P)]
 
 
-def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = None,
-             memory=None, machine: Machine | None = None, tile: int | None = None,
-             record: bool = True, log: bool = False) -> FrameResult:
+def simulate(
+    work,
+    P: int = 48,
+    scheme="task-queue",
+    *,
+    costs: Costs | None = None,
+    memory=None,
+    machine: Machine | None = None,
+    tile: int | None = None,
+    record: bool = True,
+    log: bool = False,
+) -> FrameResult:
     """Simulate one frame of ``work`` on P DASH processors under ``scheme``.
 
     ``work``: a FrameWork, a TileWork-like object or a TileWork ``.npz`` path (nonadaptive
@@ -260,10 +281,21 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
         return np.array([getattr(pr, attr) for pr in f.procs], np.int64)
 
     res = FrameResult(
-        work_name=fw.name, scheme=sch.name, P=P, machine=machine, costs=costs, tile=fw.tile,
-        image_shape=fw.image_shape, frame_cycles=int(frame_cycles),
-        busy=per_proc("busy"), stall=per_proc("stall"), sync=per_proc("sync"), idle=per_proc("idle"),
-        lock_wait=per_proc("lock_wait"), barrier_wait=per_proc("barrier_wait"), tiles=per_proc("tiles"),
+        work_name=fw.name,
+        scheme=sch.name,
+        P=P,
+        machine=machine,
+        costs=costs,
+        tile=fw.tile,
+        image_shape=fw.image_shape,
+        frame_cycles=int(frame_cycles),
+        busy=per_proc("busy"),
+        stall=per_proc("stall"),
+        sync=per_proc("sync"),
+        idle=per_proc("idle"),
+        lock_wait=per_proc("lock_wait"),
+        barrier_wait=per_proc("barrier_wait"),
+        tiles=per_proc("tiles"),
         steals=per_proc("steals"),
         accesses=per_proc("accesses"),
         owner=np.array(f.owner, np.int64).reshape(grid),
@@ -272,8 +304,14 @@ def simulate(work, P: int = 48, scheme="task-queue", *, costs: Costs | None = No
         tile_start=np.array(f.start, np.int64).reshape(grid),
         tile_end=np.array(f.end, np.int64).reshape(grid),
         baseline_cycles=0,
-        events=f.env.events, wall_s=wall, adaptive_protocol=adaptive is not None, adaptive=adaptive,
-        segments=[pr.segs for pr in f.procs] if record else None, log=f.log, memory=memory.stats())
+        events=f.env.events,
+        wall_s=wall,
+        adaptive_protocol=adaptive is not None,
+        adaptive=adaptive,
+        segments=[pr.segs for pr in f.procs] if record else None,
+        log=f.log,
+        memory=memory.stats(),
+    )
     res.baseline_cycles = _baseline(bw, costs, memory.baseline(), tile)
     return res
 
@@ -326,8 +364,7 @@ class _Held:
         return self.obj
 
 
-def sequential_cycles(work, costs: Costs | None = None, memory=None,
-                      machine: Machine | None = None) -> int:
+def sequential_cycles(work, costs: Costs | None = None, memory=None, machine: Machine | None = None) -> int:
     """The paper's baseline: one SGI 4D/320 processor, sequential (no locks, no barriers).
 
     ``work``: anything :func:`simulate` takes.  The frame on one processor of ``machine``
@@ -339,8 +376,7 @@ def sequential_cycles(work, costs: Costs | None = None, memory=None,
     return sum(sequential_parts(work, costs, memory, machine))
 
 
-def sequential_parts(work, costs: Costs | None = None, memory=None,
-                     machine: Machine | None = None) -> tuple[int, int]:
+def sequential_parts(work, costs: Costs | None = None, memory=None, machine: Machine | None = None) -> tuple[int, int]:
     """:func:`sequential_cycles` as ``(compute, stall)`` cycles."""
     costs = default_costs() if costs is None else costs
     memory = NoStall() if memory is None else memory

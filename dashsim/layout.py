@@ -96,8 +96,9 @@ class Placement:
         seg = np.searchsorted(self.lo, a, side="right") - 1
         bad = (seg < 0) | (a >= self.hi[np.maximum(seg, 0)])
         if bad.any():
-            raise RecordError(f"access trace: {int(bad.sum())} addresses (the first {int(a[bad][0])}) lie "
-                              f"outside the layout's arrays")
+            raise RecordError(
+                f"access trace: {int(bad.sum())} addresses (the first {int(a[bad][0])}) lie outside the layout's arrays"
+            )
         return a + self.delta[seg]
 
 
@@ -173,11 +174,19 @@ def placement(lay: Layout, kind: str = DEFAULT_LAYOUT) -> Placement:
         private.append(name in C_PRIVATE)
     octree_levels = None
     if "octree0" in placed:
-        octree_levels = np.array([placed[s[0]] - placed["octree0"] for s in segs if s[0].startswith("octree")],
-                                 np.int64)
-    new_lay = Layout(tuple(names), np.array(base, np.int64), np.array(nbytes, np.int64), np.array(writable),
-                     lay.align, octree_levels=octree_levels, private=np.array(private, bool),
-                     private_stride=PRIVATE_STRIDE)
+        octree_levels = np.array(
+            [placed[s[0]] - placed["octree0"] for s in segs if s[0].startswith("octree")], np.int64
+        )
+    new_lay = Layout(
+        tuple(names),
+        np.array(base, np.int64),
+        np.array(nbytes, np.int64),
+        np.array(writable),
+        lay.align,
+        octree_levels=octree_levels,
+        private=np.array(private, bool),
+        private_stride=PRIVATE_STRIDE,
+    )
     return Placement(kind, new_lay, lo[order], (lo + n)[order], (new - lo)[order])
 
 
@@ -190,7 +199,14 @@ def relocate(trace: AccessTrace, kind: str = DEFAULT_LAYOUT) -> AccessTrace:
     got = trace._cache.get(("layout", kind))
     if got is None:
         pl = placement(trace.layout, kind)
-        got = AccessTrace(pl.layout, pl.move(trace.addresses), trace.offsets, trace.pixel, pl.move(trace.write),
-                          trace.width, trace.height)
+        got = AccessTrace(
+            pl.layout,
+            pl.move(trace.addresses),
+            trace.offsets,
+            trace.pixel,
+            pl.move(trace.write),
+            trace.width,
+            trace.height,
+        )
         trace._cache[("layout", kind)] = got
     return got

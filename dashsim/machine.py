@@ -42,8 +42,10 @@ def check_processors(P) -> int:
         raise OptionsTypeError(f"P must be an integer number of processors, got {P!r}")
     P = int(P)
     if not 1 <= P <= MAX_PROCESSORS:
-        raise OptionsError(f"P = {P}: DASH has 1 to {MAX_PROCESSORS} processors "
-                         f"({MAX_PROCESSORS // CLUSTER_SIZE} clusters of {CLUSTER_SIZE})")
+        raise OptionsError(
+            f"P = {P}: DASH has 1 to {MAX_PROCESSORS} processors "
+            f"({MAX_PROCESSORS // CLUSTER_SIZE} clusters of {CLUSTER_SIZE})"
+        )
     return P
 
 
@@ -88,8 +90,14 @@ class Machine:
 
         Its memory is sized to hold any frame here (256 MB: a 256^3 volume's arrays are
         69 MB): with one memory, placement does not change a latency."""
-        return cls(P=1, line_bytes=64, cluster_memory_bytes=256 * 2**20,
-                   usable_memory_bytes=256 * 2**20, parallel=False, name="SGI 4D/320")
+        return cls(
+            P=1,
+            line_bytes=64,
+            cluster_memory_bytes=256 * 2**20,
+            usable_memory_bytes=256 * 2**20,
+            parallel=False,
+            name="SGI 4D/320",
+        )
 
     @property
     def fill_cycles(self) -> int:

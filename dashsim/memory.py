@@ -66,9 +66,18 @@ class DashMemory(TLBCharges):
 
     results: dict[tuple, tuple]  # a baseline model's sequential frames (set by baseline(); dashsim.frame._baseline)
 
-    def __init__(self, mode: str = "dash", keep: bool = False, page_bytes: int | None = None,
-                 contention: bool | None = None, layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True,
-                 hidden_misses: float = 0.0, write_buffer: C.WriteBuffer | bool | None = True, index: str = "physical"):
+    def __init__(
+        self,
+        mode: str = "dash",
+        keep: bool = False,
+        page_bytes: int | None = None,
+        contention: bool | None = None,
+        layout: str = DEFAULT_LAYOUT,
+        tlb: TLB | bool | None = True,
+        hidden_misses: float = 0.0,
+        write_buffer: C.WriteBuffer | bool | None = True,
+        index: str = "physical",
+    ):
         if mode not in MODES:
             raise OptionsError(f"memory mode {mode!r}: choose from {MODES}")
         if index not in INDEXES:
@@ -109,10 +118,17 @@ class DashMemory(TLBCharges):
     def baseline(self) -> DashMemory:
         """The SGI 4D/320 of the same mode, a separate model (caches, state, counts)."""
         if self._baseline_model is None:
-            self._baseline_model = DashMemory(self.mode, keep=False, page_bytes=self.page_bytes, contention=False,
-                                              layout=self.layout, tlb=self.tlb or False,
-                                              hidden_misses=self.hidden_misses,
-                                              write_buffer=self.write_buffer or False, index=self.index)
+            self._baseline_model = DashMemory(
+                self.mode,
+                keep=False,
+                page_bytes=self.page_bytes,
+                contention=False,
+                layout=self.layout,
+                tlb=self.tlb or False,
+                hidden_misses=self.hidden_misses,
+                write_buffer=self.write_buffer or False,
+                index=self.index,
+            )
             self._baseline_model.results = {}  # sequential frames already run (dashsim.frame._baseline)
         return self._baseline_model
 
@@ -120,25 +136,39 @@ class DashMemory(TLBCharges):
     def start_frame(self, machine, work) -> None:
         trace = AccessTrace.load(getattr(work, "accesses", None))
         if trace is None:
-            raise RecordError(f"the frame {getattr(work, 'name', '') or ''!s} has no access trace, which the "
-                             "memory model needs: write its record with 'volren render ... --work FRAME.npz "
-                             "--accesses'".replace("frame  has", "frame has"))
+            raise RecordError(
+                f"the frame {getattr(work, 'name', '') or ''!s} has no access trace, which the "
+                "memory model needs: write its record with 'volren render ... --work FRAME.npz "
+                "--accesses'".replace("frame  has", "frame has")
+            )
         trace = relocate(trace, self.layout)
         line = int(machine.line_bytes)
         page = int(self.page_bytes or machine.page_bytes)
         lay = trace.layout
         priv = lay.private_span
         # the same arrays at the same places: a new frame of the same scene keeps its caches
-        key = (machine, lay.names, tuple(lay.base.tolist()), tuple(lay.nbytes.tolist()), line, page, self.mode,
-               self.layout, self.write_buffer, self.tlb, self.index)
+        key = (
+            machine,
+            lay.names,
+            tuple(lay.base.tolist()),
+            tuple(lay.nbytes.tolist()),
+            line,
+            page,
+            self.mode,
+            self.layout,
+            self.write_buffer,
+            self.tlb,
+            self.index,
+        )
         if self.caches is None or key != self._key or not self.keep:
             total = lay.total_bytes
             clusters = machine.clusters
             # a DASH run of any P may spill pages to the machine's idle clusters (the head's
             # 58 MB does not fit in one); the SGI baseline has its one memory only
             built = max(DASH_CLUSTERS, clusters) if machine.parallel else clusters
-            homes = page_homes(total, page, clusters, built, machine.usable_memory_bytes,
-                               one_cluster=self.mode == "one-cluster")
+            homes = page_homes(
+                total, page, clusters, built, machine.usable_memory_bytes, one_cluster=self.mode == "one-cluster"
+            )
             nlines = -(-total // line)
             line_home = homes[(np.arange(nlines, dtype=np.int64) * line) // page]
             self._priv = None
@@ -152,7 +182,7 @@ class DashMemory(TLBCharges):
                 full = np.zeros(lo + machine.P * stride, np.int16)
                 full[:nlines] = line_home
                 for q in range(machine.P):
-                    full[lo + q * stride: lo + (q + 1) * stride] = machine.cluster_of(q)
+                    full[lo + q * stride : lo + (q + 1) * stride] = machine.cluster_of(q)
                 line_home = full
                 self._priv = (lo, hi, stride)
             self._pt_line = None
@@ -162,32 +192,47 @@ class DashMemory(TLBCharges):
                 vpages = -(-len(line_home) * line // self.tlb.page_bytes)
                 pt_lines = -(-(pt_base + vpages * PTE_BYTES) // line)
                 ext = np.zeros(pt_lines, np.int16)
-                ext[:len(line_home)] = line_home
+                ext[: len(line_home)] = line_home
                 line_home = ext
                 self._pt_line = (pt_base, line)
             # a line longer than the latencies' 16 bytes crosses the bus longer; without caches a
             # read fetches its word, not a line
             fill = machine.fill_cycles if self.mode != "no-cache" else 0
-            lat = dict(l1_hit=machine.l1_hit, l2_hit=machine.l2_hit, local=machine.local + fill,
-                       home=machine.home + fill, remote_dirty=machine.remote_dirty + fill)
+            lat = dict(
+                l1_hit=machine.l1_hit,
+                l2_hit=machine.l2_hit,
+                local=machine.local + fill,
+                home=machine.home + fill,
+                remote_dirty=machine.remote_dirty + fill,
+            )
             self._phys = None
             cache_home = line_home
             if self.index == "physical":
                 per = page // line
                 pages_ = -(-len(line_home) // per)
                 ph = np.zeros(pages_ * per, np.int16)
-                ph[:len(line_home)] = line_home
+                ph[: len(line_home)] = line_home
                 ids = frame_ids(ph[::per], machine.cluster_memory_bytes // page, max(1, machine.l2_bytes // page))
                 cache_home = np.zeros((int(ids.max()) + 1) * per, np.int16)
                 cache_home[(ids[:, None] * per + np.arange(per)).ravel()] = ph
                 self._phys = (ids, per)
-            self.caches = C.Caches(machine.P, machine.cluster_size, machine.l1_bytes // line, machine.l2_bytes // line,
-                                   cache_home, lat, enabled=self.mode != "no-cache", write_buffer=self.write_buffer)
+            self.caches = C.Caches(
+                machine.P,
+                machine.cluster_size,
+                machine.l1_bytes // line,
+                machine.l2_bytes // line,
+                cache_home,
+                lat,
+                enabled=self.mode != "no-cache",
+                write_buffer=self.write_buffer,
+            )
             # a hidden miss's latency per processor: local for the share of the shared
             # arrays' lines homed in its cluster, the home cluster's beyond
             near = np.bincount(line_home[:nlines], minlength=max(clusters, DASH_CLUSTERS)) / max(1, nlines)
-            self._hidden_lat = [float(near[machine.cluster_of(q)] * lat["local"]
-                                      + (1 - near[machine.cluster_of(q)]) * lat["home"]) for q in range(machine.P)]
+            self._hidden_lat = [
+                float(near[machine.cluster_of(q)] * lat["local"] + (1 - near[machine.cluster_of(q)]) * lat["home"])
+                for q in range(machine.P)
+            ]
             self._key = key
             # per processor its TLB's pages, most recent first
             self._tlb_state: list[list] = [[] for _ in range(machine.P)]
@@ -196,8 +241,8 @@ class DashMemory(TLBCharges):
         cs.mesh_lines[:] = 0
         cs.wb_stall[:] = 0
         if self.contention and self.bus_wait is not None and self.mesh_wait is not None:
-            cs.bus_wait[:] = self.bus_wait[:len(cs.bus_wait)]
-            cs.mesh_wait[:] = self.mesh_wait[:len(cs.mesh_wait)]
+            cs.bus_wait[:] = self.bus_wait[: len(cs.bus_wait)]
+            cs.mesh_wait[:] = self.mesh_wait[: len(cs.mesh_wait)]
         else:
             cs.bus_wait[:] = 0
             cs.mesh_wait[:] = 0
@@ -363,13 +408,14 @@ class DashMemory(TLBCharges):
         if phase == "interp":
             todo = np.flatnonzero(~self._traced)
             b = split(len(todo), P)
-            mine = todo[b[p]:b[p + 1]]
+            mine = todo[b[p] : b[p + 1]]
             if not len(mine):
                 return 0
             span = np.arange(mine[0], mine[-1] + 1)
             known = span[self._traced[span]]
-            x = np.concatenate([(self.image_base + self.bpp * known) // self.line,
-                                (self.image_base + self.bpp * mine) // self.line])
+            x = np.concatenate(
+                [(self.image_base + self.bpp * known) // self.line, (self.image_base + self.bpp * mine) // self.line]
+            )
             w = np.concatenate([np.zeros(len(known), bool), np.ones(len(mine), bool)])
             return self._serve(p, x, w)
         raise ValueError(f"unknown phase {phase!r}")
@@ -377,22 +423,48 @@ class DashMemory(TLBCharges):
     def stats(self) -> MemoryStats:
         cs = self.caches
         assert cs is not None, "start_frame first"
-        return MemoryStats(self.mode, self.line, int(self.page_bytes or self.machine.page_bytes), C.COUNT_NAMES,
-                           self.per_tile.copy(), self.tile_stall_.copy(), self.per_proc.copy(),
-                           self.proc_stall.copy(), cs.cluster_of.copy(), cs.bus_lines.copy(),
-                           cs.mesh_lines.copy(), cs.bus_wait.copy(), cs.mesh_wait.copy(),
-                           None if self.tlb is None else self.tile_tlb.copy(),
-                           None if self.tlb is None else self.proc_tlb.copy(),
-                           self.proc_hidden.copy() if self.hidden_misses else None,
-                           cs.wb_stall.copy() if self.write_buffer is not None else None)
+        return MemoryStats(
+            self.mode,
+            self.line,
+            int(self.page_bytes or self.machine.page_bytes),
+            C.COUNT_NAMES,
+            self.per_tile.copy(),
+            self.tile_stall_.copy(),
+            self.per_proc.copy(),
+            self.proc_stall.copy(),
+            cs.cluster_of.copy(),
+            cs.bus_lines.copy(),
+            cs.mesh_lines.copy(),
+            cs.bus_wait.copy(),
+            cs.mesh_wait.copy(),
+            None if self.tlb is None else self.tile_tlb.copy(),
+            None if self.tlb is None else self.proc_tlb.copy(),
+            self.proc_hidden.copy() if self.hidden_misses else None,
+            cs.wb_stall.copy() if self.write_buffer is not None else None,
+        )
 
 
-def memory_model(mode: str | None, keep: bool = False, page_bytes: int | None = None,
-                 layout: str = DEFAULT_LAYOUT, tlb: TLB | bool | None = True, hidden_misses: float = 0.0,
-                 write_buffer: C.WriteBuffer | bool | None = True, index: str = "physical"):
+def memory_model(
+    mode: str | None,
+    keep: bool = False,
+    page_bytes: int | None = None,
+    layout: str = DEFAULT_LAYOUT,
+    tlb: TLB | bool | None = True,
+    hidden_misses: float = 0.0,
+    write_buffer: C.WriteBuffer | bool | None = True,
+    index: str = "physical",
+):
     """``"none"`` (or None) -> :class:`NoStall`; ``dash``, ``no-cache``, ``one-cluster`` -> :class:`DashMemory`
     over the arrays placed as ``layout`` says (:mod:`dashsim.layout`)."""
     if mode in (None, "none"):
         return NoStall()
-    return DashMemory(mode, keep=keep, page_bytes=page_bytes, layout=layout, tlb=tlb, hidden_misses=hidden_misses,
-                      write_buffer=write_buffer, index=index)
+    return DashMemory(
+        mode,
+        keep=keep,
+        page_bytes=page_bytes,
+        layout=layout,
+        tlb=tlb,
+        hidden_misses=hidden_misses,
+        write_buffer=write_buffer,
+        index=index,
+    )

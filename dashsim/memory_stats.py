@@ -50,9 +50,15 @@ class MemoryStats:
         t = {k: self.total(k) for k in self.counts}
         l1_miss = t["reads"] - t["l1"]
         l2_miss = l1_miss - t["l2"]
-        out = {"reads": t["reads"], "writes": t["writes"], "l1_misses": l1_miss, "l2_misses": l2_miss,
-               "served": {k: t[k] for k in C.SERVED},
-               "l2_misses_in_cluster": t["cluster"] + t["local"], "l2_misses_remote": t["home"] + t["remote"]}
+        out = {
+            "reads": t["reads"],
+            "writes": t["writes"],
+            "l1_misses": l1_miss,
+            "l2_misses": l2_miss,
+            "served": {k: t[k] for k in C.SERVED},
+            "l2_misses_in_cluster": t["cluster"] + t["local"],
+            "l2_misses_remote": t["home"] + t["remote"],
+        }
         if self.tlb_per_processor is not None:
             out["tlb_misses"] = int(self.tlb_per_processor.sum())
         if self.hidden_stall is not None:

@@ -28,15 +28,28 @@ from .machine import Machine
 from .memory import DashMemory
 
 PAPER_TABLE3 = {
-    "nonadaptive": {"1 proc SGI": dict(cpu=0.80, memory=0.20, increase=0.0, sync_idle=0.0),
-                    "48 proc DASH": dict(cpu=0.67, memory=0.30, increase=0.84, sync_idle=0.03)},
-    "adaptive": {"1 proc SGI": dict(cpu=0.76, memory=0.24, increase=0.0, sync_idle=0.0),
-                 "48 proc DASH": dict(cpu=0.54, memory=0.38, increase=1.42, sync_idle=0.08)},
+    "nonadaptive": {
+        "1 proc SGI": dict(cpu=0.80, memory=0.20, increase=0.0, sync_idle=0.0),
+        "48 proc DASH": dict(cpu=0.67, memory=0.30, increase=0.84, sync_idle=0.03),
+    },
+    "adaptive": {
+        "1 proc SGI": dict(cpu=0.76, memory=0.24, increase=0.0, sync_idle=0.0),
+        "48 proc DASH": dict(cpu=0.54, memory=0.38, increase=1.42, sync_idle=0.08),
+    },
 }
 
 
-def table3(work, costs=None, P: int = 48, mode: str = "dash", scheme: str = "task-queue",
-           layout: str = DEFAULT_LAYOUT, tlb=True, hidden_misses: float = 0.0, **memory) -> dict:
+def table3(
+    work,
+    costs=None,
+    P: int = 48,
+    mode: str = "dash",
+    scheme: str = "task-queue",
+    layout: str = DEFAULT_LAYOUT,
+    tlb=True,
+    hidden_misses: float = 0.0,
+    **memory,
+) -> dict:
     """Table 3 for one frame: ``{"1 proc SGI": {...}, "<P> proc DASH": {...}, "result": FrameResult}``.
 
     Each platform: ``cpu``, ``memory``, ``sync_idle`` (fractions of its summed processor
@@ -50,22 +63,35 @@ def table3(work, costs=None, P: int = 48, mode: str = "dash", scheme: str = "tas
     sgi = Machine.sgi_4d320()
     r = simulate(work, P, scheme, costs=costs, memory=model)
     b = r.breakdown()
-    out = {"1 proc SGI": dict(cpu=busy1 / t1, memory=stall1 / t1, increase=0.0, sync_idle=0.0,
-                              frame_ms=sgi.ms(t1)),
-           f"{P} proc DASH": dict(cpu=b["busy"], memory=b["stall"],
-                                  increase=float(r.stall.sum()) / stall1 - 1 if stall1 else float("nan"),
-                                  sync_idle=b["sync_idle"], frame_ms=r.frame_ms, speedup=r.speedup),
-           "result": r}
+    out = {
+        "1 proc SGI": dict(cpu=busy1 / t1, memory=stall1 / t1, increase=0.0, sync_idle=0.0, frame_ms=sgi.ms(t1)),
+        f"{P} proc DASH": dict(
+            cpu=b["busy"],
+            memory=b["stall"],
+            increase=float(r.stall.sum()) / stall1 - 1 if stall1 else float("nan"),
+            sync_idle=b["sync_idle"],
+            frame_ms=r.frame_ms,
+            speedup=r.speedup,
+        ),
+        "result": r,
+    }
     return out
 
 
 def format_table3(rows: dict, paper: dict | None = None) -> str:
     """Text table of :func:`table3`'s platforms (and the paper's, if given)."""
     plats = [k for k in rows if k != "result"]
-    lines = [f"{'':34s}" + "".join(f"{p:>16s}" for p in plats) + ("".join(f"{'paper ' + p.split()[0]:>16s}"
-                                                                          for p in plats) if paper else "")]
-    for key, label in (("cpu", "CPU utilization"), ("memory", "memory overhead share"),
-                       ("increase", "increase in memory over 1 proc"), ("sync_idle", "synchronization idle")):
+    lines = [
+        f"{'':34s}"
+        + "".join(f"{p:>16s}" for p in plats)
+        + ("".join(f"{'paper ' + p.split()[0]:>16s}" for p in plats) if paper else "")
+    ]
+    for key, label in (
+        ("cpu", "CPU utilization"),
+        ("memory", "memory overhead share"),
+        ("increase", "increase in memory over 1 proc"),
+        ("sync_idle", "synchronization idle"),
+    ):
         row = f"{label:34s}" + "".join(f"{100 * rows[p][key]:15.1f}%" for p in plats)
         if paper:
             row += "".join(f"{100 * v[key]:15.1f}%" for v in paper.values())
@@ -73,8 +99,16 @@ def format_table3(rows: dict, paper: dict | None = None) -> str:
     return "\n".join(lines)
 
 
-def fig7(frames, costs=None, P: int = 48, mode: str = "dash", scheme: str = "task-queue",
-         layout: str = DEFAULT_LAYOUT, tlb: bool = True, hidden_misses: float = 0.0) -> dict:
+def fig7(
+    frames,
+    costs=None,
+    P: int = 48,
+    mode: str = "dash",
+    scheme: str = "task-queue",
+    layout: str = DEFAULT_LAYOUT,
+    tlb: bool = True,
+    hidden_misses: float = 0.0,
+) -> dict:
     """Fig. 7 for a rotation sequence ``frames`` (records with access traces: a list, or
     any iterable, taken once in order).
 
@@ -86,9 +120,12 @@ def fig7(frames, costs=None, P: int = 48, mode: str = "dash", scheme: str = "tas
     through both before the next is taken, so a caller may load one frame at a time.
     """
     runs: dict[str, tuple[DashMemory, dict[str, list[object]]]] = {
-        label: (DashMemory(mode, keep=keep, layout=layout, tlb=tlb, hidden_misses=hidden_misses),
-                {k: [] for k in ("remote", "within", "remote_per_cluster", "frame_ms", "variation")})
-        for label, keep in (("kept", True), ("flushed", False))}
+        label: (
+            DashMemory(mode, keep=keep, layout=layout, tlb=tlb, hidden_misses=hidden_misses),
+            {k: [] for k in ("remote", "within", "remote_per_cluster", "frame_ms", "variation")},
+        )
+        for label, keep in (("kept", True), ("flushed", False))
+    }
     for w in frames:
         for model, got in runs.values():
             r = simulate(w, P, scheme, costs=costs, memory=model, record=False)

@@ -8,11 +8,20 @@ defined where the cost fit and the overhead module use them and re-exported here
 
 from __future__ import annotations
 
-from .costs import PAPER_TABLE1 as TABLE1
+from .fit_data import PAPER_TABLE1 as TABLE1
 from .overhead import PAPER_TABLE3 as TABLE3
 
-__all__ = ["TABLE1", "TABLE2", "TABLE2_TASK_QUEUE_VARIATION", "TABLE3", "NO_CACHE", "FIG7", "PROJECTION",
-           "DATASET_SHAPES", "IMAGE_SIZES"]
+__all__ = [
+    "TABLE1",
+    "TABLE2",
+    "TABLE2_TASK_QUEUE_VARIATION",
+    "TABLE3",
+    "NO_CACHE",
+    "FIG7",
+    "PROJECTION",
+    "DATASET_SHAPES",
+    "IMAGE_SIZES",
+]
 
 DATASET_SHAPES = {"head": (256, 256, 226), "headsmall": (128, 128, 113), "ribonuclease": (300, 300, 91)}
 IMAGE_SIZES = {"head": 416, "headsmall": 209, "ribonuclease": 432}
@@ -34,10 +43,12 @@ NO_CACHE = dict(time_ms=2700, speedup=23)
 # Fig. 7 (48 processors, 10 frames rotating 3 degrees a frame): kept caches cut remote
 # second-level misses by up to 50% (headsmall, adaptive); frames without interframe
 # effects were at most 20 ms slower (head) and under 10 ms (headsmall).
-FIG7 = dict(frames=10, degrees_per_frame=3.0, remote_reduction_max=0.50,
-            slower_ms_max={"head": 20.0, "headsmall": 10.0})
+FIG7 = dict(
+    frames=10, degrees_per_frame=3.0, remote_reduction_max=0.50, slower_ms_max={"head": 20.0, "headsmall": 10.0}
+)
 
 # The projection for the 64-processor DASH: 4 frames/s on 256^3 and 15 frames/s on 128^3,
 # which are the adaptive 48-processor times scaled by 48/64 (340 -> 255 ms, 90 -> 68 ms).
-PROJECTION = dict(P=64, fps={"head": 4.0, "headsmall": 15.0},
-                  time_ms={"head": 340 * 48 / 64, "headsmall": 90 * 48 / 64})
+PROJECTION = dict(
+    P=64, fps={"head": 4.0, "headsmall": 15.0}, time_ms={"head": 340 * 48 / 64, "headsmall": 90 * 48 / 64}
+)

@@ -93,7 +93,7 @@ def block_grid(P: int, grid) -> tuple[int, int]:
 def block_grid_cref(P: int) -> tuple[int, int]:
     """(block rows, block cols) as the C reference divides the image (see the module doc)."""
     P = check_processors(P)
-    sq = int(P ** 0.5)
+    sq = int(P**0.5)
     while (sq + 1) * (sq + 1) <= P:  # floor(sqrt(P)) exactly
         sq += 1
     while sq * sq > P:
@@ -282,9 +282,14 @@ class CentralQueue(_Queued):
 
 
 SCHEMES = {s.name: s for s in (TaskQueue, TaskQueueCref, StaticContiguous, StaticInterleaved, CentralQueue)}
-ALIASES = {"task": "task-queue", "tq": "task-queue", "contiguous": "static-contiguous",
-           "interleaved": "static-interleaved", "central": "central-queue",
-           "dynamic": "central-queue"}
+ALIASES = {
+    "task": "task-queue",
+    "tq": "task-queue",
+    "contiguous": "static-contiguous",
+    "interleaved": "static-interleaved",
+    "central": "central-queue",
+    "dynamic": "central-queue",
+}
 
 
 def get_scheme(name) -> Scheme:
@@ -293,6 +298,5 @@ def get_scheme(name) -> Scheme:
         return name
     key = ALIASES.get(name, name)
     if key not in SCHEMES:
-        raise OptionsError(f"unknown scheme {name!r}; choose from {sorted(SCHEMES)} "
-                         f"or aliases {sorted(ALIASES)}")
+        raise OptionsError(f"unknown scheme {name!r}; choose from {sorted(SCHEMES)} or aliases {sorted(ALIASES)}")
     return SCHEMES[key]()

@@ -16,8 +16,14 @@ import numpy as np
 from .errors import OptionsError
 
 
-def page_homes(total_bytes: int, page_bytes: int, clusters_in_use: int, machine_clusters: int,
-               usable_bytes: int, one_cluster: bool = False) -> np.ndarray:
+def page_homes(
+    total_bytes: int,
+    page_bytes: int,
+    clusters_in_use: int,
+    machine_clusters: int,
+    usable_bytes: int,
+    one_cluster: bool = False,
+) -> np.ndarray:
     """Home cluster of every page, int16 (ceil(total_bytes / page_bytes),).
 
     Raises ValueError when the data do not fit in the machine's memory.
@@ -36,8 +42,10 @@ def page_homes(total_bytes: int, page_bytes: int, clusters_in_use: int, machine_
     others = int(machine_clusters) - C
     if rest:
         if others < 1 or rest > others * cap:
-            raise OptionsError(f"{total_bytes} bytes do not fit in the memory of {machine_clusters} clusters "
-                             f"of {usable_bytes} usable bytes")
+            raise OptionsError(
+                f"{total_bytes} bytes do not fit in the memory of {machine_clusters} clusters "
+                f"of {usable_bytes} usable bytes"
+            )
         homes[first:] = C + np.arange(rest) % others
     return homes
 

@@ -197,8 +197,9 @@ class CornerProtocol:
         p = proc.id
         cyc = self.cycles[c]
         if self.values[c] is None:
-            raise RuntimeError(f"pixel ({c % self.w}, {c // self.w}) must be traced but the record "
-                               "has no colour for it")
+            raise RuntimeError(
+                f"pixel ({c % self.w}, {c // self.w}) must be traced but the record has no colour for it"
+            )
         self.state[c] = IN_PROGRESS
         self.tracer_of[c] = p
         self.count[c] += 1
@@ -361,12 +362,24 @@ class CornerProtocol:
         colour = np.where(traced.reshape(h, w, 1), work.colour, 0).astype(np.float32)
         arr = lambda v: np.array(v, np.int64)  # noqa: E731
         return AdaptiveResult(
-            rule=work.rule, wmax=work.wmax, wait_entries=arr(self.wait_entries),
-            busy_waits=arr(self.busy_waits), busy_wait_cycles=arr(self.busy_wait_cycles),
-            early_splits=arr(self.early_splits), rays=arr(self.rays), regions=arr(self.regions),
-            pixel_owner=owner.reshape(h, w), trace_count=count.reshape(h, w), colour=colour,
-            region_split=split, region_decider=decider, region_deferred=deferred,
-            shared_corners=int(shared.sum()), shared_uses=uses, problems=problems)
+            rule=work.rule,
+            wmax=work.wmax,
+            wait_entries=arr(self.wait_entries),
+            busy_waits=arr(self.busy_waits),
+            busy_wait_cycles=arr(self.busy_wait_cycles),
+            early_splits=arr(self.early_splits),
+            rays=arr(self.rays),
+            regions=arr(self.regions),
+            pixel_owner=owner.reshape(h, w),
+            trace_count=count.reshape(h, w),
+            colour=colour,
+            region_split=split,
+            region_decider=decider,
+            region_deferred=deferred,
+            shared_corners=int(shared.sum()),
+            shared_uses=uses,
+            problems=problems,
+        )
 
 
 @dataclass(eq=False)
@@ -401,11 +414,18 @@ class AdaptiveResult:
         return not self.problems
 
     def summary(self) -> dict:
-        return {"rays_traced": int(self.rays.sum()), "wait_queue_entries": int(self.wait_entries.sum()),
-                "busy_waits": int(self.busy_waits.sum()), "busy_wait_cycles": int(self.busy_wait_cycles.sum()),
-                "early_splits": int(self.early_splits.sum()), "shared_corners": self.shared_corners,
-                "shared_corner_uses": self.shared_uses, "regions_deferred": int(self.region_deferred.sum()),
-                "matches_serial": self.matches_serial, "rule": str(self.rule)}
+        return {
+            "rays_traced": int(self.rays.sum()),
+            "wait_queue_entries": int(self.wait_entries.sum()),
+            "busy_waits": int(self.busy_waits.sum()),
+            "busy_wait_cycles": int(self.busy_wait_cycles.sum()),
+            "early_splits": int(self.early_splits.sum()),
+            "shared_corners": self.shared_corners,
+            "shared_corner_uses": self.shared_uses,
+            "regions_deferred": int(self.region_deferred.sum()),
+            "matches_serial": self.matches_serial,
+            "rule": str(self.rule),
+        }
 
     def plot_pixel_owners(self, ax=None):
         """Which processor traced each pixel (untraced pixels white)."""
@@ -420,5 +440,3 @@ class AdaptiveResult:
         ax.imshow(rgb, interpolation="nearest")
         ax.set_title("traced pixels by processor")
         return ax
-
-

@@ -20,8 +20,7 @@ MESH_BYTES_PER_S = 120e6
 RHO_CAP = 0.95
 
 
-def queue_waits(lines: np.ndarray, frame_cycles: int, line_bytes: int, bytes_per_s: float,
-                clock_hz: int) -> np.ndarray:
+def queue_waits(lines: np.ndarray, frame_cycles: int, line_bytes: int, bytes_per_s: float, clock_hz: int) -> np.ndarray:
     """M/D/1 waits (cycles per transfer) of resources that moved ``lines`` in ``frame_cycles``."""
     service = line_bytes / (bytes_per_s / clock_hz)
     rho = np.minimum(np.asarray(lines, np.float64) * service / max(1, frame_cycles), RHO_CAP)
@@ -48,12 +47,15 @@ def with_queueing(run, model, iterations: int = 8, tol: float = 0.01):
         bw = queue_waits(st.bus_lines, r.frame_cycles, st.line_bytes, BUS_BYTES_PER_S, m.clock_hz)
         mw = queue_waits(st.mesh_lines, r.frame_cycles, st.line_bytes, MESH_BYTES_PER_S, m.clock_hz)
         if model.bus_wait is not None:
-            bw = (bw + model.bus_wait[:len(bw)]) // 2
-            mw = (mw + model.mesh_wait[:len(mw)]) // 2
+            bw = (bw + model.bus_wait[: len(bw)]) // 2
+            mw = (mw + model.mesh_wait[: len(mw)]) // 2
         model.bus_wait, model.mesh_wait = bw, mw
         if len(times) > 1 and abs(times[-1] - times[-2]) <= tol * times[-2]:
             break
     assert r is not None, "with_queueing runs at least one frame (iterations >= 1)"
-    r.extra["queueing"] = {"frame_cycles": times, "bus_wait": model.bus_wait.tolist(),
-                           "mesh_wait": model.mesh_wait.tolist()}
+    r.extra["queueing"] = {
+        "frame_cycles": times,
+        "bus_wait": model.bus_wait.tolist(),
+        "mesh_wait": model.mesh_wait.tolist(),
+    }
     return r

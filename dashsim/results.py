@@ -119,9 +119,12 @@ class FrameResult:
         """Table 2: min, max, max - min of per-processor times (ms), and (max - min) / max."""
         t = self.processor_time
         ms = self.machine.ms
-        return {"min_ms": ms(int(t.min())), "max_ms": ms(int(t.max())),
-                "variation_ms": ms(int(t.max() - t.min())),
-                "variation": float((t.max() - t.min()) / t.max()) if t.max() else 0.0}
+        return {
+            "min_ms": ms(int(t.min())),
+            "max_ms": ms(int(t.max())),
+            "variation_ms": ms(int(t.max() - t.min())),
+            "variation": float((t.max() - t.min()) / t.max()) if t.max() else 0.0,
+        }
 
     def breakdown(self) -> dict:
         """Fractions of all processors' time (P x frame) in each category; they sum to 1."""
@@ -162,17 +165,28 @@ class FrameResult:
     # -- export ------------------------------------------------------------------------
     def summary(self) -> dict:
         b = self.breakdown()
-        return {"work": self.work_name, "scheme": self.scheme, "P": self.P, "tile": self.tile,
-                "frame_cycles": int(self.frame_cycles), "frame_ms": self.frame_ms,
-                "baseline_cycles": int(self.baseline_cycles), "speedup": self.speedup,
-                **{k: b[k] for k in ("busy", "stall", "sync", "idle", "sync_idle")},
-                "lock_wait_cycles": int(self.lock_wait.sum()), "steals": int(self.steals.sum()),
-                "queue_accesses": int(self.accesses.sum()), **self.load(),
-                "shared_corners": self.shared_corners() if self.tile % 4 == 0 else None,
-                "adaptive_protocol": self.adaptive_protocol,
-                **(self.adaptive.summary() if self.adaptive is not None else {}),
-                "events": int(self.events), "wall_s": self.wall_s,
-                "shares": self.shares(), **({"memory": self.memory.levels()} if self.memory is not None else {})}
+        return {
+            "work": self.work_name,
+            "scheme": self.scheme,
+            "P": self.P,
+            "tile": self.tile,
+            "frame_cycles": int(self.frame_cycles),
+            "frame_ms": self.frame_ms,
+            "baseline_cycles": int(self.baseline_cycles),
+            "speedup": self.speedup,
+            **{k: b[k] for k in ("busy", "stall", "sync", "idle", "sync_idle")},
+            "lock_wait_cycles": int(self.lock_wait.sum()),
+            "steals": int(self.steals.sum()),
+            "queue_accesses": int(self.accesses.sum()),
+            **self.load(),
+            "shared_corners": self.shared_corners() if self.tile % 4 == 0 else None,
+            "adaptive_protocol": self.adaptive_protocol,
+            **(self.adaptive.summary() if self.adaptive is not None else {}),
+            "events": int(self.events),
+            "wall_s": self.wall_s,
+            "shares": self.shares(),
+            **({"memory": self.memory.levels()} if self.memory is not None else {}),
+        }
 
     def shares(self) -> dict:
         """The four time categories as fractions of the summed processor time (sum 1):
@@ -183,8 +197,7 @@ class FrameResult:
     def to_dict(self) -> dict:
         """JSON-ready: the summary plus per-processor arrays and the owner map."""
         d = self.summary()
-        for k in ("busy", "stall", "sync", "idle", "lock_wait", "barrier_wait", "tiles", "steals",
-                  "accesses"):
+        for k in ("busy", "stall", "sync", "idle", "lock_wait", "barrier_wait", "tiles", "steals", "accesses"):
             d[k + "_per_processor"] = getattr(self, k).tolist()
         d["owner"] = self.owner.tolist()
         if self.adaptive is not None:
@@ -210,14 +223,15 @@ class FrameResult:
         colors = cmap(np.arange(P) % 20)
         h, w = self.image_shape
         T = self.tile
-        ax.imshow(colors[self.owner], extent=(0, self.owner.shape[1] * T, self.owner.shape[0] * T, 0),
-                  interpolation="nearest")
+        ax.imshow(
+            colors[self.owner], extent=(0, self.owner.shape[1] * T, self.owner.shape[0] * T, 0), interpolation="nearest"
+        )
         stolen = (self.initial_owner >= 0) & (self.owner != self.initial_owner)
         ys, xs = np.nonzero(stolen)
         ax.plot(xs * T + T / 2, ys * T + T / 2, "k.", ms=2)
         if show_blocks:
             own = self.initial_owner
-            for (a, b, horiz) in ((own[1:, :], own[:-1, :], True), (own[:, 1:], own[:, :-1], False)):
+            for a, b, horiz in ((own[1:, :], own[:-1, :], True), (own[:, 1:], own[:, :-1], False)):
                 yy, xx = np.nonzero(a != b)
                 for y, x in zip(yy, xx):
                     if horiz:
@@ -244,14 +258,19 @@ class FrameResult:
             if self.idle[p]:
                 runs_by_cat.setdefault(IDLE, []).append((self.frame_cycles - int(self.idle[p]), self.frame_cycles))
             for cat, runs in runs_by_cat.items():
-                ax.broken_barh([(ms(a), ms(b - a)) for a, b in runs], (p - 0.4, 0.8),
-                               facecolors=CATEGORY_COLORS[cat], linewidth=0)
+                ax.broken_barh(
+                    [(ms(a), ms(b - a)) for a, b in runs], (p - 0.4, 0.8), facecolors=CATEGORY_COLORS[cat], linewidth=0
+                )
         ax.set_xlabel("time (ms)")
         ax.set_ylabel("processor")
         ax.set_ylim(self.P - 0.5, -0.5)
         ax.set_xlim(0, self.frame_ms)
-        ax.legend(handles=[Patch(color=CATEGORY_COLORS[c], label=CATEGORY_NAMES[c]) for c in CATEGORY_COLORS],
-                  loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small")
+        ax.legend(
+            handles=[Patch(color=CATEGORY_COLORS[c], label=CATEGORY_NAMES[c]) for c in CATEGORY_COLORS],
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1),
+            fontsize="small",
+        )
         ax.set_title(f"{self.scheme}, P={self.P}: {self.frame_ms:.1f} ms")
         return ax
 
@@ -298,5 +317,7 @@ def check_picture_path(path, what: str = "picture") -> None:
     ext = Path(path).suffix.lower().lstrip(".")
     formats = FigureCanvasBase.get_supported_filetypes()
     if ext and ext not in formats:  # no extension: savefig writes its default format
-        raise OptionsError(f"{what} {str(path)!r}: the extension {'.' + ext!r} names no "
-                           f"picture format; use one of {', '.join(sorted(formats))}")
+        raise OptionsError(
+            f"{what} {str(path)!r}: the extension {'.' + ext!r} names no "
+            f"picture format; use one of {', '.join(sorted(formats))}"
+        )

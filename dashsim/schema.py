@@ -33,22 +33,57 @@ COUNTERS = ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped"
 # Counters of every volren TileWork that older records (and synthetic frames) may lack.
 OPTIONAL = ("rays_traced", "pixels_interpolated")
 # Every counter volren's TileWork holds and writes, in the order it writes them.
-TILEWORK_COUNTERS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
-                     "cells_skipped", "rays_early")
+TILEWORK_COUNTERS = (
+    "rays_cast",
+    "rays_traced",
+    "pixels_interpolated",
+    "rays_hit",
+    "samples",
+    "cells_visited",
+    "cells_skipped",
+    "rays_early",
+)
 assert sorted(TILEWORK_COUNTERS) == sorted(COUNTERS + OPTIONAL)
 TILEWORK_SCALARS = ("tile", "image_shape", "shading_entries")
 
-TRACE_KEYS = ("wmax", "tile", "width", "height", "region_size", "region_xy", "region_split",
-              "region_parent", "traced", "samples", "cells_visited", "cells_skipped", "colour")
+TRACE_KEYS = (
+    "wmax",
+    "tile",
+    "width",
+    "height",
+    "region_size",
+    "region_xy",
+    "region_split",
+    "region_parent",
+    "traced",
+    "samples",
+    "cells_visited",
+    "cells_skipped",
+    "colour",
+)
 RULE_KEYS = ("threshold", "compare", "c_reference", "metric")
 # The 13-bit normal-code table's computed entries (docs/c-reference.md, "Classification, normals
 # and the shading table"; volren's shading.N_CODES):
 # what an adaptive trace, which does not store it, is assumed to have rebuilt.
 DEFAULT_SHADING_ENTRIES = 7_938
 
-ACCESS_KEYS = ("acc_addresses", "acc_offsets", "acc_pixel", "acc_write", "acc_samples", "acc_cells_visited",
-               "acc_cells_skipped", "acc_layout_name", "acc_layout_base", "acc_layout_bytes",
-               "acc_layout_writable", "acc_align", "acc_octree_levels", "acc_width", "acc_height")
+ACCESS_KEYS = (
+    "acc_addresses",
+    "acc_offsets",
+    "acc_pixel",
+    "acc_write",
+    "acc_samples",
+    "acc_cells_visited",
+    "acc_cells_skipped",
+    "acc_layout_name",
+    "acc_layout_base",
+    "acc_layout_bytes",
+    "acc_layout_writable",
+    "acc_align",
+    "acc_octree_levels",
+    "acc_width",
+    "acc_height",
+)
 
 
 def tile_grid(image_shape, tile) -> tuple[int, int]:
@@ -67,8 +102,9 @@ def check_npz(path) -> None:
     from numpy.lib import format as npy
 
     if not zipfile.is_zipfile(path):
-        raise RecordError(f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by "
-                         "volren render --work)")
+        raise RecordError(
+            f"{path}: not a work record (TileWork or AdaptiveTrace .npz, written by volren render --work)"
+        )
     try:
         with zipfile.ZipFile(path) as zf:
             for info in zf.infolist():
@@ -81,8 +117,10 @@ def check_npz(path) -> None:
                     header = fh.tell()
                 need = int(np.prod(shape, dtype=object)) * dtype.itemsize
                 if need > info.file_size - header:
-                    raise RecordError(f"{path}: array {info.filename[:-4]!r} declares shape {shape} of {dtype} "
-                                     f"({need} bytes) but holds {info.file_size - header} bytes")
+                    raise RecordError(
+                        f"{path}: array {info.filename[:-4]!r} declares shape {shape} of {dtype} "
+                        f"({need} bytes) but holds {info.file_size - header} bytes"
+                    )
     except (ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         if isinstance(exc, RecordError):
             raise
@@ -116,7 +154,7 @@ def scalar_int(value, field: str, lo: int | None = None, hi: int | None = None) 
         _fail(field, f"must be an integer, got {_show(a)}")
     v = int(a)
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        shown = v if abs(v) < 10 ** 15 else f"{v:.3g}"
+        shown = v if abs(v) < 10**15 else f"{v:.3g}"
         _fail(field, f"{shown} outside [{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]")
     return v
 
@@ -137,8 +175,9 @@ def scalar_str(value, field: str) -> str:
     return str(a)
 
 
-def int_array(value, field: str, shape=None, lo: int | None = None, hi: int | None = None,
-              ndim: int | None = None) -> np.ndarray:
+def int_array(
+    value, field: str, shape=None, lo: int | None = None, hi: int | None = None, ndim: int | None = None
+) -> np.ndarray:
     """``value`` as an int64 array: numeric with integral values, of ``shape`` (None entries:
     any length) or ``ndim`` dimensions, each value within ``[lo, hi]``."""
     a = np.asarray(value)
@@ -152,9 +191,9 @@ def int_array(value, field: str, shape=None, lo: int | None = None, hi: int | No
     if a.dtype.kind == "f" and a.size:
         if not np.all(np.isfinite(a)) or not np.all(a == np.floor(a)):
             _fail(field, "must hold integers (a non-integral, NaN or infinite value)")
-        if np.abs(a).max() >= 2.0 ** 63:
+        if np.abs(a).max() >= 2.0**63:
             _fail(field, "a value beyond int64")
-    if a.dtype.kind == "u" and a.size and int(a.max()) >= 2 ** 63:
+    if a.dtype.kind == "u" and a.size and int(a.max()) >= 2**63:
         _fail(field, "a value beyond int64")
     a = a.astype(np.int64)
     if a.size and lo is not None and int(a.min()) < lo:

@@ -235,9 +235,9 @@ def profile(lines, offsets, line_bytes: int, tlb: TLB = R3000) -> Profile:
     fpos = np.flatnonzero(firsts)
     fc = np.concatenate([[0], np.cumsum(firsts, dtype=np.int64)])[off].tolist()
     fp = pages[fpos].tolist()
-    first = [fp[fc[i]:fc[i + 1]] for i in range(S)]
+    first = [fp[fc[i] : fc[i + 1]] for i in range(S)]
     ip = pages[internal_miss].tolist()
-    internal_pages = [ip[c[off[i]]:c[off[i + 1]]] for i in range(S)] if len(ip) else None
+    internal_pages = [ip[c[off[i]] : c[off[i + 1]]] for i in range(S)] if len(ip) else None
     return Profile(E, internal, first, last, internal_pages)
 
 
@@ -251,9 +251,9 @@ def misses_per_processor(lines, offsets, line_bytes: int, runs, tlb: TLB = R3000
     for run in runs:
         if not len(run):
             continue
-        parts = [pages[off[s]:off[s + 1]] for s in run]
+        parts = [pages[off[s] : off[s + 1]] for s in run]
         m = misses_slow(np.concatenate(parts), tlb.user_entries)
         b = np.concatenate([[0], np.cumsum([len(x) for x in parts])])
         for i, s in enumerate(run):
-            out[s] += int(m[b[i]:b[i + 1]].sum())
+            out[s] += int(m[b[i] : b[i + 1]].sum())
     return out

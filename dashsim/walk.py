@@ -66,9 +66,11 @@ def ray_walk(trace) -> dict[str, np.ndarray]:
         same[:-1], same[-1:] = ray[1:] == ray[:-1], False
         box = lev >= PYR_LOWEST_LEVEL
         down = box & (lev > PYR_LOWEST_LEVEL) & same & (nxt == lev - 1)
-        got = {"descents": np.bincount(ray[down], minlength=R),
-               "box_steps": np.bincount(ray[box & ~down], minlength=R),
-               "positions": np.bincount(ray[lev == 0], minlength=R)}
+        got = {
+            "descents": np.bincount(ray[down], minlength=R),
+            "box_steps": np.bincount(ray[box & ~down], minlength=R),
+            "positions": np.bincount(ray[lev == 0], minlength=R),
+        }
         got = {k: v.astype(np.int64) for k, v in got.items()}
     if cache is not None:
         cache["walk"] = got
@@ -90,8 +92,7 @@ def tile_walk(work) -> dict[str, np.ndarray]:
     pix = np.asarray(trace.pixel, np.int64)
     y, x = pix // trace.width, pix % trace.width
     t = (y // work.tile) * tx + x // work.tile
-    got = {k: np.bincount(t, weights=v, minlength=ty * tx).astype(np.int64).reshape(ty, tx)
-           for k, v in per_ray.items()}
+    got = {k: np.bincount(t, weights=v, minlength=ty * tx).astype(np.int64).reshape(ty, tx) for k, v in per_ray.items()}
     if cache is not None:
         cache[key] = got
     return got
@@ -104,8 +105,10 @@ def pixel_walk(trace, height: int, width: int) -> dict[str, np.ndarray]:
         return {k: np.zeros((height, width), np.int64) for k in WALK_UNITS}
     per_ray = ray_walk(trace)
     pix = np.asarray(trace.pixel, np.int64)
-    return {k: np.bincount(pix, weights=v, minlength=height * width).astype(np.int64)
-            .reshape(height, width) for k, v in per_ray.items()}
+    return {
+        k: np.bincount(pix, weights=v, minlength=height * width).astype(np.int64).reshape(height, width)
+        for k, v in per_ray.items()
+    }
 
 
 def totals(work) -> dict[str, int]:

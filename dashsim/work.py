@@ -60,9 +60,11 @@ class FrameWork:
             counts[k] = _per_tile(a, grid, k, f" (image_shape {(h, w)} at tile {tile})")
             total = float(counts[k].sum(dtype=np.float64)) if counts[k].size else 0.0
             if total > MAX_FRAME_COUNT:
-                raise RecordError(f"{k}: {total:.3g} in the frame exceeds the "
-                                 f"simulator's limit of {MAX_FRAME_COUNT} (2^44) per counter: the cycle "
-                                 f"counts would overflow int64")
+                raise RecordError(
+                    f"{k}: {total:.3g} in the frame exceeds the "
+                    f"simulator's limit of {MAX_FRAME_COUNT} (2^44) per counter: the cycle "
+                    f"counts would overflow int64"
+                )
         cycles = np.zeros(grid, np.int64) if self.cycles is None else _per_tile(self.cycles, grid, "cycles")
         if int(cycles.sum(dtype=np.float64)) > MAX_FRAME_COUNT:
             raise RecordError(f"cycles: more than the simulator's limit of {MAX_FRAME_COUNT} (2^44) in the frame")
@@ -121,18 +123,25 @@ class FrameWork:
         if factor == 1:
             return self
         grid = tile_grid(self.image_shape, self.tile * factor)
-        return FrameWork(self.tile * factor, self.image_shape,
-                         {k: _block_sum(v, factor, grid) for k, v in self.counts.items()},
-                         self.shading_entries, _block_sum(self.cycles, factor, grid), self.name,
-                         self.accesses)
+        return FrameWork(
+            self.tile * factor,
+            self.image_shape,
+            {k: _block_sum(v, factor, grid) for k, v in self.counts.items()},
+            self.shading_entries,
+            _block_sum(self.cycles, factor, grid),
+            self.name,
+            self.accesses,
+        )
 
     def at_tile(self, tile: int | None) -> FrameWork:
         """This frame scheduled with tiles of ``tile`` pixels (a multiple of ``self.tile``)."""
         if tile is None or tile == self.tile:
             return self
         if tile % self.tile:
-            raise RecordError(f"tile {tile} is not a multiple of the record's tile {self.tile}: "
-                             "render (or synthesize) the frame with a smaller tile")
+            raise RecordError(
+                f"tile {tile} is not a multiple of the record's tile {self.tile}: "
+                "render (or synthesize) the frame with a smaller tile"
+            )
         return self.coarsen(tile // self.tile)
 
     # -- constructors --------------------------------------------------------------------
@@ -149,8 +158,13 @@ class FrameWork:
                 counts[k] = np.asarray(getattr(tw, k))
         for k, v in (getattr(tw, "extra", None) or {}).items():
             counts.setdefault(k, np.asarray(v))
-        return cls(int(tw.tile), tuple(int(v) for v in tw.image_shape), counts,
-                   int(getattr(tw, "shading_entries", 0)), name=name)
+        return cls(
+            int(tw.tile),
+            tuple(int(v) for v in tw.image_shape),
+            counts,
+            int(getattr(tw, "shading_entries", 0)),
+            name=name,
+        )
 
     @classmethod
     def load(cls, src, name: str | None = None) -> FrameWork:
@@ -177,16 +191,24 @@ class FrameWork:
                         counts.setdefault(k[6:], z[k])
                 entries = z["shading_entries"] if "shading_entries" in z.files else 0
                 acc = AccessTrace.from_arrays(z) if "acc_addresses" in z.files else None
-                fw = cls(tile, tuple(int(v) for v in shape), counts, entries, direct,
-                         name=path.stem if name is None else name, accesses=acc)
+                fw = cls(
+                    tile,
+                    tuple(int(v) for v in shape),
+                    counts,
+                    entries,
+                    direct,
+                    name=path.stem if name is None else name,
+                    accesses=acc,
+                )
             if acc is not None:
                 acc.check_covers(fw.image_shape, fw.rays, fw.tile, shading_entries=fw.shading_entries)
             return fw
         return cls.from_tilework(src, name or "")
 
     @classmethod
-    def from_cycles(cls, cycles, tile: int = 8, image_shape=None, shading_entries: int = 0,
-                    name: str = "synthetic") -> FrameWork:
+    def from_cycles(
+        cls, cycles, tile: int = 8, image_shape=None, shading_entries: int = 0, name: str = "synthetic"
+    ) -> FrameWork:
         """Synthetic frame whose tile ``(ty, tx)`` costs ``cycles[ty, tx]`` compute cycles.
 
         ``image_shape`` defaults to full tiles: ``(tiles_y * tile, tiles_x * tile)``.
@@ -199,16 +221,20 @@ class FrameWork:
         return cls(tile, image_shape, {}, shading_entries, cycles, name)
 
     @classmethod
-    def from_pixels(cls, pixel_counts: dict, tile: int = 8, shading_entries: int = 0,
-                    name: str = "") -> FrameWork:
+    def from_pixels(cls, pixel_counts: dict, tile: int = 8, shading_entries: int = 0, name: str = "") -> FrameWork:
         """From per-pixel counts (each ``(h, w)``), summed over ``tile x tile`` squares."""
         shapes = {np.shape(v) for v in pixel_counts.values()}
         if len(shapes) != 1:
             raise RecordError(f"per-pixel arrays differ in shape: {shapes}")
         (shape,) = shapes
         grid = tile_grid(shape, tile)
-        return cls(tile, shape, {k: _block_sum(np.asarray(v), tile, grid) for k, v in pixel_counts.items()},
-                   shading_entries, name=name)
+        return cls(
+            tile,
+            shape,
+            {k: _block_sum(np.asarray(v), tile, grid) for k, v in pixel_counts.items()},
+            shading_entries,
+            name=name,
+        )
 
     def save(self, path) -> None:
         """Write in TileWork's ``.npz`` layout (non-TileWork counters as ``extra_*``),
@@ -223,8 +249,13 @@ class FrameWork:
         path = str(path) if str(path).endswith(".npz") else f"{path}.npz"  # as np.savez names it
         with atomic_target(path, "record") as tmp, open(tmp, "xb") as fh:
             # mypy matches **arrays against savez's allow_pickle: bool as well; no key here is that name
-            np.savez(fh, tile=self.tile, image_shape=np.asarray(self.image_shape),
-                     shading_entries=self.shading_entries, **arrays)  # type: ignore[arg-type]
+            np.savez(
+                fh,
+                tile=self.tile,
+                image_shape=np.asarray(self.image_shape),
+                shading_entries=self.shading_entries,
+                **arrays,  # type: ignore[arg-type]
+            )
 
 
 # A frame's counter (summed over its tiles) at most this: times its cost in cycles, summed
@@ -258,9 +289,15 @@ def _block_sum(a, f, grid) -> np.ndarray:
     return pad.reshape(gy, f, gx, f).sum(axis=(1, 3))
 
 
-def synthetic_head(size: int = 423, tile: int = 8, seed: int = 0, samples: int = 729_333,
-                   shading_entries: int = 7_938, adaptive_rays: int | None = None,
-                   wmax: int = 4) -> FrameWork:
+def synthetic_head(
+    size: int = 423,
+    tile: int = 8,
+    seed: int = 0,
+    samples: int = 729_333,
+    shading_entries: int = 7_938,
+    adaptive_rays: int | None = None,
+    wmax: int = 4,
+) -> FrameWork:
     """A head-like frame of ``size x size`` pixels (1 to :data:`MAX_SYNTHETIC_SIZE`).
 
     Samples are zero outside a disc of radius ``0.42 size`` (rays that see only empty
@@ -306,10 +343,17 @@ def synthetic_head(size: int = 423, tile: int = 8, seed: int = 0, samples: int =
         order = np.argsort(-(dens - base), axis=None, kind="stable")[:rem]
         base.flat[order] += 1
     zeros = np.zeros((size, size), np.int64)
-    counts = {"rays_cast": traced.astype(np.int64), "rays_hit": (inside & traced).astype(np.int64),
-              "samples": base, "cells_visited": zeros, "cells_skipped": zeros, "rays_early": zeros}
+    counts = {
+        "rays_cast": traced.astype(np.int64),
+        "rays_hit": (inside & traced).astype(np.int64),
+        "samples": base,
+        "cells_visited": zeros,
+        "cells_skipped": zeros,
+        "rays_early": zeros,
+    }
     if adaptive_rays is not None:
         counts["pixels_interpolated"] = (~traced).astype(np.int64)
     kind = "adaptive" if adaptive_rays is not None else "nonadaptive"
-    return FrameWork.from_pixels(counts, tile=tile, shading_entries=shading_entries,
-                                 name=f"synthetic-head-{size}-{kind}")
+    return FrameWork.from_pixels(
+        counts, tile=tile, shading_entries=shading_entries, name=f"synthetic-head-{size}-{kind}"
+    )

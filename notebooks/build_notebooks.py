@@ -24,8 +24,10 @@ import nbformat
 
 HERE = Path(__file__).resolve().parent
 SRC = HERE / "src"
-METADATA = {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"},
-            "language_info": {"name": "python"}}
+METADATA = {
+    "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"},
+    "language_info": {"name": "python"},
+}
 
 
 def sources() -> dict[str, Path]:
@@ -39,8 +41,10 @@ def notebook(src: Path) -> nbformat.NotebookNode:
 
     book = jupytext.read(src, fmt="py:percent")
     out = nbformat.v4.new_notebook()
-    out.cells = [nbformat.v4.new_markdown_cell(c.source) if c.cell_type == "markdown"
-                 else nbformat.v4.new_code_cell(c.source) for c in book.cells]
+    out.cells = [
+        nbformat.v4.new_markdown_cell(c.source) if c.cell_type == "markdown" else nbformat.v4.new_code_cell(c.source)
+        for c in book.cells
+    ]
     out.metadata.update(METADATA)
     return out
 

@@ -44,9 +44,18 @@ class Point:
     front: bool = False
 
     def as_dict(self) -> dict:
-        return dict(knob=self.knob, label=self.label, options=self.options, ms=self.ms, compile_s=self.compile_s,
-                    dash_ms=self.dash_ms, rays=self.rays, samples=self.samples, error=self.error,
-                    front=self.front)
+        return dict(
+            knob=self.knob,
+            label=self.label,
+            options=self.options,
+            ms=self.ms,
+            compile_s=self.compile_s,
+            dash_ms=self.dash_ms,
+            rays=self.rays,
+            samples=self.samples,
+            error=self.error,
+            front=self.front,
+        )
 
 
 def truth(rec: Records, case) -> np.ndarray:
@@ -75,8 +84,11 @@ def configurations(setting) -> list[tuple[str, str, dict]]:
     out += [("step", f"step {s:g}", {**base, "step": s}) for s in setting.pareto_steps if s != 1.0]
     out += [("cutoff", f"cutoff {c:g}", {**base, "cutoff": c}) for c in setting.pareto_cutoffs if c != 0.95]
     out += [("octree", "octree off", {**base, "octree": False})]
-    out += [("adaptive", f"adaptive {t:g} / w {w}", {**base, "adaptive": (t, w)})
-            for w in setting.pareto_wmax for t in setting.pareto_thresholds]
+    out += [
+        ("adaptive", f"adaptive {t:g} / w {w}", {**base, "adaptive": (t, w)})
+        for w in setting.pareto_wmax
+        for t in setting.pareto_thresholds
+    ]
     out += [("tile", f"tile {t}", {**base, "tile": t}) for t in setting.pareto_tiles if t != 8]
     return out
 
@@ -118,9 +130,19 @@ def sweep(rec: Records, case=None, progress: bool = True) -> list[Point]:
         sim = dashsim.simulate(dashsim.load_work(work), 48)
         tot = frame.work.totals()
         err = error_stats(np.asarray(frame.rgba, np.float64), ref)
-        points.append(Point(knob, label, dict(opts), 1000 * best,
-                            max(0.0, first - best), sim.frame_ms, int(tot["rays_traced"]), int(tot["samples"]),
-                            err))
+        points.append(
+            Point(
+                knob,
+                label,
+                dict(opts),
+                1000 * best,
+                max(0.0, first - best),
+                sim.frame_ms,
+                int(tot["rays_traced"]),
+                int(tot["samples"]),
+                err,
+            )
+        )
     pareto_front(points)
     return points
 
@@ -130,19 +152,25 @@ def pareto_front(points: list[Point], error: str = "ciede2000_mean", time_key: s
     error (ties kept)."""
     for p in points:
         t, e = getattr(p, time_key), p.error[error]
-        p.front = not any((getattr(q, time_key) <= t and q.error[error] <= e) and
-                          (getattr(q, time_key) < t or q.error[error] < e) for q in points)
+        p.front = not any(
+            (getattr(q, time_key) <= t and q.error[error] <= e) and (getattr(q, time_key) < t or q.error[error] < e)
+            for q in points
+        )
     return [p for p in points if p.front]
 
 
 def markdown(points: list[Point]) -> str:
-    lines = ["| point | time here (ms) | DASH 48 (ms) | rays | samples | ΔE00 mean | ΔE00 p99 | RMSE | front |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| point | time here (ms) | DASH 48 (ms) | rays | samples | ΔE00 mean | ΔE00 p99 | RMSE | front |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for p in points:
         e = p.error
-        lines.append(f"| {p.label} | {p.ms:.1f} | {p.dash_ms:.1f} | {p.rays:,} | {p.samples:,} | "
-                     f"{e['ciede2000_mean']:.3f} | {e['ciede2000_p99']:.2f} | {e['rmse']:.4f} | "
-                     f"{'yes' if p.front else ''} |")
+        lines.append(
+            f"| {p.label} | {p.ms:.1f} | {p.dash_ms:.1f} | {p.rays:,} | {p.samples:,} | "
+            f"{e['ciede2000_mean']:.3f} | {e['ciede2000_p99']:.2f} | {e['rmse']:.4f} | "
+            f"{'yes' if p.front else ''} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -153,14 +181,17 @@ def plot(points: list[Point], axes=None):
     if axes is None:
         _, axes = plt.subplots(1, 2, figsize=(10, 4))
     knobs = sorted({p.knob for p in points})
-    for ax, tkey, xlabel in ((axes[0], "ms", "time on this machine (ms)"),
-                             (axes[1], "dash_ms", "simulated DASH, 48 processors (ms)")):
+    for ax, tkey, xlabel in (
+        (axes[0], "ms", "time on this machine (ms)"),
+        (axes[1], "dash_ms", "simulated DASH, 48 processors (ms)"),
+    ):
         for k in knobs:
             pts = [p for p in points if p.knob == k]
             ax.plot([getattr(p, tkey) for p in pts], [p.error["ciede2000_mean"] for p in pts], "o", ms=4, label=k)
         front = sorted(pareto_front([replace(p) for p in points], time_key=tkey), key=lambda p: getattr(p, tkey))
-        ax.plot([getattr(p, tkey) for p in front], [p.error["ciede2000_mean"] for p in front], "k-", lw=0.8,
-                label="front")
+        ax.plot(
+            [getattr(p, tkey) for p in front], [p.error["ciede2000_mean"] for p in front], "k-", lw=0.8, label="front"
+        )
         ax.set_xlabel(xlabel)
         ax.set_ylabel("CIEDE2000 mean against float64 step 1/4")
         ax.grid(alpha=0.3)

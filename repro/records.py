@@ -101,10 +101,13 @@ def record_sources(root: str | os.PathLike | None = None) -> list[Path]:
             continue
         seen.add(p)
         top = p.relative_to(root).parts[0]
-        todo += [q for q in _imported_modules(p, root)
-                 if not (top == "repro" and q.relative_to(root).parts[0] == "dashsim")]
-    return sorted((p for p in seen if p.relative_to(root).parts[:2] != ("volren", "cli")),
-                  key=lambda q: q.relative_to(root).as_posix())
+        todo += [
+            q for q in _imported_modules(p, root) if not (top == "repro" and q.relative_to(root).parts[0] == "dashsim")
+        ]
+    return sorted(
+        (p for p in seen if p.relative_to(root).parts[:2] != ("volren", "cli")),
+        key=lambda q: q.relative_to(root).as_posix(),
+    )
 
 
 @lru_cache(maxsize=4)
@@ -143,8 +146,12 @@ def _sealed(path: Path) -> bool:
     """Whether ``path`` is the whole record made for its name (its check file agrees)."""
     try:
         check = json.loads(_check_path(path).read_text())
-        return (isinstance(check, dict) and check.get("record") == path.name
-                and check.get("bytes") == path.stat().st_size and check.get("sha256") == _file_digest(path))
+        return (
+            isinstance(check, dict)
+            and check.get("record") == path.name
+            and check.get("bytes") == path.stat().st_size
+            and check.get("sha256") == _file_digest(path)
+        )
     except (OSError, ValueError):
         return False
 
@@ -195,8 +202,7 @@ def load_record(path, mode: str, name: str):
 class Records:
     """The work records of one :class:`Setting`, rendered on first use (see the module doc)."""
 
-    def __init__(self, setting: Setting | None = None, folder: str | os.PathLike | None = None,
-                 progress: bool = True):
+    def __init__(self, setting: Setting | None = None, folder: str | os.PathLike | None = None, progress: bool = True):
         self.setting = default_setting() if setting is None else setting
         self.folder = Path(folder) if folder is not None else records_dir()
         self.progress = progress
@@ -238,15 +244,22 @@ class Records:
         path = self.path(case, mode, view, octree, tile)
         if not (path.is_file() and _sealed(path)):
             if self.progress:
-                print(f"rendering {case.label} {mode} view {view}{'' if octree else ' (octree off)'} "
-                      f"tile {tile} with access traces -> {path}", flush=True)
+                print(
+                    f"rendering {case.label} {mode} view {view}{'' if octree else ' (octree off)'} "
+                    f"tile {tile} with access traces -> {path}",
+                    flush=True,
+                )
             self.render(case, mode, view, octree, tile)
         return path
 
     def name(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE) -> str:
         """The frame's name in dashsim's results (``head-adaptive-v3``, ...)."""
-        return (f"{self.case(case).name}-{mode}" + ("" if view == 0 else f"-v{view}") + ("" if octree else "-nooct")
-                + ("" if tile == RECORD_TILE else f"-t{tile}"))
+        return (
+            f"{self.case(case).name}-{mode}"
+            + ("" if view == 0 else f"-v{view}")
+            + ("" if octree else "-nooct")
+            + ("" if tile == RECORD_TILE else f"-t{tile}")
+        )
 
     def work(self, case, mode: str, view: int = 0, octree: bool = True, tile: int = RECORD_TILE):
         """The dashsim work object of a frame (loaded once per Records)."""

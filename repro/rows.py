@@ -16,31 +16,64 @@ from __future__ import annotations
 import math
 
 ROW_KEYS = ("table", "dataset", "mode", "scheme", "quantity", "P", "paper", "ours", "ratio", "variant", "basis")
-QUANTITIES = ("rays", "samples", "time_ms", "speedup", "utilization", "memory_overhead", "memory_increase",
-              "sync_idle", "variation",
-              # Fig. 7 and the projection need three more: second-level read misses per
-              # cluster served remotely, their cut by keeping caches, and frames per second
-              "remote_misses", "remote_miss_reduction", "fps")
+QUANTITIES = (
+    "rays",
+    "samples",
+    "time_ms",
+    "speedup",
+    "utilization",
+    "memory_overhead",
+    "memory_increase",
+    "sync_idle",
+    "variation",
+    # Fig. 7 and the projection need three more: second-level read misses per
+    # cluster served remotely, their cut by keeping caches, and frames per second
+    "remote_misses",
+    "remote_miss_reduction",
+    "fps",
+)
 SHARES = {"utilization", "memory_overhead", "memory_increase", "sync_idle", "variation", "remote_miss_reduction"}
 
 
-def row(table: str, dataset: str, mode: str, scheme: str, quantity: str, P: int, ours, paper=None,
-        variant: str | None = None) -> dict:
+def row(
+    table: str,
+    dataset: str,
+    mode: str,
+    scheme: str,
+    quantity: str,
+    P: int,
+    ours,
+    paper=None,
+    variant: str | None = None,
+) -> dict:
     """One row; ``ratio`` is computed (None without a non-zero paper figure)."""
     if quantity not in QUANTITIES:
         raise ValueError(f"unknown quantity {quantity!r}")
     ours = float(ours)
     paper = None if paper is None else float(paper)
     ratio = ours / paper if paper not in (None, 0.0) else None
-    return dict(table=str(table), dataset=dataset, mode=mode, scheme=scheme, quantity=quantity, P=int(P),
-                paper=paper, ours=ours, ratio=ratio, variant=variant, basis="predicted")
+    return dict(
+        table=str(table),
+        dataset=dataset,
+        mode=mode,
+        scheme=scheme,
+        quantity=quantity,
+        P=int(P),
+        paper=paper,
+        ours=ours,
+        ratio=ratio,
+        variant=variant,
+        basis="predicted",
+    )
 
 
 # What the full setting's model is calibrated on (repro.tables.fitted_costs): the
 # compute costs make the head's two uniprocessor frames take the paper's times, and the
 # hidden misses make the SGI's nonadaptive memory share the paper's (and so its CPU share)
-FITTED = ((("3", "head", "nonadaptive", "sgi-4d320"), ("time_ms", "memory_overhead", "utilization")),
-          (("3", "head", "adaptive", "sgi-4d320"), ("time_ms",)))
+FITTED = (
+    (("3", "head", "nonadaptive", "sgi-4d320"), ("time_ms", "memory_overhead", "utilization")),
+    (("3", "head", "adaptive", "sgi-4d320"), ("time_ms",)),
+)
 
 
 def mark_fitted(rows: list[dict], quick: bool) -> list[dict]:
@@ -50,8 +83,11 @@ def mark_fitted(rows: list[dict], quick: bool) -> list[dict]:
         return rows
     for r in rows:
         for (table, ds, mode, scheme), qs in FITTED:
-            if (r["table"], r["dataset"], r["mode"], r["scheme"]) == (table, ds, mode, scheme) \
-                    and r["quantity"] in qs and r["P"] == 1:
+            if (
+                (r["table"], r["dataset"], r["mode"], r["scheme"]) == (table, ds, mode, scheme)
+                and r["quantity"] in qs
+                and r["P"] == 1
+            ):
                 r["basis"] = "fitted"
     return rows
 

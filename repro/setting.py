@@ -70,14 +70,22 @@ class Setting:
         raise KeyError(f"no case {name!r} in this setting ({', '.join(c.name for c in self.cases)})")
 
 
-FULL_CASES = (Case("head", "head"), Case("headsmall", "headsmall"),
-              Case("ribonuclease", "1ubi", c_reference=False, size=432, unit_spacing=True))
-QUICK_CASES = (Case("head", "head-scaleddown2"), Case("headsmall", "head-scaleddown4"),
-               Case("ribonuclease", "1ubi", c_reference=False, size=144, unit_spacing=True))
+FULL_CASES = (
+    Case("head", "head"),
+    Case("headsmall", "headsmall"),
+    Case("ribonuclease", "1ubi", c_reference=False, size=432, unit_spacing=True),
+)
+QUICK_CASES = (
+    Case("head", "head-scaleddown2"),
+    Case("headsmall", "head-scaleddown4"),
+    Case("ribonuclease", "1ubi", c_reference=False, size=144, unit_spacing=True),
+)
 
 
-PROJECTION_CASES = (Case("cube256", "head-scaleddown2", shape=(256, 256, 256)),
-                    Case("cube128", "head-scaleddown2", shape=(128, 128, 128)))
+PROJECTION_CASES = (
+    Case("cube256", "head-scaleddown2", shape=(256, 256, 256)),
+    Case("cube128", "head-scaleddown2", shape=(128, 128, 128)),
+)
 QUICK_PROJECTION_CASES = (Case("cube64", "head-scaleddown2", shape=(64, 64, 64)),)
 
 
@@ -91,8 +99,20 @@ def setting(quick: bool | None = None) -> Setting:
     quick = is_quick() if quick is None else bool(quick)
     if not quick:
         return Setting(False, FULL_CASES, projection_cases=PROJECTION_CASES)
-    return Setting(True, QUICK_CASES, P=(1, 8, 48, 64), interleaved_tiles=(4, 8, 16), fig7_frames=3,
-                   fig7_cases=("headsmall",), octree_off_cases=("headsmall",), pareto_case="headsmall",
-                   pareto_steps=(1.0, 2.0), pareto_cutoffs=(0.95,), pareto_thresholds=(0.0, 16.0),
-                   pareto_wmax=(4,), pareto_tiles=(8,), timing_rounds=2,
-                   projection_cases=QUICK_PROJECTION_CASES)
+    return Setting(
+        True,
+        QUICK_CASES,
+        P=(1, 8, 48, 64),
+        interleaved_tiles=(4, 8, 16),
+        fig7_frames=3,
+        fig7_cases=("headsmall",),
+        octree_off_cases=("headsmall",),
+        pareto_case="headsmall",
+        pareto_steps=(1.0, 2.0),
+        pareto_cutoffs=(0.95,),
+        pareto_thresholds=(0.0, 16.0),
+        pareto_wmax=(4,),
+        pareto_tiles=(8,),
+        timing_rounds=2,
+        projection_cases=QUICK_PROJECTION_CASES,
+    )

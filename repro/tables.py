@@ -100,10 +100,12 @@ def table1(rec: Records, costs, P: int = 48, pool=None):
     for (case, mode), (t, r) in zip(keys, got):
         results[(case.name, mode)] = r
         p = paper_row(case.name, mode)
-        rows += [row("1", case.name, mode, TASK_QUEUE, "rays", P, t["rays_traced"], p.get("rays")),
-                 row("1", case.name, mode, TASK_QUEUE, "samples", P, t["samples"], p.get("samples")),
-                 row("1", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, p.get("ms")),
-                 row("1", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup, p.get("speedup"))]
+        rows += [
+            row("1", case.name, mode, TASK_QUEUE, "rays", P, t["rays_traced"], p.get("rays")),
+            row("1", case.name, mode, TASK_QUEUE, "samples", P, t["samples"], p.get("samples")),
+            row("1", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, p.get("ms")),
+            row("1", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup, p.get("speedup")),
+        ]
     return rows, results
 
 
@@ -115,11 +117,15 @@ def fig6(rec: Records, costs, cases=None, pool=None):
     ``setting.octree_off_cases`` (the paper: still nearly linear).  The paper's figure is
     given at P = 48 only (Table 1's speedups)."""
     cases = [c.name for c in rec.setting.cases] if cases is None else list(cases)
-    runs = [(c, m, True) for c in cases for m in MODES] + \
-           [(c, m, False) for c in rec.setting.octree_off_cases for m in MODES]
+    runs = [(c, m, True) for c in cases for m in MODES] + [
+        (c, m, False) for c in rec.setting.octree_off_cases for m in MODES
+    ]
     rows, curves = [], {}
-    calls = [(simulate, _frame(rec, pool, name, mode, octree=octree), P, TASK_QUEUE, costs)
-             for name, mode, octree in runs for P in rec.setting.P]
+    calls = [
+        (simulate, _frame(rec, pool, name, mode, octree=octree), P, TASK_QUEUE, costs)
+        for name, mode, octree in runs
+        for P in rec.setting.P
+    ]
     got = iter(_run(calls, pool, "Fig. 6"))
     for name, mode, octree in runs:
         variant = None if octree else "octree off"
@@ -147,8 +153,15 @@ def plot_fig6(curves, ax=None):
         top = max(top, pts[:, 0].max())
     ax.plot([0, top], [0, top], "k:", lw=0.8, label="linear")
     for mode, mk in (("nonadaptive", "s"), ("adaptive", "^")):
-        ax.plot([48], [paper.TABLE1[("head", mode)]["speedup"]], mk, color="k", mfc="none", ms=8,
-                label=f"paper, head {mode}")
+        ax.plot(
+            [48],
+            [paper.TABLE1[("head", mode)]["speedup"]],
+            mk,
+            color="k",
+            mfc="none",
+            ms=8,
+            label=f"paper, head {mode}",
+        )
     ax.set_xlabel("processors")
     ax.set_ylabel("speedup over the SGI 4D/320")
     ax.legend(fontsize="x-small")
@@ -166,12 +179,24 @@ def table2(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
     central queue, both modes.  The 4 x 4 rows simulate a 4 x 4 render, the rest the 8 x 8
     record (coarsened for larger tiles).  Results keep timelines (``record=True``)."""
     tiles = rec.setting.interleaved_tiles
-    schemes = ([TASK_QUEUE, "task-queue-cref:8", "static-contiguous:8"]
-               + [f"static-interleaved:{t}" for t in tiles] + ["central-queue:8"])
+    schemes = (
+        [TASK_QUEUE, "task-queue-cref:8", "static-contiguous:8"]
+        + [f"static-interleaved:{t}" for t in tiles]
+        + ["central-queue:8"]
+    )
     rows, results = [], {}
     recorded = partial(simulate, record=True)
-    calls = [(recorded, _frame(rec, pool, case, mode, tile=4) if s.endswith(":4") else _frame(rec, pool, case, mode),
-              P, s, costs) for mode in MODES for s in schemes]
+    calls = [
+        (
+            recorded,
+            _frame(rec, pool, case, mode, tile=4) if s.endswith(":4") else _frame(rec, pool, case, mode),
+            P,
+            s,
+            costs,
+        )
+        for mode in MODES
+        for s in schemes
+    ]
     got = iter(_run(calls, pool, "Table 2"))
     for mode in MODES:
         res = {s: next(got) for s in schemes}
@@ -183,12 +208,12 @@ def table2(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
             # (the paper's adaptive figure is a bound, "below 4%": the notes compare with it)
             var_paper = pap["variation_ms"] / pap["max_ms"] if pap else None
             tag = "best tile" if s == best else None
-            rows += [row("2", case, mode, s, "time_ms", P, r.frame_ms, None, tag),
-                     row("2", case, mode, s, "time_ms", P, ld["min_ms"], pap and pap["min_ms"],
-                         "min over processors"),
-                     row("2", case, mode, s, "time_ms", P, ld["max_ms"], pap and pap["max_ms"],
-                         "max over processors"),
-                     row("2", case, mode, s, "variation", P, ld["variation"], var_paper, tag)]
+            rows += [
+                row("2", case, mode, s, "time_ms", P, r.frame_ms, None, tag),
+                row("2", case, mode, s, "time_ms", P, ld["min_ms"], pap and pap["min_ms"], "min over processors"),
+                row("2", case, mode, s, "time_ms", P, ld["max_ms"], pap and pap["max_ms"], "max over processors"),
+                row("2", case, mode, s, "variation", P, ld["variation"], var_paper, tag),
+            ]
             if s == TASK_QUEUE:  # the granularity that bounds the end-of-frame imbalance
                 longest = r.machine.ms(int((r.tile_end - r.tile_start).max()))
                 rows.append(row("2", case, mode, s, "time_ms", P, longest, None, "longest tile"))
@@ -218,16 +243,22 @@ def _without_caches(work, P: int, costs):
     """The frame without caches: every read crosses a cluster bus, so it is iterated with the
     buses' and mesh ports' queueing until its time settles (:func:`dashsim.queueing.with_queueing`)."""
     name, _, tile = TASK_QUEUE.partition(":")
-    return with_queueing(lambda m: dashsim.simulate(work, P, name, costs=costs, memory=m, tile=int(tile)),
-                         DashMemory("no-cache", hidden_misses=_hidden(costs)))
+    return with_queueing(
+        lambda m: dashsim.simulate(work, P, name, costs=costs, memory=m, tile=int(tile)),
+        DashMemory("no-cache", hidden_misses=_hidden(costs)),
+    )
 
 
 def table3(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
     """Table 3's shares on the SGI uniprocessor and on P DASH processors, both modes, and
     the nonadaptive frame without caches (against a cacheless uniprocessor)."""
     rows, detail = [], {}
-    keys = (("cpu", "utilization"), ("memory", "memory_overhead"), ("increase", "memory_increase"),
-            ("sync_idle", "sync_idle"))
+    keys = (
+        ("cpu", "utilization"),
+        ("memory", "memory_overhead"),
+        ("increase", "memory_increase"),
+        ("sync_idle", "sync_idle"),
+    )
     calls: list[tuple] = [(_table3_frame, _frame(rec, pool, case, mode), costs, P) for mode in MODES]
     calls.append((_without_caches, _frame(rec, pool, case, "nonadaptive"), P, costs))
     got = _run(calls, pool, "Table 3")
@@ -240,16 +271,27 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
                 if p_ == 1 and k == "increase":
                     continue  # zero by definition
                 rows.append(row("3", case, mode, scheme, q, p_, t3[plat][k], ppl and ppl[k]))
-            rows.append(row("3", case, mode, scheme, "time_ms", p_, t3[plat]["frame_ms"],
-                            None if p_ == 1 else paper_row(case, mode).get("ms")))
+            rows.append(
+                row(
+                    "3",
+                    case,
+                    mode,
+                    scheme,
+                    "time_ms",
+                    p_,
+                    t3[plat]["frame_ms"],
+                    None if p_ == 1 else paper_row(case, mode).get("ms"),
+                )
+            )
             if p_ == 1:  # the work the shares are of (the notes relate the stall to it)
-                rows.append(row("3", case, mode, scheme, "samples", p_, samples,
-                                paper_row(case, mode).get("samples")))
+                rows.append(row("3", case, mode, scheme, "samples", p_, samples, paper_row(case, mode).get("samples")))
     off = got[-1]
     detail["no-cache"] = off
     nc = paper.NO_CACHE if case == "head" and P == 48 else {}
-    rows += [row("3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, off.frame_ms, nc.get("time_ms"), "no cache"),
-             row("3", case, "nonadaptive", TASK_QUEUE, "speedup", P, off.speedup, nc.get("speedup"), "no cache")]
+    rows += [
+        row("3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, off.frame_ms, nc.get("time_ms"), "no cache"),
+        row("3", case, "nonadaptive", TASK_QUEUE, "speedup", P, off.speedup, nc.get("speedup"), "no cache"),
+    ]
     return rows, detail
 
 
@@ -275,11 +317,14 @@ def brackets(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
             if v == NO_CALIBRATION:
                 refit[v] = replace(fit_with_memory(works, hidden_misses=0.0).costs, hidden_misses=0.0)
             elif opts.get("costs") == "no-walk":
-                refit[v] = replace(fit_with_memory(works, hidden_misses=k, fixed=PRIORS_NO_WALK).costs,
-                                   hidden_misses=k)
+                refit[v] = replace(fit_with_memory(works, hidden_misses=k, fixed=PRIORS_NO_WALK).costs, hidden_misses=k)
             elif opts.get("costs") == "sample-320":
-                f = fit_with_memory(works, hidden_misses=k, free=("ray", "box"),
-                                    fixed=replace(PRIORS, sample=float(INSTRUCTIONS_PER_SAMPLE)))
+                f = fit_with_memory(
+                    works,
+                    hidden_misses=k,
+                    free=("ray", "box"),
+                    fixed=replace(PRIORS, sample=float(INSTRUCTIONS_PER_SAMPLE)),
+                )
                 refit[v] = replace(f.costs, hidden_misses=k)
     keys, calls = [], []
     for v, opts in VARIANTS:
@@ -331,16 +376,45 @@ def fig7(rec: Records, costs, P: int = 48, pool=None):
             cut = 1 - kept / fl if fl else 0.0
             pcut = paper.FIG7["remote_reduction_max"] if (name, mode) == ("headsmall", "adaptive") else None
             slow = cast(dict, paper.FIG7["slower_ms_max"]).get(name)  # (paper.FIG7 mixes value types)
-            rows += [row("fig7", name, mode, TASK_QUEUE, "remote_misses", P, kept, None, "caches kept"),
-                     row("fig7", name, mode, TASK_QUEUE, "remote_misses", P, fl, None, "caches flushed"),
-                     row("fig7", name, mode, TASK_QUEUE, "remote_miss_reduction", P, cut, pcut),
-                     row("fig7", name, mode, TASK_QUEUE, "time_ms", P, float(g["frame_ms_difference"][later].max()),
-                         slow, "flushed - kept, max"),
-                     # the task-queue load variation over the views of the rotation (Table 2's view is frame 0)
-                     row("fig7", name, mode, TASK_QUEUE, "variation", P, float(g["kept"]["variation"].min()),
-                         None, "min over the rotation"),
-                     row("fig7", name, mode, TASK_QUEUE, "variation", P, float(g["kept"]["variation"].max()),
-                         None, "max over the rotation")]
+            rows += [
+                row("fig7", name, mode, TASK_QUEUE, "remote_misses", P, kept, None, "caches kept"),
+                row("fig7", name, mode, TASK_QUEUE, "remote_misses", P, fl, None, "caches flushed"),
+                row("fig7", name, mode, TASK_QUEUE, "remote_miss_reduction", P, cut, pcut),
+                row(
+                    "fig7",
+                    name,
+                    mode,
+                    TASK_QUEUE,
+                    "time_ms",
+                    P,
+                    float(g["frame_ms_difference"][later].max()),
+                    slow,
+                    "flushed - kept, max",
+                ),
+                # the task-queue load variation over the views of the rotation (Table 2's view is frame 0)
+                row(
+                    "fig7",
+                    name,
+                    mode,
+                    TASK_QUEUE,
+                    "variation",
+                    P,
+                    float(g["kept"]["variation"].min()),
+                    None,
+                    "min over the rotation",
+                ),
+                row(
+                    "fig7",
+                    name,
+                    mode,
+                    TASK_QUEUE,
+                    "variation",
+                    P,
+                    float(g["kept"]["variation"].max()),
+                    None,
+                    "max over the rotation",
+                ),
+            ]
     return rows, series
 
 
@@ -381,7 +455,9 @@ def projection(rec: Records, costs, P: int = 64, pool=None):
         projection = cast(dict, paper.PROJECTION)  # (its values mix types)
         pt = projection["time_ms"].get(key) if mode == "adaptive" and key else None
         pf = projection["fps"].get(key) if mode == "adaptive" and key else None
-        rows += [row("projection", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, pt),
-                 row("projection", case.name, mode, TASK_QUEUE, "fps", P, 1000.0 / r.frame_ms, pf),
-                 row("projection", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup)]
+        rows += [
+            row("projection", case.name, mode, TASK_QUEUE, "time_ms", P, r.frame_ms, pt),
+            row("projection", case.name, mode, TASK_QUEUE, "fps", P, 1000.0 / r.frame_ms, pf),
+            row("projection", case.name, mode, TASK_QUEUE, "speedup", P, r.speedup),
+        ]
     return rows, results

@@ -38,9 +38,14 @@ def hand_classified(opacity: np.ndarray, code: int = shading.ZERO_NORMAL_CODE, c
     """A hand-made classification: given opacity (uint8), one normal code, one colour."""
     opacity = np.asarray(opacity, np.uint8)
     lut = np.tile(np.asarray(colour, np.float32), (256, 1))
-    return types.SimpleNamespace(opacity=opacity, normal_code=np.full(opacity.shape, code, np.uint16),
-                                 colour_index=np.zeros(opacity.shape, np.uint8), colour_lut=lut,
-                                 shape=opacity.shape, c_reference=False)
+    return types.SimpleNamespace(
+        opacity=opacity,
+        normal_code=np.full(opacity.shape, code, np.uint16),
+        colour_index=np.zeros(opacity.shape, np.uint8),
+        colour_lut=lut,
+        shape=opacity.shape,
+        c_reference=False,
+    )
 
 
 @pytest.fixture(scope="session")
@@ -48,12 +53,14 @@ def head2_volume():
     if not have_data("head-scaleddown2.den"):
         pytest.skip(f"shared data file {data_dir() / 'head-scaleddown2.den'} is absent")
     from volren.volume import dataset
+
     return dataset("head-scaleddown2")
 
 
 @pytest.fixture(scope="session")
 def head2_cref(head2_volume):
     from volren import prepare
+
     return prepare(head2_volume, c_reference=True)
 
 
@@ -63,6 +70,7 @@ def head2(head2_volume):
     scene has the C-reference scene's shape and the two share compiled kernels); the
     tests of physical spacing (test_spacing.py) render it with its real spacing."""
     from volren import Volume, prepare
+
     return prepare(Volume(head2_volume.data, name=head2_volume.name, kind=head2_volume.kind))
 
 
@@ -113,8 +121,7 @@ def quick_report(quick_records, tmp_path_factory):
     from bench import report
 
     out = tmp_path_factory.mktemp("report")
-    assert report.main(["--out", str(out), "--quick", "--records", str(quick_records.folder),
-                        "--skip", "pareto"]) == 0
+    assert report.main(["--out", str(out), "--quick", "--records", str(quick_records.folder), "--skip", "pareto"]) == 0
     return out
 
 
@@ -139,9 +146,11 @@ def files(d) -> list[str]:
 try:
     from hypothesis import HealthCheck, settings
 
-    _common = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                                         HealthCheck.function_scoped_fixture],
-                   print_blob=True)
+    _common = dict(
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture],
+        print_blob=True,
+    )
     settings.register_profile("ci", max_examples=12, derandomize=True, **_common)
     settings.register_profile("nightly", max_examples=1000, **_common)
     settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -66,7 +66,7 @@ def test_trace_structure(head2_cref):
     octree = reads[:first]
     assert len(octree) >= 2
     assert np.all((octree >= L.base_of("octree")) & (octree < L.base_of("shading")))
-    s = reads[first: first + 24].reshape(8, 3)
+    s = reads[first : first + 24].reshape(8, 3)
     cue = reads[first + 24]
     lo, hi = L.base_of("depth_cue"), L.base_of("depth_cue") + L.nbytes[L.names.index("depth_cue")]
     assert lo <= cue < hi and (cue - lo) % access_trace.DEPTH_CUE_BYTES == 0
@@ -86,7 +86,15 @@ def test_pyramid_shapes_are_the_c_programs():
     # octree.c: level 0 = the opacity map's shape; each level halves the axes longer than 1,
     # rounding up; 2^(levels-1) >= the longest axis.  head-scaleddown2's inset map:
     assert access_trace.pyramid_shapes((126, 126, 54)) == [
-        (126, 126, 54), (63, 63, 27), (32, 32, 14), (16, 16, 7), (8, 8, 4), (4, 4, 2), (2, 2, 1), (1, 1, 1)]
+        (126, 126, 54),
+        (63, 63, 27),
+        (32, 32, 14),
+        (16, 16, 7),
+        (8, 8, 4),
+        (4, 4, 2),
+        (2, 2, 1),
+        (1, 1, 1),
+    ]
     assert access_trace.pyramid_shapes((1, 3, 2)) == [(1, 3, 2), (1, 2, 1), (1, 1, 1)]
     assert access_trace.pyramid_shapes((4, 4, 4)) == [(4, 4, 4), (2, 2, 2), (1, 1, 1)]
 
@@ -136,6 +144,7 @@ def _c_walk(cells, stop_after, bits, l_top, l_low):
     """Trace_Ray's pyramid walk for one ray, written as the C program is (a reference for
     the vectorised one): ``cells`` (K, 3) the ray's cell at each integer sample position;
     returns the (level, cell) of each pyramid read and the positions interpolated."""
+
     def node(c, lv):
         return tuple(int(v) >> lv for v in c)
 
@@ -181,6 +190,7 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
     l_top = min(access_trace.PYR_HIGHEST_LEVEL, tree.top)
     hi = np.asarray(scene.shape, np.float32) - 1
     from volren.rules import C_CLAMP
+
     clamp = (hi - np.float32(C_CLAMP)).astype(np.float32)
     rng = np.random.default_rng(0)
     hit = np.flatnonzero(k0[tr.pixel] <= k1[tr.pixel])
@@ -190,8 +200,13 @@ def test_pyramid_walk_matches_a_scalar_c_walk(head2_cref):
         pix = int(tr.pixel[r])
         ks = np.arange(k0[pix], k1[pix] + 1).astype(np.float32) * np.float32(cam.step)
         pos = [fma(ks, d[pix, ax], np.float32(start[pix, ax])) for ax in range(3)]
-        cells = np.stack([np.minimum(np.floor(np.clip(pos[ax], 0, clamp[ax])).astype(np.int64),
-                                     scene.shape[ax] - 2) for ax in range(3)], axis=1)
+        cells = np.stack(
+            [
+                np.minimum(np.floor(np.clip(pos[ax], 0, clamp[ax])).astype(np.int64), scene.shape[ax] - 2)
+                for ax in range(3)
+            ],
+            axis=1,
+        )
         stop_after = int(c[pix, 0]) if c[pix, 3] > 0 else -1
         reads, samples = _c_walk(cells, stop_after, tree.levels, l_top, min(access_trace.PYR_LOWEST_LEVEL, l_top))
         assert len(samples) == tr.samples[r]
@@ -218,8 +233,11 @@ def test_replay_rays_are_the_kernels_bit_for_bit(mode, view, request):
 
     scene = request.getfixturevalue(mode)
     n = np.asarray(scene.shape, float)
-    cam = {"first": orthographic(scene.shape, 90, -36), "rotated": orthographic(scene.shape, 63, 20),
-           "perspective": look_at(scene.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0]), size=40, fov=35)}[view]
+    cam = {
+        "first": orthographic(scene.shape, 90, -36),
+        "rotated": orthographic(scene.shape, 63, 20),
+        "perspective": look_at(scene.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0]), size=40, fov=35),
+    }[view]
     opts = RenderOptions(tile=8, devices=1)
     k = kernel_inputs(scene, cam, opts)
     rays = jax.jit(lambda s, v: march.frame_rays(s, v, k.cfg))(k.scene, k.view)

@@ -114,9 +114,11 @@ def test_error_against_full_sampling_and_tilework(head2, head2_view):
     f = ad.render_adaptive(head2, head2_view)
     t = f.work.totals()
     e = error_stats(f.rgba[..., :3], full.rgba[..., :3])
-    print(f"\nadaptive head-scaleddown2 (paper rule, > 16): {t['rays_traced']} of {t['rays_cast']} rays "
-          f"({100 * t['rays_traced'] / t['rays_cast']:.1f}%), mean dE00 {e['ciede2000_mean']:.3f}, "
-          f"p99 {e['ciede2000_p99']:.3f} against full sampling")
+    print(
+        f"\nadaptive head-scaleddown2 (paper rule, > 16): {t['rays_traced']} of {t['rays_cast']} rays "
+        f"({100 * t['rays_traced'] / t['rays_cast']:.1f}%), mean dE00 {e['ciede2000_mean']:.3f}, "
+        f"p99 {e['ciede2000_p99']:.3f} against full sampling"
+    )
     assert np.array_equal(f.work.rays_cast, f.work.rays_traced + f.work.pixels_interpolated)
     assert t["rays_traced"] < 0.25 * t["rays_cast"]
     # interpolation blurs edges finer than a region: allow visible but small differences
@@ -145,8 +147,7 @@ def test_c_reference_adaptive_rays(head2_cref):
     cam = camera.orthographic(head2_cref.shape, 90, -36)
     f = ad.render_adaptive(head2_cref, cam, adaptive=ad.AdaptiveOptions(compare=">="))
     rays = f.work.totals()["rays_traced"]
-    print(f"\nC-reference adaptive head-scaleddown2: {rays} rays traced (C: 4811, "
-          f"{100 * (rays / 4811 - 1):+.2f}%)")
+    print(f"\nC-reference adaptive head-scaleddown2: {rays} rays traced (C: 4811, {100 * (rays / 4811 - 1):+.2f}%)")
     assert abs(rays - 4811) <= 0.01 * 4811
 
 
@@ -157,12 +158,14 @@ def test_head_adaptive_ray_ratio():
     C reference 24,581 of 178,929 (and 353,144 samples)."""
     from volren import prepare
     from volren.volume import dataset
+
     scene = prepare(dataset("head"), c_reference=True)
-    f = ad.render_adaptive(scene, camera.orthographic(scene.shape, 90, -36),
-                           adaptive=ad.AdaptiveOptions(compare=">="))
+    f = ad.render_adaptive(scene, camera.orthographic(scene.shape, 90, -36), adaptive=ad.AdaptiveOptions(compare=">="))
     t = f.work.totals()
-    print(f"\nhead adaptive (C rules): {t['rays_traced']} of {t['rays_cast']} rays "
-          f"({100 * t['rays_traced'] / t['rays_cast']:.1f}%; C: 24581), {t['samples']} samples (C: 353144)")
+    print(
+        f"\nhead adaptive (C rules): {t['rays_traced']} of {t['rays_cast']} rays "
+        f"({100 * t['rays_traced'] / t['rays_cast']:.1f}%; C: 24581), {t['samples']} samples (C: 353144)"
+    )
     assert t["rays_cast"] == 178929
     assert abs(t["rays_traced"] - 24581) <= 0.01 * 24581
     assert abs(t["samples"] - 353144) <= 0.01 * 353144

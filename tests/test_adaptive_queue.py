@@ -15,8 +15,16 @@ from conftest import need_data
 from volren import RenderOptions, camera
 from volren import adaptive as ad
 
-WORK = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples", "cells_visited",
-        "cells_skipped", "rays_early")
+WORK = (
+    "rays_cast",
+    "rays_traced",
+    "pixels_interpolated",
+    "rays_hit",
+    "samples",
+    "cells_visited",
+    "cells_skipped",
+    "rays_early",
+)
 
 
 def assert_same_frame(a, b):
@@ -33,8 +41,9 @@ def view(head2_cref):
 
 
 @need_data("head-scaleddown2.den")
-@pytest.mark.parametrize("wmax,devices,band_tiles", [(2, None, None), (4, None, None), (8, None, None),
-                                                     (4, 1, None), (4, None, 1)])
+@pytest.mark.parametrize(
+    "wmax,devices,band_tiles", [(2, None, None), (4, None, None), (8, None, None), (4, 1, None), (4, None, 1)]
+)
 def test_queue_equals_host_driven_levels(head2_cref, view, wmax, devices, band_tiles):
     opts = RenderOptions(devices=devices)
     for threshold in (0.0, 16.0, 255.0):  # (traced: one compilation for the three)

@@ -57,7 +57,7 @@ def test_adaptive_wmax_and_tile_beyond_the_image_are_refused(small):
 def test_pool_is_bounded_by_the_pixels_whatever_batch_tiles(small):
     scene, cam = small
     # batch_tiles has no bound of its own: 10^6 tiles of 64 pixels asked 64 million slots
-    cfg = kernel_inputs(scene, cam, RenderOptions(batch_tiles=10 ** 6, devices=1)).cfg
+    cfg = kernel_inputs(scene, cam, RenderOptions(batch_tiles=10**6, devices=1)).cfg
     assert cfg.slots == kernels.pool_size(cfg.n_local) <= cam.n_pixels + 8 * 8 * cfg.n_tiles
     # a pool the image fills is left as it is
     assert kernel_inputs(scene, cam, RenderOptions(batch_tiles=1, devices=1)).cfg.slots == 64
@@ -72,11 +72,19 @@ def test_block_projection_in_bounded_chunks_gives_the_same_ranges(small, monkeyp
     cam = orthographic(scene.shape, size=256)
     k = kernel_inputs(scene, cam, RenderOptions(tile=2, devices=1))
     cfg = k.cfg
-    args = (k.scene.blocks, cfg.block_size, k.view.cam._asdict(), cfg.vol_shape, cfg.width, cfg.height, cfg.tile,
-            cfg.footprint)
-    assert cfg.footprint ** 2 * k.scene.blocks.shape[0] > 3 * cfg.footprint ** 2
+    args = (
+        k.scene.blocks,
+        cfg.block_size,
+        k.view.cam._asdict(),
+        cfg.vol_shape,
+        cfg.width,
+        cfg.height,
+        cfg.tile,
+        cfg.footprint,
+    )
+    assert cfg.footprint**2 * k.scene.blocks.shape[0] > 3 * cfg.footprint**2
     whole = [np.asarray(a) for a in B.project_blocks(*args)]
-    monkeypatch.setattr(B, "PROJECT_PAIRS", 3 * cfg.footprint ** 2)  # 3 blocks a step: a ragged last chunk
+    monkeypatch.setattr(B, "PROJECT_PAIRS", 3 * cfg.footprint**2)  # 3 blocks a step: a ragged last chunk
     chunked = [np.asarray(a) for a in B.project_blocks(*args)]
     for a, b in zip(whole, chunked):
         np.testing.assert_array_equal(a, b)
@@ -93,18 +101,32 @@ def _tilework(tile=8, shape=(20, 28)) -> TileWork:
     ys, xs = np.arange(grid[0]) * tile, np.arange(grid[1]) * tile
     cast = np.minimum(tile, shape[0] - ys)[:, None] * np.minimum(tile, shape[1] - xs)[None, :]
     z = np.zeros(grid, np.int64)
-    return TileWork(tile=tile, image_shape=shape, rays_cast=cast, rays_traced=cast.copy(), pixels_interpolated=z,
-                    rays_hit=z, samples=z, cells_visited=z, cells_skipped=z, rays_early=z, shading_entries=7938)
+    return TileWork(
+        tile=tile,
+        image_shape=shape,
+        rays_cast=cast,
+        rays_traced=cast.copy(),
+        pixels_interpolated=z,
+        rays_hit=z,
+        samples=z,
+        cells_visited=z,
+        cells_skipped=z,
+        rays_early=z,
+        shading_entries=7938,
+    )
 
 
-@pytest.mark.parametrize("change, field", [
-    (dict(image_shape=np.array([2000, 28])), "rays_cast"),  # counters of another grid
-    (dict(image_shape=np.array([1 << 40, 28])), "image_shape"),
-    (dict(tile=np.int64(1 << 40)), "tile"),
-    (dict(tile=np.int64(4)), "rays_cast"),
-    (dict(rays_cast=np.full((3, 4), 1 << 30)), "rays_cast"),  # not the tiles' pixels
-    (dict(extra_cycles_direct=np.zeros((7, 7))), "extra_cycles_direct"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (dict(image_shape=np.array([2000, 28])), "rays_cast"),  # counters of another grid
+        (dict(image_shape=np.array([1 << 40, 28])), "image_shape"),
+        (dict(tile=np.int64(1 << 40)), "tile"),
+        (dict(tile=np.int64(4)), "rays_cast"),
+        (dict(rays_cast=np.full((3, 4), 1 << 30)), "rays_cast"),  # not the tiles' pixels
+        (dict(extra_cycles_direct=np.zeros((7, 7))), "extra_cycles_direct"),
+    ],
+)
 def test_tilework_record_fields_checked_against_each_other(tmp_path, change, field):
     path = tmp_path / "frame.npz"
     tw = _tilework()
@@ -121,23 +143,38 @@ def _trace(w=6, h=5, wmax=4, tile=8) -> AdaptiveTrace:
 
     R = len(xy)
     px = lambda dt: np.zeros((h, w), dt)  # noqa: E731
-    return AdaptiveTrace(wmax=wmax, tile=tile, width=w, height=h, region_size=np.full(R, wmax, np.int32),
-                         region_xy=xy.astype(np.int32), region_tile=np.zeros(R, np.int32),
-                         region_corners=region_corners(xy, wmax, w, h), region_split=np.zeros(R, bool),
-                         region_parent=np.full(R, -1), traced=px(bool), traced_level=px(np.int8) - 1,
-                         samples=px(np.int32), cells_visited=px(np.int32), cells_skipped=px(np.int32),
-                         colour=np.zeros((h, w, 4), np.float32))
+    return AdaptiveTrace(
+        wmax=wmax,
+        tile=tile,
+        width=w,
+        height=h,
+        region_size=np.full(R, wmax, np.int32),
+        region_xy=xy.astype(np.int32),
+        region_tile=np.zeros(R, np.int32),
+        region_corners=region_corners(xy, wmax, w, h),
+        region_split=np.zeros(R, bool),
+        region_parent=np.full(R, -1),
+        traced=px(bool),
+        traced_level=px(np.int8) - 1,
+        samples=px(np.int32),
+        cells_visited=px(np.int32),
+        cells_skipped=px(np.int32),
+        colour=np.zeros((h, w, 4), np.float32),
+    )
 
 
-@pytest.mark.parametrize("change, field", [
-    (dict(width=np.int64(1 << 40)), "width"),
-    (dict(height=np.int64(5000)), "traced"),  # per-pixel arrays of another image
-    (dict(wmax=np.int64(3)), "wmax"),
-    (dict(tile=np.int64(1 << 40)), "tile"),
-    (dict(region_size=np.full(3, 4)), "region_xy"),  # one row per region in every array
-    (dict(region_corners=np.full((2, 4), 10 ** 9)), "region_corners"),
-    (dict(colour=np.zeros((5, 6, 3), np.float32)), "colour"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (dict(width=np.int64(1 << 40)), "width"),
+        (dict(height=np.int64(5000)), "traced"),  # per-pixel arrays of another image
+        (dict(wmax=np.int64(3)), "wmax"),
+        (dict(tile=np.int64(1 << 40)), "tile"),
+        (dict(region_size=np.full(3, 4)), "region_xy"),  # one row per region in every array
+        (dict(region_corners=np.full((2, 4), 10**9)), "region_corners"),
+        (dict(colour=np.zeros((5, 6, 3), np.float32)), "colour"),
+    ],
+)
 def test_adaptive_trace_record_fields_checked_against_each_other(tmp_path, change, field):
     path = tmp_path / "trace.npz"
     tr = _trace()
@@ -158,10 +195,10 @@ def _old_density(xyz, zs, shape, sigma=1.0, margin=3.0) -> np.ndarray:
     hi = np.clip(np.floor((xyz + 3 * sigma - origin) / step), 0, np.array(shape) - 1).astype(np.int64) + 1
     k = 1.0 / (2.0 * sigma * sigma)
     for p, z, a, b in zip(xyz, zs, lo, hi):
-        gx = np.exp(-((coords[0][a[0]:b[0]] - p[0]) ** 2) * k) * float(z)
-        gy = np.exp(-((coords[1][a[1]:b[1]] - p[1]) ** 2) * k)
-        gz = np.exp(-((coords[2][a[2]:b[2]] - p[2]) ** 2) * k)
-        rho[a[0]:b[0], a[1]:b[1], a[2]:b[2]] += gx[:, None, None] * gy[None, :, None] * gz[None, None, :]
+        gx = np.exp(-((coords[0][a[0] : b[0]] - p[0]) ** 2) * k) * float(z)
+        gy = np.exp(-((coords[1][a[1] : b[1]] - p[1]) ** 2) * k)
+        gz = np.exp(-((coords[2][a[2] : b[2]] - p[2]) ** 2) * k)
+        rho[a[0] : b[0], a[1] : b[1], a[2] : b[2]] += gx[:, None, None] * gy[None, :, None] * gz[None, None, :]
     return np.clip(np.rint(rho * (255.0 / rho.max())), 0, 255).astype(np.uint8)
 
 

@@ -39,6 +39,7 @@ def volume():
 def working(volume):
     """The default mode's working shape of CASE: resampled to cubic voxels, minus the inset."""
     from volren import prepare
+
     return list(prepare(volume).shape)
 
 
@@ -46,8 +47,6 @@ def working(volume):
 def side(working):
     """The default image side of CASE: the C reference's rule, on the working shape."""
     return reference_side(tuple(working))
-
-
 
 
 def _assert_clean_error(rc, out, err, *needles):
@@ -101,12 +100,34 @@ def test_render_exr_matches_png(tmp_path, capsys, side):
 
 def test_render_switches_reach_the_options(tmp_path, capsys, side):
     stats = tmp_path / "s.json"
-    rc, _, err = _run(capsys, "render", CASE, "-o", tmp_path / "o.png", "--no-octree", "--no-early-stop",
-                      "--step", "0.5", "--cutoff", "0.9", "--angles", "80", "-30", "--stats", stats)
+    rc, _, err = _run(
+        capsys,
+        "render",
+        CASE,
+        "-o",
+        tmp_path / "o.png",
+        "--no-octree",
+        "--no-early-stop",
+        "--step",
+        "0.5",
+        "--cutoff",
+        "0.9",
+        "--angles",
+        "80",
+        "-30",
+        "--stats",
+        stats,
+    )
     assert rc == 0, err
     d = json.loads(stats.read_text())
-    assert d["options"] == {**d["options"], "octree": False, "early_stop": False, "step": 0.5,
-                            "cutoff": 0.9, "angles": [80.0, -30.0]}
+    assert d["options"] == {
+        **d["options"],
+        "octree": False,
+        "early_stop": False,
+        "step": 0.5,
+        "cutoff": 0.9,
+        "angles": [80.0, -30.0],
+    }
     assert d["stats"]["rays_cast"] == side * side and d["stats"]["cells_visited"] == 0
     assert d["stats"]["rays_early"] == 0
 
@@ -152,8 +173,19 @@ def test_raw_input_matches_named_input(tmp_path, capsys, volume):
     raw = tmp_path / "v.raw"
     np.ascontiguousarray(volume.data.transpose(2, 1, 0)).tofile(raw)  # x fastest
     assert _run(capsys, "render", CASE, "-o", tmp_path / "a.png")[0] == 0
-    rc, _, err = _run(capsys, "render", raw, "--raw-shape", *volume.shape, "--raw-dtype", "uint8",
-                      "--spacing", *volume.spacing, "-o", tmp_path / "b.png")
+    rc, _, err = _run(
+        capsys,
+        "render",
+        raw,
+        "--raw-shape",
+        *volume.shape,
+        "--raw-dtype",
+        "uint8",
+        "--spacing",
+        *volume.spacing,
+        "-o",
+        tmp_path / "b.png",
+    )
     assert rc == 0, err
     np.testing.assert_array_equal(I.read_image(tmp_path / "a.png"), I.read_image(tmp_path / "b.png"))
 
@@ -198,8 +230,13 @@ def test_info_text_and_json(capsys, volume, working):
 
 
 def test_python_m_volren_info_phantom():
-    r = subprocess.run([sys.executable, "-m", "volren", "info", "phantom"], capture_output=True,
-                       text=True, timeout=120, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    r = subprocess.run(
+        [sys.executable, "-m", "volren", "info", "phantom"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     assert r.returncode == 0, r.stderr
     assert "126 x 126 x 110" in r.stdout and "C-ref image" in r.stdout
     assert "Traceback" not in r.stderr
@@ -215,8 +252,18 @@ def test_help_documents_frames(capsys):
 
 
 def test_adaptive_render(tmp_path, capsys):
-    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "a.png", "--adaptive",
-                        "--threshold", "8", "--stats", tmp_path / "a.json")
+    rc, out, err = _run(
+        capsys,
+        "render",
+        CASE,
+        "-o",
+        tmp_path / "a.png",
+        "--adaptive",
+        "--threshold",
+        "8",
+        "--stats",
+        tmp_path / "a.json",
+    )
     assert rc == 0, err
     st = json.loads((tmp_path / "a.json").read_text())["stats"]
     assert 0 < st["rays_traced"] < st["rays_cast"] == st["rays_traced"] + st["pixels_interpolated"]
@@ -274,8 +321,9 @@ def test_bad_input_exits_2(bad_files, capsys, monkeypatch, case):
     assert _files(bad_files / "out") == before == []
 
 
-@pytest.mark.parametrize("output, needle", [("img.jpg", "extension"), ("img", "extension"),
-                                             ("nodir/img.png", "does not exist")])
+@pytest.mark.parametrize(
+    "output, needle", [("img.jpg", "extension"), ("img", "extension"), ("nodir/img.png", "does not exist")]
+)
 def test_bad_output_exits_2(tmp_path, capsys, output, needle):
     rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / output)
     _assert_clean_error(rc, out, err, needle)
@@ -335,8 +383,12 @@ def test_info_into_a_closed_pipe():
     import sys
 
     env = dict(os.environ, VOLREN_CACHE_DIR="off")
-    p = subprocess.Popen([sys.executable, "-m", "volren", "info", "orientation", "--json"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "volren", "info", "orientation", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
     p.stdout.close()  # the reader exits at once
     err = p.stderr.read().decode()
     assert p.wait(timeout=120) == 0, err

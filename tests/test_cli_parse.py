@@ -16,11 +16,14 @@ def _render_args(*extra):
     return build_parser().parse_args(["render", "x.den", "-o", "o.png", *extra])
 
 
-@pytest.mark.parametrize("typed, expect", [
-    (["--ct-ramp", "-5e2", "3e2"], [-500.0, 300.0]),
-    (["--ct-ramp", "-1.5E-3", "-.5"], [-0.0015, -0.5]),
-    (["--ct-ramp", "-1024", "3071"], [-1024.0, 3071.0]),
-])
+@pytest.mark.parametrize(
+    "typed, expect",
+    [
+        (["--ct-ramp", "-5e2", "3e2"], [-500.0, 300.0]),
+        (["--ct-ramp", "-1.5E-3", "-.5"], [-0.0015, -0.5]),
+        (["--ct-ramp", "-1024", "3071"], [-1024.0, 3071.0]),
+    ],
+)
 def test_negative_numbers_in_every_notation_are_values(typed, expect):
     assert _render_args(*typed).ct_ramp == expect
 

@@ -33,8 +33,7 @@ def _render(tmp, name, volume, c_reference=False, **opts):
     f.work.save(tw)
     rule = dict(threshold=options.threshold, compare=options.compare, c_reference=c_reference)
     aw = AdaptiveWork.load(trace, **rule, tilework=tw)
-    return types.SimpleNamespace(name=name, frame=f, trace=f.trace, trace_path=trace, tilework=tw,
-                                 rule=rule, work=aw)
+    return types.SimpleNamespace(name=name, frame=f, trace=f.trace, trace_path=trace, tilework=tw, rule=rule, work=aw)
 
 
 @pytest.fixture(scope="session")
@@ -170,8 +169,21 @@ def test_cli_and_sweep_accept_adaptive_traces(cases, tmp_path, capsys):
     assert "wait_queue_entries" in out and "matches_serial" in out
     d = json.loads((tmp_path / "r.json").read_text())
     assert d["adaptive_protocol"] and len(d["wait_entries_per_processor"]) == 8
-    assert main(["sweep", str(case.trace_path), "--P", "1,4", "--schemes", "task-queue,static-interleaved",
-                 "--no-progress", *rule]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                str(case.trace_path),
+                "--P",
+                "1,4",
+                "--schemes",
+                "task-queue,static-interleaved",
+                "--no-progress",
+                *rule,
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "corner-pixel protocol" in out and "static-interleaved" in out
     bad = ["--threshold", str(case.rule["threshold"] + 9)]
@@ -215,18 +227,31 @@ def random_trace(seed, w, h, tile, wmax, threshold, compare=">"):
     reg = np.array(regions)
     samples = np.where(traced, rng.integers(0, 60, (h, w)), 0)
     return types.SimpleNamespace(
-        wmax=wmax, tile=tile, width=w, height=h, region_size=reg[:, 0], region_xy=reg[:, 1:3],
-        region_split=reg[:, 3].astype(bool), region_parent=reg[:, 4], traced=traced,
-        samples=samples, cells_visited=rng.integers(0, 9, (h, w)) * traced, cells_skipped=np.zeros((h, w)),
-        colour=np.where(traced[..., None], colour, 0))
+        wmax=wmax,
+        tile=tile,
+        width=w,
+        height=h,
+        region_size=reg[:, 0],
+        region_xy=reg[:, 1:3],
+        region_split=reg[:, 3].astype(bool),
+        region_parent=reg[:, 4],
+        traced=traced,
+        samples=samples,
+        cells_visited=rng.integers(0, 9, (h, w)) * traced,
+        cells_skipped=np.zeros((h, w)),
+        colour=np.where(traced[..., None], colour, 0),
+    )
 
 
-@pytest.mark.parametrize("seed, w, h, tile, wmax, threshold, compare", [
-    (0, 37, 29, 8, 4, 16, ">"),
-    (1, 30, 30, 4, 2, 8, ">="),
-    (2, 21, 34, 8, 8, 24, ">"),
-    (3, 19, 17, 4, 4, 0, ">"),  # threshold 0: every pixel traced
-])
+@pytest.mark.parametrize(
+    "seed, w, h, tile, wmax, threshold, compare",
+    [
+        (0, 37, 29, 8, 4, 16, ">"),
+        (1, 30, 30, 4, 2, 8, ">="),
+        (2, 21, 34, 8, 8, 24, ">"),
+        (3, 19, 17, 4, 4, 0, ">"),  # threshold 0: every pixel traced
+    ],
+)
 def test_random_frames(seed, w, h, tile, wmax, threshold, compare):
     tr = random_trace(seed, w, h, tile, wmax, threshold, compare)
     aw = AdaptiveWork.load(tr, threshold, compare)

@@ -36,16 +36,25 @@ def hand_trace(samples_40: int):
     samples[0, 0], samples[0, 4] = 2, samples_40
     xy = [(0, 0), (4, 0), (0, 0), (2, 0), (0, 2), (2, 2)]
     return types.SimpleNamespace(
-        wmax=4, tile=4, width=W, height=H,
-        region_size=np.array([4, 4, 2, 2, 2, 2]), region_xy=np.array(xy),
+        wmax=4,
+        tile=4,
+        width=W,
+        height=H,
+        region_size=np.array([4, 4, 2, 2, 2, 2]),
+        region_xy=np.array(xy),
         region_tile=np.array([0, 1, 0, 0, 0, 0]),
-        region_corners=np.array([[0, 4, -1, -1], [4, -1, -1, -1], [0, 2, 16, 18], [2, 4, 18, 20],
-                                 [16, 18, -1, -1], [18, 20, -1, -1]]),
+        region_corners=np.array(
+            [[0, 4, -1, -1], [4, -1, -1, -1], [0, 2, 16, 18], [2, 4, 18, 20], [16, 18, -1, -1], [18, 20, -1, -1]]
+        ),
         region_split=np.array([True, False, False, False, False, False]),
         region_parent=np.array([-1, -1, 0, 0, 0, 0]),
-        traced=traced, traced_level=np.where(traced, 0, -1), samples=samples,
-        cells_visited=np.zeros((H, W), np.int32), cells_skipped=np.zeros((H, W), np.int32),
-        colour=colour)
+        traced=traced,
+        traced_level=np.where(traced, 0, -1),
+        samples=samples,
+        cells_visited=np.zeros((H, W), np.int32),
+        cells_skipped=np.zeros((H, W), np.int32),
+        colour=colour,
+    )
 
 
 COSTS = Costs(ray=100, sample=10, cell=0, pixel=5, entry=0)
@@ -76,24 +85,45 @@ def test_corner_in_progress_goes_to_the_wait_queue_and_resolves_by_busy_waiting(
     aw = AdaptiveWork.load(hand_trace(10), 16, ">", shading_entries=0)
     r = simulate(aw, 2, "static-contiguous", costs=COSTS, log=True)
     assert [tuple(e) for e in r.log] == [
-        (0, 0, "arrive", "shade"), (0, 1, "arrive", "shade"),
+        (0, 0, "arrive", "shade"),
+        (0, 1, "arrive", "shade"),
         # a process runs until it yields: P0 starts its ray before P1 leaves the barrier
-        (60, 0, "leave", "shade"), (60, 0, "start", 0), (60, 0, "ray", (0, 0)),
-        (60, 1, "leave", "shade"), (60, 1, "start", 1), (60, 1, "ray", (4, 0)),
-        (180, 0, "traced", (0, 0)), (180, 0, "defer", (4, 0, 0)), (180, 0, "end", 0),
-        (180, 0, "resume", (4, 0, 0)), (180, 0, "spin", (4, 0)),
-        (260, 1, "traced", (4, 0)), (260, 1, "keep", (4, 4, 0)), (260, 1, "end", 1),
+        (60, 0, "leave", "shade"),
+        (60, 0, "start", 0),
+        (60, 0, "ray", (0, 0)),
+        (60, 1, "leave", "shade"),
+        (60, 1, "start", 1),
+        (60, 1, "ray", (4, 0)),
+        (180, 0, "traced", (0, 0)),
+        (180, 0, "defer", (4, 0, 0)),
+        (180, 0, "end", 0),
+        (180, 0, "resume", (4, 0, 0)),
+        (180, 0, "spin", (4, 0)),
+        (260, 1, "traced", (4, 0)),
+        (260, 1, "keep", (4, 4, 0)),
+        (260, 1, "end", 1),
         (260, 1, "arrive", "trace"),
-        (290, 0, "seen", (4, 0)), (290, 0, "split", (4, 0, 0)),
-        (290, 0, "ray", (2, 0)), (390, 0, "traced", (2, 0)),
-        (390, 0, "ray", (0, 2)), (490, 0, "traced", (0, 2)),
-        (490, 0, "ray", (2, 2)), (590, 0, "traced", (2, 2)), (590, 0, "keep", (2, 0, 0)),
-        (590, 0, "ray", (4, 2)), (690, 0, "traced", (4, 2)), (690, 0, "keep", (2, 2, 0)),
-        (690, 0, "keep", (2, 0, 2)), (690, 0, "keep", (2, 2, 2)),
+        (290, 0, "seen", (4, 0)),
+        (290, 0, "split", (4, 0, 0)),
+        (290, 0, "ray", (2, 0)),
+        (390, 0, "traced", (2, 0)),
+        (390, 0, "ray", (0, 2)),
+        (490, 0, "traced", (0, 2)),
+        (490, 0, "ray", (2, 2)),
+        (590, 0, "traced", (2, 2)),
+        (590, 0, "keep", (2, 0, 0)),
+        (590, 0, "ray", (4, 2)),
+        (690, 0, "traced", (4, 2)),
+        (690, 0, "keep", (2, 2, 0)),
+        (690, 0, "keep", (2, 0, 2)),
+        (690, 0, "keep", (2, 2, 2)),
         (690, 0, "arrive", "trace"),
-        (750, 1, "leave", "trace"), (750, 0, "leave", "trace"),
-        (815, 1, "arrive", "frame"), (815, 0, "arrive", "frame"),
-        (875, 1, "leave", "frame"), (875, 0, "leave", "frame"),
+        (750, 1, "leave", "trace"),
+        (750, 0, "leave", "trace"),
+        (815, 1, "arrive", "frame"),
+        (815, 0, "arrive", "frame"),
+        (875, 1, "leave", "frame"),
+        (875, 0, "leave", "frame"),
     ]
     assert r.frame_cycles == 875
     assert r.busy.tolist() == [585, 265]

@@ -14,9 +14,11 @@ def _figs(**kw):
 
 
 def test_summary_by_hand():
-    results = {("default", "nonadaptive"): _figs(),  # the paper's figures exactly
-               ("TLB off", "nonadaptive"): _figs(dash_memory=0.25, speedup=45.0),  # 17% and 12.5% off
-               ("layout record", "nonadaptive"): _figs(dash_memory=0.32)}  # within 10%
+    results = {
+        ("default", "nonadaptive"): _figs(),  # the paper's figures exactly
+        ("TLB off", "nonadaptive"): _figs(dash_memory=0.25, speedup=45.0),  # 17% and 12.5% off
+        ("layout record", "nonadaptive"): _figs(dash_memory=0.32),
+    }  # within 10%
     s = B.summary(results)
     row = next(r for r in s["rows"] if r["figure"] == "dash_memory")
     assert (row["default"], row["low"], row["high"], row["paper"]) == (0.30, 0.25, 0.32, 0.30)

@@ -52,11 +52,21 @@ def test_default_costs_are_the_cref_fit():
     # the two head equations by hand: 7,938 entries at 300, the adaptive frame's 154,348
     # interpolated pixels at 60, the rays that miss (78,906 and 8,710) at 150, 2,809 tiles
     # at 130, the walk (descents, box steps, positions) at 45, 250 and 90
-    for (mode, hit, miss, samples, pixels, walk) in (
-            ("nonadaptive", 100_023, 78_906, 729_333, 0, (894_113, 1_397_761, 1_133_986)),
-            ("adaptive", 15_871, 8_710, 353_144, 423 * 423 - 24_581, (389_786, 502_503, 562_470))):
-        total = (c.ray * hit + 150 * miss + c.sample * samples + 60 * pixels + 300 * 7_938 + 130 * 53 * 53
-                 + 45 * walk[0] + 250 * walk[1] + 90 * walk[2])
+    for mode, hit, miss, samples, pixels, walk in (
+        ("nonadaptive", 100_023, 78_906, 729_333, 0, (894_113, 1_397_761, 1_133_986)),
+        ("adaptive", 15_871, 8_710, 353_144, 423 * 423 - 24_581, (389_786, 502_503, 562_470)),
+    ):
+        total = (
+            c.ray * hit
+            + 150 * miss
+            + c.sample * samples
+            + 60 * pixels
+            + 300 * 7_938
+            + 130 * 53 * 53
+            + 45 * walk[0]
+            + 250 * walk[1]
+            + 90 * walk[2]
+        )
         assert total == pytest.approx(C.paper_target_cycles("head", mode))
     text = C.report()
     assert "headsmall-nonadaptive" in text and "predict" in text
@@ -64,9 +74,12 @@ def test_default_costs_are_the_cref_fit():
 
 
 def test_tile_cycles_and_totals():
-    w = FrameWork(tile=8, image_shape=(8, 16),
-                  counts={"rays_cast": [[64, 10]], "samples": [[100, 0]], "cells_visited": [[5, 1]]},
-                  cycles=[[7, 0]])
+    w = FrameWork(
+        tile=8,
+        image_shape=(8, 16),
+        counts={"rays_cast": [[64, 10]], "samples": [[100, 0]], "cells_visited": [[5, 1]]},
+        cycles=[[7, 0]],
+    )
     c = Costs(ray=2.5, sample=3, cell=10, pixel=1, entry=1)
     assert c.tile_cycles(w).tolist() == [[160 + 300 + 50 + 7, 25 + 10]]
     # a tile's fixed cost: every tile, empty or not (no trace: no walk)
@@ -76,8 +89,9 @@ def test_tile_cycles_and_totals():
     w2 = FrameWork(tile=8, image_shape=(8, 8), counts={"rays_cast": [[64]], "rays_traced": [[9]]})
     assert c.tile_cycles(w2).tolist() == [[round(9 * 2.5)]] and w2.totals()["rays"] == 9
     # rays that miss the volume cost ``miss``; without it they cost what a ray does
-    w3 = FrameWork(tile=8, image_shape=(8, 16), counts={"rays_cast": [[64, 10]], "rays_hit": [[40, 0]],
-                                                         "samples": [[100, 0]]})
+    w3 = FrameWork(
+        tile=8, image_shape=(8, 16), counts={"rays_cast": [[64, 10]], "rays_hit": [[40, 0]], "samples": [[100, 0]]}
+    )
     m = Costs(ray=20, sample=3, miss=2)
     assert m.tile_cycles(w3).tolist() == [[40 * 20 + 24 * 2 + 300, 10 * 2]]
     assert m.cycles(w3.totals()) == 40 * 20 + 34 * 2 + 300 + 300 * 0 + 60 * 0

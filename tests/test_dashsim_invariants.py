@@ -12,8 +12,13 @@ def _random_frame(seed, grid=(13, 11), zero_frac=0.3):
     rng = np.random.default_rng(seed)
     c = rng.integers(0, 50_000, grid)
     c[rng.random(grid) < zero_frac] = 0  # empty tiles, as outside the head
-    return FrameWork(tile=8, image_shape=(grid[0] * 8 - 3, grid[1] * 8 - 5), shading_entries=97,
-                     counts={"pixels_interpolated": rng.integers(0, 40, grid)}, cycles=c)
+    return FrameWork(
+        tile=8,
+        image_shape=(grid[0] * 8 - 3, grid[1] * 8 - 5),
+        shading_entries=97,
+        counts={"pixels_interpolated": rng.integers(0, 40, grid)},
+        cycles=c,
+    )
 
 
 COSTS = Costs(ray=0, sample=0, cell=0, pixel=7.5, entry=33.3)
@@ -80,7 +85,7 @@ def test_task_queue_steals_only_after_its_own_block():
         own = [q == p for q in qs]
         # all own-queue takes precede the first steal
         if False in own:
-            assert all(own[: own.index(False)]) and not any(own[own.index(False):])
+            assert all(own[: own.index(False)]) and not any(own[own.index(False) :])
         # visited victims are p+1, p+2, ... in order (wrapping), never revisited
         victims = [q for q in qs if q != p]
         order = [(q - p) % 16 for q in victims]

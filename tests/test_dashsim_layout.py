@@ -15,16 +15,30 @@ from dashsim.memory import DashMemory
 
 PAGE = 4096
 # a record of a 10^3 map: inset 8^3 working volume, a 12 x 12 image, 14 sample indices
-SIZES = [("data", 1000), ("opacity", 512), ("normal", 1024), ("octree", 74), ("shading", 7938),
-         ("depth_cue", 56), ("image", 144), ("pixel_state", 144), ("queues", 4160)]
+SIZES = [
+    ("data", 1000),
+    ("opacity", 512),
+    ("normal", 1024),
+    ("octree", 74),
+    ("shading", 7938),
+    ("depth_cue", 56),
+    ("image", 144),
+    ("pixel_state", 144),
+    ("queues", 4160),
+]
 LEVELS = [0, 64, 72, 73]  # pyramid levels (8,8,8) 64 bytes, (4,4,4) 8, (2,2,2) 1, (1,1,1) 1
 
 
 def record_layout() -> Layout:
     base = np.arange(len(SIZES), dtype=np.int64) * 2 * PAGE  # volren's page-aligned order
-    return Layout(tuple(n for n, _ in SIZES), base, np.array([s for _, s in SIZES], np.int64),
-                  np.array([n in ("shading", "image", "pixel_state", "queues") for n, _ in SIZES]), PAGE,
-                  octree_levels=np.array(LEVELS, np.int64))
+    return Layout(
+        tuple(n for n, _ in SIZES),
+        base,
+        np.array([s for _, s in SIZES], np.int64),
+        np.array([n in ("shading", "image", "pixel_state", "queues") for n, _ in SIZES]),
+        PAGE,
+        octree_levels=np.array(LEVELS, np.int64),
+    )
 
 
 def test_c_program_offsets_worked_by_hand():
@@ -45,8 +59,17 @@ def test_c_program_offsets_worked_by_hand():
     state = -(-(oct3 + 1 + 8) // 8) * 8
     assert (q, data, normal, opacity) == (8, 1049704, 1050712, 1051744)
     got = {n: int(b) for n, b in zip(lay.names, lay.base)}
-    assert got == {"queues": q, "data": data, "normal": normal, "opacity": opacity, "shading": shading,
-                   "image": image, "octree": oct0, "pixel_state": state, "depth_cue": 5 * 256 * 1024}
+    assert got == {
+        "queues": q,
+        "data": data,
+        "normal": normal,
+        "opacity": opacity,
+        "shading": shading,
+        "image": image,
+        "octree": oct0,
+        "pixel_state": state,
+        "depth_cue": 5 * 256 * 1024,
+    }
     assert lay.octree_levels.tolist() == [0, oct1 - oct0, oct2 - oct0, oct3 - oct0]
     # depth_cueing[MAX_OUTLEN] is each process's own static, on an L2-aligned private segment
     assert lay.is_private("depth_cue") and not lay.is_private("opacity")

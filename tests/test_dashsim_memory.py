@@ -160,8 +160,12 @@ def test_cli_run_on_the_sgi_is_table_3s_first_column(records, frame, tmp_path, c
     from dashsim import overhead
 
     out = tmp_path / "sgi.json"
-    assert main(["run", str(records["frame"]), "--P", "1", "--machine", "sgi-4d320", "--memory", "dash",
-                 "--json", str(out)]) == 0
+    assert (
+        main(
+            ["run", str(records["frame"]), "--P", "1", "--machine", "sgi-4d320", "--memory", "dash", "--json", str(out)]
+        )
+        == 0
+    )
     d = json.loads(out.read_text())
     t3 = overhead.table3(frame, C.default_costs(), P=4)["1 proc SGI"]
     assert d["frame_ms"] == pytest.approx(t3["frame_ms"])
@@ -196,8 +200,12 @@ def test_cli_contention_in_every_mode(records, tmp_path, capsys):
     for mode in ("no-cache", "dash"):
         for c in ("off", "on"):
             out = tmp_path / f"{mode}-{c}.json"
-            assert main(["run", str(records["frame"]), "--P", "16", "--memory", mode, "--contention", c,
-                         "--json", str(out)]) == 0
+            assert (
+                main(
+                    ["run", str(records["frame"]), "--P", "16", "--memory", mode, "--contention", c, "--json", str(out)]
+                )
+                == 0
+            )
             got[mode, c] = json.loads(out.read_text())
         assert got[mode, "on"]["frame_ms"] >= got[mode, "off"]["frame_ms"]
         assert "queueing" in got[mode, "on"] and "queueing" not in got[mode, "off"]

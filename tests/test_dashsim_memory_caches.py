@@ -91,8 +91,7 @@ def test_fast_equals_slow_on_random_traces(seed, enabled, buffer):
     n1 = int(rng.choice([2, 4, 8]))
     n2 = n1 * int(rng.choice([1, 2, 4]))
     wb = WriteBuffer(int(rng.integers(1, 5)), int(rng.integers(0, 20)), int(rng.integers(0, 3))) if buffer else None
-    a, b = (Caches(P, 4, n1, n2, np.asarray(homes, np.int16), LAT, enabled=enabled, write_buffer=wb)
-            for _ in range(2))
+    a, b = (Caches(P, 4, n1, n2, np.asarray(homes, np.int16), LAT, enabled=enabled, write_buffer=wb) for _ in range(2))
     waits = rng.integers(0, 5, len(a.bus_wait))
     for cs in (a, b):
         cs.bus_wait[:] = waits

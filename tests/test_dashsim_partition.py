@@ -7,9 +7,21 @@ from dashsim import block_grid, blocks, get_scheme, interleaved, split
 from dashsim.partition import SCHEMES, block_grid_cref
 
 
-@pytest.mark.parametrize("P, expect", [(1, (1, 1)), (2, (1, 2)), (4, (2, 2)), (6, (2, 3)),
-                                       (7, (1, 7)), (8, (2, 4)), (16, (4, 4)), (32, (4, 8)),
-                                       (48, (6, 8)), (64, (8, 8))])
+@pytest.mark.parametrize(
+    "P, expect",
+    [
+        (1, (1, 1)),
+        (2, (1, 2)),
+        (4, (2, 2)),
+        (6, (2, 3)),
+        (7, (1, 7)),
+        (8, (2, 4)),
+        (16, (4, 4)),
+        (32, (4, 8)),
+        (48, (6, 8)),
+        (64, (8, 8)),
+    ],
+)
 def test_block_grid_square_image(P, expect):
     assert block_grid(P, (53, 53)) == expect
 
@@ -71,16 +83,27 @@ def test_interleaved_round_robin():
 
 
 def test_scheme_names_and_aliases():
-    assert set(SCHEMES) == {"task-queue", "task-queue-cref", "static-contiguous", "static-interleaved",
-                            "central-queue"}
+    assert set(SCHEMES) == {"task-queue", "task-queue-cref", "static-contiguous", "static-interleaved", "central-queue"}
     assert get_scheme("task").name == "task-queue"
     assert get_scheme("dynamic").name == "central-queue"
     with pytest.raises(ValueError, match="unknown scheme"):
         get_scheme("round-robin-ish")
 
 
-@pytest.mark.parametrize("P, expect", [(1, (1, 1)), (2, (2, 1)), (4, (4, 1)), (7, (7, 1)), (12, (6, 2)),
-                                       (16, (8, 2)), (32, (8, 4)), (48, (12, 4)), (64, (16, 4))])
+@pytest.mark.parametrize(
+    "P, expect",
+    [
+        (1, (1, 1)),
+        (2, (2, 1)),
+        (4, (4, 1)),
+        (7, (7, 1)),
+        (12, (6, 2)),
+        (16, (8, 2)),
+        (32, (8, 4)),
+        (48, (12, 4)),
+        (64, (16, 4)),
+    ],
+)
 def test_block_grid_of_the_c_reference(P, expect):
     # main.c: image_section[X] = the largest factor of P in 2 .. floor(sqrt(P)) - 1, else 1
     assert block_grid_cref(P) == expect

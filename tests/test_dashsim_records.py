@@ -34,8 +34,17 @@ def access_arrays(w: int, h: int, pixels, seed: int = 0) -> dict:
     """A valid access trace of the rays of ``pixels`` on a ``w x h`` image, in volren's
     page-aligned layout (``acc_*`` keys): a few reads per ray in the read-only arrays."""
     rng = np.random.default_rng(seed)
-    sizes = [("data", 1000), ("opacity", 512), ("normal", 1024), ("octree", 74), ("shading", 7938),
-             ("depth_cue", 56), ("image", w * h), ("pixel_state", w * h), ("queues", 4160)]
+    sizes = [
+        ("data", 1000),
+        ("opacity", 512),
+        ("normal", 1024),
+        ("octree", 74),
+        ("shading", 7938),
+        ("depth_cue", 56),
+        ("image", w * h),
+        ("pixel_state", w * h),
+        ("queues", 4160),
+    ]
     base = np.arange(len(sizes), dtype=np.int64) * 2 * PAGE
     nbytes = np.array([n for _, n in sizes], np.int64)
     pixels = np.asarray(pixels, np.int64)
@@ -43,22 +52,32 @@ def access_arrays(w: int, h: int, pixels, seed: int = 0) -> dict:
     per_ray = rng.integers(0, 6, R)
     arrays = rng.choice([1, 2, 3, 5], per_ray.sum())  # opacity, normal, octree, depth_cue
     addr = base[arrays] + (rng.random(len(arrays)) * nbytes[arrays]).astype(np.int64)
-    return dict(acc_addresses=addr.astype(np.uint32), acc_offsets=np.concatenate([[0], np.cumsum(per_ray)]),
-                acc_pixel=pixels.astype(np.int32), acc_write=(base[6] + pixels).astype(np.uint32),
-                acc_samples=per_ray.astype(np.int32), acc_cells_visited=np.zeros(R, np.int32),
-                acc_cells_skipped=np.zeros(R, np.int32), acc_layout_name=np.array([n for n, _ in sizes]),
-                acc_layout_base=base, acc_layout_bytes=nbytes,
-                acc_layout_writable=np.array([n in ("shading", "image", "pixel_state", "queues") for n, _ in sizes]),
-                acc_align=np.int64(PAGE), acc_octree_levels=np.array([0, 64, 72, 73], np.int64),
-                acc_width=np.int64(w), acc_height=np.int64(h))
+    return dict(
+        acc_addresses=addr.astype(np.uint32),
+        acc_offsets=np.concatenate([[0], np.cumsum(per_ray)]),
+        acc_pixel=pixels.astype(np.int32),
+        acc_write=(base[6] + pixels).astype(np.uint32),
+        acc_samples=per_ray.astype(np.int32),
+        acc_cells_visited=np.zeros(R, np.int32),
+        acc_cells_skipped=np.zeros(R, np.int32),
+        acc_layout_name=np.array([n for n, _ in sizes]),
+        acc_layout_base=base,
+        acc_layout_bytes=nbytes,
+        acc_layout_writable=np.array([n in ("shading", "image", "pixel_state", "queues") for n, _ in sizes]),
+        acc_align=np.int64(PAGE),
+        acc_octree_levels=np.array([0, 64, 72, 73], np.int64),
+        acc_width=np.int64(w),
+        acc_height=np.int64(h),
+    )
 
 
 def tilework_arrays() -> dict:
     """A valid TileWork record with its access trace: the keys TileWork.save writes."""
     fw = synthetic_head(size=SIDE, tile=4)
     d = {"tile": np.int64(fw.tile), "image_shape": np.asarray(fw.image_shape), "shading_entries": np.int64(500)}
-    d.update({k: fw.count(k) for k in ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped",
-                                       "rays_early")})
+    d.update(
+        {k: fw.count(k) for k in ("rays_cast", "rays_hit", "samples", "cells_visited", "cells_skipped", "rays_early")}
+    )
     d.update(access_arrays(SIDE, SIDE, np.arange(SIDE * SIDE)))
     return d
 
@@ -103,11 +122,17 @@ def test_the_valid_records_simulate(tmp_path, kind):
 
 def _truncate_rays(n):
     """The access trace of the first ``n`` rays only (a consistent trace of too few rays)."""
+
     def change(d):
         off = d["acc_offsets"][: n + 1]
-        return {"acc_offsets": off, "acc_addresses": d["acc_addresses"][: off[-1]],
-                **{k: d[k][:n] for k in ("acc_pixel", "acc_write", "acc_samples", "acc_cells_visited",
-                                         "acc_cells_skipped")}}
+        return {
+            "acc_offsets": off,
+            "acc_addresses": d["acc_addresses"][: off[-1]],
+            **{
+                k: d[k][:n] for k in ("acc_pixel", "acc_write", "acc_samples", "acc_cells_visited", "acc_cells_skipped")
+            },
+        }
+
     change.whole = True  # a change of the whole record, not of one array
     return change
 
@@ -122,7 +147,7 @@ TILEWORK_CASES = [  # (field, corruption, the field the error names)
     ("image_shape", np.array([16]), "image_shape"),
     ("image_shape", np.array([16.5, 16]), "image_shape"),
     ("image_shape", np.array([0, 16]), "image_shape"),
-    ("image_shape", np.array([10 ** 9, 16]), "image_shape"),
+    ("image_shape", np.array([10**9, 16]), "image_shape"),
     ("image_shape", np.array([17, 16]), "image_shape"),  # a grid of 5 x 4 tiles: the counters are 4 x 4
     ("shading_entries", np.int64(-1), "shading_entries"),
     ("shading_entries", np.array([1, 2]), "shading_entries"),
@@ -134,10 +159,10 @@ TILEWORK_CASES = [  # (field, corruption, the field the error names)
     ("samples", lambda a: a.astype(complex), "samples"),
     ("samples", lambda a: a[:, :3], "samples"),
     ("samples", lambda a: a * 1e300, "samples"),
-    ("rays_hit", lambda a: a.astype(np.uint64) + np.uint64(2 ** 63), "rays_hit"),
+    ("rays_hit", lambda a: a.astype(np.uint64) + np.uint64(2**63), "rays_hit"),
     ("rays_cast", None, "rays_cast"),  # missing
     ("extra_cycles_direct", np.full((4, 4), 1 << 60, np.int64), "cycles"),
-    ("acc_addresses", lambda a: a.astype(np.int64) - 2 ** 40, "acc_addresses"),
+    ("acc_addresses", lambda a: a.astype(np.int64) - 2**40, "acc_addresses"),
     ("acc_addresses", lambda a: np.where(np.arange(len(a)) == 0, 3 * PAGE - 1, a), "acc_addresses"),  # a gap
     ("acc_addresses", lambda a: a.astype(np.float64) + 0.5, "acc_addresses"),
     ("acc_offsets", lambda a: a[::-1], "acc_offsets"),
@@ -153,13 +178,13 @@ TILEWORK_CASES = [  # (field, corruption, the field the error names)
     ("acc_layout_base", lambda a: a[:-1], "acc_layout_base"),  # unequal lengths
     ("acc_layout_base", lambda a: a // 4, "acc_layout_base"),  # arrays overlap
     ("acc_layout_bytes", lambda a: -a, "acc_layout_bytes"),
-    ("acc_layout_bytes", lambda a: a * 10 ** 6, "acc_layout_bytes"),
+    ("acc_layout_bytes", lambda a: a * 10**6, "acc_layout_bytes"),
     ("acc_layout_name", lambda a: np.where(a == "image", "picture", a), "acc_layout_name"),
     ("acc_layout_name", lambda a: np.arange(len(a)), "acc_layout_name"),
     ("acc_layout_name", lambda a: np.where(a == "data", "opacity", a), "acc_layout_name"),
     ("acc_layout_writable", lambda a: a[:2], "acc_layout_writable"),
     ("acc_octree_levels", lambda a: a[::-1], "acc_octree_levels"),
-    ("acc_width", np.int64(10 ** 9), "acc_width"),
+    ("acc_width", np.int64(10**9), "acc_width"),
     ("acc_width", np.int64(8), "acc_"),  # pixels beyond 8 x 16, or a frame of another size
     ("acc_height", np.array([16, 16]), "acc_height"),
     ("acc_pixel", _truncate_rays(100), "acc_pixel"),  # the probe's trace of 100 of the frame's rays
@@ -192,7 +217,7 @@ ADAPTIVE_CASES = [
     ("wmax", np.int64(0), "wmax"),
     ("wmax", np.array([4, 4]), "wmax"),
     ("tile", np.float64("nan"), "tile"),
-    ("width", np.int64(10 ** 9), "width"),
+    ("width", np.int64(10**9), "width"),
     ("width", np.array("wide"), "width"),
     ("height", np.int64(17), "traced"),  # the per-pixel arrays are 18 rows high
     ("traced", lambda a: np.where(a, np.nan, 0.0), "traced"),
@@ -205,9 +230,9 @@ ADAPTIVE_CASES = [
     ("region_size", lambda a: a[:-1], "region_"),  # region arrays of unequal lengths
     ("region_size", lambda a: a * 1000, "region_size"),
     ("region_xy", lambda a: a.ravel()[:-1], "region_xy"),
-    ("region_xy", lambda a: a + 10 ** 6, "region_xy"),
+    ("region_xy", lambda a: a + 10**6, "region_xy"),
     ("region_split", lambda a: a[1:], "region_split"),
-    ("region_parent", lambda a: a + 10 ** 6, "region_parent"),
+    ("region_parent", lambda a: a + 10**6, "region_parent"),
     ("threshold", np.float64("nan"), "threshold"),
     ("threshold", np.array("sixteen"), "threshold"),
     ("threshold", np.array([16.0, 8.0]), "threshold"),
@@ -237,17 +262,22 @@ def test_an_array_header_larger_than_its_data_is_refused(tmp_path, kind):
     header = b"{'descr': '<i8', 'fortran_order': False, 'shape': (1000000000000,), }"
     header += b" " * (63 - (len(header) + 10) % 64) + b"\n"
     with zipfile.ZipFile(path, "a") as zf:
-        zf.writestr(f"{member}.npy",
-                    b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header + b"\0" * 64)
+        zf.writestr(f"{member}.npy", b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header + b"\0" * 64)
     with pytest.raises(DashsimError, match="declares shape"):
         run(path)
 
 
 COST_CASES = [
-    (dict(ray=-1.0), "ray"), (dict(sample=float("nan")), "sample"), (dict(cell=1e300), "cell"),
-    (dict(pixel="60"), "pixel"), (dict(entry=True), "entry"), (dict(miss=-5.0), "miss"),
-    (dict(miss=float("inf")), "miss"), (dict(hidden_misses=float("nan")), "hidden_misses"),
-    (dict(hidden_misses=1e6), "hidden_misses"), (dict(ray=[1.0]), "ray"),
+    (dict(ray=-1.0), "ray"),
+    (dict(sample=float("nan")), "sample"),
+    (dict(cell=1e300), "cell"),
+    (dict(pixel="60"), "pixel"),
+    (dict(entry=True), "entry"),
+    (dict(miss=-5.0), "miss"),
+    (dict(miss=float("inf")), "miss"),
+    (dict(hidden_misses=float("nan")), "hidden_misses"),
+    (dict(hidden_misses=1e6), "hidden_misses"),
+    (dict(ray=[1.0]), "ray"),
 ]
 
 
@@ -269,9 +299,13 @@ def test_a_costs_file_that_is_not_one(tmp_path):
     good = C.default_costs().as_dict()
     path.write_text(json.dumps(good))
     assert C.Costs.load(path) == C.Costs(**good)
-    for text, named in (("[1, 2]", "object"), ('{"ray": 1}', "sample"), ("{not json", "not a costs JSON"),
-                        ('{"ray": 1e999, "sample": 1, "cell": 0, "pixel": 1, "entry": 1}', "ray"),
-                        ('{"ray": NaN, "sample": 1, "cell": 0, "pixel": 1, "entry": 1}', "ray")):
+    for text, named in (
+        ("[1, 2]", "object"),
+        ('{"ray": 1}', "sample"),
+        ("{not json", "not a costs JSON"),
+        ('{"ray": 1e999, "sample": 1, "cell": 0, "pixel": 1, "entry": 1}', "ray"),
+        ('{"ray": NaN, "sample": 1, "cell": 0, "pixel": 1, "entry": 1}', "ray"),
+    ):
         path.write_text(text)
         with pytest.raises(DashsimError, match=named):
             C.Costs.load(path)
@@ -297,10 +331,15 @@ def test_a_schemes_tile_must_be_an_integer(spec, capsys):
     assert "internal error" not in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("kind, field, value", [("tilework", "acc_align", np.int64(0)),
-                                                ("tilework", "acc_pixel", _truncate_rays(100)),
-                                                ("adaptive", "region_size", lambda a: a[:-1]),
-                                                ("adaptive", "threshold", np.array("x"))])
+@pytest.mark.parametrize(
+    "kind, field, value",
+    [
+        ("tilework", "acc_align", np.int64(0)),
+        ("tilework", "acc_pixel", _truncate_rays(100)),
+        ("adaptive", "region_size", lambda a: a[:-1]),
+        ("adaptive", "threshold", np.array("x")),
+    ],
+)
 def test_the_command_line_reports_a_corrupt_record_in_one_line(tmp_path, capsys, kind, field, value):
     path = _corrupt(tmp_path, kind, field, value)
     assert main(["run", str(path), "--memory", "dash", "--P", "4"]) == 2
@@ -354,8 +393,12 @@ def saved_with_corrupt_field(d: dict, key: str, how: str, seed: int, folder) -> 
 
 
 @settings(max_examples=30)
-@given(kind=st.sampled_from(sorted(RECORDS)), key_index=st.integers(0, 10 ** 6),
-       how=st.sampled_from(CORRUPTIONS), seed=st.integers(0, 2 ** 32 - 1))
+@given(
+    kind=st.sampled_from(sorted(RECORDS)),
+    key_index=st.integers(0, 10**6),
+    how=st.sampled_from(CORRUPTIONS),
+    seed=st.integers(0, 2**32 - 1),
+)
 def test_any_corrupt_field_is_refused_or_simulates_consistently(tmp_path_factory, kind, key_index, how, seed):
     d = RECORDS[kind]()
     keys = sorted(set(d) - ({"metric"} if kind == "adaptive" else set()) | (set(RULE_KEYS) & set(d)))
@@ -383,7 +426,7 @@ def test_a_corrupt_compressed_member_is_a_record_error(tmp_path):
     np.savez_compressed(path, **d)
     raw = bytearray(path.read_bytes())
     at = raw.find(b"samples.npy") + 200  # inside the compressed data of one member
-    raw[at:at + 64] = bytes(64)
+    raw[at : at + 64] = bytes(64)
     path.write_bytes(bytes(raw))
     with pytest.raises(DashsimError):
         run(path)

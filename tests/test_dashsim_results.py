@@ -83,14 +83,29 @@ def test_plots_render(small_head, tmp_path):
 def test_cli(tmp_path, capsys, small_head):
     path = tmp_path / "w.npz"
     small_head.save(path)
-    assert main(["run", str(path), "--P", "8", "--scheme", "task", "--tile", "8",
-                 "--json", str(tmp_path / "r.json")]) == 0
+    assert (
+        main(["run", str(path), "--P", "8", "--scheme", "task", "--tile", "8", "--json", str(tmp_path / "r.json")]) == 0
+    )
     out = capsys.readouterr().out
     assert "frame_ms" in out and "speedup" in out
     d = json.loads((tmp_path / "r.json").read_text())
     assert d["P"] == 8 and len(d["busy_per_processor"]) == 8
-    assert main(["sweep", str(path), "--P", "1,8", "--schemes", "task-queue:8,central:8",
-                 "--no-progress", "--json", str(tmp_path / "s.json")]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                str(path),
+                "--P",
+                "1,8",
+                "--schemes",
+                "task-queue:8,central:8",
+                "--no-progress",
+                "--json",
+                str(tmp_path / "s.json"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "central-queue:8" in out and "load distribution" in out
     assert len(json.loads((tmp_path / "s.json").read_text())) == 4

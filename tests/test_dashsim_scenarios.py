@@ -37,17 +37,30 @@ def test_two_processors_one_steal_one_cluster():
     """
     r = simulate(FrameWork.from_cycles(ROW), 2, "task-queue", log=True)
     assert _log(r) == [
-        (0, 0, "arrive", "shade"), (0, 1, "arrive", "shade"),
-        (60, 0, "leave", "shade"), (60, 1, "leave", "shade"),
-        (130, 0, "take", (0, 0)), (130, 0, "start", 0),
-        (130, 1, "take", (1, 2)), (130, 1, "start", 2),
-        (1130, 0, "end", 0), (1200, 0, "take", (0, 1)), (1200, 0, "start", 1),
-        (2200, 0, "end", 1), (2270, 0, "empty", 0),
-        (2340, 0, "take", (1, 3)), (2340, 0, "start", 3), (2840, 0, "end", 3),
-        (2910, 0, "empty", 1), (2910, 0, "arrive", "frame"),
-        (3130, 1, "end", 2), (3200, 1, "empty", 1), (3270, 1, "empty", 0),
+        (0, 0, "arrive", "shade"),
+        (0, 1, "arrive", "shade"),
+        (60, 0, "leave", "shade"),
+        (60, 1, "leave", "shade"),
+        (130, 0, "take", (0, 0)),
+        (130, 0, "start", 0),
+        (130, 1, "take", (1, 2)),
+        (130, 1, "start", 2),
+        (1130, 0, "end", 0),
+        (1200, 0, "take", (0, 1)),
+        (1200, 0, "start", 1),
+        (2200, 0, "end", 1),
+        (2270, 0, "empty", 0),
+        (2340, 0, "take", (1, 3)),
+        (2340, 0, "start", 3),
+        (2840, 0, "end", 3),
+        (2910, 0, "empty", 1),
+        (2910, 0, "arrive", "frame"),
+        (3130, 1, "end", 2),
+        (3200, 1, "empty", 1),
+        (3270, 1, "empty", 0),
         (3270, 1, "arrive", "frame"),
-        (3330, 0, "leave", "frame"), (3330, 1, "leave", "frame"),
+        (3330, 0, "leave", "frame"),
+        (3330, 1, "leave", "frame"),
     ]
     assert r.frame_cycles == 3330
     assert r.busy.tolist() == [2500, 3000]
@@ -85,17 +98,31 @@ def test_two_clusters_remote_steal_and_lock_contention():
     m = Machine(P=2, cluster_size=1)
     r = simulate(FrameWork.from_cycles(ROW), 2, "task-queue", machine=m, log=True)
     assert _log(r) == [
-        (0, 0, "arrive", "shade"), (0, 1, "arrive", "shade"),
-        (200, 0, "leave", "shade"), (200, 1, "leave", "shade"),
-        (270, 0, "take", (0, 0)), (270, 0, "start", 0),
-        (270, 1, "take", (1, 2)), (270, 1, "start", 2),
-        (1270, 0, "end", 0), (1340, 0, "take", (0, 1)), (1340, 0, "start", 1),
-        (2340, 0, "end", 1), (2410, 0, "empty", 0),
-        (2620, 0, "take", (1, 3)), (2620, 0, "start", 3), (3120, 0, "end", 3),
-        (3270, 1, "end", 2), (3300, 1, "wait", 1),
-        (3330, 0, "empty", 1), (3330, 0, "arrive", "frame"),
-        (3370, 1, "empty", 1), (3580, 1, "empty", 0), (3580, 1, "arrive", "frame"),
-        (3780, 0, "leave", "frame"), (3780, 1, "leave", "frame"),
+        (0, 0, "arrive", "shade"),
+        (0, 1, "arrive", "shade"),
+        (200, 0, "leave", "shade"),
+        (200, 1, "leave", "shade"),
+        (270, 0, "take", (0, 0)),
+        (270, 0, "start", 0),
+        (270, 1, "take", (1, 2)),
+        (270, 1, "start", 2),
+        (1270, 0, "end", 0),
+        (1340, 0, "take", (0, 1)),
+        (1340, 0, "start", 1),
+        (2340, 0, "end", 1),
+        (2410, 0, "empty", 0),
+        (2620, 0, "take", (1, 3)),
+        (2620, 0, "start", 3),
+        (3120, 0, "end", 3),
+        (3270, 1, "end", 2),
+        (3300, 1, "wait", 1),
+        (3330, 0, "empty", 1),
+        (3330, 0, "arrive", "frame"),
+        (3370, 1, "empty", 1),
+        (3580, 1, "empty", 0),
+        (3580, 1, "arrive", "frame"),
+        (3780, 0, "leave", "frame"),
+        (3780, 1, "leave", "frame"),
     ]
     assert r.frame_cycles == 3780
     assert r.busy.tolist() == [2500, 3000]
@@ -120,16 +147,26 @@ def test_central_queue_contention():
     """
     r = simulate(FrameWork.from_cycles([[100, 100, 100]]), 2, "central-queue", log=True)
     assert _log(r) == [
-        (0, 0, "arrive", "shade"), (0, 1, "arrive", "shade"),
-        (60, 0, "leave", "shade"), (60, 1, "leave", "shade"),
+        (0, 0, "arrive", "shade"),
+        (0, 1, "arrive", "shade"),
+        (60, 0, "leave", "shade"),
+        (60, 1, "leave", "shade"),
         (90, 1, "wait", 0),
-        (130, 0, "take", (0, 0)), (130, 0, "start", 0),
-        (170, 1, "take", (0, 1)), (170, 1, "start", 1),
-        (230, 0, "end", 0), (270, 1, "end", 1),
-        (300, 0, "take", (0, 2)), (300, 0, "start", 2),
-        (340, 1, "empty", 0), (340, 1, "arrive", "frame"),
-        (400, 0, "end", 2), (470, 0, "empty", 0), (470, 0, "arrive", "frame"),
-        (530, 1, "leave", "frame"), (530, 0, "leave", "frame"),
+        (130, 0, "take", (0, 0)),
+        (130, 0, "start", 0),
+        (170, 1, "take", (0, 1)),
+        (170, 1, "start", 1),
+        (230, 0, "end", 0),
+        (270, 1, "end", 1),
+        (300, 0, "take", (0, 2)),
+        (300, 0, "start", 2),
+        (340, 1, "empty", 0),
+        (340, 1, "arrive", "frame"),
+        (400, 0, "end", 2),
+        (470, 0, "empty", 0),
+        (470, 0, "arrive", "frame"),
+        (530, 1, "leave", "frame"),
+        (530, 0, "leave", "frame"),
     ]
     assert r.frame_cycles == 530
     assert r.busy.tolist() == [200, 100]
@@ -140,13 +177,16 @@ def test_central_queue_contention():
     r.check()
 
 
-@pytest.mark.parametrize("scheme, frame, busy, idle", [
-    # blocks {0,1} {2,3}: P0 2000, P1 3500 of compute after the barrier at 60;
-    # P1 arrives at 3560 -> release 3590 + 30 = 3620.
-    ("static-contiguous", 3620, [2000, 3500], [3620 - 2060, 3620 - 3560]),
-    # round robin: P0 tiles 0, 2 (4000), P1 tiles 1, 3 (1500): release 4060 + 60.
-    ("static-interleaved", 4120, [4000, 1500], [4120 - 4060, 4120 - 1560]),
-])
+@pytest.mark.parametrize(
+    "scheme, frame, busy, idle",
+    [
+        # blocks {0,1} {2,3}: P0 2000, P1 3500 of compute after the barrier at 60;
+        # P1 arrives at 3560 -> release 3590 + 30 = 3620.
+        ("static-contiguous", 3620, [2000, 3500], [3620 - 2060, 3620 - 3560]),
+        # round robin: P0 tiles 0, 2 (4000), P1 tiles 1, 3 (1500): release 4060 + 60.
+        ("static-interleaved", 4120, [4000, 1500], [4120 - 4060, 4120 - 1560]),
+    ],
+)
 def test_static_schemes(scheme, frame, busy, idle):
     r = simulate(FrameWork.from_cycles(ROW), 2, scheme)
     assert r.frame_cycles == frame
@@ -168,8 +208,9 @@ def test_phases_shading_and_interpolation():
     P0: busy 10 + 100 + 10 = 120, sync 70 + 160 = 230, idle 415 - 350 = 65.
     P1: busy 20 + 200 + 15 = 235, sync 60 + 60 = 120, idle 415 - 355 = 60.
     """
-    w = FrameWork(tile=8, image_shape=(8, 16), counts={"pixels_interpolated": [[3, 2]]},
-                  shading_entries=3, cycles=[[100, 200]])
+    w = FrameWork(
+        tile=8, image_shape=(8, 16), counts={"pixels_interpolated": [[3, 2]]}, shading_entries=3, cycles=[[100, 200]]
+    )
     costs = Costs(ray=0, sample=0, cell=0, pixel=5, entry=10)
     r = simulate(w, 2, "static-interleaved", costs=costs, log=True)
     assert r.frame_cycles == 415
@@ -179,8 +220,14 @@ def test_phases_shading_and_interpolation():
     assert r.barrier_wait.tolist() == [230, 120]  # all of sync: no queue in static schemes
     assert r.processor_time.tolist() == [120, 235]  # = busy: the per-processor rendering time
     leaves = [(t, p, a) for t, p, what, a in r.log if what == "leave"]
-    assert leaves == [(80, 0, "shade"), (80, 1, "shade"), (340, 0, "trace"), (340, 1, "trace"),
-                      (415, 0, "frame"), (415, 1, "frame")]
+    assert leaves == [
+        (80, 0, "shade"),
+        (80, 1, "shade"),
+        (340, 0, "trace"),
+        (340, 1, "trace"),
+        (415, 0, "frame"),
+        (415, 1, "frame"),
+    ]
     assert r.baseline_cycles == 30 + 300 + 25
     assert r.adaptive_protocol is False
     r.check()

@@ -27,8 +27,7 @@ def test_misses_and_hits_worked_by_hand():
 @pytest.mark.parametrize("seed", range(6))
 def test_fast_model_equals_the_reference(seed):
     rng = np.random.default_rng(seed)
-    n, distinct, entries = [(40, 3, 2), (400, 12, 4), (3000, 90, 56), (2000, 60, 56), (500, 7, 1),
-                            (1500, 40, 8)][seed]
+    n, distinct, entries = [(40, 3, 2), (400, 12, 4), (3000, 90, 56), (2000, 60, 56), (500, 7, 1), (1500, 40, 8)][seed]
     pages = np.repeat(rng.integers(0, distinct, n), rng.integers(1, 4, n))
     assert np.array_equal(T.misses(pages, entries), T.misses_slow(pages, entries))
 

@@ -17,16 +17,23 @@ from test_dashsim_adaptive_scenario import COSTS, hand_trace
 # an octree at byte 1000 whose levels 0..5 start 0, 100, 120, 130, 135, 137 bytes in; the
 # opacity map below it (bytes 0-999)
 LEVELS = np.array([0, 100, 120, 130, 135, 137], np.int64)
-LAYOUT = Layout(("opacity", "octree"), np.array([0, 1000], np.int64), np.array([1000, 138], np.int64),
-                np.array([False, False]), 1, octree_levels=LEVELS)
+LAYOUT = Layout(
+    ("opacity", "octree"),
+    np.array([0, 1000], np.int64),
+    np.array([1000, 138], np.int64),
+    np.array([False, False]),
+    1,
+    octree_levels=LEVELS,
+)
 L5, L4, L3, L2, L0 = 1137, 1135, 1130, 1120, 1000
 
 
 def trace(rays, pixels, width, height):
     flat = np.concatenate([np.asarray(r, np.int64) for r in rays])
     off = np.concatenate([[0], np.cumsum([len(r) for r in rays])]).astype(np.int64)
-    return AccessTrace(LAYOUT, flat, off, np.asarray(pixels, np.int64), np.full(len(rays), 2000, np.int64),
-                       width, height)
+    return AccessTrace(
+        LAYOUT, flat, off, np.asarray(pixels, np.int64), np.full(len(rays), 2000, np.int64), width, height
+    )
 
 
 # ray 0: L5 -> L4 -> L3 -> L2 (three descents), the L2 box is occupied: two level-0
@@ -46,8 +53,11 @@ def test_walk_counts_a_hand_written_trace():
     # a 2 x 4 image in 2 x 2 tiles: rays 0, 1 in tile 0 (pixels 0, 1), rays 2, 3 in tile 1
     fw = FrameWork(tile=2, image_shape=(2, 4), counts={"rays_cast": [[4, 4]]}, accesses=t)
     tw = tile_walk(fw)
-    assert {k: v.tolist() for k, v in tw.items()} == {"descents": [[3, 0]], "box_steps": [[4, 1]],
-                                                      "positions": [[2, 0]]}
+    assert {k: v.tolist() for k, v in tw.items()} == {
+        "descents": [[3, 0]],
+        "box_steps": [[4, 1]],
+        "positions": [[2, 0]],
+    }
     assert totals(fw) == {"descents": 3, "box_steps": 5, "positions": 2}
     pw = pixel_walk(t, 2, 4)
     assert pw["box_steps"].tolist() == [[3, 1, 0, 0], [0, 0, 1, 0]]
@@ -59,8 +69,12 @@ def test_walk_counts_a_hand_written_trace():
 
 def test_tile_cost_charges_the_walk_and_the_tile():
     t = trace(RAYS, [0, 1, 6, 7], 4, 2)
-    fw = FrameWork(tile=2, image_shape=(2, 4), accesses=t,
-                   counts={"rays_cast": [[4, 4]], "rays_hit": [[2, 1]], "samples": [[2, 0]]})
+    fw = FrameWork(
+        tile=2,
+        image_shape=(2, 4),
+        accesses=t,
+        counts={"rays_cast": [[4, 4]], "rays_hit": [[2, 1]], "samples": [[2, 0]]},
+    )
     c = Costs(ray=100, sample=10, miss=5, descend=1, box=20, position=3, tile=7)
     # tile 0: 2 hits x 100 + 2 misses x 5 + 2 samples x 10 + walk (3 x 1 + 4 x 20 + 2 x 3) + 7
     # tile 1: 1 hit x 100 + 3 misses x 5 + walk (1 x 20) + 7

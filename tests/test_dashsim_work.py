@@ -14,8 +14,9 @@ GRID = (3, 4)  # image 20 x 30 with tile 8
 
 def _tilework_like(seed=0, **over):
     rng = np.random.default_rng(seed)
-    d = dict(tile=8, image_shape=(20, 30), shading_entries=7938,
-             extra={"pixels_interpolated": rng.integers(0, 9, GRID)})
+    d = dict(
+        tile=8, image_shape=(20, 30), shading_entries=7938, extra={"pixels_interpolated": rng.integers(0, 9, GRID)}
+    )
     for k in COUNTERS:
         d[k] = rng.integers(0, 100, GRID)
     d.update(over)
@@ -26,8 +27,7 @@ def _save_like_tilework(tw, path):
     # TileWork.save's layout (volren/tilework.py), written here without importing volren
     arrays = {k: np.asarray(getattr(tw, k)) for k in COUNTERS}
     arrays.update({"extra_" + k: v for k, v in tw.extra.items()})
-    np.savez(path, tile=tw.tile, image_shape=np.asarray(tw.image_shape),
-             shading_entries=tw.shading_entries, **arrays)
+    np.savez(path, tile=tw.tile, image_shape=np.asarray(tw.image_shape), shading_entries=tw.shading_entries, **arrays)
 
 
 def test_from_duck_typed_tilework():

@@ -46,8 +46,9 @@ def pool():
 
 def _run(argv, timeout=240):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, *map(str, argv)], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, *map(str, argv)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def _rows(path: Path) -> list[dict]:
@@ -61,8 +62,19 @@ def _rows(path: Path) -> list[dict]:
 @need_data("head-scaleddown2.den")
 def test_sweep_on_two_workers_gives_the_serial_json(quick_records, tmp_path):
     works = [quick_records.ready("headsmall", m) for m in ("nonadaptive", "adaptive")]
-    args = ["-m", "dashsim", "sweep", *works, "--memory", "dash", "--P", "1,8,48",
-            "--schemes", "task-queue,static-interleaved:16", "--no-progress"]
+    args = [
+        "-m",
+        "dashsim",
+        "sweep",
+        *works,
+        "--memory",
+        "dash",
+        "--P",
+        "1,8,48",
+        "--schemes",
+        "task-queue,static-interleaved:16",
+        "--no-progress",
+    ]
     serial = _run([*args, "--json", tmp_path / "serial.json"])
     dask = _run([*args, "--json", tmp_path / "dask.json", "--workers", "2"])
     assert serial.returncode == 0 and dask.returncode == 0, (serial.stderr, dask.stderr)
@@ -73,8 +85,21 @@ def test_sweep_on_two_workers_gives_the_serial_json(quick_records, tmp_path):
 
 @need_data("head-scaleddown2.den")
 def test_report_on_two_workers_gives_the_serial_report(quick_records, quick_report, tmp_path):
-    got = _run(["bench/report.py", "--out", tmp_path, "--quick", "--records", quick_records.folder,
-                "--skip", "pareto", "--workers", "2"], timeout=400)
+    got = _run(
+        [
+            "bench/report.py",
+            "--out",
+            tmp_path,
+            "--quick",
+            "--records",
+            quick_records.folder,
+            "--skip",
+            "pareto",
+            "--workers",
+            "2",
+        ],
+        timeout=400,
+    )
     assert got.returncode == 0, got.stderr[-3000:]
     assert (tmp_path / "report.json").read_text() == (quick_report / "report.json").read_text()
 
@@ -82,20 +107,32 @@ def test_report_on_two_workers_gives_the_serial_report(quick_records, quick_repo
 def test_a_workers_error_is_the_serial_one_line_error():
     """The simulation fails on a worker (a tile the record cannot be rescheduled to): the
     same one line and exit status as the serial run, no Dask traceback."""
-    args = ["-m", "dashsim", "sweep", "synthetic:32", "--schemes", "static-interleaved:6", "--P", "1,2",
-            "--no-progress"]
+    args = [
+        "-m",
+        "dashsim",
+        "sweep",
+        "synthetic:32",
+        "--schemes",
+        "static-interleaved:6",
+        "--P",
+        "1,2",
+        "--no-progress",
+    ]
     serial, dask = _run(args), _run([*args, "--workers", "2"])
     assert serial.returncode == dask.returncode == 2
     assert dask.stderr.strip() == serial.stderr.strip()
     assert dask.stderr.count("\n") == 1 and dask.stderr.startswith("dashsim: error: tile 6 is not a multiple")
 
 
-@pytest.mark.parametrize("argv, says", [
-    (["--workers", "0"], "--workers: at least 1 worker process, got 0"),
-    (["--workers", "two"], "--workers: a number of worker processes, got 'two'"),
-    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:9"], "not allowed with argument"),
-    (["--scheduler", "127.0.0.1"], "not a Dask scheduler address"),
-])
+@pytest.mark.parametrize(
+    "argv, says",
+    [
+        (["--workers", "0"], "--workers: at least 1 worker process, got 0"),
+        (["--workers", "two"], "--workers: a number of worker processes, got 'two'"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:9"], "not allowed with argument"),
+        (["--scheduler", "127.0.0.1"], "not a Dask scheduler address"),
+    ],
+)
 def test_bad_cluster_options_are_one_line_errors(argv, says):
     got = _run(["-m", "dashsim", "sweep", "synthetic:32", *argv], timeout=60)
     assert got.returncode == 2 and got.stderr.count("\n") == 1, got.stderr
@@ -164,8 +201,11 @@ def test_workers_load_the_records_themselves_and_never_jax(pool, quick_records, 
     rows, _ = tables.table3(rec, default_costs(), P=8, case="headsmall", pool=pool)
     assert not rec._loaded  # the frames were loaded on the workers
     assert rows == tables.table3(rec, default_costs(), P=8, case="headsmall")[0]
-    mods = pool.client.run(eval, "sorted(m for m in __import__('sys').modules if m.split('.')[0] == 'jax' "
-                                 "or m.startswith(('volren.rendering', 'volren.kernels', 'volren.scene')))")
+    mods = pool.client.run(
+        eval,
+        "sorted(m for m in __import__('sys').modules if m.split('.')[0] == 'jax' "
+        "or m.startswith(('volren.rendering', 'volren.kernels', 'volren.scene')))",
+    )
     assert len(mods) == 2 and all(v == [] for v in mods.values()), mods
 
 

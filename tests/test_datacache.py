@@ -67,8 +67,9 @@ def _entry(cache, tmp_path, arr):
     return src, entry
 
 
-@pytest.mark.parametrize("damage", ["empty", "npy of another shape", "npz without meta", "other key",
-                                    "flipped byte", "not an archive"])
+@pytest.mark.parametrize(
+    "damage", ["empty", "npy of another shape", "npz without meta", "other key", "flipped byte", "not an archive"]
+)
 def test_every_damaged_or_replaced_entry_is_rebuilt(cache, tmp_path, damage):
     """An entry must be the one made for its key: shape, dtype, checksum and key are checked
     (an empty entry raised EOFError; a valid .npy of the wrong shape was used as it was)."""

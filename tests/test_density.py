@@ -49,7 +49,7 @@ def _expected(sigma: float, origin, step):
     pts = [origin[a] + step[a] * np.arange(SHAPE[a]) for a in range(3)]
     x, y, z = np.meshgrid(*pts, indexing="ij")
     rho = np.zeros(SHAPE)
-    blur = 8 * np.pi ** 2 * sigma ** 2
+    blur = 8 * np.pi**2 * sigma**2
     for el, p, b in ATOMS:
         r2 = (x - p[0]) ** 2 + (y - p[1]) ** 2 + (z - p[2]) ** 2
         coef = gemmi.Element(el).it92

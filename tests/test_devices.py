@@ -16,8 +16,7 @@ def _run(code: str, env_extra=None) -> subprocess.CompletedProcess:
 
 
 def test_import_leaves_xla_flags_alone():
-    r = _run("import os, volren; print(repr(os.environ.get('XLA_FLAGS'))); "
-             "import jax; print(len(jax.devices()))")
+    r = _run("import os, volren; print(repr(os.environ.get('XLA_FLAGS'))); import jax; print(len(jax.devices()))")
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["None", "1"]
 
@@ -29,15 +28,16 @@ def test_use_cpu_devices_before_jax_starts():
 
 
 def test_use_cpu_devices_replaces_a_count_already_in_xla_flags():
-    r = _run("import os, volren; volren.use_cpu_devices(2); print(os.environ['XLA_FLAGS'])",
-             {"XLA_FLAGS": "--xla_force_host_platform_device_count=5 --xla_cpu_enable_fast_math=false"})
+    r = _run(
+        "import os, volren; volren.use_cpu_devices(2); print(os.environ['XLA_FLAGS'])",
+        {"XLA_FLAGS": "--xla_force_host_platform_device_count=5 --xla_cpu_enable_fast_math=false"},
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["--xla_cpu_enable_fast_math=false", "--xla_force_host_platform_device_count=2"]
 
 
 def test_use_cpu_devices_too_late_warns():
-    r = _run("import warnings, volren, jax; jax.devices(); "
-             "warnings.simplefilter('error'); volren.use_cpu_devices(4)")
+    r = _run("import warnings, volren, jax; jax.devices(); warnings.simplefilter('error'); volren.use_cpu_devices(4)")
     assert r.returncode != 0 and "came after JAX started its backends" in r.stderr
 
 
@@ -71,9 +71,11 @@ def test_compilation_cache_fills_in_a_fresh_process(tmp_path):
     import subprocess
     import sys
 
-    code = ("import volren, jax, jax.numpy as jnp\n"
-            "print(volren.use_compilation_cache())\n"
-            "jax.jit(lambda x: jnp.sin(x) * 2 + 1)(jnp.arange(5.0)).block_until_ready()\n")
+    code = (
+        "import volren, jax, jax.numpy as jnp\n"
+        "print(volren.use_compilation_cache())\n"
+        "jax.jit(lambda x: jnp.sin(x) * 2 + 1)(jnp.arange(5.0)).block_until_ready()\n"
+    )
     env = dict(os.environ, VOLREN_CACHE_DIR=str(tmp_path / "cache"))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str(tmp_path / "cache")

@@ -71,8 +71,25 @@ def test_cli_rotation_sequence_as_gif(tmp_path, capsys):
 
     np.save(tmp_path / "v.npy", phantom_orientation(SHAPE).data)
     out, stats = tmp_path / "seq.gif", tmp_path / "s.json"
-    assert main(["render", str(tmp_path / "v.npy"), "--size", str(SIZE), "--frames", "2", "-o", str(out),
-                 "--stats", str(stats), "--fps", "5"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                str(tmp_path / "v.npy"),
+                "--size",
+                str(SIZE),
+                "--frames",
+                "2",
+                "-o",
+                str(out),
+                "--stats",
+                str(stats),
+                "--fps",
+                "5",
+            ]
+        )
+        == 0
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json", "seq.gif", "v.npy"]  # no numbered files
     d = json.loads(stats.read_text())
     assert d["outputs"] == [str(out)] and len(d["frames"]) == 6

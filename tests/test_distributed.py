@@ -36,15 +36,13 @@ def free_port() -> int:
 def env(tmp_path_factory):
     """The subprocesses' environment: one CPU device each, a shared compilation cache."""
     e = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    e.update(VOLREN_CACHE_DIR=str(tmp_path_factory.mktemp("jax-cache")), VOLREN_CPU_DEVICES="1",
-             PYTHONUNBUFFERED="1")
+    e.update(VOLREN_CACHE_DIR=str(tmp_path_factory.mktemp("jax-cache")), VOLREN_CPU_DEVICES="1", PYTHONUNBUFFERED="1")
     return e
 
 
 def run_all(commands, env, limit=LIMIT):
     """Start every command at once; (exit status, stderr) of each, killing all past ``limit``."""
-    procs = [subprocess.Popen(c, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for c in commands]
+    procs = [subprocess.Popen(c, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in commands]
     out, deadline = [], time.monotonic() + limit
     try:
         for p in procs:
@@ -114,10 +112,37 @@ def test_only_process_0_writes_and_its_files_are_one_processs(env, tmp_path, cap
     outs = [tmp_path / f"p{i}" for i in range(2)]
     for o in outs:
         o.mkdir()
-    common = ("--frames", 1, "--adaptive", "--split", "frames", "--distributed-timeout", 120,
-              "--coordinator", f"localhost:{port}", "--num-processes", 2)
-    res = run_all([cli("head-scaleddown4", "-o", o / "f.png", "--work", o / "w.npz", "--stats", o / "s.json",
-                       *common, "--process-id", i) for i, o in enumerate(outs)], env)
+    common = (
+        "--frames",
+        1,
+        "--adaptive",
+        "--split",
+        "frames",
+        "--distributed-timeout",
+        120,
+        "--coordinator",
+        f"localhost:{port}",
+        "--num-processes",
+        2,
+    )
+    res = run_all(
+        [
+            cli(
+                "head-scaleddown4",
+                "-o",
+                o / "f.png",
+                "--work",
+                o / "w.npz",
+                "--stats",
+                o / "s.json",
+                *common,
+                "--process-id",
+                i,
+            )
+            for i, o in enumerate(outs)
+        ],
+        env,
+    )
     for i, (rc, err) in enumerate(res):
         assert rc == 0, f"process {i} failed ({rc}):\n{err[-3000:]}"
     assert files(outs[1]) == []
@@ -125,8 +150,9 @@ def test_only_process_0_writes_and_its_files_are_one_processs(env, tmp_path, cap
     assert files(outs[0]) == want
     one = tmp_path / "one"
     one.mkdir()
-    rc, _, err = run_cli(capsys, "render", "head-scaleddown4", "-o", one / "f.png", "--work", one / "w.npz",
-                         "--frames", 1, "--adaptive")
+    rc, _, err = run_cli(
+        capsys, "render", "head-scaleddown4", "-o", one / "f.png", "--work", one / "w.npz", "--frames", 1, "--adaptive"
+    )
     assert rc == 0, err
     for name in files(one):
         if name.endswith(".png"):
@@ -139,9 +165,25 @@ def test_only_process_0_writes_and_its_files_are_one_processs(env, tmp_path, cap
 
 def test_a_process_that_never_starts_ends_the_other_with_one_line(env, tmp_path):
     t0 = time.monotonic()
-    [(rc, err)] = run_all([cli("head-scaleddown4", "-o", tmp_path / "x.png", "--coordinator",
-                               f"localhost:{free_port()}", "--num-processes", 2, "--process-id", 0,
-                               "--distributed-timeout", 5)], env, limit=120)
+    [(rc, err)] = run_all(
+        [
+            cli(
+                "head-scaleddown4",
+                "-o",
+                tmp_path / "x.png",
+                "--coordinator",
+                f"localhost:{free_port()}",
+                "--num-processes",
+                2,
+                "--process-id",
+                0,
+                "--distributed-timeout",
+                5,
+            )
+        ],
+        env,
+        limit=120,
+    )
     assert time.monotonic() - t0 < 100
     assert rc == 3
     lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("[Gloo]")]
@@ -149,13 +191,16 @@ def test_a_process_that_never_starts_ends_the_other_with_one_line(env, tmp_path)
     assert not (tmp_path / "x.png").exists()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"], "not one of the 2 processes"),
-    (["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"], "expected HOST:PORT"),
-    (["--coordinator", "localhost:70000", "--num-processes", "2", "--process-id", "0"], "expected HOST:PORT"),
-    (["--coordinator", "localhost:1234"], "--num-processes, --process-id missing"),
-    (["--split", "frames"], "it needs --frames K"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"], "not one of the 2 processes"),
+        (["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"], "expected HOST:PORT"),
+        (["--coordinator", "localhost:70000", "--num-processes", "2", "--process-id", "0"], "expected HOST:PORT"),
+        (["--coordinator", "localhost:1234"], "--num-processes, --process-id missing"),
+        (["--split", "frames"], "it needs --frames K"),
+    ],
+)
 def test_impossible_runs_are_one_line_errors(capsys, tmp_path, argv, message):
     rc, _, err = run_cli(capsys, "render", "phantom", "-o", tmp_path / "x.png", *argv)
     assert rc == 2

@@ -32,22 +32,25 @@ def test_hierarchy_keeps_the_old_names_and_bases():
     assert issubclass(DE.RecordError, DE.DashsimError) and issubclass(DE.DashsimError, ValueError)
 
 
-@pytest.mark.parametrize("make, exc", [
-    (lambda: Volume(np.zeros((4, 4)), name="flat"), E.VolumeError),
-    (lambda: Volume(np.zeros((4, 4, 4), dtype=complex)), E.VolumeError),
-    (lambda: Volume(np.zeros((4, 4, 4)), spacing=(1, 0, 1)), E.VolumeError),
-    (lambda: load("no-such-volume"), E.VolumeError),
-    (lambda: orthographic((20, 20, 20), size=1), E.CameraError),
-    (lambda: orthographic((20, 20, 20), float("nan")), E.CameraError),
-    (lambda: orthographic((20, 20, 20), size=2.5), E.CameraTypeError),
-    (lambda: look_at((20, 20, 20), (10, 10, 10), (10, 10, 10)), E.CameraError),
-    (lambda: RenderOptions(tile=0), E.OptionsError),
-    (lambda: RenderOptions(step="1"), E.OptionsTypeError),
-    (lambda: AdaptiveOptions(wmax=3), E.OptionsError),
-    (lambda: AdaptiveOptions(wmax=2.0), E.OptionsTypeError),
-    (lambda: ct_ramp_tf(10, 5), E.TransferFunctionError),
-    (lambda: iso_tf([]), E.TransferFunctionError),
-])
+@pytest.mark.parametrize(
+    "make, exc",
+    [
+        (lambda: Volume(np.zeros((4, 4)), name="flat"), E.VolumeError),
+        (lambda: Volume(np.zeros((4, 4, 4), dtype=complex)), E.VolumeError),
+        (lambda: Volume(np.zeros((4, 4, 4)), spacing=(1, 0, 1)), E.VolumeError),
+        (lambda: load("no-such-volume"), E.VolumeError),
+        (lambda: orthographic((20, 20, 20), size=1), E.CameraError),
+        (lambda: orthographic((20, 20, 20), float("nan")), E.CameraError),
+        (lambda: orthographic((20, 20, 20), size=2.5), E.CameraTypeError),
+        (lambda: look_at((20, 20, 20), (10, 10, 10), (10, 10, 10)), E.CameraError),
+        (lambda: RenderOptions(tile=0), E.OptionsError),
+        (lambda: RenderOptions(step="1"), E.OptionsTypeError),
+        (lambda: AdaptiveOptions(wmax=3), E.OptionsError),
+        (lambda: AdaptiveOptions(wmax=2.0), E.OptionsTypeError),
+        (lambda: ct_ramp_tf(10, 5), E.TransferFunctionError),
+        (lambda: iso_tf([]), E.TransferFunctionError),
+    ],
+)
 def test_inputs_raise_their_type(make, exc):
     with pytest.raises(exc):
         make()

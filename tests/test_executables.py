@@ -62,14 +62,14 @@ def test_a_damaged_entry_is_compiled_again_and_replaced(store, damage):
     [entry] = list(store.iterdir())
     data = entry.read_bytes()
     if damage == "truncate":
-        entry.write_bytes(data[:len(data) // 2])
+        entry.write_bytes(data[: len(data) // 2])
     elif damage == "garbage":
         entry.write_bytes(data[:-100] + bytes(100))
     elif damage == "empty":
         entry.write_bytes(b"")
     else:  # another key's text inside the same file name
         i = data.index(b"'k'")
-        entry.write_bytes(data[:i] + b"'q'" + data[i + 3:])
+        entry.write_bytes(data[:i] + b"'q'" + data[i + 3 :])
     _forget(store)
     np.testing.assert_array_equal(np.asarray(executables.run("k", _kernel, ARGS)), want)
     assert executables.counts["compiled"] == 2 and executables.counts["loaded"] == 0
@@ -119,8 +119,13 @@ def test_a_new_process_loads_the_kernels_and_renders_the_same_frames(tmp_path):
     env["VOLREN_CACHE_DIR"] = str(tmp_path / "cache")
 
     def process(i):
-        r = subprocess.run([sys.executable, "-c", _PROCESS, str(tmp_path / f"{i}.npz")], capture_output=True,
-                           text=True, env=env, timeout=600)
+        r = subprocess.run(
+            [sys.executable, "-c", _PROCESS, str(tmp_path / f"{i}.npz")],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=600,
+        )
         assert r.returncode == 0, r.stderr[-3000:]
         return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -131,8 +136,14 @@ def test_a_new_process_loads_the_kernels_and_renders_the_same_frames(tmp_path):
     scene = prepare(dataset("head-scaleddown4"))  # and this process, without the store
     cam = orthographic(scene.shape, 90, -36)
     f, a = render(scene, cam), render_adaptive(scene, cam, adaptive=AdaptiveOptions())
-    here = dict(rgba=f.rgba, counters=np.asarray(f.counters), samples=f.work.samples, argba=a.rgba,
-                traced=a.trace.traced, asamples=a.work.samples)
+    here = dict(
+        rgba=f.rgba,
+        counters=np.asarray(f.counters),
+        samples=f.work.samples,
+        argba=a.rgba,
+        traced=a.trace.traced,
+        asamples=a.work.samples,
+    )
     for i in range(2):
         with np.load(tmp_path / f"{i}.npz") as got:
             for k, v in here.items():

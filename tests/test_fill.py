@@ -29,8 +29,9 @@ def fill_reference(values, traced, wmax, truncate=False):
             blends.append((np.ix_(oy, ex), 0.5 * (g[np.ix_(oy - 1, ex)] + g[np.ix_(nb(oy, gy), ex)])))
         if len(ox) and len(oy):
             y0, y1, x0, x1 = oy - 1, nb(oy, gy), ox - 1, nb(ox, gx)
-            blends.append((np.ix_(oy, ox), 0.25 * (g[np.ix_(y0, x0)] + g[np.ix_(y0, x1)]
-                                                   + g[np.ix_(y1, x0)] + g[np.ix_(y1, x1)])))
+            blends.append(
+                (np.ix_(oy, ox), 0.25 * (g[np.ix_(y0, x0)] + g[np.ix_(y0, x1)] + g[np.ix_(y1, x0)] + g[np.ix_(y1, x1)]))
+            )
         for idx, v in blends:
             if truncate:
                 v = np.floor(v + 1e-9)

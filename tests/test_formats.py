@@ -65,8 +65,13 @@ def test_nrrd(tmp_path, phantom):
 def test_tiff_stack(tmp_path, phantom):
     tifffile = pytest.importorskip("tifffile")
     stack = np.ascontiguousarray(phantom.data.transpose(2, 1, 0))  # (z, y, x): one page a slice
-    tifffile.imwrite(tmp_path / "p.tif", stack, imagej=True, resolution=(1 / SPACING[0], 1 / SPACING[1]),
-                     metadata={"spacing": SPACING[2], "axes": "ZYX"})
+    tifffile.imwrite(
+        tmp_path / "p.tif",
+        stack,
+        imagej=True,
+        resolution=(1 / SPACING[0], 1 / SPACING[1]),
+        metadata={"spacing": SPACING[2], "axes": "ZYX"},
+    )
     _same(load(tmp_path / "p.tif"), phantom)
 
 
@@ -81,8 +86,9 @@ def test_zarr(tmp_path, phantom):
 def test_mrc(tmp_path, phantom):
     gemmi = pytest.importorskip("gemmi")
     m = gemmi.Ccp4Map()
-    m.grid = gemmi.FloatGrid(phantom.data.astype(np.float32),
-                             gemmi.UnitCell(*(n * s for n, s in zip(SHAPE, SPACING)), 90, 90, 90))
+    m.grid = gemmi.FloatGrid(
+        phantom.data.astype(np.float32), gemmi.UnitCell(*(n * s for n, s in zip(SHAPE, SPACING)), 90, 90, 90)
+    )
     m.update_ccp4_header()
     m.write_ccp4_map(str(tmp_path / "p.mrc"))
     v = load(tmp_path / "p.mrc")
@@ -102,7 +108,8 @@ def test_mmcif_matches_pdb(tmp_path):
         "ATOM      3  C   GLY A   1       2.000   1.420   0.000  1.00  0.00           C\n"
         "ATOM      4  O   GLY A   1       1.250   2.400   0.500  1.00  0.00           O\n"
         "HETATM    5  O   HOH A   2       5.000   5.000   5.000  1.00  0.00           O\n"
-        "END\n")
+        "END\n"
+    )
     st = gemmi.read_structure(str(pdb))
     st.setup_entities()
     st.make_mmcif_document().write_file(str(tmp_path / "tiny.cif"))
@@ -163,8 +170,14 @@ def test_missing_library_names_the_extra(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("name", ["bad.nii", "bad.nrrd", "bad.tif", "bad.mrc", "bad.cif", "empty-folder"])
 def test_bad_files_are_format_errors(tmp_path, name):
-    module = {"bad.nii": "nibabel", "bad.nrrd": "nrrd", "bad.tif": "tifffile", "bad.mrc": "gemmi",
-              "bad.cif": "gemmi", "empty-folder": "pydicom"}[name]
+    module = {
+        "bad.nii": "nibabel",
+        "bad.nrrd": "nrrd",
+        "bad.tif": "tifffile",
+        "bad.mrc": "gemmi",
+        "bad.cif": "gemmi",
+        "empty-folder": "pydicom",
+    }[name]
     pytest.importorskip(module)
     target = tmp_path / name
     if name == "empty-folder":

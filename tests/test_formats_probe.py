@@ -141,8 +141,16 @@ def _stack(tmp_path, name, **kw):
     return p
 
 
-@pytest.mark.parametrize("res, unit", [((72, 72), "INCH"), ((300, 300), "INCH"), ((28.35, 28.35), "CENTIMETER"),
-                                       ((10000, 10000), "CENTIMETER"), ((72, 72), "NONE")])
+@pytest.mark.parametrize(
+    "res, unit",
+    [
+        ((72, 72), "INCH"),
+        ((300, 300), "INCH"),
+        ((28.35, 28.35), "CENTIMETER"),
+        ((10000, 10000), "CENTIMETER"),
+        ((72, 72), "NONE"),
+    ],
+)
 def test_tiff_print_resolution_is_not_spacing(tmp_path, res, unit):
     p = _stack(tmp_path, "dpi.tif", photometric="minisblack", resolution=res, resolutionunit=unit)
     v = load(p)
@@ -156,26 +164,44 @@ def test_tiff_imagej_72dpi_without_calibration_is_not_spacing(tmp_path):
 
 
 def test_tiff_imagej_calibration_is_spacing(tmp_path):
-    p = _stack(tmp_path, "iju.tif", imagej=True, resolution=(2, 4 / 3),
-               metadata={"axes": "ZYX", "unit": "um", "spacing": 2.5})
+    p = _stack(
+        tmp_path, "iju.tif", imagej=True, resolution=(2, 4 / 3), metadata={"axes": "ZYX", "unit": "um", "spacing": 2.5}
+    )
     np.testing.assert_allclose(load(p).spacing, (0.5, 0.75, 2.5), rtol=1e-6)
     q = _stack(tmp_path, "iju1.tif", imagej=True, resolution=(2, 2), metadata={"axes": "ZYX", "unit": "um"})
     np.testing.assert_allclose(load(q).spacing, (0.5, 0.5, 1.0), rtol=1e-6)  # ImageJ's default depth 1
 
 
 def test_tiff_ome_physical_size_in_micrometres(tmp_path):
-    p = _stack(tmp_path, "v.ome.tif", resolution=(72, 72), resolutionunit="INCH",
-               metadata={"axes": "ZYX", "PhysicalSizeX": 0.5, "PhysicalSizeY": 0.75,
-                         "PhysicalSizeZ": 2000.0, "PhysicalSizeZUnit": "nm"})
+    p = _stack(
+        tmp_path,
+        "v.ome.tif",
+        resolution=(72, 72),
+        resolutionunit="INCH",
+        metadata={
+            "axes": "ZYX",
+            "PhysicalSizeX": 0.5,
+            "PhysicalSizeY": 0.75,
+            "PhysicalSizeZ": 2000.0,
+            "PhysicalSizeZUnit": "nm",
+        },
+    )
     v = load(p)
     assert v.name == "v"
     np.testing.assert_array_equal(v.data, _volume())
     np.testing.assert_allclose(v.spacing, (0.5, 0.75, 2.0), rtol=1e-6)
 
 
-@pytest.mark.parametrize("shape, kw", [((64, 64, 4), {}), ((64, 64, 3), {}),
-                                       ((3, 64, 64), {"photometric": "rgb", "planarconfig": "separate"}),
-                                       ((5, 16, 16, 3), {}), ((4, 8, 8), {"photometric": "rgb"})])
+@pytest.mark.parametrize(
+    "shape, kw",
+    [
+        ((64, 64, 4), {}),
+        ((64, 64, 3), {}),
+        ((3, 64, 64), {"photometric": "rgb", "planarconfig": "separate"}),
+        ((5, 16, 16, 3), {}),
+        ((4, 8, 8), {"photometric": "rgb"}),
+    ],
+)
 def test_tiff_colour_picture_is_not_a_volume(tmp_path, shape, kw):
     tifffile = pytest.importorskip("tifffile")
     p = tmp_path / "rgb.tif"
@@ -215,8 +241,19 @@ def test_tiff_single_greyscale_page_is_not_a_volume(tmp_path):
 # --------------------------------------------------------------------------- DICOM
 
 
-def _dicom_slice(path, pixels_yx, *, series, position, orientation=(1, 0, 0, 0, 1, 0), spacing=(0.5, 0.75),
-                 slope=1.0, intercept=0.0, syntax=None, description=None):
+def _dicom_slice(
+    path,
+    pixels_yx,
+    *,
+    series,
+    position,
+    orientation=(1, 0, 0, 0, 1, 0),
+    spacing=(0.5, 0.75),
+    slope=1.0,
+    intercept=0.0,
+    syntax=None,
+    description=None,
+):
     """Write one single-frame CT slice (``pixels_yx`` rows by columns, uint16)."""
     pytest.importorskip("pydicom")
     from pydicom.dataset import Dataset, FileMetaDataset
@@ -262,8 +299,7 @@ def _series(folder, data_xyz, *, dz=2.0, positions=None, uid=None, prefix="s", *
     zs = [k * dz for k in range(nz)] if positions is None else positions
     for k in reversed(range(nz)):
         extra = {key: (v[k] if isinstance(v, list) else v) for key, v in kw.items()}
-        _dicom_slice(folder / f"{prefix}{k:03d}.dcm", data_xyz[:, :, k].T, series=uid, position=(0, 0, zs[k]),
-                     **extra)
+        _dicom_slice(folder / f"{prefix}{k:03d}.dcm", data_xyz[:, :, k].T, series=uid, position=(0, 0, zs[k]), **extra)
     return uid
 
 
@@ -465,12 +501,13 @@ def test_tiff_orientation_tag_is_applied(tmp_path, orientation):
     flip_x = orientation in (2, 3, 6, 7)
     flip_y = orientation in (3, 4, 7, 8)
     if orientation >= 5:  # stored rows are the picture's columns: a flip of x is one of the stored rows
-        stored = stored[:, ::-1 if flip_x else 1, ::-1 if flip_y else 1]
+        stored = stored[:, :: -1 if flip_x else 1, :: -1 if flip_y else 1]
     else:
-        stored = stored[:, ::-1 if flip_y else 1, ::-1 if flip_x else 1]
+        stored = stored[:, :: -1 if flip_y else 1, :: -1 if flip_x else 1]
     p = tmp_path / f"o{orientation}.tif"
-    tifffile.imwrite(p, np.ascontiguousarray(stored), photometric="minisblack",
-                     extratags=[(274, "H", 1, orientation, True)])
+    tifffile.imwrite(
+        p, np.ascontiguousarray(stored), photometric="minisblack", extratags=[(274, "H", 1, orientation, True)]
+    )
     np.testing.assert_array_equal(load(p).data, _volume())
 
 

@@ -38,10 +38,21 @@ def test_srgb_transfer_functions_match_colour_science():
 
     rng = np.random.default_rng(1)
     knees = np.array([0.0031308, 0.0031308 * 12.92, 0.04045])
-    x = np.concatenate([np.linspace(0.0, 1.0, 200_001), rng.random(200_000), np.arange(65536) / 65535.0,
-                        np.nextafter(knees, 0.0), knees, np.nextafter(knees, 1.0), [-0.5, 1.5]])
-    for ours, theirs in ((I._eotf_inverse_srgb, colour.models.eotf_inverse_sRGB),
-                         (I._eotf_srgb, colour.models.eotf_sRGB)):
+    x = np.concatenate(
+        [
+            np.linspace(0.0, 1.0, 200_001),
+            rng.random(200_000),
+            np.arange(65536) / 65535.0,
+            np.nextafter(knees, 0.0),
+            knees,
+            np.nextafter(knees, 1.0),
+            [-0.5, 1.5],
+        ]
+    )
+    for ours, theirs in (
+        (I._eotf_inverse_srgb, colour.models.eotf_inverse_sRGB),
+        (I._eotf_srgb, colour.models.eotf_sRGB),
+    ):
         a, b = ours(x), np.asarray(theirs(x), dtype=np.float64)
         assert a.dtype == np.float64
         assert np.array_equal(a.view(np.int64), b.view(np.int64)), theirs.__name__

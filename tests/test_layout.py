@@ -9,8 +9,18 @@ from volren import kernels as K
 
 
 def _cfg(w, h, tile, n_dev):
-    return K.Config(width=w, height=h, tile=tile, slots=8, vol_shape=(4, 4, 4), top=2, coloured=False,
-                    block_size=2, footprint=1, n_dev=n_dev)
+    return K.Config(
+        width=w,
+        height=h,
+        tile=tile,
+        slots=8,
+        vol_shape=(4, 4, 4),
+        top=2,
+        coloured=False,
+        block_size=2,
+        footprint=1,
+        n_dev=n_dev,
+    )
 
 
 @pytest.mark.parametrize("w,h,tile,n_dev", [(16, 16, 8, 1), (23, 17, 8, 2), (9, 30, 4, 3), (5, 3, 8, 2)])
@@ -24,7 +34,7 @@ def test_every_pixel_once_and_back_in_image_order(w, h, tile, n_dev):
     tiles = K.tile_pixels(w, h, tile)
     for d in range(n_dev):
         for j, t in enumerate(range(d, len(tiles), n_dev)):
-            assert np.array_equal(lay[d, j * tile * tile:(j + 1) * tile * tile], tiles[t])
+            assert np.array_equal(lay[d, j * tile * tile : (j + 1) * tile * tile], tiles[t])
     rows = np.where(lay < w * h, lay, -1).reshape(-1, 1) * np.array([[1, -1]])
     img = K.to_image(rows, cfg)
     assert img.shape == (h, w, 2)
@@ -53,13 +63,16 @@ def test_compact_keeps_order_and_fills():
     assert out.tolist() == [11, 12, 14, -1, -1] and int(n) == 3
 
 
-@pytest.mark.parametrize("w,h,tile,n_dev,bt,wmax", [(23, 17, 8, 2, 1, 4), (23, 17, 8, 2, 2, 8), (9, 30, 4, 3, 1, 2),
-                                                  (16, 16, 8, 1, 2, 8), (41, 35, 8, 2, 3, 4)])
+@pytest.mark.parametrize(
+    "w,h,tile,n_dev,bt,wmax",
+    [(23, 17, 8, 2, 1, 4), (23, 17, 8, 2, 2, 8), (9, 30, 4, 3, 1, 2), (16, 16, 8, 1, 2, 8), (41, 35, 8, 2, 3, 4)],
+)
 def test_bands_own_every_pixel_once_and_hold_the_next_row(w, h, tile, n_dev, bt, wmax):
     """The adaptive band layout: each image pixel is one device's own pixel exactly once;
     each band's halo row is the first row of the band below; every region's corners lie in
     its own band (halo row included), at the local index of that pixel."""
     from volren.kernels.bands import bands
+
     bd = bands(w, h, tile, n_dev, bt, wmax)
     flat = bd.pixel.reshape(-1)
     owner = bd.owner_index()
@@ -69,7 +82,7 @@ def test_bands_own_every_pixel_once_and_hold_the_next_row(w, h, tile, n_dev, bt,
     assert not np.may_share_memory(bd.own_rows(vals), vals)
     rows = np.arange(flat.size).reshape(n_dev, bd.nb, bd.band_h + 1, bd.row)
     own = np.zeros(flat.size, bool)
-    own[rows[:, :, :bd.band_h].reshape(-1)] = True
+    own[rows[:, :, : bd.band_h].reshape(-1)] = True
     assert np.bincount(flat[own][flat[own] < w * h], minlength=w * h).tolist() == [1] * (w * h)
     h_rows, h_pix = bd.halo_index()
     assert np.array_equal(flat[h_rows], h_pix) and np.all(h_pix // w % bd.band_h == 0) and np.all(h_pix >= w)
@@ -79,9 +92,16 @@ def test_bands_own_every_pixel_once_and_hold_the_next_row(w, h, tile, n_dev, bt,
             cy, cx = np.divmod(bd.pixel[d][lv.corners[d][ok[d]]], w)
             assert np.all((cy % lv.b == 0) & (cx % lv.b == 0))
         # every in-image grid point of a band is a corner, and nothing outside the image
-        npts = sum(int(np.count_nonzero((bd.pixel[d] < w * h)
-                                        & (np.arange(bd.n_local) // bd.row % (bd.band_h + 1) % lv.b == 0)
-                                        & (np.arange(bd.n_local) % bd.row % lv.b == 0))) for d in range(n_dev))
+        npts = sum(
+            int(
+                np.count_nonzero(
+                    (bd.pixel[d] < w * h)
+                    & (np.arange(bd.n_local) // bd.row % (bd.band_h + 1) % lv.b == 0)
+                    & (np.arange(bd.n_local) % bd.row % lv.b == 0)
+                )
+            )
+            for d in range(n_dev)
+        )
         assert np.count_nonzero(ok) == npts
 
 
@@ -91,6 +111,7 @@ def test_halo_rows_merge_each_ray_once():
     who traced it)."""
     from volren.kernels.adaptive import merge_halo
     from volren.kernels.bands import bands
+
     w, h = 16, 16
     bd = bands(w, h, 8, 2, 1, 4)
     n = bd.n_dev * bd.n_local

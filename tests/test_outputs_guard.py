@@ -47,6 +47,7 @@ def record(tmp_path):
 
 # --- the checker ---------------------------------------------------------------------------
 
+
 def test_missing_target_in_an_existing_folder_is_allowed(tmp_path):
     assert F.check_output(tmp_path / "new.json") == tmp_path / "new.json"
     with pytest.raises(OutputError, match="does not exist"):
@@ -135,6 +136,7 @@ def test_volren_atomic_raises_volrens_error(tmp_path):
 
 # --- volren's commands -----------------------------------------------------------------------
 
+
 def _refused(rc, out, err, *needles):
     assert rc == 2, err
     assert "Traceback" not in err + out
@@ -148,8 +150,9 @@ def test_render_stats_onto_the_input_volume(tmp_path, capsys, den):
     before = _digest(den)
     _refused(*run_cli(capsys, "render", den, "-o", tmp_path / "out.png", "--stats", den), "--stats", "input")
     # another spelling of the same file
-    _refused(*run_cli(capsys, "render", den, "-o", tmp_path / "out.png", "--stats",
-                      tmp_path / "." / "scan.den"), "input")
+    _refused(
+        *run_cli(capsys, "render", den, "-o", tmp_path / "out.png", "--stats", tmp_path / "." / "scan.den"), "input"
+    )
     assert _digest(den) == before
     assert not (tmp_path / "out.png").exists()
 
@@ -177,8 +180,9 @@ def test_render_outputs_that_are_not_files(tmp_path, capsys, den):
     _refused(*run_cli(capsys, "render", den, "-o", tmp_path / "out.png", "--stats", os.devnull), "device")
     if hasattr(os, "mkfifo"):
         os.mkfifo(tmp_path / "pipe.json")
-        _refused(*run_cli(capsys, "render", den, "-o", tmp_path / "out.png", "--stats", tmp_path / "pipe.json"),
-                 "named pipe")
+        _refused(
+            *run_cli(capsys, "render", den, "-o", tmp_path / "out.png", "--stats", tmp_path / "pipe.json"), "named pipe"
+        )
     (tmp_path / "d.png").mkdir()
     _refused(*run_cli(capsys, "render", den, "-o", tmp_path / "d.png"), "is a directory")
 
@@ -201,11 +205,11 @@ def test_render_work_record_onto_an_input(tmp_path, capsys):
     vol = tmp_path / "v.npy"
     np.save(vol, np.zeros((8, 8, 4), np.uint8))
     os.link(vol, tmp_path / "w.npz")
-    _refused(*run_cli(capsys, "render", vol, "-o", tmp_path / "o.png", "--work", tmp_path / "w.npz"), "--work",
-             "input")
+    _refused(*run_cli(capsys, "render", vol, "-o", tmp_path / "o.png", "--work", tmp_path / "w.npz"), "--work", "input")
 
 
 # --- dashsim's commands ----------------------------------------------------------------------
+
 
 def _dash(capsys, *argv):
     from dashsim.cli import main
@@ -240,8 +244,7 @@ def test_dashsim_outputs_onto_the_costs_file(tmp_path, capsys):
     costs.write_text(json.dumps(default_costs().as_dict()))
     before = _digest(costs)
     _dash_refused(*_dash(capsys, "run", "synthetic:32", "--P", "4", "--costs", costs, "--json", costs), "input")
-    _dash_refused(*_dash(capsys, "sweep", "synthetic:32", "--P", "1,4", "--costs", costs, "--json", costs),
-                  "input")
+    _dash_refused(*_dash(capsys, "sweep", "synthetic:32", "--P", "1,4", "--costs", costs, "--json", costs), "input")
     assert _digest(costs) == before
 
 
@@ -257,8 +260,18 @@ def test_dashsim_sweep_and_fit_outputs(tmp_path, capsys, record):
 
 def test_dashsim_plots_are_written_atomically(tmp_path, capsys):
     """sweep --plots: every picture through the atomic writer (no temporary file left)."""
-    rc, _out, err = _dash(capsys, "sweep", "synthetic:32", "--P", "1,4", "--schemes", "task-queue",
-                          "--no-progress", "--plots", tmp_path / "plots")
+    rc, _out, err = _dash(
+        capsys,
+        "sweep",
+        "synthetic:32",
+        "--P",
+        "1,4",
+        "--schemes",
+        "task-queue",
+        "--no-progress",
+        "--plots",
+        tmp_path / "plots",
+    )
     assert rc == 0, err
     names = sorted(p.name for p in (tmp_path / "plots").iterdir())
     assert "speedups.png" in names and not [n for n in names if n.startswith(".")]

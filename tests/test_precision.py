@@ -67,7 +67,7 @@ def _masks(n):
 
 
 def test_emulation_rounds_default_products_only():
-    x = jnp.asarray([[1.0 + 2.0 ** -12]], jnp.float32)
+    x = jnp.asarray([[1.0 + 2.0**-12]], jnp.float32)
     with tf32_matmuls():
         plain = fresh(lambda a: a @ a)(x)
         exact = fresh(exact_matmul)(x, x)
@@ -108,8 +108,15 @@ def _frame_rays(scene, cam):
     k = kernel_inputs(scene, cam, volren.RenderOptions(tile=8))
     fr = fresh(march.frustum, k.cfg)(k.scene, k.view)
     rays = fresh(march.frame_rays, k.cfg)(k.scene, k.view)
-    return {"kmin": fr.kmin, "kmax": fr.kmax, "overflow": fr.overflow, "k0": rays.k0, "k1": rays.k1,
-            "candidate": rays.candidate, "tiles_seen": rays.tiles_seen}
+    return {
+        "kmin": fr.kmin,
+        "kmax": fr.kmax,
+        "overflow": fr.overflow,
+        "k0": rays.k0,
+        "k1": rays.k1,
+        "candidate": rays.candidate,
+        "tiles_seen": rays.tiles_seen,
+    }
 
 
 def _differ(a, b):
@@ -164,14 +171,16 @@ def test_every_kernel_product_asks_for_float32(head2_cref, monkeypatch):
 
     monkeypatch.setattr(K, "render_adaptive_frame", spy)
     with pytest.raises(Seen):
-        volren.render_adaptive(head2_cref, volren.orthographic(head2_cref.shape, 90.0, -36.0),
-                               volren.RenderOptions(tile=8))
+        volren.render_adaptive(
+            head2_cref, volren.orthographic(head2_cref.shape, 90.0, -36.0), volren.RenderOptions(tile=8)
+        )
     scene, view, rule, cfg = seen[0]
     jaxprs = [jax.make_jaxpr(partial(orig, cfg=cfg))(scene, view, rule)]
     n = np.asarray(head2_cref.shape, float)
-    for cam in (volren.orthographic(head2_cref.shape, 90.0, -36.0),
-                volren.camera.look_at(head2_cref.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0]), size=32,
-                                      fov=35)):
+    for cam in (
+        volren.orthographic(head2_cref.shape, 90.0, -36.0),
+        volren.camera.look_at(head2_cref.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0]), size=32, fov=35),
+    ):
         k = kernel_inputs(head2_cref, cam, volren.RenderOptions(tile=8))
         jaxprs.append(jax.make_jaxpr(partial(K.render_frame, cfg=k.cfg))(k.scene, k.view, k.pixel_mask))
     dots = [e for j in jaxprs for e in _dots(j.jaxpr)]

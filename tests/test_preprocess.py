@@ -41,6 +41,7 @@ def voxel(d: int, gx: int, gy: int, gz: int) -> np.ndarray:
 # gradients
 # --------------------------------------------------------------------------------------
 
+
 def test_gradients_against_loop():
     rng = np.random.default_rng(0)
     d = rng.integers(0, 256, (6, 5, 7), dtype=np.uint8)
@@ -84,6 +85,7 @@ def test_input_validation():
 # --------------------------------------------------------------------------------------
 # region boundary classification
 # --------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("c_reference", [False, True])
 def test_ct_ramp_values(c_reference):
@@ -145,6 +147,7 @@ def test_classified_dtypes_and_shape():
 # isovalue contours
 # --------------------------------------------------------------------------------------
 
+
 def test_isocontour_on_linear_ramp():
     # f = 2 x: halved central difference |grad f| = 2, so the opacity falls linearly with
     # |f_v - f| and vanishes at r |grad f| = 3 * 2 = 6 density units (3 voxels)
@@ -164,22 +167,23 @@ def test_isocontour_on_linear_ramp():
     both = 1 - (1 - expect) * (1 - e2)
     got = c2.opacity[:, 1, 1].astype(int)
     assert np.max(np.abs(got - np.rint(both * 255))) <= 1  # float32 vs float64 at .5 ties
-    np.testing.assert_array_equal(got[np.abs(both * 255 - np.rint(both * 255)) < 0.49],
-                                  np.rint(both * 255)[np.abs(both * 255 - np.rint(both * 255)) < 0.49])
+    np.testing.assert_array_equal(
+        got[np.abs(both * 255 - np.rint(both * 255)) < 0.49],
+        np.rint(both * 255)[np.abs(both * 255 - np.rint(both * 255)) < 0.49],
+    )
 
 
 def test_isocontour_flat_region_and_colours():
     f = np.full((5, 5, 5), 100, np.uint8)
-    tf = C.IsoContours((C.IsoContour(100.0, 0.6, 1.0, (1.0, 0.0, 0.0)),
-                        C.IsoContour(200.0, 0.9, 1.0, (0.0, 0.0, 1.0))))
+    tf = C.IsoContours((C.IsoContour(100.0, 0.6, 1.0, (1.0, 0.0, 0.0)), C.IsoContour(200.0, 0.9, 1.0, (0.0, 0.0, 1.0))))
     c = C.classify(f, tf)
     assert np.all(c.opacity == round(0.6 * 255))  # zero gradient at the isovalue: a_v
     assert np.all(c.colour_index == 100)
     assert np.all(C.classify(np.full((5, 5, 5), 101, np.uint8), tf).opacity == 0)
     lut = c.colour_lut
-    np.testing.assert_allclose(lut[50], [1, 0, 0])    # constant below the first isovalue
+    np.testing.assert_allclose(lut[50], [1, 0, 0])  # constant below the first isovalue
     np.testing.assert_allclose(lut[150], [0.5, 0, 0.5], atol=1e-6)
-    np.testing.assert_allclose(lut[255], [0, 0, 1])   # constant above the last
+    np.testing.assert_allclose(lut[255], [0, 0, 1])  # constant above the last
     d = C.default_density_tf()
     assert len(d.surfaces) == 3
     vals = [s.value for s in d.surfaces]
@@ -191,6 +195,7 @@ def test_isocontour_flat_region_and_colours():
 # --------------------------------------------------------------------------------------
 # normal codes
 # --------------------------------------------------------------------------------------
+
 
 def test_normal_code_layout():
     assert S.encode(-31, -31, 0) == 0 and S.encode(31, 31, 1) == S.N_CODES - 1 == 7937
@@ -238,14 +243,16 @@ def test_normal_codes_range_and_decode_error():
         assert np.all((xb == 1) == (n_true[:, 0] > 0))
         # the reconstructed vector (y, z quantised, x from the unit length) is within the
         # bound that this quantisation allows: |dx| <= sqrt(|d(x^2)|), |d(x^2)| <= d(2|ny| + 2|nz| + 2d)
-        q = np.stack([np.where(xb == 1, 1, -1) * np.sqrt(np.maximum(1 - (y / 31) ** 2 - (z / 31) ** 2, 0)),
-                      y / 31, z / 31], axis=1)
-        bound2 = 2 * delta ** 2 + delta * (2 * np.abs(n_true[:, 1]) + 2 * np.abs(n_true[:, 2]) + 2 * delta)
+        q = np.stack(
+            [np.where(xb == 1, 1, -1) * np.sqrt(np.maximum(1 - (y / 31) ** 2 - (z / 31) ** 2, 0)), y / 31, z / 31],
+            axis=1,
+        )
+        bound2 = 2 * delta**2 + delta * (2 * np.abs(n_true[:, 1]) + 2 * np.abs(n_true[:, 2]) + 2 * delta)
         assert np.all(np.sum((q - n_true) ** 2, axis=1) <= bound2 + 1e-6)
         dec = normals[codes].astype(np.float64)
         if mode:  # C mode decodes without renormalising: exactly q in float32
             np.testing.assert_allclose(dec, q, atol=1e-5)
-        else:     # renormalised: unit length, and within twice the bound
+        else:  # renormalised: unit length, and within twice the bound
             np.testing.assert_allclose(np.linalg.norm(dec, axis=1), 1, atol=1e-6)
             assert np.all(np.sum((dec - n_true) ** 2, axis=1) <= 4 * bound2 + 1e-6)
         # away from the x = 0 rim the reconstruction is tight
@@ -256,6 +263,7 @@ def test_normal_codes_range_and_decode_error():
 # --------------------------------------------------------------------------------------
 # shading table
 # --------------------------------------------------------------------------------------
+
 
 def _shade(n, L, H):
     return min(30 + 100 * max(float(np.dot(n, L)), 0) + 130 * max(float(np.dot(n, H)), 0) ** 10, 255)
@@ -268,10 +276,10 @@ def test_shading_table_hand_computed(c_reference):
     t = S.shading_table(L, H, c_reference=c_reference)
     assert t.shape == (8192,) and t.dtype == np.float32
     cases = {
-        S.encode(0, 0, 1): 90.0,          # n = (1, 0, 0): 30 + 60
-        S.encode(0, 0, 0): 30.0,          # n = (-1, 0, 0): ambient only
-        S.encode(0, 31, 1): 240.0,        # n = (0, 1, 0): 30 + 80 + 130
-        S.encode(0, 31, 0): 240.0,        # n_x = 0: both x bits shade alike
+        S.encode(0, 0, 1): 90.0,  # n = (1, 0, 0): 30 + 60
+        S.encode(0, 0, 0): 30.0,  # n = (-1, 0, 0): ambient only
+        S.encode(0, 31, 1): 240.0,  # n = (0, 1, 0): 30 + 80 + 130
+        S.encode(0, 31, 0): 240.0,  # n_x = 0: both x bits shade alike
     }
     n15 = np.array([math.sqrt(1 - (15 / 31) ** 2), 15 / 31, 0.0])
     cases[S.encode(0, 15, 1)] = _shade(n15, L, H)  # 121.31
@@ -288,7 +296,7 @@ def test_shading_table_hand_computed(c_reference):
     # zero normal and unused codes: ambient
     zero = S.C_ZERO_NORMAL_CODE if c_reference else S.ZERO_NORMAL_CODE
     assert t[zero] == 30 and t2[zero] == 30
-    assert np.all(t[S.N_CODES:] == 30)
+    assert np.all(t[S.N_CODES :] == 30)
 
 
 def test_shading_table_c_reference_rounds_half_up():
@@ -333,6 +341,7 @@ def test_light_vectors():
 # octree
 # --------------------------------------------------------------------------------------
 
+
 def test_octree_single_voxel_footprint():
     shape = (5, 4, 6)
     for pos in [(0, 0, 0), (4, 3, 5), (2, 1, 3), (0, 3, 2)]:
@@ -368,8 +377,13 @@ def test_octree_or_up_odd_sizes():
 
 def test_empty_level_matches_descend():
     rng = np.random.default_rng(5)
-    for shape, p in [((9, 6, 12), 0.01), ((17, 17, 5), 0.004), ((4, 4, 4), 0.05), ((3, 9, 2), 0.05),
-                     ((12, 12, 12), 0.0)]:
+    for shape, p in [
+        ((9, 6, 12), 0.01),
+        ((17, 17, 5), 0.004),
+        ((4, 4, 4), 0.05),
+        ((3, 9, 2), 0.05),
+        ((12, 12, 12), 0.0),
+    ]:
         op = (rng.random(shape) < p).astype(np.uint8)
         t = O.build_octree(op)
         for cell in np.ndindex(t.shape):
@@ -397,6 +411,7 @@ def test_c_reference_base():
 # real data
 # --------------------------------------------------------------------------------------
 
+
 @pytest.mark.skipif(not HEAD2.exists(), reason=f"{HEAD2} not present")
 def test_head_scaleddown2_preprocessing():
     d = read_den_raw(HEAD2, (128, 128, 56))
@@ -410,10 +425,12 @@ def test_head_scaleddown2_preprocessing():
         assert tree.shape == (125, 125, 53) and tree.top == 7
         nz = int(np.count_nonzero(c.opacity))
         occ = tree.occupied_counts()
-        print(f"\nhead-scaleddown2 c_reference={mode}: working volume {c.shape}, "
-              f"{nz} voxels with opacity > 0, {occ[0]} of {tree.levels[0].size} level-0 cells "
-              f"occupied, per level {occ}; classify {1e3 * (t1 - t0):.0f} ms, "
-              f"octree {1e3 * (t2 - t1):.0f} ms")
+        print(
+            f"\nhead-scaleddown2 c_reference={mode}: working volume {c.shape}, "
+            f"{nz} voxels with opacity > 0, {occ[0]} of {tree.levels[0].size} level-0 cells "
+            f"occupied, per level {occ}; classify {1e3 * (t1 - t0):.0f} ms, "
+            f"octree {1e3 * (t2 - t1):.0f} ms"
+        )
         assert 0 < nz < c.opacity.size
         # the C zero-normal code only where the gradient vanishes
         g = C.gradients(d)
@@ -429,6 +446,7 @@ def test_preprocessing_speed_256():
     """256 x 256 x 226 (14.8 M voxels): classification + octree in a few seconds."""
     if HEAD2.exists():
         from scipy import ndimage
+
         d2 = read_den_raw(HEAD2, (128, 128, 56)).astype(np.float32)
         d = np.clip(np.rint(ndimage.zoom(d2, (2, 2, 226 / 56), order=1)), 0, 255).astype(np.uint8)
     else:
@@ -440,8 +458,10 @@ def test_preprocessing_speed_256():
         t1 = time.perf_counter()
         tree = O.build_octree(c.opacity)
         t2 = time.perf_counter()
-        print(f"\n256x256x226 c_reference={mode}: classify {t1 - t0:.2f} s, octree {t2 - t1:.2f} s, "
-              f"{int(np.count_nonzero(c.opacity))} non-zero voxels, {tree.occupied_counts()[0]} "
-              f"occupied level-0 cells, top {tree.top}")
+        print(
+            f"\n256x256x226 c_reference={mode}: classify {t1 - t0:.2f} s, octree {t2 - t1:.2f} s, "
+            f"{int(np.count_nonzero(c.opacity))} non-zero voxels, {tree.occupied_counts()[0]} "
+            f"occupied level-0 cells, top {tree.top}"
+        )
         assert c.shape == (254, 254, 224) and tree.top == 8
         assert t2 - t0 < 10.0

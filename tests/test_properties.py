@@ -29,20 +29,25 @@ from volren.scene import TransparentVolumeWarning  # noqa: E402
 
 SHAPE = (10, 10, 10)
 SIZE = 16
-U = 2.0 ** -24
+U = 2.0**-24
 
 
 # (dtype, power-of-two exponents) of the data: 8-bit as it is, 16-bit over its whole range,
 # floats scaled far beyond float32's range and down to tiny values (classify's safe range)
-DTYPES = [(np.uint8, (0, 0)), (np.uint16, (0, 0)), (np.int16, (0, 0)), (np.float32, (-100, 100)),
-          (np.float64, (-1000, 1000))]
+DTYPES = [
+    (np.uint8, (0, 0)),
+    (np.uint16, (0, 0)),
+    (np.int16, (0, 0)),
+    (np.float32, (-100, 100)),
+    (np.float64, (-1000, 1000)),
+]
 
 
 @st.composite
 def scenes(draw):
     """A random volume (a few blobs of random density and width over noise, on 0-255) of a
     random dtype and scale, and a random CT ramp in the data's units."""
-    seed = draw(st.integers(0, 2 ** 32 - 1))
+    seed = draw(st.integers(0, 2**32 - 1))
     rng = np.random.default_rng(seed)
     x = np.indices(SHAPE).astype(np.float64)
     data = rng.uniform(0, draw(st.floats(0, 80)), SHAPE)
@@ -69,8 +74,14 @@ def scenes(draw):
 
 
 views = st.tuples(st.floats(-180, 180), st.floats(-180, 180), st.sampled_from([0.5, 1.0, 1.5, 2.0]))
-options = st.builds(dict, cutoff=st.floats(0.3, 1.0), depth_cue=st.floats(0.0, 0.9), octree=st.booleans(),
-                    early_stop=st.booleans(), skip_tiles=st.booleans())
+options = st.builds(
+    dict,
+    cutoff=st.floats(0.3, 1.0),
+    depth_cue=st.floats(0.0, 0.9),
+    octree=st.booleans(),
+    early_stop=st.booleans(),
+    skip_tiles=st.booleans(),
+)
 
 
 def _camera(scene, view):
@@ -83,8 +94,7 @@ def _in_range(rgba, cam) -> bool:
     for N samples per ray on a volume of side L (the bound of tests/test_stability.py)."""
     n = cam.kmax + 1
     tol = n * (12 * (max(cam.volume_shape) + n) + 35) * U
-    return bool(np.isfinite(rgba).all() and rgba.min() >= 0 and rgba.max() <= 1 + tol
-                and rgba[..., 3].max() <= 1)
+    return bool(np.isfinite(rgba).all() and rgba.min() >= 0 and rgba.max() <= 1 + tol and rgba[..., 3].max() <= 1)
 
 
 @given(scenes(), views, options)
@@ -157,8 +167,13 @@ def test_adaptive_threshold_0_is_nonadaptive(scene, view, opts, compare):
 # --------------------------------------------------------------------------- dashsim
 
 
-@given(st.integers(0, 2 ** 32 - 1), st.integers(1, 64), st.sampled_from(sorted(dashsim.SCHEMES)),
-       st.tuples(st.integers(1, 20), st.integers(1, 20)), st.floats(0, 0.9))
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 64),
+    st.sampled_from(sorted(dashsim.SCHEMES)),
+    st.tuples(st.integers(1, 20), st.integers(1, 20)),
+    st.floats(0, 0.9),
+)
 def test_dashsim_every_tile_once_and_repeatable(seed, P, scheme, grid, zero):
     """Random tile costs, P and scheme: the frame finishes (no deadlock: simulate returns),
     every tile is traced exactly once, each processor's busy + stall + sync + idle is the
@@ -178,8 +193,14 @@ def test_dashsim_every_tile_once_and_repeatable(seed, P, scheme, grid, zero):
     assert da == db
 
 
-@given(st.integers(0, 2 ** 32 - 1), st.sampled_from([1, 4, 8, 12, 16]), st.sampled_from([24, 64, 300]),
-       st.sampled_from([1, 2, 4, 8]), st.sampled_from([1, 2, 4]), st.booleans())
+@given(
+    st.integers(0, 2**32 - 1),
+    st.sampled_from([1, 4, 8, 12, 16]),
+    st.sampled_from([24, 64, 300]),
+    st.sampled_from([1, 2, 4, 8]),
+    st.sampled_from([1, 2, 4]),
+    st.booleans(),
+)
 def test_fast_cache_model_equals_the_one_access_at_a_time_one(seed, P, lines, n1, f2, enabled):
     rng = np.random.default_rng(seed)
     lat = dict(l1_hit=1, l2_hit=14, local=30, home=100, remote_dirty=135)

@@ -16,8 +16,11 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 def snippets() -> list[tuple[str, str]]:
     """(page, code) of every ```python block of the README and the docs."""
-    return [(page.relative_to(ROOT).as_posix(), code) for page in PAGES
-            for code in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)]
+    return [
+        (page.relative_to(ROOT).as_posix(), code)
+        for page in PAGES
+        for code in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+    ]
 
 
 def test_readme_has_snippets():

@@ -59,23 +59,50 @@ def head_records(tmp_path_factory):
     from repro.records import Records
     from repro.setting import setting
 
-    rec = Records(setting(quick=True), os.environ.get("VOLREN_RECORDS") or tmp_path_factory.mktemp("records"),
-                  progress=False)
+    rec = Records(
+        setting(quick=True), os.environ.get("VOLREN_RECORDS") or tmp_path_factory.mktemp("records"), progress=False
+    )
     for mode in ("nonadaptive", "adaptive"):
         rec.work("head", mode)  # rendered if not yet
     return {"frame": rec.path("head", "nonadaptive"), "trace": rec.path("head", "adaptive")}
 
 
 def _placeholders(tmp: Path, records: dict, head: dict) -> dict[str, str]:
-    return {"INPUT": CASE, "OUT.png": str(tmp / "out.png"), "OUT.gif": str(tmp / "out.gif"),
-            "STATS.json": str(tmp / "stats.json"), "FRAME.npz": str(tmp / "frame.npz"),
-            "OUT.json": str(tmp / "out.json"), "COSTS.json": str(tmp / "costs.json"),
-            "WORK.npz": str(records["frame"]), "HEAD.npz": str(head["frame"]),
-            "HEAD_TRACE.npz": str(head["trace"]), "head.png": str(tmp / "head.png"),
-            "head.json": str(tmp / "head.json"),
-            "N": "32", "AX": "90", "AY": "-36", "K": "1", "F": "10", "T": "16", "W": "4", "S": "1",
-            "R": "1.5", "NAME": "viridis", "SX": "1", "SY": "1", "SZ": "2", "LOW": "95", "HIGH": "135",
-            "V[:OPACITY]": "100:0.5", "X": "8", "Y": "8", "Z": "4", "HOST:PORT": "localhost:1234", "I": "0"}
+    return {
+        "INPUT": CASE,
+        "OUT.png": str(tmp / "out.png"),
+        "OUT.gif": str(tmp / "out.gif"),
+        "STATS.json": str(tmp / "stats.json"),
+        "FRAME.npz": str(tmp / "frame.npz"),
+        "OUT.json": str(tmp / "out.json"),
+        "COSTS.json": str(tmp / "costs.json"),
+        "WORK.npz": str(records["frame"]),
+        "HEAD.npz": str(head["frame"]),
+        "HEAD_TRACE.npz": str(head["trace"]),
+        "head.png": str(tmp / "head.png"),
+        "head.json": str(tmp / "head.json"),
+        "N": "32",
+        "AX": "90",
+        "AY": "-36",
+        "K": "1",
+        "F": "10",
+        "T": "16",
+        "W": "4",
+        "S": "1",
+        "R": "1.5",
+        "NAME": "viridis",
+        "SX": "1",
+        "SY": "1",
+        "SZ": "2",
+        "LOW": "95",
+        "HIGH": "135",
+        "V[:OPACITY]": "100:0.5",
+        "X": "8",
+        "Y": "8",
+        "Z": "4",
+        "HOST:PORT": "localhost:1234",
+        "I": "0",
+    }
 
 
 def _argv(text: str, values: dict[str, str]) -> list[str]:
@@ -134,8 +161,9 @@ def test_every_readme_command_line_runs(tmp_path, monkeypatch, capsys, records, 
             try:
                 _parser(program).parse_args(args + _argv(opt, values))
             except SystemExit as e:
-                raise AssertionError(f"README: {command!r} {opt!r} does not parse: "
-                                     f"{capsys.readouterr().err.strip()}") from e
+                raise AssertionError(
+                    f"README: {command!r} {opt!r} does not parse: {capsys.readouterr().err.strip()}"
+                ) from e
         bare = re.sub(r"\s*\[.*\]", "", command)
         for line in dict.fromkeys((bare, command)):
             argv = _argv(line, values)[1:]

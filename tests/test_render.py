@@ -19,9 +19,19 @@ N = 5  # working volume of the hand-made scenes: 5 x 5 x 5 voxels
 def axis_camera(w=(0.0, 0.0, 1.0)) -> camera.Camera:
     """Rays through integer (x, y) = pixel (i, j), starting at z = -2; samples k at z = k - 2."""
     w = np.asarray(w, float) / np.linalg.norm(w)
-    return camera.Camera(width=N, height=N, origin=np.array([0.0, 0.0, -2.0]), u=np.array([1.0, 0, 0]),
-                         v=np.array([0, 1.0, 0]), w=w, rotation=np.eye(3), matrix=np.eye(4),
-                         volume_shape=(N, N, N), step=1.0, depth=8.0)
+    return camera.Camera(
+        width=N,
+        height=N,
+        origin=np.array([0.0, 0.0, -2.0]),
+        u=np.array([1.0, 0, 0]),
+        v=np.array([0, 1.0, 0]),
+        w=w,
+        rotation=np.eye(3),
+        matrix=np.eye(4),
+        volume_shape=(N, N, N),
+        step=1.0,
+        depth=8.0,
+    )
 
 
 def single_voxel_scene():
@@ -101,8 +111,10 @@ def test_c_reference_counts(head2_cref):
     f = render(head2_cref, camera.orthographic(head2_cref.shape, 90, -36))
     t = f.work.totals()
     px = f.pixels8()
-    print(f"\nC-reference mode: {px.shape}, rays {t['rays_cast']}, samples {t['samples']} "
-          f"(C: 51453, {100 * (t['samples'] / 51453 - 1):+.3f}%), non-black {np.sum(px > 0)}, max {px.max()}")
+    print(
+        f"\nC-reference mode: {px.shape}, rays {t['rays_cast']}, samples {t['samples']} "
+        f"(C: 51453, {100 * (t['samples'] / 51453 - 1):+.3f}%), non-black {np.sum(px > 0)}, max {px.max()}"
+    )
     assert px.shape == (186, 186) and t["rays_cast"] == 34596
     assert abs(t["samples"] - 51453) <= 0.01 * 51453
     assert np.sum(px > 0) == 4947 and px.max() == 178
@@ -141,9 +153,18 @@ def test_early_termination_bound(head2):
 
 
 @need_data("head-scaleddown2.den")
-@pytest.mark.parametrize("opts", [dict(tile=4, batch_tiles=16), dict(tile=16, batch_tiles=2),
-                                  dict(batch_tiles=1), dict(tile_order="shuffled"), dict(devices=1),
-                                  dict(packet=1), dict(packet=7)])
+@pytest.mark.parametrize(
+    "opts",
+    [
+        dict(tile=4, batch_tiles=16),
+        dict(tile=16, batch_tiles=2),
+        dict(batch_tiles=1),
+        dict(tile_order="shuffled"),
+        dict(devices=1),
+        dict(packet=1),
+        dict(packet=7),
+    ],
+)
 def test_image_independent_of_tiling_batching_order(head2, opts):
     cam = camera.orthographic(head2.shape, 75, -20)
     base = render(head2, cam)
@@ -173,9 +194,11 @@ def test_against_float64_reference(head2):
     # the kernel's opacity correction for other steps, against the reference's
     dense_half = render(head2, cam, RenderOptions(step=0.5, octree=False, early_stop=False, skip_tiles=False))
     assert np.max(np.abs(dense_half.rgba - ref_half)) <= 1e-4
-    print(f"\nhead-scaleddown2 vs float64 reference step 1: mean dE00 {e['ciede2000_mean']:.3f}, "
-          f"p99 {e['ciede2000_p99']:.3f}; vs step 0.5: mean {fine['ciede2000_mean']:.3f}, "
-          f"p99 {fine['ciede2000_p99']:.3f}")
+    print(
+        f"\nhead-scaleddown2 vs float64 reference step 1: mean dE00 {e['ciede2000_mean']:.3f}, "
+        f"p99 {e['ciede2000_p99']:.3f}; vs step 0.5: mean {fine['ciede2000_mean']:.3f}, "
+        f"p99 {fine['ciede2000_p99']:.3f}"
+    )
     # early termination is the only difference at equal steps: far below a visible difference
     assert e["ciede2000_mean"] <= 0.25 and e["ciede2000_p99"] <= 2.0
     # the 1-voxel step's discretisation error against a finer integral stays small
@@ -185,8 +208,7 @@ def test_against_float64_reference(head2):
 @need_data("head-scaleddown2.den")
 def test_perspective_against_reference(head2):
     n = np.asarray(head2.shape, float)
-    cam = camera.look_at(head2.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0.3 * n[2]]),
-                         size=64, fov=35)
+    cam = camera.look_at(head2.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0.3 * n[2]]), size=64, fov=35)
     opt = render(head2, cam)
     ref = render_reference(head2, cam)
     assert opt.rgba[..., 3].max() > 0.9  # the head is in view
@@ -198,9 +220,11 @@ def test_perspective_against_reference(head2):
 def test_new_view_recompiles_nothing(head2):
     render(head2, camera.orthographic(head2.shape, 90, -36))
     before = kernels.render_frame._cache_size()
-    for cam, opts in [(camera.orthographic(head2.shape, 93, -36), RenderOptions()),
-                      (camera.orthographic(head2.shape, 90, -30), RenderOptions(cutoff=0.5)),
-                      (camera.orthographic(head2.shape, 60, 10), RenderOptions(octree=False, step=0.5))]:
+    for cam, opts in [
+        (camera.orthographic(head2.shape, 93, -36), RenderOptions()),
+        (camera.orthographic(head2.shape, 90, -30), RenderOptions(cutoff=0.5)),
+        (camera.orthographic(head2.shape, 60, 10), RenderOptions(octree=False, step=0.5)),
+    ]:
         render(head2, cam, opts)
     assert kernels.render_frame._cache_size() == before
 
@@ -208,6 +232,7 @@ def test_new_view_recompiles_nothing(head2):
 @need_data("1ubi.pdb")
 def test_density_map_against_reference():
     from volren.volume import Volume, dataset
+
     ubi = dataset("1ubi")
     # in voxel geometry (unit spacing; physical spacing has tests of its own): the
     # 300 x 300 x 91 grid, not its 232 x 245 x 275 cubic resampling, keeps the test fast
@@ -219,8 +244,7 @@ def test_density_map_against_reference():
     rgb = opt.rgba[..., :3]
     assert np.ptp(rgb.reshape(-1, 3).mean(axis=0)) > 0 or np.max(np.ptp(rgb, axis=-1)) > 0.01  # in colour
     e = error_stats(rgb, ref[..., :3])
-    print(f"\n1ubi density map vs float64 reference: mean dE00 {e['ciede2000_mean']:.3f}, "
-          f"p99 {e['ciede2000_p99']:.3f}")
+    print(f"\n1ubi density map vs float64 reference: mean dE00 {e['ciede2000_mean']:.3f}, p99 {e['ciede2000_p99']:.3f}")
     assert e["ciede2000_mean"] <= 0.25 and e["ciede2000_p99"] <= 2.0
 
 
@@ -231,8 +255,7 @@ def test_perspective_memory_is_bounded_by_the_image(head2_cref):
     from volren.rendering import kernel_inputs
 
     n = np.asarray(head2_cref.shape, float)
-    cam = camera.look_at(head2_cref.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0.3 * n[2]]),
-                         size=256, fov=35)
+    cam = camera.look_at(head2_cref.shape, eye=(n - 1) / 2 + np.array([0, -2.5 * n[0], 0.3 * n[2]]), size=256, fov=35)
     k = kernel_inputs(head2_cref, cam, RenderOptions())
     mem = kernels.render_frame.lower(k.scene, k.view, k.pixel_mask, k.cfg).compile().memory_analysis()
     assert k.cfg.footprint == 1
@@ -255,7 +278,7 @@ def test_maximum_intensity_projection_against_reference():
     # float32: 16 roundings of terms <= 255 in the trilinear sum, and sample positions off
     # by ~2 ulp of the largest coordinate per axis, which moves a trilinear value by at
     # most 255 per voxel along each of 3 axes; on the 0-1 scale
-    tol = (16 + 3 * 2 * max(scene.shape)) * 2.0 ** -24
+    tol = (16 + 3 * 2 * max(scene.shape)) * 2.0**-24
     assert np.max(np.abs(mip.rgba - ref)) <= tol
     assert mip.rgba[..., 0].max() > 0.5  # bone is bright
     # every sample inside the box is taken: more than the composite frame interpolates

@@ -37,8 +37,10 @@ def test_row_ratio_and_schema():
 
 
 def test_markdown_shows_paper_ours_and_ratio():
-    rows = [R.row("3", "head", "nonadaptive", "task-queue:8", "memory_overhead", 48, 0.057, 0.30),
-            R.row("3", "head", "adaptive", "task-queue:8", "memory_overhead", 48, 0.08, 0.38)]
+    rows = [
+        R.row("3", "head", "nonadaptive", "task-queue:8", "memory_overhead", 48, 0.057, 0.30),
+        R.row("3", "head", "adaptive", "task-queue:8", "memory_overhead", 48, 0.08, 0.38),
+    ]
     md = R.markdown(rows)
     assert "| head | nonadaptive | memory_overhead | 30.0% | 5.7% | 0.19 |" in md
     assert md.count("\n") == 4
@@ -148,8 +150,11 @@ def test_table3_shares_sum_to_one(quick_report):
     rows = json.loads((quick_report / "report.json").read_text())
     for mode in ("nonadaptive", "adaptive"):
         for P in (1, 48):
-            got = {r["quantity"]: r["ours"] for r in rows
-                   if r["table"] == "3" and r["mode"] == mode and r["P"] == P and r["variant"] is None}
+            got = {
+                r["quantity"]: r["ours"]
+                for r in rows
+                if r["table"] == "3" and r["mode"] == mode and r["P"] == P and r["variant"] is None
+            }
             assert got["utilization"] + got["memory_overhead"] + got["sync_idle"] == pytest.approx(1.0)
 
 
@@ -182,8 +187,14 @@ def test_pareto_sweep_points(quick_records):
 def test_report_has_the_end_game_and_rotation_rows(quick_report):
     rows = json.loads((quick_report / "report.json").read_text())
     for mode in ("nonadaptive", "adaptive"):
-        cref = [r for r in rows if r["table"] == "2" and r["mode"] == mode and r["scheme"] == "task-queue-cref:8"
-                and r["quantity"] == "variation"]
+        cref = [
+            r
+            for r in rows
+            if r["table"] == "2"
+            and r["mode"] == mode
+            and r["scheme"] == "task-queue-cref:8"
+            and r["quantity"] == "variation"
+        ]
         last = [r for r in rows if r["table"] == "2" and r["mode"] == mode and r["variant"] == "last tile, mean"]
         longest = [r for r in rows if r["table"] == "2" and r["mode"] == mode and r["variant"] == "longest tile"]
         assert len(cref) == 1 and 0 <= cref[0]["ours"] < 1
@@ -213,9 +224,11 @@ def test_memory_note_relates_the_stall_to_the_samples():
     from repro.rows import row
     from repro.setting import setting
 
-    rows = [row("3", "head", "nonadaptive", "sgi-4d320", "memory_overhead", 1, 0.05, 0.20),
-            row("3", "head", "nonadaptive", "sgi-4d320", "time_ms", 1, 28000.0),
-            row("3", "head", "nonadaptive", "sgi-4d320", "samples", 1, 700_000, 618_428)]
+    rows = [
+        row("3", "head", "nonadaptive", "sgi-4d320", "memory_overhead", 1, 0.05, 0.20),
+        row("3", "head", "nonadaptive", "sgi-4d320", "time_ms", 1, 28000.0),
+        row("3", "head", "nonadaptive", "sgi-4d320", "samples", 1, 700_000, 618_428),
+    ]
     text = notes._memory_why(rows, setting(quick=False))
     # 0.20 x 28 s x 33 MHz / 618,428 samples = 299 cycles; 0.05 x ... / 700,000 = 66
     assert "is 299 stall cycles per interpolated sample" in text and "is 66 (700,000)" in text
@@ -233,9 +246,11 @@ def test_speedup_from_table3_shares():
     # the paper's own Table 3 (adaptive) gives its Table 1 speedup, 33
     assert notes.shares_speedup(48, 0.24, 1.42, 0.08) == pytest.approx(32.9, abs=0.05)
     assert notes.shares_speedup(48, 0.20, 0.84, 0.03) == pytest.approx(39.9, abs=0.05)  # the paper: 40
-    rows = [row("3", "head", "adaptive", "sgi-4d320", "memory_overhead", 1, 0.08, 0.24),
-            row("3", "head", "adaptive", "task-queue:8", "memory_increase", 48, 1.60, 1.42),
-            row("3", "head", "adaptive", "task-queue:8", "sync_idle", 48, 0.134, 0.08)]
+    rows = [
+        row("3", "head", "adaptive", "sgi-4d320", "memory_overhead", 1, 0.08, 0.24),
+        row("3", "head", "adaptive", "task-queue:8", "memory_increase", 48, 1.60, 1.42),
+        row("3", "head", "adaptive", "task-queue:8", "sync_idle", 48, 0.134, 0.08),
+    ]
     text = notes._speedup_from_shares(rows)
     assert "speedup 36.9 (the simulated frame's)" in text and "it would be 30.0" in text
     assert "the paper's three shares give 32.9" in text
@@ -249,11 +264,14 @@ def test_variation_note_tells_the_end_game_from_the_tile_costs():
     from repro.setting import setting
 
     def rows(central):
-        return [row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 650.0),
-                row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 109.0, None, "longest tile"),
-                row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 46.0, None, "last tile, mean"),
-                row("2", "head", "nonadaptive", "task-queue:8", "variation", 48, 0.086),
-                row("2", "head", "nonadaptive", "central-queue:8", "variation", 48, central)]
+        return [
+            row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 650.0),
+            row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 109.0, None, "longest tile"),
+            row("2", "head", "nonadaptive", "task-queue:8", "time_ms", 48, 46.0, None, "last tile, mean"),
+            row("2", "head", "nonadaptive", "task-queue:8", "variation", 48, 0.086),
+            row("2", "head", "nonadaptive", "central-queue:8", "variation", 48, central),
+        ]
+
     low = notes.table2(rows(0.004), setting(quick=False))
     high = notes.table2(rows(0.12), setting(quick=False))
     assert "the spread is the task queues' end game" in low and "0.4%" in low

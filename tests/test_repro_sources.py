@@ -37,17 +37,36 @@ def _touch(path: Path) -> None:
     path.write_bytes(data + b"#")
 
 
-@pytest.mark.parametrize("name", ["dashsim/schema.py", "dashsim/work.py", "dashsim/accesses.py",
-                                  "dashsim/files.py", "volren/kernels/march.py", "volren/access_trace.py",
-                                  "repro/records.py", "repro/setting.py"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "dashsim/schema.py",
+        "dashsim/work.py",
+        "dashsim/accesses.py",
+        "dashsim/files.py",
+        "volren/kernels/march.py",
+        "volren/access_trace.py",
+        "repro/records.py",
+        "repro/setting.py",
+    ],
+)
 def test_a_change_to_record_making_source_changes_the_key(tree, name):
     before = _hash(tree)
     _touch(tree / name)
     assert _hash(tree) != before, f"{name} makes records but is not in the key"
 
 
-@pytest.mark.parametrize("name", ["dashsim/memory.py", "dashsim/cli.py", "dashsim/__init__.py",
-                                  "volren/cli/parser.py", "repro/notes.py", "repro/tables.py"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "dashsim/memory.py",
+        "dashsim/cli.py",
+        "dashsim/__init__.py",
+        "volren/cli/parser.py",
+        "repro/notes.py",
+        "repro/tables.py",
+    ],
+)
 def test_a_change_elsewhere_keeps_the_key(tree, name):
     before = _hash(tree)
     _touch(tree / name)

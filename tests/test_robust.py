@@ -24,8 +24,6 @@ HEAD4 = data_dir() / "head-scaleddown4.den"
 CASE = "head-scaleddown4" if HEAD4.is_file() else "orientation"
 
 
-
-
 def _one_line_error(rc, out, err, *needles, status=2):
     assert rc == status, (rc, err)
     assert "Traceback" not in err + out
@@ -39,14 +37,17 @@ def _one_line_error(rc, out, err, *needles, status=2):
 # --------------------------------------------------------------------------- 1. no output overwrites another
 
 
-@pytest.mark.parametrize("argv, clash", [
-    (["-o", "a.png", "--stats", "a.png"], "a.png"),
-    (["-o", "a.png", "--stats", "./sub/../a.png"], "a.png"),
-    (["-o", "s.png", "--frames", "2", "--stats", "s_004.png"], "s_004.png"),
-    (["-o", "g.gif", "--frames", "1", "--stats", "g.gif"], "g.gif"),
-    (["-o", "a.png", "--work", "w.npz", "--stats", "w.npz"], "w.npz"),
-    (["-o", "s.png", "--frames", "1", "--work", "w.npz", "--stats", "w_002.npz"], "w_002.npz"),
-])
+@pytest.mark.parametrize(
+    "argv, clash",
+    [
+        (["-o", "a.png", "--stats", "a.png"], "a.png"),
+        (["-o", "a.png", "--stats", "./sub/../a.png"], "a.png"),
+        (["-o", "s.png", "--frames", "2", "--stats", "s_004.png"], "s_004.png"),
+        (["-o", "g.gif", "--frames", "1", "--stats", "g.gif"], "g.gif"),
+        (["-o", "a.png", "--work", "w.npz", "--stats", "w.npz"], "w.npz"),
+        (["-o", "s.png", "--frames", "1", "--work", "w.npz", "--stats", "w_002.npz"], "w_002.npz"),
+    ],
+)
 def test_outputs_may_not_overwrite_each_other(tmp_path, capsys, monkeypatch, argv, clash):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "sub").mkdir()
@@ -141,8 +142,19 @@ def test_million_frames_start_at_once_and_ctrl_c_keeps_them(tmp_path, capsys, mo
     frame); Ctrl-C keeps them, writes their stats, prints one line, exits 130."""
     _interrupt_after(monkeypatch, 2)
     t0 = time.perf_counter()
-    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "s.png", "--frames", "1000000",
-                        "--stats", tmp_path / "s.json", "--work", tmp_path / "w.npz")
+    rc, out, err = _run(
+        capsys,
+        "render",
+        CASE,
+        "-o",
+        tmp_path / "s.png",
+        "--frames",
+        "1000000",
+        "--stats",
+        tmp_path / "s.json",
+        "--work",
+        tmp_path / "w.npz",
+    )
     assert time.perf_counter() - t0 < 60
     _one_line_error(rc, out, err, "interrupted after 2 of 3000000 frames", "s.json", status=130)
     assert _files(tmp_path) == ["s.json", "s_0000000.png", "s_0000001.png", "w_0000000.npz", "w_0000001.npz"]
@@ -175,16 +187,19 @@ def test_look_at_size_1_and_nan():
         orthographic((10, 10, 10), 3.0, np.inf)
 
 
-@pytest.mark.parametrize("cls, kw, needle", [
-    (AdaptiveOptions, dict(wmax=2.0), "AdaptiveOptions.wmax must be an integer"),
-    (AdaptiveOptions, dict(threshold="16"), "AdaptiveOptions.threshold must be a number"),
-    (AdaptiveOptions, dict(compare=1), "AdaptiveOptions.compare must be a string"),
-    (RenderOptions, dict(step="1"), "RenderOptions.step must be a number or None"),
-    (RenderOptions, dict(tile=8.0), "RenderOptions.tile must be an integer"),
-    (RenderOptions, dict(cutoff=None), "RenderOptions.cutoff must be a number"),
-    (RenderOptions, dict(octree="no"), "RenderOptions.octree must be True or False"),
-    (RenderOptions, dict(devices=1.5), "RenderOptions.devices must be an integer or None"),
-])
+@pytest.mark.parametrize(
+    "cls, kw, needle",
+    [
+        (AdaptiveOptions, dict(wmax=2.0), "AdaptiveOptions.wmax must be an integer"),
+        (AdaptiveOptions, dict(threshold="16"), "AdaptiveOptions.threshold must be a number"),
+        (AdaptiveOptions, dict(compare=1), "AdaptiveOptions.compare must be a string"),
+        (RenderOptions, dict(step="1"), "RenderOptions.step must be a number or None"),
+        (RenderOptions, dict(tile=8.0), "RenderOptions.tile must be an integer"),
+        (RenderOptions, dict(cutoff=None), "RenderOptions.cutoff must be a number"),
+        (RenderOptions, dict(octree="no"), "RenderOptions.octree must be True or False"),
+        (RenderOptions, dict(devices=1.5), "RenderOptions.devices must be an integer or None"),
+    ],
+)
 def test_options_types_checked_at_construction(cls, kw, needle):
     with pytest.raises(TypeError, match=needle):
         cls(**kw)
@@ -296,15 +311,18 @@ def test_dashsim_image_shape_of_one_element(tmp_path, capsys, record):
     _dash_error(*_dash(capsys, "run", tmp_path / "one.npz"), 2, "image_shape: shape (1,), expected (2,)")
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["run", "REC", "--tile", "0"], "--tile"),
-    (["run", "REC", "--tile", "x"], "--tile"),
-    (["sweep", "REC", "--schemes", ",", "--no-progress"], "at least one scheme"),
-    (["sweep", "REC", "--schemes", "", "--no-progress"], "at least one scheme"),
-    (["sweep", "REC", "--schemes", "bogus", "--no-progress"], "unknown scheme"),
-    (["sweep", "REC", "--P", "", "--no-progress"], "processor count"),
-    (["sweep", "REC", "--P", "1,a", "--no-progress"], "integers"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["run", "REC", "--tile", "0"], "--tile"),
+        (["run", "REC", "--tile", "x"], "--tile"),
+        (["sweep", "REC", "--schemes", ",", "--no-progress"], "at least one scheme"),
+        (["sweep", "REC", "--schemes", "", "--no-progress"], "at least one scheme"),
+        (["sweep", "REC", "--schemes", "bogus", "--no-progress"], "unknown scheme"),
+        (["sweep", "REC", "--P", "", "--no-progress"], "processor count"),
+        (["sweep", "REC", "--P", "1,a", "--no-progress"], "integers"),
+    ],
+)
 def test_dashsim_bad_arguments_exit_2(capsys, record, argv, needle):
     _dash_error(*_dash(capsys, *[record if a == "REC" else a for a in argv]), 2, needle)
 
@@ -315,8 +333,11 @@ def test_dashsim_outputs_checked_before_simulating(tmp_path, capsys, record, mon
     monkeypatch.setattr(dcli, "simulate", lambda *a, **k: pytest.fail("simulated"))
     _dash_error(*_dash(capsys, "run", record, "--json", tmp_path / "no" / "a.json"), 2, "does not exist")
     _dash_error(*_dash(capsys, "run", record, "--json", tmp_path), 2, "is a directory")
-    _dash_error(*_dash(capsys, "run", record, "--json", tmp_path / "a.json", "--owners", tmp_path / "a.json"),
-                2, "would both write")
+    _dash_error(
+        *_dash(capsys, "run", record, "--json", tmp_path / "a.json", "--owners", tmp_path / "a.json"),
+        2,
+        "would both write",
+    )
     ro = tmp_path / "ro"
     ro.mkdir()
     monkeypatch.setattr(dcli.os, "access", lambda p, mode: Path(p) != ro)  # root ignores chmod
@@ -367,8 +388,9 @@ def test_failing_frame_in_a_sequence_keeps_the_others(tmp_path, capsys, monkeypa
         return real(*a, **k)
 
     monkeypatch.setattr(F, "render", render)
-    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "s.png", "--frames", "2",
-                        "--stats", tmp_path / "s.json")
+    rc, out, err = _run(
+        capsys, "render", CASE, "-o", tmp_path / "s.png", "--frames", "2", "--stats", tmp_path / "s.json"
+    )
     _one_line_error(rc, out, err, "frame 2", "simulated failure", "kept the 2 frames", "s.json")
     assert _files(tmp_path) == ["s.json", "s_000.png", "s_001.png"]
     d = json.loads((tmp_path / "s.json").read_text())
@@ -387,10 +409,19 @@ def test_bug_in_a_later_frame_keeps_the_others(tmp_path, capsys, monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(F, "render", render)
-    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "s.png", "--frames", "2",
-                        "--stats", tmp_path / "s.json")
-    _one_line_error(rc, out, err, "frame 2: internal error: RuntimeError: simulated bug", "kept the 2 frames",
-                    "s.json", "--debug", status=1)
+    rc, out, err = _run(
+        capsys, "render", CASE, "-o", tmp_path / "s.png", "--frames", "2", "--stats", tmp_path / "s.json"
+    )
+    _one_line_error(
+        rc,
+        out,
+        err,
+        "frame 2: internal error: RuntimeError: simulated bug",
+        "kept the 2 frames",
+        "s.json",
+        "--debug",
+        status=1,
+    )
     assert _files(tmp_path) == ["s.json", "s_000.png", "s_001.png"]
     d = json.loads((tmp_path / "s.json").read_text())
     assert len(d["frames"]) == 2 and d["failed_frame"] == 2 and "RuntimeError" in d["error"]
@@ -407,8 +438,9 @@ def test_ctrl_c_in_a_gif_sequence_writes_the_finished_frames(tmp_path, capsys, m
     import imageio.v3 as iio
 
     _interrupt_after(monkeypatch, 2)
-    rc, out, err = _run(capsys, "render", CASE, "-o", tmp_path / "s.gif", "--frames", "2",
-                        "--stats", tmp_path / "s.json")
+    rc, out, err = _run(
+        capsys, "render", CASE, "-o", tmp_path / "s.gif", "--frames", "2", "--stats", tmp_path / "s.json"
+    )
     _one_line_error(rc, out, err, "interrupted after 2 of 6 frames", status=130)
     assert _files(tmp_path) == ["s.gif", "s.json"]
     assert iio.imread(tmp_path / "s.gif", index=None).shape[0] == 2

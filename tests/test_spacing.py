@@ -19,7 +19,7 @@ EXTENT = 30.0
 def _object(spacing) -> Volume:
     n = [int(round(EXTENT / s)) + 1 for s in spacing]
     x, y, z = np.meshgrid(*[np.arange(k) * s - EXTENT / 2 for k, s in zip(n, spacing)], indexing="ij")
-    r = np.sqrt(x ** 2 + y ** 2 + z ** 2)
+    r = np.sqrt(x**2 + y**2 + z**2)
     ball = np.clip(9.0 - r, 0, 1)
     bar = ((np.abs(y) < 2.5) & (np.abs(z) < 2.5) & (x > 8) & (x < 14)).astype(float)
     data = np.rint(200 * np.maximum(ball, bar)).astype(np.uint8)

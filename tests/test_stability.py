@@ -40,7 +40,7 @@ from volren.reference import render_reference
 from volren.rendering import view_table
 from volren.scene import TransparentVolumeWarning, scene_from_classified
 
-U = 2.0 ** -24  # float32 unit roundoff
+U = 2.0**-24  # float32 unit roundoff
 DENSE = RenderOptions(octree=False, early_stop=False, skip_tiles=False)  # every sample, as the reference
 SHAPE = (18, 18, 18)  # input; working volume 16^3, box [0, 15]^3
 PIX = 18
@@ -56,7 +56,7 @@ def _sphere(dtype=np.uint8, lo=None, hi=None) -> np.ndarray:
     """A ball of ``hi`` in ``lo`` (default: the dtype's limits) in the 18^3 input."""
     info = np.iinfo(dtype) if np.issubdtype(dtype, np.integer) else np.finfo(dtype)
     x = np.indices(SHAPE) - 8.5
-    inside = (x ** 2).sum(0) < 36
+    inside = (x**2).sum(0) < 36
     return np.where(inside, info.max if hi is None else hi, info.min if lo is None else lo).astype(dtype)
 
 
@@ -86,8 +86,19 @@ def axis_camera(w, shape=(16, 16, 16), step=1.0, pix=PIX, depth=None) -> Camera:
     axis, u, v = _basis(w)
     origin = -u - v
     origin[axis] = -2.0 if w[axis] > 0 else shape[axis] + 1.0
-    return Camera(width=pix, height=pix, origin=origin, u=u, v=v, w=w, rotation=np.eye(3), matrix=np.eye(4),
-                  volume_shape=tuple(shape), step=step, depth=float(depth or shape[axis] + 4))
+    return Camera(
+        width=pix,
+        height=pix,
+        origin=origin,
+        u=u,
+        v=v,
+        w=w,
+        rotation=np.eye(3),
+        matrix=np.eye(4),
+        volume_shape=tuple(shape),
+        step=step,
+        depth=float(depth or shape[axis] + 4),
+    )
 
 
 def in_range(rgba, camera) -> bool:
@@ -112,8 +123,9 @@ def test_box_samples_are_the_references():
             ax, ay = (float(rng.choice([0, 90, 180, -90, rng.uniform(-180, 180)])) for _ in range(2))
             cam = orthographic(shape, ax, ay, size=int(rng.integers(2, 50)), step=float(rng.choice([0.3, 1, 2])))
         else:
-            cam = look_at(shape, eye=rng.uniform(-50, 100, 3), size=int(rng.integers(2, 50)),
-                          fov=float(rng.uniform(10, 120)))
+            cam = look_at(
+                shape, eye=rng.uniform(-50, 100, 3), size=int(rng.integers(2, 50)), fov=float(rng.uniform(10, 120))
+            )
         assert np.array_equal(box_samples(cam), np.stack(ray_setup(cam)[2:])), k
 
 
@@ -129,8 +141,9 @@ def test_device_box_is_the_hosts():
     cams = []
     for _ in range(40):
         shape = tuple(int(x) for x in rng.integers(4, 90, 3))
-        ax, ay = (float(rng.choice([0, 90, 180, -90, rng.uniform(-180, 180), rng.uniform(-1e-6, 1e-6)]))
-                  for _ in range(2))
+        ax, ay = (
+            float(rng.choice([0, 90, 180, -90, rng.uniform(-180, 180), rng.uniform(-1e-6, 1e-6)])) for _ in range(2)
+        )
         cams.append(orthographic(shape, ax, ay, size=int(rng.integers(2, 70)), step=float(rng.choice([0.3, 1, 2]))))
     for w in AXES:
         _axis, u, v = _basis(np.asarray(w, float))
@@ -138,8 +151,10 @@ def test_device_box_is_the_hosts():
     cams.append(look_at((20, 30, 40), eye=(-40.0, 10.0, 70.0), size=33))  # perspective: the host's, put there
     devs = jax.devices()[:1]
     for k, cam in enumerate(cams):
-        k0, k1 = (np.asarray(a).reshape(cam.height, box.row_stride(cam.width))[:, :cam.width].reshape(-1)
-                  for a in box.box_samples(cam, devs))
+        k0, k1 = (
+            np.asarray(a).reshape(cam.height, box.row_stride(cam.width))[:, : cam.width].reshape(-1)
+            for a in box.box_samples(cam, devs)
+        )
         assert np.array_equal(np.stack([np.where(k1 < 0, 0, k0), k1]), box_samples(cam)), k
 
 
@@ -228,8 +243,11 @@ def test_opacity_exactly_0_and_1(value):
         assert frame.work.totals()["samples"] == int(hit.sum())  # one sample, then early termination
 
 
-@pytest.mark.parametrize("data", [np.full(SHAPE, 100, np.uint8), np.full(SHAPE, -1e300),
-                                  np.full(SHAPE, np.finfo(np.float32).max, np.float32)], ids=["u8", "f64", "f32"])
+@pytest.mark.parametrize(
+    "data",
+    [np.full(SHAPE, 100, np.uint8), np.full(SHAPE, -1e300), np.full(SHAPE, np.finfo(np.float32).max, np.float32)],
+    ids=["u8", "f64", "f32"],
+)
 def test_constant_volumes(data):
     """No gradient anywhere: CT boundaries are transparent (with the warning), the image is
     empty and finite; an isovalue equal to the constant makes every voxel its peak opacity
@@ -274,8 +292,20 @@ def test_small_thin_and_large_volumes(shape):
     assert np.array_equal(render(scene, cam).rgba[..., 3] > 0, ref[..., 3] > 0) or shape == (200, 200, 200)
 
 
-DTYPES = [np.uint8, np.int8, np.uint16, np.int16, np.uint32, np.int32, np.uint64, np.int64,
-          np.float16, np.float32, np.float64, np.bool_]
+DTYPES = [
+    np.uint8,
+    np.int8,
+    np.uint16,
+    np.int16,
+    np.uint32,
+    np.int32,
+    np.uint64,
+    np.int64,
+    np.float16,
+    np.float32,
+    np.float64,
+    np.bool_,
+]
 
 
 @pytest.mark.parametrize("dtype", DTYPES, ids=lambda d: np.dtype(d).name)
@@ -296,8 +326,17 @@ def test_values_at_the_limits_of_every_dtype(dtype):
     assert np.array_equal(frame.rgba, render(base, cam).rgba)
 
 
-@pytest.mark.parametrize("dtype, k", [(np.float32, 70), (np.float32, 120), (np.float32, -100),
-                                      (np.float64, 200), (np.float64, 1000), (np.float64, -1050)])
+@pytest.mark.parametrize(
+    "dtype, k",
+    [
+        (np.float32, 70),
+        (np.float32, 120),
+        (np.float32, -100),
+        (np.float64, 200),
+        (np.float64, 1000),
+        (np.float64, -1050),
+    ],
+)
 def test_scaled_float_data_classifies_like_the_original(dtype, k):
     """Data times 2^k (exact) with its transfer function times 2^k: the same opacities,
     normal codes and colour indices, far beyond float32's range (classify scales float data

@@ -22,11 +22,12 @@ HEAVY = ("jax", "jaxlib", "colour", "OpenImageIO", "matplotlib", "scipy", "tqdm"
 
 def _loaded(code: str) -> list[str]:
     """The HEAVY top-level packages in sys.modules after running ``code`` in a fresh process."""
-    script = (f"import sys\n{code}\nimport json\n"
-              f"print(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))))")
+    script = (
+        f"import sys\n{code}\nimport json\n"
+        f"print(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))))"
+    )
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=120)
+    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -38,8 +39,10 @@ def test_import_volren_imports_nothing_heavy():
 def test_host_side_modules_stay_light():
     # loading a volume, making a camera, classifying and the command line's parser need none
     # of them either (jax comes with volren.scene / volren.rendering, scipy with resampling)
-    code = ("import volren.volume, volren.camera, volren.classify, volren.images, volren.tilework, "
-            "volren.devices, volren.cli\nvolren.use_cpu_devices()")
+    code = (
+        "import volren.volume, volren.camera, volren.classify, volren.images, volren.tilework, "
+        "volren.devices, volren.cli\nvolren.use_cpu_devices()"
+    )
     assert _loaded(code) == []
 
 
@@ -49,8 +52,9 @@ def test_render_names_bring_jax_only(name):
 
 
 def test_write_image_brings_openimageio_not_colour(tmp_path):
-    code = (f"import numpy as np, volren\n"
-            f"volren.write_image({str(tmp_path / 'a.png')!r}, np.zeros((2, 3, 4), np.float32))")
+    code = (
+        f"import numpy as np, volren\nvolren.write_image({str(tmp_path / 'a.png')!r}, np.zeros((2, 3, 4), np.float32))"
+    )
     assert _loaded(code) == ["OpenImageIO"]
 
 

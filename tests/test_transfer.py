@@ -92,19 +92,54 @@ def test_cli_transfer_function_options(tmp_path, capsys):
     from volren.cli import main
 
     np.save(tmp_path / "v.npy", _ball(0, 200, 120).astype(np.uint8))
-    assert main(["render", str(tmp_path / "v.npy"), "--size", str(SIZE), "--ct-ramp", "230", "250",
-                 "-o", str(tmp_path / "a.png")]) == 0
+    assert (
+        main(
+            [
+                "render",
+                str(tmp_path / "v.npy"),
+                "--size",
+                str(SIZE),
+                "--ct-ramp",
+                "230",
+                "250",
+                "-o",
+                str(tmp_path / "a.png"),
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert "volren: warning:" in err and "transparent" in err
-    assert main(["render", str(tmp_path / "v.npy"), "--size", str(SIZE), "--iso", "100", "--iso", "160:0.9",
-                 "-o", str(tmp_path / "b.png"), "--stats", str(tmp_path / "b.json")]) == 0
+    assert (
+        main(
+            [
+                "render",
+                str(tmp_path / "v.npy"),
+                "--size",
+                str(SIZE),
+                "--iso",
+                "100",
+                "--iso",
+                "160:0.9",
+                "-o",
+                str(tmp_path / "b.png"),
+                "--stats",
+                str(tmp_path / "b.json"),
+            ]
+        )
+        == 0
+    )
     import json
 
     d = json.loads((tmp_path / "b.json").read_text())
     assert d["transfer_function"]["type"] == "IsoContours" and len(d["transfer_function"]["surfaces"]) == 2
     assert d["stats"]["samples"] > 0
-    for bad in (["--iso", "1:2"], ["--iso", "100", "--ct-ramp", "1", "2"], ["--colormap", "viridis"],
-                ["--ct-ramp", "5", "1"]):
+    for bad in (
+        ["--iso", "1:2"],
+        ["--iso", "100", "--ct-ramp", "1", "2"],
+        ["--colormap", "viridis"],
+        ["--ct-ramp", "5", "1"],
+    ):
         assert main(["render", str(tmp_path / "v.npy"), *bad, "-o", str(tmp_path / "c.png")]) == 2
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
@@ -119,7 +154,7 @@ def test_block_count_far_apart_does_not_recompile():
     data[30:34, 30:34, 30:34] = 250  # and one small dense cube
     vol = Volume(data, name="blocks")
     core = volren.prepare(vol, C.ct_ramp_tf(150, 190))  # the cube only
-    every = volren.prepare(vol, C.ct_ramp_tf(40, 60))   # shell and specks too
+    every = volren.prepare(vol, C.ct_ramp_tf(40, 60))  # shell and specks too
     k = [int(np.sum(s.arrays.blocks[:, 0] >= 0)) for s in (core, every)]
     assert k[1] > 2 * k[0] > 0 and k[1] > 64  # more than a power of two apart
     cells = core.octree.levels[min(3, core.octree.top)].size

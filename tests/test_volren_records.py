@@ -37,12 +37,17 @@ def test_the_valid_records_load(arrays, tmp_path):
 
 
 @settings(max_examples=40)
-@given(kind=st.sampled_from(sorted(READERS)), key_index=st.integers(0, 10 ** 6),
-       how=st.sampled_from(CORRUPTIONS), seed=st.integers(0, 2 ** 32 - 1))
+@given(
+    kind=st.sampled_from(sorted(READERS)),
+    key_index=st.integers(0, 10**6),
+    how=st.sampled_from(CORRUPTIONS),
+    seed=st.integers(0, 2**32 - 1),
+)
 def test_any_corrupt_field_is_refused_or_loads(arrays, tmp_path_factory, kind, key_index, how, seed):
     keys = sorted(arrays[kind])
-    path = saved_with_corrupt_field(arrays[kind], keys[key_index % len(keys)], how, seed,
-                                    tmp_path_factory.mktemp("vprop"))
+    path = saved_with_corrupt_field(
+        arrays[kind], keys[key_index % len(keys)], how, seed, tmp_path_factory.mktemp("vprop")
+    )
     try:
         READERS[kind](path)
     except VolrenError as exc:
@@ -63,9 +68,9 @@ def test_a_corrupt_compressed_member_is_one_line_naming_the_file(arrays, tmp_pat
     data = bytearray(path.read_bytes())
     with zipfile.ZipFile(path) as zf:
         info = max(zf.infolist(), key=lambda i: i.compress_size)
-    n, e = struct.unpack("<HH", data[info.header_offset + 26:info.header_offset + 30])
+    n, e = struct.unpack("<HH", data[info.header_offset + 26 : info.header_offset + 30])
     start = info.header_offset + 30 + n + e  # the member's compressed bytes
-    data[start:start + 16] = b"\xff" * 16  # (an invalid deflate block type)
+    data[start : start + 16] = b"\xff" * 16  # (an invalid deflate block type)
     path.write_bytes(bytes(data))
     with pytest.raises(RecordError) as exc:
         READERS[kind](path)

@@ -34,8 +34,20 @@ def _den_bytes(map_len=(4, 3, 5), *, version=1, map_length=None, body=None, lens
     n = nx * ny * nz
     L = tuple(map_len) if lens is None else tuple(lens)
     mins, maxs = (0, 0, 0), tuple(max(v - 1, 0) for v in L)
-    fields = [version, *mins, *maxs, *L, *mins, *maxs, *L, *mins, *maxs, *map_len, 0,
-              n if map_length is None else map_length]
+    fields = [
+        version,
+        *mins,
+        *maxs,
+        *L,
+        *mins,
+        *maxs,
+        *L,
+        *mins,
+        *maxs,
+        *map_len,
+        0,
+        n if map_length is None else map_length,
+    ]
     header = struct.pack("<29hi", *fields)
     return header + (bytes(range(256)) * (n // 256 + 1))[:n] if body is None else header + body
 
@@ -122,8 +134,9 @@ def test_den_truncated_and_trailing(tmp_path):
     good = _den_bytes((4, 3, 5))
     p = tmp_path / "t.den"
     p.write_bytes(good[:-7])
-    with pytest.raises(VolumeFormatError,
-                       match=r"truncated: header says 60 voxels, file holds 53 bytes after the header"):
+    with pytest.raises(
+        VolumeFormatError, match=r"truncated: header says 60 voxels, file holds 53 bytes after the header"
+    ):
         F.read_den(p)
     p.write_bytes(good + b"\0\0")
     with pytest.raises(VolumeFormatError, match=r"trailing bytes.*2 extra"):
@@ -234,9 +247,7 @@ def test_resample_linear_ramp_stays_linear():
     r = V.resample(Volume(ramp), out_shape)
     assert r.shape == out_shape and r.data.dtype == np.uint8
     # zoom(order=1) maps corner to corner: output i samples input i (n_in - 1) / (n_out - 1)
-    X, Y, Zc = np.meshgrid(
-        *[np.arange(o) * (i - 1) / (o - 1) for i, o in zip((nx, ny, nz), out_shape)], indexing="ij"
-    )
+    X, Y, Zc = np.meshgrid(*[np.arange(o) * (i - 1) / (o - 1) for i, o in zip((nx, ny, nz), out_shape)], indexing="ij")
     expect = 10 * X + 6 * Y + 4 * Zc
     assert np.abs(r.data - expect).max() <= 0.5 + 1e-3  # exact up to the rounding to uint8
     f = V.resample(Volume(ramp.astype(np.float32)), out_shape)
@@ -289,12 +300,12 @@ def test_density_from_pdb_single_atom(tmp_path):
 def test_pdb_parsing_rules(tmp_path):
     # No element columns: the element comes from the atom name.
     lines = [
-        _atom(1, " CA ", "ALA", 0, 0, 0)[:76] + "\n",       # alpha carbon
+        _atom(1, " CA ", "ALA", 0, 0, 0)[:76] + "\n",  # alpha carbon
         _atom(2, " N  ", "ALA", 1, 0, 0)[:76] + "\n",
         _atom(3, "ZN  ", "ZN", 2, 0, 0, rec="HETATM")[:76] + "\n",  # zinc ion
         _atom(4, " O  ", "HOH", 3, 0, 0, "O", rec="HETATM"),  # water: skipped by default
         "ENDMDL\n",
-        _atom(5, " C  ", "ALA", 9, 9, 9, "C"),              # second model: ignored
+        _atom(5, " C  ", "ALA", 9, 9, 9, "C"),  # second model: ignored
     ]
     p = tmp_path / "r.pdb"
     p.write_text("".join(lines))

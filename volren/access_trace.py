@@ -138,20 +138,31 @@ def layout(scene, width: int, height: int, align: int = PAGE, depth: int = 1) ->
     level_bytes = [(int(np.prod(sh)) + 7) // 8 for sh in pyramid_shapes(scene.shape)]
     level_off = np.concatenate([[0], np.cumsum(level_bytes)[:-1]]).astype(np.int64)
     pix_bytes = 3 if scene.coloured else 1
-    sizes = [("data", int(np.prod(data_shape)), False), ("opacity", nvox, False), ("normal", 2 * nvox, False),
-             ("octree", int(sum(level_bytes)), False),
-             ("shading", scene.rules.table_entries, True),
-             ("depth_cue", DEPTH_CUE_BYTES * max(1, int(depth)), False),
-             ("image", pix_bytes * width * height, True), ("pixel_state", width * height, True),
-             ("queues", QUEUE_WORDS * QUEUE_PAD, True)]
+    sizes = [
+        ("data", int(np.prod(data_shape)), False),
+        ("opacity", nvox, False),
+        ("normal", 2 * nvox, False),
+        ("octree", int(sum(level_bytes)), False),
+        ("shading", scene.rules.table_entries, True),
+        ("depth_cue", DEPTH_CUE_BYTES * max(1, int(depth)), False),
+        ("image", pix_bytes * width * height, True),
+        ("pixel_state", width * height, True),
+        ("queues", QUEUE_WORDS * QUEUE_PAD, True),
+    ]
     base, at = [], 0
     for _, n, _ in sizes:
         base.append(at)
         at += -(-n // align) * align
     if at >= 2**32:
         raise RecordError(f"the layout needs {at} bytes: addresses are stored as uint32")
-    return Layout(tuple(s[0] for s in sizes), np.array(base, np.int64), np.array([s[1] for s in sizes], np.int64),
-                  np.array([s[2] for s in sizes], bool), int(align), octree_levels=level_off)
+    return Layout(
+        tuple(s[0] for s in sizes),
+        np.array(base, np.int64),
+        np.array([s[1] for s in sizes], np.int64),
+        np.array([s[2] for s in sizes], bool),
+        int(align),
+        octree_levels=level_off,
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,17 +185,28 @@ class AccessTrace:
         return len(self.pixel)
 
     def reads(self, r: int) -> np.ndarray:
-        return self.addresses[self.offsets[r]:self.offsets[r + 1]]
+        return self.addresses[self.offsets[r] : self.offsets[r + 1]]
 
     def arrays(self) -> dict:
         """The record's ``acc_*`` arrays (see the module docstring)."""
         L = self.layout
-        return dict(acc_addresses=self.addresses, acc_offsets=self.offsets, acc_pixel=self.pixel,
-                    acc_write=self.write, acc_samples=self.samples, acc_cells_visited=self.cells_visited,
-                    acc_cells_skipped=self.cells_skipped, acc_layout_name=np.array(L.names),
-                    acc_layout_base=L.base, acc_layout_bytes=L.nbytes, acc_layout_writable=L.writable,
-                    acc_align=np.int64(L.align), acc_octree_levels=L.octree_levels,
-                    acc_width=np.int64(self.width), acc_height=np.int64(self.height))
+        return dict(
+            acc_addresses=self.addresses,
+            acc_offsets=self.offsets,
+            acc_pixel=self.pixel,
+            acc_write=self.write,
+            acc_samples=self.samples,
+            acc_cells_visited=self.cells_visited,
+            acc_cells_skipped=self.cells_skipped,
+            acc_layout_name=np.array(L.names),
+            acc_layout_base=L.base,
+            acc_layout_bytes=L.nbytes,
+            acc_layout_writable=L.writable,
+            acc_align=np.int64(L.align),
+            acc_octree_levels=L.octree_levels,
+            acc_width=np.int64(self.width),
+            acc_height=np.int64(self.height),
+        )
 
     def mismatches(self, counters: np.ndarray) -> dict:
         """Rays whose replayed counts differ from the kernel's per-pixel ``counters``
@@ -232,9 +254,11 @@ def _addresses(scene, lay: Layout, ev: dict, chunk: int = 1 << 20) -> tuple[np.n
         cue = r == CORNER_READS  # the last read of a sample: its depth-cueing factor
         corner, which = np.minimum(r, CORNER_READS - 1) // 3, r % 3
         vox = (cell[e, 2] * my + cell[e, 1]) * mx + cell[e, 0] + coff[corner]
-        out[ev_start[e0]:ev_start[e1]] = np.where(
-            cue, dcue + DEPTH_CUE_BYTES * kk[e],
-            np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox])))
+        out[ev_start[e0] : ev_start[e1]] = np.where(
+            cue,
+            dcue + DEPTH_CUE_BYTES * kk[e],
+            np.where(which == 0, opc + vox, np.where(which == 1, nrm + 2 * vox, shd + codes[vox])),
+        )
     # Trace_Ray's compositing over the old pixel: a ray that interpolated a sample reads its
     # pixel last (rays with none return before it)
     comp = np.asarray(ev["samples"]) > 0
@@ -272,7 +296,6 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     the kernel's (the caller checks them).
     """
     from dataclasses import replace
-
 
     f32 = np.float32
     cam = options.camera_for(camera)
@@ -329,21 +352,25 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
     first = np.ones(R, bool)
     idx = np.flatnonzero(k0 <= k1)
     while len(idx):
-        _, pos = sample_positions(k[idx], [start[idx, ax] for ax in range(3)], [d[idx, ax] for ax in range(3)],
-                                  step, madd)
+        _, pos = sample_positions(
+            k[idx], [start[idx, ax] for ax in range(3)], [d[idx, ax] for ax in range(3)], step, madd
+        )
         c = np.stack(corner_cell(pos, clamp, scene.shape, np)[1], axis=1).astype(np.int64)
         lev = level[idx]
-        new = first[idx] | per_level(lev, lambda m, lv, c=c, idx=idx: node(c[m], lv) != box[idx[m]],
-                                     np.zeros(len(idx), bool))
+        new = first[idx] | per_level(
+            lev, lambda m, lv, c=c, idx=idx: node(c[m], lv) != box[idx[m]], np.zeros(len(idx), bool)
+        )
         pop = new & ~first[idx]
         while True:  # pop up while the parent of the next box differs
             m = pop & (lev < l_top)
             if not m.any():
                 break
             diff = np.zeros(len(idx), bool)
-            diff[m] = per_level(lev[m], lambda mm, lv, c=c, m=m, idx=idx:
-                                node(c[m][mm], lv + 1) != node(prev[idx[m]][mm], lv + 1),
-                                np.zeros(int(m.sum()), bool))
+            diff[m] = per_level(
+                lev[m],
+                lambda mm, lv, c=c, m=m, idx=idx: node(c[m][mm], lv + 1) != node(prev[idx[m]][mm], lv + 1),
+                np.zeros(int(m.sum()), bool),
+            )
             lev = lev + diff
             pop = diff
         span = in_span[idx].copy()
@@ -355,8 +382,9 @@ def _c_addresses(scene, camera, options, lay: Layout, pixels, early) -> tuple[np
             lev[t[down]] -= 1
             span[t[~down]] = occ[~down]
             todo[t[~down]] = False
-        box[idx] = np.where(new, per_level(lev, lambda m, lv, c=c: node(c[m], lv), np.zeros(len(idx), np.int64)),
-                            box[idx])
+        box[idx] = np.where(
+            new, per_level(lev, lambda m, lv, c=c: node(c[m], lv), np.zeros(len(idx), np.int64)), box[idx]
+        )
         level[idx], in_span[idx], first[idx], prev[idx] = lev, span, False, c
         stop = np.zeros(len(idx), bool)
         s = np.flatnonzero(span)
@@ -415,19 +443,30 @@ def trace_frame(scene, camera, options=None, pixel_mask=None, counters=None, che
         addr, offsets, ns = _c_addresses(scene, camera, options, lay, pixels, early=early)
         if check and not np.array_equal(ns, ev["samples"]):
             bad = int((ns != ev["samples"]).sum())
-            raise RuntimeError(f"the C program's pyramid walk interpolates other samples than the kernel on "
-                               f"{bad} of {len(ns)} rays")
+            raise RuntimeError(
+                f"the C program's pyramid walk interpolates other samples than the kernel on {bad} of {len(ns)} rays"
+            )
     else:  # no octree: every position is a sample (the C program has no such mode)
         addr, offsets = _addresses(scene, lay, ev)
     bpp = 3 if scene.coloured else 1
-    tr = AccessTrace(lay, addr, offsets, pixels.astype(np.int32),
-                     (lay.base_of("image") + bpp * pixels).astype(np.uint32),
-                     ev["samples"], ev["cells_visited"], ev["cells_skipped"], w, h)
+    tr = AccessTrace(
+        lay,
+        addr,
+        offsets,
+        pixels.astype(np.int32),
+        (lay.base_of("image") + bpp * pixels).astype(np.uint32),
+        ev["samples"],
+        ev["cells_visited"],
+        ev["cells_skipped"],
+        w,
+        h,
+    )
     if check:
         diff = tr.mismatches(counters.reshape(h, w, -1))
         if diff["any"]:
-            raise RuntimeError(f"the access replay differs from the kernel's counters on {diff['any']} of "
-                               f"{diff['rays']} rays ({diff})")
+            raise RuntimeError(
+                f"the access replay differs from the kernel's counters on {diff['any']} of {diff['rays']} rays ({diff})"
+            )
     return tr
 
 

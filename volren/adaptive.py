@@ -86,8 +86,9 @@ class AdaptiveOptions:
     band_tiles: int | None = None
 
     def __post_init__(self):
-        _check_types(self, ints=("wmax",), numbers=("threshold",), strs=("compare", "metric"),
-                     optional_ints=("band_tiles",))
+        _check_types(
+            self, ints=("wmax",), numbers=("threshold",), strs=("compare", "metric"), optional_ints=("band_tiles",)
+        )
         if self.band_tiles is not None and self.band_tiles < 1:
             raise OptionsError(f"band_tiles must be a positive integer or None, got {self.band_tiles!r}")
         if int(self.wmax) != self.wmax or self.wmax < 1 or (self.wmax & (self.wmax - 1)):
@@ -107,6 +108,7 @@ def _difference(vals: np.ndarray, inside: np.ndarray, metric: str) -> np.ndarray
         lo = np.where(inside[..., None], vals, np.inf).min(axis=1)
         return (hi - lo).max(axis=1)
     from .images import ciede2000
+
     lin = np.clip(vals / 255.0, 0, 1)
     worst = np.zeros(len(vals))
     for a in range(4):
@@ -123,13 +125,16 @@ def _check(options, adaptive, camera=None):
     options = options or RenderOptions()
     adaptive = adaptive or AdaptiveOptions()
     if int(options.tile) % int(adaptive.wmax):
-        raise OptionsError(f"wmax = {adaptive.wmax} must divide the tile size {options.tile} "
-                         "(regions are aligned to tiles)")
+        raise OptionsError(
+            f"wmax = {adaptive.wmax} must divide the tile size {options.tile} (regions are aligned to tiles)"
+        )
     if camera is not None:
         top = largest_wmax(camera)
         if int(adaptive.wmax) > top:
-            raise OptionsError(f"wmax (--wmax) {adaptive.wmax} is larger than a {camera.width} x {camera.height} "
-                               f"image needs: the largest useful wmax is {top}")
+            raise OptionsError(
+                f"wmax (--wmax) {adaptive.wmax} is larger than a {camera.width} x {camera.height} "
+                f"image needs: the largest useful wmax is {top}"
+            )
         check_tile(options, camera, int(adaptive.wmax))
     return options, adaptive
 
@@ -153,8 +158,22 @@ def _children(xy: np.ndarray, split: np.ndarray, first: int, b: int, w: int, h: 
     return kids[order], parent[order]
 
 
-def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions,
-            level_seconds, kernel_iters, t0, work=None) -> Frame:
+def _finish(
+    scene,
+    camera,
+    options,
+    adaptive,
+    rgba,
+    counters,
+    hit,
+    traced,
+    level_of,
+    regions,
+    level_seconds,
+    kernel_iters,
+    t0,
+    work=None,
+) -> Frame:
     """Fill the untraced pixels, sum the work per tile and build the frame's record.
 
     ``rgba`` (npix, 4) float32 of traced pixels (0-1 colour; zero elsewhere: it is the
@@ -177,35 +196,61 @@ def _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level
     if not scene.coloured:  # (converted first: copying float32 channels is the cheaper half)
         rgba8 = rgba8[..., [0, 0, 0, 1]]
     if work is None:
-        work = make_tilework(tile, counters.reshape(h, w, 4), hit.reshape(h, w), traced.reshape(h, w),
-                             ~traced.reshape(h, w))
+        work = make_tilework(
+            tile, counters.reshape(h, w, 4), hit.reshape(h, w), traced.reshape(h, w), ~traced.reshape(h, w)
+        )
     region_xy = np.concatenate([r[1] for r in regions]).astype(np.int32)
     tiles_x = -(-w // tile)
     trace = AdaptiveTrace(
-        wmax=wmax, tile=tile, width=w, height=h,
+        wmax=wmax,
+        tile=tile,
+        width=w,
+        height=h,
         region_size=np.concatenate([np.full(len(r[1]), r[0]) for r in regions]).astype(np.int32),
         region_xy=region_xy,
         region_tile=((region_xy[:, 1] // tile) * tiles_x + region_xy[:, 0] // tile).astype(np.int32),
         region_corners=np.concatenate([region_corners(r[1], r[0], w, h) for r in regions]).astype(np.int64),
         region_split=np.concatenate([r[2] for r in regions]).astype(bool),
         region_parent=np.concatenate([r[3] for r in regions]).astype(np.int64),
-        traced=traced.reshape(h, w), traced_level=level_of.reshape(h, w),
-        samples=counters[:, SAMPLES].reshape(h, w), cells_visited=counters[:, CELLS_VISITED].reshape(h, w),
+        traced=traced.reshape(h, w),
+        traced_level=level_of.reshape(h, w),
+        samples=counters[:, SAMPLES].reshape(h, w),
+        cells_visited=counters[:, CELLS_VISITED].reshape(h, w),
         cells_skipped=counters[:, CELLS_SKIPPED].reshape(h, w),
         colour=np.asarray(rgba, np.float32).reshape(h, w, 4),
-        threshold=float(adaptive.threshold), compare=adaptive.compare, metric=adaptive.metric,
-        c_reference=scene.rules.c_reference, level_seconds=level_seconds)
+        threshold=float(adaptive.threshold),
+        compare=adaptive.compare,
+        metric=adaptive.metric,
+        c_reference=scene.rules.c_reference,
+        level_seconds=level_seconds,
+    )
     stats = work.totals()
-    stats.update(adaptive=dict(wmax=wmax, threshold=adaptive.threshold, compare=adaptive.compare,
-                               metric=adaptive.metric, levels=len(regions)),
-                 kernel_iterations=int(kernel_iters), slots=options.slots,
-                 seconds=time.perf_counter() - t0, image=[h, w])
-    return Frame(rgba=rgba8, work=work, stats=stats, rules=scene.rules,
-                 trace=trace, counters=np.asarray(counters).reshape(h, w, -1))
+    stats.update(
+        adaptive=dict(
+            wmax=wmax,
+            threshold=adaptive.threshold,
+            compare=adaptive.compare,
+            metric=adaptive.metric,
+            levels=len(regions),
+        ),
+        kernel_iterations=int(kernel_iters),
+        slots=options.slots,
+        seconds=time.perf_counter() - t0,
+        image=[h, w],
+    )
+    return Frame(
+        rgba=rgba8,
+        work=work,
+        stats=stats,
+        rules=scene.rules,
+        trace=trace,
+        counters=np.asarray(counters).reshape(h, w, -1),
+    )
 
 
-def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
-                    adaptive: AdaptiveOptions | None = None) -> Frame:
+def render_adaptive(
+    scene: Scene, camera, options: RenderOptions | None = None, adaptive: AdaptiveOptions | None = None
+) -> Frame:
     """Render one frame with adaptive image sampling; ``frame.trace`` holds the record.
 
     All refinement levels run in one jitted call (:func:`volren.kernels.render_adaptive_frame`:
@@ -220,8 +265,11 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     t0 = time.perf_counter()
     k = kernel_inputs(scene, camera, options, tile_multiple=int(adaptive.wmax))
     camera = k.camera
-    rule = kernels.SplitRule(threshold=np.float32(adaptive.threshold), ge=np.bool_(adaptive.compare == ">="),
-                             round8=np.bool_(scene.rules.round8))
+    rule = kernels.SplitRule(
+        threshold=np.float32(adaptive.threshold),
+        ge=np.bool_(adaptive.compare == ">="),
+        round8=np.bool_(scene.rules.round8),
+    )
     wmax = int(adaptive.wmax)
     cfg = adaptive_config(k.cfg, wmax, adaptive.band_tiles)
     out = distributed.to_host(executables.run("adaptive", kernels.render_adaptive_frame, (k.scene, k.view, rule), cfg))
@@ -231,8 +279,9 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
     sums = tile_rows_to_grid(out.tile_sums, bd).astype(np.int64)
     if halo_only.size:  # rays traced only as another band's halo: counted in their own tile
         py, px = np.divmod(halo_only, w)
-        add = np.concatenate([counters[halo_only], hit[halo_only, None], np.ones((halo_only.size, 1), np.int32)],
-                             axis=1)
+        add = np.concatenate(
+            [counters[halo_only], hit[halo_only, None], np.ones((halo_only.size, 1), np.int32)], axis=1
+        )
         np.add.at(sums, (py // tile, px // tile), add)
     work = tilework_from_sums(tile, (h, w), sums, traced=sums[..., SUM_TRACED])
     level_of = np.where(traced, pixel_levels(w, h, wmax), np.int8(-1))
@@ -256,15 +305,22 @@ def render_adaptive(scene: Scene, camera, options: RenderOptions | None = None,
         first += len(xy)
         b //= 2
     iters = int(np.max(out.iterations))
-    return _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions, [], iters,
-                   t0, work=work)
+    return _finish(
+        scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions, [], iters, t0, work=work
+    )
 
 
 def adaptive_config(cfg: kernels.Config, wmax: int, band_tiles: int | None = None) -> kernels.Config:
     """The adaptive kernel's configuration from the frame's: its pool, packets and leap
     sub-steps, regions of side ``wmax``, bands of ``band_tiles`` tile rows (None: one a device)."""
-    return dataclasses.replace(cfg, wmax=int(wmax), slots=adaptive_slots(cfg), packet=cfg.packet * ADAPTIVE_PACKET,
-                               pre_leaps=ADAPTIVE_PRE_LEAPS, band_tiles=int(band_tiles or 0))
+    return dataclasses.replace(
+        cfg,
+        wmax=int(wmax),
+        slots=adaptive_slots(cfg),
+        packet=cfg.packet * ADAPTIVE_PACKET,
+        pre_leaps=ADAPTIVE_PRE_LEAPS,
+        band_tiles=int(band_tiles or 0),
+    )
 
 
 def adaptive_slots(cfg: kernels.Config) -> int:
@@ -275,8 +331,9 @@ def adaptive_slots(cfg: kernels.Config) -> int:
     return max(64, min(cfg.slots // ADAPTIVE_POOL, kernels.pool_size(local_tiles)))
 
 
-def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None = None,
-                           adaptive: AdaptiveOptions | None = None) -> Frame:
+def render_adaptive_levels(
+    scene: Scene, camera, options: RenderOptions | None = None, adaptive: AdaptiveOptions | None = None
+) -> Frame:
     """The same frame driven from the host: one :func:`trace_pixels` call per level.
 
     The straightforward reference of :func:`render_adaptive` (tests compare the two
@@ -325,5 +382,18 @@ def render_adaptive_levels(scene: Scene, camera, options: RenderOptions | None =
         xy, parent = _children(xy, split, first, b, w, h)
         first += len(regions[-1][1])
         b, level = b // 2, level + 1
-    return _finish(scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions,
-                   level_seconds, kernel_iters, t0)
+    return _finish(
+        scene,
+        camera,
+        options,
+        adaptive,
+        rgba,
+        counters,
+        hit,
+        traced,
+        level_of,
+        regions,
+        level_seconds,
+        kernel_iters,
+        t0,
+    )

@@ -55,15 +55,34 @@ class AdaptiveTrace:
     c_reference: bool = False  # corner values were 8-bit (the C reference's pixels)
     level_seconds: list = field(default_factory=list)
 
-    _ARRAYS = ("region_size", "region_xy", "region_tile", "region_corners", "region_split",
-               "region_parent", "traced", "traced_level", "samples", "cells_visited",
-               "cells_skipped", "colour")
+    _ARRAYS = (
+        "region_size",
+        "region_xy",
+        "region_tile",
+        "region_corners",
+        "region_split",
+        "region_parent",
+        "traced",
+        "traced_level",
+        "samples",
+        "cells_visited",
+        "cells_skipped",
+        "colour",
+    )
 
     def arrays(self) -> dict:
         """The ``.npz`` record (dashsim's ``dashsim.schema`` reads it)."""
-        return dict(wmax=self.wmax, tile=self.tile, width=self.width, height=self.height,
-                    threshold=self.threshold, compare=self.compare, metric=self.metric,
-                    c_reference=self.c_reference, **{k: getattr(self, k) for k in self._ARRAYS})
+        return dict(
+            wmax=self.wmax,
+            tile=self.tile,
+            width=self.width,
+            height=self.height,
+            threshold=self.threshold,
+            compare=self.compare,
+            metric=self.metric,
+            c_reference=self.c_reference,
+            **{k: getattr(self, k) for k in self._ARRAYS},
+        )
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         """Write an ``.npz`` (atomically: temporary file, then rename); ``extra``: more
@@ -77,10 +96,14 @@ class AdaptiveTrace:
             from dashsim.schema import scalar, scalar_float, scalar_str  # the rule's fields, checked and named
 
             sizes = _checked_sizes(z)
-            return cls(**sizes, threshold=scalar_float(z["threshold"], "threshold"),
-                       compare=scalar_str(z["compare"], "compare"), metric=scalar_str(z["metric"], "metric"),
-                       c_reference=bool(scalar(z["c_reference"], "c_reference")),
-                       **{k: z[k] for k in cls._ARRAYS})
+            return cls(
+                **sizes,
+                threshold=scalar_float(z["threshold"], "threshold"),
+                compare=scalar_str(z["compare"], "compare"),
+                metric=scalar_str(z["metric"], "metric"),
+                c_reference=bool(scalar(z["c_reference"], "c_reference")),
+                **{k: z[k] for k in cls._ARRAYS},
+            )
 
 
 def _checked_sizes(z) -> dict:

@@ -32,8 +32,9 @@ def check_output(path: str | os.PathLike, what: str = "output") -> Path:
 
 
 @contextmanager
-def atomic_target(path: str | os.PathLike, what: str = "output", *,
-                  error: type[OutputError] = OutputError) -> Iterator[Path]:
+def atomic_target(
+    path: str | os.PathLike, what: str = "output", *, error: type[OutputError] = OutputError
+) -> Iterator[Path]:
     """Temporary path beside ``path``; replaces ``path`` with it on success.  A refused
     target raises ``error`` (an :class:`OutputError` subclass, e.g. the image writers')."""
     with _files.atomic_target(path, what, error=error) as tmp:

@@ -98,8 +98,10 @@ class Camera:
             raise CameraError(f"impossible camera: image size {self.width} x {self.height}")
         limit = max_pixels()
         if self.width * self.height > limit:
-            raise CameraError(f"impossible camera: an image of {self.width} x {self.height} pixels exceeds the "
-                             f"limit of {limit} pixels (set VOLREN_MAX_PIXELS to lift it)")
+            raise CameraError(
+                f"impossible camera: an image of {self.width} x {self.height} pixels exceeds the "
+                f"limit of {limit} pixels (set VOLREN_MAX_PIXELS to lift it)"
+            )
         for name in ("step", "depth"):
             x = getattr(self, name)
             if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
@@ -111,9 +113,11 @@ class Camera:
         samples = math.floor(self.depth / self.step + 1e-9) + 1  # a float quotient: never overflows
         limit = max_samples_per_ray()
         if samples > limit:
-            raise CameraError(f"impossible camera: step {self.step:g} takes {samples:.4g} samples per ray "
-                             f"(ray depth {self.depth:g} voxels), above the limit of {limit}; use a larger "
-                             f"step (or set VOLREN_MAX_SAMPLES_PER_RAY to lift the limit, at most {_INT32_MAX})")
+            raise CameraError(
+                f"impossible camera: step {self.step:g} takes {samples:.4g} samples per ray "
+                f"(ray depth {self.depth:g} voxels), above the limit of {limit}; use a larger "
+                f"step (or set VOLREN_MAX_SAMPLES_PER_RAY to lift the limit, at most {_INT32_MAX})"
+            )
         for name in ("origin", "u", "v", "w"):
             a = np.asarray(getattr(self, name), dtype=np.float64)
             if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -138,11 +142,16 @@ class Camera:
     def params(self) -> dict:
         """The camera as a dict of arrays, the traced inputs of the kernels (no Python flags)."""
         eye = self.eye if self.perspective else np.zeros(3)
-        return dict(origin=np.asarray(self.origin, np.float64), u=np.asarray(self.u, np.float64),
-                    v=np.asarray(self.v, np.float64), w=np.asarray(self.w, np.float64),
-                    eye=np.asarray(eye, np.float64), persp=np.float64(self.perspective),
-                    step=np.float64(self.step), kmax=np.int32(self.kmax))
-
+        return dict(
+            origin=np.asarray(self.origin, np.float64),
+            u=np.asarray(self.u, np.float64),
+            v=np.asarray(self.v, np.float64),
+            w=np.asarray(self.w, np.float64),
+            eye=np.asarray(eye, np.float64),
+            persp=np.float64(self.perspective),
+            step=np.float64(self.step),
+            kmax=np.int32(self.kmax),
+        )
 
 
 def rot_x(deg: float) -> np.ndarray:
@@ -180,9 +189,15 @@ def reference_side(volume_shape) -> int:
     return int(math.floor(_diagonal(volume_shape) + 0.5)) + 1
 
 
-def orthographic(volume_shape, angle_x: float = 90.0, angle_y: float = -36.0, *,
-                 size: int | None = None, rotation: np.ndarray | None = None,
-                 step: float = 1.0) -> Camera:
+def orthographic(
+    volume_shape,
+    angle_x: float = 90.0,
+    angle_y: float = -36.0,
+    *,
+    size: int | None = None,
+    rotation: np.ndarray | None = None,
+    step: float = 1.0,
+) -> Camera:
     """The paper's orthographic view, in the C reference's geometry (docs/c-reference.md, "The view").
 
     The image plane is a square of side ``round(D) + 1`` pixels at 1 voxel per pixel,
@@ -210,13 +225,32 @@ def orthographic(volume_shape, angle_x: float = 90.0, angle_y: float = -36.0, *,
         raise CameraError(f"impossible camera: image size {n_pix} (need at least 2 pixels a side)")
     spacing = (side - 1) / (n_pix - 1)
     origin = m[3, :3]
-    return Camera(width=n_pix, height=n_pix, origin=origin, u=rot[0] * spacing, v=rot[1] * spacing,
-                  w=rot[2].copy(), rotation=rot, matrix=m, volume_shape=volume_shape,
-                  step=float(step), depth=float(side - 1))
+    return Camera(
+        width=n_pix,
+        height=n_pix,
+        origin=origin,
+        u=rot[0] * spacing,
+        v=rot[1] * spacing,
+        w=rot[2].copy(),
+        rotation=rot,
+        matrix=m,
+        volume_shape=volume_shape,
+        step=float(step),
+        depth=float(side - 1),
+    )
 
 
-def look_at(volume_shape, eye, target=None, up=(0.0, 0.0, 1.0), *, fov: float = 30.0,
-            size: int = 256, perspective: bool = True, step: float = 1.0) -> Camera:
+def look_at(
+    volume_shape,
+    eye,
+    target=None,
+    up=(0.0, 0.0, 1.0),
+    *,
+    fov: float = 30.0,
+    size: int = 256,
+    perspective: bool = True,
+    step: float = 1.0,
+) -> Camera:
     """A camera at ``eye`` looking at ``target`` (default: the volume centre).
 
     Perspective: vertical field of view ``fov`` degrees.  Orthographic: the image spans the
@@ -254,20 +288,43 @@ def look_at(volume_shape, eye, target=None, up=(0.0, 0.0, 1.0), *, fov: float = 
         origin = eye + fwd - right * half - down * half
         depth = np.linalg.norm(target - eye) + diag
         m = _affine(rot, np.zeros(3), eye)
-        return Camera(width=size, height=size, origin=origin, u=right * spacing, v=down * spacing,
-                      w=fwd, rotation=rot, matrix=m, volume_shape=volume_shape, step=float(step),
-                      depth=float(depth), perspective=True, eye=eye)
+        return Camera(
+            width=size,
+            height=size,
+            origin=origin,
+            u=right * spacing,
+            v=down * spacing,
+            w=fwd,
+            rotation=rot,
+            matrix=m,
+            volume_shape=volume_shape,
+            step=float(step),
+            depth=float(depth),
+            perspective=True,
+            eye=eye,
+        )
     spacing = diag / (size - 1)
     plane_centre = target - fwd * (diag / 2)
     origin = plane_centre - (right + down) * (diag / 2)
     m = _affine(rot * np.array([[spacing], [spacing], [1.0]]), np.zeros(3), origin)
-    return Camera(width=size, height=size, origin=origin, u=right * spacing, v=down * spacing,
-                  w=fwd, rotation=rot, matrix=m, volume_shape=volume_shape, step=float(step),
-                  depth=float(diag))
+    return Camera(
+        width=size,
+        height=size,
+        origin=origin,
+        u=right * spacing,
+        v=down * spacing,
+        w=fwd,
+        rotation=rot,
+        matrix=m,
+        volume_shape=volume_shape,
+        step=float(step),
+        depth=float(diag),
+    )
 
 
-def reference_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y: float = -36.0,
-                       delta: float = 3.0, **kw) -> list[Camera]:
+def reference_sequence(
+    volume_shape, frames: int, angle_x: float = 90.0, angle_y: float = -36.0, delta: float = 3.0, **kw
+) -> list[Camera]:
     """The C reference's default run: 3 sequences of ``frames`` frames each.
 
     Within a sequence the first frame keeps the angles and each later one adds ``delta``
@@ -287,8 +344,9 @@ def reference_angles(frames: int, angle_x: float = 90.0, angle_y: float = -36.0,
             yield (angle_x + (delta * f if seq == 0 else 0.0), angle_y + (delta * f if seq == 1 else 0.0))
 
 
-def iter_reference_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y: float = -36.0,
-                            delta: float = 3.0, **kw):
+def iter_reference_sequence(
+    volume_shape, frames: int, angle_x: float = 90.0, angle_y: float = -36.0, delta: float = 3.0, **kw
+):
     """The cameras of :func:`reference_sequence`, made one at a time (a long sequence
     starts at once and holds one camera).  The first camera is checked at the call."""
     angles = reference_angles(frames, angle_x, angle_y, delta)
@@ -302,12 +360,20 @@ def iter_reference_sequence(volume_shape, frames: int, angle_x: float = 90.0, an
     return cameras()
 
 
-def rotation_sequence(volume_shape, frames: int, angle_x: float = 90.0, angle_y: float = -36.0,
-                      delta: float = 3.0, axis: str = "y", **kw) -> list[Camera]:
+def rotation_sequence(
+    volume_shape, frames: int, angle_x: float = 90.0, angle_y: float = -36.0, delta: float = 3.0, axis: str = "y", **kw
+) -> list[Camera]:
     """``frames`` orthographic views turning by ``delta`` degrees a frame about x or y."""
     if frames < 1:
         raise CameraError(f"frames must be >= 1, got {frames}")
     if axis not in ("x", "y"):
         raise CameraError(f"rotation axis must be 'x' or 'y', got {axis!r}")
-    return [orthographic(volume_shape, angle_x + (delta * f if axis == "x" else 0.0),
-                         angle_y + (delta * f if axis == "y" else 0.0), **kw) for f in range(frames)]
+    return [
+        orthographic(
+            volume_shape,
+            angle_x + (delta * f if axis == "x" else 0.0),
+            angle_y + (delta * f if axis == "y" else 0.0),
+            **kw,
+        )
+        for f in range(frames)
+    ]

@@ -62,9 +62,20 @@ from .transfer import (
 )
 
 __all__ = [
-    "RegionBoundary", "IsoContour", "IsoContours", "Classified",
-    "gradients", "classify", "default_ct_tf", "default_density_tf", "data_range", "ct_ramp_tf",
-    "ct_tf_for", "density_tf_for", "iso_tf", "colormap_colours",
+    "RegionBoundary",
+    "IsoContour",
+    "IsoContours",
+    "Classified",
+    "gradients",
+    "classify",
+    "default_ct_tf",
+    "default_density_tf",
+    "data_range",
+    "ct_ramp_tf",
+    "ct_tf_for",
+    "density_tf_for",
+    "iso_tf",
+    "colormap_colours",
 ]
 
 _SLAB = 16  # x-slabs of the working volume per chunk: bounds temporaries on 256^3 volumes
@@ -96,13 +107,16 @@ class Classified:
 # gradients
 # --------------------------------------------------------------------------------------
 
+
 def _validate(data) -> np.ndarray:
     a = np.asarray(data)
     if a.ndim != 3:
         raise VolumeError(f"volume must be 3-D (nx, ny, nz), got shape {a.shape}")
     if min(a.shape) < 3:
-        raise VolumeError(f"volume too small: need >= 3 voxels per axis (1 interior voxel "
-                         f"after the 1-voxel inset), got shape {a.shape}")
+        raise VolumeError(
+            f"volume too small: need >= 3 voxels per axis (1 interior voxel "
+            f"after the 1-voxel inset), got shape {a.shape}"
+        )
     if a.dtype == np.bool_:
         return a.astype(np.uint8) * np.uint8(255)  # a mask: 0 outside, 255 inside (as volren.volume.Volume)
     if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
@@ -130,7 +144,7 @@ _INT64_SAFE_RANGE = 1_753_000_000
 def _slab_gradients(a: np.ndarray, x0: int, x1: int):
     """Un-halved central differences of working x-slabs [x0, x1): three (x1-x0, my, mz) arrays."""
     wt = _work_dtype(a)
-    c = a[x0:x1 + 2]  # input x in [x0, x1 + 2) covers neighbours of working x0..x1-1
+    c = a[x0 : x1 + 2]  # input x in [x0, x1 + 2) covers neighbours of working x0..x1-1
     if wt is np.int64 and c.size and int(c.max()) - int(c.min()) > _INT64_SAFE_RANGE:
         wt = np.float64  # uint32 / int64 data near their limits: exact to 2^53, no wrap-around
     c = c.astype(wt)
@@ -159,6 +173,7 @@ def gradients(data) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # C reference look-up tables
 # --------------------------------------------------------------------------------------
+
 
 def _ramp_table_c(low: int, high: int, size: int) -> np.ndarray:
     """The C code's float32 ramp table: 0 up to ``low``, repeated float32 addition of
@@ -189,10 +204,10 @@ def _c_opacity_lut(tf: RegionBoundary):
     n_mag = int(mag_index[-1]) + 1
     dens_t = _ramp_table_c(low, high, 256)
     mag_t = _ramp_table_c(0, gs, max(n_mag, gs + 1))[:n_mag]
-    a = (dens_t[:, None] * mag_t[None, :]).astype(np.float32)   # float * float
-    x = (a * np.float32(255)).astype(np.float32)                 # opacity * MAX_OPC (float)
-    lut = np.floor(x.astype(np.float64) + 0.5)                   # NINT: (int)(x + 0.5), x double
-    lut = np.where(a > 0, lut, 0).astype(np.uint8)               # C stores only opacity > 0
+    a = (dens_t[:, None] * mag_t[None, :]).astype(np.float32)  # float * float
+    x = (a * np.float32(255)).astype(np.float32)  # opacity * MAX_OPC (float)
+    lut = np.floor(x.astype(np.float64) + 0.5)  # NINT: (int)(x + 0.5), x double
+    lut = np.where(a > 0, lut, 0).astype(np.uint8)  # C stores only opacity > 0
     lut.flags.writeable = False
     mag_index.flags.writeable = False
     return lut, mag_index
@@ -201,6 +216,7 @@ def _c_opacity_lut(tf: RegionBoundary):
 # --------------------------------------------------------------------------------------
 # classification
 # --------------------------------------------------------------------------------------
+
 
 def _colour_tables(a: np.ndarray, tf, interior_slab: np.ndarray) -> np.ndarray:
     """Colour index (uint8) of one slab of interior voxels."""
@@ -232,20 +248,30 @@ def _colour_lut(tf) -> np.ndarray:
 # (3 (2 * 2^62)^2 = 3 * 2^126 < 2^128, float32's limit), float64 data beyond float32's
 # range cannot even be cast, and below 2^-60 the squared differences underflow.  Inside
 # it nothing changes (a power-of-two scale is exact, so it would change no bit either).
-FLOAT_SAFE_RANGE = (2.0 ** -60, 2.0 ** 62)
+FLOAT_SAFE_RANGE = (2.0**-60, 2.0**62)
 
 
 def _scaled_tf(tf, k: int):
     """``tf`` for data multiplied by 2^k: values, ramps and gradient scales times 2^k,
     squared-gradient thresholds times 4^k, thicknesses (voxels) and opacities as they are."""
+
     def m(v):
         return float(np.ldexp(float(v), k))
 
     if isinstance(tf, RegionBoundary):
-        return replace(tf, low=m(tf.low), high=m(tf.high), grad_scale=m(tf.grad_scale),
-                       min_density=m(tf.min_density), min_grad_sq=float(np.ldexp(float(tf.min_grad_sq), 2 * k)))
-    return replace(tf, surfaces=tuple(replace(c, value=m(c.value)) for c in tf.surfaces),
-                   value_range=(m(tf.value_range[0]), m(tf.value_range[1])))
+        return replace(
+            tf,
+            low=m(tf.low),
+            high=m(tf.high),
+            grad_scale=m(tf.grad_scale),
+            min_density=m(tf.min_density),
+            min_grad_sq=float(np.ldexp(float(tf.min_grad_sq), 2 * k)),
+        )
+    return replace(
+        tf,
+        surfaces=tuple(replace(c, value=m(c.value)) for c in tf.surfaces),
+        value_range=(m(tf.value_range[0]), m(tf.value_range[1])),
+    )
 
 
 def _safe_range(a: np.ndarray, tf):
@@ -259,8 +285,11 @@ def _safe_range(a: np.ndarray, tf):
     # the transfer function's values count too: a ramp far above all the data (or data all
     # zero) must not overflow float32 either; the data then scales towards 0, and its
     # opacity is 0 as it would be unscaled
-    values = ((tf.low, tf.high, tf.grad_scale) if isinstance(tf, RegionBoundary)
-              else (*tf.value_range, *(c.value for c in tf.surfaces)))
+    values = (
+        (tf.low, tf.high, tf.grad_scale)
+        if isinstance(tf, RegionBoundary)
+        else (*tf.value_range, *(c.value for c in tf.surfaces))
+    )
     big = max(float(np.max(np.abs(a))), *(abs(float(v)) for v in values))
     if big == 0.0 or FLOAT_SAFE_RANGE[0] <= big <= FLOAT_SAFE_RANGE[1]:
         return a, tf
@@ -275,7 +304,7 @@ def _float32_safe(g: np.ndarray) -> np.ndarray:
     if g.dtype != np.float64 or not g.size:
         return g
     big = float(np.abs(g).max())
-    if big <= 2.0 ** 60:
+    if big <= 2.0**60:
         return g
     return g * 2.0 ** (60 - math.ceil(math.log2(big)))
 
@@ -353,7 +382,7 @@ def classify(data, tf=None, c_reference: bool = False) -> Classified:
         x1 = min(x0 + _SLAB, mx)
         gx, gy, gz = _slab_gradients(a, x0, x1)
         g2 = gx * gx + gy * gy + gz * gz
-        f = a[x0 + 1:x1 + 1, 1:-1, 1:-1]
+        f = a[x0 + 1 : x1 + 1, 1:-1, 1:-1]
         if c_reference:
             keep = (f > tf.min_density) & (g2 > tf.min_grad_sq)
             op = lut[f.astype(np.intp), mag_index[g2]]
@@ -362,8 +391,12 @@ def classify(data, tf=None, c_reference: bool = False) -> Classified:
             opacity[x0:x1] = _opacity_region_default(f, g2, tf_scaled)
         else:
             opacity[x0:x1] = _opacity_iso(f, g2, tf_scaled)
-        codes[x0:x1] = shading.normal_codes(_float32_safe(np.stack([gx, gy, gz], axis=-1)),
-                                            c_reference=c_reference)
+        codes[x0:x1] = shading.normal_codes(_float32_safe(np.stack([gx, gy, gz], axis=-1)), c_reference=c_reference)
         cindex[x0:x1] = _colour_tables(a, tf_scaled, f)
-    return Classified(opacity=opacity, normal_code=codes, colour_index=cindex,
-                      colour_lut=_colour_lut(tf), c_reference=bool(c_reference))
+    return Classified(
+        opacity=opacity,
+        normal_code=codes,
+        colour_index=cindex,
+        colour_lut=_colour_lut(tf),
+        c_reference=bool(c_reference),
+    )

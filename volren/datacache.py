@@ -70,8 +70,14 @@ def _read(path: Path, key: str, shape: tuple[int, ...] | None) -> np.ndarray | N
     return arr
 
 
-def cached_array(name: str, version: str, sources, build: Callable[[], np.ndarray],
-                 folder: str | os.PathLike | None = None, shape: tuple[int, ...] | None = None) -> np.ndarray:
+def cached_array(
+    name: str,
+    version: str,
+    sources,
+    build: Callable[[], np.ndarray],
+    folder: str | os.PathLike | None = None,
+    shape: tuple[int, ...] | None = None,
+) -> np.ndarray:
     """``build()``'s array, read from the disk cache when an entry for (name, version,
     sources) exists, else built and stored there (best effort: an unwritable cache folder
     only costs the rebuild next time).  Each entry (an ``.npz``) carries what it must

@@ -15,8 +15,17 @@ import numpy as np
 from .errors import VolumeError, VolumeFormatError, positive_int_env
 from .voxels import Volume
 
-__all__ = ["DEFAULT_SIGMA", "METHODS", "read_pdb_atoms", "read_structure_atoms", "pdb_grid", "density_from_atoms",
-           "density_from_pdb", "density_from_structure", "gemmi_density"]
+__all__ = [
+    "DEFAULT_SIGMA",
+    "METHODS",
+    "read_pdb_atoms",
+    "read_structure_atoms",
+    "pdb_grid",
+    "density_from_atoms",
+    "density_from_pdb",
+    "density_from_structure",
+    "gemmi_density",
+]
 
 METHODS = ("gaussian", "gemmi")
 """How a map is computed from atoms: ``"gaussian"`` (the default, :func:`density_from_atoms`:
@@ -25,13 +34,65 @@ gemmi's X-ray electron density from the atoms' scattering factors and B-factors)
 
 # Atomic numbers of the elements that occur in macromolecular models (and a few more).
 _Z = {
-    "H": 1, "D": 1, "HE": 2, "LI": 3, "BE": 4, "B": 5, "C": 6, "N": 7, "O": 8, "F": 9,
-    "NE": 10, "NA": 11, "MG": 12, "AL": 13, "SI": 14, "P": 15, "S": 16, "CL": 17, "AR": 18,
-    "K": 19, "CA": 20, "SC": 21, "TI": 22, "V": 23, "CR": 24, "MN": 25, "FE": 26, "CO": 27,
-    "NI": 28, "CU": 29, "ZN": 30, "GA": 31, "GE": 32, "AS": 33, "SE": 34, "BR": 35, "KR": 36,
-    "RB": 37, "SR": 38, "MO": 42, "RU": 44, "RH": 45, "PD": 46, "AG": 47, "CD": 48, "SN": 50,
-    "I": 53, "XE": 54, "CS": 55, "BA": 56, "GD": 64, "W": 74, "OS": 76, "IR": 77, "PT": 78,
-    "AU": 79, "HG": 80, "PB": 82, "U": 92,
+    "H": 1,
+    "D": 1,
+    "HE": 2,
+    "LI": 3,
+    "BE": 4,
+    "B": 5,
+    "C": 6,
+    "N": 7,
+    "O": 8,
+    "F": 9,
+    "NE": 10,
+    "NA": 11,
+    "MG": 12,
+    "AL": 13,
+    "SI": 14,
+    "P": 15,
+    "S": 16,
+    "CL": 17,
+    "AR": 18,
+    "K": 19,
+    "CA": 20,
+    "SC": 21,
+    "TI": 22,
+    "V": 23,
+    "CR": 24,
+    "MN": 25,
+    "FE": 26,
+    "CO": 27,
+    "NI": 28,
+    "CU": 29,
+    "ZN": 30,
+    "GA": 31,
+    "GE": 32,
+    "AS": 33,
+    "SE": 34,
+    "BR": 35,
+    "KR": 36,
+    "RB": 37,
+    "SR": 38,
+    "MO": 42,
+    "RU": 44,
+    "RH": 45,
+    "PD": 46,
+    "AG": 47,
+    "CD": 48,
+    "SN": 50,
+    "I": 53,
+    "XE": 54,
+    "CS": 55,
+    "BA": 56,
+    "GD": 64,
+    "W": 74,
+    "OS": 76,
+    "IR": 77,
+    "PT": 78,
+    "AU": 79,
+    "HG": 80,
+    "PB": 82,
+    "U": 92,
 }
 _WATER = {"HOH", "WAT", "DOD", "H2O", "TIP", "TIP3", "SOL"}
 
@@ -129,8 +190,7 @@ def read_pdb_atoms(path: str | os.PathLike, *, include_water: bool = False) -> t
             zs.append(_element(line, lineno, path))
     if not xyz:
         raise VolumeFormatError(
-            f"{path}: no atoms: no ATOM/HETATM records"
-            + ("" if include_water else " (waters skipped)")
+            f"{path}: no atoms: no ATOM/HETATM records" + ("" if include_water else " (waters skipped)")
         )
     return np.array(xyz, dtype=np.float64), np.array(zs, dtype=np.int64)
 
@@ -145,8 +205,10 @@ def pdb_grid(xyz: np.ndarray, shape: Sequence[int], margin: float = 3.0) -> tupl
         raise VolumeError(f"pdb_grid: shape must be 3 sides >= 3, got {shape}")
     limit = max_grid_cells()
     if float(np.prod(n)) > limit:
-        raise VolumeError(f"pdb_grid: shape {tuple(int(k) for k in n)} has {np.prod(n):.4g} cells, above the limit "
-                          f"of {limit} (set VOLREN_MAX_GRID_CELLS to lift it)")
+        raise VolumeError(
+            f"pdb_grid: shape {tuple(int(k) for k in n)} has {np.prod(n):.4g} cells, above the limit "
+            f"of {limit} (set VOLREN_MAX_GRID_CELLS to lift it)"
+        )
     lo = xyz.min(axis=0) - margin
     hi = xyz.max(axis=0) + margin
     step = (hi - lo) / (n - 1)
@@ -257,8 +319,9 @@ def density_from_structure(
     return _to_volume(rho, step, name)
 
 
-def gemmi_density(st, origin, step, shape, sigma: float = DEFAULT_SIGMA, *, cutoff: float = 1e-5,
-                  check: bool = True) -> np.ndarray:
+def gemmi_density(
+    st, origin, step, shape, sigma: float = DEFAULT_SIGMA, *, cutoff: float = 1e-5, check: bool = True
+) -> np.ndarray:
     """gemmi's X-ray electron density (``gemmi.DensityCalculatorX``, electrons per cubic
     angstrom) of the first model of gemmi Structure ``st``, at the points ``origin + i *
     step`` (angstroms, per axis), ``i`` in ``shape``: a float32 array of that shape.
@@ -293,7 +356,7 @@ def gemmi_density(st, origin, step, shape, sigma: float = DEFAULT_SIGMA, *, cuto
     for a in atoms:
         a.pos = a.pos + shift
     dc = gemmi.DensityCalculatorX()
-    dc.blur = 8.0 * np.pi ** 2 * sigma ** 2
+    dc.blur = 8.0 * np.pi**2 * sigma**2
     dc.cutoff = cutoff
     # How far any atom's density reaches; the box must be at least (atoms' extent +
     # reach) wide on each axis for periodic images to stay clear of our points.
@@ -312,8 +375,10 @@ def gemmi_density(st, origin, step, shape, sigma: float = DEFAULT_SIGMA, *, cuto
     dc.put_model_density_on_grid(st[0])
     rho = np.array(dc.grid, copy=True)[: shape[0], : shape[1], : shape[2]]
     if check and not np.all(np.isfinite(rho)):
-        raise ValueError(f"gemmi density: {np.count_nonzero(~np.isfinite(rho))} non-finite values "
-                         f"(atoms with B = 0 and sigma = 0?); use sigma > 0")
+        raise ValueError(
+            f"gemmi density: {np.count_nonzero(~np.isfinite(rho))} non-finite values "
+            f"(atoms with B = 0 and sigma = 0?); use sigma > 0"
+        )
     return np.ascontiguousarray(rho)
 
 
@@ -328,8 +393,9 @@ def _to_volume(rho: np.ndarray, step: np.ndarray, name: str) -> Volume:
     return Volume(data, spacing=(sx, sy, sz), name=name, kind="density")
 
 
-def density_from_atoms(xyz, zs, shape=(300, 300, 91), sigma: float | None = None, margin: float = 3.0,
-                       *, name: str = "") -> Volume:
+def density_from_atoms(
+    xyz, zs, shape=(300, 300, 91), sigma: float | None = None, margin: float = 3.0, *, name: str = ""
+) -> Volume:
     """The Gaussian sum of :func:`density_from_pdb` for atoms ``xyz`` (angstroms, (n, 3))
     of atomic numbers ``zs`` (n,)."""
     sigma = DEFAULT_SIGMA if sigma is None else float(sigma)
@@ -362,7 +428,9 @@ def _check_splat(lo: np.ndarray, hi: np.ndarray, xyz: np.ndarray, shape, sigma: 
     limit = max_splat_cells()
     if cells > limit:
         box = np.ptp(xyz, axis=0) + 2 * margin
-        raise VolumeError(f"density_from_pdb: {len(xyz)} atoms in a box of {' x '.join(f'{b:.3g}' for b in box)} A "
-                          f"cover {cells:.3g} cells of the {' x '.join(map(str, shape))} grid (sigma {sigma:g} A), "
-                          f"above the limit of {limit} (set VOLREN_MAX_SPLAT_CELLS to lift it); a larger margin, "
-                          f"a smaller shape or sigma shrinks each atom's footprint")
+        raise VolumeError(
+            f"density_from_pdb: {len(xyz)} atoms in a box of {' x '.join(f'{b:.3g}' for b in box)} A "
+            f"cover {cells:.3g} cells of the {' x '.join(map(str, shape))} grid (sigma {sigma:g} A), "
+            f"above the limit of {limit} (set VOLREN_MAX_SPLAT_CELLS to lift it); a larger margin, "
+            f"a smaller shape or sigma shrinks each atom's footprint"
+        )

@@ -28,6 +28,7 @@ def _backends_started() -> bool:
         return False
     try:
         from jax._src import xla_bridge
+
         return bool(xla_bridge.backends_are_initialized())
     except (ImportError, AttributeError):  # a JAX without the query: assume not started
         return False
@@ -56,11 +57,15 @@ def use_cpu_devices(n: int | None = None) -> int:
         raise OptionsError(f"use_cpu_devices: n must be a positive integer, got {n!r}")
     if _backends_started():
         import jax
+
         have = len(jax.devices("cpu"))
         if have != n:
-            warnings.warn(f"use_cpu_devices({n}) came after JAX started its backends with {have} CPU "
-                          f"device(s): it has no effect; call it before any JAX computation",
-                          RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                f"use_cpu_devices({n}) came after JAX started its backends with {have} CPU "
+                f"device(s): it has no effect; call it before any JAX computation",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         return have
     flags = re.sub(rf"{_FLAG}=\S*", "", os.environ.get("XLA_FLAGS", "")).strip()
     os.environ["XLA_FLAGS"] = f"{flags} {_FLAG}={n}".strip()

@@ -54,8 +54,9 @@ def _dicom_series(slices: list, path: Path, folder: Path) -> list:
         return groups[str(getattr(named, "SeriesInstanceUID", ""))]
     if len(groups) > 1:
         listing = "; ".join(_series_label(uid, g) for uid, g in groups.items())
-        raise VolumeFormatError(f"{folder}: {len(groups)} DICOM series in one folder ({listing}); "
-                                f"name one file of the series to read")
+        raise VolumeFormatError(
+            f"{folder}: {len(groups)} DICOM series in one folder ({listing}); name one file of the series to read"
+        )
     return slices
 
 
@@ -69,6 +70,7 @@ def _dicom_geometry(slices: list, folder: Path):
     """Slices sorted along their normal, with their spacing ``(dx, dy, dz)``: every slice
     must share one orientation, pixel grid and in-plane origin, and the positions along
     the normal must be evenly spaced (no gap, no duplicate)."""
+
     def get(ds, key):
         if key not in ds:
             raise VolumeFormatError(f"{ds.filename}: DICOM slice lacks {key} (a series needs its geometry)")
@@ -77,13 +79,18 @@ def _dicom_geometry(slices: list, folder: Path):
     iop = [np.asarray(get(ds, "ImageOrientationPatient"), np.float64).ravel() for ds in slices]
     for ds, o in zip(slices, iop):
         if o.shape != (6,) or not np.allclose(o, iop[0], atol=1e-4):
-            raise VolumeFormatError(f"{ds.filename}: DICOM slice's ImageOrientationPatient {o.tolist()} differs "
-                                    f"from {iop[0].tolist()} of {Path(slices[0].filename).name}: not one stack")
-    grid = {(int(get(ds, "Rows")), int(get(ds, "Columns")), tuple(float(v) for v in get(ds, "PixelSpacing")))
-            for ds in slices}
+            raise VolumeFormatError(
+                f"{ds.filename}: DICOM slice's ImageOrientationPatient {o.tolist()} differs "
+                f"from {iop[0].tolist()} of {Path(slices[0].filename).name}: not one stack"
+            )
+    grid = {
+        (int(get(ds, "Rows")), int(get(ds, "Columns")), tuple(float(v) for v in get(ds, "PixelSpacing")))
+        for ds in slices
+    }
     if len(grid) != 1:
-        raise VolumeFormatError(f"{folder}: DICOM slices of different grids (rows, columns, PixelSpacing): "
-                                f"{sorted(grid)}")
+        raise VolumeFormatError(
+            f"{folder}: DICOM slices of different grids (rows, columns, PixelSpacing): {sorted(grid)}"
+        )
     row, col = iop[0][:3], iop[0][3:]
     normal = np.cross(row, col)
     ipp = np.array([np.asarray(get(ds, "ImagePositionPatient"), np.float64) for ds in slices])
@@ -93,16 +100,22 @@ def _dicom_geometry(slices: list, folder: Path):
     gaps = np.diff(pos)
     if np.any(gaps <= 1e-6):
         k = int(np.argmax(gaps <= 1e-6))
-        raise VolumeFormatError(f"{folder}: DICOM slices {Path(slices[k].filename).name} and "
-                                f"{Path(slices[k + 1].filename).name} lie at the same position {pos[k]:g}")
+        raise VolumeFormatError(
+            f"{folder}: DICOM slices {Path(slices[k].filename).name} and "
+            f"{Path(slices[k + 1].filename).name} lie at the same position {pos[k]:g}"
+        )
     if not np.allclose(gaps, np.median(gaps), rtol=1e-3, atol=1e-4):
-        raise VolumeFormatError(f"{folder}: DICOM slices are not evenly spaced along their normal "
-                                f"(a gap or missing slice: distances {np.unique(np.round(gaps, 4)).tolist()})")
+        raise VolumeFormatError(
+            f"{folder}: DICOM slices are not evenly spaced along their normal "
+            f"(a gap or missing slice: distances {np.unique(np.round(gaps, 4)).tolist()})"
+        )
     # Slices displaced within their plane (a gantry tilt) would be a sheared volume.
     inplane = ipp - np.outer(pos, normal)
     if not np.allclose(inplane, inplane[0], atol=1e-3):
-        raise VolumeFormatError(f"{folder}: DICOM slices are shifted within their plane from slice to slice "
-                                f"(a tilted or sheared stack), not a box of voxels")
+        raise VolumeFormatError(
+            f"{folder}: DICOM slices are shifted within their plane from slice to slice "
+            f"(a tilted or sheared stack), not a box of voxels"
+        )
     dy, dx = next(iter(grid))[2]
     return slices, (dx, dy, float(np.median(gaps)))
 
@@ -142,19 +155,25 @@ def _dicom_pixels(ds, timeout: float) -> np.ndarray:
         try:
             decoder = get_decoder(tsyntax)
         except NotImplementedError:
-            raise VolumeFormatError(f"{f}: DICOM pixel data in {tsyntax.name} ({tsyntax}): pydicom has no "
-                                    f"decoder for it") from None
+            raise VolumeFormatError(
+                f"{f}: DICOM pixel data in {tsyntax.name} ({tsyntax}): pydicom has no decoder for it"
+            ) from None
         if not decoder.is_available:
-            raise VolumeFormatError(f"{f}: DICOM pixel data in {tsyntax.name}: no decoder installed (install one "
-                                    f"of: {'; '.join(decoder.missing_dependencies)})")
+            raise VolumeFormatError(
+                f"{f}: DICOM pixel data in {tsyntax.name}: no decoder installed (install one "
+                f"of: {'; '.join(decoder.missing_dependencies)})"
+            )
     if int(getattr(ds, "SamplesPerPixel", 1)) != 1:
-        raise VolumeFormatError(f"{f}: a colour DICOM image ({ds.SamplesPerPixel} samples per pixel) is not a "
-                                f"greyscale slice")
+        raise VolumeFormatError(
+            f"{f}: a colour DICOM image ({ds.SamplesPerPixel} samples per pixel) is not a greyscale slice"
+        )
     with _decoding(Path(f), "DICOM pixel data"):
         pixels = np.asarray(_call_bounded(lambda: ds.pixel_array, timeout, f"{f}: DICOM pixel data"))
     if pixels.shape != (int(ds.Rows), int(ds.Columns)):
-        raise VolumeFormatError(f"{f}: DICOM pixel data of shape {pixels.shape}, expected one "
-                                f"{ds.Rows} x {ds.Columns} frame (multi-frame files are not read)")
+        raise VolumeFormatError(
+            f"{f}: DICOM pixel data of shape {pixels.shape}, expected one "
+            f"{ds.Rows} x {ds.Columns} frame (multi-frame files are not read)"
+        )
     return pixels
 
 
@@ -179,8 +198,14 @@ def _rescaled(slices: list, stored: list, path: Path) -> np.ndarray:
     return out
 
 
-def read_dicom(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: str | None = None,
-               decode_timeout: float = DICOM_DECODE_TIMEOUT_S) -> Volume:
+def read_dicom(
+    path: str | os.PathLike,
+    *,
+    kind: str = "ct",
+    spacing=None,
+    name: str | None = None,
+    decode_timeout: float = DICOM_DECODE_TIMEOUT_S,
+) -> Volume:
     """A DICOM series through pydicom: a folder of single-slice files (or one file of it).
 
     * Series: a named file reads the series it belongs to (its SeriesInstanceUID); a
@@ -213,5 +238,6 @@ def read_dicom(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name:
     stored = [_dicom_pixels(ds, decode_timeout) for ds in slices]
     data = _rescaled(slices, stored, folder)  # (z, rows=y, cols=x)
     sp = _spacing3(sp_file, folder, "pixel spacing") if spacing is None else spacing
-    return Volume(np.ascontiguousarray(data.transpose(2, 1, 0)), spacing=sp,
-                  name=folder.name if name is None else name, kind=kind)
+    return Volume(
+        np.ascontiguousarray(data.transpose(2, 1, 0)), spacing=sp, name=folder.name if name is None else name, kind=kind
+    )

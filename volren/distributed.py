@@ -103,19 +103,31 @@ def from_environment() -> dict | None:
         return None
     if not all(vals):
         missing = ", ".join(f"${n}" for n, v in zip(names, vals) if not v)
-        raise OptionsError(f"a run over several processes needs ${COORDINATOR_ENV}, ${NUM_PROCESSES_ENV} and "
-                           f"${PROCESS_ID_ENV}; {missing} not set")
-    return dict(coordinator=vals[0], num_processes=_positive(vals[1], f"${NUM_PROCESSES_ENV}"),
-                process_id=_positive(vals[2], f"${PROCESS_ID_ENV}", zero=True))
+        raise OptionsError(
+            f"a run over several processes needs ${COORDINATOR_ENV}, ${NUM_PROCESSES_ENV} and "
+            f"${PROCESS_ID_ENV}; {missing} not set"
+        )
+    return dict(
+        coordinator=vals[0],
+        num_processes=_positive(vals[1], f"${NUM_PROCESSES_ENV}"),
+        process_id=_positive(vals[2], f"${PROCESS_ID_ENV}", zero=True),
+    )
 
 
 def _backends_started() -> bool:
     from .devices import _backends_started as started
+
     return started()
 
 
-def initialize(coordinator: str, num_processes: int, process_id: int, *, local_devices: int | None = None,
-               timeout: float | None = None) -> Session:
+def initialize(
+    coordinator: str,
+    num_processes: int,
+    process_id: int,
+    *,
+    local_devices: int | None = None,
+    timeout: float | None = None,
+) -> Session:
     """Join a run of ``num_processes`` processes (this one ``process_id``) whose process 0
     listens at ``coordinator`` (``HOST:PORT``), each with ``local_devices`` XLA CPU devices
     (default :func:`volren.devices.default_count`).  Call it before anything starts JAX's
@@ -141,8 +153,10 @@ def initialize(coordinator: str, num_processes: int, process_id: int, *, local_d
     if _session is not None:
         if (_session.coordinator, _session.num_processes, _session.process_id) == (coordinator, n, pid):
             return _session
-        raise OptionsError(f"this process already joined a run ({_session.process_id} of {_session.num_processes} "
-                           f"at {_session.coordinator})")
+        raise OptionsError(
+            f"this process already joined a run ({_session.process_id} of {_session.num_processes} "
+            f"at {_session.coordinator})"
+        )
     if _backends_started():
         raise OptionsError("volren.distributed.initialize must come before any JAX computation in the process")
     import jax
@@ -155,9 +169,14 @@ def initialize(coordinator: str, num_processes: int, process_id: int, *, local_d
     late = int(t) + 30
     try:
         with watched(f"joining the run at {coordinator}"):
-            jax.distributed.initialize(coordinator_address=coordinator, num_processes=n, process_id=pid,
-                                       initialization_timeout=late, heartbeat_timeout_seconds=max(late, 10 * int(t)),
-                                       shutdown_timeout_seconds=late)
+            jax.distributed.initialize(
+                coordinator_address=coordinator,
+                num_processes=n,
+                process_id=pid,
+                initialization_timeout=late,
+                heartbeat_timeout_seconds=max(late, 10 * int(t)),
+                shutdown_timeout_seconds=late,
+            )
     except Exception as exc:  # JAX raises RuntimeError / XlaRuntimeError / ValueError
         _session = None
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -198,8 +217,10 @@ def shutdown() -> None:
 def _expired(what: str, t: float) -> None:
     s = _session
     who = f"process {s.process_id} of {s.num_processes}" if s else "this process"
-    sys.stderr.write(f"volren: error: {who}: no answer from the other processes within {t:g} s while {what} "
-                     f"(a process stopped, failed or never started)\n")
+    sys.stderr.write(
+        f"volren: error: {who}: no answer from the other processes within {t:g} s while {what} "
+        f"(a process stopped, failed or never started)\n"
+    )
     sys.stderr.flush()
     os._exit(EXIT_TIMEOUT)
 
@@ -252,9 +273,9 @@ def exchange(obj, what: str = "sharing results") -> list:
     with watched(what):
         sizes = multihost_utils.process_allgather(np.int64(data.size))
         buf = np.zeros(int(sizes.max()), np.uint8)
-        buf[:data.size] = data
+        buf[: data.size] = data
         got = multihost_utils.process_allgather(buf)
-    return [pickle.loads(got[i, :int(sizes[i])].tobytes()) for i in range(len(sizes))]
+    return [pickle.loads(got[i, : int(sizes[i])].tobytes()) for i in range(len(sizes))]
 
 
 @contextlib.contextmanager
@@ -300,7 +321,7 @@ def split_frames(render_one, items: Iterable) -> Iterator:
             except Exception as exc:
                 mine = (False, _picklable(exc))
         got = exchange(mine, f"sharing frames {done} to {done + len(batch) - 1}") if n > 1 else [mine]
-        for ok, value in got[:len(batch)]:  # type: ignore[misc]  # (the first len(batch) processes each sent a pair)
+        for ok, value in got[: len(batch)]:  # type: ignore[misc]  # (the first len(batch) processes each sent a pair)
             if not ok:
                 raise value
             done += 1
@@ -326,7 +347,11 @@ def portable(result):
     if isinstance(result, tuple):
         return tuple(portable(v) for v in result)
     counters = getattr(result, "counters", None)
-    if (dataclasses.is_dataclass(result) and not isinstance(result, type) and counters is not None
-            and not isinstance(counters, np.ndarray)):
+    if (
+        dataclasses.is_dataclass(result)
+        and not isinstance(result, type)
+        and counters is not None
+        and not isinstance(counters, np.ndarray)
+    ):
         result = dataclasses.replace(result, counters=np.asarray(counters))
     return result

@@ -14,10 +14,23 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["VolrenError", "VolumeError", "VolumeFormatError", "MissingDependencyError",
-           "CameraError", "OptionsError", "TransferFunctionError", "RecordError", "OutputError",
-           "VolumeTypeError", "CameraTypeError", "OptionsTypeError", "TransferFunctionTypeError",
-           "positive_int_env", "reading_record"]
+__all__ = [
+    "VolrenError",
+    "VolumeError",
+    "VolumeFormatError",
+    "MissingDependencyError",
+    "CameraError",
+    "OptionsError",
+    "TransferFunctionError",
+    "RecordError",
+    "OutputError",
+    "VolumeTypeError",
+    "CameraTypeError",
+    "OptionsTypeError",
+    "TransferFunctionTypeError",
+    "positive_int_env",
+    "reading_record",
+]
 
 
 class VolrenError(ValueError):

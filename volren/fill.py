@@ -37,8 +37,9 @@ def _odd_neighbours(a: np.ndarray, axis: int):
     return before, after
 
 
-def fill(values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = False,
-         inplace: bool = False) -> np.ndarray:
+def fill(
+    values: np.ndarray, traced: np.ndarray, wmax: int, truncate: bool = False, inplace: bool = False
+) -> np.ndarray:
     """Recursive midpoint interpolation of untraced pixels (see the module docstring).
 
     ``values`` (h, w, C) float, meaningful where ``traced`` (h, w); returns a filled copy

@@ -32,8 +32,22 @@ from .atomic import write_bytes
 from .errors import MissingDependencyError, VolrenError, VolumeError, VolumeFormatError
 from .voxels import Volume
 
-__all__ = ["DenHeader", "DEN_HEADER_BYTES", "ORDERS", "MissingDependencyError", "require", "read_den_header",
-           "read_den", "write_den", "read_npy", "read_raw", "read_nifti", "read_nrrd", "read_zarr", "read_mrc"]
+__all__ = [
+    "DenHeader",
+    "DEN_HEADER_BYTES",
+    "ORDERS",
+    "MissingDependencyError",
+    "require",
+    "read_den_header",
+    "read_den",
+    "write_den",
+    "read_npy",
+    "read_raw",
+    "read_nifti",
+    "read_nrrd",
+    "read_zarr",
+    "read_mrc",
+]
 
 ORDERS = ("xyz", "zyx")
 EXTRA = "io"
@@ -51,6 +65,7 @@ def require(module: str, what: str, *, package: str | None = None, extra: str = 
         raise MissingDependencyError(
             f"{what} needs the {package or module!r} package: pip install 'volren[{extra}]'"
         ) from None
+
 
 # --------------------------------------------------------------------------- .den
 
@@ -103,8 +118,7 @@ def _parse_den_header(path: Path, raw: bytes, file_size: int) -> DenHeader:
     body = file_size - DEN_HEADER_BYTES
     if body < h.map_length:
         raise VolumeFormatError(
-            f"{path}: truncated: header says {h.map_length} voxels, file holds {body} bytes "
-            f"after the header"
+            f"{path}: truncated: header says {h.map_length} voxels, file holds {body} bytes after the header"
         )
     if body > h.map_length:
         raise VolumeFormatError(
@@ -166,8 +180,9 @@ def write_den(path: str | os.PathLike, volume: Volume | np.ndarray) -> None:
 # --------------------------------------------------------------------------- .npy, raw
 
 
-def read_npy(path: str | os.PathLike, *, kind: str = "ct", spacing=(1.0, 1.0, 1.0), order: str = "xyz",
-             name: str | None = None) -> Volume:
+def read_npy(
+    path: str | os.PathLike, *, kind: str = "ct", spacing=(1.0, 1.0, 1.0), order: str = "xyz", name: str | None = None
+) -> Volume:
     """Read a 3-D ``.npy`` array (no pickles).
 
     ``order`` (module docstring): ``"xyz"`` (the default), the array is already indexed
@@ -195,8 +210,9 @@ def _as_xyz(data: np.ndarray, order: str):
 def _check_order(order: str, what: str) -> None:
     """The one check (and message) of the axis-order option, for every reader."""
     if order not in ORDERS:
-        raise VolumeError(f"{what}: order must be 'xyz' (indexed [x, y, z]) or 'zyx' (indexed [z, y, x]), "
-                         f"got {order!r}")
+        raise VolumeError(
+            f"{what}: order must be 'xyz' (indexed [x, y, z]) or 'zyx' (indexed [z, y, x]), got {order!r}"
+        )
 
 
 def read_raw(
@@ -359,8 +375,9 @@ def read_nrrd(path: str | os.PathLike, *, kind: str = "ct", spacing=None, name: 
     return Volume(np.ascontiguousarray(data), spacing=sp, name=_name(path, name), kind=kind)
 
 
-def read_zarr(path: str | os.PathLike, *, kind: str = "ct", spacing=None, order: str = "zyx",
-              name: str | None = None) -> Volume:
+def read_zarr(
+    path: str | os.PathLike, *, kind: str = "ct", spacing=None, order: str = "zyx", name: str | None = None
+) -> Volume:
     """A 3-D zarr array (a ``.zarr`` folder) through zarr.
 
     ``order`` (module docstring): ``"zyx"`` (the default, the usual order of image stacks

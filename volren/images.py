@@ -135,9 +135,7 @@ def _as_hwc(img: np.ndarray, what: str = "image") -> np.ndarray:
     if a.ndim == 2:
         a = a[:, :, None]
     if a.ndim != 3 or a.shape[2] not in (1, 3, 4) or a.shape[0] < 1 or a.shape[1] < 1:
-        raise VolrenError(
-            f"{what}: expected shape (h, w), (h, w, 1), (h, w, 3) or (h, w, 4), got {np.shape(img)}"
-        )
+        raise VolrenError(f"{what}: expected shape (h, w), (h, w, 1), (h, w, 3) or (h, w, 4), got {np.shape(img)}")
     return a.astype(np.float32, copy=False)
 
 
@@ -153,9 +151,7 @@ def _rgb(img: np.ndarray, what: str) -> np.ndarray:
 def _extension(path: Path, allowed) -> str:
     ext = path.suffix.lower()
     if ext not in allowed:
-        raise VolrenError(
-            f"{path}: unsupported image extension {path.suffix!r}; supported: {', '.join(allowed)}"
-        )
+        raise VolrenError(f"{path}: unsupported image extension {path.suffix!r}; supported: {', '.join(allowed)}")
     return ext
 
 
@@ -385,8 +381,10 @@ def check_gif_fps(fps: float, what: str = "fps") -> None:
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise VolrenError(f"{what} {fps!r}: an animated GIF holds {lo:.5f} to {hi:g} frames a second (its frame "
-                          f"delay is 0.01 to 655.35 s)")
+        raise VolrenError(
+            f"{what} {fps!r}: an animated GIF holds {lo:.5f} to {hi:g} frames a second (its frame "
+            f"delay is 0.01 to 655.35 s)"
+        )
 
 
 def write_gif(path: str | os.PathLike, frames, *, fps: float = 15.0, loop: int = 0) -> None:
@@ -409,8 +407,10 @@ def write_gif(path: str | os.PathLike, frames, *, fps: float = 15.0, loop: int =
         run = run + 1 if np.array_equal(a, b) else 1
         longest = max(longest, run)
     if longest > 1 and round(100.0 / float(fps)) * longest > 65535:
-        raise VolrenError(f"write_gif({path}): {longest} identical frames in a row at {fps:g} frames a second "
-                          f"make one frame of {longest / float(fps):g} s, beyond a GIF's 655.35 s")
+        raise VolrenError(
+            f"write_gif({path}): {longest} identical frames in a row at {fps:g} frames a second "
+            f"make one frame of {longest / float(fps):g} s, beyond a GIF's 655.35 s"
+        )
     with atomic_target(path, error=ImageWriteError) as tmp:
         try:
             iio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=loop)

@@ -15,6 +15,7 @@ from .voxels import Volume
 
 __all__ = ["phantom_head", "phantom_orientation"]
 
+
 def _soft(sd: np.ndarray, width: float) -> np.ndarray:
     """Inside-ness in [0, 1] from a signed distance (negative inside): a linear ramp of
     ``width`` voxels across the surface, so edges are a few voxels wide like a real CT."""

@@ -122,8 +122,9 @@ def clip_to_box(start, d, step, kmax, volume_shape, xp=np):
     """First and last integer sample index of each ray inside ``[0, n-1]^3`` (see pixel_rays).
 
     ``start``, ``d``: (P, 3) arrays."""
-    return _clip_axes(tuple(start[:, a] for a in range(3)), tuple(d[:, a] for a in range(3)), step, kmax,
-                      volume_shape, xp)
+    return _clip_axes(
+        tuple(start[:, a] for a in range(3)), tuple(d[:, a] for a in range(3)), step, kmax, volume_shape, xp
+    )
 
 
 def _clip_axes(start, d, step, kmax, volume_shape, xp=np):

@@ -33,8 +33,9 @@ def _trilinear_fields(scene: Scene, table: np.ndarray):
     return op, (op * shade)[..., None] * col
 
 
-def render_reference(scene: Scene, camera: Camera, *, step: float | None = None,
-                     depth_cue: float = 0.6, chunk: int = 4096) -> np.ndarray:
+def render_reference(
+    scene: Scene, camera: Camera, *, step: float | None = None, depth_cue: float = 0.6, chunk: int = 4096
+) -> np.ndarray:
     """Render ``camera``'s view of ``scene`` in float64; returns RGBA (h, w, 4) float64.
 
     ``step``: sample spacing (voxels), default the camera's.  Colour on the 0-1 scale,
@@ -51,7 +52,7 @@ def render_reference(scene: Scene, camera: Camera, *, step: float | None = None,
     rays = np.flatnonzero(k0 <= k1)
     unit = np.isclose(step, 1.0)
     for lo in range(0, len(rays), chunk):
-        r = rays[lo:lo + chunk]
+        r = rays[lo : lo + chunk]
         o, d, ka, kb = start[r], direc[r], k0[r], k1[r]
         c = np.zeros((len(r), 3))
         a = np.zeros(len(r))
@@ -67,8 +68,11 @@ def render_reference(scene: Scene, camera: Camera, *, step: float | None = None,
             for dz in (0, 1):
                 for dy in (0, 1):
                     for dx in (0, 1):
-                        w = (np.where(dx, f[:, 0], 1 - f[:, 0]) * np.where(dy, f[:, 1], 1 - f[:, 1])
-                             * np.where(dz, f[:, 2], 1 - f[:, 2]))
+                        w = (
+                            np.where(dx, f[:, 0], 1 - f[:, 0])
+                            * np.where(dy, f[:, 1], 1 - f[:, 1])
+                            * np.where(dz, f[:, 2], 1 - f[:, 2])
+                        )
                         ix, iy, iz = i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz
                         a_s += w * op[ix, iy, iz]
                         c_s += w[:, None] * pc[ix, iy, iz]
@@ -105,8 +109,11 @@ def render_mip_reference(scene: Scene, camera: Camera) -> np.ndarray:
         for dz in (0, 1):
             for dy in (0, 1):
                 for dx in (0, 1):
-                    w = (np.where(dx, f[:, 0], 1 - f[:, 0]) * np.where(dy, f[:, 1], 1 - f[:, 1])
-                         * np.where(dz, f[:, 2], 1 - f[:, 2]))
+                    w = (
+                        np.where(dx, f[:, 0], 1 - f[:, 0])
+                        * np.where(dy, f[:, 1], 1 - f[:, 1])
+                        * np.where(dz, f[:, 2], 1 - f[:, 2])
+                    )
                     v += w * vals[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
         best[m] = np.maximum(best[m], v)
     hit = np.isfinite(best)

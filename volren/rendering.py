@@ -50,10 +50,14 @@ def _check_types(obj, *, ints=(), optional_ints=(), numbers=(), optional_numbers
     """TypeError naming the field for options of the wrong type (checked at construction,
     so a bad value never reaches a kernel)."""
     cls = type(obj).__name__
-    checks = [(ints, _is_int, "an integer", False), (optional_ints, _is_int, "an integer or None", True),
-              (numbers, _is_number, "a number", False), (optional_numbers, _is_number, "a number or None", True),
-              (bools, lambda x: isinstance(x, (bool, np.bool_)), "True or False", False),
-              (strs, lambda x: isinstance(x, str), "a string", False)]
+    checks = [
+        (ints, _is_int, "an integer", False),
+        (optional_ints, _is_int, "an integer or None", True),
+        (numbers, _is_number, "a number", False),
+        (optional_numbers, _is_number, "a number or None", True),
+        (bools, lambda x: isinstance(x, (bool, np.bool_)), "True or False", False),
+        (strs, lambda x: isinstance(x, str), "a string", False),
+    ]
     for names, ok, what, optional in checks:
         for name in names:
             x = getattr(obj, name)
@@ -99,9 +103,14 @@ class RenderOptions:
     mode: str = "composite"
 
     def __post_init__(self):
-        _check_types(self, ints=("tile", "batch_tiles", "packet"), optional_ints=("devices",),
-                     numbers=("cutoff", "depth_cue"), optional_numbers=("step",),
-                     bools=("octree", "early_stop", "skip_tiles"))
+        _check_types(
+            self,
+            ints=("tile", "batch_tiles", "packet"),
+            optional_ints=("devices",),
+            numbers=("cutoff", "depth_cue"),
+            optional_numbers=("step",),
+            bools=("octree", "early_stop", "skip_tiles"),
+        )
         if int(self.tile) != self.tile or self.tile < 1:
             raise OptionsError(f"tile size must be a positive integer, got {self.tile!r}")
         if int(self.batch_tiles) != self.batch_tiles or self.batch_tiles < 1:
@@ -164,6 +173,7 @@ class Frame:
     def _repr_png_(self) -> bytes:
         """Jupyter shows a Frame as its :meth:`srgb8` image."""
         from .images import png_bytes
+
         return png_bytes(self.srgb8())
 
 
@@ -176,16 +186,20 @@ def view_table(scene: Scene, camera: Camera) -> np.ndarray:
 
 @lru_cache(maxsize=16)
 def _table(c_reference: bool, l_type: str, light: bytes, h_type: str, halfway: bytes) -> np.ndarray:
-    table = np.asarray(shading.shading_table(np.frombuffer(light, l_type), np.frombuffer(halfway, h_type),
-                                             c_reference=c_reference), np.float32)
+    table = np.asarray(
+        shading.shading_table(np.frombuffer(light, l_type), np.frombuffer(halfway, h_type), c_reference=c_reference),
+        np.float32,
+    )
     table.flags.writeable = False
     return table
 
 
 def _check_camera(scene: Scene, camera: Camera):
     if tuple(camera.volume_shape) != tuple(scene.shape):
-        raise CameraError(f"camera was made for a working volume of {camera.volume_shape}, "
-                         f"the scene's is {scene.shape} (make cameras from scene.shape)")
+        raise CameraError(
+            f"camera was made for a working volume of {camera.volume_shape}, "
+            f"the scene's is {scene.shape} (make cameras from scene.shape)"
+        )
 
 
 class KernelInputs(NamedTuple):
@@ -230,12 +244,15 @@ def check_tile(options: RenderOptions, camera: Camera, multiple: int | None = 1)
     # the paper's 8 x 8 tile (the default) is always accepted: its pool is small whatever the image
     top = max(largest_tile(camera, multiple), PAPER_TILE)
     if tile > top:
-        raise OptionsError(f"tile (--tile) {options.tile} is larger than a {camera.width} x {camera.height} "
-                           f"image needs: the largest useful tile is {top} (one tile covers the image)")
+        raise OptionsError(
+            f"tile (--tile) {options.tile} is larger than a {camera.width} x {camera.height} "
+            f"image needs: the largest useful tile is {top} (one tile covers the image)"
+        )
 
 
-def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *,
-                  tile_multiple: int | None = 1) -> KernelInputs:
+def kernel_inputs(
+    scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *, tile_multiple: int | None = 1
+) -> KernelInputs:
     """The arguments of :func:`volren.kernels.render_frame` for one view on all of
     :func:`devices_for` (with D > 1 devices: the scene's arrays replicated over them,
     ``cfg.n_dev = D`` and a pool of ``slots / D`` per device).  ``tile_multiple``: what the
@@ -250,27 +267,34 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
         order = np.asarray(options.tile_order, np.int32)
         if order.shape != (n_tiles,) or not np.array_equal(np.sort(order), np.arange(n_tiles)):
             raise OptionsError(f"tile_order must be a permutation of the {n_tiles} tiles")
-    traced: dict[str, Any] = {k: (np.asarray(v, np.float32) if k != "kmax" else np.int32(v))
-                              for k, v in camera.params().items()}
+    traced: dict[str, Any] = {
+        k: (np.asarray(v, np.float32) if k != "kmax" else np.int32(v)) for k, v in camera.params().items()
+    }
     cam = kernels.CameraParams(**traced)
     rules = scene.rules
     mip = options.mode == "mip"
     if mip and not rules.mip:
-        raise OptionsError("maximum-intensity projection is not part of the C reference: render it "
-                           "without c_reference")
+        raise OptionsError("maximum-intensity projection is not part of the C reference: render it without c_reference")
     # MIP takes every sample in the box: opacity, the octree and the blocks do not bound it
-    view = kernels.View(cam=cam, table=view_table(scene, camera),
-                        cutoff=np.float32(options.cutoff if options.early_stop and not mip else 2.0),
-                        octree=np.bool_(options.octree and not mip), clamp=rules.limit(scene.shape),
-                        cue=np.float32(options.depth_cue), cue_depth=np.float32(camera.depth),
-                        skip_tiles=np.bool_(options.skip_tiles and not mip), round8=np.bool_(rules.round8),
-                        tile_order=order, tile_mask=np.ones(n_tiles, bool),
-                        # default mode: the box decided in float64, on the devices (the C
-                        # reference: its own float32)
-                        k_box=kernel_box.box_samples(camera, devices_for(options)) if rules.host_clip
-                        else _unused_box(camera.height * kernel_box.row_stride(camera.width),
-                                         tuple(devices_for(options))),
-                        host_clip=np.bool_(rules.host_clip))
+    view = kernels.View(
+        cam=cam,
+        table=view_table(scene, camera),
+        cutoff=np.float32(options.cutoff if options.early_stop and not mip else 2.0),
+        octree=np.bool_(options.octree and not mip),
+        clamp=rules.limit(scene.shape),
+        cue=np.float32(options.depth_cue),
+        cue_depth=np.float32(camera.depth),
+        skip_tiles=np.bool_(options.skip_tiles and not mip),
+        round8=np.bool_(rules.round8),
+        tile_order=order,
+        tile_mask=np.ones(n_tiles, bool),
+        # default mode: the box decided in float64, on the devices (the C
+        # reference: its own float32)
+        k_box=kernel_box.box_samples(camera, devices_for(options))
+        if rules.host_clip
+        else _unused_box(camera.height * kernel_box.row_stride(camera.width), tuple(devices_for(options))),
+        host_clip=np.bool_(rules.host_clip),
+    )
     mask = np.ones(camera.n_pixels, bool) if pixel_mask is None else np.asarray(pixel_mask, bool).reshape(-1)
     slots = options.slots
     if pixel_mask is not None and np.count_nonzero(pixel_mask) <= SMALL_POOL_RAYS * slots:
@@ -284,15 +308,26 @@ def kernel_inputs(scene: Scene, camera: Camera, options: RenderOptions, pixel_ma
     local_pixels = -(-n_tiles // len(devs)) * int(options.tile) ** 2
     slots = min(slots, kernels.pool_size(local_pixels))
     spacing = float(np.linalg.norm(camera.u))
-    cfg = kernels.Config(width=camera.width, height=camera.height, tile=int(options.tile), slots=slots,
-                         vol_shape=scene.shape, top=scene.octree.top, coloured=scene.coloured,
-                         block_size=scene.block_size,
-                         # perspective views do not project blocks (the kernel ignores them):
-                         # a footprint from their tiny pixel spacing would ask for GBs
-                         footprint=1 if camera.perspective else
-                         kernels.block_footprint(scene.block_size, max(spacing, 1e-6), int(options.tile)),
-                         pre_leaps=PRE_LEAPS, packet=int(options.packet), n_dev=len(devs), mip=mip,
-                         devices=tuple(d.id for d in devs))
+    cfg = kernels.Config(
+        width=camera.width,
+        height=camera.height,
+        tile=int(options.tile),
+        slots=slots,
+        vol_shape=scene.shape,
+        top=scene.octree.top,
+        coloured=scene.coloured,
+        block_size=scene.block_size,
+        # perspective views do not project blocks (the kernel ignores them):
+        # a footprint from their tiny pixel spacing would ask for GBs
+        footprint=1
+        if camera.perspective
+        else kernels.block_footprint(scene.block_size, max(spacing, 1e-6), int(options.tile)),
+        pre_leaps=PRE_LEAPS,
+        packet=int(options.packet),
+        n_dev=len(devs),
+        mip=mip,
+        devices=tuple(d.id for d in devs),
+    )
     return KernelInputs(_scene_arrays(scene, devs), view, mask, cfg, camera)
 
 
@@ -310,11 +345,14 @@ def devices_for(options: RenderOptions) -> list:
     :func:`volren.distributed.own_devices`), at most ``options.devices``."""
     devs = distributed.frame_devices()
     if options.devices:
-        devs = devs[:options.devices]
-        if placement.spans_processes(distributed.frame_devices()) and \
-                {d.process_index for d in devs} != set(range(distributed.process_count())):
-            raise OptionsError(f"devices={options.devices}: a frame over {distributed.process_count()} processes "
-                               f"needs a device of each (it has {len(distributed.frame_devices())})")
+        devs = devs[: options.devices]
+        if placement.spans_processes(distributed.frame_devices()) and {d.process_index for d in devs} != set(
+            range(distributed.process_count())
+        ):
+            raise OptionsError(
+                f"devices={options.devices}: a frame over {distributed.process_count()} processes "
+                f"needs a device of each (it has {len(distributed.frame_devices())})"
+            )
     return devs
 
 
@@ -329,8 +367,7 @@ def _scene_arrays(scene: Scene, devs) -> kernels.SceneArrays:
     return cache[key]
 
 
-def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *,
-           tile_multiple: int | None = 1):
+def launch(scene: Scene, camera: Camera, options: RenderOptions, pixel_mask=None, *, tile_multiple: int | None = 1):
     """Dispatch the frame's kernel call (asynchronous): ``(device outputs, cfg)``.
 
     With D devices (:func:`devices_for`) one program runs on all of them: device ``d`` sets
@@ -370,12 +407,17 @@ def trace_pixels(scene: Scene, camera: Camera, options: RenderOptions, pixel_mas
     dev, cfg = launch(scene, camera, options, pixel_mask, tile_multiple=None)
     out = distributed.to_host(dev)
     img = lambda a: kernels.to_image(a, cfg)  # noqa: E731
-    return dict(rgba=img(out.rgba), counters=img(out.counters), hit=img(out.hit),
-                tile_sums=kernels.tiles_to_grid(out.tile_sums, cfg),
-                traced_in_kernel=int(np.asarray(out.traced).sum()),
-                tiles_seen=int(np.asarray(out.tiles_seen).sum()),
-                block_overflow=bool(out.block_overflow), iterations=int(out.iterations),
-                devices=len(devices_for(options)))
+    return dict(
+        rgba=img(out.rgba),
+        counters=img(out.counters),
+        hit=img(out.hit),
+        tile_sums=kernels.tiles_to_grid(out.tile_sums, cfg),
+        traced_in_kernel=int(np.asarray(out.traced).sum()),
+        tiles_seen=int(np.asarray(out.tiles_seen).sum()),
+        block_overflow=bool(out.block_overflow),
+        iterations=int(out.iterations),
+        devices=len(devices_for(options)),
+    )
 
 
 def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -> Frame:
@@ -394,9 +436,20 @@ def render(scene: Scene, camera: Camera, options: RenderOptions | None = None) -
     sums = kernels.tiles_to_grid(out["tile_sums"], cfg).astype(np.int64)
     work = tilework_from_sums(int(options.tile), shape, sums)
     stats: dict[str, Any] = work.totals()
-    stats.update(rays_traced_in_kernel=int(np.count_nonzero(out["traced"])),
-                 tiles_seen=int(np.count_nonzero(out["tiles_seen"])), block_overflow=bool(out["block_overflow"]),
-                 kernel_iterations=int(out["iterations"]), slots=options.slots,
-                 devices=len(devices_for(options)), seconds=seconds, image=list(shape))
-    return Frame(rgba=rgba, work=work, stats=stats, rules=scene.rules,
-                 counters=kernels.to_image(out["counters"], cfg) if across else ImageRows(dev.counters, cfg))
+    stats.update(
+        rays_traced_in_kernel=int(np.count_nonzero(out["traced"])),
+        tiles_seen=int(np.count_nonzero(out["tiles_seen"])),
+        block_overflow=bool(out["block_overflow"]),
+        kernel_iterations=int(out["iterations"]),
+        slots=options.slots,
+        devices=len(devices_for(options)),
+        seconds=seconds,
+        image=list(shape),
+    )
+    return Frame(
+        rgba=rgba,
+        work=work,
+        stats=stats,
+        rules=scene.rules,
+        counters=kernels.to_image(out["counters"], cfg) if across else ImageRows(dev.counters, cfg),
+    )

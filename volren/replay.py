@@ -52,8 +52,9 @@ def kernel_rays(scene, cam, options, tile: int):
         blocks = np.asarray(scene.arrays.blocks)
         footprint = block_footprint(scene.block_size, max(float(np.linalg.norm(cam.u)), 1e-6), tile)
         p32 = {k: np.asarray(v, f32) for k, v in p.items()}
-        kmin, kmax, overflow = project_blocks(blocks[blocks[:, 0] > DUMMY_LIMIT], scene.block_size, p32,
-                                              scene.shape, w, h, tile, footprint, np)
+        kmin, kmax, overflow = project_blocks(
+            blocks[blocks[:, 0] > DUMMY_LIMIT], scene.block_size, p32, scene.shape, w, h, tile, footprint, np
+        )
     else:
         kmin, kmax, overflow = np.zeros(n_tiles, f32), np.zeros(n_tiles, f32), np.asarray(False)
     fr = tile_frustum(kmin, kmax, overflow, options.skip_tiles, p["persp"], np)
@@ -148,6 +149,15 @@ def replay(scene, camera, options=None, pixels=None, early=None):
     ray = np.concatenate(ev_ray) if ev_ray else np.zeros(0, np.int32)
     order = np.argsort(ray, kind="stable")  # per ray, in march (iteration) order
     cat = lambda a, shape: np.concatenate(a)[order] if a else np.zeros(shape, np.int32)  # noqa: E731
-    return dict(pixels=pixels, ray=ray[order], cell=cat(ev_cell, (0, 3)), level=cat(ev_lvl, (0,)).astype(np.int8),
-                k=cat(ev_k, (0,)),
-                samples=out_ns, cells_visited=out_nv, cells_skipped=out_nk, top=top, octree=use_octree)
+    return dict(
+        pixels=pixels,
+        ray=ray[order],
+        cell=cat(ev_cell, (0, 3)),
+        level=cat(ev_lvl, (0,)).astype(np.int8),
+        k=cat(ev_k, (0,)),
+        samples=out_ns,
+        cells_visited=out_nv,
+        cells_skipped=out_nk,
+        top=top,
+        octree=use_octree,
+    )

@@ -78,10 +78,28 @@ class Rules:
         return display8(rgba, c_reference=self.c_reference)
 
 
-DEFAULT = Rules(name="default", c_reference=False, clamp=0.0, round8=False, host_clip=True, resample=True,
-                compare=">", table_entries=shading.TABLE_SIZE, mip=True)
-C_REFERENCE = Rules(name="c-reference", c_reference=True, clamp=C_CLAMP, round8=True, host_clip=False,
-                    resample=False, compare=">=", table_entries=shading.N_CODES, mip=False)
+DEFAULT = Rules(
+    name="default",
+    c_reference=False,
+    clamp=0.0,
+    round8=False,
+    host_clip=True,
+    resample=True,
+    compare=">",
+    table_entries=shading.TABLE_SIZE,
+    mip=True,
+)
+C_REFERENCE = Rules(
+    name="c-reference",
+    c_reference=True,
+    clamp=C_CLAMP,
+    round8=True,
+    host_clip=False,
+    resample=False,
+    compare=">=",
+    table_entries=shading.N_CODES,
+    mip=False,
+)
 
 
 def rules_for(c_reference: bool) -> Rules:

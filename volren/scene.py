@@ -39,8 +39,9 @@ def pack_voxels(opacity, normal_code, colour_index) -> np.ndarray:
 
     Inputs (mx, my, mz) indexed [x, y, z]; returns uint32 (mz * my * mx,), x fastest.
     """
-    packed = (opacity.astype(np.uint32) | (normal_code.astype(np.uint32) & 8191) << 8
-              | colour_index.astype(np.uint32) << 21)
+    packed = (
+        opacity.astype(np.uint32) | (normal_code.astype(np.uint32) & 8191) << 8 | colour_index.astype(np.uint32) << 21
+    )
     return np.ascontiguousarray(packed.transpose(2, 1, 0)).reshape(-1)
 
 
@@ -110,14 +111,18 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
     """
     if min(volume.shape) < MIN_SIDE:
         # classification drops a 1-voxel border and trilinear cells need 2 voxels a side
-        raise VolumeError(f"{volume.name or 'volume'}: shape {tuple(volume.shape)} is too thin to render: every "
-                          f"side needs at least {MIN_SIDE} voxels (the working volume loses 1 on every side, and "
-                          f"trilinear cells need 2); pad it")
+        raise VolumeError(
+            f"{volume.name or 'volume'}: shape {tuple(volume.shape)} is too thin to render: every "
+            f"side needs at least {MIN_SIDE} voxels (the working volume loses 1 on every side, and "
+            f"trilinear cells need 2); pad it"
+        )
     tf = default_tf(volume) if tf is None else tf
     rules = rules_for(bool(c_reference))
     if rules.c_reference and not isinstance(tf, RegionBoundary):
-        raise OptionsError("c_reference mode reproduces the C reference's CT classification: "
-                         "it needs a RegionBoundary transfer function")
+        raise OptionsError(
+            "c_reference mode reproduces the C reference's CT classification: "
+            "it needs a RegionBoundary transfer function"
+        )
     key = (_volume_key(volume), tf, rules)
     if key in _CACHE:
         _CACHE.move_to_end(key)
@@ -127,9 +132,13 @@ def prepare(volume: Volume, tf=None, *, c_reference: bool = False) -> Scene:
     cl = classify(grid.data, tf, c_reference=rules.c_reference)
     if not np.any(cl.opacity):
         lo, hi = float(grid.data.min()), float(grid.data.max())
-        warnings.warn(f"{volume.name or 'volume'}: the transfer function ({type(tf).__name__}) makes every voxel "
-                      f"transparent (data {lo:g} ... {hi:g}): the image will be empty; choose a CT ramp or "
-                      f"isovalues inside the data's range", TransparentVolumeWarning, stacklevel=2)
+        warnings.warn(
+            f"{volume.name or 'volume'}: the transfer function ({type(tf).__name__}) makes every voxel "
+            f"transparent (data {lo:g} ... {hi:g}): the image will be empty; choose a CT ramp or "
+            f"isovalues inside the data's range",
+            TransparentVolumeWarning,
+            stacklevel=2,
+        )
     scene = scene_from_classified(cl, volume=volume, tf=tf, rules=rules, values=mip_values(grid.data))
     sx, sy, sz = (float(s) for s in grid.spacing) if rules.resample else (1.0, 1.0, 1.0)
     voxel = (sx, sy, sz)
@@ -157,8 +166,7 @@ def mip_values(data) -> np.ndarray:
     return np.rint(np.clip((f - lo) / (hi - lo), 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
-def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, rules: Rules = DEFAULT,
-                          values=None) -> Scene:
+def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, rules: Rules = DEFAULT, values=None) -> Scene:
     """Octree and device arrays for an already classified working volume.
 
     ``values``: uint8 of the working volume's shape, what maximum-intensity projection
@@ -181,12 +189,23 @@ def scene_from_classified(cl, *, volume: Volume | None = None, tf=None, rules: R
     # padding costs no frame time (kernels.blocks.project_blocks).
     rows = block_rows(tree.levels[level].size)
     blocks = np.full((max(rows, len(occupied), 1), 3), DUMMY_BLOCK, np.int32)
-    blocks[:len(occupied)] = occupied
-    arrays = SceneArrays(packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
-                         empty_level=jnp.asarray(flat_xyz(tree.empty_level)),
-                         colour_lut=jnp.asarray(cl.colour_lut, jnp.float32), blocks=jnp.asarray(blocks),
-                         values=jnp.asarray(flat_xyz(cl.opacity if values is None else values)))
+    blocks[: len(occupied)] = occupied
+    arrays = SceneArrays(
+        packed=jnp.asarray(pack_voxels(cl.opacity, cl.normal_code, cl.colour_index)),
+        empty_level=jnp.asarray(flat_xyz(tree.empty_level)),
+        colour_lut=jnp.asarray(cl.colour_lut, jnp.float32),
+        blocks=jnp.asarray(blocks),
+        values=jnp.asarray(flat_xyz(cl.opacity if values is None else values)),
+    )
     jax.block_until_ready(arrays)
-    return Scene(volume=volume, tf=tf, rules=rules, classified=cl, octree=tree,
-                 coloured=coloured, arrays=arrays, block_size=1 << level,
-                 prep_seconds=time.perf_counter() - t0)
+    return Scene(
+        volume=volume,
+        tf=tf,
+        rules=rules,
+        classified=cl,
+        octree=tree,
+        coloured=coloured,
+        arrays=arrays,
+        block_size=1 << level,
+        prep_seconds=time.perf_counter() - t0,
+    )

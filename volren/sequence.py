@@ -11,17 +11,24 @@ from .rendering import Frame, RenderOptions, render
 from .scene import Scene
 
 
-def render_sequence(scene: Scene, cameras, options: RenderOptions | None = None, progress: bool = False, *,
-                    adaptive: AdaptiveOptions | None = None, split: str = "tiles") -> Iterator[Frame]:
+def render_sequence(
+    scene: Scene,
+    cameras,
+    options: RenderOptions | None = None,
+    progress: bool = False,
+    *,
+    adaptive: AdaptiveOptions | None = None,
+    split: str = "tiles",
+) -> Iterator[Frame]:
     """Render several views; yields their Frames in order (:func:`volren.render`, or
-    :func:`volren.render_adaptive` with ``adaptive``).
+        :func:`volren.render_adaptive` with ``adaptive``).
 
-    ``split`` matters after :func:`volren.distributed.initialize`: ``"tiles"`` (default)
-    splits each frame's tiles over the devices of every process; ``"frames"`` gives each
-    process every N-th frame on its own devices, then shares them, so every process
-    yields every frame either way (the same frames: a frame does not depend on where it
-    is traced).  In one process both are the same.  Options are checked at the call; the
-frames are rendered as they are asked for.
+        ``split`` matters after :func:`volren.distributed.initialize`: ``"tiles"`` (default)
+        splits each frame's tiles over the devices of every process; ``"frames"`` gives each
+        process every N-th frame on its own devices, then shares them, so every process
+        yields every frame either way (the same frames: a frame does not depend on where it
+        is traced).  In one process both are the same.  Options are checked at the call; the
+    frames are rendered as they are asked for.
     """
     distributed.check_split(split)
     if adaptive is not None and not isinstance(adaptive, AdaptiveOptions):
@@ -33,8 +40,11 @@ frames are rendered as they are asked for.
         return render(scene, cam, options) if adaptive is None else render_adaptive(scene, cam, options, adaptive)
 
     cams = list(cameras)
-    frames = distributed.split_frames(one, cams) if split == "frames" and distributed.process_count() > 1 \
+    frames = (
+        distributed.split_frames(one, cams)
+        if split == "frames" and distributed.process_count() > 1
         else (one(cam) for cam in cams)
+    )
     if progress:
         from tqdm import tqdm
 

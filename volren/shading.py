@@ -89,6 +89,7 @@ def decode(code):
 # normal codes (host side)
 # --------------------------------------------------------------------------------------
 
+
 def normal_codes(grad, c_reference: bool = False) -> np.ndarray:
     """13-bit normal codes of gradient vectors.
 
@@ -113,7 +114,7 @@ def normal_codes(grad, c_reference: bool = False) -> np.ndarray:
     work = np.float64 if c_reference else np.float32
     zero_code = C_ZERO_NORMAL_CODE if c_reference else ZERO_NORMAL_CODE
     for i0 in range(0, flat.shape[0], _CHUNK):
-        part = flat[i0:i0 + _CHUNK].astype(work)
+        part = flat[i0 : i0 + _CHUNK].astype(work)
         gx, gy, gz = part[:, 0], part[:, 1], part[:, 2]
         mag2 = gx * gx + gy * gy + gz * gz
         nonzero = mag2 > ZERO_GRAD_SQ
@@ -126,13 +127,14 @@ def normal_codes(grad, c_reference: bool = False) -> np.ndarray:
             qy, qz = np.rint(sy), np.rint(sz)
         xbit = (gx * s > 0).astype(np.int32)
         code = CODE_OFFSET + (63 * qz.astype(np.int32) + qy.astype(np.int32)) * 2 + xbit
-        out[i0:i0 + _CHUNK] = np.where(nonzero, code, zero_code)
+        out[i0 : i0 + _CHUNK] = np.where(nonzero, code, zero_code)
     return out.reshape(g.shape[:-1])
 
 
 # --------------------------------------------------------------------------------------
 # decoding
 # --------------------------------------------------------------------------------------
+
 
 def _code_components_np(c_reference: bool):
     """NumPy float32 (n_x, n_y, n_z, sign, valid) per code 0 ... 8191 (constants).
@@ -184,6 +186,7 @@ def code_normals(c_reference: bool = False):
 # shading table
 # --------------------------------------------------------------------------------------
 
+
 def _round_half_up(x):
     """``(int)(x + 0.5)`` for x >= 0 without the float32 rounding of ``x + 0.5``."""
     f = np.floor(x)
@@ -214,8 +217,15 @@ def _shading_table_c_np(L, H, ambient, diffuse, specular, exponent):
     return np.where(valid, colour, f32(int(ambient))).astype(f32)
 
 
-def shading_table(light, halfway, c_reference: bool = False, ambient: float = 30.0,
-                  diffuse: float = 100.0, specular: float = 130.0, exponent=10):
+def shading_table(
+    light,
+    halfway,
+    c_reference: bool = False,
+    ambient: float = 30.0,
+    diffuse: float = 100.0,
+    specular: float = 130.0,
+    exponent=10,
+):
     """Shade (0-255 scale) for every normal code, float32 (8192,).
 
     ``shade = min(ambient + diffuse max(n.L, 0) + specular max(n.H, 0)^exponent, 255)``
@@ -246,6 +256,7 @@ def shading_table(light, halfway, c_reference: bool = False, ambient: float = 30
 # --------------------------------------------------------------------------------------
 # light vectors
 # --------------------------------------------------------------------------------------
+
 
 def _normalize(v):
     return v / np.sqrt(np.sum(v * v))
@@ -280,8 +291,7 @@ def _c_normalize(v):
 
 def _c_transform_point(p, M):
     """C's Transform_Point: ``x*M[0][j] + y*M[1][j] + z*M[2][j] + M[3][j]`` in float32."""
-    return np.array([((p[0] * M[0, j] + p[1] * M[1, j]) + p[2] * M[2, j]) + M[3, j]
-                     for j in range(3)], np.float32)
+    return np.array([((p[0] * M[0, j] + p[1] * M[1, j]) + p[2] * M[2, j]) + M[3, j] for j in range(3)], np.float32)
 
 
 def _light_vectors_c_np(M4):

@@ -22,8 +22,18 @@ __all__ = ["read_tiff"]
 
 
 _TIFF_COLOUR = {2: "RGB", 3: "palette-colour", 6: "YCbCr", 8: "CIELab"}  # TIFF Photometric values
-_MICRONS = {"nm": 1e-3, "um": 1.0, "\u00b5m": 1.0, "\u03bcm": 1.0, "micron": 1.0, "mm": 1e3, "cm": 1e4, "m": 1e6,
-            "in": 25400.0, "inch": 25400.0}  # OME length units, in micrometres (OME's default unit)
+_MICRONS = {
+    "nm": 1e-3,
+    "um": 1.0,
+    "\u00b5m": 1.0,
+    "\u03bcm": 1.0,
+    "micron": 1.0,
+    "mm": 1e3,
+    "cm": 1e4,
+    "m": 1e6,
+    "in": 25400.0,
+    "inch": 25400.0,
+}  # OME length units, in micrometres (OME's default unit)
 
 
 def _tiff_spacing(tf, path: Path) -> tuple[float, float, float]:
@@ -87,7 +97,7 @@ def _tiff_as_displayed(data: np.ndarray, page, path: Path) -> np.ndarray:
     if o >= 5:  # the stored rows are the picture's columns
         data = data.swapaxes(1, 2)
     flip_x, flip_y = {1: (0, 0), 2: (1, 0), 3: (1, 1), 4: (0, 1), 5: (0, 0), 6: (1, 0), 7: (1, 1), 8: (0, 1)}[o]
-    data = data[:, ::-1 if flip_y else 1, ::-1 if flip_x else 1]
+    data = data[:, :: -1 if flip_y else 1, :: -1 if flip_x else 1]
     if int(page.photometric) == 0:  # MinIsWhite: 0 is white
         if data.dtype.kind == "u":  # white is the largest value the page's bits hold (1 for 1-bit)
             data = data.dtype.type(min((1 << int(page.bitspersample)) - 1, np.iinfo(data.dtype).max)) - data
@@ -109,15 +119,20 @@ def _tiff_stack(tf, path: Path) -> np.ndarray:
         what = colour or f"{page.samplesperpixel}-sample"
         raise VolumeFormatError(
             f"{path}: a colour picture is not a volume: the TIFF holds {what} pixels ({page.samplesperpixel} "
-            f"samples per pixel, axes {series.axes} {series.shape}); write one greyscale page per slice")
+            f"samples per pixel, axes {series.axes} {series.shape}); write one greyscale page per slice"
+        )
     if sizes.get("C", 1) > 1:
-        raise VolumeFormatError(f"{path}: a TIFF image of {sizes['C']} channels (axes {series.axes} {series.shape}) "
-                                f"is not a scalar volume: write one channel as greyscale pages")
+        raise VolumeFormatError(
+            f"{path}: a TIFF image of {sizes['C']} channels (axes {series.axes} {series.shape}) "
+            f"is not a scalar volume: write one channel as greyscale pages"
+        )
     data = np.asarray(series.asarray())
     data = data.reshape([n for n in data.shape if n != 1] or [1])
     if data.ndim == 2:
-        raise VolumeFormatError(f"{path}: one {data.shape[0]} x {data.shape[1]} TIFF image is not a volume "
-                                f"(a stack needs one page per slice)")
+        raise VolumeFormatError(
+            f"{path}: one {data.shape[0]} x {data.shape[1]} TIFF image is not a volume "
+            f"(a stack needs one page per slice)"
+        )
     return _tiff_as_displayed(_check3d(data, path), page, path)
 
 

@@ -34,9 +34,16 @@ def tilework_from_sums(tile: int, shape, sums: np.ndarray, traced=None) -> TileW
     cast = _per_tile_count(shape[0], shape[1], tile)
     traced = cast if traced is None else traced
     counters: dict[str, Any] = {name: sums[..., i] for i, name in enumerate(PIXEL_COUNTERS)}
-    return TileWork(tile=tile, image_shape=tuple(shape), rays_cast=cast, rays_traced=traced,
-                    pixels_interpolated=cast - traced, rays_hit=sums[..., SUM_HIT], **counters,
-                    shading_entries=shading.N_CODES)
+    return TileWork(
+        tile=tile,
+        image_shape=tuple(shape),
+        rays_cast=cast,
+        rays_traced=traced,
+        pixels_interpolated=cast - traced,
+        rays_hit=sums[..., SUM_HIT],
+        **counters,
+        shading_entries=shading.N_CODES,
+    )
 
 
 @lru_cache(maxsize=16)
@@ -49,12 +56,19 @@ def _per_tile_count(h: int, w: int, tile: int) -> np.ndarray:
     return _tile_counts(h, w, tile).copy()
 
 
-def make_tilework(tile: int, counters: np.ndarray, hit: np.ndarray, traced: np.ndarray,
-                  interpolated: np.ndarray) -> TileWork:
+def make_tilework(
+    tile: int, counters: np.ndarray, hit: np.ndarray, traced: np.ndarray, interpolated: np.ndarray
+) -> TileWork:
     """Per-tile sums of per-pixel work (all (h, w) arrays; counters (h, w, 4))."""
     h, w = hit.shape
     sums: dict[str, Any] = {name: _per_tile(counters[..., i], tile) for i, name in enumerate(PIXEL_COUNTERS)}
-    return TileWork(tile=tile, image_shape=(h, w),
-                    rays_cast=_per_tile_count(h, w, tile),
-                    rays_traced=_per_tile(traced, tile), pixels_interpolated=_per_tile(interpolated, tile),
-                    rays_hit=_per_tile(hit, tile), **sums, shading_entries=shading.N_CODES)
+    return TileWork(
+        tile=tile,
+        image_shape=(h, w),
+        rays_cast=_per_tile_count(h, w, tile),
+        rays_traced=_per_tile(traced, tile),
+        pixels_interpolated=_per_tile(interpolated, tile),
+        rays_hit=_per_tile(hit, tile),
+        **sums,
+        shading_entries=shading.N_CODES,
+    )

@@ -88,8 +88,11 @@ class TileWork:
     def arrays(self) -> dict[str, np.ndarray]:
         """The ``.npz`` record: ``tile``, ``image_shape``, ``shading_entries``, the counters,
         and each ``extra`` array as ``extra_<name>`` (dashsim's ``dashsim.schema`` reads it)."""
-        arrays = dict(tile=np.int64(self.tile), image_shape=np.asarray(self.image_shape),
-                      shading_entries=np.int64(self.shading_entries))
+        arrays = dict(
+            tile=np.int64(self.tile),
+            image_shape=np.asarray(self.image_shape),
+            shading_entries=np.int64(self.shading_entries),
+        )
         arrays.update({name: np.asarray(getattr(self, name)) for name in COUNTERS})
         arrays.update({"extra_" + k: np.asarray(v) for k, v in self.extra.items()})
         return arrays
@@ -147,5 +150,3 @@ def _atomic_target():
     except ImportError:
         from dashsim.files import atomic_target
     return atomic_target
-
-

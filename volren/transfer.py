@@ -101,11 +101,13 @@ def default_density_tf() -> IsoContours:
     nearly opaque orange core; the outermost is the most transparent so the inner ones
     show through.
     """
-    return IsoContours(surfaces=(
-        IsoContour(value=40.0, opacity=0.15, thickness=1.5, colour=(0.35, 0.55, 1.0)),
-        IsoContour(value=100.0, opacity=0.4, thickness=1.5, colour=(0.35, 0.9, 0.45)),
-        IsoContour(value=170.0, opacity=0.85, thickness=1.5, colour=(1.0, 0.6, 0.2)),
-    ))
+    return IsoContours(
+        surfaces=(
+            IsoContour(value=40.0, opacity=0.15, thickness=1.5, colour=(0.35, 0.55, 1.0)),
+            IsoContour(value=100.0, opacity=0.4, thickness=1.5, colour=(0.35, 0.9, 0.45)),
+            IsoContour(value=170.0, opacity=0.85, thickness=1.5, colour=(1.0, 0.6, 0.2)),
+        )
+    )
 
 
 def data_range(data, low_pct: float = 0.5, high_pct: float = 99.5) -> tuple[float, float]:
@@ -119,12 +121,11 @@ def data_range(data, low_pct: float = 0.5, high_pct: float = 99.5) -> tuple[floa
     if not hi > lo:
         hi = lo + 1.0
         if not hi > lo:  # |lo| >= 2^53: 1 is below its ulp
-            hi = lo + abs(lo) * 2.0 ** -20
+            hi = lo + abs(lo) * 2.0**-20
     return lo, hi
 
 
-def ct_ramp_tf(low: float, high: float, grad_scale: float | None = None,
-               colour=(1.0, 1.0, 1.0)) -> RegionBoundary:
+def ct_ramp_tf(low: float, high: float, grad_scale: float | None = None, colour=(1.0, 1.0, 1.0)) -> RegionBoundary:
     """Region boundaries with the density ramp ``low`` ... ``high`` (data units) and the
     paper's other parameters scaled with it: opacity only above ``low + (high - low) / 40``
     and where the squared un-halved gradient exceeds ``((high - low) / 40)^2``, ``a_g``
@@ -134,8 +135,14 @@ def ct_ramp_tf(low: float, high: float, grad_scale: float | None = None,
     if not high > low:
         raise TransferFunctionError(f"CT ramp: need HIGH > LOW, got {low:g} {high:g}")
     unit = (high - low) / 40.0
-    return RegionBoundary(low=low, high=high, grad_scale=1.75 * (high - low) if grad_scale is None else grad_scale,
-                          min_density=low + unit, min_grad_sq=_square(unit), colour=tuple(colour))
+    return RegionBoundary(
+        low=low,
+        high=high,
+        grad_scale=1.75 * (high - low) if grad_scale is None else grad_scale,
+        min_density=low + unit,
+        min_grad_sq=_square(unit),
+        colour=tuple(colour),
+    )
 
 
 def _square(x: float) -> float:
@@ -177,9 +184,13 @@ def density_tf_for(data) -> IsoContours:
         return base
     lo, hi = data_range(a)
     _, at = _scale_of(lo, hi)
-    return IsoContours(surfaces=tuple(IsoContour(value=at(s.value), opacity=s.opacity, thickness=s.thickness,
-                                                 colour=s.colour) for s in base.surfaces),
-                       value_range=(lo, hi))
+    return IsoContours(
+        surfaces=tuple(
+            IsoContour(value=at(s.value), opacity=s.opacity, thickness=s.thickness, colour=s.colour)
+            for s in base.surfaces
+        ),
+        value_range=(lo, hi),
+    )
 
 
 def colormap_colours(name: str, fractions) -> list[tuple[float, float, float]]:
@@ -193,13 +204,15 @@ def colormap_colours(name: str, fractions) -> list[tuple[float, float, float]]:
     try:
         cmap = matplotlib.colormaps[name]
     except KeyError:
-        raise TransferFunctionError(f"unknown colormap {name!r} "
-                                    "(matplotlib's names: viridis, magma, coolwarm, ...)") from None
+        raise TransferFunctionError(
+            f"unknown colormap {name!r} (matplotlib's names: viridis, magma, coolwarm, ...)"
+        ) from None
     return [(float(r), float(g), float(b)) for r, g, b, *_ in (cmap(float(np.clip(f, 0, 1))) for f in fractions)]
 
 
-def iso_tf(values, opacities=None, thickness: float = 1.5, *, value_range=None, colormap: str | None = None,
-           data=None) -> IsoContours:
+def iso_tf(
+    values, opacities=None, thickness: float = 1.5, *, value_range=None, colormap: str | None = None, data=None
+) -> IsoContours:
     """Isovalue surfaces at ``values`` (data units), each of opacity ``opacities[i]``
     (default: rising from 0.2 for the lowest to 0.85 for the highest, so the outer ones
     show the inner) and ``thickness`` voxels.  Colours: from matplotlib ``colormap`` at
@@ -230,9 +243,13 @@ def iso_tf(values, opacities=None, thickness: float = 1.5, *, value_range=None, 
             return r, g, b
 
         colours = [colour(f) for f in fr]
-    return IsoContours(surfaces=tuple(IsoContour(value=v, opacity=float(o), thickness=float(thickness), colour=c)
-                                      for v, o, c in zip(values, opacities, colours)),
-                       value_range=(lo, hi))
+    return IsoContours(
+        surfaces=tuple(
+            IsoContour(value=v, opacity=float(o), thickness=float(thickness), colour=c)
+            for v, o, c in zip(values, opacities, colours)
+        ),
+        value_range=(lo, hi),
+    )
 
 
 # --------------------------------------------------------------------------------------

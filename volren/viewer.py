@@ -38,8 +38,10 @@ def view(scene, *, size: int | None = None, angles=(90.0, -36.0), options=None, 
         frame = render(scene, cam, options) if adaptive is None else render_adaptive(scene, cam, options, adaptive)
         image.value = frame._repr_png_()
         s = frame.stats
-        figures.value = (f"{cam.width} x {cam.height}, {s['rays_traced']} rays, {s['samples']} samples, "
-                         f"{1e3 * float(s['seconds']):.0f} ms")
+        figures.value = (
+            f"{cam.width} x {cam.height}, {s['rays_traced']} rays, {s['samples']} samples, "
+            f"{1e3 * float(s['seconds']):.0f} ms"
+        )
         box.frame = frame
 
     ax.observe(update, names="value")

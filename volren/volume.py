@@ -87,9 +87,7 @@ def resample(volume: Volume, shape: Sequence[int], *, spacing=None) -> Volume:
         lo, hi = (info.min, info.max) if info else (0, 1)
         out = np.clip(np.rint(out), lo, hi).astype(dt)
     if spacing is None:
-        spacing = tuple(
-            s * (i - 1) / (o - 1) for s, i, o in zip(volume.spacing, src, shape)
-        )
+        spacing = tuple(s * (i - 1) / (o - 1) for s, i, o in zip(volume.spacing, src, shape))
     return Volume(out, spacing=spacing, name=volume.name, kind=volume.kind)
 
 
@@ -146,8 +144,9 @@ def isotropic(volume: Volume, voxel: float | None = None, *, max_growth: float =
         raise VolumeError(f"isotropic: voxel size {h:g} leaves fewer than 3 voxels on an axis of {volume!r}")
     import scipy.ndimage  # as in resample
 
-    out = scipy.ndimage.affine_transform(volume.data.astype(np.float32), h / sp, output_shape=tuple(shape),
-                                         order=1, mode="nearest")
+    out = scipy.ndimage.affine_transform(
+        volume.data.astype(np.float32), h / sp, output_shape=tuple(shape), order=1, mode="nearest"
+    )
     dt = volume.data.dtype
     if dt.kind in "iub":
         info = np.iinfo(dt) if dt.kind != "b" else None
@@ -194,13 +193,17 @@ def _dataset_cached(name: str, directory: str) -> Volume:
         # slice spacing is known to.)  Cubic, so the default mode renders them as they are.
         side = src.spacing[0] * (src.shape[0] - 1) / (_RESAMPLED[name][0] - 1)
         # built once per machine (seconds), then read from the disk cache (volren.datacache)
-        data = cached_array(name, "resample-v1", [_data_file("head-scaleddown2.den")],
-                            lambda: resample(src, _RESAMPLED[name]).data, shape=_RESAMPLED[name])
+        data = cached_array(
+            name,
+            "resample-v1",
+            [_data_file("head-scaleddown2.den")],
+            lambda: resample(src, _RESAMPLED[name]).data,
+            shape=_RESAMPLED[name],
+        )
         return Volume(data, spacing=(side,) * 3, name=name, kind="ct")
     if name == "1ubi":
         pdb, shape = _data_file("1ubi.pdb"), (300, 300, 91)
-        data = cached_array(name, "density-v1", [pdb], lambda: density_from_pdb(pdb, shape=shape).data,
-                            shape=shape)
+        data = cached_array(name, "density-v1", [pdb], lambda: density_from_pdb(pdb, shape=shape).data, shape=shape)
         # the grid's spacing needs only the atoms' box, not the density sum
         _, step = pdb_grid(read_pdb_atoms(pdb)[0], shape)
         sx, sy, sz = (float(s) for s in step / step.min())

@@ -8,8 +8,8 @@ import numpy as np
 import matplotlib.pyplot as plt
 from repro import notebook, tables
 
-st, rec = notebook.start()        # one XLA CPU device per core (before JAX starts), the compilation
-                                  # cache, the setting (VOLREN_QUICK=1: CI's small stand-ins), its records
+st, rec = notebook.start()  # one XLA CPU device per core (before JAX starts), the compilation
+# cache, the setting (VOLREN_QUICK=1: CI's small stand-ins), its records
 
 # %% [markdown]
 # ## Load and classify
@@ -19,19 +19,27 @@ st, rec = notebook.start()        # one XLA CPU device per core (before JAX star
 # %%
 from repro.records import scene_of, camera_of, adaptive_options
 from volren.volume import dataset
-head = st.case('head')
+
+head = st.case("head")
 vol = dataset(head.source)
 print(vol)
 scene = scene_of(head)
-op = scene.classified.opacity                     # uint8 opacity of the working volume
-lv0 = scene.octree.levels[0]                       # octree level 0: cells with any opacity
-print(scene.shape, 'voxels;', f'{np.count_nonzero(op) / op.size:.1%} of voxels non-transparent,',
-      f'{lv0.mean():.1%} of octree cells occupied, {len(scene.octree.levels)} levels')
+op = scene.classified.opacity  # uint8 opacity of the working volume
+lv0 = scene.octree.levels[0]  # octree level 0: cells with any opacity
+print(
+    scene.shape,
+    "voxels;",
+    f"{np.count_nonzero(op) / op.size:.1%} of voxels non-transparent,",
+    f"{lv0.mean():.1%} of octree cells occupied, {len(scene.octree.levels)} levels",
+)
 fig, ax = plt.subplots(1, 2, figsize=(9, 4))
 z = vol.shape[2] // 2
-ax[0].imshow(vol.data[:, :, z].T, cmap='gray', origin='lower'); ax[0].set_title(f'CT slice z={z}')
-ax[1].imshow(op[:, :, op.shape[2] // 2].T, cmap='magma', origin='lower'); ax[1].set_title('opacity, same slice')
-for a in ax: a.axis('off')
+ax[0].imshow(vol.data[:, :, z].T, cmap="gray", origin="lower")
+ax[0].set_title(f"CT slice z={z}")
+ax[1].imshow(op[:, :, op.shape[2] // 2].T, cmap="magma", origin="lower")
+ax[1].set_title("opacity, same slice")
+for a in ax:
+    a.axis("off")
 
 # %% [markdown]
 # ## Render one frame, and compare it with the float64 reference
@@ -40,11 +48,12 @@ for a in ax: a.axis('off')
 from volren import render, render_adaptive
 from volren.reference import render_reference
 from volren.images import error_stats
+
 cam = camera_of(head)
 frame = render(scene, cam)
 ref = render_reference(scene, cam)
-print(frame.stats if hasattr(frame, 'stats') else frame.work.totals())
-print('against the float64 reference:', {k: round(v, 4) for k, v in error_stats(frame.rgba, ref).items()})
+print(frame.stats if hasattr(frame, "stats") else frame.work.totals())
+print("against the float64 reference:", {k: round(v, 4) for k, v in error_stats(frame.rgba, ref).items()})
 frame
 
 # %% [markdown]
@@ -54,10 +63,13 @@ frame
 
 # %%
 from volren.camera import orthographic
+
 fig, axes = plt.subplots(1, 6, figsize=(15, 2.8))
 for k, ax in enumerate(axes):
     f = render(scene, orthographic(scene.shape, 90, -36 + 30 * k))
-    ax.imshow(f.srgb8()); ax.set_title(f'{-36 + 30 * k} deg', fontsize='small'); ax.axis('off')
+    ax.imshow(f.srgb8())
+    ax.set_title(f"{-36 + 30 * k} deg", fontsize="small")
+    ax.axis("off")
 
 # %% [markdown]
 # ## Save images
@@ -69,11 +81,16 @@ import tempfile
 import pathlib
 from volren import write_image
 from volren.images import read_image
+
 tmp = pathlib.Path(tempfile.mkdtemp())
-write_image(tmp / 'head.png', frame.rgba)
-write_image(tmp / 'head.exr', frame.rgba)
-back = read_image(tmp / 'head.exr')
-print(sorted(p.name for p in tmp.iterdir()), 'EXR round trip max difference:', float(np.abs(back[..., :3] - frame.rgba[..., :3]).max()))
+write_image(tmp / "head.png", frame.rgba)
+write_image(tmp / "head.exr", frame.rgba)
+back = read_image(tmp / "head.exr")
+print(
+    sorted(p.name for p in tmp.iterdir()),
+    "EXR round trip max difference:",
+    float(np.abs(back[..., :3] - frame.rgba[..., :3]).max()),
+)
 
 # %% [markdown]
 # ## The three data sets, nonadaptive and adaptive (the paper's Figures 3-5)
@@ -87,11 +104,20 @@ for j, case in enumerate(st.cases):
     full = render(s, c)
     ad = render_adaptive(s, c, adaptive=adaptive_options(case))
     t, u = full.work.totals(), ad.work.totals()
-    axes[0, j].imshow(full.srgb8()); axes[0, j].set_title(f"{case.label}: nonadaptive\n{t['rays_traced']:,} rays, {t['samples']:,} samples", fontsize='small')
-    axes[1, j].imshow(ad.srgb8()); axes[1, j].set_title(f"adaptive: {u['rays_traced']:,} rays, {u['samples']:,} samples\n"
-                                                     f"ΔE00 mean {error_stats(ad.rgba, full.rgba)['ciede2000_mean']:.2f} against nonadaptive", fontsize='small')
-    axes[2, j].imshow(ad.trace.traced, cmap='gray'); axes[2, j].set_title('traced pixels', fontsize='small')
-for a in axes.flat: a.axis('off')
+    axes[0, j].imshow(full.srgb8())
+    axes[0, j].set_title(
+        f"{case.label}: nonadaptive\n{t['rays_traced']:,} rays, {t['samples']:,} samples", fontsize="small"
+    )
+    axes[1, j].imshow(ad.srgb8())
+    axes[1, j].set_title(
+        f"adaptive: {u['rays_traced']:,} rays, {u['samples']:,} samples\n"
+        f"ΔE00 mean {error_stats(ad.rgba, full.rgba)['ciede2000_mean']:.2f} against nonadaptive",
+        fontsize="small",
+    )
+    axes[2, j].imshow(ad.trace.traced, cmap="gray")
+    axes[2, j].set_title("traced pixels", fontsize="small")
+for a in axes.flat:
+    a.axis("off")
 plt.tight_layout()
 
 # %% [markdown]
@@ -103,6 +129,9 @@ plt.tight_layout()
 costs = notebook.fitted_costs(rec)  # (printed)
 
 # %%
-r = tables.simulate(rec.work('head', 'nonadaptive'), 48, costs=costs)
-print(f'{r.frame_ms:.0f} ms at 48 processors, speedup {r.speedup:.1f} over the SGI 4D/320; shares', {k: round(v, 3) for k, v in r.shares().items()})
-r.plot_owners();
+r = tables.simulate(rec.work("head", "nonadaptive"), 48, costs=costs)
+print(
+    f"{r.frame_ms:.0f} ms at 48 processors, speedup {r.speedup:.1f} over the SGI 4D/320; shares",
+    {k: round(v, 3) for k, v in r.shares().items()},
+)
+r.plot_owners()

@@ -9,8 +9,8 @@ from IPython.display import Markdown, display
 from repro import notebook, tables
 from repro.rows import markdown
 
-st, rec = notebook.start()        # one XLA CPU device per core (before JAX starts), the compilation
-                                  # cache, the setting (VOLREN_QUICK=1: CI's small stand-ins), its records
+st, rec = notebook.start()  # one XLA CPU device per core (before JAX starts), the compilation
+# cache, the setting (VOLREN_QUICK=1: CI's small stand-ins), its records
 
 # %%
 costs = notebook.fitted_costs(rec)  # (printed)
@@ -20,6 +20,7 @@ costs = notebook.fitted_costs(rec)  # (printed)
 
 # %%
 from repro import notes
+
 r1, res1 = tables.table1(rec, costs)
 display(Markdown(markdown(r1)))
 display(Markdown(notes.table1(r1, st)))
@@ -30,10 +31,9 @@ display(Markdown(notes.table1(r1, st)))
 # %%
 r6, curves = tables.fig6(rec, costs)
 fig, ax = plt.subplots(figsize=(6.5, 5))
-tables.plot_fig6(curves, ax);
-
+tables.plot_fig6(curves, ax)
 # %%
-display(Markdown(markdown([r for r in r6 if r['P'] in (8, 16, 32, 48, 64)])))
+display(Markdown(markdown([r for r in r6 if r["P"] in (8, 16, 32, 48, 64)])))
 display(Markdown(notes.fig6(r6, st)))
 
 # %% [markdown]
@@ -44,5 +44,7 @@ display(Markdown(notes.fig6(r6, st)))
 # %%
 for (name, mode), r in res1.items():
     s = r.shares()
-    print(f"{name:13s} {mode:12s} {r.frame_ms:7.1f} ms  compute {s['compute']:.1%}  stall {s['memory_stall']:.1%}  "
-          f"sync {s['sync']:.1%}  idle {s['idle']:.1%}")
+    print(
+        f"{name:13s} {mode:12s} {r.frame_ms:7.1f} ms  compute {s['compute']:.1%}  stall {s['memory_stall']:.1%}  "
+        f"sync {s['sync']:.1%}  idle {s['idle']:.1%}"
+    )

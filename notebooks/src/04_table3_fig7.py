@@ -8,14 +8,15 @@ from IPython.display import Markdown, display
 from repro import notebook, tables
 from repro.rows import markdown
 
-st, rec = notebook.start()        # one XLA CPU device per core (before JAX starts), the compilation
-                                  # cache, the setting (VOLREN_QUICK=1: CI's small stand-ins), its records
+st, rec = notebook.start()  # one XLA CPU device per core (before JAX starts), the compilation
+# cache, the setting (VOLREN_QUICK=1: CI's small stand-ins), its records
 
 # %%
 costs = notebook.fitted_costs(rec)  # (printed)
 
 # %%
 from repro import notes
+
 r3, d3 = tables.table3(rec, costs)
 display(Markdown(markdown(r3)))
 display(Markdown(notes.table3(r3, st)))
@@ -26,8 +27,8 @@ display(Markdown(notes.table3(r3, st)))
 # Reads served at each level of the memory system, from the model's counters.
 
 # %%
-m = d3['nonadaptive']['result'].memory
-print({k: v for k, v in m.levels().items()} if hasattr(m, 'levels') else m)
+m = d3["nonadaptive"]["result"].memory
+print({k: v for k, v in m.levels().items()} if hasattr(m, "levels") else m)
 
 # %% [markdown]
 # ## Fig. 7: interframe cache effects

@@ -98,10 +98,13 @@ def _join_run(args) -> bool:
         return False  # (--split then changes nothing: one process renders every frame)
     missing = [names[k] for k, v in asked.items() if v is None]
     if missing:
-        raise CLIError(f"a run over several processes needs --coordinator, --num-processes and --process-id "
-                       f"(or ${distributed.COORDINATOR_ENV} ...): {', '.join(missing)} missing")
-    distributed.initialize(asked["coordinator"], asked["num_processes"], asked["process_id"],  # type: ignore[arg-type]
-                           timeout=args.distributed_timeout)  # (none of them is None: checked just above)
+        raise CLIError(
+            f"a run over several processes needs --coordinator, --num-processes and --process-id "
+            f"(or ${distributed.COORDINATOR_ENV} ...): {', '.join(missing)} missing"
+        )
+    coordinator, n_proc, pid = asked["coordinator"], asked["num_processes"], asked["process_id"]
+    assert coordinator is not None and n_proc is not None and pid is not None  # (checked just above)
+    distributed.initialize(coordinator, n_proc, pid, timeout=args.distributed_timeout)
     return True
 
 

@@ -60,10 +60,12 @@ def _format_info(d: dict[str, Any]) -> str:
         f"values          min {v['min']:g}, max {v['max']:g}, mean {v['mean']:.4g}",
         f"spacing         {x(f'{s:g}' for s in v['spacing'])}",
         f"working shape   {x(map(str, d['working_shape']))} ("
-        + ("input" if len(set(v['spacing'])) == 1 else f"resampled to cubic voxels of {d['voxel'][0]:.4g}")
+        + ("input" if len(set(v["spacing"])) == 1 else f"resampled to cubic voxels of {d['voxel'][0]:.4g}")
         + " minus 1 voxel on every side)",
-        (f"opacity         {100 * op['nonzero_fraction']:.2f}% of voxels non-zero "
-         f"({op['nonzero_voxels']} of {op['voxels']}), max {op['max']:.4f} ({op['max_uint8']}/255)"),
+        (
+            f"opacity         {100 * op['nonzero_fraction']:.2f}% of voxels non-zero "
+            f"({op['nonzero_voxels']} of {op['voxels']}), max {op['max']:.4f} ({op['max_uint8']}/255)"
+        ),
         f"octree          {oc['levels']} levels (0 ... {oc['top']}), occupied / cells per level:",
     ]
     for level, (shape, occ, cells) in enumerate(zip(oc["level_shapes"], oc["occupied"], oc["cells"])):

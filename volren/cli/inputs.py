@@ -61,8 +61,10 @@ def _transfer_function(args, volume):
         if args.ct_ramp is not None and getattr(args, "c_reference", False):
             low, high = args.ct_ramp
             if low != int(low) or high != int(high) or not 0 <= low < high <= 255:
-                raise CLIError(f"--c-reference's --ct-ramp is a ramp of its 8-bit tables: integers 0 <= LOW < "
-                               f"HIGH <= 255, got {low:g} {high:g}")
+                raise CLIError(
+                    f"--c-reference's --ct-ramp is a ramp of its 8-bit tables: integers 0 <= LOW < "
+                    f"HIGH <= 255, got {low:g} {high:g}"
+                )
             # its opacity tables step in whole gradient units: the scaled gradient scale, rounded
             return ct_ramp_tf(low, high, grad_scale=float(round(1.75 * (high - low))))
         if args.ct_ramp is not None:

@@ -50,9 +50,14 @@ def _check_numbered(o: _Output) -> None:
     except OSError:
         return
     for name in names:
-        index = name[len(prefix):len(name) - len(suffix)]
-        if (name.startswith(prefix) and name.endswith(suffix) and len(index) == digits and index.isdigit()
-                and int(index) < n):
+        index = name[len(prefix) : len(name) - len(suffix)]
+        if (
+            name.startswith(prefix)
+            and name.endswith(suffix)
+            and len(index) == digits
+            and index.isdigit()
+            and int(index) < n
+        ):
             _check_parent(o.path.with_name(name), o.what)
 
 
@@ -101,8 +106,9 @@ def _render_options(args) -> _RenderJob:
     n_frames = 3 * args.frames if sequence else 1
     numbered = n_frames if sequence else None
     gif = out.suffix.lower() == ".gif"
-    outputs = [_Output("the output frames" if sequence and not gif else "the output image", out,
-                       None if gif else numbered)]
+    outputs = [
+        _Output("the output frames" if sequence and not gif else "the output image", out, None if gif else numbered)
+    ]
     if stats_path is not None:
         outputs.append(_Output("--stats", stats_path))
     if work is not None:
@@ -121,15 +127,22 @@ def _render_options(args) -> _RenderJob:
     with _user_errors():
         if args.mip and (not rules.mip or args.adaptive):
             raise CLIError("--mip is a mode of its own: not with --c-reference or --adaptive")
-        options = RenderOptions(tile=args.tile, step=args.step, cutoff=args.cutoff,
-                                octree=not args.no_octree, early_stop=not args.no_early_stop,
-                                mode="mip" if args.mip else "composite")
+        options = RenderOptions(
+            tile=args.tile,
+            step=args.step,
+            cutoff=args.cutoff,
+            octree=not args.no_octree,
+            early_stop=not args.no_early_stop,
+            mode="mip" if args.mip else "composite",
+        )
         adaptive = None
         if args.adaptive:
             # the rules' comparison: the C reference splits at >=, the paper at >
-            adaptive = AdaptiveOptions(wmax=4 if args.wmax is None else args.wmax,
-                                       threshold=16.0 if args.threshold is None else args.threshold,
-                                       compare=rules.compare)
+            adaptive = AdaptiveOptions(
+                wmax=4 if args.wmax is None else args.wmax,
+                threshold=16.0 if args.threshold is None else args.threshold,
+                compare=rules.compare,
+            )
             if options.tile % adaptive.wmax:
                 raise CLIError(f"--wmax {adaptive.wmax} must divide the tile size {options.tile}")
     if args.split == "frames" and not sequence:
@@ -141,6 +154,15 @@ def _render_options(args) -> _RenderJob:
 
         with _user_errors():  # before any frame is rendered, not after all of them
             check_gif_fps(args.fps, "--fps")
-    return _RenderJob(output=out, stats_path=stats_path, options=options, adaptive=adaptive,
-                      fps=15.0 if args.fps is None else args.fps, accesses=bool(args.accesses),
-                      n_frames=n_frames, sequence=sequence, work=work, split=args.split)
+    return _RenderJob(
+        output=out,
+        stats_path=stats_path,
+        options=options,
+        adaptive=adaptive,
+        fps=15.0 if args.fps is None else args.fps,
+        accesses=bool(args.accesses),
+        n_frames=n_frames,
+        sequence=sequence,
+        work=work,
+        split=args.split,
+    )

@@ -63,7 +63,7 @@ def _collision(a: _Output, b: _Output) -> str | None:
     first = frame_path(b.path, 0, b.n)
     prefix, suffix = b.path.stem + "_", b.path.suffix
     name = a.path.name
-    index = name[len(prefix):len(name) - len(suffix)] if name.startswith(prefix) and name.endswith(suffix) else ""
+    index = name[len(prefix) : len(name) - len(suffix)] if name.startswith(prefix) and name.endswith(suffix) else ""
     if len(index) != len(first.stem) - len(b.path.stem) - 1 or not index.isdigit() or int(index) >= b.n:
         return None
     return str(a.path) if _same_file_key(a.path) == _same_file_key(frame_path(b.path, int(index), b.n)) else None
@@ -72,18 +72,21 @@ def _collision(a: _Output, b: _Output) -> str | None:
 def _check_distinct(outputs: Sequence[_Output]) -> None:
     """No two outputs of one run may be the same file (resolved paths; numbered frames too)."""
     for i, a in enumerate(outputs):
-        for b in outputs[i + 1:]:
+        for b in outputs[i + 1 :]:
             clash = _collision(a, b)
             if clash is not None:
-                raise CLIError(f"{a.what} and {b.what} would both write {clash!r}: every output of a run must "
-                               f"be a different file")
+                raise CLIError(
+                    f"{a.what} and {b.what} would both write {clash!r}: every output of a run must be a different file"
+                )
 
 
 def _check_output_path(path: Path, allowed: Sequence[str], what: str) -> None:
     ext = path.suffix.lower()
     if ext not in allowed:
-        raise CLIError(f"{what} {str(path)!r}: unknown image extension {path.suffix or '(none)'!r}; "
-                       f"use one of {', '.join(allowed)}")
+        raise CLIError(
+            f"{what} {str(path)!r}: unknown image extension {path.suffix or '(none)'!r}; "
+            f"use one of {', '.join(allowed)}"
+        )
     _check_parent(path, what)
 
 

@@ -15,8 +15,9 @@ from .outputs import _write_frame, _write_json_atomic
 from .report import _print_summary, _render_report
 
 
-def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool,
-                   progress: bool) -> tuple[list[dict], bool, Exception | None]:
+def _render_frames(
+    job: _RenderJob, scene, cameras, *, grey: bool, progress: bool
+) -> tuple[list[dict], bool, Exception | None]:
     """Render and write every frame and its --work record, one camera at a time (a progress
     bar for sequences); their stats, whether Ctrl-C stopped the run, and the error that
     stopped it (the frames finished before either are kept; an animated GIF gets those).
@@ -39,12 +40,18 @@ def _render_frames(job: _RenderJob, scene, cameras, *, grey: bool,
     def one(item):
         i, cam = item
         with _user_errors(f"render failed (frame {i})" if job.sequence else "render failed"):
-            return cam, (render(scene, cam, job.options) if job.adaptive is None else
-                         render_adaptive(scene, cam, job.options, job.adaptive))
+            return cam, (
+                render(scene, cam, job.options)
+                if job.adaptive is None
+                else render_adaptive(scene, cam, job.options, job.adaptive)
+            )
 
     items = checked(iter(cameras))
-    frames = distributed.split_frames(one, items) if job.split == "frames" and distributed.process_count() > 1 \
+    frames = (
+        distributed.split_frames(one, items)
+        if job.split == "frames" and distributed.process_count() > 1
         else map(one, items)
+    )
     shown: list[np.ndarray] = []
     if progress:
         from tqdm import tqdm
@@ -93,8 +100,10 @@ def _render(args) -> int:
         print(f"{PROG}: no INPUT given, using {args.input!r}", file=sys.stderr)
     volume = _load(args)
     if args.c_reference and volume.kind != "ct":
-        raise CLIError(f"--c-reference reproduces the C reference's CT classification; "
-                       f"{volume.name or args.input!r} is a {volume.kind} volume")
+        raise CLIError(
+            f"--c-reference reproduces the C reference's CT classification; "
+            f"{volume.name or args.input!r} is a {volume.kind} volume"
+        )
     tf = _transfer_function(args, volume)
     with _user_errors(f"cannot prepare {volume.name or args.input!r}"):
         scene = prepare(volume, tf, c_reference=args.c_reference)
@@ -106,22 +115,21 @@ def _render(args) -> int:
             cameras = iter_reference_sequence(scene.shape, args.frames, ax, ay, size=args.size, step=args.step)
     sequence = job.sequence
 
-    frames_stats, interrupted, error = _render_frames(job, scene, cameras, grey=not scene.coloured,
-                                                      progress=sequence)
+    frames_stats, interrupted, error = _render_frames(job, scene, cameras, grey=not scene.coloured, progress=sequence)
     done = len(frames_stats)
     if not done:
         _print_error("interrupted before the first frame was finished; nothing written")
         return 130
     paths = [job.image_path(i) for i in range(done)]
-    angles = [list(a) for a, _ in zip(reference_angles(args.frames, ax, ay), range(done))] if sequence \
-        else [[ax, ay]]
+    angles = [list(a) for a, _ in zip(reference_angles(args.frames, ax, ay), range(done))] if sequence else [[ax, ay]]
     report = _render_report(args, job, volume, scene, frames_stats, paths, angles, sequence)
     if interrupted:
         report.update(interrupted=True, frames_requested=job.n_frames)
     bug = error is not None and not isinstance(error, CLIError)
     if error is not None:
-        report.update(error=_internal_error(error) if bug else str(error), failed_frame=done,
-                      frames_requested=job.n_frames)
+        report.update(
+            error=_internal_error(error) if bug else str(error), failed_frame=done, frames_requested=job.n_frames
+        )
     from .. import distributed
 
     main = distributed.is_main()  # process 0 writes and reports; the others only take part
@@ -135,8 +143,9 @@ def _render(args) -> int:
             raise CLIError(f"{error} {kept}")
         if args.debug:
             raise error
-        _print_error(f"frame {done}: {_internal_error(error)} {kept} (a bug in volren; rerun with --debug "
-                     f"for the traceback)")
+        _print_error(
+            f"frame {done}: {_internal_error(error)} {kept} (a bug in volren; rerun with --debug for the traceback)"
+        )
         return 1
     if not main:
         return 130 if interrupted else 0

@@ -10,12 +10,28 @@ from typing import Any
 from .inputs import _tf_settings
 from .job import _RenderJob
 
-_TOTALS = ("rays_cast", "rays_traced", "pixels_interpolated", "rays_hit", "samples",
-           "cells_visited", "cells_skipped", "rays_early")
+_TOTALS = (
+    "rays_cast",
+    "rays_traced",
+    "pixels_interpolated",
+    "rays_hit",
+    "samples",
+    "cells_visited",
+    "cells_skipped",
+    "rays_early",
+)
 
 
-def _render_report(args, job: _RenderJob, volume, scene, frames_stats: list[dict],
-                   paths: list[Path], angles: list[list[float]], sequence: bool) -> dict[str, Any]:
+def _render_report(
+    args,
+    job: _RenderJob,
+    volume,
+    scene,
+    frames_stats: list[dict],
+    paths: list[Path],
+    angles: list[list[float]],
+    sequence: bool,
+) -> dict[str, Any]:
     """The ``--stats`` JSON of a render (one frame, or a sequence with per-frame stats)."""
     options, adaptive = job.options, job.adaptive
     seconds = [float(s["seconds"]) for s in frames_stats]
@@ -24,20 +40,32 @@ def _render_report(args, job: _RenderJob, volume, scene, frames_stats: list[dict
     report: dict[str, Any] = {
         "command": "render",
         "input": args.input,
-        "volume": {"name": volume.name, "kind": volume.kind, "shape": list(volume.shape),
-                   "dtype": str(volume.data.dtype)},
+        "volume": {
+            "name": volume.name,
+            "kind": volume.kind,
+            "shape": list(volume.shape),
+            "dtype": str(volume.data.dtype),
+        },
         "working_shape": list(scene.shape),
         "transfer_function": {"type": type(scene.tf).__name__, **_tf_settings(scene.tf)},
         "spacing": list(volume.spacing),
         "voxel": list(scene.voxel),
         "image": {"width": int(width), "height": int(height)},
-        "options": {"size": args.size, "angles": [ax, ay], "frames": args.frames,
-                    "c_reference": bool(args.c_reference),
-                    "adaptive": None if adaptive is None else {
-                        "wmax": adaptive.wmax, "threshold": adaptive.threshold, "compare": adaptive.compare},
-                    "tile": options.tile, "step": options.step, "cutoff": options.cutoff,
-                    "octree": options.octree, "early_stop": options.early_stop,
-                    "batch_tiles": options.batch_tiles},
+        "options": {
+            "size": args.size,
+            "angles": [ax, ay],
+            "frames": args.frames,
+            "c_reference": bool(args.c_reference),
+            "adaptive": None
+            if adaptive is None
+            else {"wmax": adaptive.wmax, "threshold": adaptive.threshold, "compare": adaptive.compare},
+            "tile": options.tile,
+            "step": options.step,
+            "cutoff": options.cutoff,
+            "octree": options.octree,
+            "early_stop": options.early_stop,
+            "batch_tiles": options.batch_tiles,
+        },
         "prep_seconds": float(scene.prep_seconds),
     }
     if sequence:
@@ -68,11 +96,15 @@ def _print_summary(report: dict[str, Any], paths: list[Path], sequence: bool) ->
         rays = report["totals"]["rays_traced"] / len(seconds)
         samples = report["totals"]["samples"] / len(seconds)
         where = f"{paths[0]} ... {paths[-1]}" if paths[0] != paths[-1] else f"to {paths[0]}"
-        print(f"wrote {len(paths)} frames {where}: {width} x {height}, "
-              f"{rays:.0f} rays, {samples:.0f} samples per frame, {ms:.1f} ms per frame "
-              f"(median after the first; first {1e3 * seconds[0]:.1f} ms includes compilation)")
+        print(
+            f"wrote {len(paths)} frames {where}: {width} x {height}, "
+            f"{rays:.0f} rays, {samples:.0f} samples per frame, {ms:.1f} ms per frame "
+            f"(median after the first; first {1e3 * seconds[0]:.1f} ms includes compilation)"
+        )
     else:
         s = report["stats"]
-        print(f"wrote {report['output']}: {width} x {height}, {s['rays_traced']} rays traced, "
-              f"{s['samples']} samples, {1e3 * float(s['seconds']):.1f} ms per frame "
-              f"(first frame: includes compilation)")
+        print(
+            f"wrote {report['output']}: {width} x {height}, {s['rays_traced']} rays traced, "
+            f"{s['samples']} samples, {1e3 * float(s['seconds']):.1f} ms per frame "
+            f"(first frame: includes compilation)"
+        )

@@ -105,8 +105,7 @@ RoundContext = tuple[SplitRule, LayoutArrays, jax.Array, View, Frustum]
 RunState = tuple[jax.Array, Pool, Packet, Pool, Packet, Work, jax.Array, jax.Array]
 
 
-def enqueue(work: Work, idx: jax.Array, n: jax.Array, pixel: jax.Array, view: View, fr: Frustum, cfg: Config
-            ) -> Work:
+def enqueue(work: Work, idx: jax.Array, n: jax.Array, pixel: jax.Array, view: View, fr: Frustum, cfg: Config) -> Work:
     """Append the local pixels ``idx[:n]`` (int32 (M,), M a multiple of the chunk) to the
     queue, set up chunk by chunk: each chunk sorted (neighbouring slots then trace
     neighbouring rays, whose samples gather neighbouring voxels: in the order of the list,
@@ -127,11 +126,15 @@ def enqueue(work: Work, idx: jax.Array, n: jax.Array, pixel: jax.Array, view: Vi
         start, direc, k0, k1, hit, pix_tile = setup_rays(pix, view, fr, cfg)
         cand = hit & fr.sees[pix_tile] & (k0 <= k1) & view.tile_mask[pix_tile]
         put = lambda q, v: lax.dynamic_update_slice_in_dim(q, v, w.qn, 0)  # noqa: E731
-        return w._replace(qpix=put(w.qpix, sl), qhit=put(w.qhit, hit & valid),
-                          qo=tuple(put(q, v) for q, v in zip(w.qo, start)),
-                          qd=tuple(put(q, v) for q, v in zip(w.qd, direc)),
-                          qk0=put(w.qk0, k0), qk1=put(w.qk1, jnp.where(cand, k1, -1)),
-                          qn=w.qn + jnp.minimum(n - c * ch, ch))
+        return w._replace(
+            qpix=put(w.qpix, sl),
+            qhit=put(w.qhit, hit & valid),
+            qo=tuple(put(q, v) for q, v in zip(w.qo, start)),
+            qd=tuple(put(q, v) for q, v in zip(w.qd, direc)),
+            qk0=put(w.qk0, k0),
+            qk1=put(w.qk1, jnp.where(cand, k1, -1)),
+            qn=w.qn + jnp.minimum(n - c * ch, ch),
+        )
 
     return lax.fori_loop(0, (n + ch - 1) // ch, chunk, work)
 
@@ -156,11 +159,18 @@ def refill(pool: Pool, work: Work) -> Pool:
     pick = lambda fresh, old: jnp.where(take, fresh, old)  # noqa: E731
     zero = lambda old: jnp.where(take, jnp.zeros_like(old), old)  # noqa: E731
     pool = pool._replace(
-        rid=pick(get(work.qpix), pool.rid), k=pick(get(work.qk0), pool.k), k1=pick(get(work.qk1), pool.k1),
+        rid=pick(get(work.qpix), pool.rid),
+        k=pick(get(work.qk0), pool.k),
+        k1=pick(get(work.qk1), pool.k1),
         o=tuple(pick(get(q), o) for q, o in zip(work.qo, pool.o)),
         d=tuple(pick(get(q), d) for q, d in zip(work.qd, pool.d)),
-        c=tuple(zero(c) for c in pool.c), a=zero(pool.a), ns=zero(pool.ns), nv=zero(pool.nv),
-        nk=zero(pool.nk), qptr=pool.qptr + jnp.sum(take, dtype=jnp.int32))
+        c=tuple(zero(c) for c in pool.c),
+        a=zero(pool.a),
+        ns=zero(pool.ns),
+        nv=zero(pool.nv),
+        nk=zero(pool.nk),
+        qptr=pool.qptr + jnp.sum(take, dtype=jnp.int32),
+    )
     return lax.optimization_barrier(pool)
 
 
@@ -207,8 +217,11 @@ def _moved(src: Pool, dst: Pool) -> Pool:
     if nd < ns:
         # the live slots first, in order (a running count: an argsort took ~0.2 ms a round)
         live = src.rid < src.out.shape[0]
-        keep = jnp.zeros(nd, jnp.int32).at[jnp.where(live, prefix_count(live) - 1, nd)].set(
-            jnp.arange(ns, dtype=jnp.int32), mode="drop")
+        keep = (
+            jnp.zeros(nd, jnp.int32)
+            .at[jnp.where(live, prefix_count(live) - 1, nd)]
+            .set(jnp.arange(ns, dtype=jnp.int32), mode="drop")
+        )
         taken = jnp.arange(nd) < jnp.sum(live, dtype=jnp.int32)
         slot = lambda s, d: jnp.where(taken, s[keep], d)  # noqa: E731
     else:
@@ -217,8 +230,9 @@ def _moved(src: Pool, dst: Pool) -> Pool:
     return moved._replace(qptr=src.qptr, iters=src.iters, out=src.out)
 
 
-def _run(out: jax.Array, work: Work, m: March, cfg: Config, ctx: RoundContext, slots: int
-         ) -> tuple[jax.Array, Work, jax.Array]:
+def _run(
+    out: jax.Array, work: Work, m: March, cfg: Config, ctx: RoundContext, slots: int
+) -> tuple[jax.Array, Work, jax.Array]:
     """March the queue to its end with two pools: ``slots`` rays at ``cfg.packet`` samples
     an iteration while the queue holds enough work for them, and ``slots /
     TAIL_SHRINK`` rays at ``TAIL_PACKET`` times longer packets while it does not (the
@@ -233,8 +247,9 @@ def _run(out: jax.Array, work: Work, m: March, cfg: Config, ctx: RoundContext, s
     small0 = empty_pool(small, cfg.channels, out)
     strip = lambda p: p._replace(out=None)  # noqa: E731  (the rows travel apart, once)
 
-    def inner(pool: Pool, pk: Packet, work: Work, out: jax.Array, active: jax.Array, c: Config, exit_live: int
-              ) -> tuple[Pool, Packet, Work, jax.Array]:
+    def inner(
+        pool: Pool, pk: Packet, work: Work, out: jax.Array, active: jax.Array, c: Config, exit_live: int
+    ) -> tuple[Pool, Packet, Work, jax.Array]:
         st = (pool._replace(out=out), pk, work)
         go = lambda s: active & _more(s[0], s[2]) & ~(expands & _due(s[0], s[2], exit_live))  # noqa: E731
         pool, pk, work = lax.while_loop(go, lambda s: _march(s, m, c), st)
@@ -258,8 +273,11 @@ def _run(out: jax.Array, work: Work, m: March, cfg: Config, ctx: RoundContext, s
 
         def switch(b: Pool, s: Pool) -> tuple[Pool, Pool]:
             b, s = withrows(b), withrows(s)
-            return lax.cond(use_big, lambda: (strip(big0._replace(qptr=b.qptr)), strip(_moved(b, s))),
-                            lambda: (strip(_moved(s, b)), strip(small0._replace(qptr=s.qptr))))
+            return lax.cond(
+                use_big,
+                lambda: (strip(big0._replace(qptr=b.qptr)), strip(_moved(b, s))),
+                lambda: (strip(_moved(s, b)), strip(small0._replace(qptr=s.qptr))),
+            )
 
         big, sml = lax.cond(want_big != use_big, switch, lambda b, s: (b, s), strip(big), strip(sml))
 
@@ -313,15 +331,29 @@ def _adaptive(scene: SceneArrays, view: View, rule: SplitRule, *, cfg: Config, p
     levels = bd.levels
     # per level but the last: its regions, their corners and their children's new corners
     points = tuple(jnp.asarray(p)[dev] for p in want_points(bd))
-    layout = ([tuple(jnp.asarray(getattr(lv, k))[dev] for k in ("regions", "corners", "mid_v", "mid_h", "centre"))
-               for lv in levels[:-1]], points)
+    layout = (
+        [
+            tuple(jnp.asarray(getattr(lv, k))[dev] for k in ("regions", "corners", "mid_v", "mid_h", "centre"))
+            for lv in levels[:-1]
+        ],
+        points,
+    )
     zeros_like_regions = [jnp.zeros(lv.regions.shape[1:], bool) for lv in levels]
     q = n_local + chunk_size(n_local)  # (a chunk is written whole at the queue's end)
     z = lambda dt: jnp.zeros(q, dt)  # noqa: E731
-    work = Work(qpix=z(jnp.int32), qhit=z(bool), qo=(z(f32),) * 3, qd=(z(f32),) * 3,
-                qk0=z(jnp.int32), qk1=z(jnp.int32), qn=jnp.int32(0),
-                decided=tuple(zeros_like_regions[:-1]), split=tuple(zeros_like_regions[:-1]),
-                since=jnp.int32(0), rounds=jnp.int32(0))
+    work = Work(
+        qpix=z(jnp.int32),
+        qhit=z(bool),
+        qo=(z(f32),) * 3,
+        qd=(z(f32),) * 3,
+        qk0=z(jnp.int32),
+        qk1=z(jnp.int32),
+        qn=jnp.int32(0),
+        decided=tuple(zeros_like_regions[:-1]),
+        split=tuple(zeros_like_regions[:-1]),
+        since=jnp.int32(0),
+        rounds=jnp.int32(0),
+    )
     top = jnp.asarray(levels[0].corners)[dev].reshape(-1)
     idx, n = gather_list([(top < n_local, top)], list_size(top.shape[0]), n_local)
     work = enqueue(work, idx, n, pixel, view, fr, cfg)
@@ -329,8 +361,9 @@ def _adaptive(scene: SceneArrays, view: View, rule: SplitRule, *, cfg: Config, p
 
     ctx = (rule, layout, pixel, view, fr)
     out, work, iters = _run(out, work, m, cfg, ctx, cfg.slots)
-    counters = jnp.concatenate([out[:, 4:ROW_EARLY], jnp.maximum(out[:, ROW_EARLY, None], 0.0)],
-                               axis=1).astype(jnp.int32)
+    counters = jnp.concatenate([out[:, 4:ROW_EARLY], jnp.maximum(out[:, ROW_EARLY, None], 0.0)], axis=1).astype(
+        jnp.int32
+    )
     rgba = _rgba(out, view)
     # every queue entry is a traced pixel (entries past qn hold n_local: dropped)
     put = jnp.where(jnp.arange(q) < work.qn, work.qpix, n_local)
@@ -345,9 +378,17 @@ def _adaptive(scene: SceneArrays, view: View, rule: SplitRule, *, cfg: Config, p
     regions = [jnp.asarray(lv.regions)[dev] for lv in levels]
     pending = [regions[0]] + [examined(s, r) for s, r in zip(work.split, regions[1:])]
     splits = work.split + (jnp.zeros_like(pending[-1]),)
-    return AdaptiveOutput(counters=counters, rgba=rgba, traced=traced, hit=hit,
-                          tile_sums=jnp.concatenate(sums, axis=1), regions=tuple(pending), splits=splits,
-                          iterations=iters[None], rounds=work.rounds[None])
+    return AdaptiveOutput(
+        counters=counters,
+        rgba=rgba,
+        traced=traced,
+        hit=hit,
+        tile_sums=jnp.concatenate(sums, axis=1),
+        regions=tuple(pending),
+        splits=splits,
+        iterations=iters[None],
+        rounds=work.rounds[None],
+    )
 
 
 def merge_halo(bd: Bands, traced: np.ndarray, *rows: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -88,8 +88,8 @@ class Bands:
         copy; the gather took 1.5-10 times as long)."""
         a = np.asarray(rows)
         tail = a.shape[1:]
-        a = a.reshape((self.n_dev, self.nb, self.band_h + 1, self.row) + tail)[:, :, :self.band_h, :self.width]
-        img = np.swapaxes(a, 0, 1).reshape((self.nb * self.n_dev * self.band_h, self.width) + tail)[:self.height]
+        a = a.reshape((self.n_dev, self.nb, self.band_h + 1, self.row) + tail)[:, :, : self.band_h, : self.width]
+        img = np.swapaxes(a, 0, 1).reshape((self.nb * self.n_dev * self.band_h, self.width) + tail)[: self.height]
         img = img.reshape((self.width * self.height,) + tail)
         return img.copy() if np.may_share_memory(img, a) else img  # (a copy always: callers write to it)
 
@@ -121,10 +121,10 @@ def bands(width: int, height: int, tile: int, n_dev: int, band_tiles: int, wmax:
     inside = (y < height) & (c < width) & (g < n_bands)
     pixel = np.where(inside, y * width + c, npix).reshape(n_dev, -1).astype(np.int32)
     n_local = nb * (bh + 1) * row
+
     def points(rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Local indices (n_dev, nb, len(rows), len(cols)) of band pixels (rows, cols)."""
-        pd, pj, pr, pc = np.meshgrid(np.arange(n_dev), np.arange(nb), np.asarray(rows), np.asarray(cols),
-                                     indexing="ij")
+        pd, pj, pr, pc = np.meshgrid(np.arange(n_dev), np.arange(nb), np.asarray(rows), np.asarray(cols), indexing="ij")
         pg = pj * n_dev + pd
         ok = (pg < n_bands) & (pg * bh + pr < height) & (pc < width)
         return np.where(ok, (pj * (bh + 1) + pr) * row + pc, n_local).astype(np.int32)
@@ -141,21 +141,41 @@ def bands(width: int, height: int, tile: int, n_dev: int, band_tiles: int, wmax:
         kids: dict[str, np.ndarray] = {}
         if b > 1:
             s = b // 2
-            kids = dict(mid_v=points(np.arange(ry) * b + s, np.arange(rx + 1) * b),
-                        mid_h=points(np.arange(ry + 1) * b, np.arange(rx) * b + s),
-                        centre=points(np.arange(ry) * b + s, np.arange(rx) * b + s))
-        levels.append(BandLevel(b=b, regions=regions, corners=corners, mid_v=kids.get("mid_v"),
-                                mid_h=kids.get("mid_h"), centre=kids.get("centre")))
+            kids = dict(
+                mid_v=points(np.arange(ry) * b + s, np.arange(rx + 1) * b),
+                mid_h=points(np.arange(ry + 1) * b, np.arange(rx) * b + s),
+                centre=points(np.arange(ry) * b + s, np.arange(rx) * b + s),
+            )
+        levels.append(
+            BandLevel(
+                b=b,
+                regions=regions,
+                corners=corners,
+                mid_v=kids.get("mid_v"),
+                mid_h=kids.get("mid_h"),
+                centre=kids.get("centre"),
+            )
+        )
         b //= 2
-    return Bands(width=width, height=height, tile=tile, n_dev=n_dev, band_tiles=band_tiles, n_bands=n_bands,
-                 nb=nb, row=row, pixel=pixel, levels=tuple(levels))
+    return Bands(
+        width=width,
+        height=height,
+        tile=tile,
+        n_dev=n_dev,
+        band_tiles=band_tiles,
+        n_bands=n_bands,
+        nb=nb,
+        row=row,
+        pixel=pixel,
+        levels=tuple(levels),
+    )
 
 
 @lru_cache(maxsize=32)
 def _owner_index(bd: Bands) -> np.ndarray:
     flat = bd.pixel.reshape(-1)
     rows = np.arange(flat.size).reshape(bd.n_dev, bd.nb, bd.band_h + 1, bd.row)
-    own = rows[:, :, :bd.band_h].reshape(-1)
+    own = rows[:, :, : bd.band_h].reshape(-1)
     pix = flat[own]
     ok = pix < bd.width * bd.height
     inv = np.empty(bd.width * bd.height, np.int64)
@@ -180,7 +200,7 @@ def tile_rows_to_grid(sums: np.ndarray, bd: Bands) -> np.ndarray:
     tail = a.shape[1:]
     a = a.reshape((bd.n_dev, bd.nb, bd.band_tiles, bd.tiles_x) + tail)
     a = np.swapaxes(a, 0, 1).reshape((bd.nb * bd.n_dev * bd.band_tiles, bd.tiles_x) + tail)
-    return a[:-(-bd.height // bd.tile)]
+    return a[: -(-bd.height // bd.tile)]
 
 
 def region_grid(grids: np.ndarray, bd: Bands, level: int) -> np.ndarray:
@@ -189,7 +209,7 @@ def region_grid(grids: np.ndarray, bd: Bands, level: int) -> np.ndarray:
     a = np.asarray(grids)
     n_dev, nb, ry, rx = a.shape
     a = np.swapaxes(a, 0, 1).reshape(nb * n_dev * ry, rx)
-    return a[:-(-bd.height // lv.b)]
+    return a[: -(-bd.height // lv.b)]
 
 
 @lru_cache(maxsize=32)

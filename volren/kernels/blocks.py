@@ -43,8 +43,17 @@ def block_rows(cells: int) -> int:
     return cells if cells <= BLOCK_CHUNK else -(-cells // BLOCK_CHUNK) * BLOCK_CHUNK
 
 
-def project_blocks(blocks: Any, block_size: int, cam: Mapping[str, Any], vol_shape: tuple[int, int, int],
-                   width: int, height: int, tile: int, footprint: int, xp: ModuleType = jnp) -> tuple[Any, Any, Any]:
+def project_blocks(
+    blocks: Any,
+    block_size: int,
+    cam: Mapping[str, Any],
+    vol_shape: tuple[int, int, int],
+    width: int,
+    height: int,
+    tile: int,
+    footprint: int,
+    xp: ModuleType = jnp,
+) -> tuple[Any, Any, Any]:
     """Per tile, the sample range ``[kmin, kmax]`` that can meet an occupied block.
 
     Orthographic views only (the caller ignores the result for perspective ones).  Each
@@ -87,8 +96,7 @@ def project_blocks(blocks: Any, block_size: int, cam: Mapping[str, Any], vol_sha
         kmin, kmax = xp.min(ck, 1), xp.max(ck, 1)
         yy = ty0[:, None, None] + a[None, :, None]
         xx = tx0[:, None, None] + a[None, None, :]
-        ok = (yy <= ty1[:, None, None]) & (xx <= tx1[:, None, None]) & (yy >= 0) & (xx >= 0) \
-            & (yy < ty) & (xx < tx)
+        ok = (yy <= ty1[:, None, None]) & (xx <= tx1[:, None, None]) & (yy >= 0) & (xx >= 0) & (yy < ty) & (xx < tx)
         idx = xp.where(ok, yy * tx + xx, ty * tx).reshape(-1)  # (ty * tx: no tile, dropped)
         shape = (blk.shape[0], footprint, footprint)
         lo = _scatter(lo, idx, xp.broadcast_to(kmin[:, None, None], shape).reshape(-1), "min", xp)
@@ -101,7 +109,7 @@ def project_blocks(blocks: Any, block_size: int, cam: Mapping[str, Any], vol_sha
         empty = (np.full(ty * tx, np.inf, f32), np.full(ty * tx, -np.inf, f32), np.asarray(False))
         return project(np.asarray(blocks), empty)
     rows = blocks.shape[0]
-    chunk = max(1, min(BLOCK_CHUNK, rows, PROJECT_PAIRS // footprint ** 2))
+    chunk = max(1, min(BLOCK_CHUNK, rows, PROJECT_PAIRS // footprint**2))
     n_real = jnp.sum(blocks[:, 0] > DUMMY_LIMIT)
     n_chunks = jnp.maximum((n_real + chunk - 1) // chunk, 1)
 

@@ -64,8 +64,16 @@ def box_inputs(cam: Camera) -> tuple:
     return cols, rows, span, enter, leave, hi, np.abs(span) < PARALLEL_EPS, kmaxf
 
 
-def _clip(cols: jax.Array, rows: jax.Array, span: jax.Array, enter: jax.Array, leave: jax.Array, hi: jax.Array,
-          parallel: jax.Array, kmaxf: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _clip(
+    cols: jax.Array,
+    rows: jax.Array,
+    span: jax.Array,
+    enter: jax.Array,
+    leave: jax.Array,
+    hi: jax.Array,
+    parallel: jax.Array,
+    kmaxf: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
     """``(k0, k1)`` int32 (h * W,) each: :func:`volren.rays.box_samples`' arithmetic per
     pixel (``W`` columns a row, :func:`row_stride`), except that a ray that misses has
     ``k1 = -1`` and any ``k0`` (the kernels read ``k0`` only where ``k1 >= 0``: a ray that

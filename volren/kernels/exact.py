@@ -55,7 +55,6 @@ def fma(a: ArrayLike, b: ArrayLike, c: ArrayLike) -> np.ndarray:
     return (np.asarray(a, np.float64) * np.asarray(b, np.float64) + np.asarray(c, np.float64)).astype(np.float32)
 
 
-
 def madd(c: ArrayLike, a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """``c + a * b`` with one rounding: :func:`fma` in the order of the ``madd`` hooks of
     :func:`volren.rays.pixel_rays` and :func:`volren.kernels.march.sample_positions`."""
@@ -67,5 +66,5 @@ def as_int32(x: Any, xp: ModuleType = jnp) -> Any:
     int32), NaN gives 0.  (NumPy's own cast of such values is undefined.)"""
     if xp is np:
         x = np.asarray(x, np.float64)
-        return np.where(np.isnan(x), 0, np.clip(x, -2.0 ** 31, 2.0 ** 31 - 1)).astype(np.int32)
+        return np.where(np.isnan(x), 0, np.clip(x, -(2.0**31), 2.0**31 - 1)).astype(np.int32)
     return x.astype(jnp.int32)

@@ -99,8 +99,17 @@ def _key(name: str, static: Any, args: tuple) -> tuple:
 
 def _disk_name(key: tuple) -> tuple[str, bytes]:
     x64 = jax.config.jax_enable_x64  # type: ignore[attr-defined]  # (as in folder())
-    text = repr((key, jax.__version__, bool(x64), os.environ.get("XLA_FLAGS", ""),
-                 tuple((d.id, d.platform, d.device_kind) for d in jax.devices()), _machine(), source_digest()))
+    text = repr(
+        (
+            key,
+            jax.__version__,
+            bool(x64),
+            os.environ.get("XLA_FLAGS", ""),
+            tuple((d.id, d.platform, d.device_kind) for d in jax.devices()),
+            _machine(),
+            source_digest(),
+        )
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:32], text.encode()
 
 
@@ -115,11 +124,11 @@ def _read(path: Path, text: bytes) -> Callable[..., Any] | str | None:
         if not data.startswith(MAGIC):
             raise ValueError("not an executable of volren")
         head = len(MAGIC)
-        n_text = int.from_bytes(data[head:head + 8], "little")
-        if data[head + 8:head + 8 + n_text] != text:
+        n_text = int.from_bytes(data[head : head + 8], "little")
+        if data[head + 8 : head + 8 + n_text] != text:
             raise ValueError("another key")
-        n_body = int.from_bytes(data[head + 8 + n_text:head + 16 + n_text], "little")
-        body = data[head + 16 + n_text:]
+        n_body = int.from_bytes(data[head + 8 + n_text : head + 16 + n_text], "little")
+        body = data[head + 16 + n_text :]
         if len(body) != n_body:
             raise ValueError("truncated")
         return UNSTORABLE if n_body == 0 else _load(body)

@@ -29,8 +29,8 @@ def tile_pixels(width: int, height: int, tile: int) -> np.ndarray:
     """
     ty, tx = -(-height // tile), -(-width // tile)
     r = np.arange(tile)
-    rows = (np.arange(ty)[:, None, None, None] * tile + r[None, None, :, None])  # ty,1,t,1
-    cols = (np.arange(tx)[None, :, None, None] * tile + r[None, None, None, :])  # 1,tx,1,t
+    rows = np.arange(ty)[:, None, None, None] * tile + r[None, None, :, None]  # ty,1,t,1
+    cols = np.arange(tx)[None, :, None, None] * tile + r[None, None, None, :]  # 1,tx,1,t
     rows, cols = np.broadcast_arrays(rows, cols)
     pix = np.where((rows < height) & (cols < width), rows * width + cols, width * height)
     return pix.reshape(ty * tx, tile * tile).astype(np.int32)
@@ -102,12 +102,9 @@ def _running_sum(x: jax.Array) -> jax.Array:
     return within.reshape(-1)[:n]
 
 
-
-
 def _device(part: int | None) -> int | jax.Array:
     """This device's index among those sharing the frame (0 on one device)."""
     return 0 if part is None else lax.axis_index("d")
-
 
 
 def compact(valid: jax.Array, values: jax.Array, fill: ArrayLike) -> tuple[jax.Array, jax.Array]:
@@ -130,7 +127,6 @@ def tile_order_pixels(view: View, cfg: Config, pattern: ArrayLike, part: int | N
     return (mine[:, None] * t2 + jnp.asarray(pattern, jnp.int32)[None, :]).reshape(-1)
 
 
-
 def _on_devices(body: Callable[..., Out], args: tuple[Any, ...], cfg: Config, local: Collection[str]) -> Out:
     """``body(*args, cfg, part)`` on one device, or on the first ``cfg.n_dev`` at once.
 
@@ -141,7 +137,7 @@ def _on_devices(body: Callable[..., Out], args: tuple[Any, ...], cfg: Config, lo
     """
     if cfg.n_dev == 1:
         return body(*args, cfg=cfg, part=None)
-    mesh = placement.mesh(tuple(placement.by_ids(cfg.devices) if cfg.devices else jax.devices()[:cfg.n_dev]))
+    mesh = placement.mesh(tuple(placement.by_ids(cfg.devices) if cfg.devices else jax.devices()[: cfg.n_dev]))
     kind: list[Callable[..., Out]] = []  # the body's named tuple type (known once it is traced)
 
     # (the device's rows, the replicated rest): one spec covers each part
@@ -149,9 +145,7 @@ def _on_devices(body: Callable[..., Out], args: tuple[Any, ...], cfg: Config, lo
         out = body(*a, cfg=cfg, part=cfg.n_dev)
         kind.append(type(out))
         fields = out._asdict()
-        return ({k: v for k, v in fields.items() if k in local},
-                {k: v for k, v in fields.items() if k not in local})
+        return ({k: v for k, v in fields.items() if k in local}, {k: v for k, v in fields.items() if k not in local})
 
     rows, rest = jax.shard_map(split, mesh=mesh, in_specs=P(), out_specs=(P("d"), P()), check_vma=False)(*args)
     return kind[0](**rows, **rest)
-

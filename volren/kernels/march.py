@@ -53,8 +53,6 @@ class Rays(NamedTuple):
     overflow: jax.Array  # bool () a block's projection was wider than Config.footprint
 
 
-
-
 class Frustum(NamedTuple):
     """The frame's per-tile block clip (:func:`volren.kernels.blocks.project_blocks`)."""
 
@@ -67,8 +65,9 @@ class Frustum(NamedTuple):
 
 def frustum(scene: SceneArrays, view: View, cfg: Config) -> Frustum:
     """The occupied blocks projected per tile, once per frame."""
-    kmin, kmax, overflow = project_blocks(scene.blocks, cfg.block_size, view.cam._asdict(), cfg.vol_shape, cfg.width,
-                                          cfg.height, cfg.tile, cfg.footprint)
+    kmin, kmax, overflow = project_blocks(
+        scene.blocks, cfg.block_size, view.cam._asdict(), cfg.vol_shape, cfg.width, cfg.height, cfg.tile, cfg.footprint
+    )
     return tile_frustum(kmin, kmax, overflow, view.skip_tiles, view.cam.persp)
 
 
@@ -84,8 +83,9 @@ def _known(view: View) -> jax.Array:
     return jnp.asarray(view.cam.kmax, jnp.int32) > jnp.iinfo(jnp.int32).min
 
 
-def setup_rays(pixel: jax.Array, view: View, fr: Frustum, cfg: Config) -> tuple[
-        tuple[jax.Array, ...], tuple[jax.Array, ...], jax.Array, jax.Array, jax.Array, jax.Array]:
+def setup_rays(
+    pixel: jax.Array, view: View, fr: Frustum, cfg: Config
+) -> tuple[tuple[jax.Array, ...], tuple[jax.Array, ...], jax.Array, jax.Array, jax.Array, jax.Array]:
     """The rays of image pixels ``pixel`` (int32 (P,), ``npix``: none), clipped to the box
     and (orthographic views) to the blocks: ``(start, direc, k0, k1, hit, pix_tile)``
     (``hit``: the ray meets the box).  The one ray set-up of both kernels."""
@@ -100,12 +100,27 @@ def setup_rays(pixel: jax.Array, view: View, fr: Frustum, cfg: Config) -> tuple[
     kb1 = view.k_box[1][at]
     k0 = jnp.where(host, jnp.where(kb1 < 0, 0, view.k_box[0][at]), k0)  # (a miss: k0 = 0, as the host's)
     k1 = jnp.where(host, kb1, k1)
-    return (start, direc, *clip_to_tiles(k0, k1, inside, i, j, fr.kmin, fr.kmax, fr.use_blocks, width, tile,
-                                         cfg.n_tiles))
+    return (
+        start,
+        direc,
+        *clip_to_tiles(k0, k1, inside, i, j, fr.kmin, fr.kmax, fr.use_blocks, width, tile, cfg.n_tiles),
+    )
 
 
-def clip_to_tiles(k0: Any, k1: Any, inside: Any, i: Any, j: Any, kmin: Any, kmax: Any, use_blocks: Any, width: int,
-                  tile: int, n_tiles: int, xp: ModuleType = jnp) -> tuple[Any, Any, Any, Any]:
+def clip_to_tiles(
+    k0: Any,
+    k1: Any,
+    inside: Any,
+    i: Any,
+    j: Any,
+    kmin: Any,
+    kmax: Any,
+    use_blocks: Any,
+    width: int,
+    tile: int,
+    n_tiles: int,
+    xp: ModuleType = jnp,
+) -> tuple[Any, Any, Any, Any]:
     """Rays of pixels ``(i, j)`` with box clip ``k0, k1`` (int32) cut, where ``use_blocks``,
     to their tile's block range ``[kmin, kmax]`` (:class:`Frustum`): ``(k0, k1, hit,
     pix_tile)``, ``hit``: ``inside`` (bool, the pixel lies in the image) and the ray meets
@@ -124,9 +139,18 @@ def frame_rays(scene: SceneArrays, view: View, cfg: Config, part: int | None = N
     fr = frustum(scene, view, cfg)
     start, direc, k0, k1, hit, pix_tile = setup_rays(pixel, view, fr, cfg)
     k0, k1, hit = fence((k0, k1, hit), _known(view))
-    return Rays(start=start, direc=direc, k0=k0, k1=k1, hit=hit,
-                candidate=hit & fr.sees[pix_tile] & (k0 <= k1), pixel=pixel, pix_tile=pix_tile,
-                tiles_seen=fr.sees, overflow=fr.overflow)
+    return Rays(
+        start=start,
+        direc=direc,
+        k0=k0,
+        k1=k1,
+        hit=hit,
+        candidate=hit & fr.sees[pix_tile] & (k0 <= k1),
+        pixel=pixel,
+        pix_tile=pix_tile,
+        tiles_seen=fr.sees,
+        overflow=fr.overflow,
+    )
 
 
 class Queue(NamedTuple):
@@ -136,9 +160,9 @@ class Queue(NamedTuple):
     n: jax.Array  # int32 ()
 
 
-
-def make_queue(rays: Rays, view: View, cfg: Config, tile_mask: jax.Array, pixel_mask: jax.Array,
-               part: int | None = None) -> Queue:
+def make_queue(
+    rays: Rays, view: View, cfg: Config, tile_mask: jax.Array, pixel_mask: jax.Array, part: int | None = None
+) -> Queue:
     """Queue this device's candidate rays of ``tile_mask`` (bool (tiles,)) and
     ``pixel_mask`` (bool (n_local,), the device's layout), in the order of ``view.tile_order``."""
     t2 = cfg.tile * cfg.tile
@@ -150,19 +174,23 @@ def make_queue(rays: Rays, view: View, cfg: Config, tile_mask: jax.Array, pixel_
     return Queue(queue, n)
 
 
-
-
-
 def march_constants(scene: SceneArrays, view: View) -> March:
     step = jnp.asarray(view.cam.step, f32)
     lut = scene.colour_lut.T
-    return March(packed=scene.packed, empty_level=scene.empty_level, values=scene.values,
-                 colour_rows=(lut[0], lut[1], lut[2]),
-                 table=jnp.asarray(view.table), step=step, cutoff=jnp.asarray(view.cutoff, f32),
-                 use_octree=jnp.asarray(view.octree, bool), clamp_hi=jnp.asarray(view.clamp, f32),
-                 cue_k=jnp.asarray(view.cue, f32) * step / jnp.asarray(view.cue_depth, f32),
-                 unit_step=step == 1,
-                 a_max=jnp.where(jnp.asarray(view.round8, bool), jnp.inf, 1.0).astype(f32))
+    return March(
+        packed=scene.packed,
+        empty_level=scene.empty_level,
+        values=scene.values,
+        colour_rows=(lut[0], lut[1], lut[2]),
+        table=jnp.asarray(view.table),
+        step=step,
+        cutoff=jnp.asarray(view.cutoff, f32),
+        use_octree=jnp.asarray(view.octree, bool),
+        clamp_hi=jnp.asarray(view.clamp, f32),
+        cue_k=jnp.asarray(view.cue, f32) * step / jnp.asarray(view.cue_depth, f32),
+        unit_step=step == 1,
+        a_max=jnp.where(jnp.asarray(view.round8, bool), jnp.inf, 1.0).astype(f32),
+    )
 
 
 # -- the ray pool ----------------------------------------------------------------------------
@@ -187,9 +215,21 @@ class Pool(NamedTuple):
 def empty_pool(slots: int, channels: int, out: jax.Array) -> Pool:
     z = lambda dt: jnp.zeros(slots, dt)  # noqa: E731
     npix = out.shape[0]
-    return Pool(rid=jnp.full(slots, npix, jnp.int32), k=z(jnp.int32), k1=z(jnp.int32),
-                o=(z(f32),) * 3, d=(z(f32),) * 3, c=(z(f32),) * channels, a=z(f32), ns=z(jnp.int32),
-                nv=z(jnp.int32), nk=z(jnp.int32), qptr=jnp.int32(0), iters=jnp.int32(0), out=out)
+    return Pool(
+        rid=jnp.full(slots, npix, jnp.int32),
+        k=z(jnp.int32),
+        k1=z(jnp.int32),
+        o=(z(f32),) * 3,
+        d=(z(f32),) * 3,
+        c=(z(f32),) * channels,
+        a=z(f32),
+        ns=z(jnp.int32),
+        nv=z(jnp.int32),
+        nk=z(jnp.int32),
+        qptr=jnp.int32(0),
+        iters=jnp.int32(0),
+        out=out,
+    )
 
 
 def refill(pool: Pool, rays: Rays, queue: Queue) -> Pool:
@@ -204,18 +244,26 @@ def refill(pool: Pool, rays: Rays, queue: Queue) -> Pool:
     pick = lambda fresh, old: jnp.where(take, fresh, old)  # noqa: E731
     zero = lambda old: jnp.where(take, jnp.zeros_like(old), old)  # noqa: E731
     pool = pool._replace(
-        rid=pick(new, pool.rid), k=pick(rays.k0[new], pool.k), k1=pick(rays.k1[new], pool.k1),
+        rid=pick(new, pool.rid),
+        k=pick(rays.k0[new], pool.k),
+        k1=pick(rays.k1[new], pool.k1),
         o=tuple(pick(get(rays.start[ax]), pool.o[ax]) for ax in range(3)),
         d=tuple(pick(get(rays.direc[ax]), pool.d[ax]) for ax in range(3)),
-        c=tuple(zero(c) for c in pool.c), a=zero(pool.a), ns=zero(pool.ns), nv=zero(pool.nv),
-        nk=zero(pool.nk), qptr=pool.qptr + jnp.sum(take, dtype=jnp.int32))
+        c=tuple(zero(c) for c in pool.c),
+        a=zero(pool.a),
+        ns=zero(pool.ns),
+        nv=zero(pool.nv),
+        nk=zero(pool.nk),
+        qptr=pool.qptr + jnp.sum(take, dtype=jnp.int32),
+    )
     # Materialise the refilled state: otherwise XLA fuses the refill into every consumer
     # below and recomputes it once per gathered corner.
     return lax.optimization_barrier(pool)
 
 
-def locate(k: jax.Array, o: Sequence[jax.Array], d: Sequence[jax.Array], m: March, cfg: Config
-           ) -> tuple[jax.Array, list[jax.Array], list[jax.Array], list[jax.Array], jax.Array]:
+def locate(
+    k: jax.Array, o: Sequence[jax.Array], d: Sequence[jax.Array], m: March, cfg: Config
+) -> tuple[jax.Array, list[jax.Array], list[jax.Array], list[jax.Array], jax.Array]:
     """Sample positions ``o + k * step * d`` (any shape), their corner cells, fractions and
     the octree's verdict: ``(kf, p, fr, i0, lvl)``, ``lvl`` = largest empty level, -1 occupied."""
     mx, my, _ = cfg.vol_shape
@@ -226,8 +274,9 @@ def locate(k: jax.Array, o: Sequence[jax.Array], d: Sequence[jax.Array], m: Marc
     return kf, p, fr, i0, lvl
 
 
-def sample_positions(k: Any, o: Sequence[Any], d: Sequence[Any], step: Any, madd: Callable[[Any, Any, Any], Any]
-                     = plain_madd) -> tuple[Any, list[Any]]:
+def sample_positions(
+    k: Any, o: Sequence[Any], d: Sequence[Any], step: Any, madd: Callable[[Any, Any, Any], Any] = plain_madd
+) -> tuple[Any, list[Any]]:
     """Sample ``k``'s index as float32 and its position ``o + k * step * d`` per axis:
     ``(kf, p)``.  ``madd(c, a, b)`` computes ``c + a * b``: as written in the kernel (XLA
     contracts it), :func:`volren.kernels.exact.madd` in the host replay."""
@@ -236,8 +285,9 @@ def sample_positions(k: Any, o: Sequence[Any], d: Sequence[Any], step: Any, madd
     return kf, [madd(o[ax], ks, d[ax]) for ax in range(3)]
 
 
-def leap_to(k: Any, kf: Any, p: Sequence[Any], i0: Sequence[Any], lvl: Any, d: Sequence[Any], step: Any,
-            xp: ModuleType = jnp) -> Any:
+def leap_to(
+    k: Any, kf: Any, p: Sequence[Any], i0: Sequence[Any], lvl: Any, d: Sequence[Any], step: Any, xp: ModuleType = jnp
+) -> Any:
     """First sample index past the empty cube of level ``lvl`` around cell ``i0`` (>= k + 1).
     (``xp=np``: the host replay's, :mod:`volren.replay`.)"""
     lv = xp.maximum(lvl, 0)
@@ -264,12 +314,11 @@ def pre_leap(pool: Pool, m: March, cfg: Config) -> Pool:
     live = (pool.rid < npix) & (pool.k <= pool.k1)
     kf, p, _, i0, lvl = locate(pool.k, pool.o, pool.d, m, cfg)
     leap = live & (lvl >= 0)
-    return pool._replace(k=jnp.where(leap, leap_to(pool.k, kf, p, i0, lvl, pool.d, m.step), pool.k),
-                         nv=pool.nv + jnp.where(leap & m.use_octree, descents(lvl, cfg.top), 0),
-                         nk=pool.nk + leap.astype(jnp.int32))
-
-
-
+    return pool._replace(
+        k=jnp.where(leap, leap_to(pool.k, kf, p, i0, lvl, pool.d, m.step), pool.k),
+        nv=pool.nv + jnp.where(leap & m.use_octree, descents(lvl, cfg.top), 0),
+        nk=pool.nk + leap.astype(jnp.int32),
+    )
 
 
 def locate_packet(pool: Pool, m: March, cfg: Config) -> Packet:
@@ -284,8 +333,9 @@ def locate_packet(pool: Pool, m: March, cfg: Config) -> Packet:
     return Packet(kk=kk, kf=kf, base=base, fr=tuple(fr), lvl=lvl, target=target)
 
 
-def advance(pool: Pool, pk: Packet, a_s: jax.Array, c_s: Sequence[jax.Array], m: March, cfg: Config
-            ) -> tuple[Pool, jax.Array, jax.Array]:
+def advance(
+    pool: Pool, pk: Packet, a_s: jax.Array, c_s: Sequence[jax.Array], m: March, cfg: Config
+) -> tuple[Pool, jax.Array, jax.Array]:
     """Each ray's chain through its packet, lane by lane (see the module docstring).
 
     Returns the pool and the slots whose ray is done (bool (S,)) and stopped early."""
@@ -322,10 +372,14 @@ def retire(pool: Pool, done: jax.Array, early: jax.Array, cfg: Config) -> Pool:
     :mod:`volren.kernels.types`) -- and free their slot."""
     npix = pool.out.shape[0]
     cols = [pool.c[ch if cfg.coloured else 0] for ch in range(3)]
-    rows = jnp.stack(cols + [pool.a, pool.ns.astype(f32), pool.nv.astype(f32), pool.nk.astype(f32),
-                             early.astype(f32)], axis=1)
-    return pool._replace(out=pool.out.at[jnp.where(done, pool.rid, npix)].set(rows, mode="drop"),
-                         rid=jnp.where(done, npix, pool.rid), iters=pool.iters + 1)
+    rows = jnp.stack(
+        cols + [pool.a, pool.ns.astype(f32), pool.nv.astype(f32), pool.nk.astype(f32), early.astype(f32)], axis=1
+    )
+    return pool._replace(
+        out=pool.out.at[jnp.where(done, pool.rid, npix)].set(rows, mode="drop"),
+        rid=jnp.where(done, npix, pool.rid),
+        iters=pool.iters + 1,
+    )
 
 
 def prepare(pool: Pool, rays: Rays, queue: Queue, m: March, cfg: Config) -> tuple[Pool, Packet]:
@@ -357,8 +411,7 @@ def step(pool: Pool, pk: Packet, m: March, cfg: Config) -> tuple[Pool, jax.Array
     a_s, c_s = fence(resample(pk, m, cfg), fenced)
     pool, done, early = advance(pool, pk, a_s, c_s, m, cfg)
     # the chain's results feed both the loop state and retire's rows: materialise them once
-    k, c, a, ns, nv, nk, done, early = fence((pool.k, pool.c, pool.a, pool.ns, pool.nv, pool.nk, done, early),
-                                             fenced)
+    k, c, a, ns, nv, nk, done, early = fence((pool.k, pool.c, pool.a, pool.ns, pool.nv, pool.nk, done, early), fenced)
     pool = pool._replace(k=k, c=c, a=a, ns=ns, nv=nv, nk=nk)
     return retire(pool, done, early, cfg), done
 
@@ -370,8 +423,9 @@ def iteration(state: tuple[Pool, Packet], rays: Rays, queue: Queue, m: March, cf
     return prepare(pool, rays, queue, m, cfg)
 
 
-def run_pool(rays: Rays, queue: Queue, m: March, cfg: Config, out: jax.Array, slots: int
-             ) -> tuple[jax.Array, jax.Array]:
+def run_pool(
+    rays: Rays, queue: Queue, m: March, cfg: Config, out: jax.Array, slots: int
+) -> tuple[jax.Array, jax.Array]:
     """March every ray of ``queue`` to its end; their rows land in ``out`` (float32 (n_local, 8)).
 
     Returns ``(out, iterations)``.  Stage 1 runs the full pool until the queue is empty and
@@ -382,8 +436,11 @@ def run_pool(rays: Rays, queue: Queue, m: March, cfg: Config, out: jax.Array, sl
     body = lambda st: iteration(st, rays, queue, m, cfg)  # noqa: E731
     small = pool_size(slots // TAIL_SHRINK) if slots > POOL_QUANTUM else slots
     live = lambda p: jnp.sum(p.rid < npix, dtype=jnp.int32)  # noqa: E731
-    state = lax.while_loop(lambda st: (st[0].qptr < queue.n) | (live(st[0]) > small), body,
-                           prepare(empty_pool(slots, cfg.channels, out), rays, queue, m, cfg))
+    state = lax.while_loop(
+        lambda st: (st[0].qptr < queue.n) | (live(st[0]) > small),
+        body,
+        prepare(empty_pool(slots, cfg.channels, out), rays, queue, m, cfg),
+    )
     if small == slots:
         return state[0].out, state[0].iters
     pool, _ = state
@@ -394,8 +451,7 @@ def run_pool(rays: Rays, queue: Queue, m: March, cfg: Config, out: jax.Array, sl
     # state alone, so it is simply located again at the new length.)
     tail = replace(cfg, packet=cfg.packet * TAIL_PACKET)
     body = lambda st: iteration(st, rays, queue, m, tail)  # noqa: E731
-    pool, _ = lax.while_loop(lambda st: (st[0].qptr < queue.n) | jnp.any(st[0].rid < npix), body,
-                             (pool, locate_packet(pool, m, tail)))
+    pool, _ = lax.while_loop(
+        lambda st: (st[0].qptr < queue.n) | jnp.any(st[0].rid < npix), body, (pool, locate_packet(pool, m, tail))
+    )
     return pool.out, pool.iters
-
-

@@ -35,8 +35,9 @@ def render_frame(scene: SceneArrays, view: View, pixel_mask: ArrayLike, cfg: Con
 FRAME_LOCAL = ("rgba", "counters", "hit", "traced", "tile_sums")
 
 
-def _trace(rays: Rays, view: View, m: March, cfg: Config, part: int | None, pixel_mask: jax.Array,
-           out: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _trace(
+    rays: Rays, view: View, m: March, cfg: Config, part: int | None, pixel_mask: jax.Array, out: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Trace the rays of ``pixel_mask`` (this device's layout) in this device's tiles of
     ``view.tile_mask``; their rows land in ``out``.  Returns ``(out, iterations)``."""
     queue = make_queue(rays, view, cfg, jnp.asarray(view.tile_mask), pixel_mask, part)
@@ -59,9 +60,16 @@ def _frame(scene: SceneArrays, view: View, pixel_mask: ArrayLike, *, cfg: Config
     traced = rays.candidate & in_tiles & mask  # every wanted ray was traced
     hit = rays.hit & mask & in_tiles
     counters = out[:, ROW_COUNTERS].astype(jnp.int32)
-    return FrameOutput(rgba=_rgba(out, view), counters=counters, hit=hit, traced=traced,
-                       tile_sums=_tile_sums(cfg, counters, hit),
-                       iterations=iters, tiles_seen=rays.tiles_seen, block_overflow=rays.overflow)
+    return FrameOutput(
+        rgba=_rgba(out, view),
+        counters=counters,
+        hit=hit,
+        traced=traced,
+        tile_sums=_tile_sums(cfg, counters, hit),
+        iterations=iters,
+        tiles_seen=rays.tiles_seen,
+        block_overflow=rays.overflow,
+    )
 
 
 def _tile_sums(cfg: Config, counters: jax.Array, *flags: jax.Array) -> jax.Array:
@@ -80,4 +88,3 @@ def _rgba(out: jax.Array, view: View) -> jax.Array:
     c = out[:, ROW_COLOUR]
     c = jnp.where(jnp.asarray(view.round8, bool), jnp.floor(c + 0.5), c)
     return jnp.concatenate([c / 255.0, out[:, ROW_OPACITY, None]], axis=1)
-

@@ -35,8 +35,9 @@ def corner_weights(fr: Sequence[jax.Array]) -> list[jax.Array]:
     return [wz[dz] * wy[dy] * wx[dx] for dz, dy, dx in CORNERS]
 
 
-def corner_cell(points: Sequence[Any], clamp_hi: Any, vol_shape: Sequence[int], xp: ModuleType = jnp
-                ) -> tuple[list[Any], list[Any], list[Any]]:
+def corner_cell(
+    points: Sequence[Any], clamp_hi: Any, vol_shape: Sequence[int], xp: ModuleType = jnp
+) -> tuple[list[Any], list[Any], list[Any]]:
     """Clamp sample points (per-axis arrays) and find their corner cell and fractions.
 
     Coordinates are clamped to ``[0, clamp_hi]``; the corner cell is ``min(floor, n - 2)``
@@ -79,8 +80,7 @@ _PAIR = lax.GatherDimensionNumbers(offset_dims=(1,), collapsed_slice_dims=(), st
 def _gather_pairs(values: jax.Array, index: jax.Array) -> jax.Array:
     """``(values[index], values[index + 1])`` as (N, 2): one gather of 2-element slices,
     about half the cost of two scalar gathers on XLA:CPU (one index computation)."""
-    return lax.gather(values, index[:, None], _PAIR, slice_sizes=(2,),
-                      mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+    return lax.gather(values, index[:, None], _PAIR, slice_sizes=(2,), mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
 
 
 def resample(pk: Packet, m: March, cfg: Config) -> tuple[jax.Array, list[jax.Array]]:
@@ -97,8 +97,11 @@ def resample(pk: Packet, m: March, cfg: Config) -> tuple[jax.Array, list[jax.Arr
     offsets = corner_offsets(mx, my)
     if cfg.mip:  # the data value, trilinear, 0-255 scale (no shading, no opacity)
         pairs = (_gather_pairs(m.values, base + int(offsets[n])) for n in range(0, 8, 2))
-        value = _sum(weights[n + x] * pair[:, x].reshape(shape).astype(f32)
-                     for n, pair in zip(range(0, 8, 2), pairs) for x in range(2))
+        value = _sum(
+            weights[n + x] * pair[:, x].reshape(shape).astype(f32)
+            for n, pair in zip(range(0, 8, 2), pairs)
+            for x in range(2)
+        )
         return jnp.ones_like(value), [value] * cfg.channels
     for n in range(0, 8, 2):  # corners n and n + 1 differ only in x: one gather of 2 voxels
         pair = _gather_pairs(m.packed, base + int(offsets[n]))

@@ -76,9 +76,14 @@ def _spread(v: jax.Array, valid: jax.Array, round8: jax.Array) -> jax.Array:
     return hi - lo
 
 
-def decide(out: jax.Array, regions_state: tuple[tuple[jax.Array, ...], tuple[jax.Array, ...]], rounds: jax.Array,
-           rule: SplitRule, layout: LayoutArrays, cfg: Config
-           ) -> tuple[tuple[jax.Array, ...], tuple[jax.Array, ...], jax.Array, jax.Array]:
+def decide(
+    out: jax.Array,
+    regions_state: tuple[tuple[jax.Array, ...], tuple[jax.Array, ...]],
+    rounds: jax.Array,
+    rule: SplitRule,
+    layout: LayoutArrays,
+    cfg: Config,
+) -> tuple[tuple[jax.Array, ...], tuple[jax.Array, ...], jax.Array, jax.Array]:
     """One round of split decisions: every examined, undecided region whose corner rays have
     all finished is decided, and the corners of the children of those that split, not
     queued yet, are listed.  Levels are visited from the top, so children whose corners
@@ -116,8 +121,11 @@ def decide(out: jax.Array, regions_state: tuple[tuple[jax.Array, ...], tuple[jax
         old = split[lv]
         decided[lv] = decided[lv] | ready
         split[lv] = old | new
-        for pts, w in ((mid_v, _or_pairs(new, 2) & ~_or_pairs(old, 2)), (mid_h, _or_pairs(new, 1) & ~_or_pairs(old, 1)),
-                       (centre, new)):
+        for pts, w in (
+            (mid_v, _or_pairs(new, 2) & ~_or_pairs(old, 2)),
+            (mid_h, _or_pairs(new, 1) & ~_or_pairs(old, 1)),
+            (centre, new),
+        ):
             want.append((fence((w & (pts < n_local)).reshape(-1), known), pts.reshape(-1)))
     idx, n = gather_list(want, list_size(sum(p.shape[0] for _, p in want)), n_local)
     return tuple(decided), tuple(split), idx, n

@@ -59,7 +59,6 @@ TILE_SUMS = PIXEL_COUNTERS + ("rays_hit", "rays_traced")
 SUM_HIT, SUM_TRACED = 4, 5
 
 
-
 # -- the kernel's inputs ---------------------------------------------------------------------
 class SceneArrays(NamedTuple):
     """The prepared volume on the device (:attr:`volren.scene.Scene.arrays`)."""
