@@ -38,9 +38,8 @@ from .frame import sequential_cycles, sequential_parts, simulate
 from .machine import Machine, check_processors
 from .memory import DashMemory, MemoryStats, memory_model
 from .partition import SCHEMES, block_grid, blocks, get_scheme, interleaved, split
-from .protocol import AdaptiveResult
 from .queueing import with_queueing
-from .results import FrameResult, shared_corners
+from .results import AdaptiveResult, FrameResult, shared_corners
 from .stall import NoStall
 from .work import FrameWork, synthetic_head
 

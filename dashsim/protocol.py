@@ -68,13 +68,12 @@ schemes, the paper's argument).
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from .adaptive_work import AdaptiveRule, AdaptiveWork
+from .adaptive_work import AdaptiveWork
 from .engine import Event
-from .results import BUSY, STALL, SYNC
+from .results import BUSY, STALL, SYNC, AdaptiveResult
 
 UNTRACED, IN_PROGRESS, TRACED = 0, 1, 2
 
@@ -380,63 +379,3 @@ class CornerProtocol:
             shared_uses=uses,
             problems=problems,
         )
-
-
-@dataclass(eq=False)
-class AdaptiveResult:
-    """What the corner-pixel protocol did in one frame; see the module docstring."""
-
-    rule: AdaptiveRule
-    wmax: int
-    wait_entries: np.ndarray  # (P,) regions put into the wait queue
-    busy_waits: np.ndarray  # (P,) pixels busy-waited for
-    busy_wait_cycles: np.ndarray  # (P,) cycles spent busy waiting (part of sync)
-    early_splits: np.ndarray  # (P,) splits decided with some corner still in progress
-    rays: np.ndarray  # (P,) rays traced
-    regions: np.ndarray  # (P,) regions decided
-    pixel_owner: np.ndarray  # (h, w) processor that traced the pixel; -1 untraced
-    trace_count: np.ndarray  # (h, w) times traced (0 or 1)
-    colour: np.ndarray  # (h, w, 4) float32 traced pixels' colours, 0 elsewhere
-    region_split: np.ndarray  # (R,) recomputed decisions, in the record's region order
-    region_decider: np.ndarray  # (R,) processor that decided the region (-1: never examined)
-    region_deferred: np.ndarray  # (R,) decided from the wait queue
-    shared_corners: int  # pixels traced by one processor, used in a decision of another
-    shared_uses: int  # (region, corner) uses of such pixels
-    problems: list = field(default_factory=list)  # differences from the serial run (empty: equal)
-
-    @property
-    def traced(self) -> np.ndarray:
-        """(h, w) bool: pixels the simulated processors traced."""
-        return self.pixel_owner >= 0
-
-    @property
-    def matches_serial(self) -> bool:
-        return not self.problems
-
-    def summary(self) -> dict:
-        return {
-            "rays_traced": int(self.rays.sum()),
-            "wait_queue_entries": int(self.wait_entries.sum()),
-            "busy_waits": int(self.busy_waits.sum()),
-            "busy_wait_cycles": int(self.busy_wait_cycles.sum()),
-            "early_splits": int(self.early_splits.sum()),
-            "shared_corners": self.shared_corners,
-            "shared_corner_uses": self.shared_uses,
-            "regions_deferred": int(self.region_deferred.sum()),
-            "matches_serial": self.matches_serial,
-            "rule": str(self.rule),
-        }
-
-    def plot_pixel_owners(self, ax=None):
-        """Which processor traced each pixel (untraced pixels white)."""
-        import matplotlib.pyplot as plt
-
-        if ax is None:
-            _, ax = plt.subplots(figsize=(5, 5))
-        cmap = plt.get_cmap("tab20", 20)
-        rgb = np.ones(self.pixel_owner.shape + (4,))
-        t = self.traced
-        rgb[t] = cmap(self.pixel_owner[t] % 20)
-        ax.imshow(rgb, interpolation="nearest")
-        ax.set_title("traced pixels by processor")
-        return ax

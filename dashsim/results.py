@@ -15,9 +15,9 @@ Contract
   Figure 1), ``initial_owner`` (the scheme's assignment; -1 for the central queue),
   ``visits`` (times traced: 1 everywhere), ``tile_start``/``tile_end`` cycles.
 * adaptive frames replayed with the corner-pixel protocol (``adaptive_protocol`` True):
-  ``adaptive`` is a :class:`dashsim.protocol.AdaptiveResult` -- per processor the
-  wait-queue entries, busy waits and busy-wait cycles (part of ``sync``), early splits,
-  rays; per pixel the processor that traced it and the traced pixels' colours; and
+  ``adaptive`` is an :class:`AdaptiveResult` (made by :mod:`dashsim.protocol`) -- per
+  processor the wait-queue entries, busy waits and busy-wait cycles (part of ``sync``),
+  early splits, rays; per pixel the processor that traced it and the traced pixels' colours; and
   ``shared_corners``, the corner pixels one processor traced and another used.
 * ``baseline_cycles``: the sequential SGI 4D/320 frame (same CPU, no locks, no
   barriers, all memory local); ``speedup`` is baseline / frame.  ``speedup_over(r1)``
@@ -39,10 +39,10 @@ import numpy as np
 from .errors import OptionsError
 
 if TYPE_CHECKING:  # the types of the fields only (dashsim.protocol imports this module)
+    from .adaptive_work import AdaptiveRule
     from .costs import Costs
     from .machine import Machine
     from .memory_stats import MemoryStats
-    from .protocol import AdaptiveResult
 
 # Time categories: indices into per-processor accounting and timeline segments, and their
 # names (FrameResult's per-processor arrays).  Every cycle of a processor's frame is in
@@ -81,7 +81,7 @@ class FrameResult:
     events: int
     wall_s: float
     adaptive_protocol: bool = False  # True when the corner-pixel protocol ran (dashsim.protocol)
-    adaptive: AdaptiveResult | None = None  # dashsim.protocol.AdaptiveResult of an adaptive frame
+    adaptive: AdaptiveResult | None = None  # the corner-pixel protocol's, of an adaptive frame
     segments: list | None = None
     log: list | None = None
     memory: MemoryStats | None = None  # dashsim.memory.MemoryStats of the frame (None without a memory model)
@@ -321,3 +321,63 @@ def check_picture_path(path, what: str = "picture") -> None:
             f"{what} {str(path)!r}: the extension {'.' + ext!r} names no "
             f"picture format; use one of {', '.join(sorted(formats))}"
         )
+
+
+@dataclass(eq=False)
+class AdaptiveResult:
+    """What the corner-pixel protocol did in one frame (:mod:`dashsim.protocol`, which makes it)."""
+
+    rule: AdaptiveRule
+    wmax: int
+    wait_entries: np.ndarray  # (P,) regions put into the wait queue
+    busy_waits: np.ndarray  # (P,) pixels busy-waited for
+    busy_wait_cycles: np.ndarray  # (P,) cycles spent busy waiting (part of sync)
+    early_splits: np.ndarray  # (P,) splits decided with some corner still in progress
+    rays: np.ndarray  # (P,) rays traced
+    regions: np.ndarray  # (P,) regions decided
+    pixel_owner: np.ndarray  # (h, w) processor that traced the pixel; -1 untraced
+    trace_count: np.ndarray  # (h, w) times traced (0 or 1)
+    colour: np.ndarray  # (h, w, 4) float32 traced pixels' colours, 0 elsewhere
+    region_split: np.ndarray  # (R,) recomputed decisions, in the record's region order
+    region_decider: np.ndarray  # (R,) processor that decided the region (-1: never examined)
+    region_deferred: np.ndarray  # (R,) decided from the wait queue
+    shared_corners: int  # pixels traced by one processor, used in a decision of another
+    shared_uses: int  # (region, corner) uses of such pixels
+    problems: list = field(default_factory=list)  # differences from the serial run (empty: equal)
+
+    @property
+    def traced(self) -> np.ndarray:
+        """(h, w) bool: pixels the simulated processors traced."""
+        return self.pixel_owner >= 0
+
+    @property
+    def matches_serial(self) -> bool:
+        return not self.problems
+
+    def summary(self) -> dict:
+        return {
+            "rays_traced": int(self.rays.sum()),
+            "wait_queue_entries": int(self.wait_entries.sum()),
+            "busy_waits": int(self.busy_waits.sum()),
+            "busy_wait_cycles": int(self.busy_wait_cycles.sum()),
+            "early_splits": int(self.early_splits.sum()),
+            "shared_corners": self.shared_corners,
+            "shared_corner_uses": self.shared_uses,
+            "regions_deferred": int(self.region_deferred.sum()),
+            "matches_serial": self.matches_serial,
+            "rule": str(self.rule),
+        }
+
+    def plot_pixel_owners(self, ax=None):
+        """Which processor traced each pixel (untraced pixels white)."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(5, 5))
+        cmap = plt.get_cmap("tab20", 20)
+        rgb = np.ones(self.pixel_owner.shape + (4,))
+        t = self.traced
+        rgb[t] = cmap(self.pixel_owner[t] % 20)
+        ax.imshow(rgb, interpolation="nearest")
+        ax.set_title("traced pixels by processor")
+        return ax

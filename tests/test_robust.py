@@ -328,9 +328,9 @@ def test_dashsim_bad_arguments_exit_2(capsys, record, argv, needle):
 
 
 def test_dashsim_outputs_checked_before_simulating(tmp_path, capsys, record, monkeypatch):
-    import dashsim.cli as dcli
+    import dashsim.commands as dcommands
 
-    monkeypatch.setattr(dcli, "simulate", lambda *a, **k: pytest.fail("simulated"))
+    monkeypatch.setattr(dcommands, "simulate", lambda *a, **k: pytest.fail("simulated"))
     _dash_error(*_dash(capsys, "run", record, "--json", tmp_path / "no" / "a.json"), 2, "does not exist")
     _dash_error(*_dash(capsys, "run", record, "--json", tmp_path), 2, "is a directory")
     _dash_error(
@@ -340,7 +340,7 @@ def test_dashsim_outputs_checked_before_simulating(tmp_path, capsys, record, mon
     )
     ro = tmp_path / "ro"
     ro.mkdir()
-    monkeypatch.setattr(dcli.os, "access", lambda p, mode: Path(p) != ro)  # root ignores chmod
+    monkeypatch.setattr(dcommands.os, "access", lambda p, mode: Path(p) != ro)  # root ignores chmod
     _dash_error(*_dash(capsys, "run", record, "--json", ro / "a.json"), 2, "not writable")
     assert _files(tmp_path) == ["ro"] and _files(ro) == []
 
@@ -461,10 +461,10 @@ def test_internal_error_is_one_line_unless_debug(tmp_path, capsys, monkeypatch):
 
 
 def test_dashsim_ctrl_c(capsys, record, monkeypatch):
-    import dashsim.cli as dcli
+    import dashsim.commands as dcommands
 
     def interrupt(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(dcli, "simulate", interrupt)
+    monkeypatch.setattr(dcommands, "simulate", interrupt)
     _dash_error(*_dash(capsys, "run", record), 130, "interrupted")
