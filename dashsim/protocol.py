@@ -50,15 +50,15 @@ Costs, charged per processor
   cluster to the tracer's: 30 cycles within a cluster, 100 across), **synchronization**;
 * reading a corner another processor traced: a coherence miss, which is the memory
   model's business in ``pixel_stall`` (all these stalls are zero under
-  :class:`dashsim.memory.NoStall`).
+  :class:`dashsim.stall.NoStall`).
 
 The sequential baseline (:func:`dashsim.frame.sequential_cycles`) is the same work on one SGI 4D/320
 processor: shading table, every traced ray once, every tile's stall, interpolation.
 
-Results (:class:`AdaptiveResult`, ``FrameResult.adaptive``): per processor the wait-queue
+Results (:class:`dashsim.results.AdaptiveResult`, ``FrameResult.adaptive``): per processor the wait-queue
 entries, busy waits and their cycles, early splits, rays and regions; per pixel which
 processor traced it (``pixel_owner``, -1 untraced) and how often (``trace_count``); the
-traced pixels' colours (``colour``: rebuild the image with ``volren.adaptive.fill``); the
+traced pixels' colours (``colour``: rebuild the image with ``volren.fill.fill``); the
 recomputed decisions in the record's region order; ``shared_corners``: pixels traced by
 one processor and used in a region decision (side > 1) of another -- the pixels the
 protocol communicates (few under task-queue blocks, many under interleaved and central
