@@ -370,7 +370,7 @@ def pareto(points) -> str:
     if d and not ad:
         text += (
             "No adaptive point is faster than the nonadaptive default on this machine (volren's "
-            "adaptive frames cost more than full ones here, issue 8), though each traces fewer "
+            "adaptive frames cost more than full ones here, issue 18), though each traces fewer "
             "rays and is faster on the simulated DASH.  "
         )
     return text + "\n"
