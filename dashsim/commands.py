@@ -89,11 +89,6 @@ def _costs_from(path):
     )
 
 
-def _write_text(path: Path, text: str, what: str = "output") -> None:
-    """``text`` to ``path`` atomically (:func:`dashsim.files.write_text`)."""
-    write_text(path, text, what)
-
-
 def fit_command(args) -> int:
     """``dashsim fit``."""
     _check_outputs(("--json", args.json))
@@ -110,7 +105,7 @@ def fit_command(args) -> int:
         print(f.table())
         costs = f.costs
     if args.json:
-        _write_text(args.json, json.dumps(costs.as_dict(), indent=1), "--json")
+        write_text(args.json, json.dumps(costs.as_dict(), indent=1), "--json")
     return 0
 
 
@@ -186,7 +181,7 @@ def run_command(args) -> int:
     for k, v in r.summary().items():
         print(f"{k:18s} {v}")
     if args.json:
-        _write_text(args.json, json.dumps(r.to_dict(), indent=1), "--json")
+        write_text(args.json, json.dumps(r.to_dict(), indent=1), "--json")
     if args.timeline or args.owners:
         import matplotlib
 
@@ -252,7 +247,7 @@ def sweep_command(args) -> int:
         print()
         print(s.adaptive_table(48 if 48 in P else max(P)))
     if args.json:
-        _write_text(args.json, json.dumps(s.rows(), indent=1), "--json")
+        write_text(args.json, json.dumps(s.rows(), indent=1), "--json")
     if args.plots:
         import matplotlib
 

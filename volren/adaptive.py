@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -158,30 +159,47 @@ def _children(xy: np.ndarray, split: np.ndarray, first: int, b: int, w: int, h: 
     return kids[order], parent[order]
 
 
+class RegionLevel(NamedTuple):
+    """One level's examined regions: side ``b``, top-left pixels ``xy`` int (R, 2), ``split``
+    bool (R,), ``parent`` int (R,) (the parent's index in the record; -1 at the top level)."""
+
+    b: int
+    xy: np.ndarray
+    split: np.ndarray
+    parent: np.ndarray
+
+
+class TracedRays(NamedTuple):
+    """The frame's traced rays per pixel (npix = width * height, scan-line order): ``rgba``
+    float32 (npix, 4) (0-1 colour; zero where untraced), ``counters`` int32 (npix, 4),
+    ``hit`` and ``traced`` bool (npix,), ``level_of`` int8 (npix,) (-1 untraced)."""
+
+    rgba: np.ndarray
+    counters: np.ndarray
+    hit: np.ndarray
+    traced: np.ndarray
+    level_of: np.ndarray
+
+
 def _finish(
     scene,
     camera,
     options,
     adaptive,
-    rgba,
-    counters,
-    hit,
-    traced,
-    level_of,
-    regions,
-    level_seconds,
-    kernel_iters,
-    t0,
+    rays: TracedRays,
+    regions: list[RegionLevel],
+    *,
+    level_seconds: list,
+    kernel_iters: int,
+    t0: float,
     work=None,
 ) -> Frame:
     """Fill the untraced pixels, sum the work per tile and build the frame's record.
 
-    ``rgba`` (npix, 4) float32 of traced pixels (0-1 colour; zero elsewhere: it is the
-    trace's ``colour`` as it is), ``counters`` (npix, 4),
-    ``hit``/``traced`` bool (npix,), ``level_of`` int8 (npix,), ``regions``: per level
-    ``(b, xy (R, 2), split (R,), parent (R,))``; ``work``: the TileWork if the kernel
-    summed it already.
+    ``rays``: the traced rays (their ``rgba`` is the trace's ``colour`` as it is);
+    ``regions``: per level; ``work``: the TileWork if the kernel summed it already.
     """
+    rgba, counters, hit, traced, level_of = rays
     w, h, tile, wmax = camera.width, camera.height, int(options.tile), int(adaptive.wmax)
     # a grey scene's three colour channels are equal: fill one of them and the opacity
     chans = [0, 1, 2, 3] if scene.coloured else [0, 3]
@@ -199,19 +217,19 @@ def _finish(
         work = make_tilework(
             tile, counters.reshape(h, w, 4), hit.reshape(h, w), traced.reshape(h, w), ~traced.reshape(h, w)
         )
-    region_xy = np.concatenate([r[1] for r in regions]).astype(np.int32)
+    region_xy = np.concatenate([r.xy for r in regions]).astype(np.int32)
     tiles_x = -(-w // tile)
     trace = AdaptiveTrace(
         wmax=wmax,
         tile=tile,
         width=w,
         height=h,
-        region_size=np.concatenate([np.full(len(r[1]), r[0]) for r in regions]).astype(np.int32),
+        region_size=np.concatenate([np.full(len(r.xy), r.b) for r in regions]).astype(np.int32),
         region_xy=region_xy,
         region_tile=((region_xy[:, 1] // tile) * tiles_x + region_xy[:, 0] // tile).astype(np.int32),
-        region_corners=np.concatenate([region_corners(r[1], r[0], w, h) for r in regions]).astype(np.int64),
-        region_split=np.concatenate([r[2] for r in regions]).astype(bool),
-        region_parent=np.concatenate([r[3] for r in regions]).astype(np.int64),
+        region_corners=np.concatenate([region_corners(r.xy, r.b, w, h) for r in regions]).astype(np.int64),
+        region_split=np.concatenate([r.split for r in regions]).astype(bool),
+        region_parent=np.concatenate([r.parent for r in regions]).astype(np.int64),
         traced=traced.reshape(h, w),
         traced_level=level_of.reshape(h, w),
         samples=counters[:, SAMPLES].reshape(h, w),
@@ -301,12 +319,13 @@ def render_adaptive(
             parent_of[at] = first + np.arange(len(xy))
             prx = rx
         split = region_grid(np.asarray(split).reshape(shape), bd, lv).reshape(-1)[at]
-        regions.append((b, xy, split, parent))
+        regions.append(RegionLevel(b, xy, split, parent))
         first += len(xy)
         b //= 2
     iters = int(np.max(out.iterations))
+    rays = TracedRays(rgba, counters, hit, traced, level_of)
     return _finish(
-        scene, camera, options, adaptive, rgba, counters, hit, traced, level_of, regions, [], iters, t0, work=work
+        scene, camera, options, adaptive, rays, regions, level_seconds=[], kernel_iters=iters, t0=t0, work=work
     )
 
 
@@ -376,24 +395,13 @@ def render_adaptive_levels(
             split = _splits(_difference(vals, corners >= 0, adaptive.metric), adaptive)
         else:
             split = np.zeros(len(xy), bool)
-        regions.append((b, xy, split, parent))
+        regions.append(RegionLevel(b, xy, split, parent))
         if b == 1:
             break
         xy, parent = _children(xy, split, first, b, w, h)
-        first += len(regions[-1][1])
+        first += len(regions[-1].xy)
         b, level = b // 2, level + 1
+    rays = TracedRays(rgba, counters, hit, traced, level_of)
     return _finish(
-        scene,
-        camera,
-        options,
-        adaptive,
-        rgba,
-        counters,
-        hit,
-        traced,
-        level_of,
-        regions,
-        level_seconds,
-        kernel_iters,
-        t0,
+        scene, camera, options, adaptive, rays, regions, level_seconds=level_seconds, kernel_iters=kernel_iters, t0=t0
     )

@@ -59,7 +59,7 @@ class Rules:
         """float32 (3,): the largest coordinate a sample may have on each axis of a working
         volume of ``shape`` (x, y, z): ``n - 1``, less :data:`C_CLAMP` in the C reference."""
         hi = np.asarray(shape, np.float32) - 1
-        return (hi - np.float32(self.clamp)).astype(np.float32) if self.clamp else hi.astype(np.float32)
+        return (hi - np.float32(self.clamp)).astype(np.float32)  # (x - 0 is x: the default's n - 1)
 
     def light(self, camera) -> tuple[np.ndarray, np.ndarray]:
         """The light and halfway vectors ``(L, H)`` of ``camera``'s view
