@@ -270,8 +270,21 @@ def locate(
     kf, p = sample_positions(k, o, d, m.step)
     _, i0, fr = corner_cell(p, m.clamp_hi, cfg.vol_shape)
     cell = (i0[2] * (my - 1) + i0[1]) * (mx - 1) + i0[0]
-    lvl = jnp.where(m.use_octree, m.empty_level.at[cell].get(mode="promise_in_bounds").astype(jnp.int32), -1)
+    by_slot = cell.ndim == 2 and cfg.wmax > 0
+    lvl = jnp.where(m.use_octree, _empty_level(m.empty_level, cell, by_slot).astype(jnp.int32), -1)
     return kf, p, fr, i0, lvl
+
+
+def _empty_level(empty_level: jax.Array, cell: jax.Array, by_slot: bool) -> jax.Array:
+    """``empty_level[cell]``; ``by_slot``: a packet's (K, S) cells read slot by slot, a
+    ray's K lanes one after the other (the same values).  Lane by lane, consecutive reads
+    are of different rays: neighbouring pixels in the frame, but 2-4 pixels apart or
+    scattered in the adaptive kernel, whose look-ups then nearly all missed the caches
+    (3.5 times the frame's cost a lane; slot by slot its kernel is 8-11% faster, the
+    frame's 2% slower: bench/log/2026-12-24-gather-order.md)."""
+    if by_slot:
+        return empty_level.at[cell.T].get(mode="promise_in_bounds").T
+    return empty_level.at[cell].get(mode="promise_in_bounds")
 
 
 def sample_positions(
