@@ -46,3 +46,18 @@ def test_tile_pixels_cover_image_once(w, h, t):
     tp = tile_pixels(w, h, t)
     inside = tp[tp < w * h]
     assert np.array_equal(np.sort(inside), np.arange(w * h))
+
+
+def test_octree_lookup_by_slot_reads_the_same_cells():
+    # the adaptive kernel reads a packet's (K, S) cells slot by slot (a ray's lanes
+    # together): the same entries as lane by lane, in the packet's shape
+    from volren.kernels.march import _empty_level
+
+    rng = np.random.default_rng(3)
+    table = jnp.asarray(rng.integers(-1, 8, 5000).astype(np.int8))
+    cells = jnp.asarray(rng.integers(0, 5000, (4, 37)).astype(np.int32))
+    by_lane = np.asarray(_empty_level(table, cells, False))
+    by_slot = np.asarray(_empty_level(table, cells, True))
+    assert by_slot.shape == (4, 37)
+    np.testing.assert_array_equal(by_slot, np.asarray(table)[np.asarray(cells)])
+    np.testing.assert_array_equal(by_lane, by_slot)
