@@ -279,9 +279,9 @@ def _empty_level(empty_level: jax.Array, cell: jax.Array, by_slot: bool) -> jax.
     """``empty_level[cell]``; ``by_slot``: a packet's (K, S) cells read slot by slot, a
     ray's K lanes one after the other (the same values).  Lane by lane, consecutive reads
     are of different rays: neighbouring pixels in the frame, but 2-4 pixels apart or
-    scattered in the adaptive kernel, whose look-ups then nearly all missed the caches
-    (3.5 times the frame's cost a lane; slot by slot its kernel is 8-11% faster, the
-    frame's 2% slower: bench/log/2026-12-24-gather-order.md)."""
+    scattered in the adaptive kernel, where the look-up cost 3.5 times the frame's a lane
+    (slot by slot the adaptive kernel is 8-11% faster, the frame 2% slower:
+    bench/log/2026-12-24-gather-order.md)."""
     if by_slot:
         return empty_level.at[cell.T].get(mode="promise_in_bounds").T
     return empty_level.at[cell].get(mode="promise_in_bounds")
