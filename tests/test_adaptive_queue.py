@@ -14,17 +14,7 @@ import pytest
 from conftest import need_data
 from volren import RenderOptions, camera
 from volren import adaptive as ad
-
-WORK = (
-    "rays_cast",
-    "rays_traced",
-    "pixels_interpolated",
-    "rays_hit",
-    "samples",
-    "cells_visited",
-    "cells_skipped",
-    "rays_early",
-)
+from volren.tilework import COUNTERS as WORK
 
 
 def assert_same_frame(a, b):

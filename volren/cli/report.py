@@ -7,19 +7,9 @@ import statistics
 from pathlib import Path
 from typing import Any
 
+from ..tilework import COUNTERS
 from .inputs import _tf_settings
 from .job import _RenderJob
-
-_TOTALS = (
-    "rays_cast",
-    "rays_traced",
-    "pixels_interpolated",
-    "rays_hit",
-    "samples",
-    "cells_visited",
-    "cells_skipped",
-    "rays_early",
-)
 
 
 def _render_report(
@@ -80,7 +70,7 @@ def _render_report(
             frame_seconds=seconds,
             median_frame_seconds=median_rest,
             compile_seconds=(seconds[0] - median_rest) if median_rest is not None else None,
-            totals={k: int(sum(s[k] for s in frames_stats)) for k in _TOTALS},
+            totals={k: int(sum(s[k] for s in frames_stats)) for k in COUNTERS},
         )
     else:
         report.update(output=str(job.output), stats=frames_stats[0])

@@ -46,7 +46,18 @@ from jax import lax
 
 from .bands import Bands, bands, default_band_tiles
 from .layout import _device, _on_devices, prefix_count
-from .march import Frustum, Pool, empty_pool, frustum, locate_packet, march_constants, pre_leap, setup_rays, step
+from .march import (
+    Frustum,
+    Pool,
+    empty_pool,
+    frustum,
+    locate_packet,
+    march_constants,
+    pre_leap,
+    setup_rays,
+    step,
+    take_rays,
+)
 from .nonadaptive import _rgba
 from .splits import LayoutArrays, chunk_size, decide, examined, gather_list, list_size, want_points
 from .types import (
@@ -156,20 +167,8 @@ def refill(pool: Pool, work: Work) -> Pool:
     take = free & (qi < work.qn)
     at = jnp.minimum(qi, work.qpix.shape[0] - 1)
     get = lambda a: a.at[at].get(mode="promise_in_bounds")  # noqa: E731
-    pick = lambda fresh, old: jnp.where(take, fresh, old)  # noqa: E731
-    zero = lambda old: jnp.where(take, jnp.zeros_like(old), old)  # noqa: E731
-    pool = pool._replace(
-        rid=pick(get(work.qpix), pool.rid),
-        k=pick(get(work.qk0), pool.k),
-        k1=pick(get(work.qk1), pool.k1),
-        o=tuple(pick(get(q), o) for q, o in zip(work.qo, pool.o)),
-        d=tuple(pick(get(q), d) for q, d in zip(work.qd, pool.d)),
-        c=tuple(zero(c) for c in pool.c),
-        a=zero(pool.a),
-        ns=zero(pool.ns),
-        nv=zero(pool.nv),
-        nk=zero(pool.nk),
-        qptr=pool.qptr + jnp.sum(take, dtype=jnp.int32),
+    pool = take_rays(
+        pool, take, get(work.qpix), get(work.qk0), get(work.qk1), [get(q) for q in work.qo], [get(q) for q in work.qd]
     )
     return lax.optimization_barrier(pool)
 

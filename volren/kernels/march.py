@@ -241,14 +241,33 @@ def refill(pool: Pool, rays: Rays, queue: Queue) -> Pool:
     take = free & (qi < queue.n)
     new = queue.rays[jnp.minimum(qi, queue.rays.shape[0] - 1)]
     get = lambda a: a.at[new].get(mode="promise_in_bounds")  # noqa: E731
+    start = [get(rays.start[ax]) for ax in range(3)]
+    direc = [get(rays.direc[ax]) for ax in range(3)]
+    # Materialise the refilled state: otherwise XLA fuses the refill into every consumer
+    # below and recomputes it once per gathered corner.
+    return lax.optimization_barrier(take_rays(pool, take, new, rays.k0[new], rays.k1[new], start, direc))
+
+
+def take_rays(
+    pool: Pool,
+    take: jax.Array,
+    rid: jax.Array,
+    k0: jax.Array,
+    k1: jax.Array,
+    start: Sequence[jax.Array],
+    direc: Sequence[jax.Array],
+) -> Pool:
+    """The slots ``take`` (bool (S,)) hold the fresh rays ``rid`` (with their sample range
+    ``k0 .. k1``, start and direction, each (S,)), their colour, opacity and counters
+    zero; the queue pointer moves past them.  (Both kernels' refill.)"""
     pick = lambda fresh, old: jnp.where(take, fresh, old)  # noqa: E731
     zero = lambda old: jnp.where(take, jnp.zeros_like(old), old)  # noqa: E731
-    pool = pool._replace(
-        rid=pick(new, pool.rid),
-        k=pick(rays.k0[new], pool.k),
-        k1=pick(rays.k1[new], pool.k1),
-        o=tuple(pick(get(rays.start[ax]), pool.o[ax]) for ax in range(3)),
-        d=tuple(pick(get(rays.direc[ax]), pool.d[ax]) for ax in range(3)),
+    return pool._replace(
+        rid=pick(rid, pool.rid),
+        k=pick(k0, pool.k),
+        k1=pick(k1, pool.k1),
+        o=tuple(pick(fresh, o) for fresh, o in zip(start, pool.o)),
+        d=tuple(pick(fresh, d) for fresh, d in zip(direc, pool.d)),
         c=tuple(zero(c) for c in pool.c),
         a=zero(pool.a),
         ns=zero(pool.ns),
@@ -256,9 +275,6 @@ def refill(pool: Pool, rays: Rays, queue: Queue) -> Pool:
         nk=zero(pool.nk),
         qptr=pool.qptr + jnp.sum(take, dtype=jnp.int32),
     )
-    # Materialise the refilled state: otherwise XLA fuses the refill into every consumer
-    # below and recomputes it once per gathered corner.
-    return lax.optimization_barrier(pool)
 
 
 def locate(
