@@ -12,7 +12,7 @@ what each command does is :mod:`dashsim.commands`.
                 [--threshold T] [--compare '>'] [--c-reference]
                 [--memory none|dash|no-cache|one-cluster] [--page-bytes 4096] [--costs COSTS.json]
                 [--layout c-program|record] [--tlb on|off] [--write-buffer on|off]
-                [--index physical|virtual] [--contention on|off]
+                [--index physical|virtual] [--stack on|off] [--contention on|off]
     dashsim fit                       # the cost-model fits and their residuals
     dashsim fit --memory dash HEAD.npz HEAD_TRACE.npz [--json COSTS.json]
                                       # compute fitted so that compute + modelled SGI stalls
@@ -25,6 +25,8 @@ fractions of the summed processor time) and ``memory`` (reads and misses per lev
 ``--layout`` places the arrays as SPLASH volrend allocates them (``c-program``, the
 default) or as the record has them (``record``); see :mod:`dashsim.layout`.  ``--tlb``
 (default on) charges the R3000's TLB refills as memory stall (:mod:`dashsim.tlb`).
+``--stack`` (default on) sends, with ``no-cache``, each interpolated sample's stack loads to
+memory too (:mod:`dashsim.stack_traffic`); with caches on it changes nothing.
 ``--contention on`` (the default with ``one-cluster``, available in every mode) iterates
 the frame with the bus and mesh queueing model until its time settles
 (:func:`dashsim.queueing.with_queueing`; ``sweep`` runs it without queueing).
@@ -151,6 +153,13 @@ def _memory_args(p) -> None:
         default="on",
         help="on (default): the first-level cache's four-deep write buffer, a write stalling when "
         "it finds it full; off: writes never stall",
+    )
+    g.add_argument(
+        "--stack",
+        choices=("on", "off"),
+        default="on",
+        help="on (default): without caches (--memory no-cache) each interpolated sample's 22 stack "
+        "loads go to local memory too; off: the stack stays cached",
     )
     g.add_argument(
         "--index",

@@ -122,6 +122,7 @@ def _model(args, mode):
         hidden_misses=costs.hidden_misses if costs else 0.0,
         write_buffer=getattr(args, "write_buffer", "on") == "on",
         index=getattr(args, "index", "physical"),
+        stack=getattr(args, "stack", "on") == "on",
     )
 
 
@@ -157,6 +158,7 @@ def _simulate(args, work, P, scheme, tile):
             hidden_misses=costs.hidden_misses if costs else 0.0,
             write_buffer=args.write_buffer == "on",
             index=args.index,
+            stack=args.stack == "on",
         )
         return with_queueing(
             lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m, log=getattr(args, "log", False)),
@@ -228,6 +230,7 @@ def sweep_command(args) -> int:
                     costs.hidden_misses if costs else 0.0,
                     args.write_buffer == "on",
                     args.index,
+                    args.stack == "on",
                 ),
             )
         s = sweep(

@@ -29,7 +29,8 @@ The mechanisms, each switchable and described in docs/simulator.md ("The memory 
 mechanisms"): the R3000's TLB (``tlb``, :mod:`dashsim.tlb`; per processor, each refill's
 page-table entry read through the caches), the first-level cache's write buffer
 (``write_buffer``, :mod:`dashsim.caches`), caches indexed by physical address through the
-page placement (``index``, :func:`dashsim.placement.frame_ids`), and the one declared stall
+page placement (``index``, :func:`dashsim.placement.frame_ids`), without caches the sample
+loop's stack accesses (``stack``, :mod:`dashsim.stack_traffic`), and the one declared stall
 parameter (``hidden_misses``, :func:`dashsim.calibration.calibrate_hidden_misses`).
 
 ``keep=True`` keeps the caches from one frame to the next (a rotation sequence, Fig. 7;
@@ -51,6 +52,7 @@ from .layout import DEFAULT_LAYOUT, LAYOUTS, relocate
 from .memory_stats import MemoryStats
 from .partition import split
 from .placement import frame_ids, page_homes
+from .stack_traffic import SAMPLE_LOOP, StackTraffic
 from .stall import NoStall
 from .tlb import PTE_BYTES, R3000, TLB
 from .tlb_charges import TLBCharges
@@ -77,6 +79,7 @@ class DashMemory(TLBCharges):
         hidden_misses: float = 0.0,
         write_buffer: C.WriteBuffer | bool | None = True,
         index: str = "physical",
+        stack: StackTraffic | bool | None = True,
     ):
         if mode not in MODES:
             raise OptionsError(f"memory mode {mode!r}: choose from {MODES}")
@@ -94,6 +97,9 @@ class DashMemory(TLBCharges):
         self.write_buffer = C.DASH_WRITE_BUFFER if write_buffer is True else (write_buffer or None)
         if self.write_buffer is not None and not isinstance(self.write_buffer, C.WriteBuffer):
             raise OptionsError(f"write_buffer: True, False or a dashsim.caches.WriteBuffer, not {write_buffer!r}")
+        self.stack = SAMPLE_LOOP if stack is True else (stack or None)
+        if self.stack is not None and not isinstance(self.stack, StackTraffic):
+            raise OptionsError(f"stack: True, False or a dashsim.stack_traffic.StackTraffic, not {stack!r}")
         hm = float(hidden_misses)
         if not np.isfinite(hm) or hm < 0:
             raise OptionsError(f"hidden_misses {hidden_misses!r}: a finite number of misses per sample, >= 0")
@@ -113,7 +119,8 @@ class DashMemory(TLBCharges):
         hm = f", hidden_misses={self.hidden_misses:g}" if self.hidden_misses else ""
         wb = "" if self.write_buffer == C.DASH_WRITE_BUFFER else f", write_buffer={self.write_buffer!r}"
         ix = "" if self.index == "physical" else f", index={self.index!r}"
-        return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r}{tlb}{hm}{wb}{ix})"
+        st = "" if self.stack == SAMPLE_LOOP else f", stack={self.stack!r}"
+        return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r}{tlb}{hm}{wb}{ix}{st})"
 
     def baseline(self) -> DashMemory:
         """The SGI 4D/320 of the same mode, a separate model (caches, state, counts)."""
@@ -128,6 +135,7 @@ class DashMemory(TLBCharges):
                 hidden_misses=self.hidden_misses,
                 write_buffer=self.write_buffer or False,
                 index=self.index,
+                stack=self.stack or False,
             )
             self._baseline_model.results = {}  # sequential frames already run (dashsim.frame._baseline)
         return self._baseline_model
@@ -269,8 +277,11 @@ class DashMemory(TLBCharges):
         self.tile_tlb = np.zeros(self.ntiles, np.int64)
         self.proc_tlb = np.zeros(P, np.int64)
         self.proc_hidden = np.zeros(P, np.int64)
+        self.proc_stack = np.zeros(P, np.int64)
+        # without caches, the stack loads of each interpolated sample go to local memory
+        self._stack_loads = self.stack.loads if self.stack is not None and self.mode == "no-cache" else 0
         self._tile_samples = self._ray_samples = None
-        if self.hidden_misses:
+        if self.hidden_misses or self._stack_loads:
             self._tile_samples = np.asarray(work.count("samples"), np.int64).ravel().tolist()
             # a ray's interpolated samples: its depth-cueing reads, one per sample
             dlo, dhi = lay.span("depth_cue")
@@ -339,9 +350,19 @@ class DashMemory(TLBCharges):
         return stall + self._serve(p, x, w, tile)
 
     def _hidden(self, p: int, tile: int, samples: int) -> int:
-        """The calibrated hidden misses of ``samples`` samples: their stall cycles."""
+        """The calibrated hidden misses of ``samples`` samples and, without caches, their
+        stack loads (:mod:`dashsim.stack_traffic`): their stall cycles."""
         stall = round(self.hidden_misses * samples * self._hidden_lat[p])
         self.proc_hidden[p] += stall
+        if self._stack_loads:
+            cs = self.caches
+            assert cs is not None, "start_frame first"
+            c = int(cs.cluster_of[p])
+            n = self._stack_loads * samples
+            st = n * (int(cs.stall_of[C.LOCAL]) + int(cs.bus_wait[c]))
+            cs.bus_lines[c] += n
+            self.proc_stack[p] += st
+            stall += st
         self.proc_stall[p] += stall
         self.tile_stall_[tile] += stall
         return stall
@@ -441,6 +462,7 @@ class DashMemory(TLBCharges):
             None if self.tlb is None else self.proc_tlb.copy(),
             self.proc_hidden.copy() if self.hidden_misses else None,
             cs.wb_stall.copy() if self.write_buffer is not None else None,
+            self.proc_stack.copy() if self._stack_loads else None,
         )
 
 
@@ -453,6 +475,7 @@ def memory_model(
     hidden_misses: float = 0.0,
     write_buffer: C.WriteBuffer | bool | None = True,
     index: str = "physical",
+    stack: StackTraffic | bool | None = True,
 ):
     """``"none"`` (or None) -> :class:`NoStall`; ``dash``, ``no-cache``, ``one-cluster`` -> :class:`DashMemory`
     over the arrays placed as ``layout`` says (:mod:`dashsim.layout`)."""
@@ -467,4 +490,5 @@ def memory_model(
         hidden_misses=hidden_misses,
         write_buffer=write_buffer,
         index=index,
+        stack=stack,
     )

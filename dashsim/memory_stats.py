@@ -41,6 +41,7 @@ class MemoryStats:
     tlb_per_processor: np.ndarray | None = None
     hidden_stall: np.ndarray | None = None  # (P,) cycles of the calibrated hidden misses; None: not modelled
     write_buffer_stall: np.ndarray | None = None  # (P,) cycles of writes finding the buffer full; None: no buffer
+    stack_stall: np.ndarray | None = None  # (P,) cycles of stack loads without caches; None: not charged
 
     def total(self, name: str) -> int:
         return int(self.per_processor[:, self.counts.index(name)].sum())
@@ -65,6 +66,8 @@ class MemoryStats:
             out["hidden_stall_cycles"] = int(self.hidden_stall.sum())
         if self.write_buffer_stall is not None:
             out["write_buffer_stall_cycles"] = int(self.write_buffer_stall.sum())
+        if self.stack_stall is not None:
+            out["stack_stall_cycles"] = int(self.stack_stall.sum())
         return out
 
     def per_cluster(self, name: str) -> np.ndarray:
