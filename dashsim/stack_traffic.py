@@ -10,11 +10,12 @@ goes to memory.
 
 The count (:data:`SAMPLE_LOOP`), from the sample loop of SPLASH-3 volrend's ``Trace_Ray``
 (``raytrace.c``: ``for (outz=span_zmin; ...)`` to ``end_of_sample``) compiled by gcc 12.2
-for the R3000 (``mipsel-linux-gnu-gcc -O2 -march=r3000 -mfp32 -mno-abicalls -fno-pic -S``):
-a sample that is interpolated and composited runs about 241 instructions (before the
-assembler expands its float-to-integer conversions; the paper counts about 320 on its
-compiler), with 26 loads of the arrays (the pyramid bit, 8 opacities, 8 normals, 8 shades,
-the depth-cueing factor: the trace's reads) and 22 loads and 4 stores of the stack.  The
+for the R3000 (``mipsel-linux-gnu-gcc -O2 -march=r3000 -mfp32 -mno-abicalls -fno-pic -S``,
+counted in the assembler's listing): a sample that is interpolated and composited runs 268
+instructions (30 of them its three float-to-integer conversions, ten instructions each on
+MIPS I; the paper counts about 320 on its compiler), with 26 loads of the arrays (the
+pyramid bit, 8 opacities, 8 normals, 8 shades, the depth-cueing factor: the trace's reads)
+and 22 loads and 4 stores of the stack.  The
 1992 program's compiler is not that one: the count is declared, not measured on DASH.
 Stack traffic outside the sample loop (a ray's set-up, the pyramid walk) is not counted.
 
