@@ -280,17 +280,11 @@ class DashMemory(TLBCharges):
         self.proc_stack = np.zeros(P, np.int64)
         # without caches, the stack loads of each interpolated sample go to local memory
         self._stack_loads = self.stack.loads if self.stack is not None and self.mode == "no-cache" else 0
-        self._tile_samples = self._ray_samples = None
-        if self.hidden_misses or self._stack_loads:
-            self._tile_samples = np.asarray(work.count("samples"), np.int64).ravel().tolist()
-            # a ray's interpolated samples: its depth-cueing reads, one per sample
-            dlo, dhi = lay.span("depth_cue")
-            got = self.trace._cache.get(("samples", dlo, dhi))
-            if got is None:
-                a = trace.addresses
-                c = np.concatenate([[0], np.cumsum((a >= dlo) & (a < dhi), dtype=np.int64)])
-                got = self.trace._cache[("samples", dlo, dhi)] = (c[trace.offsets[1:]] - c[trace.offsets[:-1]]).tolist()
-            self._ray_samples = got
+        # per-sample charges (hidden misses; the stack without caches): the samples of each
+        # tile and ray, looked up on the first charge
+        self._per_sample = bool(self.hidden_misses or self._stack_loads)
+        self._tile_samples: list | None = None
+        self._ray_samples: list | None = None
         self._entries = int(work.shading_entries)
         self._traced = np.zeros(npix, bool)
         self._traced[trace.pixel] = True
@@ -349,6 +343,24 @@ class DashMemory(TLBCharges):
                 w = np.concatenate([w, np.zeros(len(pte), bool)])
         return stall + self._serve(p, x, w, tile)
 
+    def _tile_sample_counts(self) -> list:
+        if self._tile_samples is None:
+            self._tile_samples = np.asarray(self.work.count("samples"), np.int64).ravel().tolist()
+        return self._tile_samples
+
+    def _ray_sample_counts(self) -> list:
+        """A ray's interpolated samples: its depth-cueing reads, one per sample."""
+        if self._ray_samples is None:
+            trace = self.trace
+            dlo, dhi = trace.layout.span("depth_cue")
+            got = trace._cache.get(("samples", dlo, dhi))
+            if got is None:
+                a = trace.addresses
+                c = np.concatenate([[0], np.cumsum((a >= dlo) & (a < dhi), dtype=np.int64)])
+                got = trace._cache[("samples", dlo, dhi)] = (c[trace.offsets[1:]] - c[trace.offsets[:-1]]).tolist()
+            self._ray_samples = got
+        return self._ray_samples
+
     def _hidden(self, p: int, tile: int, samples: int) -> int:
         """The calibrated hidden misses of ``samples`` samples and, without caches, their
         stack loads (:mod:`dashsim.stack_traffic`): their stall cycles."""
@@ -373,8 +385,8 @@ class DashMemory(TLBCharges):
         assert self.t_off is not None
         a, b = self.t_off[tile], self.t_off[tile + 1]
         stall = self._with_pte(p, tile, "tiles", tile, self.t_lines, self.t_off, self.t_lines[a:b], self.t_write[a:b])
-        if self._tile_samples is not None:
-            stall += self._hidden(p, tile, self._tile_samples[tile])
+        if self._per_sample:
+            stall += self._hidden(p, tile, self._tile_sample_counts()[tile])
         return stall
 
     def _tile_of_pixel(self, pixel: int) -> int:
@@ -408,8 +420,8 @@ class DashMemory(TLBCharges):
         a, b = off[r], off[r + 1]
         tile = self._tile_of_pixel(pixel)
         stall = self._with_pte(p, tile, "rays", r, lines, off, lines[a:b], w[a:b])
-        if self._ray_samples is not None:
-            stall += self._hidden(p, tile, self._ray_samples[r])
+        if self._per_sample:
+            stall += self._hidden(p, tile, self._ray_sample_counts()[r])
         return stall
 
     def pixel_stall(self, p: int, pixels) -> int:

@@ -209,7 +209,7 @@ def test_hidden_misses_the_one_calibration(frame, records):
     assert on.memory.hidden_stall.sum() == want == on.stall.sum() - off.stall.sum()
     assert on.memory.levels()["hidden_stall_cycles"] == want and off.memory.hidden_stall is None
     # a ray's samples are its depth-cueing reads: the trace and the counters agree
-    assert sum(model._ray_samples) == int(np.asarray(frame.count("samples")).sum())
+    assert sum(model._ray_sample_counts()) == int(np.asarray(frame.count("samples")).sum())
     # the SGI: every hidden miss is a local one with the 64-byte line's fill, 55 cycles
     sgi = DashMemory("dash", hidden_misses=k).baseline()
     sgi.start_frame(Machine.sgi_4d320(), frame)
