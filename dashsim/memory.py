@@ -52,6 +52,7 @@ from .layout import DEFAULT_LAYOUT, LAYOUTS, relocate
 from .memory_stats import MemoryStats
 from .partition import split
 from .placement import frame_ids, page_homes
+from .sample_charges import SampleCharges
 from .stack_traffic import SAMPLE_LOOP, StackTraffic
 from .stall import NoStall
 from .tlb import PTE_BYTES, R3000, TLB
@@ -63,7 +64,7 @@ DASH_CLUSTERS = 12  # clusters built (48 processors); a 64-processor machine has
 SMALL_BATCH = 24  # batches this short go through the one-at-a-time model (faster in Python)
 
 
-class DashMemory(TLBCharges):
+class DashMemory(TLBCharges, SampleCharges):
     """DASH's memory hierarchy over the frame's access trace; see the module docstring."""
 
     results: dict[tuple, tuple]  # a baseline model's sequential frames (set by baseline(); dashsim.frame._baseline)
@@ -283,8 +284,8 @@ class DashMemory(TLBCharges):
         # per-sample charges (hidden misses; the stack without caches): the samples of each
         # tile and ray, looked up on the first charge
         self._per_sample = bool(self.hidden_misses or self._stack_loads)
-        self._tile_samples: list | None = None
-        self._ray_samples: list | None = None
+        self._tile_samples = None
+        self._ray_samples = None
         self._entries = int(work.shading_entries)
         self._traced = np.zeros(npix, bool)
         self._traced[trace.pixel] = True
@@ -343,42 +344,6 @@ class DashMemory(TLBCharges):
                 w = np.concatenate([w, np.zeros(len(pte), bool)])
         return stall + self._serve(p, x, w, tile)
 
-    def _tile_sample_counts(self) -> list:
-        if self._tile_samples is None:
-            self._tile_samples = np.asarray(self.work.count("samples"), np.int64).ravel().tolist()
-        return self._tile_samples
-
-    def _ray_sample_counts(self) -> list:
-        """A ray's interpolated samples: its depth-cueing reads, one per sample."""
-        if self._ray_samples is None:
-            trace = self.trace
-            dlo, dhi = trace.layout.span("depth_cue")
-            got = trace._cache.get(("samples", dlo, dhi))
-            if got is None:
-                a = trace.addresses
-                c = np.concatenate([[0], np.cumsum((a >= dlo) & (a < dhi), dtype=np.int64)])
-                got = trace._cache[("samples", dlo, dhi)] = (c[trace.offsets[1:]] - c[trace.offsets[:-1]]).tolist()
-            self._ray_samples = got
-        return self._ray_samples
-
-    def _hidden(self, p: int, tile: int, samples: int) -> int:
-        """The calibrated hidden misses of ``samples`` samples and, without caches, their
-        stack loads (:mod:`dashsim.stack_traffic`): their stall cycles."""
-        stall = round(self.hidden_misses * samples * self._hidden_lat[p])
-        self.proc_hidden[p] += stall
-        if self._stack_loads:
-            cs = self.caches
-            assert cs is not None, "start_frame first"
-            c = int(cs.cluster_of[p])
-            n = self._stack_loads * samples
-            st = n * (int(cs.stall_of[C.LOCAL]) + int(cs.bus_wait[c]))
-            cs.bus_lines[c] += n
-            self.proc_stack[p] += st
-            stall += st
-        self.proc_stall[p] += stall
-        self.tile_stall_[tile] += stall
-        return stall
-
     def tile_stall(self, p: int, tile: int) -> int:
         if self.t_off is None:
             self._tile_streams(self._tile)
@@ -386,7 +351,7 @@ class DashMemory(TLBCharges):
         a, b = self.t_off[tile], self.t_off[tile + 1]
         stall = self._with_pte(p, tile, "tiles", tile, self.t_lines, self.t_off, self.t_lines[a:b], self.t_write[a:b])
         if self._per_sample:
-            stall += self._hidden(p, tile, self._tile_sample_counts()[tile])
+            stall += self._sample_stall(p, tile, self._tile_sample_counts()[tile])
         return stall
 
     def _tile_of_pixel(self, pixel: int) -> int:
@@ -421,7 +386,7 @@ class DashMemory(TLBCharges):
         tile = self._tile_of_pixel(pixel)
         stall = self._with_pte(p, tile, "rays", r, lines, off, lines[a:b], w[a:b])
         if self._per_sample:
-            stall += self._hidden(p, tile, self._ray_sample_counts()[r])
+            stall += self._sample_stall(p, tile, self._ray_sample_counts()[r])
         return stall
 
     def pixel_stall(self, p: int, pixels) -> int:
