@@ -61,6 +61,7 @@ from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme
 from .files import protecting_inputs
 from .layout import DEFAULT_LAYOUT, LAYOUTS
 from .memory import MODES
+from .stack_traffic import SAMPLE_LOOP
 
 
 def _rule_args(p) -> None:
@@ -158,8 +159,8 @@ def _memory_args(p) -> None:
         "--stack",
         choices=("on", "off"),
         default="on",
-        help="on (default): without caches (--memory no-cache) each interpolated sample's 22 stack "
-        "loads go to local memory too; off: the stack stays cached",
+        help=f"on (default): without caches (--memory no-cache) each interpolated sample's {SAMPLE_LOOP.loads} "
+        "stack loads go to local memory too; off: the stack stays cached",
     )
     g.add_argument(
         "--index",

@@ -209,11 +209,14 @@ def table3(rows, st, costs=None) -> str:
     sct = _get(rows, variant="no cache, stack cached", quantity="time_ms")
     text = "; ".join(parts) + ".\n\n"
     if nc and nct:
+        from dashsim.stack_traffic import SAMPLE_LOOP
+
         text += (
             f"Caches off: {nct['ours']:.0f} ms, speedup {nc['ours']:.1f} against a cacheless "
             f"uniprocessor (paper {nct['paper']:.0f} ms, {nc['paper']:.0f}), with the cluster buses' "
             "and mesh ports' queueing, and each interpolated sample's stack loads going to memory "
-            "too (22 of them, counted in the sample loop compiled for the R3000: dashsim.stack_traffic)"
+            f"too ({SAMPLE_LOOP.loads} of them, counted in the sample loop compiled for the R3000: "
+            "dashsim.stack_traffic)"
         )
         if sc and sct:
             text += f"; with the stack still cached, {sct['ours']:.0f} ms and {sc['ours']:.1f}"
