@@ -25,8 +25,8 @@ fractions of the summed processor time) and ``memory`` (reads and misses per lev
 ``--layout`` places the arrays as SPLASH volrend allocates them (``c-program``, the
 default) or as the record has them (``record``); see :mod:`dashsim.layout`.  ``--tlb``
 (default on) charges the R3000's TLB refills as memory stall (:mod:`dashsim.tlb`).
-``--stack`` (default on) sends, with ``no-cache``, each interpolated sample's stack loads to
-memory too (:mod:`dashsim.stack_traffic`); with caches on it changes nothing.
+``--stack on`` sends, with ``no-cache``, the program's stack loads to memory too
+(:mod:`dashsim.stack_traffic`; default off); with caches on it changes nothing.
 ``--contention on`` (the default with ``one-cluster``, available in every mode) iterates
 the frame with the bus and mesh queueing model until its time settles
 (:func:`dashsim.queueing.with_queueing`; ``sweep`` runs it without queueing).
@@ -61,7 +61,7 @@ from .experiment import PAPER_P, SCHEME_ORDER, parse_scheme
 from .files import protecting_inputs
 from .layout import DEFAULT_LAYOUT, LAYOUTS
 from .memory import MODES
-from .stack_traffic import SAMPLE_LOOP
+from .stack_traffic import TRACE_RAY
 
 
 def _rule_args(p) -> None:
@@ -158,9 +158,10 @@ def _memory_args(p) -> None:
     g.add_argument(
         "--stack",
         choices=("on", "off"),
-        default="on",
-        help=f"on (default): without caches (--memory no-cache) each interpolated sample's {SAMPLE_LOOP.loads} "
-        "stack loads go to local memory too; off: the stack stays cached",
+        default="off",
+        help="off (default): without caches (--memory no-cache) the trace's reads go to memory, the "
+        "program's stack stays cached; on: its stack loads go to local memory too "
+        f"({TRACE_RAY.ray:g} a ray, {TRACE_RAY.walk:g} a walk iteration, {TRACE_RAY.sample:g} a sample)",
     )
     g.add_argument(
         "--index",

@@ -122,7 +122,7 @@ def _model(args, mode):
         hidden_misses=costs.hidden_misses if costs else 0.0,
         write_buffer=getattr(args, "write_buffer", "on") == "on",
         index=getattr(args, "index", "physical"),
-        stack=getattr(args, "stack", "on") == "on",
+        stack=getattr(args, "stack", "off") == "on",
     )
 
 

@@ -29,8 +29,8 @@ The mechanisms, each switchable and described in docs/simulator.md ("The memory 
 mechanisms"): the R3000's TLB (``tlb``, :mod:`dashsim.tlb`; per processor, each refill's
 page-table entry read through the caches), the first-level cache's write buffer
 (``write_buffer``, :mod:`dashsim.caches`), caches indexed by physical address through the
-page placement (``index``, :func:`dashsim.placement.frame_ids`), without caches the sample
-loop's stack accesses (``stack``, :mod:`dashsim.stack_traffic`), and the one declared stall
+page placement (``index``, :func:`dashsim.placement.frame_ids`), without caches
+optionally the program's stack loads (``stack``, :mod:`dashsim.stack_traffic`), and the one declared stall
 parameter (``hidden_misses``, :func:`dashsim.calibration.calibrate_hidden_misses`).
 
 ``keep=True`` keeps the caches from one frame to the next (a rotation sequence, Fig. 7;
@@ -53,7 +53,7 @@ from .memory_stats import MemoryStats
 from .partition import split
 from .placement import frame_ids, page_homes
 from .sample_charges import SampleCharges
-from .stack_traffic import SAMPLE_LOOP, StackTraffic
+from .stack_traffic import TRACE_RAY, StackTraffic
 from .stall import NoStall
 from .tlb import PTE_BYTES, R3000, TLB
 from .tlb_charges import TLBCharges
@@ -80,7 +80,7 @@ class DashMemory(TLBCharges, SampleCharges):
         hidden_misses: float = 0.0,
         write_buffer: C.WriteBuffer | bool | None = True,
         index: str = "physical",
-        stack: StackTraffic | bool | None = True,
+        stack: StackTraffic | bool | None = False,
     ):
         if mode not in MODES:
             raise OptionsError(f"memory mode {mode!r}: choose from {MODES}")
@@ -98,7 +98,7 @@ class DashMemory(TLBCharges, SampleCharges):
         self.write_buffer = C.DASH_WRITE_BUFFER if write_buffer is True else (write_buffer or None)
         if self.write_buffer is not None and not isinstance(self.write_buffer, C.WriteBuffer):
             raise OptionsError(f"write_buffer: True, False or a dashsim.caches.WriteBuffer, not {write_buffer!r}")
-        self.stack = SAMPLE_LOOP if stack is True else (stack or None)
+        self.stack = TRACE_RAY if stack is True else (stack or None)
         if self.stack is not None and not isinstance(self.stack, StackTraffic):
             raise OptionsError(f"stack: True, False or a dashsim.stack_traffic.StackTraffic, not {stack!r}")
         hm = float(hidden_misses)
@@ -120,7 +120,7 @@ class DashMemory(TLBCharges, SampleCharges):
         hm = f", hidden_misses={self.hidden_misses:g}" if self.hidden_misses else ""
         wb = "" if self.write_buffer == C.DASH_WRITE_BUFFER else f", write_buffer={self.write_buffer!r}"
         ix = "" if self.index == "physical" else f", index={self.index!r}"
-        st = "" if self.stack == SAMPLE_LOOP else f", stack={self.stack!r}"
+        st = "" if self.stack is None else f", stack={self.stack!r}"
         return f"DashMemory({self.mode!r}, keep={self.keep}, layout={self.layout!r}{tlb}{hm}{wb}{ix}{st})"
 
     def baseline(self) -> DashMemory:
@@ -279,13 +279,15 @@ class DashMemory(TLBCharges, SampleCharges):
         self.proc_tlb = np.zeros(P, np.int64)
         self.proc_hidden = np.zeros(P, np.int64)
         self.proc_stack = np.zeros(P, np.int64)
-        # without caches, the stack loads of each interpolated sample go to local memory
-        self._stack_loads = self.stack.loads if self.stack is not None and self.mode == "no-cache" else 0
-        # per-sample charges (hidden misses; the stack without caches): the samples of each
-        # tile and ray, looked up on the first charge
-        self._per_sample = bool(self.hidden_misses or self._stack_loads)
+        # with stack=True and no caches, the program's stack loads go to local memory too
+        self._stack = self.stack if self.mode == "no-cache" else None
+        # per-unit charges (hidden misses; the stack without caches): each tile's and ray's
+        # samples and stack loads, looked up on the first charge
+        self._per_sample = bool(self.hidden_misses or self._stack is not None)
         self._tile_samples = None
         self._ray_samples = None
+        self._tile_stack = None
+        self._ray_stack = None
         self._entries = int(work.shading_entries)
         self._traced = np.zeros(npix, bool)
         self._traced[trace.pixel] = True
@@ -351,7 +353,8 @@ class DashMemory(TLBCharges, SampleCharges):
         a, b = self.t_off[tile], self.t_off[tile + 1]
         stall = self._with_pte(p, tile, "tiles", tile, self.t_lines, self.t_off, self.t_lines[a:b], self.t_write[a:b])
         if self._per_sample:
-            stall += self._sample_stall(p, tile, self._tile_sample_counts()[tile])
+            st = self._tile_stack_loads()[tile] if self._stack is not None else 0
+            stall += self._unit_stall(p, tile, self._tile_sample_counts()[tile], st)
         return stall
 
     def _tile_of_pixel(self, pixel: int) -> int:
@@ -386,7 +389,8 @@ class DashMemory(TLBCharges, SampleCharges):
         tile = self._tile_of_pixel(pixel)
         stall = self._with_pte(p, tile, "rays", r, lines, off, lines[a:b], w[a:b])
         if self._per_sample:
-            stall += self._sample_stall(p, tile, self._ray_sample_counts()[r])
+            st = self._ray_stack_loads()[r] if self._stack is not None else 0
+            stall += self._unit_stall(p, tile, self._ray_sample_counts()[r], st)
         return stall
 
     def pixel_stall(self, p: int, pixels) -> int:
@@ -439,7 +443,7 @@ class DashMemory(TLBCharges, SampleCharges):
             None if self.tlb is None else self.proc_tlb.copy(),
             self.proc_hidden.copy() if self.hidden_misses else None,
             cs.wb_stall.copy() if self.write_buffer is not None else None,
-            self.proc_stack.copy() if self._stack_loads else None,
+            self.proc_stack.copy() if self._stack is not None else None,
         )
 
 
@@ -452,7 +456,7 @@ def memory_model(
     hidden_misses: float = 0.0,
     write_buffer: C.WriteBuffer | bool | None = True,
     index: str = "physical",
-    stack: StackTraffic | bool | None = True,
+    stack: StackTraffic | bool | None = False,
 ):
     """``"none"`` (or None) -> :class:`NoStall`; ``dash``, ``no-cache``, ``one-cluster`` -> :class:`DashMemory`
     over the arrays placed as ``layout`` says (:mod:`dashsim.layout`)."""

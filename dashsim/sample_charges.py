@@ -1,11 +1,14 @@
-"""The per-sample part of :class:`dashsim.memory.DashMemory`: stall charged by the
-interpolated samples of each tile and ray.
+"""The per-unit part of :class:`dashsim.memory.DashMemory`: stall charged by the counted
+work of each tile and ray rather than by its reads.
 
-Two charges: the calibrated hidden misses (``hidden_misses`` a sample, each at the latency
-of a line of the shared arrays, :func:`dashsim.calibration.calibrate_hidden_misses`) and,
-without caches, the sample loop's stack loads (:mod:`dashsim.stack_traffic`: local memory,
-over the cluster bus, paying its queueing wait).  A tile's samples are its record's
-counter; a ray's, its depth-cueing reads in the access trace (one a sample).
+Two charges: the calibrated hidden misses (``hidden_misses`` an interpolated sample, each
+at the latency of a line of the shared arrays,
+:func:`dashsim.calibration.calibrate_hidden_misses`) and, without caches and with
+``stack=True``, the program's stack loads (:mod:`dashsim.stack_traffic`: its rates times
+the rays, walk iterations, positions and samples, to local memory over the cluster bus,
+paying its queueing wait).  A tile's samples and rays are its record's counters; a ray's
+samples, its depth-cueing reads in the access trace (one a sample); the walk's units,
+:mod:`dashsim.walk`'s counts from the trace.
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ import numpy as np
 
 from .accesses import AccessTrace
 from .caches import LOCAL, Caches
+from .stack_traffic import StackTraffic
+from .walk import ray_walk, tile_walk
 
 
 class SampleCharges:
@@ -27,9 +32,11 @@ class SampleCharges:
     caches: Caches | None
     hidden_misses: float
     _hidden_lat: list  # per processor: a hidden miss's latency (cycles)
-    _stack_loads: int  # stack loads a sample (0: not charged; only without caches)
+    _stack: StackTraffic | None  # the stack's rates, where charged (only without caches)
     _tile_samples: list | None  # looked up on the first charge
     _ray_samples: list | None
+    _tile_stack: list | None  # stack loads per tile and per ray, looked up on the first charge
+    _ray_stack: list | None
     proc_hidden: np.ndarray  # int64 (P,) cycles of hidden misses
     proc_stack: np.ndarray  # int64 (P,) cycles of stack loads
     proc_stall: np.ndarray  # int64 (P,) stall cycles charged per processor
@@ -54,18 +61,43 @@ class SampleCharges:
             self._ray_samples = got
         return self._ray_samples
 
-    def _sample_stall(self, p: int, tile: int, samples: int) -> int:
-        """The calibrated hidden misses of ``samples`` samples and, without caches, their
-        stack loads (:mod:`dashsim.stack_traffic`): their stall cycles."""
+    def _tile_stack_loads(self) -> list:
+        """A tile's stack loads (:mod:`dashsim.stack_traffic`), rounded, in tile order."""
+        if self._tile_stack is None:
+            assert self._stack is not None, "the stack is not charged"
+            w = tile_walk(self.work)
+            n = self._stack.loads(
+                np.asarray(self.work.rays, np.float64),
+                w["descents"],
+                w["box_steps"],
+                w["positions"],
+                np.asarray(self.work.count("samples"), np.float64),
+            )
+            self._tile_stack = np.rint(n).astype(np.int64).ravel().tolist()
+        return self._tile_stack
+
+    def _ray_stack_loads(self) -> list:
+        """A ray's stack loads (one ray, its walk, its samples), rounded, in the trace's order."""
+        if self._ray_stack is None:
+            assert self._stack is not None, "the stack is not charged"
+            w = ray_walk(self.trace)
+            n = self._stack.loads(
+                1.0, w["descents"], w["box_steps"], w["positions"], np.asarray(self._ray_sample_counts(), np.float64)
+            )
+            self._ray_stack = np.rint(n).astype(np.int64).tolist()
+        return self._ray_stack
+
+    def _unit_stall(self, p: int, tile: int, samples: int, stack: int) -> int:
+        """The calibrated hidden misses of ``samples`` samples and ``stack`` stack loads
+        without caches (:mod:`dashsim.stack_traffic`): their stall cycles."""
         stall = round(self.hidden_misses * samples * self._hidden_lat[p])
         self.proc_hidden[p] += stall
-        if self._stack_loads:
+        if stack:
             cs = self.caches
             assert cs is not None, "start_frame first"
             c = int(cs.cluster_of[p])
-            n = self._stack_loads * samples
-            st = n * (int(cs.stall_of[LOCAL]) + int(cs.bus_wait[c]))
-            cs.bus_lines[c] += n
+            st = stack * (int(cs.stall_of[LOCAL]) + int(cs.bus_wait[c]))
+            cs.bus_lines[c] += stack
             self.proc_stack[p] += st
             stall += st
         self.proc_stall[p] += stall

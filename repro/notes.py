@@ -205,21 +205,24 @@ def table3(rows, st, costs=None) -> str:
             )
     nc = _get(rows, variant="no cache", quantity="speedup")
     nct = _get(rows, variant="no cache", quantity="time_ms")
-    sc = _get(rows, variant="no cache, stack cached", quantity="speedup")
-    sct = _get(rows, variant="no cache, stack cached", quantity="time_ms")
+    sc = _get(rows, variant="no cache, stack uncached too", quantity="speedup")
+    sct = _get(rows, variant="no cache, stack uncached too", quantity="time_ms")
     text = "; ".join(parts) + ".\n\n"
     if nc and nct:
-        from dashsim.stack_traffic import SAMPLE_LOOP
-
         text += (
             f"Caches off: {nct['ours']:.0f} ms, speedup {nc['ours']:.1f} against a cacheless "
             f"uniprocessor (paper {nct['paper']:.0f} ms, {nc['paper']:.0f}), with the cluster buses' "
-            "and mesh ports' queueing, and each interpolated sample's stack loads going to memory "
-            f"too ({SAMPLE_LOOP.loads} of them, counted in the sample loop compiled for the R3000: "
-            "dashsim.stack_traffic)"
+            "and mesh ports' queueing: the shared data uncached, the program's stack still cached"
         )
         if sc and sct:
-            text += f"; with the stack still cached, {sct['ours']:.0f} ms and {sc['ours']:.1f}"
+            text += (
+                f"; with the stack's loads going to memory too (all data uncached: the rates measured "
+                f"on the C program compiled for the R3000, dashsim.stack_traffic), {sct['ours']:.0f} ms "
+                f"and {sc['ours']:.1f}"
+            )
+            lo, hi = sorted((nct["ours"], sct["ours"]))
+            if nct["paper"] is not None and lo <= nct["paper"] <= hi:
+                text += ": the paper's time lies between the two readings of 'data caching turned off'"
         text += ".\n\n"
     text += _memory_why(rows, st, getattr(costs, "hidden_misses", 0.0) if costs is not None else 0.0)
     text += _speedup_from_shares(rows)

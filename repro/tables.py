@@ -239,11 +239,11 @@ def _table3_frame(work, costs, P: int):
     return overhead.table3(work, costs, P=P, hidden_misses=_hidden(costs)), totals(work)["samples"]
 
 
-def _without_caches(work, P: int, costs, stack: bool = True):
+def _without_caches(work, P: int, costs, stack: bool = False):
     """The frame without caches: every read crosses a cluster bus, so it is iterated with the
     buses' and mesh ports' queueing until its time settles (:func:`dashsim.queueing.with_queueing`).
-    ``stack``: the sample loop's stack loads go to memory too (:mod:`dashsim.stack_traffic`;
-    False: the bracket's other end, the stack still cached)."""
+    ``stack``: the program's stack loads go to memory too (:mod:`dashsim.stack_traffic`: the
+    bracket's other end, all data uncached; False: the shared data only)."""
     name, _, tile = TASK_QUEUE.partition(":")
     return with_queueing(
         lambda m: dashsim.simulate(work, P, name, costs=costs, memory=m, tile=int(tile)),
@@ -254,7 +254,7 @@ def _without_caches(work, P: int, costs, stack: bool = True):
 def table3(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
     """Table 3's shares on the SGI uniprocessor and on P DASH processors, both modes, and
     the nonadaptive frame without caches (against a cacheless uniprocessor), and beside it
-    the same with the stack still cached (the bracket of what "data caching off" covers)."""
+    the same with the stack uncached too (the bracket of what "data caching off" covers)."""
     rows, detail = [], {}
     keys = (
         ("cpu", "utilization"),
@@ -264,7 +264,7 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
     )
     calls: list[tuple] = [(_table3_frame, _frame(rec, pool, case, mode), costs, P) for mode in MODES]
     calls.append((_without_caches, _frame(rec, pool, case, "nonadaptive"), P, costs))
-    calls.append((_without_caches, _frame(rec, pool, case, "nonadaptive"), P, costs, False))
+    calls.append((_without_caches, _frame(rec, pool, case, "nonadaptive"), P, costs, True))
     got = _run(calls, pool, "Table 3")
     for mode, (t3, samples) in zip(MODES, got):
         detail[mode] = t3
@@ -289,15 +289,17 @@ def table3(rec: Records, costs, P: int = 48, case: str = "head", pool=None):
             )
             if p_ == 1:  # the work the shares are of (the notes relate the stall to it)
                 rows.append(row("3", case, mode, scheme, "samples", p_, samples, paper_row(case, mode).get("samples")))
-    off, cached_stack = got[-2], got[-1]
-    detail["no-cache"], detail["no-cache, stack cached"] = off, cached_stack
+    off, all_data = got[-2], got[-1]
+    detail["no-cache"], detail["no-cache, stack uncached too"] = off, all_data
     nc = paper.NO_CACHE if case == "head" and P == 48 else {}
     rows += [
         row("3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, off.frame_ms, nc.get("time_ms"), "no cache"),
         row("3", case, "nonadaptive", TASK_QUEUE, "speedup", P, off.speedup, nc.get("speedup"), "no cache"),
         # the bracket's other end: no paper value of its own (the paper's run is the default's)
-        row("3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, cached_stack.frame_ms, None, "no cache, stack cached"),
-        row("3", case, "nonadaptive", TASK_QUEUE, "speedup", P, cached_stack.speedup, None, "no cache, stack cached"),
+        row(
+            "3", case, "nonadaptive", TASK_QUEUE, "time_ms", P, all_data.frame_ms, None, "no cache, stack uncached too"
+        ),
+        row("3", case, "nonadaptive", TASK_QUEUE, "speedup", P, all_data.speedup, None, "no cache, stack uncached too"),
     ]
     return rows, detail
 
