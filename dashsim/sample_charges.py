@@ -65,13 +65,8 @@ class SampleCharges:
         """A tile's stack loads (:mod:`dashsim.stack_traffic`), rounded, in tile order."""
         if self._tile_stack is None:
             assert self._stack is not None, "the stack is not charged"
-            w = tile_walk(self.work)
             n = self._stack.loads(
-                np.asarray(self.work.rays, np.float64),
-                w["descents"],
-                w["box_steps"],
-                w["positions"],
-                np.asarray(self.work.count("samples"), np.float64),
+                np.asarray(self.work.rays), tile_walk(self.work), np.asarray(self.work.count("samples"))
             )
             self._tile_stack = np.rint(n).astype(np.int64).ravel().tolist()
         return self._tile_stack
@@ -80,10 +75,7 @@ class SampleCharges:
         """A ray's stack loads (one ray, its walk, its samples), rounded, in the trace's order."""
         if self._ray_stack is None:
             assert self._stack is not None, "the stack is not charged"
-            w = ray_walk(self.trace)
-            n = self._stack.loads(
-                1.0, w["descents"], w["box_steps"], w["positions"], np.asarray(self._ray_sample_counts(), np.float64)
-            )
+            n = self._stack.loads(1, ray_walk(self.trace), np.asarray(self._ray_sample_counts()))
             self._ray_stack = np.rint(n).astype(np.int64).tolist()
         return self._ray_stack
 

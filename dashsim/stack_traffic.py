@@ -62,9 +62,12 @@ class StackTraffic:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise OptionsError(f"stack loads per {k} {v!r}: a finite number, >= 0")
 
-    def loads(self, rays, descents, box_steps, positions, samples):
-        """Stack loads of work with these counts (scalars or arrays alike), unrounded."""
-        return self.ray * rays + self.walk * (descents + box_steps) + self.position * positions + self.sample * samples
+    def loads(self, rays, walk: dict, samples):
+        """Stack loads of work with these counts, unrounded: ``rays`` and ``samples`` and the
+        walk's ``descents``, ``box_steps``, ``positions`` (:data:`dashsim.walk.WALK_UNITS`),
+        scalars or arrays alike."""
+        iterations = walk["descents"] + walk["box_steps"]
+        return self.ray * rays + self.walk * iterations + self.position * walk["positions"] + self.sample * samples
 
 
 TRACE_RAY = StackTraffic()

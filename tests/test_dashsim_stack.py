@@ -24,7 +24,7 @@ def test_the_rates_and_their_checks():
     # the measured rates (the module docstring): per ray, walk iteration, position, sample
     assert (TRACE_RAY.ray, TRACE_RAY.walk, TRACE_RAY.position, TRACE_RAY.sample) == (44.9, 22.3, 3.0, 20.7)
     # 2 rays, 3 descents and 4 box steps, 5 positions, 6 samples
-    assert StackTraffic(1, 2, 3, 4).loads(2, 3, 4, 5, 6) == 2 + 2 * 7 + 15 + 24
+    assert StackTraffic(1, 2, 3, 4).loads(2, {"descents": 3, "box_steps": 4, "positions": 5}, 6) == 2 + 2 * 7 + 15 + 24
     with pytest.raises(OptionsError, match="ray"):
         StackTraffic(ray=-1)
     with pytest.raises(OptionsError, match="sample"):
