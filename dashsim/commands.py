@@ -20,7 +20,7 @@ from .experiment import named, parse_scheme, sweep
 from .files import atomic_target, check_output, write_text
 from .frame import simulate
 from .machine import Machine
-from .memory import DashMemory, memory_model
+from .memory import memory_model
 from .queueing import with_queueing
 from .results import check_picture_path
 from .work import FrameWork, synthetic_head
@@ -112,8 +112,8 @@ def fit_command(args) -> int:
 MACHINES = ("dash", "sgi-4d320")
 
 
-def _model(args, mode):
-    costs = _costs_from(args.costs)
+def _model(args, mode, costs):
+    """The memory model the options ask for (``costs``: the run's, for their hidden misses)."""
     return memory_model(
         mode,
         page_bytes=args.page_bytes,
@@ -133,7 +133,7 @@ def _simulate(args, work, P, scheme, tile):
         if P != 1:
             raise OptionsError(f"--machine sgi-4d320 is a uniprocessor: give --P 1, not --P {P}")
         # the sequential program: its tiles in scan-line order, no locks, no barriers
-        model = _model(args, mode)
+        model = _model(args, mode, costs)
         return simulate(
             work,
             1,
@@ -150,21 +150,11 @@ def _simulate(args, work, P, scheme, tile):
             "--contention on queues the memory model's transfers: give --memory dash (or no-cache, one-cluster)"
         )
     if mode != "none" and (contention == "on" or (contention is None and mode == "one-cluster")):
-        model = DashMemory(
-            mode,
-            page_bytes=args.page_bytes,
-            layout=args.layout,
-            tlb=args.tlb == "on",
-            hidden_misses=costs.hidden_misses if costs else 0.0,
-            write_buffer=args.write_buffer == "on",
-            index=args.index,
-            stack=args.stack == "on",
-        )
         return with_queueing(
             lambda m: simulate(work, P, scheme, tile=tile, costs=costs, memory=m, log=getattr(args, "log", False)),
-            model,
+            _model(args, mode, costs),
         )
-    model = _model(args, mode)
+    model = _model(args, mode, costs)
     return simulate(work, P, scheme, tile=tile, costs=costs, memory=model, log=getattr(args, "log", False))
 
 
@@ -215,7 +205,7 @@ def sweep_command(args) -> int:
     P = args.P
     costs = _costs_from(args.costs)
     with cluster.session(args.workers, args.scheduler) as pool:
-        memory = _model(args, args.memory)  # its options checked here either way
+        memory = _model(args, args.memory, costs)  # its options checked here either way
         if pool is not None:  # the workers load the records (by path) and the model themselves
             rule = (args.threshold, args.compare, args.c_reference)
             works = {name: cluster.Load(_sweep_work, (_absolute(specs[name]), rule, name)) for name in works}

@@ -283,7 +283,6 @@ class DashMemory(TLBCharges, SampleCharges):
         self._stack = self.stack if self.mode == "no-cache" else None
         # per-unit charges (hidden misses; the stack without caches): each tile's and ray's
         # samples and stack loads, looked up on the first charge
-        self._per_sample = bool(self.hidden_misses or self._stack is not None)
         self._tile_samples = None
         self._ray_samples = None
         self._tile_stack = None
@@ -352,10 +351,7 @@ class DashMemory(TLBCharges, SampleCharges):
         assert self.t_off is not None
         a, b = self.t_off[tile], self.t_off[tile + 1]
         stall = self._with_pte(p, tile, "tiles", tile, self.t_lines, self.t_off, self.t_lines[a:b], self.t_write[a:b])
-        if self._per_sample:
-            st = self._tile_stack_loads()[tile] if self._stack is not None else 0
-            stall += self._unit_stall(p, tile, self._tile_sample_counts()[tile], st)
-        return stall
+        return stall + self._tile_unit_stall(p, tile)
 
     def _tile_of_pixel(self, pixel: int) -> int:
         w = self.trace.width
@@ -388,10 +384,7 @@ class DashMemory(TLBCharges, SampleCharges):
         a, b = off[r], off[r + 1]
         tile = self._tile_of_pixel(pixel)
         stall = self._with_pte(p, tile, "rays", r, lines, off, lines[a:b], w[a:b])
-        if self._per_sample:
-            st = self._ray_stack_loads()[r] if self._stack is not None else 0
-            stall += self._unit_stall(p, tile, self._ray_sample_counts()[r], st)
-        return stall
+        return stall + self._ray_unit_stall(p, tile, r)
 
     def pixel_stall(self, p: int, pixels) -> int:
         pix = np.asarray(pixels, np.int64)

@@ -79,6 +79,20 @@ class SampleCharges:
             self._ray_stack = np.rint(n).astype(np.int64).tolist()
         return self._ray_stack
 
+    def _tile_unit_stall(self, p: int, tile: int) -> int:
+        """Tile ``tile``'s per-unit stall on processor ``p`` (0 when nothing is charged)."""
+        if not self.hidden_misses and self._stack is None:
+            return 0
+        stack = self._tile_stack_loads()[tile] if self._stack is not None else 0
+        return self._unit_stall(p, tile, self._tile_sample_counts()[tile], stack)
+
+    def _ray_unit_stall(self, p: int, tile: int, r: int) -> int:
+        """Ray ``r``'s per-unit stall on processor ``p``, charged to ``tile``."""
+        if not self.hidden_misses and self._stack is None:
+            return 0
+        stack = self._ray_stack_loads()[r] if self._stack is not None else 0
+        return self._unit_stall(p, tile, self._ray_sample_counts()[r], stack)
+
     def _unit_stall(self, p: int, tile: int, samples: int, stack: int) -> int:
         """The calibrated hidden misses of ``samples`` samples and ``stack`` stack loads
         without caches (:mod:`dashsim.stack_traffic`): their stall cycles."""
